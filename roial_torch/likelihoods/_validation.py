@@ -1,0 +1,33 @@
+"""Argument checks shared by the likelihoods: each names what is wrong."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def as_positive_scalar(value, name: str) -> Tensor:
+    """Return ``value`` as a 0-d float tensor after checking it is finite and positive."""
+    t = torch.as_tensor(value)
+    if t.numel() != 1:
+        raise ValueError(f"{name} must be a single number, got shape {tuple(t.shape)}.")
+    if not t.is_floating_point():
+        t = t.to(torch.get_default_dtype())
+    t = t.reshape(())
+    if not torch.isfinite(t) or t <= 0:
+        raise ValueError(f"{name} must be a finite positive number, got {t.item()}.")
+    return t
+
+
+def as_increasing_vector(value, name: str) -> Tensor:
+    """Return ``value`` as a 1-d float tensor after checking it is finite and increasing."""
+    t = torch.as_tensor(value)
+    if not t.is_floating_point():
+        t = t.to(torch.get_default_dtype())
+    if t.dim() != 1 or t.numel() < 1:
+        raise ValueError(f"{name} must be a non-empty 1-d sequence, got shape {tuple(t.shape)}.")
+    if not torch.isfinite(t).all():
+        raise ValueError(f"{name} must be finite, got {t.tolist()}.")
+    if t.numel() > 1 and not (t[1:] > t[:-1]).all():
+        raise ValueError(f"{name} must be strictly increasing, got {t.tolist()}.")
+    return t

@@ -1,0 +1,260 @@
+r"""The Laplace approximation over the datapoints: a batched-free torch Newton solver.
+
+The likelihood touches the utility only at the ``n`` datapoints, so the whole posterior
+is determined by the MAP there. With the prior covariance ``K = L L^T`` (``K`` includes
+the utility-noise nugget) and whitened coordinates ``f = L v``, the negative log posterior
+(up to a constant) is
+
+.. math::
+    \psi(v) = \tfrac12 v^\top v - \log p(\mathcal D \mid L v),
+
+with gradient :math:`v - L^\top g` and Hessian :math:`H = I + L^\top W L \succeq I`, where
+:math:`g = \nabla_f \log p` and :math:`W = -\nabla_f^2 \log p \succeq 0` (both likelihoods
+are log-concave, so the MAP is unique). Newton's method with a backtracking (Armijo) line
+search converges to it in a handful of steps even when ``K`` is nearly singular.
+
+Everything here is a plain function of tensors so that the same code serves the model
+(without autograd) and the evidence (with autograd, one differentiable Newton step from
+the detached MAP carries the implicit derivative of the MAP).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import torch
+from linear_operator.utils.cholesky import psd_safe_cholesky
+from torch import Tensor
+
+from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
+
+
+class LaplaceConvergenceWarning(RuntimeWarning):
+    """The Newton solver for the Laplace MAP stopped before converging."""
+
+
+@dataclass(frozen=True)
+class Feedback:
+    """Feedback data as index tensors into the ``n`` datapoints.
+
+    Attributes:
+        num_datapoints: ``n``.
+        ordinal_indices: ``n_o`` long indices of the labelled datapoints.
+        ordinal_labels: ``n_o`` long labels in ``0..r-1``.
+        comparisons: ``m x 2`` long ``[winner, loser]`` indices.
+    """
+
+    num_datapoints: int
+    ordinal_indices: Tensor
+    ordinal_labels: Tensor
+    comparisons: Tensor
+
+
+def log_likelihood(
+    f: Tensor, data: Feedback, ordinal: OrdinalLikelihood, preference: PreferenceLikelihood
+) -> Tensor:
+    r"""Total :math:`\log p(\mathcal D \mid f)` (differentiable in ``f`` and the likelihoods)."""
+    total = f.new_zeros(())
+    if data.ordinal_indices.numel():
+        total = total + ordinal.log_likelihood(f[data.ordinal_indices], data.ordinal_labels).sum()
+    if data.comparisons.numel():
+        diff = f[data.comparisons[:, 0]] - f[data.comparisons[:, 1]]
+        total = total + preference.log_likelihood(diff).sum()
+    return total
+
+
+def likelihood_derivatives(
+    f: Tensor, data: Feedback, ordinal: OrdinalLikelihood, preference: PreferenceLikelihood
+) -> tuple[Tensor, Tensor, Tensor]:
+    r"""Closed-form log-likelihood, gradient and negated Hessian at ``f``.
+
+    Args:
+        f: ``n`` utilities at the datapoints.
+
+    Returns:
+        ``(log_lik, g, W)``: the total log-likelihood (scalar), its gradient ``g`` (``n``)
+        and :math:`W = -\nabla^2 \log p` (``n x n``, PSD: a diagonal from the ordinal
+        labels plus a ``[[1, -1], [-1, 1]]`` block per comparison).
+    """
+    n = f.shape[-1]
+    g = torch.zeros_like(f)
+    W = f.new_zeros(n, n)
+    total = f.new_zeros(())
+    if data.ordinal_indices.numel():
+        idx = data.ordinal_indices
+        lp, d, w = ordinal.derivatives(f[idx], data.ordinal_labels)
+        total = total + lp.sum()
+        g = g.index_add(0, idx, d)
+        W = W.index_put((idx, idx), w, accumulate=True)
+    if data.comparisons.numel():
+        win, los = data.comparisons[:, 0], data.comparisons[:, 1]
+        lp, d, w = preference.derivatives(f[win] - f[los])
+        total = total + lp.sum()
+        g = g.index_add(0, win, d).index_add(0, los, -d)
+        rows = torch.cat([win, los, win, los])
+        cols = torch.cat([win, los, los, win])
+        W = W.index_put((rows, cols), torch.cat([w, w, -w, -w]), accumulate=True)
+    return total, g, W
+
+
+def default_tolerance(dtype: torch.dtype) -> float:
+    """Default Newton tolerance on the whitened step (``1e-9`` in float64, ``1e-3`` in float32)."""
+    return 1e-9 if dtype == torch.float64 else 1e-3
+
+
+@dataclass
+class NewtonResult:
+    """Outcome of :func:`newton_solve`."""
+
+    v: Tensor
+    converged: bool
+    iterations: int
+    objective: float
+
+
+def newton_solve(
+    L: Tensor,
+    data: Feedback,
+    ordinal: OrdinalLikelihood,
+    preference: PreferenceLikelihood,
+    v0: Tensor,
+    *,
+    tolerance: float | None = None,
+    max_iterations: int = 100,
+) -> NewtonResult:
+    r"""Minimise :math:`\psi(v) = \frac12 v^\top v - \log p(\mathcal D \mid L v)` by Newton's method.
+
+    Each iteration solves :math:`H \Delta = -(v - L^\top g)` with :math:`H = I + L^\top W L`
+    (Cholesky), then backtracks from the full step until the Armijo condition holds.
+    Converged when the largest entry of the Newton step is below ``tolerance`` (the step
+    bounds the distance to the optimum in whitened coordinates, since :math:`H \succeq I`),
+    or when a step below ``sqrt(tolerance)`` changes the objective only by rounding (the
+    quadratic convergence of Newton's method puts the next step below ``tolerance``).
+
+    Args:
+        L: ``n x n`` lower Cholesky factor of the prior covariance at the datapoints.
+        data: The feedback.
+        ordinal: The ordinal likelihood.
+        preference: The preference likelihood.
+        v0: ``n`` starting point (whitened).
+        tolerance: Step tolerance; default :func:`default_tolerance` of the dtype.
+        max_iterations: Newton iterations before giving up.
+
+    Returns:
+        A :class:`NewtonResult`. Non-convergence is reported there *and* by a
+        :class:`LaplaceConvergenceWarning`; it is never silent.
+    """
+    tol = default_tolerance(L.dtype) if tolerance is None else tolerance
+    n = L.shape[-1]
+    eye = torch.eye(n, dtype=L.dtype, device=L.device)
+    v = v0.clone()
+    if n == 0:
+        return NewtonResult(v=v, converged=True, iterations=0, objective=0.0)
+
+    def objective(v_: Tensor) -> Tensor:
+        return 0.5 * v_.dot(v_) - log_likelihood(L @ v_, data, ordinal, preference)
+
+    psi = objective(v)
+    for it in range(1, max_iterations + 1):
+        _, g, W = likelihood_derivatives(L @ v, data, ordinal, preference)
+        grad = v - L.T @ g
+        H = eye + L.T @ W @ L
+        C = torch.linalg.cholesky(H)
+        step = -torch.cholesky_solve(grad.unsqueeze(-1), C).squeeze(-1)
+        if step.abs().max() <= tol:
+            return NewtonResult(v=v, converged=True, iterations=it, objective=psi.item())
+        slope = grad.dot(step)  # negative: H is positive definite
+        t = 1.0
+        while True:
+            v_new = v + t * step
+            psi_new = objective(v_new)
+            if torch.isfinite(psi_new) and psi_new <= psi + 1e-4 * t * slope:
+                break
+            t *= 0.5
+            if t < 1e-12:
+                # No decrease representable along a descent direction: we are at the
+                # optimum to working precision unless the step is still large.
+                converged = bool(step.abs().max() <= tol**0.5)
+                if not converged:
+                    _warn(it, step, tol)
+                return NewtonResult(v=v, converged=converged, iterations=it, objective=psi.item())
+        # At the rounding floor the computed step stays just above a tight tolerance while
+        # the objective no longer changes: accept once the step is small and the decrease
+        # is within rounding of psi.
+        floor = 64 * torch.finfo(L.dtype).eps * max(1.0, abs(psi.item()))
+        stalled = (psi - psi_new).item() <= floor and step.abs().max() <= tol**0.5
+        v, psi = v_new, psi_new
+        if stalled:
+            return NewtonResult(v=v, converged=True, iterations=it, objective=psi.item())
+    _warn(max_iterations, step, tol)
+    return NewtonResult(v=v, converged=False, iterations=max_iterations, objective=psi.item())
+
+
+def _warn(iterations: int, step: Tensor, tol: float) -> None:
+    warnings.warn(
+        f"Laplace MAP (Newton) did not converge after {iterations} iterations: the last "
+        f"whitened step was {step.abs().max().item():.3g} > tolerance {tol:.3g}. The posterior "
+        "may be inaccurate; check the data and hyperparameters (e.g. extremely small noise).",
+        LaplaceConvergenceWarning,
+        stacklevel=3,
+    )
+
+
+@dataclass
+class LaplaceState:
+    r"""Everything prediction needs, computed once per (data, hyperparameters).
+
+    Attributes:
+        L: ``n x n`` Cholesky factor of the prior covariance at the datapoints.
+        v: ``n`` whitened MAP, :math:`\hat f = L v`.
+        f: ``n`` MAP of the utility at the datapoints.
+        W: ``n x n`` negated Hessian of the log-likelihood at the MAP.
+        C: ``n x n`` Cholesky factor of :math:`H = I + L^\top W L`.
+        alpha: ``n``, :math:`K^{-1} \hat f = L^{-\top} v` (predictive mean weights).
+        M: ``n x n``, :math:`(K + W^{-1})^{-1} = W - W L H^{-1} L^\top W` (predictive
+            covariance correction; no inverse of ``K`` or ``W`` is formed).
+        result: The :class:`NewtonResult`.
+    """
+
+    L: Tensor
+    v: Tensor
+    f: Tensor
+    W: Tensor
+    C: Tensor
+    alpha: Tensor
+    M: Tensor
+    result: NewtonResult
+
+
+def cholesky(K: Tensor) -> Tensor:
+    """Cholesky factor with GPyTorch's jitter retries (clear error if it still fails)."""
+    return psd_safe_cholesky(K)
+
+
+def laplace_state(
+    L: Tensor,
+    data: Feedback,
+    ordinal: OrdinalLikelihood,
+    preference: PreferenceLikelihood,
+    v0: Tensor,
+    *,
+    tolerance: float | None = None,
+    max_iterations: int = 100,
+) -> LaplaceState:
+    """Solve for the MAP and assemble the :class:`LaplaceState` (no autograd)."""
+    with torch.no_grad():
+        res = newton_solve(
+            L, data, ordinal, preference, v0, tolerance=tolerance, max_iterations=max_iterations
+        )
+        v = res.v
+        f = L @ v
+        _, _, W = likelihood_derivatives(f, data, ordinal, preference)
+        n = L.shape[-1]
+        H = torch.eye(n, dtype=L.dtype, device=L.device) + L.T @ W @ L
+        C = torch.linalg.cholesky(H)
+        alpha = torch.linalg.solve_triangular(L.T, v.unsqueeze(-1), upper=True).squeeze(-1)
+        D = torch.linalg.solve_triangular(C, L.T @ W, upper=False)
+        M = W - D.T @ D
+        M = 0.5 * (M + M.T)
+    return LaplaceState(L=L, v=v, f=f, W=W, C=C, alpha=alpha, M=M, result=res)

@@ -1,0 +1,470 @@
+r"""A GP on a latent utility learned from ordinal labels and pairwise preferences."""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any
+
+import torch
+from botorch.models.model import Model
+from botorch.models.transforms.input import InputTransform
+from botorch.posteriors.gpytorch import GPyTorchPosterior
+from botorch.acquisition.objective import PosteriorTransform
+from gpytorch.constraints import Interval, Positive
+from gpytorch.distributions import MultivariateNormal
+from gpytorch.kernels import Kernel, RBFKernel, ScaleKernel
+from gpytorch.models import GP
+from gpytorch.priors import LogNormalPrior, Prior
+from torch import Tensor
+
+from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
+from roial_torch.models.laplace import Feedback, LaplaceState, cholesky, laplace_state
+
+#: The paper's 3-D simulation likelihood: 5 categories, b = cumsum([-0.5, 0.4, 0.4, 0.4]).
+DEFAULT_THRESHOLDS = (-0.5, -0.1, 0.3, 0.7)
+DEFAULT_ORDINAL_NOISE = 0.1
+DEFAULT_PREFERENCE_NOISE = 0.02
+DEFAULT_LENGTHSCALE = 0.2
+
+
+def default_covar_module(dim: int, *, dtype: torch.dtype = torch.float64) -> ScaleKernel:
+    r"""Squared-exponential kernel with ARD lengthscales, outputscale fixed at 1.
+
+    Lengthscales start at 0.2 (inputs are expected in the unit cube) with a
+    ``LogNormal(log 0.2, 0.75)`` prior; the outputscale has a ``LogNormal(0, 0.5)`` prior but
+    is not learnable by default (``raw_outputscale.requires_grad`` is ``False``): together
+    with learnable noises and thresholds the scale of the utility is not identifiable.
+    """
+    base = RBFKernel(
+        ard_num_dims=dim,
+        lengthscale_prior=LogNormalPrior(math.log(DEFAULT_LENGTHSCALE), 0.75),
+        lengthscale_constraint=Positive(),
+    )
+    kernel = ScaleKernel(base, outputscale_prior=LogNormalPrior(0.0, 0.5)).to(dtype)
+    base.lengthscale = torch.full((1, dim), DEFAULT_LENGTHSCALE, dtype=dtype)
+    kernel.outputscale = torch.tensor(1.0, dtype=dtype)
+    kernel.raw_outputscale.requires_grad_(False)
+    return kernel
+
+
+class OrdinalPreferenceGP(Model, GP):
+    r"""Laplace-approximation GP over a latent utility from ordinal and preference feedback.
+
+    Prior :math:`f \sim GP(0, k)`; at the ``n`` datapoints the prior covariance is
+    :math:`K = k(X, X) + \sigma_u^2 I` (``utility_noise``, the paper's ``GP_noise_var``).
+    Ordinal labels follow :class:`~roial_torch.likelihoods.OrdinalLikelihood`, preferences
+    :class:`~roial_torch.likelihoods.PreferenceLikelihood`. The posterior over ``f`` at the
+    datapoints is approximated by :math:`N(\hat f, (K^{-1} + W)^{-1})` around the MAP
+    :math:`\hat f` (found by a whitened Newton solver, :mod:`roial_torch.models.laplace`),
+    and at any other inputs by the GP conditional
+
+    .. math::
+        \mu(X_*) = k_*^\top K^{-1} \hat f, \qquad
+        \Sigma(X_*) = k(X_*, X_*) - k_*^\top (K + W^{-1})^{-1} k_* ,
+
+    computed over the datapoints only (never over a whole action space). The MAP is
+    cached and recomputed (warm-started) when the data or any hyperparameter changes.
+
+    Args:
+        datapoints: ``n x d`` actions that received feedback (or will).
+        ordinal_indices: ``n_o`` indices into ``datapoints`` of labelled actions (an action
+            may be labelled several times).
+        ordinal_labels: ``n_o`` integer labels in ``0..r-1``.
+        comparisons: ``m x 2`` integer ``[winner, loser]`` rows indexing ``datapoints``
+            (BoTorch's ``PairwiseGP`` convention).
+        ordinal_likelihood: Default: the paper's 3-D simulation values, 5 categories,
+            thresholds ``(-0.5, -0.1, 0.3, 0.7)``, ``c_o = 0.1``, logistic link.
+        preference_likelihood: Default: ``c_p = 0.02``, logistic link.
+        covar_module: Any GPyTorch kernel; default :func:`default_covar_module`.
+        utility_noise: The nugget :math:`\sigma_u^2 > 0` on the prior at the datapoints.
+        utility_noise_prior: Prior on the nugget; default ``LogNormal(log sigma_u^2, 1)``.
+        input_transform: Optional BoTorch input transform, applied to ``datapoints`` at
+            construction (learning its bounds there) and to every ``X`` of ``posterior``.
+        newton_tolerance: Newton step tolerance (default 1e-9 in float64, 1e-3 in float32).
+        max_newton_iterations: Newton iterations before a ``LaplaceConvergenceWarning``.
+
+    Example:
+        >>> X = torch.rand(6, 2, dtype=torch.float64)
+        >>> model = OrdinalPreferenceGP(
+        ...     X, ordinal_indices=[0, 1, 2], ordinal_labels=[0, 3, 4],
+        ...     comparisons=[[1, 0], [3, 4]],
+        ... )
+        >>> post = model.posterior(torch.rand(10, 1, 2, dtype=torch.float64))
+        >>> post.mean.shape, post.variance.shape  # 10 x 1 x 1 each
+    """
+
+    def __init__(
+        self,
+        datapoints: Tensor,
+        ordinal_indices: Tensor | None = None,
+        ordinal_labels: Tensor | None = None,
+        comparisons: Tensor | None = None,
+        *,
+        ordinal_likelihood: OrdinalLikelihood | None = None,
+        preference_likelihood: PreferenceLikelihood | None = None,
+        covar_module: Kernel | None = None,
+        utility_noise: float = 1e-4,
+        utility_noise_prior: Prior | None = None,
+        utility_noise_constraint: Interval | None = None,
+        input_transform: InputTransform | None = None,
+        newton_tolerance: float | None = None,
+        max_newton_iterations: int = 100,
+    ) -> None:
+        super().__init__()
+        datapoints = _check_datapoints(datapoints)
+        dtype, device = datapoints.dtype, datapoints.device
+        n, d = datapoints.shape
+        if ordinal_likelihood is None:
+            ordinal_likelihood = OrdinalLikelihood(
+                torch.tensor(DEFAULT_THRESHOLDS, dtype=dtype), torch.tensor(DEFAULT_ORDINAL_NOISE, dtype=dtype)
+            )
+        if preference_likelihood is None:
+            preference_likelihood = PreferenceLikelihood(torch.tensor(DEFAULT_PREFERENCE_NOISE, dtype=dtype))
+        if not isinstance(ordinal_likelihood, OrdinalLikelihood):
+            raise TypeError(f"ordinal_likelihood must be an OrdinalLikelihood, got {type(ordinal_likelihood).__name__}.")
+        if not isinstance(preference_likelihood, PreferenceLikelihood):
+            raise TypeError(
+                f"preference_likelihood must be a PreferenceLikelihood, got {type(preference_likelihood).__name__}."
+            )
+        self.ordinal_likelihood = ordinal_likelihood.to(dtype=dtype, device=device)
+        self.preference_likelihood = preference_likelihood.to(dtype=dtype, device=device)
+        self.covar_module = (covar_module if covar_module is not None else default_covar_module(d, dtype=dtype)).to(
+            dtype=dtype, device=device
+        )
+        nugget = torch.as_tensor(utility_noise, dtype=dtype)
+        if nugget.numel() != 1 or not torch.isfinite(nugget) or nugget <= 0:
+            raise ValueError(f"utility_noise must be a finite positive number, got {utility_noise}.")
+        self.register_parameter("raw_utility_noise", torch.nn.Parameter(torch.zeros(1, dtype=dtype, device=device)))
+        self.register_constraint(
+            "raw_utility_noise", utility_noise_constraint if utility_noise_constraint is not None else Positive()
+        )
+        self.utility_noise = nugget
+        if utility_noise_prior is None:
+            utility_noise_prior = LogNormalPrior(nugget.log().item(), 1.0)
+        self.register_prior(
+            "utility_noise_prior", utility_noise_prior, lambda m: m.utility_noise, lambda m, v: m._set_utility_noise(v)
+        )
+        if input_transform is not None:
+            self.input_transform = input_transform.to(datapoints)
+        self.newton_tolerance = newton_tolerance
+        self.max_newton_iterations = int(max_newton_iterations)
+        self._set_data(datapoints, ordinal_indices, ordinal_labels, comparisons)
+        self._warm_f: Tensor | None = None
+        self._state: LaplaceState | None = None
+        self._state_key: tuple[Tensor, ...] | None = None
+
+    # ------------------------------------------------------------------ data
+    def _set_data(self, datapoints, ordinal_indices, ordinal_labels, comparisons) -> None:
+        n = datapoints.shape[0]
+        device = datapoints.device
+        idx, labels = _check_ordinal(ordinal_indices, ordinal_labels, n, self.ordinal_likelihood, device)
+        comps = _check_comparisons(comparisons, n, device)
+        self.register_buffer("datapoints", datapoints, persistent=False)
+        with torch.no_grad():
+            if hasattr(self, "input_transform"):
+                self.input_transform.train()
+                transformed = self.input_transform(datapoints)
+                self.input_transform.eval()
+            else:
+                transformed = datapoints
+        self.register_buffer("transformed_datapoints", transformed, persistent=False)
+        self.register_buffer("ordinal_indices", idx, persistent=False)
+        self.register_buffer("ordinal_labels", labels, persistent=False)
+        self.register_buffer("comparisons", comps, persistent=False)
+
+    @property
+    def feedback(self) -> Feedback:
+        """The feedback as index tensors (a :class:`~roial_torch.models.laplace.Feedback`)."""
+        return Feedback(self.datapoints.shape[0], self.ordinal_indices, self.ordinal_labels, self.comparisons)
+
+    @property
+    def num_datapoints(self) -> int:
+        return self.datapoints.shape[0]
+
+    @property
+    def train_inputs(self) -> tuple[Tensor]:
+        """``(datapoints,)``, as GPyTorch models expose their training inputs."""
+        return (self.datapoints,)
+
+    @property
+    def train_targets(self) -> Tensor:
+        """The ordinal labels (preferences are in ``comparisons``)."""
+        return self.ordinal_labels
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return torch.Size()
+
+    @property
+    def num_outputs(self) -> int:
+        return 1
+
+    # ------------------------------------------------------------------ hyperparameters
+    @property
+    def utility_noise(self) -> Tensor:
+        r"""The nugget :math:`\sigma_u^2` on the prior at the datapoints (shape ``1``)."""
+        return self.raw_utility_noise_constraint.transform(self.raw_utility_noise)
+
+    @utility_noise.setter
+    def utility_noise(self, value) -> None:
+        self._set_utility_noise(value)
+
+    def _set_utility_noise(self, value) -> None:
+        value = torch.as_tensor(value).to(self.raw_utility_noise).reshape(1)
+        self.initialize(raw_utility_noise=self.raw_utility_noise_constraint.inverse_transform(value))
+
+    def prior_covariance(self) -> Tensor:
+        r"""``n x n`` prior covariance at the datapoints, :math:`k(X, X) + \sigma_u^2 I` (differentiable)."""
+        X = self.transformed_datapoints
+        K = self.covar_module(X).to_dense()
+        return K + self.utility_noise * torch.eye(X.shape[0], dtype=X.dtype, device=X.device)
+
+    # ------------------------------------------------------------------ the Laplace state
+    def _key(self) -> tuple[Tensor, ...]:
+        return tuple(p.detach().clone() for p in self.parameters())
+
+    def _key_matches(self) -> bool:
+        if self._state_key is None:
+            return False
+        params = list(self.parameters())
+        return len(params) == len(self._state_key) and all(
+            torch.equal(p.detach(), k) for p, k in zip(params, self._state_key)
+        )
+
+    def laplace_state(self) -> LaplaceState:
+        """The converged Laplace state for the current data and hyperparameters (cached)."""
+        if self._state is not None and self._key_matches():
+            return self._state
+        with torch.no_grad():
+            L = cholesky(self.prior_covariance())
+            f0 = self._state.f if self._state is not None else self._warm_f
+            if f0 is None:
+                v0 = torch.zeros(self.num_datapoints, dtype=L.dtype, device=L.device)
+            else:
+                v0 = torch.linalg.solve_triangular(L, f0.to(L).unsqueeze(-1), upper=False).squeeze(-1)
+        self._state = laplace_state(
+            L,
+            self.feedback,
+            self.ordinal_likelihood,
+            self.preference_likelihood,
+            v0,
+            tolerance=self.newton_tolerance,
+            max_iterations=self.max_newton_iterations,
+        )
+        self._state_key = self._key()
+        return self._state
+
+    @property
+    def utility(self) -> Tensor:
+        """``n`` MAP utilities at the datapoints, in the order given."""
+        return self.laplace_state().f
+
+    # ------------------------------------------------------------------ prediction
+    def forward(self, x: Tensor) -> MultivariateNormal:
+        """The GP *prior* at ``x`` (``batch x q x d``), as GPyTorch models define ``forward``."""
+        mean = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
+        return MultivariateNormal(mean, self.covar_module(x))
+
+    def _predict(self, X: Tensor, full_cov: bool) -> tuple[Tensor, Tensor]:
+        if X.dim() < 2:
+            raise ValueError(f"X must be at least 2-d (batch x q x d), got shape {tuple(X.shape)}.")
+        d = self.transformed_datapoints.shape[-1]
+        if X.shape[-1] != d:
+            raise ValueError(f"X must have {d} columns (the datapoints' dimension), got {X.shape[-1]}.")
+        state = self.laplace_state()
+        batch, q = X.shape[:-2], X.shape[-2]
+        Xtr = self.transformed_datapoints
+        flat = X.reshape(-1, d)
+        Ks = self.covar_module(Xtr, flat).to_dense()  # n x (B q)
+        mean = (Ks.T @ state.alpha).reshape(*batch, q)
+        MK = state.M @ Ks
+        if full_cov:
+            Kss = self.covar_module(X).to_dense()  # batch x q x q
+            B = math.prod(batch)
+            Kb = Ks.reshape(-1, B, q).permute(1, 0, 2)
+            MKb = MK.reshape(-1, B, q).permute(1, 0, 2)
+            cov = Kss - (Kb.transpose(-1, -2) @ MKb).reshape(*batch, q, q)
+            return mean, 0.5 * (cov + cov.transpose(-1, -2))
+        kss = self.covar_module(flat, diag=True)
+        var = (kss - (Ks * MK).sum(0)).clamp_min(0.0)
+        return mean, var.reshape(*batch, q)
+
+    def posterior(
+        self,
+        X: Tensor,
+        output_indices: list[int] | None = None,
+        observation_noise: bool | Tensor = False,
+        posterior_transform: PosteriorTransform | None = None,
+        **kwargs: Any,
+    ) -> GPyTorchPosterior:
+        r"""Joint Laplace posterior of the utility at ``X``.
+
+        Args:
+            X: ``batch_shape x q x d`` (or ``q x d``) inputs, any actions (not only datapoints).
+            output_indices: Must be ``None`` or ``[0]`` (single output).
+            observation_noise: Ignored: the feedback noise lives in the likelihoods, and the
+                utility itself is noise-free (as in BoTorch's ``PairwiseGP``).
+            posterior_transform: Optional BoTorch posterior transform.
+
+        Returns:
+            A ``GPyTorchPosterior`` over a ``MultivariateNormal`` with mean
+            ``batch_shape x q`` and full ``q x q`` covariance.
+        """
+        if output_indices is not None and list(output_indices) != [0]:
+            raise ValueError(f"OrdinalPreferenceGP has a single output; got output_indices={output_indices}.")
+        self.eval()
+        X = self.transform_inputs(X)
+        mean, cov = self._predict(X, full_cov=True)
+        post = GPyTorchPosterior(MultivariateNormal(mean, cov))
+        if posterior_transform is not None:
+            return posterior_transform(post, X=X) if _accepts_X(posterior_transform) else posterior_transform(post)
+        return post
+
+    def predict(self, X: Tensor) -> tuple[Tensor, Tensor]:
+        r"""Posterior mean and variance (no covariance) at ``n x d`` (or ``batch x q x d``) inputs.
+
+        The fast path for scoring or plotting a large set of actions: cost
+        ``O(n^2 N)`` for ``N`` inputs and ``n`` datapoints.
+
+        Returns:
+            ``(mean, variance)``, each of shape ``X.shape[:-1]``.
+        """
+        self.eval()
+        X = self.transform_inputs(X)
+        if X.dim() == 2:
+            mean, var = self._predict(X.unsqueeze(0), full_cov=False)
+            return mean[0], var[0]
+        return self._predict(X, full_cov=False)
+
+    # BoTorch's eval()/train() hooks swap ``train_inputs`` for transformed ones; this model
+    # keeps ``transformed_datapoints`` separately, so the hooks have nothing to do.
+    def _set_transformed_inputs(self) -> None:
+        pass
+
+    def _revert_to_original_inputs(self) -> None:
+        pass
+
+    # ------------------------------------------------------------------ new feedback
+    def condition_on_feedback(
+        self,
+        datapoints: Tensor | None = None,
+        ordinal_indices: Tensor | None = None,
+        ordinal_labels: Tensor | None = None,
+        comparisons: Tensor | None = None,
+    ) -> "OrdinalPreferenceGP":
+        r"""A new model with more feedback, warm-started from this model's MAP.
+
+        Args:
+            datapoints: ``k x d`` new actions appended after the existing ``n`` ones (may be
+                ``None`` when the feedback concerns existing datapoints).
+            ordinal_indices: Indices into the combined ``n + k`` datapoints.
+            ordinal_labels: Their labels.
+            comparisons: ``m' x 2`` ``[winner, loser]`` rows into the combined datapoints.
+
+        Returns:
+            A new :class:`OrdinalPreferenceGP` with copies of this model's likelihoods and
+            kernel (hyperparameters carried over) and all old plus new feedback.
+        """
+        old_X = self.datapoints
+        if datapoints is not None:
+            new_X = _check_datapoints(datapoints, dtype=old_X.dtype, device=old_X.device)
+            if new_X.shape[-1] != old_X.shape[-1]:
+                raise ValueError(
+                    f"new datapoints must have {old_X.shape[-1]} columns, got {new_X.shape[-1]}."
+                )
+            X = torch.cat([old_X, new_X])
+        else:
+            X = old_X
+        n = X.shape[0]
+        idx, labels = _check_ordinal(ordinal_indices, ordinal_labels, n, self.ordinal_likelihood, X.device)
+        comps = _check_comparisons(comparisons, n, X.device)
+        with torch.no_grad():
+            f_old = self.utility
+            if n > old_X.shape[0]:
+                f_new, _ = self.predict(X[old_X.shape[0]:])
+                warm = torch.cat([f_old, f_new])
+            else:
+                warm = f_old
+        new = copy.deepcopy(self)
+        new._set_data(
+            X,
+            torch.cat([self.ordinal_indices, idx]),
+            torch.cat([self.ordinal_labels, labels]),
+            torch.cat([self.comparisons, comps]),
+        )
+        new._warm_f = warm
+        new._state = None
+        new._state_key = None
+        return new
+
+def _accepts_X(transform) -> bool:
+    import inspect
+
+    return "X" in inspect.signature(transform.forward).parameters
+
+
+def _check_datapoints(datapoints, *, dtype=None, device=None) -> Tensor:
+    X = torch.as_tensor(datapoints, dtype=dtype, device=device)
+    if not X.is_floating_point():
+        X = X.to(torch.get_default_dtype())
+    if X.dim() != 2:
+        raise ValueError(f"datapoints must be an n x d tensor, got shape {tuple(X.shape)}.")
+    if X.shape[-1] < 1:
+        raise ValueError("datapoints must have at least one column.")
+    if not torch.isfinite(X).all():
+        rows = (~torch.isfinite(X)).any(-1).nonzero().flatten().tolist()
+        raise ValueError(f"datapoints contain NaN or inf (rows {rows}).")
+    return X
+
+
+def _as_long(value, name: str, device) -> Tensor:
+    t = torch.as_tensor(value, device=device)
+    if t.is_floating_point():
+        if not torch.isfinite(t).all():
+            raise ValueError(f"{name} contain NaN or inf.")
+        if not (t == t.round()).all():
+            raise ValueError(f"{name} must be integers, got non-integer values.")
+    elif t.dtype == torch.bool or t.is_complex():
+        raise ValueError(f"{name} must be integers, got dtype {t.dtype}.")
+    return t.long()
+
+
+def _check_ordinal(indices, labels, n: int, likelihood: OrdinalLikelihood, device) -> tuple[Tensor, Tensor]:
+    if indices is None and labels is None:
+        empty = torch.zeros(0, dtype=torch.long, device=device)
+        return empty, empty.clone()
+    if indices is None or labels is None:
+        raise ValueError("ordinal_indices and ordinal_labels must be given together.")
+    idx = _as_long(indices, "ordinal_indices", device).reshape(-1) if torch.as_tensor(indices).dim() <= 1 else None
+    if idx is None:
+        raise ValueError(f"ordinal_indices must be 1-d, got shape {tuple(torch.as_tensor(indices).shape)}.")
+    lab_t = torch.as_tensor(labels, device=device)
+    if lab_t.dim() > 1:
+        raise ValueError(f"ordinal_labels must be 1-d, got shape {tuple(lab_t.shape)}.")
+    lab = likelihood.check_labels(lab_t.reshape(-1))
+    if idx.numel() != lab.numel():
+        raise ValueError(
+            f"ordinal_indices and ordinal_labels must have the same length, got {idx.numel()} and {lab.numel()}."
+        )
+    bad = (idx < 0) | (idx >= n)
+    if bad.any():
+        raise ValueError(f"ordinal_indices out of range 0..{n - 1}: {idx[bad].tolist()}.")
+    return idx, lab.to(device)
+
+
+def _check_comparisons(comparisons, n: int, device) -> Tensor:
+    if comparisons is None:
+        return torch.zeros(0, 2, dtype=torch.long, device=device)
+    c = _as_long(comparisons, "comparisons", device)
+    if c.numel() == 0:
+        return c.reshape(0, 2)
+    if c.dim() != 2 or c.shape[-1] != 2:
+        raise ValueError(f"comparisons must be an m x 2 tensor of [winner, loser] rows, got shape {tuple(c.shape)}.")
+    bad = ((c < 0) | (c >= n)).any(-1)
+    if bad.any():
+        raise ValueError(f"comparisons index datapoints out of range 0..{n - 1} in rows {bad.nonzero().flatten().tolist()}.")
+    same = c[:, 0] == c[:, 1]
+    if same.any():
+        raise ValueError(f"comparisons compare a datapoint with itself in rows {same.nonzero().flatten().tolist()}.")
+    return c

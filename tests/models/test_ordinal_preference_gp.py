@@ -1,0 +1,323 @@
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from botorch.models import PairwiseGP
+from botorch.models.transforms.input import Normalize
+from botorch.posteriors.gpytorch import GPyTorchPosterior
+from gpytorch.kernels import MaternKernel, RBFKernel, ScaleKernel
+from scipy.optimize import minimize
+
+from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
+from roial_torch.models import LaplaceConvergenceWarning, OrdinalPreferenceGP
+
+D = torch.float64
+
+
+def _data(n=12, d=2, n_o=10, m=10, seed=0, r=4):
+    g = torch.Generator().manual_seed(seed)
+    X = torch.rand(n, d, generator=g, dtype=D)
+    idx = torch.randint(0, n, (n_o,), generator=g)
+    labels = torch.randint(0, r, (n_o,), generator=g)
+    pairs = torch.stack([torch.randperm(n, generator=g)[:2] for _ in range(m)]) if m else None
+    return X, idx, labels, pairs
+
+
+def _model(X, idx, labels, pairs, link="logit", **kw):
+    ordinal = OrdinalLikelihood(torch.tensor([-0.5, 0.0, 0.5], dtype=D), torch.tensor(0.1, dtype=D), link=link)
+    pref = PreferenceLikelihood(torch.tensor(0.05, dtype=D), link=link)
+    kw.setdefault("utility_noise", 1e-2)
+    return OrdinalPreferenceGP(X, idx, labels, pairs, ordinal_likelihood=ordinal, preference_likelihood=pref, **kw)
+
+
+def _neg_log_posterior(model, K_inv, f):
+    """Independent objective: 0.5 f^T K^-1 f - log p(D | f), via the likelihoods' log_likelihood."""
+    total = 0.5 * f @ K_inv @ f
+    if model.ordinal_indices.numel():
+        total = total - model.ordinal_likelihood.log_likelihood(f[model.ordinal_indices], model.ordinal_labels).sum()
+    if model.comparisons.numel():
+        c = model.comparisons
+        total = total - model.preference_likelihood.log_likelihood(f[c[:, 0]] - f[c[:, 1]]).sum()
+    return total
+
+
+def _scipy_map(model, K):
+    K_inv = torch.linalg.inv(K)
+
+    def fun(x):
+        f = torch.tensor(x, dtype=D, requires_grad=True)
+        val = _neg_log_posterior(model, K_inv, f)
+        (g,) = torch.autograd.grad(val, f)
+        return val.item(), g.numpy()
+
+    def hess(x):
+        f = torch.tensor(x, dtype=D)
+        return torch.autograd.functional.hessian(lambda t: _neg_log_posterior(model, K_inv, t), f).numpy()
+
+    res = minimize(fun, np.zeros(K.shape[0]), jac=True, hess=hess, method="trust-exact", options={"gtol": 1e-12})
+    # trust-exact may stop at the rounding floor before gtol=1e-12; what matters is the gradient
+    assert res.success or np.abs(res.jac).max() < 1e-8, res.message
+    return torch.tensor(res.x, dtype=D)
+
+
+CASES = {
+    "ordinal": dict(m=0),
+    "preference": dict(n_o=0),
+    "mixed": dict(),
+}
+
+
+@pytest.mark.parametrize("link", ["logit", "probit"])
+@pytest.mark.parametrize("case", list(CASES))
+def test_map_equals_independent_optimisation(link, case):
+    kw = CASES[case]
+    X, idx, labels, pairs = _data(**kw)
+    if kw.get("n_o") == 0:
+        idx = labels = None
+    model = _model(X, idx, labels, pairs, link=link)
+    with torch.no_grad():
+        K = model.prior_covariance()
+    f_ref = _scipy_map(model, K)
+    torch.testing.assert_close(model.utility, f_ref, atol=1e-6, rtol=0)
+    assert model.laplace_state().result.converged
+
+
+def _dense_laplace(model, X_test):
+    """Laplace over datapoints + test points jointly, with dense inverses."""
+    Z = torch.cat([model.datapoints, X_test])
+    n = model.num_datapoints
+    with torch.no_grad():
+        K = model.covar_module(Z).to_dense()
+        nug = torch.cat([model.utility_noise.expand(n), torch.full((X_test.shape[0],), 1e-12, dtype=D)])
+        K = K + torch.diag(nug)
+    f_hat = _scipy_map(model, K)
+    K_inv = torch.linalg.inv(K)
+    lik_only = lambda t: _neg_log_posterior(model, torch.zeros_like(K), t)  # noqa: E731
+    W = torch.autograd.functional.hessian(lik_only, f_hat)
+    cov = torch.linalg.inv(K_inv + W)
+    return f_hat[n:], cov[n:, n:]
+
+
+@pytest.mark.parametrize("link", ["logit", "probit"])
+def test_posterior_equals_dense_laplace_and_is_psd(link):
+    X, idx, labels, pairs = _data(n=8, n_o=8, m=6)
+    model = _model(X, idx, labels, pairs, link=link, utility_noise=0.05)
+    X_test = torch.tensor([[0.1, 0.9], [0.5, 0.5], [0.95, 0.05], [0.3, 0.2]], dtype=D)
+    mean_ref, cov_ref = _dense_laplace(model, X_test)
+    post = model.posterior(X_test)
+    assert isinstance(post, GPyTorchPosterior)
+    torch.testing.assert_close(post.mean.squeeze(-1), mean_ref, atol=1e-6, rtol=0)
+    cov = post.distribution.covariance_matrix
+    torch.testing.assert_close(cov, cov_ref, atol=1e-6, rtol=0)
+    assert torch.linalg.eigvalsh(cov).min() > -1e-12
+    mean, var = model.predict(X_test)
+    torch.testing.assert_close(mean, mean_ref, atol=1e-6, rtol=0)
+    torch.testing.assert_close(var, torch.diagonal(cov_ref), atol=1e-6, rtol=0)
+
+
+def test_posterior_shapes_batches_and_gradients():
+    X, idx, labels, pairs = _data()
+    model = _model(X, idx, labels, pairs)
+    Xb = torch.rand(5, 3, 2, dtype=D, requires_grad=True)
+    post = model.posterior(Xb)
+    assert post.mean.shape == (5, 3, 1) and post.variance.shape == (5, 3, 1)
+    assert post.distribution.covariance_matrix.shape == (5, 3, 3)
+    # batch entries agree with evaluating each q-batch alone
+    alone = model.posterior(Xb[2].detach())
+    torch.testing.assert_close(post.mean[2].detach(), alone.mean)
+    torch.testing.assert_close(post.distribution.covariance_matrix[2].detach(), alone.distribution.covariance_matrix)
+    (post.mean.sum() + post.variance.sum()).backward()
+    assert torch.isfinite(Xb.grad).all() and Xb.grad.abs().sum() > 0
+    deep = model.posterior(torch.rand(2, 4, 1, 2, dtype=D))
+    assert deep.mean.shape == (2, 4, 1, 1)
+    with pytest.raises(ValueError, match="2 columns"):
+        model.posterior(torch.rand(3, 1, 5, dtype=D))
+
+
+def test_no_feedback_gives_the_prior():
+    X = torch.rand(4, 2, dtype=D)
+    model = OrdinalPreferenceGP(X)
+    Xt = torch.rand(3, 2, dtype=D)
+    post = model.posterior(Xt)
+    torch.testing.assert_close(post.mean.squeeze(-1), torch.zeros(3, dtype=D))
+    prior = model.covar_module(Xt).to_dense().detach()
+    # conditioning on datapoints without feedback changes nothing
+    torch.testing.assert_close(post.distribution.covariance_matrix.detach(), prior, atol=1e-10, rtol=0)
+    empty = OrdinalPreferenceGP(torch.zeros(0, 2, dtype=D))
+    mean, var = empty.predict(Xt)
+    torch.testing.assert_close(var, torch.ones(3, dtype=D))
+
+
+def test_matches_botorch_pairwise_gp_on_preference_only_probit_data():
+    g = torch.Generator().manual_seed(4)
+    n = 10
+    X = torch.rand(n, 2, generator=g, dtype=D)
+    utility = torch.sin(3 * X[:, 0]) + X[:, 1]
+    pairs = torch.stack([torch.randperm(n, generator=g)[:2] for _ in range(14)])
+    pairs = torch.where((utility[pairs[:, 0]] >= utility[pairs[:, 1]]).unsqueeze(-1), pairs, pairs.flip(-1))
+    kernel = ScaleKernel(RBFKernel(ard_num_dims=2)).to(D)
+    kernel.base_kernel.lengthscale = torch.tensor([[0.4, 0.6]], dtype=D)
+    kernel.outputscale = torch.tensor(1.5, dtype=D)
+    ref = PairwiseGP(X, pairs, covar_module=kernel, jitter=1e-6)
+    ref.eval()
+    model = OrdinalPreferenceGP(
+        X,
+        comparisons=pairs,
+        preference_likelihood=PreferenceLikelihood(torch.tensor(math.sqrt(2), dtype=D), link="probit"),
+        covar_module=kernel,
+        utility_noise=1e-12,
+    )
+    z = (model.utility[pairs[:, 0]] - model.utility[pairs[:, 1]]) / math.sqrt(2)
+    assert z.abs().max() < 3  # PairwiseGP clamps z to +-3; compare only where that does not bind
+    Xt = torch.rand(20, 2, generator=g, dtype=D)
+    with torch.no_grad():
+        ref_post = ref.posterior(Xt)
+        post = model.posterior(Xt)
+    torch.testing.assert_close(post.mean, ref_post.mean, atol=1e-4, rtol=0)
+    torch.testing.assert_close(post.variance, ref_post.variance, atol=1e-4, rtol=0)
+
+
+def test_condition_on_feedback_matches_refit_and_warm_starts():
+    X, idx, labels, pairs = _data(n=10)
+    model = _model(X, idx, labels, pairs)
+    model.utility  # solve once
+    x_new = torch.rand(2, 2, dtype=D)
+    new = model.condition_on_feedback(x_new, ordinal_indices=[10, 3], ordinal_labels=[2, 1], comparisons=[[10, 11]])
+    full = _model(
+        torch.cat([X, x_new]), torch.cat([idx, torch.tensor([10, 3])]), torch.cat([labels, torch.tensor([2, 1])]),
+        torch.cat([pairs, torch.tensor([[10, 11]])]),
+    )
+    torch.testing.assert_close(new.utility, full.utility, atol=1e-8, rtol=0)
+    # one more label: the warm start from the previous MAP needs fewer Newton steps
+    one = model.condition_on_feedback(x_new[:1], ordinal_indices=[10], ordinal_labels=[2])
+    cold = _model(torch.cat([X, x_new[:1]]), torch.cat([idx, torch.tensor([10])]), torch.cat([labels, torch.tensor([2])]), pairs)
+    torch.testing.assert_close(one.utility, cold.utility, atol=1e-8, rtol=0)
+    assert one.laplace_state().result.iterations < cold.laplace_state().result.iterations
+    assert model.num_datapoints == 10 and new.num_datapoints == 12  # the original is unchanged
+    assert new.ordinal_likelihood is not model.ordinal_likelihood
+    just_labels = model.condition_on_feedback(ordinal_indices=[0], ordinal_labels=[3])
+    assert just_labels.num_datapoints == 10 and just_labels.ordinal_labels.numel() == idx.numel() + 1
+
+
+def test_hyperparameter_change_invalidates_the_cached_map():
+    X, idx, labels, pairs = _data()
+    model = _model(X, idx, labels, pairs)
+    f1 = model.utility.clone()
+    model.ordinal_likelihood.noise = 0.3
+    f2 = model.utility
+    assert not torch.allclose(f1, f2)
+    fresh = _model(X, idx, labels, pairs)
+    fresh.ordinal_likelihood.noise = 0.3
+    torch.testing.assert_close(f2, fresh.utility, atol=1e-8, rtol=0)
+    with torch.no_grad():
+        model.covar_module.base_kernel.raw_lengthscale.add_(0.5)  # in-place, like an optimizer step
+    assert not torch.allclose(model.utility, f2)
+
+
+def test_float32_supported_and_close_to_float64():
+    X, idx, labels, pairs = _data()
+    m64 = _model(X, idx, labels, pairs)
+    m32 = OrdinalPreferenceGP(
+        X.float(), idx, labels, pairs,
+        ordinal_likelihood=OrdinalLikelihood([-0.5, 0.0, 0.5], 0.1),
+        preference_likelihood=PreferenceLikelihood(0.05),
+        utility_noise=1e-2,
+    )
+    assert m32.utility.dtype == torch.float32
+    assert m32.laplace_state().result.converged
+    torch.testing.assert_close(m32.utility.double(), m64.utility, atol=2e-3, rtol=0)
+    mean, var = m32.predict(torch.rand(7, 2))
+    assert mean.dtype == torch.float32 and torch.isfinite(var).all()
+
+
+def test_any_gpytorch_kernel_and_input_transform():
+    X, idx, labels, pairs = _data()
+    bounds = torch.tensor([[0.0, 0.0], [10.0, 2.0]], dtype=D)
+    Xs = X * (bounds[1] - bounds[0])
+    kern = MaternKernel(nu=2.5, ard_num_dims=2).to(D)
+    plain = _model(X, idx, labels, pairs, covar_module=kern)
+    scaled = _model(Xs, idx, labels, pairs, covar_module=kern, input_transform=Normalize(d=2, bounds=bounds))
+    torch.testing.assert_close(scaled.utility, plain.utility)
+    Xt = torch.rand(4, 1, 2, dtype=D)
+    torch.testing.assert_close(scaled.posterior(Xt * (bounds[1] - bounds[0])).mean, plain.posterior(Xt).mean)
+
+
+def test_nonconvergence_warns():
+    X, idx, labels, pairs = _data()
+    model = _model(X, idx, labels, pairs, max_newton_iterations=1)
+    with pytest.warns(LaplaceConvergenceWarning, match="did not converge"):
+        state = model.laplace_state()
+    assert not state.result.converged
+
+
+def test_extreme_but_legal_inputs_converge():
+    X, idx, labels, pairs = _data(n=15, n_o=20, m=20)
+    ordinal = OrdinalLikelihood(torch.tensor([-0.5, 0.0, 0.5], dtype=D), torch.tensor(1e-3, dtype=D))
+    pref = PreferenceLikelihood(torch.tensor(1e-3, dtype=D))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model = OrdinalPreferenceGP(
+            X, idx, labels, pairs, ordinal_likelihood=ordinal, preference_likelihood=pref, utility_noise=1e-6
+        )
+        assert model.laplace_state().result.converged
+        assert torch.isfinite(model.utility).all()
+
+
+def test_model_exposes_modules_and_hyperparameters_have_priors():
+    model = OrdinalPreferenceGP(torch.rand(3, 2, dtype=D), [0], [1])
+    assert isinstance(model.ordinal_likelihood, OrdinalLikelihood)
+    assert isinstance(model.preference_likelihood, PreferenceLikelihood)
+    assert isinstance(model.covar_module, ScaleKernel)
+    prior_names = {name for name, *_ in model.named_priors()}
+    assert {
+        "utility_noise_prior",
+        "ordinal_likelihood.noise_prior",
+        "ordinal_likelihood.threshold_gaps_prior",
+        "preference_likelihood.noise_prior",
+        "covar_module.base_kernel.lengthscale_prior",
+        "covar_module.outputscale_prior",
+    } <= prior_names
+    assert model.ordinal_likelihood.thresholds.dtype == D
+    assert model.ordinal_likelihood.noise.item() == pytest.approx(0.1, rel=1e-14)  # not via float32
+    assert model.num_outputs == 1 and model.batch_shape == torch.Size()
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(ordinal_indices=[0, 1], ordinal_labels=[0, 7]), r"lie in 0..4"),
+        (dict(ordinal_indices=[0], ordinal_labels=[-1]), r"lie in 0..4"),
+        (dict(ordinal_indices=[0], ordinal_labels=[1.5]), "must be integers"),
+        (dict(ordinal_indices=[0.5], ordinal_labels=[1]), "must be integers"),
+        (dict(ordinal_indices=[0, 5], ordinal_labels=[1, 2]), r"out of range 0..3"),
+        (dict(ordinal_indices=[-1], ordinal_labels=[1]), r"out of range 0..3"),
+        (dict(ordinal_indices=[0, 1], ordinal_labels=[1]), "same length"),
+        (dict(ordinal_indices=[0]), "given together"),
+        (dict(comparisons=[[0, 0]]), "with itself in rows \\[0\\]"),
+        (dict(comparisons=[[0, 4]]), r"out of range 0..3"),
+        (dict(comparisons=[0, 1, 2]), "m x 2"),
+        (dict(comparisons=[[0.0, math.nan]]), "NaN or inf"),
+        (dict(utility_noise=0.0), "utility_noise must be a finite positive"),
+        (dict(utility_noise=math.nan), "utility_noise must be a finite positive"),
+    ],
+)
+def test_bad_input_raises_clear_errors(kwargs, match):
+    X = torch.rand(4, 2, dtype=D)
+    with pytest.raises(ValueError, match=match):
+        OrdinalPreferenceGP(X, **kwargs)
+
+
+def test_bad_datapoints_raise_clear_errors():
+    with pytest.raises(ValueError, match=r"NaN or inf \(rows \[1\]\)"):
+        OrdinalPreferenceGP(torch.tensor([[0.0, 1.0], [math.inf, 0.0]], dtype=D))
+    with pytest.raises(ValueError, match="n x d"):
+        OrdinalPreferenceGP(torch.rand(4, dtype=D))
+    model = OrdinalPreferenceGP(torch.rand(4, 2, dtype=D))
+    with pytest.raises(ValueError, match="3 columns|2 columns"):
+        model.condition_on_feedback(torch.rand(1, 3, dtype=D))
+    with pytest.raises(ValueError, match="with itself"):
+        model.condition_on_feedback(comparisons=[[2, 2]])
+    with pytest.raises(TypeError, match="OrdinalLikelihood"):
+        OrdinalPreferenceGP(torch.rand(4, 2, dtype=D), ordinal_likelihood=PreferenceLikelihood(0.1))
