@@ -28,6 +28,7 @@ from linear_operator.utils.cholesky import psd_safe_cholesky
 from torch import Tensor
 
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
+from roial_torch.likelihoods.links import cdf_interval_derivatives
 
 
 class LaplaceConvergenceWarning(RuntimeWarning):
@@ -103,6 +104,66 @@ def default_tolerance(dtype: torch.dtype) -> float:
     return 1e-9 if dtype == torch.float64 else 1e-3
 
 
+class _FrozenLikelihood:
+    """The log-likelihood and its closed-form derivatives with hyperparameters frozen.
+
+    The Newton solver runs without autograd; looking the thresholds, noises and per-datum
+    interval edges up once per solve (instead of through the modules at every
+    evaluation) keeps each iteration to a few vectorised tensor operations.
+    """
+
+    def __init__(self, data: Feedback, ordinal: OrdinalLikelihood, preference: PreferenceLikelihood, like: Tensor):
+        kw = {"dtype": like.dtype, "device": like.device}
+        self.n = data.num_datapoints
+        self.idx = data.ordinal_indices
+        self.has_ordinal = self.idx.numel() > 0
+        self.has_preference = data.comparisons.numel() > 0
+        if self.has_ordinal:
+            inf = torch.full((1,), float("inf"), **kw)
+            edges = torch.cat([-inf, ordinal.thresholds.detach().to(**kw), inf])
+            self.upper = edges[data.ordinal_labels + 1]
+            self.lower = edges[data.ordinal_labels]
+            self.c_o = ordinal.noise.detach().to(**kw)
+            self.link_o = ordinal.link
+        if self.has_preference:
+            self.win, self.los = data.comparisons[:, 0], data.comparisons[:, 1]
+            self.c_p = preference.noise.detach().to(**kw)
+            self.link_p = preference.link
+            self.neg_inf = torch.full((data.comparisons.shape[0],), float("-inf"), **kw)
+            self.rows = torch.cat([self.win, self.los, self.win, self.los])
+            self.cols = torch.cat([self.win, self.los, self.los, self.win])
+
+    def __call__(self, f: Tensor) -> tuple[Tensor, Tensor, tuple[Tensor, Tensor]]:
+        """``(log_lik, g, (w_ordinal, w_preference))`` at ``f``."""
+        total = f.new_zeros(())
+        g = torch.zeros_like(f)
+        w_o = w_p = f.new_zeros(0)
+        if self.has_ordinal:
+            fi = f[self.idx]
+            lp, d, w = cdf_interval_derivatives((self.upper - fi) / self.c_o, (self.lower - fi) / self.c_o, self.link_o)
+            total = total + lp.sum()
+            g = g.index_add(0, self.idx, d / self.c_o)
+            w_o = w / (self.c_o * self.c_o)
+        if self.has_preference:
+            z = (f[self.win] - f[self.los]) / self.c_p
+            lp, d, w = cdf_interval_derivatives(z, self.neg_inf, self.link_p)
+            total = total + lp.sum()
+            d = -d / self.c_p
+            g = g.index_add(0, self.win, d).index_add(0, self.los, -d)
+            w_p = w / (self.c_p * self.c_p)
+        return total, g, (w_o, w_p)
+
+    def hessian(self, w: tuple[Tensor, Tensor], like: Tensor) -> Tensor:
+        """Assemble the dense ``n x n`` negated Hessian ``W`` from its per-datum parts."""
+        W = like.new_zeros(self.n, self.n)
+        w_o, w_p = w
+        if self.has_ordinal:
+            W = W.index_put((self.idx, self.idx), w_o, accumulate=True)
+        if self.has_preference:
+            W = W.index_put((self.rows, self.cols), torch.cat([w_p, w_p, -w_p, -w_p]), accumulate=True)
+        return W
+
+
 @dataclass
 class NewtonResult:
     """Outcome of :func:`newton_solve`."""
@@ -145,59 +206,63 @@ def newton_solve(
         A :class:`NewtonResult`. Non-convergence is reported there *and* by a
         :class:`LaplaceConvergenceWarning`; it is never silent.
     """
+    with torch.no_grad():
+        return _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations)
+
+
+def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations) -> NewtonResult:
     tol = default_tolerance(L.dtype) if tolerance is None else tolerance
     n = L.shape[-1]
-    eye = torch.eye(n, dtype=L.dtype, device=L.device)
     v = v0.clone()
     if n == 0:
         return NewtonResult(v=v, converged=True, iterations=0, objective=0.0)
-
-    def objective(v_: Tensor) -> Tensor:
-        return 0.5 * v_.dot(v_) - log_likelihood(L @ v_, data, ordinal, preference)
-
-    psi = objective(v)
+    lik = _FrozenLikelihood(data, ordinal, preference, L)
+    eye = torch.eye(n, dtype=L.dtype, device=L.device)
+    floor_eps = 64 * torch.finfo(L.dtype).eps
+    log_lik, g, w = lik(L @ v)
+    psi = 0.5 * v.dot(v) - log_lik
     for it in range(1, max_iterations + 1):
-        _, g, W = likelihood_derivatives(L @ v, data, ordinal, preference)
         grad = v - L.T @ g
-        H = eye + L.T @ W @ L
-        C = torch.linalg.cholesky(H)
+        W = lik.hessian(w, L)
+        C = torch.linalg.cholesky(eye + L.T @ W @ L)
         step = -torch.cholesky_solve(grad.unsqueeze(-1), C).squeeze(-1)
-        if step.abs().max() <= tol:
+        step_size = step.abs().max().item()
+        if step_size <= tol:
             return NewtonResult(v=v, converged=True, iterations=it, objective=psi.item())
-        slope = grad.dot(step)  # negative: H is positive definite
+        slope = grad.dot(step).item()  # negative: H is positive definite
         t = 1.0
         while True:
             v_new = v + t * step
-            psi_new = objective(v_new)
-            if torch.isfinite(psi_new) and psi_new <= psi + 1e-4 * t * slope:
+            log_lik_new, g_new, w_new = lik(L @ v_new)
+            psi_new = 0.5 * v_new.dot(v_new) - log_lik_new
+            if torch.isfinite(psi_new) and psi_new.item() <= psi.item() + 1e-4 * t * slope:
                 break
             t *= 0.5
             if t < 1e-12:
-                # No decrease representable along a descent direction: we are at the
-                # optimum to working precision unless the step is still large.
-                converged = bool(step.abs().max() <= tol**0.5)
+                # No decrease representable along a descent direction: the optimum to
+                # working precision unless the step is still large.
+                converged = step_size <= tol**0.5
                 if not converged:
-                    _warn(it, step, tol)
+                    _warn(it, step_size, tol)
                 return NewtonResult(v=v, converged=converged, iterations=it, objective=psi.item())
         # At the rounding floor the computed step stays just above a tight tolerance while
         # the objective no longer changes: accept once the step is small and the decrease
         # is within rounding of psi.
-        floor = 64 * torch.finfo(L.dtype).eps * max(1.0, abs(psi.item()))
-        stalled = (psi - psi_new).item() <= floor and step.abs().max() <= tol**0.5
-        v, psi = v_new, psi_new
+        stalled = (psi - psi_new).item() <= floor_eps * max(1.0, abs(psi.item())) and step_size <= tol**0.5
+        v, psi, g, w = v_new, psi_new, g_new, w_new
         if stalled:
             return NewtonResult(v=v, converged=True, iterations=it, objective=psi.item())
-    _warn(max_iterations, step, tol)
+    _warn(max_iterations, step_size, tol)
     return NewtonResult(v=v, converged=False, iterations=max_iterations, objective=psi.item())
 
 
-def _warn(iterations: int, step: Tensor, tol: float) -> None:
+def _warn(iterations: int, step_size: float, tol: float) -> None:
     warnings.warn(
         f"Laplace MAP (Newton) did not converge after {iterations} iterations: the last "
-        f"whitened step was {step.abs().max().item():.3g} > tolerance {tol:.3g}. The posterior "
+        f"whitened step was {step_size:.3g} > tolerance {tol:.3g}. The posterior "
         "may be inaccurate; check the data and hyperparameters (e.g. extremely small noise).",
         LaplaceConvergenceWarning,
-        stacklevel=3,
+        stacklevel=4,
     )
 
 
@@ -249,7 +314,8 @@ def laplace_state(
         )
         v = res.v
         f = L @ v
-        _, _, W = likelihood_derivatives(f, data, ordinal, preference)
+        frozen = _FrozenLikelihood(data, ordinal, preference, L)
+        W = frozen.hessian(frozen(f)[2], L)
         n = L.shape[-1]
         H = torch.eye(n, dtype=L.dtype, device=L.device) + L.T @ W @ L
         C = torch.linalg.cholesky(H)

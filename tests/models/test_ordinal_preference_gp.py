@@ -57,9 +57,14 @@ def _scipy_map(model, K):
         return torch.autograd.functional.hessian(lambda t: _neg_log_posterior(model, K_inv, t), f).numpy()
 
     res = minimize(fun, np.zeros(K.shape[0]), jac=True, hess=hess, method="trust-exact", options={"gtol": 1e-12})
-    # trust-exact may stop at the rounding floor before gtol=1e-12; what matters is the gradient
-    assert res.success or np.abs(res.jac).max() < 1e-8, res.message
-    return torch.tensor(res.x, dtype=D)
+    # trust-exact may stop at the rounding floor before gtol=1e-12: polish with plain dense
+    # Newton steps in f (autograd gradient and Hessian), then check the gradient.
+    x = res.x
+    for _ in range(3):
+        _, g = fun(x)
+        x = x - np.linalg.solve(hess(x), g)
+    assert np.abs(fun(x)[1]).max() < 1e-9, res.message
+    return torch.tensor(x, dtype=D)
 
 
 CASES = {
