@@ -1,0 +1,432 @@
+r"""Study configuration (:class:`StudyConfig`) and the TOML study file (:func:`load_study_file`).
+
+A study file describes everything fixed before the first participant arrives: the action
+space, the answer categories read to the participant, the model hyperparameters and the
+schedule. Unknown keys are errors (a misspelt key must never be silently ignored), and every
+error is a :class:`StudyConfigError` naming the file, the key and the problem.
+
+Format (the paper's exoskeleton study; every key shown, defaults noted)::
+
+    [study]
+    name = "exoskeleton gait preferences"   # required
+    seed = 0                                 # default 0
+    training_trials = 30                     # default 30
+    validation_trials = 10                   # default 10
+
+    [space]
+    type = "grid"                            # "grid", "box" or "finite"
+
+    [[space.parameters]]
+    name = "step length"
+    lower = 0.09
+    upper = 0.18
+    num_values = 10                          # or: step = 0.01 (grid); neither: continuous (box)
+    units = "m"
+
+    [[space.parameters]]
+    name = "step duration"
+    lower = 0.85
+    upper = 1.15
+    num_values = 7
+    units = "s"
+
+    [[space.parameters]]
+    name = "pelvis roll"
+    lower = 5.5
+    upper = 9.5
+    num_values = 5
+    units = "deg"
+
+    [[space.parameters]]
+    name = "pelvis pitch"
+    lower = 10.5
+    upper = 14.5
+    num_values = 5
+    units = "deg"
+
+    # Ordered from worst (label 0, the region of avoidance) to best; at least 2.
+    [[categories]]
+    name = "very bad"
+    description = "You feel unsafe or uncomfortable, to the point that you never want to repeat this gait."
+
+    [[categories]]
+    name = "bad"
+    description = "You dislike the gait but do not feel unsafe or uncomfortable."
+
+    [[categories]]
+    name = "neutral"
+    description = "You neither dislike nor like the gait and would be willing to try it again."
+
+    [[categories]]
+    name = "good"
+    description = "You like the gait and would be willing to walk with it for a long time."
+
+    [model]
+    lengthscales = [0.02, 0.08, 1.0, 1.2]   # required, one per parameter, in its units
+    outputscale = 1.0                        # default 1.0
+    utility_noise = 1e-5                     # default 1e-5 (white variance on the latent utility)
+    thresholds = [-0.5, 0.0, 0.5]            # r - 1 increasing; default -0.5, 0.0, 0.5, ... (step 0.5)
+    ordinal_noise = 0.1                      # c_o, default 0.1
+    preference_noise = 0.015                 # c_p, default 0.015
+    link = "logit"                           # "logit" (default) or "probit"
+    refit_every = 5                          # refit hyperparameters every k trials; omit for never
+
+    [acquisition]
+    roi_lambda = 0.45                        # ROI: mu + lambda sigma > b_1; default 0.45
+    subset_size = 500                        # M random unsampled candidates, or "all"; default 500
+
+A ``finite`` space is given as ``names = [...]``, ``units = [...]`` and
+``points = [[...], ...]`` in the ``[space]`` table. :meth:`StudyConfig.to_dict` returns this
+same nested layout (``refit_every`` is ``None`` when omitted), so JSON and TOML share one
+validation path.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from roial_torch.spaces import ActionSpace, space_from_dict
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["EXAMPLE_STUDY_TOML", "StudyConfig", "StudyConfigError", "load_study_file", "parse_study_toml"]
+
+_LINKS = ("logit", "probit")
+
+
+class StudyConfigError(ValueError):
+    """An invalid study configuration.
+
+    Attributes:
+        key: Dotted key at fault (e.g. ``"model.thresholds"``), or ``None``.
+        problem: What is wrong.
+        path: File the configuration came from, or ``None``.
+    """
+
+    def __init__(self, problem: str, *, key: str | None = None, path: str | os.PathLike | None = None) -> None:
+        self.problem = problem
+        self.key = key
+        self.path = None if path is None else os.fspath(path)
+        where = []
+        if self.path is not None:
+            where.append(self.path)
+        if key is not None:
+            where.append(f"key '{key}'")
+        super().__init__(f"{': '.join(where)}: {problem}" if where else problem)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    r"""Everything fixed about a study before it starts.
+
+    Args:
+        name: Study name.
+        space: The action space (:mod:`roial_torch.spaces`).
+        categories: ``r >= 2`` pairs ``(name, description)`` ordered worst (label 0) to best.
+        lengthscales: One lengthscale per parameter, in that parameter's units.
+        outputscale: Kernel outputscale.
+        utility_noise: White variance added to the prior covariance of the latent utility.
+        thresholds: ``r - 1`` strictly increasing thresholds ``b_1 < ... < b_{r-1}``
+            (default ``-0.5, 0.0, 0.5, ...``).
+        ordinal_noise: ``c_o > 0``.
+        preference_noise: ``c_p > 0``.
+        link: ``"logit"`` or ``"probit"``.
+        roi_lambda: ``lambda`` in the ROI rule ``mu + lambda sigma > b_1``.
+        subset_size: ``M`` random unsampled candidates per trial, or ``"all"``.
+        seed: Seed of the study's random choices.
+        training_trials: Number of training trials.
+        validation_trials: Number of validation trials (``>= 0``).
+        refit_every: Refit hyperparameters every this many trials, or ``None`` for never.
+
+    Raises:
+        StudyConfigError: naming the key (TOML layout, e.g. ``"model.thresholds"``).
+    """
+
+    name: str
+    space: ActionSpace
+    categories: tuple[tuple[str, str], ...]
+    lengthscales: tuple[float, ...]
+    outputscale: float = 1.0
+    utility_noise: float = 1e-5
+    thresholds: tuple[float, ...] | None = None
+    ordinal_noise: float = 0.1
+    preference_noise: float = 0.015
+    link: str = "logit"
+    roi_lambda: float = 0.45
+    subset_size: int | str = 500
+    seed: int = 0
+    training_trials: int = 30
+    validation_trials: int = 10
+    refit_every: int | None = None
+
+    def __post_init__(self) -> None:
+        def fail(key: str, problem: str) -> None:
+            raise StudyConfigError(problem, key=key)
+
+        def setf(name: str, value: Any) -> None:
+            object.__setattr__(self, name, value)
+
+        if not isinstance(self.name, str) or not self.name.strip():
+            fail("study.name", f"must be a non-empty string, got {self.name!r}")
+        if not isinstance(self.space, ActionSpace):
+            fail("space", f"must be an action space, got {self.space!r}")
+        cats = self.categories
+        if isinstance(cats, (str, bytes)) or not isinstance(cats, Sequence):
+            fail("categories", f"must be a list of (name, description) pairs, got {cats!r}")
+        out = []
+        for i, c in enumerate(cats):
+            if isinstance(c, Mapping):
+                c = (c.get("name"), c.get("description", ""))
+            if isinstance(c, (str, bytes)) or not isinstance(c, Sequence) or len(c) != 2:
+                fail(f"categories[{i}]", f"must be a (name, description) pair, got {c!r}")
+            n, d = c
+            if not isinstance(n, str) or not n.strip():
+                fail(f"categories[{i}].name", f"must be a non-empty string, got {n!r}")
+            if not isinstance(d, str):
+                fail(f"categories[{i}].description", f"must be a string, got {d!r}")
+            out.append((n, d))
+        if len(out) < 2:
+            fail("categories", f"at least 2 categories are needed, got {len(out)}")
+        names = [n for n, _ in out]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            fail("categories", f"category names must be unique; repeated: {dup}")
+        setf("categories", tuple(out))
+        r = len(out)
+
+        ls = self.lengthscales
+        if isinstance(ls, (str, bytes)) or not isinstance(ls, Sequence) or not all(_is_number(v) for v in ls):
+            fail("model.lengthscales", f"must be a list of numbers, got {ls!r}")
+        if len(ls) != self.space.dim:
+            fail(
+                "model.lengthscales",
+                f"needs one lengthscale per parameter ({self.space.dim}: {', '.join(self.space.names)}), got {len(ls)}",
+            )
+        if not all(v > 0 for v in ls):
+            fail("model.lengthscales", f"must all be > 0, got {list(ls)}")
+        setf("lengthscales", tuple(float(v) for v in ls))
+
+        for key, name in (
+            ("model.outputscale", "outputscale"),
+            ("model.utility_noise", "utility_noise"),
+            ("model.ordinal_noise", "ordinal_noise"),
+            ("model.preference_noise", "preference_noise"),
+        ):
+            v = getattr(self, name)
+            if not _is_number(v):
+                fail(key, f"must be a number, got {v!r}")
+            if name == "utility_noise" and v < 0:
+                fail(key, f"must be >= 0, got {v!r}")
+            if name != "utility_noise" and v <= 0:
+                fail(key, f"must be > 0, got {v!r}")
+            setf(name, float(v))
+
+        b = self.thresholds
+        if b is None:
+            b = tuple(-0.5 + 0.5 * j for j in range(r - 1))
+        if isinstance(b, (str, bytes)) or not isinstance(b, Sequence) or not all(_is_number(v) for v in b):
+            fail("model.thresholds", f"must be a list of finite numbers, got {b!r}")
+        if len(b) != r - 1:
+            fail("model.thresholds", f"{r} categories need {r - 1} thresholds, got {len(b)}")
+        if any(b[j + 1] <= b[j] for j in range(len(b) - 1)):
+            fail("model.thresholds", f"must be strictly increasing, got {list(b)}")
+        setf("thresholds", tuple(float(v) for v in b))
+
+        if self.link not in _LINKS:
+            fail("model.link", f"must be one of {list(_LINKS)}, got {self.link!r}")
+        if not _is_number(self.roi_lambda):
+            fail("acquisition.roi_lambda", f"must be a number, got {self.roi_lambda!r}")
+        setf("roi_lambda", float(self.roi_lambda))
+        M = self.subset_size
+        if not (M == "all" or (_is_int(M) and M >= 1)):
+            fail("acquisition.subset_size", f"must be a positive integer or \"all\", got {M!r}")
+        if not _is_int(self.seed) or self.seed < 0:
+            fail("study.seed", f"must be a non-negative integer, got {self.seed!r}")
+        if not _is_int(self.training_trials) or self.training_trials < 1:
+            fail("study.training_trials", f"must be a positive integer, got {self.training_trials!r}")
+        if not _is_int(self.validation_trials) or self.validation_trials < 0:
+            fail("study.validation_trials", f"must be a non-negative integer, got {self.validation_trials!r}")
+        if self.refit_every is not None and (not _is_int(self.refit_every) or self.refit_every < 1):
+            fail("model.refit_every", f"must be a positive integer (omit it to never refit), got {self.refit_every!r}")
+
+    # -- derived -----------------------------------------------------------------------
+    @property
+    def num_categories(self) -> int:
+        """Number of ordinal categories ``r``."""
+        return len(self.categories)
+
+    @property
+    def category_names(self) -> tuple[str, ...]:
+        """Category names, label 0 first."""
+        return tuple(n for n, _ in self.categories)
+
+    @property
+    def total_trials(self) -> int:
+        """``training_trials + validation_trials``."""
+        return self.training_trials + self.validation_trials
+
+    def phase_of(self, trial_index: int) -> str:
+        """``"training"`` for the first ``training_trials`` trials, then ``"validation"``."""
+        return "training" if trial_index < self.training_trials else "validation"
+
+    # -- serialisation ---------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable dict with the layout of the TOML file."""
+        return {
+            "study": {
+                "name": self.name,
+                "seed": self.seed,
+                "training_trials": self.training_trials,
+                "validation_trials": self.validation_trials,
+            },
+            "space": self.space.to_dict(),
+            "categories": [{"name": n, "description": d} for n, d in self.categories],
+            "model": {
+                "lengthscales": list(self.lengthscales),
+                "outputscale": self.outputscale,
+                "utility_noise": self.utility_noise,
+                "thresholds": list(self.thresholds),
+                "ordinal_noise": self.ordinal_noise,
+                "preference_noise": self.preference_noise,
+                "link": self.link,
+                "refit_every": self.refit_every,
+            },
+            "acquisition": {"roi_lambda": self.roi_lambda, "subset_size": self.subset_size},
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, path: str | os.PathLike | None = None) -> StudyConfig:
+        """Build and validate a configuration from the TOML layout (see the module docstring).
+
+        Args:
+            data: Nested mapping (a parsed TOML file or :meth:`to_dict` output).
+            path: File name used in error messages.
+
+        Raises:
+            StudyConfigError: naming ``path``, the key and the problem.
+        """
+        try:
+            return cls._from_dict(data)
+        except StudyConfigError as e:
+            if path is None:
+                raise
+            raise StudyConfigError(e.problem, key=e.key, path=path) from None
+
+    @classmethod
+    def _from_dict(cls, data: Mapping[str, Any]) -> StudyConfig:
+        def table(key: str, allowed: set[str], required: set[str] = frozenset()) -> Mapping[str, Any]:
+            t = data.get(key, {})
+            if not isinstance(t, Mapping):
+                raise StudyConfigError(f"must be a table, got {t!r}", key=key)
+            unknown = sorted(set(t) - allowed)
+            if unknown:
+                raise StudyConfigError(
+                    f"unknown key(s) {unknown}; allowed: {sorted(allowed)}", key=f"{key}.{unknown[0]}"
+                )
+            for r in sorted(required - set(t)):
+                raise StudyConfigError("is required", key=f"{key}.{r}")
+            return t
+
+        if not isinstance(data, Mapping):
+            raise StudyConfigError(f"the configuration must be a table/dict, got {type(data).__name__}")
+        top = {"study", "space", "categories", "model", "acquisition"}
+        unknown = sorted(set(data) - top)
+        if unknown:
+            raise StudyConfigError(f"unknown top-level key/table; allowed: {sorted(top)}", key=unknown[0])
+        for k in ("study", "space", "categories", "model"):
+            if k not in data:
+                raise StudyConfigError("is required", key=k)
+        study = table("study", {"name", "seed", "training_trials", "validation_trials"}, {"name"})
+        model = table(
+            "model",
+            {"lengthscales", "outputscale", "utility_noise", "thresholds", "ordinal_noise", "preference_noise",
+             "link", "refit_every"},
+            {"lengthscales"},
+        )
+        acq = table("acquisition", {"roi_lambda", "subset_size"})
+        space_d = data["space"]
+        if not isinstance(space_d, Mapping):
+            raise StudyConfigError(f"must be a table, got {space_d!r}", key="space")
+        if "type" not in space_d:
+            raise StudyConfigError('is required ("grid", "box" or "finite")', key="space.type")
+        try:
+            space = space_from_dict(space_d)
+        except (ValueError, TypeError) as e:
+            raise StudyConfigError(str(e), key="space") from None
+        cats = data["categories"]
+        if isinstance(cats, Sequence) and not isinstance(cats, (str, bytes)):
+            for i, c in enumerate(cats):
+                if isinstance(c, Mapping):
+                    unknown = sorted(set(c) - {"name", "description"})
+                    if unknown:
+                        raise StudyConfigError(
+                            f"unknown key(s) {unknown}; allowed: ['description', 'name']",
+                            key=f"categories[{i}].{unknown[0]}",
+                        )
+                    if "name" not in c:
+                        raise StudyConfigError("is required", key=f"categories[{i}].name")
+        kwargs: dict[str, Any] = {}
+        for k in ("seed", "training_trials", "validation_trials"):
+            if k in study:
+                kwargs[k] = study[k]
+        for k in ("outputscale", "utility_noise", "thresholds", "ordinal_noise", "preference_noise", "link",
+                  "refit_every"):
+            if k in model:
+                kwargs[k] = model[k]
+        for k in ("roi_lambda", "subset_size"):
+            if k in acq:
+                kwargs[k] = acq[k]
+        return cls(name=study["name"], space=space, categories=cats, lengthscales=model["lengthscales"], **kwargs)
+
+
+def parse_study_toml(text: str, *, path: str | os.PathLike | None = None) -> StudyConfig:
+    """Parse a study file's text (see the module docstring for the format)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise StudyConfigError(f"not valid TOML: {e}", path=path) from None
+    return StudyConfig.from_dict(data, path=path if path is not None else "<study file>")
+
+
+def load_study_file(path: str | os.PathLike) -> StudyConfig:
+    """Read and validate a TOML study file.
+
+    Raises:
+        FileNotFoundError: if ``path`` does not exist.
+        StudyConfigError: naming the file, the key and the problem.
+    """
+    with open(path, "rb") as fh:
+        raw = fh.read()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise StudyConfigError(f"not UTF-8 text ({e})", path=path) from None
+    return parse_study_toml(text, path=path)
+
+
+def _example_from_docstring() -> str:
+    doc = __doc__ or ""
+    start = doc.index("    [study]")
+    end = doc.index("A ``finite`` space")
+    lines = doc[start:end].rstrip().splitlines()
+    return "\n".join(line[4:] for line in lines) + "\n"
+
+
+#: The complete example study file of the module docstring (the paper's exoskeleton study).
+EXAMPLE_STUDY_TOML = _example_from_docstring()
