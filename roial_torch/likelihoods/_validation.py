@@ -31,3 +31,18 @@ def as_increasing_vector(value, name: str) -> Tensor:
     if t.numel() > 1 and not (t[1:] > t[:-1]).all():
         raise ValueError(f"{name} must be strictly increasing, got {t.tolist()}.")
     return t
+
+
+def if_learnable(raw_name: str, setter: str):
+    """A prior's setting closure that leaves a fixed hyperparameter alone.
+
+    BoTorch's ``sample_all_priors`` (used by ``fit_gpytorch_mll`` to restart a failed fit)
+    calls every prior's setting closure; a hyperparameter fixed with
+    ``requires_grad_(False)`` must keep its value.
+    """
+
+    def closure(module, value) -> None:
+        if getattr(module, raw_name).requires_grad:
+            getattr(module, setter)(value)
+
+    return closure

@@ -13,6 +13,7 @@ from torch import Tensor
 from torch.distributions import Categorical
 
 from roial_torch.likelihoods._validation import as_increasing_vector, as_positive_scalar
+from roial_torch.likelihoods._validation import if_learnable as _if_learnable
 from roial_torch.likelihoods.links import (
     cdf_interval_derivatives,
     expected_cdf,
@@ -89,7 +90,7 @@ class OrdinalLikelihood(Likelihood):
         gaps = b[1:] - b[:-1]
         if noise_prior is None:
             noise_prior = LogNormalPrior(c.log().reshape(1), torch.full((1,), 0.5, dtype=b.dtype))
-        self.register_prior("noise_prior", noise_prior, lambda m: m.noise, lambda m, v: m._set_noise(v))
+        self.register_prior("noise_prior", noise_prior, lambda m: m.noise, _if_learnable("raw_noise", "_set_noise"))
         if gaps.numel() > 0:
             if threshold_gaps_prior is None:
                 threshold_gaps_prior = LogNormalPrior(gaps.log(), torch.full_like(gaps, 0.5))
@@ -97,7 +98,7 @@ class OrdinalLikelihood(Likelihood):
                 "threshold_gaps_prior",
                 threshold_gaps_prior,
                 lambda m: m.threshold_gaps,
-                lambda m, v: m._set_threshold_gaps(v),
+                _if_learnable("raw_threshold_gaps", "_set_threshold_gaps"),
             )
         if first_threshold_prior is None:
             first_threshold_prior = NormalPrior(b[:1].clone(), torch.full((1,), 0.5, dtype=b.dtype))
@@ -105,7 +106,7 @@ class OrdinalLikelihood(Likelihood):
             "first_threshold_prior",
             first_threshold_prior,
             lambda m: m.raw_first_threshold,
-            lambda m, v: m.initialize(raw_first_threshold=torch.as_tensor(v).to(m.raw_first_threshold)),
+            _if_learnable("raw_first_threshold", "_set_first_threshold"),
         )
 
     # ------------------------------------------------------------------ hyperparameters
@@ -122,6 +123,9 @@ class OrdinalLikelihood(Likelihood):
         if not torch.is_tensor(value) or not value.requires_grad:
             value = as_positive_scalar(value, "noise").to(self.raw_noise).reshape(1)
         self.initialize(raw_noise=self.raw_noise_constraint.inverse_transform(value))
+
+    def _set_first_threshold(self, value) -> None:
+        self.initialize(raw_first_threshold=torch.as_tensor(value).to(self.raw_first_threshold).reshape(1))
 
     @property
     def threshold_gaps(self) -> Tensor:

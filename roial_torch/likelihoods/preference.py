@@ -12,7 +12,7 @@ from gpytorch.priors import LogNormalPrior, Prior
 from torch import Tensor
 from torch.distributions import Bernoulli
 
-from roial_torch.likelihoods._validation import as_positive_scalar
+from roial_torch.likelihoods._validation import as_positive_scalar, if_learnable as _if_learnable
 from roial_torch.likelihoods.links import (
     cdf_interval_derivatives,
     expected_cdf,
@@ -57,7 +57,7 @@ class PreferenceLikelihood(Likelihood):
         self.noise = c
         if noise_prior is None:
             noise_prior = LogNormalPrior(c.log().reshape(1), torch.full((1,), 0.5, dtype=c.dtype))
-        self.register_prior("noise_prior", noise_prior, lambda m: m.noise, lambda m, v: m._set_noise(v))
+        self.register_prior("noise_prior", noise_prior, lambda m: m.noise, _if_learnable("raw_noise", "_set_noise"))
 
     @property
     def noise(self) -> Tensor:

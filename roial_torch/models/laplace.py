@@ -238,7 +238,7 @@ def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations) -
             if torch.isfinite(psi_new) and psi_new.item() <= psi.item() + 1e-4 * t * slope:
                 break
             t *= 0.5
-            if t < 1e-12:
+            if t * step_size <= torch.finfo(L.dtype).eps * (1.0 + v.abs().max().item()):
                 # No decrease representable along a descent direction: the optimum to
                 # working precision unless the step is still large.
                 converged = step_size <= tol**0.5

@@ -19,6 +19,7 @@ from gpytorch.priors import LogNormalPrior, Prior
 from torch import Tensor
 
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
+from roial_torch.likelihoods._validation import if_learnable
 from roial_torch.models.laplace import Feedback, LaplaceState, cholesky, laplace_state
 
 #: The paper's 3-D simulation likelihood: 5 categories, b = cumsum([-0.5, 0.4, 0.4, 0.4]).
@@ -41,7 +42,13 @@ def default_covar_module(dim: int, *, dtype: torch.dtype = torch.float64) -> Sca
         lengthscale_prior=LogNormalPrior(math.log(DEFAULT_LENGTHSCALE), 0.75),
         lengthscale_constraint=Positive(),
     )
-    kernel = ScaleKernel(base, outputscale_prior=LogNormalPrior(0.0, 0.5)).to(dtype)
+    kernel = ScaleKernel(base).to(dtype)
+    kernel.register_prior(
+        "outputscale_prior",
+        LogNormalPrior(0.0, 0.5),
+        lambda m: m.outputscale,
+        if_learnable("raw_outputscale", "_set_outputscale"),
+    )
     base.lengthscale = torch.full((1, dim), DEFAULT_LENGTHSCALE, dtype=dtype)
     kernel.outputscale = torch.tensor(1.0, dtype=dtype)
     kernel.raw_outputscale.requires_grad_(False)
@@ -79,6 +86,8 @@ class OrdinalPreferenceGP(Model, GP):
         covar_module: Any GPyTorch kernel; default :func:`default_covar_module`.
         utility_noise: The nugget :math:`\sigma_u^2 > 0` on the prior at the datapoints.
         utility_noise_prior: Prior on the nugget; default ``LogNormal(log sigma_u^2, 1)``.
+        utility_noise_constraint: Constraint on the nugget; default ``Positive()``.
+        learn_utility_noise: Whether the nugget is learnable (default ``False``).
         input_transform: Optional BoTorch input transform, applied to ``datapoints`` at
             construction (learning its bounds there) and to every ``X`` of ``posterior``.
         newton_tolerance: Newton step tolerance (default 1e-9 in float64, 1e-3 in float32).
@@ -107,6 +116,7 @@ class OrdinalPreferenceGP(Model, GP):
         utility_noise: float = 1e-4,
         utility_noise_prior: Prior | None = None,
         utility_noise_constraint: Interval | None = None,
+        learn_utility_noise: bool = False,
         input_transform: InputTransform | None = None,
         newton_tolerance: float | None = None,
         max_newton_iterations: int = 100,
@@ -143,8 +153,12 @@ class OrdinalPreferenceGP(Model, GP):
         if utility_noise_prior is None:
             utility_noise_prior = LogNormalPrior(nugget.log().item(), 1.0)
         self.register_prior(
-            "utility_noise_prior", utility_noise_prior, lambda m: m.utility_noise, lambda m, v: m._set_utility_noise(v)
+            "utility_noise_prior",
+            utility_noise_prior,
+            lambda m: m.utility_noise,
+            if_learnable("raw_utility_noise", "_set_utility_noise"),
         )
+        self.raw_utility_noise.requires_grad_(learn_utility_noise)
         if input_transform is not None:
             self.input_transform = input_transform.to(datapoints)
         self.newton_tolerance = newton_tolerance
@@ -238,7 +252,10 @@ class OrdinalPreferenceGP(Model, GP):
             return self._state
         with torch.no_grad():
             L = cholesky(self.prior_covariance())
-            f0 = self._state.f if self._state is not None else self._warm_f
+            # Warm start from the last MAP unless that solve failed (e.g. at an extreme
+            # trial point of a hyperparameter optimizer); then start afresh.
+            previous = self._state if self._state is not None and self._state.result.converged else None
+            f0 = previous.f if previous is not None else self._warm_f
             if f0 is None:
                 v0 = torch.zeros(self.num_datapoints, dtype=L.dtype, device=L.device)
             else:

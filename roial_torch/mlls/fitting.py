@@ -1,0 +1,122 @@
+r"""Hyperparameter fitting by evidence maximisation, for users who do not touch the MLL.
+
+What is learnable by default (``requires_grad``) and why:
+
+============================  ==========  ================================================
+hyperparameter                learnable   how to change
+============================  ==========  ================================================
+ordinal noise ``c_o``         yes         ``lik.raw_noise.requires_grad_(False)`` to fix
+threshold gaps                yes         ``lik.raw_threshold_gaps.requires_grad_(False)``
+first threshold ``b_1``       **no**      ``lik.raw_first_threshold.requires_grad_(True)``
+preference noise ``c_p``      yes         ``pref.raw_noise.requires_grad_(False)``
+kernel lengthscales           yes         ``kernel.base_kernel.raw_lengthscale...``
+kernel outputscale            **no**      ``kernel.raw_outputscale.requires_grad_(True)``
+utility noise (nugget)        **no**      ``learn_utility_noise=True`` or ``requires_grad_``
+============================  ==========  ================================================
+
+Scale is not identifiable when the outputscale, both noises and the thresholds are all free
+(multiplying them all by one factor leaves every likelihood unchanged), so the outputscale
+is fixed at 1 and the noises and gaps carry log-normal priors around their initial values
+(the paper's, by default). Location is not identifiable either (shifting ``f`` and every
+threshold together changes only the prior), so ``b_1`` is fixed: it anchors the utility
+scale, as AEPsych fixes its first cutpoint. Measured on the paper's 3-D benchmark (issue
+notes): learning gaps and ``c_o`` with ``b_1`` fixed lowered held-out label error, while
+freeing ``b_1`` let the thresholds drift against the zero prior mean.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from botorch.exceptions.errors import ModelFittingError
+from botorch.fit import fit_gpytorch_mll
+
+from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
+from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
+
+
+def hyperparameter_values(model: OrdinalPreferenceGP) -> dict[str, Any]:
+    """The model's hyperparameters in plain units (floats and lists of floats)."""
+    kernel = model.covar_module
+    values: dict[str, Any] = {
+        "ordinal_noise": model.ordinal_likelihood.noise.item(),
+        "thresholds": model.ordinal_likelihood.thresholds.detach().tolist(),
+        "preference_noise": model.preference_likelihood.noise.item(),
+        "utility_noise": model.utility_noise.item(),
+    }
+    base = getattr(kernel, "base_kernel", kernel)
+    if getattr(base, "lengthscale", None) is not None:
+        values["lengthscale"] = base.lengthscale.detach().reshape(-1).tolist()
+    if hasattr(kernel, "outputscale"):
+        values["outputscale"] = kernel.outputscale.detach().reshape(-1).tolist()[0]
+    return values
+
+
+def fit_hyperparameters(
+    model: OrdinalPreferenceGP,
+    *,
+    max_attempts: int = 5,
+    optimizer_kwargs: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    r"""Maximise the Laplace evidence plus log priors over the learnable hyperparameters.
+
+    Runs BoTorch's ``fit_gpytorch_mll`` on a
+    :class:`~roial_torch.mlls.LaplaceMarginalLogLikelihood` (L-BFGS-B through scipy, with
+    restarts from prior samples when a fit fails or warns, e.g. because the Laplace MAP
+    did not converge). The model's modules are updated in place.
+
+    Args:
+        model: The model to fit.
+        max_attempts: Fit attempts before giving up (BoTorch's retry-from-prior).
+        optimizer_kwargs: Passed to BoTorch's scipy fitting routine (e.g.
+            ``{"options": {"maxiter": 200}}``).
+
+    Returns:
+        The fitted values in plain units (see :func:`hyperparameter_values`), plus
+        ``"log_evidence_before"`` / ``"log_evidence_after"`` (Laplace log evidence without
+        the priors) and ``"objective_before"`` / ``"objective_after"`` (with them).
+
+    Raises:
+        ModelFittingError: If every attempt failed; the model keeps its starting values.
+        RuntimeError: If the fitted model's MAP did not converge or a value is not finite.
+
+    Example:
+        >>> values = fit_hyperparameters(model)
+        >>> values["ordinal_noise"], values["thresholds"]
+    """
+    mll = LaplaceMarginalLogLikelihood(model)
+    start = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    with torch.no_grad():
+        evidence_before = mll.log_evidence().item()
+        objective_before = evidence_before + mll.log_prior().item()
+    kwargs: dict[str, Any] = {"max_attempts": max_attempts}
+    if optimizer_kwargs is not None:
+        kwargs["optimizer_kwargs"] = optimizer_kwargs
+    try:
+        fit_gpytorch_mll(mll, **kwargs)
+    except ModelFittingError as err:
+        model.load_state_dict(start)
+        raise ModelFittingError(
+            f"Hyperparameter fit failed after {max_attempts} attempts; the model keeps its starting "
+            f"values. Cause: {err}"
+        ) from err
+    state = model.laplace_state()
+    values = hyperparameter_values(model)
+    flat = [values["ordinal_noise"], values["preference_noise"], values["utility_noise"], *values["thresholds"]]
+    if not all(torch.isfinite(torch.tensor(flat))) or not state.result.converged:
+        model.load_state_dict(start)
+        raise RuntimeError(
+            f"Hyperparameter fit produced an unusable model (values {values}, MAP converged: "
+            f"{state.result.converged}); the model keeps its starting values."
+        )
+    with torch.no_grad():
+        evidence_after = mll.log_evidence().item()
+        objective_after = evidence_after + mll.log_prior().item()
+    values.update(
+        log_evidence_before=evidence_before,
+        log_evidence_after=evidence_after,
+        objective_before=objective_before,
+        objective_after=objective_after,
+    )
+    return values

@@ -1,0 +1,97 @@
+r"""The Laplace approximation of the log evidence, differentiable in every hyperparameter."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from gpytorch.mlls import MarginalLogLikelihood
+from torch import Tensor
+
+from roial_torch.models.laplace import cholesky, likelihood_derivatives, log_likelihood
+from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
+
+
+class LaplaceMarginalLogLikelihood(MarginalLogLikelihood):
+    r"""Laplace log evidence of an :class:`~roial_torch.models.OrdinalPreferenceGP`, plus log priors.
+
+    With the MAP :math:`\hat f = L \hat v` (``K = L L^\top``) and
+    :math:`W = -\nabla^2_f \log p(\mathcal D \mid \hat f)`,
+
+    .. math::
+        \log Z = \log p(\mathcal D \mid \hat f) - \tfrac12 \hat v^\top \hat v
+                 - \tfrac12 \log\det(I + L^\top W L),
+
+    and the value returned is :math:`\log Z + \sum_k \log p(\theta_k)` over every registered
+    hyperparameter prior: the *total* (not per-datum) log marginal posterior of the
+    hyperparameters up to a constant. Dividing by the number of observations is left to
+    the caller.
+
+    Gradients are exact gradients of this Laplace evidence, including the dependence of
+    :math:`\hat v` (and of ``W`` through it) on the hyperparameters: the MAP is found without
+    autograd, then one Newton step is taken *with* autograd from the detached MAP,
+    :math:`v_1 = \hat v - H^{-1} (\hat v - L^\top g(L \hat v))`. At the fixed point
+    :math:`\partial v_1 / \partial \hat v = 0`, so :math:`v_1` equals :math:`\hat v` in value and
+    carries :math:`d\hat v / d\theta = -H^{-1}\, \partial_\theta (v - L^\top g)` (the implicit
+    function theorem); ``H`` itself may be detached because it multiplies a zero gradient.
+
+    ``fit_gpytorch_mll(mll)`` works unchanged (the loss closure is
+    :meth:`compute_custom_loss`), and so does a plain ``torch.optim`` loop on
+    ``-mll()``. The ``function_dist`` and ``target`` arguments of ``forward`` exist for
+    GPyTorch compatibility and are ignored: the data live in the model.
+
+    Args:
+        model: The model; its likelihoods are reached as ``model.ordinal_likelihood`` and
+            ``model.preference_likelihood``.
+
+    Example:
+        >>> mll = LaplaceMarginalLogLikelihood(model)
+        >>> fit_gpytorch_mll(mll)  # learns c_o, the threshold gaps, c_p and lengthscales
+    """
+
+    def __init__(self, model: OrdinalPreferenceGP) -> None:
+        if not isinstance(model, OrdinalPreferenceGP):
+            raise TypeError(f"model must be an OrdinalPreferenceGP, got {type(model).__name__}.")
+        super().__init__(model.ordinal_likelihood, model)
+
+    def log_evidence(self) -> Tensor:
+        r"""The Laplace log evidence :math:`\log Z` alone (no priors), differentiable."""
+        model = self.model
+        state = model.laplace_state()
+        data = model.feedback
+        ordinal, preference = model.ordinal_likelihood, model.preference_likelihood
+        K = model.prior_covariance()
+        L = cholesky(K)
+        n = L.shape[-1]
+        if n == 0:
+            return K.new_zeros(())
+        v0 = state.v.detach()
+        _, g, W0 = likelihood_derivatives(L @ v0, data, ordinal, preference)
+        eye = torch.eye(n, dtype=L.dtype, device=L.device)
+        with torch.no_grad():
+            C0 = torch.linalg.cholesky(eye + L.T @ W0 @ L)
+        grad = v0 - L.T @ g
+        v1 = v0 - torch.cholesky_solve(grad.unsqueeze(-1), C0).squeeze(-1)
+        f1 = L @ v1
+        _, _, W = likelihood_derivatives(f1, data, ordinal, preference)
+        C = torch.linalg.cholesky(eye + L.T @ W @ L)
+        log_det = 2 * torch.log(torch.diagonal(C)).sum()
+        return log_likelihood(f1, data, ordinal, preference) - 0.5 * v1.dot(v1) - 0.5 * log_det
+
+    def log_prior(self) -> Tensor:
+        r""":math:`\sum_k \log p(\theta_k)` over the model's registered priors."""
+        total = self.model.prior_covariance().new_zeros(())
+        for _, module, prior, closure, _ in self.model.named_priors():
+            total = total + prior.log_prob(closure(module)).sum()
+        return total
+
+    def forward(self, function_dist: Any = None, target: Any = None, *args: Any, **kwargs: Any) -> Tensor:
+        """Laplace log evidence plus the log priors (a scalar tensor)."""
+        return self.log_evidence() + self.log_prior()
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Tensor:
+        return self.forward(*args, **kwargs)
+
+    def compute_custom_loss(self, **kwargs: Any) -> Tensor:
+        """BoTorch's loss-closure hook: ``-forward()``."""
+        return -self.forward()

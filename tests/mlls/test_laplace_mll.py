@@ -1,0 +1,206 @@
+import math
+
+import pytest
+import torch
+from botorch.fit import fit_gpytorch_mll
+from botorch.optim.utils import sample_all_priors
+from gpytorch.priors import LogNormalPrior
+
+from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
+from roial_torch.mlls import LaplaceMarginalLogLikelihood, fit_hyperparameters
+from roial_torch.models import OrdinalPreferenceGP
+from roial_torch.simulation import GPPriorLandscape, SimulatedUser
+
+D = torch.float64
+
+
+def _model(case, link, n=10, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    X = torch.rand(n, 2, generator=g, dtype=D)
+    idx = labels = comps = None
+    if case in ("ordinal", "mixed"):
+        idx = torch.randint(0, n, (n + 4,), generator=g)
+        labels = torch.randint(0, 4, (n + 4,), generator=g)
+    if case in ("preference", "mixed"):
+        comps = torch.stack([torch.randperm(n, generator=g)[:2] for _ in range(n + 4)])
+    ordinal = OrdinalLikelihood(torch.tensor([-0.5, 0.0, 0.5], dtype=D), torch.tensor(0.2, dtype=D), link=link)
+    pref = PreferenceLikelihood(torch.tensor(0.1, dtype=D), link=link)
+    model = OrdinalPreferenceGP(
+        X, idx, labels, comps, ordinal_likelihood=ordinal, preference_likelihood=pref, utility_noise=1e-2,
+        newton_tolerance=1e-12,
+    )
+    model.covar_module.base_kernel.lengthscale = torch.tensor([[0.3, 0.5]], dtype=D)
+    return model
+
+
+def _evidence(mll):
+    with torch.no_grad():
+        return mll.log_evidence().item()
+
+
+@pytest.mark.parametrize("link", ["logit", "probit"])
+@pytest.mark.parametrize("case", ["ordinal", "preference", "mixed"])
+def test_gradient_matches_central_finite_differences_for_every_hyperparameter(case, link):
+    model = _model(case, link)
+    for p in model.parameters():
+        p.requires_grad_(True)  # free everything, b_1 and outputscale included
+    mll = LaplaceMarginalLogLikelihood(model)
+    mll.log_evidence().backward()
+    checked = 0
+    for name, p in model.named_parameters():
+        for i in range(p.numel()):
+            h = 1e-5
+            with torch.no_grad():
+                p.view(-1)[i] += h
+            up = _evidence(mll)
+            with torch.no_grad():
+                p.view(-1)[i] -= 2 * h
+            down = _evidence(mll)
+            with torch.no_grad():
+                p.view(-1)[i] += h
+            fd = (up - down) / (2 * h)
+            auto = 0.0 if p.grad is None else p.grad.view(-1)[i].item()  # None: unused
+            assert auto == pytest.approx(fd, rel=1e-4, abs=1e-6), (name, i, auto, fd)
+            checked += 1
+    assert checked == 9  # nugget, b_1, 2 gaps, c_o, c_p, outputscale, 2 lengthscales
+
+
+def test_value_is_the_laplace_formula_and_priors_are_added():
+    model = _model("mixed", "logit")
+    mll = LaplaceMarginalLogLikelihood(model)
+    s = model.laplace_state()
+    with torch.no_grad():
+        log_lik = 0.0
+        lik = model.ordinal_likelihood.log_likelihood(s.f[model.ordinal_indices], model.ordinal_labels).sum()
+        c = model.comparisons
+        lik = lik + model.preference_likelihood.log_likelihood(s.f[c[:, 0]] - s.f[c[:, 1]]).sum()
+        K = model.prior_covariance()
+        # dense form: log p(D|f) - 0.5 f^T K^-1 f - 0.5 log det(I + K W)
+        want = lik - 0.5 * s.f @ torch.linalg.solve(K, s.f) - 0.5 * torch.logdet(torch.eye(10, dtype=D) + K @ s.W)
+        assert mll.log_evidence().item() == pytest.approx(want.item(), rel=1e-10)
+        log_prior = sum(p.log_prob(cl(m)).sum() for _, m, p, cl, _ in model.named_priors())
+        assert mll().item() == pytest.approx(want.item() + log_prior.item(), rel=1e-10)
+    # the call signature GPyTorch's fitting code uses is accepted (arguments are ignored)
+    out = model(*model.train_inputs)
+    assert mll(out, model.train_targets).item() == pytest.approx(mll().item())
+
+
+def test_defaults_fix_b1_outputscale_and_nugget_and_priors_respect_it():
+    model = _model("mixed", "logit")
+    learnable = {n for n, p in model.named_parameters() if p.requires_grad}
+    assert learnable == {
+        "ordinal_likelihood.raw_threshold_gaps",
+        "ordinal_likelihood.raw_noise",
+        "preference_likelihood.raw_noise",
+        "covar_module.base_kernel.raw_lengthscale",
+    }
+    b1 = model.ordinal_likelihood.thresholds[0].item()
+    sample_all_priors(model)  # what fit_gpytorch_mll does on a retry
+    assert model.ordinal_likelihood.thresholds[0].item() == b1
+    assert model.covar_module.outputscale.item() == pytest.approx(1.0)
+    assert model.utility_noise.item() == pytest.approx(1e-2)
+
+
+def test_fit_gpytorch_mll_and_a_torch_optim_loop_both_raise_the_objective():
+    model = _model("mixed", "logit", n=20)
+    mll = LaplaceMarginalLogLikelihood(model)
+    before = mll().item()
+    fit_gpytorch_mll(mll)
+    after = mll().item()
+    assert after > before
+    assert model.laplace_state().result.converged
+    model2 = _model("mixed", "probit", n=20)
+    mll2 = LaplaceMarginalLogLikelihood(model2)
+    opt = torch.optim.Adam([p for p in model2.parameters() if p.requires_grad], lr=0.05)
+    start = mll2().item()
+    for _ in range(25):
+        opt.zero_grad()
+        loss = -mll2()
+        loss.backward()
+        opt.step()
+    assert mll2().item() > start
+    assert (model2.ordinal_likelihood.thresholds.diff() > 0).all()
+
+
+def _simulated_study(seed):
+    """A 2-D utility from the GP prior; 200 datapoints, 400 labels, ~400 preferences."""
+    land = GPPriorLandscape(2, lengthscale=0.2, seed=seed)
+    g = torch.Generator().manual_seed(seed)
+    n = 200
+    X = torch.rand(n, 2, generator=g, dtype=D)
+    user = SimulatedUser(
+        land, num_categories=4, ordinal_noise=0.1, preference_noise=0.15, seed=seed,
+        reference_points=torch.rand(4000, 2, generator=g, dtype=D),
+    )
+    idx = torch.cat([torch.arange(n)] * 2)
+    labels = torch.tensor([int(user.label(X[i])) for i in idx])
+    pairs = torch.randint(0, n, (2 * n, 2), generator=g)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    first_wins = torch.tensor([bool(user.prefer(X[a], X[b])) for a, b in pairs])
+    comps = torch.where(first_wins.unsqueeze(-1), pairs, pairs.flip(-1))
+    X_test = torch.rand(1000, 2, generator=g, dtype=D)
+    return X, idx, labels, comps, user, X_test
+
+
+def _label_error(model, user, X_test):
+    mean, var = model.predict(X_test)
+    from gpytorch.distributions import MultivariateNormal
+
+    probs = model.ordinal_likelihood.marginal(MultivariateNormal(mean, torch.diag_embed(var))).probs
+    predicted = probs.argmax(-1)
+    return (predicted - user.true_label(X_test)).abs().double().mean().item()
+
+
+def test_recovers_hyperparameters_from_a_start_wrong_by_a_factor_of_two():
+    X, idx, labels, comps, user, X_test = _simulated_study(seed=4)
+    true_b = user.thresholds.to(D)
+    factor = 2.0
+    b0 = true_b.clone()
+    b0[1:] = true_b[0] + factor * (true_b[1:] - true_b[0])  # b_1 is the known anchor
+    gaps0 = b0.diff()
+    # priors centred on the (wrong) starting values, one log-unit wide: the user's belief
+    ordinal = OrdinalLikelihood(
+        b0, torch.tensor(0.1 * factor, dtype=D),
+        noise_prior=LogNormalPrior(torch.tensor([math.log(0.1 * factor)], dtype=D), torch.ones(1, dtype=D)),
+        threshold_gaps_prior=LogNormalPrior(gaps0.log(), torch.ones_like(gaps0)),
+    )
+    pref = PreferenceLikelihood(
+        torch.tensor(0.15 * factor, dtype=D),
+        noise_prior=LogNormalPrior(torch.tensor([math.log(0.15 * factor)], dtype=D), torch.ones(1, dtype=D)),
+    )
+    model = OrdinalPreferenceGP(X, idx, labels, comps, ordinal_likelihood=ordinal, preference_likelihood=pref)
+    model.covar_module.base_kernel.lengthscale = torch.full((1, 2), 0.2 * factor, dtype=D)
+    error_before = _label_error(model, user, X_test)
+    values = fit_hyperparameters(model)
+    error_after = _label_error(model, user, X_test)
+    assert values["log_evidence_after"] > values["log_evidence_before"] + 50
+    assert error_after < error_before
+    # Tolerances: with 400 labels and ~400 preferences the evidence is flat along the
+    # scale direction (gaps, noises and |f - b_1| together); fits of this data started at
+    # 0.5x, 1x and 2x the truth ended within 1 nat of each other with thresholds 0.1-0.2
+    # apart. So: noises within 25 %, lengthscales within 15 %, thresholds within 0.3.
+    assert values["ordinal_noise"] == pytest.approx(0.1, rel=0.25)
+    assert values["preference_noise"] == pytest.approx(0.15, rel=0.25)
+    assert values["lengthscale"] == pytest.approx([0.2, 0.2], rel=0.15)
+    torch.testing.assert_close(torch.tensor(values["thresholds"], dtype=D), true_b, atol=0.3, rtol=0)
+    assert values["thresholds"][0] == true_b[0].item()
+
+
+@pytest.mark.parametrize("noise", [1e-3, 1e2])
+def test_extreme_starting_noise_fits_or_fails_clearly(noise):
+    X, idx, labels, comps, user, _ = _simulated_study(seed=5)
+    ordinal = OrdinalLikelihood(user.thresholds.to(D), torch.tensor(noise, dtype=D))
+    pref = PreferenceLikelihood(torch.tensor(noise, dtype=D))
+    keep = (comps < 60).all(-1)
+    model = OrdinalPreferenceGP(
+        X[:60], idx[:60], labels[:60], comps[keep], ordinal_likelihood=ordinal, preference_likelihood=pref
+    )
+    try:
+        values = fit_hyperparameters(model)
+    except Exception as err:  # a clear, named failure is acceptable
+        assert "fit" in str(err).lower()
+        return
+    assert all(math.isfinite(v) for v in [values["ordinal_noise"], values["preference_noise"], *values["thresholds"]])
+    assert all(b > a for a, b in zip(values["thresholds"], values["thresholds"][1:]))
+    assert model.laplace_state().result.converged
+    assert values["objective_after"] >= values["objective_before"]
