@@ -10,12 +10,14 @@ import torch
 from botorch.models.model import Model
 from botorch.models.transforms.input import InputTransform
 from botorch.posteriors.gpytorch import GPyTorchPosterior
+from botorch.sampling.base import MCSampler
 from botorch.acquisition.objective import PosteriorTransform
 from gpytorch.constraints import Interval, Positive
 from gpytorch.distributions import MultivariateNormal
 from gpytorch.kernels import Kernel, RBFKernel, ScaleKernel
 from gpytorch.models import GP
 from gpytorch.priors import LogNormalPrior, Prior
+from linear_operator import to_linear_operator
 from torch import Tensor
 
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
@@ -333,7 +335,9 @@ class OrdinalPreferenceGP(Model, GP):
         self.eval()
         X = self.transform_inputs(X)
         mean, cov = self._predict(X, full_cov=True)
-        post = GPyTorchPosterior(MultivariateNormal(mean, cov))
+        # A lazy covariance: torch's MultivariateNormal would factorise a dense one at once
+        # and fail on legal singular cases (a candidate equal to another point of X).
+        post = GPyTorchPosterior(MultivariateNormal(mean, to_linear_operator(cov)))
         if posterior_transform is not None:
             return posterior_transform(post, X=X) if _accepts_X(posterior_transform) else posterior_transform(post)
         return post
@@ -353,6 +357,46 @@ class OrdinalPreferenceGP(Model, GP):
             mean, var = self._predict(X.unsqueeze(0), full_cov=False)
             return mean[0], var[0]
         return self._predict(X, full_cov=False)
+
+    def fantasize(
+        self,
+        X: Tensor,
+        sampler: MCSampler,
+        observation_noise: Tensor | float | None = None,
+        **kwargs: Any,
+    ) -> "GaussianFantasyModel":
+        r"""A fantasy model that has seen Gaussian pseudo-observations of ``f`` at ``X``.
+
+        Ordinal and preference answers are not Gaussian, so this is the Gaussian stand-in
+        that BoTorch's variance-reduction acquisitions (``qNegIntegratedPosteriorVariance``)
+        need: fantasies ``y ~ N(f(X), sigma^2)`` drawn with ``sampler`` from the posterior,
+        and the Laplace posterior conditioned on them. The posterior *variance* of the
+        fantasy model does not depend on the drawn ``y``.
+
+        Args:
+            X: ``batch_shape x q x d`` fantasy inputs.
+            sampler: A BoTorch sampler for the fantasy observations.
+            observation_noise: The pseudo-observation variance :math:`\sigma^2`. Default
+                :math:`(2 c_o)^2` for the logistic link (the inverse of the peak curvature
+                :math:`1 / (4 c_o^2)` of a one-sided ordinal category) and :math:`c_o^2`
+                for the probit link: roughly what one ordinal label is worth.
+
+        Returns:
+            A :class:`GaussianFantasyModel` with batch shape ``sample_shape x batch_shape``.
+        """
+        if observation_noise is None or observation_noise is True:
+            c = self.ordinal_likelihood.noise.detach().reshape(())
+            observation_noise = (2 * c) ** 2 if self.ordinal_likelihood.link == "logit" else c**2
+        noise = torch.as_tensor(observation_noise, dtype=X.dtype, device=X.device).reshape(())
+        if not torch.isfinite(noise) or noise <= 0:
+            raise ValueError(f"observation_noise must be a finite positive variance, got {noise.item()}.")
+        with torch.no_grad():
+            f_post = self.posterior(X).distribution
+            q = X.shape[-2]
+            noisy = f_post.covariance_matrix + noise * torch.eye(q, dtype=X.dtype, device=X.device)
+            y_post = GPyTorchPosterior(MultivariateNormal(f_post.mean, to_linear_operator(noisy)))
+            y = sampler(y_post).squeeze(-1)  # sample_shape x batch x q draws of f(X) + noise
+        return GaussianFantasyModel(self, X, y, noise)
 
     # BoTorch's eval()/train() hooks swap ``train_inputs`` for transformed ones; this model
     # keeps ``transformed_datapoints`` separately, so the hooks have nothing to do.
@@ -414,6 +458,55 @@ class OrdinalPreferenceGP(Model, GP):
         new._state = None
         new._state_key = None
         return new
+
+class GaussianFantasyModel(Model):
+    r"""The Laplace posterior of a model conditioned on Gaussian pseudo-observations.
+
+    With the joint Laplace posterior of ``(f(X_o), f(X_*))`` (mean ``m``, covariance ``S``)
+    and observations :math:`y = f(X_o) + \varepsilon`, :math:`\varepsilon \sim N(0, \sigma^2 I)`:
+
+    .. math::
+        \mu_* = m_* + S_{*o} (S_{oo} + \sigma^2 I)^{-1} (y - m_o), \qquad
+        \Sigma_* = S_{**} - S_{*o} (S_{oo} + \sigma^2 I)^{-1} S_{o*}.
+
+    Made by :meth:`OrdinalPreferenceGP.fantasize`; its batch shape is that of ``y`` without
+    the last (``q``) dimension.
+    """
+
+    def __init__(self, model: OrdinalPreferenceGP, X: Tensor, y: Tensor, noise: Tensor) -> None:
+        super().__init__()
+        self._model = model
+        self._X = X
+        self._y = y
+        self._noise = noise
+
+    @property
+    def num_outputs(self) -> int:
+        return 1
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self._y.shape[:-1]
+
+    def posterior(self, X: Tensor, output_indices=None, observation_noise=False, posterior_transform=None, **kwargs):
+        q = self._X.shape[-2]
+        batch = torch.broadcast_shapes(self._X.shape[:-2], X.shape[:-2])
+        Z = torch.cat([self._X.expand(*batch, *self._X.shape[-2:]), X.expand(*batch, *X.shape[-2:])], dim=-2)
+        joint = self._model.posterior(Z).distribution
+        m, S = joint.mean, joint.covariance_matrix
+        S_oo = S[..., :q, :q] + self._noise * torch.eye(q, dtype=S.dtype, device=S.device)
+        S_so = S[..., q:, :q]
+        chol = torch.linalg.cholesky(S_oo)
+        A = torch.cholesky_solve(S_so.transpose(-1, -2), chol)  # S_oo^-1 S_os
+        cov = S[..., q:, q:] - S_so @ A
+        resid = self._y - m[..., :q]  # sample x batch x q
+        mean = m[..., q:] + (A.transpose(-1, -2) @ resid.unsqueeze(-1)).squeeze(-1)
+        cov = 0.5 * (cov + cov.transpose(-1, -2))
+        post = GPyTorchPosterior(MultivariateNormal(mean, to_linear_operator(cov.expand(*mean.shape, mean.shape[-1]))))
+        if posterior_transform is not None:
+            return posterior_transform(post)
+        return post
+
 
 def _accepts_X(transform) -> bool:
     import inspect

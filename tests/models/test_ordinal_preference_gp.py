@@ -326,3 +326,33 @@ def test_bad_datapoints_raise_clear_errors():
         model.condition_on_feedback(comparisons=[[2, 2]])
     with pytest.raises(TypeError, match="OrdinalLikelihood"):
         OrdinalPreferenceGP(torch.rand(4, 2, dtype=D), ordinal_likelihood=PreferenceLikelihood(0.1))
+
+
+def test_posterior_at_repeated_points_is_valid():
+    X, idx, labels, pairs = _data()
+    model = _model(X, idx, labels, pairs)
+    x = torch.tensor([[0.3, 0.7], [0.3, 0.7]], dtype=D)
+    post = model.posterior(x)  # singular 2 x 2 covariance: legal, must not raise
+    v = post.variance.squeeze(-1)
+    assert torch.isfinite(v).all() and torch.isclose(v[0], v[1])
+
+
+def test_fantasize_conditions_the_laplace_posterior_on_gaussian_pseudo_observations():
+    from botorch.sampling import SobolQMCNormalSampler
+
+    X, idx, labels, pairs = _data()
+    model = _model(X, idx, labels, pairs)
+    Xf = torch.tensor([[0.2, 0.2], [0.8, 0.4]], dtype=D)
+    Xs = torch.tensor([[0.25, 0.2], [0.5, 0.5], [0.9, 0.9]], dtype=D)
+    sampler = SobolQMCNormalSampler(sample_shape=torch.Size([4]), seed=0)
+    fantasy = model.fantasize(Xf, sampler, observation_noise=0.05)
+    post = fantasy.posterior(Xs)
+    assert post.mean.shape == (4, 3, 1)
+    # independent: precision form of the joint Laplace posterior over (Xf, Xs)
+    joint = model.posterior(torch.cat([Xf, Xs])).distribution.covariance_matrix.detach()
+    P = torch.linalg.inv(joint)
+    P[:2, :2] += torch.eye(2, dtype=D) / 0.05
+    want = torch.linalg.inv(P)[2:, 2:]
+    torch.testing.assert_close(post.distribution.covariance_matrix[0].detach(), want, atol=1e-8, rtol=0)
+    with pytest.raises(ValueError, match="observation_noise"):
+        model.fantasize(Xf, sampler, observation_noise=-1.0)
