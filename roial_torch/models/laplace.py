@@ -28,7 +28,9 @@ from linear_operator.utils.cholesky import psd_safe_cholesky
 from torch import Tensor
 
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
-from roial_torch.likelihoods.links import cdf_interval_derivatives
+from botorch.utils.safe_math import log1mexp
+
+from roial_torch.likelihoods.links import cdf_interval_derivatives, logsigmoid
 
 
 class LaplaceConvergenceWarning(RuntimeWarning):
@@ -125,6 +127,16 @@ class _FrozenLikelihood:
             self.lower = edges[data.ordinal_labels]
             self.c_o = ordinal.noise.detach().to(**kw)
             self.link_o = ordinal.link
+            if self.link_o == "logit":  # masks and finite edges for the fast logistic path
+                r = ordinal.num_categories
+                self.has_upper = data.ordinal_labels < r - 1
+                self.has_lower = data.ordinal_labels > 0
+                self.both = self.has_upper & self.has_lower
+                self.upper_f = torch.where(self.has_upper, self.upper, torch.zeros_like(self.upper))
+                self.lower_f = torch.where(self.has_lower, self.lower, torch.zeros_like(self.lower))
+                # log(1 - exp((b_y - b_{y+1}) / c_o)) does not depend on f: once per solve
+                gap = torch.where(self.both, (self.lower_f - self.upper_f) / self.c_o, -torch.ones_like(self.upper))
+                self.log_width = torch.where(self.both, log1mexp(gap), torch.zeros_like(gap)).sum()
         if self.has_preference:
             self.win, self.los = data.comparisons[:, 0], data.comparisons[:, 1]
             self.c_p = preference.noise.detach().to(**kw)
@@ -140,13 +152,27 @@ class _FrozenLikelihood:
         w_o = w_p = f.new_zeros(0)
         if self.has_ordinal:
             fi = f[self.idx]
-            lp, d, w = cdf_interval_derivatives((self.upper - fi) / self.c_o, (self.lower - fi) / self.c_o, self.link_o)
-            total = total + lp.sum()
+            if self.link_o == "logit":
+                # log P = log s(a) + log s(-c) + log(1 - e^{c-a}); the last term is constant
+                a = (self.upper_f - fi) / self.c_o
+                c = (self.lower_f - fi) / self.c_o
+                s_a = torch.where(self.has_upper, torch.sigmoid(a), torch.ones_like(a))
+                s_c = torch.where(self.has_lower, torch.sigmoid(c), torch.zeros_like(c))
+                lp = (logsigmoid(a) * self.has_upper).sum() + (logsigmoid(-c) * self.has_lower).sum() + self.log_width
+                d, w = s_a + s_c - 1, s_a * (1 - s_a) + s_c * (1 - s_c)
+                total = total + lp
+            else:
+                lp, d, w = cdf_interval_derivatives((self.upper - fi) / self.c_o, (self.lower - fi) / self.c_o, self.link_o)
+                total = total + lp.sum()
             g = g.index_add(0, self.idx, d / self.c_o)
             w_o = w / (self.c_o * self.c_o)
         if self.has_preference:
             z = (f[self.win] - f[self.los]) / self.c_p
-            lp, d, w = cdf_interval_derivatives(z, self.neg_inf, self.link_p)
+            if self.link_p == "logit":
+                s = torch.sigmoid(z)
+                lp, d, w = logsigmoid(z), s - 1, s * (1 - s)
+            else:
+                lp, d, w = cdf_interval_derivatives(z, self.neg_inf, self.link_p)
             total = total + lp.sum()
             d = -d / self.c_p
             g = g.index_add(0, self.win, d).index_add(0, self.los, -d)
@@ -172,6 +198,9 @@ class NewtonResult:
     converged: bool
     iterations: int
     objective: float
+    #: ``W`` and the Cholesky factor of ``H`` at ``v``, when the last iteration computed them.
+    W: Tensor | None = None
+    C: Tensor | None = None
 
 
 def newton_solve(
@@ -228,7 +257,7 @@ def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations) -
         step = -torch.cholesky_solve(grad.unsqueeze(-1), C).squeeze(-1)
         step_size = step.abs().max().item()
         if step_size <= tol:
-            return NewtonResult(v=v, converged=True, iterations=it, objective=psi.item())
+            return NewtonResult(v=v, converged=True, iterations=it, objective=psi.item(), W=W, C=C)
         slope = grad.dot(step).item()  # negative: H is positive definite
         t = 1.0
         while True:
@@ -244,7 +273,7 @@ def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations) -
                 converged = step_size <= tol**0.5
                 if not converged:
                     _warn(it, step_size, tol)
-                return NewtonResult(v=v, converged=converged, iterations=it, objective=psi.item())
+                return NewtonResult(v=v, converged=converged, iterations=it, objective=psi.item(), W=W, C=C)
         # At the rounding floor the computed step stays just above a tight tolerance while
         # the objective no longer changes: accept once the step is small and the decrease
         # is within rounding of psi.
@@ -314,11 +343,12 @@ def laplace_state(
         )
         v = res.v
         f = L @ v
-        frozen = _FrozenLikelihood(data, ordinal, preference, L)
-        W = frozen.hessian(frozen(f)[2], L)
-        n = L.shape[-1]
-        H = torch.eye(n, dtype=L.dtype, device=L.device) + L.T @ W @ L
-        C = torch.linalg.cholesky(H)
+        W, C = res.W, res.C
+        if W is None or C is None:  # the solver stopped after a step: factorise at v
+            frozen = _FrozenLikelihood(data, ordinal, preference, L)
+            W = frozen.hessian(frozen(f)[2], L)
+            n = L.shape[-1]
+            C = torch.linalg.cholesky(torch.eye(n, dtype=L.dtype, device=L.device) + L.T @ W @ L)
         alpha = torch.linalg.solve_triangular(L.T, v.unsqueeze(-1), upper=True).squeeze(-1)
         D = torch.linalg.solve_triangular(C, L.T @ W, upper=False)
         M = W - D.T @ D
