@@ -398,6 +398,50 @@ class OrdinalPreferenceGP(Model, GP):
             y = sampler(y_post).squeeze(-1)  # sample_shape x batch x q draws of f(X) + noise
         return GaussianFantasyModel(self, X, y, noise)
 
+    def predict_with_reference(self, X: Tensor, reference: Tensor) -> tuple[Tensor, Tensor]:
+        r"""Bivariate posterior of :math:`(f(x), f(x_r))` for every row ``x`` of ``X``.
+
+        The same as ``posterior(torch.cat([x, x_r]))`` for each ``x`` (a ``q = 2`` joint), but
+        in one pass over the candidates: with cross-covariances :math:`k_x` to the datapoints,
+        :math:`M = (K + W^{-1})^{-1}` and :math:`\alpha = K^{-1}\hat f`,
+        :math:`\mathrm{cov}(f(x), f(x_r)) = k(x, x_r) - k_x^\top M k_r`. Cost ``O(n^2 N)``.
+        This is what the information gain needs for ``N`` candidates against the previous
+        action.
+
+        Args:
+            X: ``... x d`` candidates (differentiable).
+            reference: ``d`` or ``1 x d`` reference action (e.g. the previous trial's).
+
+        Returns:
+            ``(mean, covariance)`` of shapes ``... x 2`` and ``... x 2 x 2``, the first
+            coordinate for ``x`` and the second for the reference.
+        """
+        self.eval()
+        reference = torch.as_tensor(reference).to(X).reshape(1, -1)
+        batch = X.shape[:-1]
+        flat = self.transform_inputs(X.reshape(1, -1, X.shape[-1]))[0]
+        ref = self.transform_inputs(reference.unsqueeze(0))[0]
+        d = self.transformed_datapoints.shape[-1]
+        if flat.shape[-1] != d or ref.shape[-1] != d:
+            raise ValueError(f"X and reference must have {d} columns, got {X.shape[-1]} and {reference.shape[-1]}.")
+        state = self.laplace_state()
+        Xtr = self.transformed_datapoints
+        kern = self.covar_module
+        Ks = kern(Xtr, flat).to_dense()  # n x N
+        kr = kern(Xtr, ref).to_dense()  # n x 1
+        MKs = state.M @ Ks
+        Mkr = state.M @ kr
+        mean_x = Ks.T @ state.alpha
+        mean_r = (kr.T @ state.alpha).reshape(())
+        var_x = (kern(flat, diag=True) - (Ks * MKs).sum(0)).clamp_min(0.0)
+        var_r = (kern(ref, diag=True).reshape(()) - (kr * Mkr).sum()).clamp_min(0.0)
+        cross = kern(flat, ref).to_dense().reshape(-1) - (Ks * Mkr).sum(0)
+        mean = torch.stack([mean_x, mean_r.expand_as(mean_x)], dim=-1)
+        row0 = torch.stack([var_x, cross], dim=-1)
+        row1 = torch.stack([cross, var_r.expand_as(var_x)], dim=-1)
+        cov = torch.stack([row0, row1], dim=-2)
+        return mean.reshape(*batch, 2), cov.reshape(*batch, 2, 2)
+
     # BoTorch's eval()/train() hooks swap ``train_inputs`` for transformed ones; this model
     # keeps ``transformed_datapoints`` separately, so the hooks have nothing to do.
     def _set_transformed_inputs(self) -> None:

@@ -356,3 +356,18 @@ def test_fantasize_conditions_the_laplace_posterior_on_gaussian_pseudo_observati
     torch.testing.assert_close(post.distribution.covariance_matrix[0].detach(), want, atol=1e-8, rtol=0)
     with pytest.raises(ValueError, match="observation_noise"):
         model.fantasize(Xf, sampler, observation_noise=-1.0)
+
+
+def test_predict_with_reference_equals_the_q2_joint_posterior():
+    X, idx, labels, pairs = _data()
+    model = _model(X, idx, labels, pairs)
+    Xc = torch.rand(7, 2, dtype=D, requires_grad=True)
+    ref = torch.tensor([0.4, 0.6], dtype=D)
+    mean, cov = model.predict_with_reference(Xc, ref)
+    joint = model.posterior(torch.stack([torch.cat([x.unsqueeze(0), ref.unsqueeze(0)]) for x in Xc.detach()]))
+    torch.testing.assert_close(mean.detach(), joint.mean.squeeze(-1).detach())
+    torch.testing.assert_close(cov.detach(), joint.distribution.covariance_matrix.detach())
+    cov[..., 0, 1].sum().backward()
+    assert torch.isfinite(Xc.grad).all()
+    m2, c2 = model.predict_with_reference(Xc.detach().reshape(7, 1, 2), ref.unsqueeze(0))
+    assert m2.shape == (7, 1, 2) and c2.shape == (7, 1, 2, 2)

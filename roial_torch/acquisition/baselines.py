@@ -1,0 +1,166 @@
+r"""Baseline acquisitions for ROIAL: uncertainty sampling within the ROI, and random selection."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from botorch.models.model import Model
+from botorch.utils.transforms import t_batch_mode_transform
+from torch import Tensor
+
+from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction
+
+_M32 = 0xFFFFFFFF
+
+
+class ROIUncertaintySampling(ROIAcquisitionFunction):
+    r"""Posterior variance of the utility, restricted to the region of interest.
+
+    .. math::
+        a(x) = \sigma^2(x) \quad \text{if } \mu(x) + \lambda\sigma(x) > b_1,
+        \qquad -\infty \text{ otherwise}
+
+    (``roi_lambda=None``: no restriction; ``roi_penalty="soft"``: the smooth log-penalty of
+    :class:`~roial_torch.acquisition.region_of_interest.ROIAcquisitionFunction` is added to
+    the variance, a score for ``optimize_acqf`` rather than a variance).
+
+    Args:
+        model: An :class:`~roial_torch.models.OrdinalPreferenceGP`.
+        roi_lambda, roi_threshold, roi_penalty, roi_temperature: As for
+            :class:`~roial_torch.acquisition.ROIInformationGain`.
+
+    Example:
+        >>> acqf = ROIUncertaintySampling(model, roi_lambda=-0.45)
+        >>> x_next, _ = optimize_acqf_discrete(acqf, q=1, choices=grid)
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        *,
+        roi_lambda: float | None = None,
+        roi_threshold: float | None = None,
+        roi_penalty: str = "hard",
+        roi_temperature: float | None = None,
+    ) -> None:
+        super().__init__(
+            model,
+            roi_lambda=roi_lambda,
+            roi_threshold=roi_threshold,
+            roi_penalty=roi_penalty,
+            roi_temperature=roi_temperature,
+        )
+
+    @t_batch_mode_transform(expected_q=1)
+    def forward(self, X: Tensor) -> Tensor:
+        r"""Posterior variance at ``batch_shape x 1 x d`` candidates, shape ``batch_shape``."""
+        posterior = self.model.posterior(X)
+        mean, variance = posterior.mean[..., 0, 0], posterior.variance[..., 0, 0]
+        margin = self._roi_margin(mean, variance)
+        return self._restrict(lambda inside: variance if inside is None else variance[inside], margin)
+
+
+def _mul32(h: Tensor, c: int) -> Tensor:
+    # (h * c) mod 2**32 without int64 overflow: split c into 16-bit halves.
+    return (h * (c & 0xFFFF) + (((h * (c >> 16)) & 0xFFFF) << 16)) & _M32
+
+
+def _fmix32(h: Tensor) -> Tensor:
+    # MurmurHash3's 32-bit finaliser (a bijection on 32-bit words with full avalanche).
+    h = h ^ (h >> 16)
+    h = _mul32(h, 0x85EBCA6B)
+    h = h ^ (h >> 13)
+    h = _mul32(h, 0xC2B2AE35)
+    return h ^ (h >> 16)
+
+
+def _fmix32_int(h: int) -> int:
+    h ^= h >> 16
+    h = (h * 0x85EBCA6B) & _M32
+    h ^= h >> 13
+    h = (h * 0xC2B2AE35) & _M32
+    return h ^ (h >> 16)
+
+
+def hash_uniform(X: Tensor, seed: int) -> Tensor:
+    r"""Deterministic pseudo-uniform numbers in ``[0, 1)``, one per row of ``X``.
+
+    Each row's float64 bit pattern (``-0.0`` mapped to ``0.0``) is hashed with two seeded
+    chains of MurmurHash3's finaliser, whose 53 leading bits give the number. The value
+    depends only on the row and the seed, not on the other rows or their order; over
+    distinct rows the numbers behave like i.i.d. uniforms.
+
+    Args:
+        X: ``... x d`` floating-point tensor.
+        seed: Any Python integer.
+
+    Returns:
+        ``...`` values in ``X.dtype``.
+    """
+    words = (X.detach().to(torch.float64) + 0.0).contiguous().view(torch.int64)
+    words = torch.stack([words & _M32, (words >> 32) & _M32], dim=-1).flatten(-2)  # ... x 2d
+    lanes = []
+    for lane in range(2):
+        h0 = _fmix32_int(_fmix32_int((seed & _M32) ^ (0x9E3779B9 * (lane + 1) & _M32)) ^ ((seed >> 32) & _M32))
+        h = torch.full(words.shape[:-1], h0, dtype=torch.int64, device=X.device)
+        for j in range(words.shape[-1]):
+            h = _fmix32((h ^ words[..., j]) + 0x7F4A7C15 & _M32)
+        lanes.append(h)
+    bits = (lanes[0] << 21) | (lanes[1] >> 11)  # 53 bits
+    return (bits.to(torch.float64) / 2.0**53).to(X.dtype)
+
+
+class RandomSelection(ROIAcquisitionFunction):
+    r"""Uniformly random choice among candidates, reproducible for a seed.
+
+    The value at a candidate :math:`x` is :func:`hash_uniform` of its coordinates: the same
+    candidate always gets the same value for a given ``seed`` (whatever the candidate set,
+    its order or its batch shape), different seeds give independent values, and over a set
+    of distinct candidates the values behave like i.i.d. uniforms, so the maximiser picked by
+    ``optimize_acqf_discrete`` is a uniform random candidate. The values carry no gradient;
+    use a discrete optimiser. With ``roi_lambda`` the choice is among the candidates
+    inside the ROI (``-inf`` outside; ``"soft"`` adds the log-penalty instead).
+
+    Args:
+        model: Any single-output BoTorch model (only needed for a ROI and BoTorch's API).
+        seed: The integer seed.
+        roi_lambda, roi_threshold, roi_penalty, roi_temperature: As for
+            :class:`~roial_torch.acquisition.ROIInformationGain`.
+
+    Example:
+        >>> acqf = RandomSelection(model, seed=7)
+        >>> x_next, _ = optimize_acqf_discrete(acqf, q=1, choices=grid)
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        *,
+        seed: int,
+        roi_lambda: float | None = None,
+        roi_threshold: float | None = None,
+        roi_penalty: str = "hard",
+        roi_temperature: float | None = None,
+    ) -> None:
+        super().__init__(
+            model,
+            roi_lambda=roi_lambda,
+            roi_threshold=roi_threshold,
+            roi_penalty=roi_penalty,
+            roi_temperature=roi_temperature,
+        )
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise TypeError(f"seed must be an int, got {type(seed).__name__}.")
+        self.seed = seed
+
+    @t_batch_mode_transform(expected_q=1)
+    def forward(self, X: Tensor) -> Tensor:
+        r"""Pseudo-uniform values in ``[0, 1)`` at ``batch_shape x 1 x d`` candidates."""
+        values = hash_uniform(X[..., 0, :], self.seed)
+        if self.roi_lambda is None:
+            return values
+        with torch.no_grad():
+            posterior = self.model.posterior(X)
+            margin = self._roi_margin(posterior.mean[..., 0, 0], posterior.variance[..., 0, 0])
+        return self._restrict(lambda inside: values if inside is None else values[inside], margin)

@@ -1,0 +1,178 @@
+r"""ROIAL's acquisition: the information gain of a query, restricted to the region of interest."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from botorch.models.model import Model
+from botorch.utils.transforms import t_batch_mode_transform
+from torch import Tensor
+
+from roial_torch.acquisition.information import ordinal_information, ordinal_preference_information
+from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction
+
+FEEDBACK_KINDS = ("ordinal", "preference")
+
+
+def check_feedback(feedback: str | Sequence[str]) -> tuple[str, ...]:
+    """``feedback`` as a non-empty tuple in the canonical order ``("ordinal", "preference")``."""
+    if isinstance(feedback, str):
+        feedback = (feedback,)
+    try:
+        kinds = tuple(feedback)
+    except TypeError:
+        raise TypeError(f"feedback must be a sequence of strings, got {type(feedback).__name__}.") from None
+    unknown = [k for k in kinds if k not in FEEDBACK_KINDS]
+    if unknown:
+        raise ValueError(f"feedback may contain only {FEEDBACK_KINDS}, got {unknown}.")
+    if not kinds:
+        raise ValueError("feedback must name at least one of 'ordinal', 'preference'.")
+    return tuple(k for k in FEEDBACK_KINDS if k in kinds)
+
+
+class ROIInformationGain(ROIAcquisitionFunction):
+    r"""Mutual information between the utility and the feedback on a query, within the ROI.
+
+    For a candidate :math:`x`, the previous trial's action :math:`x_p` and outcomes
+    :math:`y` (ordinal label of :math:`x`) and :math:`s` (preference between :math:`x` and
+    :math:`x_p`), conditionally independent given :math:`f`,
+
+    .. math::
+        I(x) = H\big[\mathbb{E}_f\, P(s, y \mid f)\big] - \mathbb{E}_f\, H\big[P(s, y \mid f)\big]
+
+    in nats, under the model's bivariate Laplace posterior of :math:`(f(x), f(x_p))`. The
+    numerics are :func:`~roial_torch.acquisition.information.ordinal_preference_information`
+    and :func:`~roial_torch.acquisition.information.ordinal_information`; ``forward`` only
+    builds that posterior (one ``model.posterior`` call over the ``q = 2`` joint
+    ``[x, x_p]``) and applies the region-of-interest rule of
+    :class:`~roial_torch.acquisition.region_of_interest.ROIAcquisitionFunction`
+    (``roi_lambda=None``: none; ``"hard"``: :math:`-\infty` outside; ``"soft"``: a smooth
+    log-penalty for ``optimize_acqf``).
+
+    **First trial.** Without ``previous_X`` there is no preference to ask for: only the
+    ordinal term is computed and ``"preference"`` in ``feedback`` is dropped silently
+    (``active_feedback`` says which terms are used), so the same ``feedback`` setting
+    serves the whole loop. ``feedback=("preference",)`` without ``previous_X`` leaves
+    nothing to learn and raises a ``ValueError``.
+
+    Args:
+        model: An :class:`~roial_torch.models.OrdinalPreferenceGP`; its likelihoods give the
+            thresholds, noises and links (read at every call, so refits are followed).
+        previous_X: ``1 x d`` (or ``d``) previous action, or ``None`` (first trial).
+        feedback: The outcomes the user will be asked for, a subset of
+            ``("ordinal", "preference")``.
+        roi_lambda: ROI parameter :math:`\lambda` or ``None`` (no restriction).
+        roi_threshold: Boundary replacing :math:`b_1`.
+        roi_penalty: ``"hard"`` (default, for discrete candidates) or ``"soft"``.
+        roi_temperature: Temperature of the soft penalty (default :math:`c_o`).
+
+    Example:
+        >>> acqf = ROIInformationGain(model, previous_X=x_prev, roi_lambda=-0.45)
+        >>> candidates = grid.unsqueeze(-2)  # N x 1 x d
+        >>> with torch.no_grad():
+        ...     info = acqf(candidates)  # N, nats; -inf outside the ROI
+        >>> x_next, _ = optimize_acqf_discrete(acqf, q=1, choices=grid)
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        previous_X: Tensor | None = None,
+        *,
+        feedback: str | Sequence[str] = FEEDBACK_KINDS,
+        roi_lambda: float | None = None,
+        roi_threshold: float | None = None,
+        roi_penalty: str = "hard",
+        roi_temperature: float | None = None,
+    ) -> None:
+        super().__init__(
+            model,
+            roi_lambda=roi_lambda,
+            roi_threshold=roi_threshold,
+            roi_penalty=roi_penalty,
+            roi_temperature=roi_temperature,
+        )
+        self.feedback = check_feedback(feedback)
+        d = model.datapoints.shape[-1]
+        if previous_X is not None:
+            previous_X = torch.as_tensor(previous_X).to(model.datapoints)
+            if previous_X.dim() == 1:
+                previous_X = previous_X.unsqueeze(0)
+            if previous_X.shape != (1, d):
+                raise ValueError(f"previous_X must be 1 x d = 1 x {d}, got shape {tuple(previous_X.shape)}.")
+            if not torch.isfinite(previous_X).all():
+                raise ValueError("previous_X contains NaN or inf.")
+        elif self.feedback == ("preference",):
+            raise ValueError(
+                "feedback=('preference',) needs previous_X: without a previous action there is no "
+                "preference to ask for."
+            )
+        self.register_buffer("previous_X", previous_X)
+
+    @property
+    def active_feedback(self) -> tuple[str, ...]:
+        """The terms actually computed: ``feedback`` less ``"preference"`` on the first trial."""
+        if self.previous_X is None:
+            return tuple(k for k in self.feedback if k != "preference")
+        return self.feedback
+
+    def joint_posterior(self, X: Tensor) -> tuple[Tensor, Tensor]:
+        r"""Mean and covariance of :math:`(f(x), f(x_p))`.
+
+        From the model's one-pass ``predict_with_reference`` where it has one
+        (:class:`~roial_torch.models.OrdinalPreferenceGP`), else from one
+        ``model.posterior`` call over the ``q = 2`` joint ``[x, x_p]`` (any BoTorch model).
+
+        Args:
+            X: ``batch_shape x 1 x d`` candidates.
+
+        Returns:
+            ``(mean, covariance)`` of shapes ``batch_shape x k`` and ``batch_shape x k x k``,
+            with ``k = 2`` when the preference term is active and ``k = 1`` otherwise.
+        """
+        if "preference" in self.active_feedback:
+            if hasattr(self.model, "predict_with_reference") and X.shape[-2] == 1:
+                # one pass over the candidates instead of a q = 2 posterior per candidate
+                return self.model.predict_with_reference(X[..., 0, :], self.previous_X.to(X))
+            prev = self.previous_X.to(X).expand(*X.shape[:-2], 1, X.shape[-1])
+            X = torch.cat([X, prev], dim=-2)
+        posterior = self.model.posterior(X)
+        return posterior.mean.squeeze(-1), posterior.covariance_matrix
+
+    def information(self, mean: Tensor, covariance: Tensor) -> Tensor:
+        r"""Mutual information (nats) from ``... x k`` means and ``... x k x k`` covariances."""
+        ordinal = self.model.ordinal_likelihood
+        if "preference" not in self.active_feedback:
+            return ordinal_information(
+                mean[..., 0],
+                covariance[..., 0, 0],
+                ordinal.thresholds,
+                ordinal.noise.reshape(()),
+                link=ordinal.link,
+            )
+        preference = self.model.preference_likelihood
+        return ordinal_preference_information(
+            mean,
+            covariance,
+            ordinal.thresholds,
+            ordinal.noise.reshape(()),
+            preference.noise.reshape(()),
+            ordinal_link=ordinal.link,
+            preference_link=preference.link,
+            feedback=self.active_feedback,
+        )
+
+    @t_batch_mode_transform(expected_q=1)
+    def forward(self, X: Tensor) -> Tensor:
+        r"""Information gain at ``batch_shape x 1 x d`` candidates.
+
+        Returns:
+            ``batch_shape`` values in nats (:math:`-\infty` outside a hard ROI).
+        """
+        mean, cov = self.joint_posterior(X)
+        margin = self._roi_margin(mean[..., 0], cov[..., 0, 0])
+        return self._restrict(
+            lambda inside: self.information(mean, cov) if inside is None else self.information(mean[inside], cov[inside]),
+            margin,
+        )
