@@ -1,0 +1,271 @@
+"""Tests of the ``roial`` command line (roial_torch/cli.py), interactive runs driven by pexpect."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pexpect
+import torch
+
+from roial_torch.cli import main
+from roial_torch.loop import ROIAL
+from roial_torch.studies import StudyStore
+
+STUDY_TOML = textwrap.dedent(
+    """\
+    [study]
+    name = "cli test"
+    seed = 3
+    training_trials = 4
+    validation_trials = 2
+
+    [space]
+    type = "grid"
+
+    [[space.parameters]]
+    name = "step length"
+    lower = 0.1
+    upper = 0.2
+    num_values = 6
+    units = "m"
+
+    [[space.parameters]]
+    name = "duration"
+    lower = 0.8
+    upper = 1.2
+    num_values = 5
+    units = "s"
+
+    [[categories]]
+    name = "bad"
+    description = "You never want to repeat this."
+
+    [[categories]]
+    name = "ok"
+    description = "Acceptable."
+
+    [[categories]]
+    name = "good"
+    description = "You would walk like this all day."
+
+    [model]
+    lengthscales = [0.03, 0.12]
+    thresholds = [-0.5, 0.5]
+    ordinal_noise = 0.1
+    preference_noise = 0.015
+
+    [acquisition]
+    roi_lambda = 0.45
+    subset_size = "all"
+    """
+)
+
+ENV = dict(os.environ, ROIAL_NUM_THREADS="1", PYTHONUNBUFFERED="1", TERM="dumb")
+TRY = re.compile(r"Try: ([^\r\n]+)\r?\n")
+
+
+def _init(tmp_path, name="study"):
+    toml = tmp_path / f"{name}.toml"
+    toml.write_text(STUDY_TOML)
+    assert main(["init", str(toml)]) == 0
+    return tmp_path / f"{name}.db"
+
+
+def _spawn(*args):
+    return pexpect.spawn(
+        sys.executable, ["-m", "roial_torch.cli", *args], env=ENV, encoding="utf-8", timeout=60, echo=False
+    )
+
+
+def _next_action(child) -> str:
+    child.expect(TRY)
+    return child.match.group(1).strip()
+
+
+def test_init_errors_are_clear(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(STUDY_TOML.replace("thresholds = [-0.5, 0.5]", "thresholds = [0.5, -0.5]"))
+    assert main(["init", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "model.thresholds" in err and "increasing" in err and "Traceback" not in err
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[study\nname = 1")
+    assert main(["init", str(broken)]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    assert not (tmp_path / "bad.db").exists() and not (tmp_path / "broken.db").exists()
+    db = _init(tmp_path)
+    assert db.exists()
+    out = capsys.readouterr().out
+    assert "Created study 'cli test'" in out and "30 actions" in out
+    assert main(["init", str(tmp_path / "study.toml")]) == 1  # never overwrites
+    assert "already exists" in capsys.readouterr().err
+    assert main(["init", str(tmp_path / "study.toml"), "--db", str(tmp_path / "other.db")]) == 0
+
+
+def test_run_killed_mid_trial_resumes_with_the_same_suggestion(tmp_path):
+    db = _init(tmp_path)
+    (tmp_path / "ref").mkdir()
+    ref_db = _init(tmp_path / "ref")
+
+    # --- interrupted run: two answered trials (with invalid answers re-asked), killed at the third
+    child = _spawn("run", str(db))
+    child.expect("0 = bad: You never want to repeat this.")
+    a1 = _next_action(child)
+    child.expect(r"Label \[0-2 or name\]: ")
+    child.sendline("7")
+    child.expect("Invalid")
+    child.sendline("excellent")
+    child.expect("Invalid")
+    child.sendline("1")
+    child.expect("Recorded trial 1")
+    a2 = _next_action(child)
+    child.expect("Label")
+    child.sendline("Good")  # names are case-insensitive
+    child.expect("better or worse")
+    child.sendline("maybe")
+    child.expect("Invalid")
+    child.sendline("w")
+    child.expect("Recorded trial 2")
+    a3 = _next_action(child)
+    child.expect("Label")
+    os.kill(child.pid, signal.SIGKILL)  # mid-trial: suggestion shown, not answered
+    child.wait()
+
+    with StudyStore.open(db, writable=False) as store:
+        trials = store.trials()
+        assert [(t.label, t.preference) for t in trials] == [(1, None), (2, "worse")]
+        assert store.pending_suggestion() is not None
+        shown = store.config.space.format(torch.tensor(store.pending_suggestion().action))
+        assert shown == a3
+        assert [store.config.space.format(torch.tensor(t.action)) for t in trials] == [a1, a2]
+        config = store.config
+
+    # --- uninterrupted reference run with the same seed and answers
+    ref = _spawn("run", str(ref_db))
+    assert _next_action(ref) == a1
+    ref.expect("Label")
+    ref.sendline("ok")
+    assert _next_action(ref) == a2
+    ref.expect("Label")
+    ref.sendline("2")
+    ref.expect("better or worse")
+    ref.sendline("worse")
+    assert _next_action(ref) == a3
+    ref.expect("Label")
+    ref.sendline("q")
+    ref.expect("Stopped with 2 of 6 trials recorded")
+    ref.expect(pexpect.EOF)
+    ref.close()
+    assert ref.exitstatus == 0
+
+    # --- resume: same pending suggestion; a concurrent writer is refused
+    child = _spawn("run", str(db))
+    child.expect("2 of 6 trials done")
+    assert _next_action(child) == a3
+    child.expect("Label")
+    other = subprocess.run(
+        [sys.executable, "-m", "roial_torch.cli", "run", str(db)], env=ENV, capture_output=True, text=True,
+        timeout=60, input="1\n",
+    )
+    assert other.returncode not in (0, None)
+    assert "already open for writing" in other.stderr and "Traceback" not in other.stderr + other.stdout
+    # finish the study: two training trials, then two validation trials
+    answers = ["0", "2", "1", "1"]
+    for k, y in enumerate(answers):
+        if k > 0:
+            _next_action(child)
+            child.expect("Label")
+        child.sendline(y)
+        idx = child.expect(["better or worse", "no preference asked"])
+        if idx == 0:
+            child.sendline("none" if k % 2 else "b")
+        child.expect(f"Recorded trial {k + 3}")
+    child.expect("Study complete")
+    child.expect("accuracy")
+    child.expect(pexpect.EOF)
+    child.close()
+    assert child.exitstatus == 0
+
+    with StudyStore.open(db, writable=False) as store:
+        trials = store.trials()
+        assert len(trials) == 6
+        assert [t.label for t in trials] == [1, 2, 0, 2, 1, 1]
+        assert [t.phase for t in trials] == ["training"] * 4 + ["validation"] * 2
+        assert all(t.suggestion is not None for t in trials)
+        assert trials[2].suggestion["kind"] == "acquisition"
+        # the model is exactly what replaying the stored trials gives
+        loop = ROIAL.from_config(config).replay(trials)
+        assert loop.validation_report().num_trials == 2
+        assert not store.events("suggestion_mismatch")
+
+
+def test_status_export_and_corrupted_files(tmp_path, capsys):
+    db = _init(tmp_path)
+    capsys.readouterr()
+    with StudyStore.open(db) as store:
+        space = store.config.space
+        X = space.candidates()
+        store.append_trial(X[0].tolist(), label=0)
+        store.append_trial(X[17].tolist(), label="good", preference="better")
+        store.append_trial(X[9].tolist(), label=None, preference=None)
+    assert main(["status", str(db)]) == 0
+    out = capsys.readouterr().out
+    assert "Trials: 3 of 6 (training 3/4, validation 0/2)" in out
+    assert "Last trial: #3" in out and "label declined" in out
+    m = re.search(r"Region of interest: (\d+) of 30 actions", out)
+    assert m and 0 < int(m.group(1)) <= 30
+    m = re.search(r"Predicted labels: bad: (\d+), ok: (\d+), good: (\d+)", out)
+    assert m and sum(int(v) for v in m.groups()) == 30
+
+    assert main(["export", str(db), "--csv", str(tmp_path / "t.csv"), "--json", str(tmp_path / "t.json")]) == 0
+    out = capsys.readouterr().out
+    assert "Wrote 3 trials" in out
+    rows = list(csv.DictReader(open(tmp_path / "t.csv")))
+    assert [r["label"] for r in rows] == ["0", "2", ""] and rows[1]["preference"] == "better"
+    doc = json.load(open(tmp_path / "t.json"))
+    assert [t["label_name"] for t in doc["trials"]] == ["bad", "good", None]
+    assert main(["export", str(db), "--csv", str(tmp_path / "t.csv")]) == 1  # no silent overwrite
+    assert "already exists" in capsys.readouterr().err
+    assert main(["export", str(db)]) == 2
+
+    # a damaged study and a foreign file: clear messages, no traceback
+    damaged = tmp_path / "damaged.db"
+    data = bytearray(db.read_bytes())
+    data[100:] = b"\xff" * (len(data) - 100)
+    damaged.write_bytes(bytes(data))
+    foreign = tmp_path / "notes.db"
+    foreign.write_text("not a database")
+    for path in (damaged, foreign, tmp_path / "missing.db"):
+        for cmd in ("status", "run"):
+            assert main([cmd, str(path)]) == 1
+            err = capsys.readouterr().err
+            assert err.startswith("roial: error:") and str(path) in err and "Traceback" not in err
+    proc = subprocess.run(
+        [sys.executable, "-m", "roial_torch.cli", "run", str(damaged)], env=ENV, capture_output=True, text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr and "roial: error:" in proc.stderr
+
+
+def test_simulate_smoke(tmp_path, capsys):
+    out_dir = tmp_path / "sim"
+    assert main(["simulate", "--trials", "6", "--grid", "10", "--seed", "1", "--out", str(out_dir)]) == 0
+    cap = capsys.readouterr()
+    assert "6/6 trials" in cap.err  # progress bar on stderr
+    assert re.search(r"Held-out ordinal label error .* over 1000 random actions: \d\.\d{3}", cap.out)
+    assert "Visits to the true region of avoidance" in cap.out and str(out_dir) in cap.out
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert summary["method"] == "roial" and summary["trials"] == 6 and summary["num_actions"] == 100
+    assert 0 <= summary["label_error"] <= 4
+    lines = (out_dir / "trials.csv").read_text().splitlines()
+    assert len(lines) == 7 and lines[0].startswith("trial,x1,x2,label")
+    assert main(["simulate", "--trials", "3", "--grid", "5", "--method", "random", "--quiet",
+                 "--out", str(tmp_path / "r")]) == 0
+    assert json.loads((tmp_path / "r" / "summary.json").read_text())["method"] == "random"

@@ -1,0 +1,314 @@
+"""Tests of the ROIAL ask/tell loop (roial_torch/loop.py)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from roial_torch.acquisition import ROIInformationGain, region_of_interest
+from roial_torch.loop import ROIAL, SuggestionResult
+from roial_torch.simulation import GPPriorLandscape, SimulatedUser
+from roial_torch.spaces import BoxSpace, FiniteSpace, GridSpace, Parameter, unit_grid
+from roial_torch.studies import StudyConfig, StudyStore
+
+PAPER = dict(
+    thresholds=(-0.5, -0.1, 0.3, 0.7),
+    ordinal_noise=0.1,
+    preference_noise=0.02,
+    lengthscales=0.15,
+    utility_noise=0.01,
+    roi_lambda=-0.45,
+)
+
+
+def _user(space, seed, **kw):
+    return SimulatedUser(
+        GPPriorLandscape(space.dim, lengthscale=0.15, seed=seed),
+        num_categories=5,
+        ordinal_noise=0.1,
+        preference_noise=0.02,
+        seed=seed,
+        space=space,
+        **kw,
+    )
+
+
+def _run(loop: ROIAL, user: SimulatedUser, trials: int) -> list[SuggestionResult]:
+    out, prev = [], None
+    for _ in range(trials):
+        s = loop.suggest()
+        y = user.label(s.action)
+        p = None if prev is None else ("better" if user.prefer(s.action, prev) else "worse")
+        loop.observe(s.action, ordinal=y, preference=p)
+        out.append(s)
+        prev = s.action
+    return out
+
+
+def _label_error(loop: ROIAL, user: SimulatedUser, seed: int) -> float:
+    g = torch.Generator().manual_seed(1000 + seed)
+    X = torch.rand(1000, loop.space.dim, generator=g, dtype=torch.float64)
+    return (loop.predict_labels(X) - user.true_label(X)).abs().double().mean().item()
+
+
+def test_roial_beats_random_on_gp_prior_landscapes():
+    """60 trials on a 20x20 grid, 4 seeds: lower held-out label error, fewer ROA visits."""
+    space = unit_grid(2, 20)
+    err = {"roial": [], "random": []}
+    visits = {"roial": [], "random": []}
+    for seed in range(4):
+        for method in ("roial", "random"):
+            user = _user(space, seed)
+            loop = ROIAL(space, seed=seed, method=method, **PAPER)
+            sugg = _run(loop, user, 60)
+            X = torch.stack([s.action for s in sugg])
+            visits[method].append(int(user.in_region_of_avoidance(X).sum()))
+            err[method].append(_label_error(loop, user, seed))
+            if method == "roial":
+                assert all(s.kind == "acquisition" for s in sugg[1:])
+                assert all(s.num_candidates > 0 for s in sugg[1:])
+    mean_err = {m: sum(v) / len(v) for m, v in err.items()}
+    mean_visits = {m: sum(v) / len(v) for m, v in visits.items()}
+    print("label error", err, "ROA visits", visits)
+    assert mean_err["roial"] < mean_err["random"]
+    assert mean_visits["roial"] < mean_visits["random"]
+
+
+def _scripted(loop: ROIAL, answers, trials):
+    """Run with pre-drawn answers: same answers for every loop (label and preference by trial)."""
+    actions = []
+    for i in range(trials):
+        s = loop.suggest()
+        y, p = answers[i]
+        loop.observe(s.action, ordinal=y, preference=None if i == 0 else p)
+        actions.append(s.action)
+    return torch.stack(actions)
+
+
+def test_reproducible_from_seed():
+    space = unit_grid(2, 15)
+    answers = [(i % 5, "better" if i % 3 else "worse") for i in range(8)]
+    a = _scripted(ROIAL(space, seed=3, **PAPER), answers, 8)
+    b = _scripted(ROIAL(space, seed=3, **PAPER), answers, 8)
+    assert torch.equal(a, b)
+    c = _scripted(ROIAL(space, seed=4, **PAPER), answers, 8)
+    assert not torch.equal(a, c)
+    # suggest() is pure: asking twice gives the same action
+    loop = ROIAL(space, seed=3, **PAPER)
+    _scripted(loop, answers, 5)
+    assert torch.equal(loop.suggest().action, loop.suggest().action)
+
+
+def test_first_suggestion_is_random_and_later_ones_maximise_information():
+    space = unit_grid(2, 10)
+    loop = ROIAL(space, seed=0, **PAPER)
+    s = loop.suggest()
+    assert s.kind == "random" and s.acquisition_value is None and s.trial_index == 0
+    assert space.contains(s.action)
+    loop.observe(s.action, ordinal=2)
+    s2 = loop.suggest()
+    assert s2.kind == "acquisition" and s2.acquisition_value > 0
+    assert s2.num_candidates == s2.num_in_roi <= 100 and not s2.roi_fallback
+    assert torch.equal(s2.action, space.candidates()[s2.index])
+    meta = s2.to_metadata()
+    assert meta["kind"] == "acquisition" and meta["num_candidates"] == s2.num_candidates
+
+
+def test_subset_of_candidates():
+    space = unit_grid(2, 20)
+    loop = ROIAL(space, seed=0, subset_size=30, roi_lambda=None)
+    _scripted(loop, [(2, "better")] * 5, 5)
+    s = loop.suggest()
+    # M unsampled actions plus the sampled ones (5 distinct or fewer)
+    assert 30 < s.num_candidates <= 35 and s.num_in_roi is None
+
+
+def test_roi_fallback_is_reported():
+    space = FiniteSpace([[0.0], [0.5], [1.0]], names=["x"])
+    loop = ROIAL(space, seed=0, lengthscales=0.5, roi_lambda=-3.0)
+    for x in ([0.0], [0.5], [1.0], [0.0], [0.5], [1.0]):
+        loop.observe(x, ordinal=0)
+    assert not bool(loop.roi_mask().any())
+    s = loop.suggest()
+    assert s.roi_fallback and s.num_in_roi == 0 and s.num_candidates == 3
+    assert s.acquisition_value is not None
+
+
+def test_declined_answers_add_nothing():
+    space = unit_grid(2, 10)
+    loop = ROIAL(space, seed=0, **PAPER)
+    X = space.candidates()
+    loop.observe(X[0], ordinal=1)
+    loop.observe(X[1], ordinal=None, preference=None)
+    m = loop.model
+    assert m.comparisons.shape == (0, 2)
+    assert m.ordinal_indices.tolist() == [0]
+    loop.observe(X[2], ordinal=3, preference="better")
+    loop.observe(X[3], preference="worse")
+    m = loop.model
+    # "better": X[2] beats X[1]; "worse": X[2] (previous) beats X[3]
+    assert m.comparisons.tolist() == [[2, 1], [2, 3]]
+    assert m.ordinal_indices.tolist() == [0, 2] and m.ordinal_labels.tolist() == [1, 3]
+    assert [t.label for t in loop.trials] == [1, None, 3, None]
+    assert [t.preference for t in loop.trials] == [None, None, "better", "worse"]
+
+
+def test_repeated_actions_reuse_the_datapoint():
+    space = unit_grid(2, 10)
+    loop = ROIAL(space, seed=0, **PAPER)
+    X = space.candidates()
+    loop.observe(X[5], ordinal=2)
+    loop.observe(X[7], ordinal=3, preference="better")
+    loop.observe(X[5] + 1e-9, ordinal=1, preference="worse")  # same grid action
+    loop.observe(X[5], ordinal=2, preference="better")  # identical to previous: no comparison
+    m = loop.model
+    assert m.num_datapoints == 2
+    assert m.ordinal_indices.tolist() == [0, 1, 0, 0]
+    assert m.comparisons.tolist() == [[1, 0], [1, 0]]
+    assert [t.datapoint for t in loop.trials] == [0, 1, 0, 0]
+    # a candidate equal to the previous action is still scored (ordinal term only)
+    s = loop.suggest()
+    assert s.acquisition_value is not None
+
+
+def test_category_names_and_bad_answers():
+    space = unit_grid(1, 5)
+    loop = ROIAL(space, thresholds=(-0.5, 0.0, 0.5), category_names=("very bad", "bad", "neutral", "good"))
+    with pytest.raises(ValueError, match="first trial"):
+        loop.observe([0.0], ordinal=1, preference="better")
+    with pytest.raises(ValueError, match="not a category"):
+        loop.observe([0.0], ordinal="terrible")
+    with pytest.raises(ValueError, match="0..3"):
+        loop.observe([0.0], ordinal=4)
+    with pytest.raises(ValueError):
+        loop.observe([0.1], ordinal=1)  # not a grid action
+    assert loop.num_trials == 0
+    loop.observe([0.0], ordinal="good")
+    with pytest.raises(ValueError, match="preference"):
+        loop.observe([0.25], ordinal=1, preference="maybe")
+    assert loop.trials[0].label == 3 and loop.num_trials == 1
+
+
+def test_replay_reproduces_the_model_and_the_next_suggestion(tmp_path):
+    space = unit_grid(2, 12)
+    user = _user(space, 5)
+    loop = ROIAL(space, seed=5, **PAPER)
+    _run(loop, user, 15)
+    again = ROIAL(space, seed=5, **PAPER).replay(loop.trials)
+    assert torch.equal(again.model.utility, loop.model.utility)
+    assert torch.equal(again.model.datapoints, loop.model.datapoints)
+    assert torch.equal(again.suggest().action, loop.suggest().action)
+    # through a study store (actions as JSON floats, labels, preferences)
+    config = StudyConfig(
+        name="replay", space=space, categories=[(f"c{i}", "") for i in range(5)],
+        lengthscales=(0.15, 0.15), thresholds=PAPER["thresholds"], ordinal_noise=0.1, preference_noise=0.02,
+        utility_noise=0.01, roi_lambda=-0.45, subset_size="all", seed=5, training_trials=40,
+    )
+    with StudyStore.create(tmp_path / "s.db", config) as store:
+        for t in loop.trials:
+            store.append_trial(t.action.tolist(), label=t.label, preference=t.preference)
+        stored = store.trials()
+    from_store = ROIAL.from_config(config).replay(stored)
+    assert torch.equal(from_store.model.utility, loop.model.utility)
+    assert torch.equal(from_store.suggest().action, loop.suggest().action)
+
+
+def test_refit_every_k_trials_and_replay():
+    mlls = pytest.importorskip("roial_torch.mlls")
+    if not hasattr(mlls, "fit_hyperparameters"):
+        pytest.skip("roial_torch.mlls.fit_hyperparameters is not available yet")
+    space = unit_grid(2, 10)
+    user = _user(space, 1)
+    loop = ROIAL(space, seed=1, refit_every=4, **PAPER)
+    _run(loop, user, 9)
+    assert [r["after_trial"] for r in loop.refits] == [3, 7]
+    again = ROIAL(space, seed=1, refit_every=4, **PAPER).replay(loop.trials)
+    assert len(again.refits) == 2
+    assert torch.equal(again.model.utility, loop.model.utility)
+    assert torch.equal(again.thresholds, loop.thresholds)
+
+
+def test_validation_phase_and_confusion_matrix():
+    space = unit_grid(2, 15)
+    user = _user(space, 2)
+    loop = ROIAL(space, seed=2, training_trials=20, validation_trials=8, **PAPER)
+    _run(loop, user, 20)
+    trained = {int(space.index(t.action)) for t in loop.trials}
+    plan = loop.suggest_validation()
+    assert len(plan) == 8
+    assert all(s.kind == "validation" and s.index not in trained for s in plan)
+    assert len({s.index for s in plan}) == 8
+    predicted = [s.predicted_label for s in plan]
+    assert all(p > 0 for p in predicted)  # nothing predicted in the region of avoidance
+    assert torch.equal(loop.predict_labels(torch.stack([s.action for s in plan])), torch.tensor(predicted))
+    counts = torch.bincount(loop.predict_labels(space.candidates()), minlength=5)
+    for c in range(1, 5):  # at least 2 per non-avoided category, where the model predicts one
+        if counts[c] >= 2:
+            assert predicted.count(c) >= 2 or sum(predicted.count(k) for k in range(1, 5)) == 8
+    utility = loop.model.utility.clone()
+    reported = []
+    for k in range(8):
+        s = loop.suggest()
+        assert s.kind == "validation" and torch.equal(s.action, plan[k].action)
+        y = user.label(s.action)
+        reported.append(y)
+        loop.observe(s.action, ordinal=y if k != 3 else None, preference="better")
+    assert torch.equal(loop.model.utility, utility)  # validation answers do not train the model
+    rep = loop.validation_report()
+    assert rep.confusion.shape == (5, 5) and int(rep.confusion.sum()) == rep.num_trials == 7
+    pairs = [(reported[k], predicted[k]) for k in range(8) if k != 3]
+    for y, p in pairs:
+        assert rep.confusion[y, p] >= 1
+    assert rep.accuracy == pytest.approx(sum(y == p for y, p in pairs) / 7)
+    assert rep.mean_absolute_error == pytest.approx(sum(abs(y - p) for y, p in pairs) / 7)
+    assert "accuracy" in rep.format()
+    # predictive-argmax labels are also available
+    assert loop.predict_labels(space.candidates()[:5], method="predictive").shape == (5,)
+
+
+def test_box_space_suggestions_stay_in_bounds():
+    space = BoxSpace([Parameter("a", 0.0, 2.0, units="m"), Parameter("b", -1.0, 1.0)])
+    loop = ROIAL(space, seed=0, subset_size=256, lengthscales=(0.4, 0.4))
+    prev = None
+    for i in range(4):
+        s = loop.suggest()
+        assert space.contains(s.action)
+        loop.observe(s.action, ordinal=i % 5, preference=None if prev is None else "better")
+        prev = s.action
+    assert loop.model.num_datapoints == 4
+
+
+def test_from_config_converts_lengthscales_to_the_unit_cube():
+    space = GridSpace([Parameter("len", 0.1, 0.2, num_values=5, units="m"), Parameter("t", 1.0, 3.0, num_values=3)])
+    config = StudyConfig(
+        name="c", space=space, categories=[("bad", ""), ("ok", ""), ("good", "")], lengthscales=(0.02, 1.0),
+        outputscale=2.0, thresholds=(-0.5, 0.5), roi_lambda=0.45, seed=7,
+    )
+    loop = ROIAL.from_config(config)
+    loop.observe(space.candidates()[0], ordinal="ok")
+    k = loop.model.covar_module
+    assert torch.allclose(k.base_kernel.lengthscale.detach(), torch.tensor([[0.2, 0.5]], dtype=torch.float64))
+    assert float(k.outputscale) == pytest.approx(2.0)
+    assert loop.thresholds.tolist() == pytest.approx([-0.5, 0.5])
+    assert loop.roi_lambda == 0.45 and loop.seed == 7 and loop.trials[0].label == 1
+
+
+def test_suggestion_maximises_the_information_gain_over_the_roi():
+    space = unit_grid(2, 8)
+    user = _user(space, 0)
+    loop = ROIAL(space, seed=0, **PAPER)
+    _run(loop, user, 6)
+    suggestion = loop.suggest()
+    # independent: score every candidate with the acquisition and apply the ROI by hand
+    U = space.normalize(space.candidates())
+    prev = loop._previous_unit().unsqueeze(0)
+    acq = ROIInformationGain(loop.model, prev)
+    with torch.no_grad():
+        values = acq(U.unsqueeze(-2))
+    inside = region_of_interest(loop.model, U, loop.roi_lambda)
+    assert suggestion.num_in_roi == int(inside.sum())
+    best = int(torch.where(inside, values, torch.full_like(values, -math.inf)).argmax())
+    assert suggestion.index == best
+    assert suggestion.acquisition_value == pytest.approx(float(values[best]), abs=1e-12)
