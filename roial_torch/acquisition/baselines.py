@@ -35,22 +35,7 @@ class ROIUncertaintySampling(ROIAcquisitionFunction):
         >>> x_next, _ = optimize_acqf_discrete(acqf, q=1, choices=grid)
     """
 
-    def __init__(
-        self,
-        model: Model,
-        *,
-        roi_lambda: float | None = None,
-        roi_threshold: float | None = None,
-        roi_penalty: str = "hard",
-        roi_temperature: float | None = None,
-    ) -> None:
-        super().__init__(
-            model,
-            roi_lambda=roi_lambda,
-            roi_threshold=roi_threshold,
-            roi_penalty=roi_penalty,
-            roi_temperature=roi_temperature,
-        )
+    # __init__ is ROIAcquisitionFunction's: (model, *, roi_lambda, roi_threshold, ...)
 
     @t_batch_mode_transform(expected_q=1)
     def forward(self, X: Tensor) -> Tensor:

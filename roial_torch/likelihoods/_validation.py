@@ -46,3 +46,21 @@ def if_learnable(raw_name: str, setter: str):
             getattr(module, setter)(value)
 
     return closure
+
+
+class NoiseMixin:
+    """The ``noise`` hyperparameter of a likelihood: ``raw_noise`` through its constraint."""
+
+    @property
+    def noise(self) -> Tensor:
+        """The noise :math:`c > 0` (shape ``1``)."""
+        return self.raw_noise_constraint.transform(self.raw_noise)
+
+    @noise.setter
+    def noise(self, value) -> None:
+        self._set_noise(value)
+
+    def _set_noise(self, value) -> None:
+        if not torch.is_tensor(value) or not value.requires_grad:
+            value = as_positive_scalar(value, "noise").to(self.raw_noise).reshape(1)
+        self.initialize(raw_noise=self.raw_noise_constraint.inverse_transform(value))

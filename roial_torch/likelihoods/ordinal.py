@@ -13,6 +13,7 @@ from torch import Tensor
 from torch.distributions import Categorical
 
 from roial_torch.likelihoods._validation import as_increasing_vector, as_positive_scalar
+from roial_torch.likelihoods._validation import NoiseMixin
 from roial_torch.likelihoods._validation import if_learnable as _if_learnable
 from roial_torch.likelihoods.links import (
     cdf_interval_derivatives,
@@ -22,7 +23,7 @@ from roial_torch.likelihoods.links import (
 )
 
 
-class OrdinalLikelihood(Likelihood):
+class OrdinalLikelihood(NoiseMixin, Likelihood):
     r"""Ordinal (graded) feedback on a latent utility.
 
     With thresholds :math:`-\infty = b_0 < b_1 < \dots < b_{r-1} < b_r = +\infty`, noise
@@ -110,19 +111,6 @@ class OrdinalLikelihood(Likelihood):
         )
 
     # ------------------------------------------------------------------ hyperparameters
-    @property
-    def noise(self) -> Tensor:
-        """The ordinal noise :math:`c_o` (shape ``1``)."""
-        return self.raw_noise_constraint.transform(self.raw_noise)
-
-    @noise.setter
-    def noise(self, value) -> None:
-        self._set_noise(value)
-
-    def _set_noise(self, value) -> None:
-        if not torch.is_tensor(value) or not value.requires_grad:
-            value = as_positive_scalar(value, "noise").to(self.raw_noise).reshape(1)
-        self.initialize(raw_noise=self.raw_noise_constraint.inverse_transform(value))
 
     def _set_first_threshold(self, value) -> None:
         self.initialize(raw_first_threshold=torch.as_tensor(value).to(self.raw_first_threshold).reshape(1))

@@ -12,7 +12,8 @@ from gpytorch.priors import LogNormalPrior, Prior
 from torch import Tensor
 from torch.distributions import Bernoulli
 
-from roial_torch.likelihoods._validation import as_positive_scalar, if_learnable as _if_learnable
+from roial_torch.likelihoods._validation import NoiseMixin, as_positive_scalar
+from roial_torch.likelihoods._validation import if_learnable as _if_learnable
 from roial_torch.likelihoods.links import (
     cdf_interval_derivatives,
     expected_cdf,
@@ -21,7 +22,7 @@ from roial_torch.likelihoods.links import (
 )
 
 
-class PreferenceLikelihood(Likelihood):
+class PreferenceLikelihood(NoiseMixin, Likelihood):
     r"""Pairwise preference feedback on a latent utility.
 
     .. math::
@@ -59,19 +60,6 @@ class PreferenceLikelihood(Likelihood):
             noise_prior = LogNormalPrior(c.log().reshape(1), torch.full((1,), 0.5, dtype=c.dtype))
         self.register_prior("noise_prior", noise_prior, lambda m: m.noise, _if_learnable("raw_noise", "_set_noise"))
 
-    @property
-    def noise(self) -> Tensor:
-        """The preference noise :math:`c_p` (shape ``1``)."""
-        return self.raw_noise_constraint.transform(self.raw_noise)
-
-    @noise.setter
-    def noise(self, value) -> None:
-        self._set_noise(value)
-
-    def _set_noise(self, value) -> None:
-        if not torch.is_tensor(value) or not value.requires_grad:
-            value = as_positive_scalar(value, "noise").to(self.raw_noise).reshape(1)
-        self.initialize(raw_noise=self.raw_noise_constraint.inverse_transform(value))
 
     def log_likelihood(self, difference: Tensor) -> Tensor:
         r""":math:`\log g(\Delta / c_p)` for utility differences :math:`\Delta = f_w - f_l`."""
