@@ -1,0 +1,528 @@
+r"""Matplotlib views of a ROIAL model, loop, study and simulation (the paper's figures).
+
+- :func:`plot_posterior_1d`: posterior mean, a credible band, the ROI and the threshold
+  :math:`b_1` of a 1-D model, with the queried actions (the paper's Fig. 1).
+- :func:`plot_landscape_2d`: a heatmap over two parameters of a finite action space,
+  averaged over the other parameters (the paper's Fig. 4), with the sampled actions.
+- :func:`plot_confusion_matrix`: reported versus predicted validation labels, with the
+  region-of-avoidance block outlined (the paper's Fig. 6).
+- :func:`plot_learning_curves`: an error against the trial number, mean and standard
+  deviation over seeds, one curve per method (the paper's Figs. 3 and 5).
+- :func:`plot_ordinal_likelihood`: :math:`P(y \mid f)` of every category against ``f``.
+
+Every function takes an optional ``ax=`` (a new figure is made when it is ``None``) and
+returns the Axes it drew on. Matplotlib is imported inside the functions only, and
+``pyplot`` only when a new figure is needed, so importing this module never touches a
+display (headless sessions get matplotlib's non-interactive fallback backend).
+
+Artists carry a ``gid`` (``artist.get_gid()``) saying what they show, so that tests and
+scripts can find them: ``"posterior_mean"``, ``"credible_band"``, ``"roi"``,
+``"threshold"``, ``"true_threshold"``, ``"true_utility"``, ``"datapoints"``, ``"heatmap"``,
+``"actions"``, ``"confusion"``, ``"roi_block"``, ``"mean_<name>"``, ``"std_<name>"``,
+``"category_<y>"``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from roial_torch.likelihoods import OrdinalLikelihood
+from roial_torch.loop import ROIAL, ValidationReport
+from roial_torch.models import OrdinalPreferenceGP
+from roial_torch.spaces import ActionSpace
+
+__all__ = [
+    "landscape_values",
+    "plot_confusion_matrix",
+    "plot_landscape_2d",
+    "plot_learning_curves",
+    "plot_ordinal_likelihood",
+    "plot_posterior_1d",
+    "roi_block",
+]
+
+QUANTITIES = ("mean", "std", "label")
+NORMALIZATIONS = ("column", "row", None)
+
+
+def _new_axes(ax: Any = None) -> Any:
+    if ax is not None:
+        return ax
+    import matplotlib.pyplot as plt
+
+    _, ax = plt.subplots()
+    return ax
+
+
+def _numpy(t: Any) -> np.ndarray:
+    if torch.is_tensor(t):
+        return t.detach().cpu().double().numpy()
+    return np.asarray(t, dtype=float)
+
+
+def _axis_label(space: ActionSpace | None, k: int, default: str) -> str:
+    if space is None:
+        return default
+    name, units = space.names[k], space.units[k]
+    return f"{name} ({units})" if units else name
+
+
+# ---------------------------------------------------------------------- 1-D posterior
+def plot_posterior_1d(
+    model: OrdinalPreferenceGP | ROIAL,
+    X: Tensor,
+    *,
+    roi_lambda: float | None = None,
+    true_utility: Callable[[Tensor], Tensor] | Tensor | None = None,
+    true_threshold: float | None = None,
+    ax: Any = None,
+) -> Any:
+    r"""The posterior of a 1-D model as in the paper's Fig. 1.
+
+    Draws the posterior mean :math:`\mu(x)`, a shaded band :math:`\mu \pm |\lambda|\sigma`
+    (:math:`\mu \pm 2\sigma` when ``roi_lambda`` is ``None``), the model's first threshold
+    :math:`b_1` as a dotted line, the queried actions as ``"x"`` markers at their MAP
+    utilities, and, with ``roi_lambda``, the region of interest
+    :math:`\mu + \lambda\sigma > b_1` as a light strip along the x axis.
+
+    Args:
+        model: A 1-D :class:`~roial_torch.models.OrdinalPreferenceGP` (``X`` in its input
+            coordinates), or a 1-D :class:`~roial_torch.loop.ROIAL` loop (``X`` in user
+            units; its model lives on the unit cube).
+        X: ``N x 1`` (or ``N``) inputs at which to draw the posterior.
+        roi_lambda: The ROI's :math:`\lambda` (the band is then :math:`\pm|\lambda|\sigma`).
+            For a loop, default: the loop's own ``roi_lambda``.
+        true_utility: Optional true utility: a callable on ``N x 1`` inputs or ``N`` values.
+        true_threshold: Optional true :math:`b_1`, drawn as a solid grey line.
+        ax: Axes to draw on (default: a new figure).
+
+    Returns:
+        The Axes.
+    """
+    X = torch.as_tensor(X)
+    if not X.is_floating_point():
+        X = X.double()
+    if X.dim() == 1:
+        X = X.unsqueeze(-1)
+    if X.dim() != 2 or X.shape[-1] != 1:
+        raise ValueError(f"X must be N x 1 (a 1-D model), got shape {tuple(X.shape)}.")
+    if isinstance(model, ROIAL):
+        loop = model
+        if loop.space.dim != 1:
+            raise ValueError(f"plot_posterior_1d needs a 1-D loop, got {loop.space.dim} parameters.")
+        if roi_lambda is None:
+            roi_lambda = loop.roi_lambda
+        mean, var = loop.predict(X)
+        b1 = float(loop.thresholds[0])
+        gp = loop.model
+        data_x = None if gp is None else loop.space.unnormalize(gp.datapoints)
+        xlabel = _axis_label(loop.space, 0, "x")
+    elif isinstance(model, OrdinalPreferenceGP):
+        gp = model
+        if gp.datapoints.shape[-1] != 1:
+            raise ValueError(f"plot_posterior_1d needs a 1-D model, got {gp.datapoints.shape[-1]} inputs.")
+        with torch.no_grad():
+            mean, var = gp.predict(X.to(gp.datapoints))
+        b1 = float(gp.ordinal_likelihood.thresholds.detach()[0])
+        data_x = gp.datapoints
+        xlabel = "x"
+    else:
+        raise TypeError(f"model must be an OrdinalPreferenceGP or a ROIAL loop, got {type(model).__name__}.")
+    ax = _new_axes(ax)
+    x = _numpy(X[:, 0])
+    m = _numpy(mean)
+    s = np.sqrt(np.clip(_numpy(var), 0.0, None))
+    width = 2.0 if roi_lambda is None else abs(float(roi_lambda))
+    band_label = r"$\mu \pm 2\sigma$" if roi_lambda is None else rf"$\mu \pm {width:g}\sigma$"
+    band = ax.fill_between(x, m - width * s, m + width * s, color="C0", alpha=0.25, linewidth=0, label=band_label)
+    band.set_gid("credible_band")
+    (line,) = ax.plot(x, m, color="C0", label="posterior mean")
+    line.set_gid("posterior_mean")
+    thr = ax.axhline(b1, color="0.4", linestyle=":", label=r"model $b_1$")
+    thr.set_gid("threshold")
+    if true_threshold is not None:
+        t = ax.axhline(float(true_threshold), color="0.4", linestyle="-", linewidth=1, label=r"true $b_1$")
+        t.set_gid("true_threshold")
+    if true_utility is not None:
+        values = true_utility(X) if callable(true_utility) else true_utility
+        (tl,) = ax.plot(x, _numpy(values).reshape(-1), color="C1", label="true utility")
+        tl.set_gid("true_utility")
+    if roi_lambda is not None:
+        inside = m + float(roi_lambda) * s > b1
+        strip = ax.fill_between(
+            x, 0.0, 0.03, where=inside, transform=ax.get_xaxis_transform(), color="C2", alpha=0.6,
+            linewidth=0, label="ROI",
+        )
+        strip.set_gid("roi")
+    if gp is not None:
+        with torch.no_grad():
+            f_hat = gp.utility
+        (pts,) = ax.plot(
+            _numpy(data_x[:, 0]), _numpy(f_hat), "x", color="k", markersize=7, linestyle="none", label="queried"
+        )
+        pts.set_gid("datapoints")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("utility")
+    ax.legend(loc="best", fontsize="small")
+    return ax
+
+
+# ---------------------------------------------------------------------- likelihood
+def plot_ordinal_likelihood(
+    likelihood: OrdinalLikelihood | OrdinalPreferenceGP,
+    f: Tensor | None = None,
+    *,
+    category_names: Sequence[str] | None = None,
+    ax: Any = None,
+) -> Any:
+    r"""Category probabilities :math:`P(y \mid f)` against the latent utility ``f``.
+
+    Args:
+        likelihood: An :class:`~roial_torch.likelihoods.OrdinalLikelihood` (or a model, whose
+            ``ordinal_likelihood`` is used).
+        f: Utilities to evaluate (default: 400 points spanning the thresholds with a margin
+            of four noise levels on either side).
+        category_names: Legend entries (default ``y = 0``, ``y = 1``, ...).
+        ax: Axes to draw on.
+
+    Returns:
+        The Axes; category ``y`` is the line with gid ``"category_<y>"``, the thresholds are
+        dotted vertical lines with gid ``"threshold"``.
+    """
+    lik = likelihood.ordinal_likelihood if isinstance(likelihood, OrdinalPreferenceGP) else likelihood
+    b = lik.thresholds.detach()
+    if f is None:
+        c = float(lik.noise.detach().reshape(-1)[0])
+        f = torch.linspace(float(b[0]) - 4 * c - 0.2, float(b[-1]) + 4 * c + 0.2, 400, dtype=b.dtype)
+    f = torch.as_tensor(f).to(b)
+    with torch.no_grad():
+        probs = lik.log_probs(f).exp()
+    r = probs.shape[-1]
+    names = list(category_names) if category_names is not None else [f"y = {k}" for k in range(r)]
+    ax = _new_axes(ax)
+    for k in range(r):
+        (line,) = ax.plot(_numpy(f), _numpy(probs[:, k]), label=names[k])
+        line.set_gid(f"category_{k}")
+    for v in b.tolist():
+        ax.axvline(v, color="0.5", linestyle=":", linewidth=1).set_gid("threshold")
+    ax.set_xlabel("latent utility $f$")
+    ax.set_ylabel(r"$P(y \mid f)$")
+    ax.set_ylim(0, 1.02)
+    ax.legend(loc="best", fontsize="small")
+    return ax
+
+
+# ---------------------------------------------------------------------- 2-D landscape
+def _source_values(source: Any, space: ActionSpace, X: Tensor, quantity: str, normalize: bool) -> Tensor:
+    """``N`` values of ``quantity`` at the actions ``X`` (user units)."""
+    if quantity not in QUANTITIES:
+        raise ValueError(f"quantity must be one of {QUANTITIES}, got {quantity!r}.")
+    if isinstance(source, ROIAL):
+        if quantity == "label":
+            return source.predict_labels(X).double()
+        mean, var = source.predict(X)
+        return mean if quantity == "mean" else var.clamp_min(0).sqrt()
+    if isinstance(source, OrdinalPreferenceGP):
+        U = space.normalize(X) if normalize else X
+        with torch.no_grad():
+            mean, var = source.predict(U.to(source.datapoints))
+        if quantity == "mean":
+            return mean
+        if quantity == "std":
+            return var.clamp_min(0).sqrt()
+        b = source.ordinal_likelihood.thresholds.detach()
+        return torch.bucketize(mean.contiguous(), b.contiguous(), right=True).double()
+    # A simulated user (true utility and labels) or a plain function of user-unit actions.
+    if quantity == "std":
+        raise ValueError("quantity='std' needs a model or a loop (a true utility has no uncertainty).")
+    if hasattr(source, "f") and hasattr(source, "true_label"):
+        return (source.f(X) if quantity == "mean" else source.true_label(X)).double()
+    if callable(source):
+        if quantity == "label":
+            raise ValueError("quantity='label' of a plain function is undefined; pass a SimulatedUser, model or loop.")
+        return torch.as_tensor(source(X)).double().reshape(-1)
+    raise TypeError(f"cannot plot a {type(source).__name__}: give a ROIAL loop, a model, a SimulatedUser or a function.")
+
+
+def landscape_values(
+    source: Any,
+    space: ActionSpace,
+    *,
+    dims: tuple[int, int] = (0, 1),
+    quantity: str = "mean",
+    normalize: bool = True,
+) -> tuple[Tensor, Tensor, Tensor]:
+    r"""The averaged values behind :func:`plot_landscape_2d`.
+
+    For every pair of values ``(a, b)`` taken by parameters ``dims`` among the actions of
+    the finite ``space``, the mean of ``quantity`` over the actions with those two values
+    (i.e. averaged over the remaining parameters, as in the paper's Fig. 4).
+
+    Returns:
+        ``(values_0, values_1, Z)``: the sorted distinct values of the two parameters
+        (``n_0`` and ``n_1``) and the ``n_1 x n_0`` averages (rows: the second parameter, as
+        an image is drawn), ``nan`` where no action has that pair.
+    """
+    if not space.is_finite:
+        raise TypeError(f"plot_landscape_2d needs a finite space, got a continuous {type(space).__name__}.")
+    i, j = (int(d) for d in dims)
+    if i == j or not (0 <= i < space.dim and 0 <= j < space.dim):
+        raise ValueError(f"dims must be two different parameter indices in 0..{space.dim - 1}, got {dims!r}.")
+    X = space.candidates()
+    v = _source_values(source, space, X, quantity, normalize).double().reshape(-1)
+    a, ia = torch.unique(X[:, i], sorted=True, return_inverse=True)
+    b, ib = torch.unique(X[:, j], sorted=True, return_inverse=True)
+    flat = ib * a.numel() + ia
+    total = torch.zeros(a.numel() * b.numel(), dtype=torch.float64).index_add_(0, flat, v)
+    count = torch.zeros_like(total).index_add_(0, flat, torch.ones_like(v))
+    Z = (total / count).reshape(b.numel(), a.numel())
+    return a, b, Z
+
+
+def _edges(values: np.ndarray) -> np.ndarray:
+    if values.size == 1:
+        return np.array([values[0] - 0.5, values[0] + 0.5])
+    mid = (values[1:] + values[:-1]) / 2
+    return np.concatenate([[2 * values[0] - mid[0]], mid, [2 * values[-1] - mid[-1]]])
+
+
+def plot_landscape_2d(
+    model_or_loop: Any,
+    space: ActionSpace | None = None,
+    *,
+    dims: tuple[int, int] = (0, 1),
+    quantity: str = "mean",
+    normalize: bool = True,
+    show_actions: bool = True,
+    colorbar: bool = True,
+    vmin: float | None = None,
+    vmax: float | None = None,
+    cmap: str | None = None,
+    ax: Any = None,
+) -> Any:
+    r"""Heatmap over two parameters of a finite space, averaged over the others.
+
+    Args:
+        model_or_loop: What to draw:
+
+            - a :class:`~roial_torch.loop.ROIAL` loop: its posterior (``space`` defaults to
+              the loop's); the training actions are overlaid;
+            - an :class:`~roial_torch.models.OrdinalPreferenceGP`: its posterior at
+              ``space.normalize(actions)`` (``normalize=False``: at the actions as they are);
+              its datapoints are overlaid;
+            - a :class:`~roial_torch.simulation.SimulatedUser` (anything with ``f`` and
+              ``true_label``) or a function of ``N x d`` user-unit actions: the truth.
+        space: A finite action space (its parameter names and units label the axes).
+        dims: The two parameters shown (x axis, y axis).
+        quantity: ``"mean"`` (posterior mean / true utility), ``"std"`` (posterior standard
+            deviation) or ``"label"`` (predicted category of the posterior mean / true
+            label; averaged, so fractional).
+        normalize: For a bare model, whether it takes unit-cube inputs (as ROIAL's does).
+        show_actions: Overlay the sampled actions (``"x"`` markers, gid ``"actions"``).
+        colorbar: Add a colorbar.
+        vmin, vmax, cmap: Colour scale (labels default to ``0 .. r-1``).
+        ax: Axes to draw on.
+
+    Returns:
+        The Axes; the heatmap is a ``QuadMesh`` with gid ``"heatmap"`` whose array is the
+        ``Z`` of :func:`landscape_values`.
+    """
+    if space is None:
+        if not isinstance(model_or_loop, ROIAL):
+            raise TypeError("space is required unless a ROIAL loop is given.")
+        space = model_or_loop.space
+    a, b, Z = landscape_values(model_or_loop, space, dims=dims, quantity=quantity, normalize=normalize)
+    i, j = (int(d) for d in dims)
+    if quantity == "label":
+        r = _num_categories(model_or_loop)
+        if r is not None:
+            vmin = 0 if vmin is None else vmin
+            vmax = r - 1 if vmax is None else vmax
+    ax = _new_axes(ax)
+    mesh = ax.pcolormesh(
+        _edges(_numpy(a)), _edges(_numpy(b)), _numpy(Z), shading="flat", vmin=vmin, vmax=vmax,
+        cmap=cmap or ("viridis" if quantity != "std" else "magma"),
+    )
+    mesh.set_gid("heatmap")
+    if colorbar:
+        title = {"mean": "utility", "std": "posterior std", "label": "label"}[quantity]
+        ax.figure.colorbar(mesh, ax=ax, label=f"{title} (averaged)" if space.dim > 2 else title)
+    if show_actions:
+        actions = _sampled_actions(model_or_loop, space, normalize)
+        if actions is not None and actions.shape[0]:
+            (pts,) = ax.plot(
+                _numpy(actions[:, i]), _numpy(actions[:, j]), "x", color="red", markersize=6, linestyle="none",
+                label="sampled",
+            )
+            pts.set_gid("actions")
+    ax.set_xlabel(_axis_label(space, i, f"x{i + 1}"))
+    ax.set_ylabel(_axis_label(space, j, f"x{j + 1}"))
+    return ax
+
+
+def _num_categories(source: Any) -> int | None:
+    if isinstance(source, ROIAL):
+        return source.num_categories
+    if isinstance(source, OrdinalPreferenceGP):
+        return int(source.ordinal_likelihood.num_categories)
+    return getattr(source, "num_categories", None)
+
+
+def _sampled_actions(source: Any, space: ActionSpace, normalize: bool) -> Tensor | None:
+    if isinstance(source, ROIAL):
+        rows = [t.action for t in source.trials if t.phase == "training"]
+        return torch.stack(rows) if rows else None
+    if isinstance(source, OrdinalPreferenceGP):
+        return space.unnormalize(source.datapoints) if normalize else source.datapoints
+    return None
+
+
+# ---------------------------------------------------------------------- confusion matrix
+def roi_block(confusion: Tensor | np.ndarray) -> np.ndarray:
+    r"""The 2 x 2 region-of-avoidance block of an ``r x r`` confusion matrix.
+
+    Rows and columns: lowest category (label 0, the region of avoidance) versus the rest;
+    ``block[0, 1]`` counts actions reported in the lowest category but predicted above it.
+    """
+    C = _numpy(confusion)
+    return np.array([[C[0, 0], C[0, 1:].sum()], [C[1:, 0].sum(), C[1:, 1:].sum()]])
+
+
+def plot_confusion_matrix(
+    report_or_matrix: ValidationReport | Tensor | np.ndarray,
+    *,
+    category_names: Sequence[str] | None = None,
+    normalize: str | None = "column",
+    annotate: bool = True,
+    ax: Any = None,
+) -> Any:
+    r"""Reported (rows) versus predicted (columns) validation labels, ROI block outlined.
+
+    Args:
+        report_or_matrix: A :class:`~roial_torch.loop.ValidationReport` or an ``r x r``
+            count matrix ``C[reported, predicted]``.
+        category_names: Tick labels (default: the report's, else ``0 .. r-1``).
+        normalize: ``"column"`` (default, as in the paper): each column divided by its sum,
+            the fraction of the actions predicted in a category that got each reported
+            label; ``"row"``: each row by its sum; ``None``: counts. Empty columns (rows)
+            are ``nan`` and left blank.
+        annotate: Write the value (and the count) in each cell.
+        ax: Axes to draw on.
+
+    Returns:
+        The Axes. The image (gid ``"confusion"``) holds the drawn matrix; two rectangles
+        with gid ``"roi_block"`` outline the region-of-avoidance cell ``(0, 0)`` and the
+        block of the other categories, so the off-diagonal blocks are the ROA/ROI
+        confusions (see :func:`roi_block`).
+    """
+    if isinstance(report_or_matrix, ValidationReport):
+        C = _numpy(report_or_matrix.confusion)
+        if category_names is None:
+            category_names = report_or_matrix.category_names
+    else:
+        C = _numpy(report_or_matrix)
+    if C.ndim != 2 or C.shape[0] != C.shape[1] or C.shape[0] < 2:
+        raise ValueError(f"the confusion matrix must be r x r with r >= 2, got shape {C.shape}.")
+    if normalize not in NORMALIZATIONS:
+        raise ValueError(f"normalize must be 'column', 'row' or None, got {normalize!r}.")
+    r = C.shape[0]
+    names = list(category_names) if category_names is not None else [str(k) for k in range(r)]
+    if len(names) != r:
+        raise ValueError(f"{r} categories, but {len(names)} category names.")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if normalize == "column":
+            M = C / C.sum(0, keepdims=True)
+        elif normalize == "row":
+            M = C / C.sum(1, keepdims=True)
+        else:
+            M = C.astype(float)
+    from matplotlib.patches import Rectangle
+
+    ax = _new_axes(ax)
+    im = ax.imshow(M, cmap="Blues", vmin=0, vmax=1 if normalize else max(1.0, float(np.nanmax(M))), origin="upper")
+    im.set_gid("confusion")
+    if annotate:
+        for y in range(r):
+            for x in range(r):
+                if np.isnan(M[y, x]):
+                    continue
+                text = f"{M[y, x]:.2f}\n({int(C[y, x])})" if normalize else f"{int(C[y, x])}"
+                dark = M[y, x] > (0.6 if normalize else 0.6 * np.nanmax(M))
+                ax.text(x, y, text, ha="center", va="center", fontsize="small", color="white" if dark else "black")
+    for xy, size in (((-0.5, -0.5), 1), ((0.5, 0.5), r - 1)):
+        rect = Rectangle(xy, size, size, fill=False, edgecolor="red", linewidth=2.5)
+        rect.set_gid("roi_block")
+        ax.add_patch(rect)
+    ax.set_xticks(range(r), names, rotation=30, ha="right")
+    ax.set_yticks(range(r), names)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("reported")
+    B = roi_block(C)
+    n = B.sum()
+    if n:
+        ax.set_title(f"ROA vs ROI agreement {(B[0, 0] + B[1, 1]) / n:.2f} ({int(n)} trials)", fontsize="medium")
+    return ax
+
+
+# ---------------------------------------------------------------------- learning curves
+def plot_learning_curves(
+    results: Mapping[str, Any],
+    *,
+    trials: Sequence[float] | np.ndarray | None = None,
+    xlabel: str = "trial",
+    ylabel: str = "held-out label error",
+    std: bool = True,
+    ax: Any = None,
+) -> Any:
+    r"""Mean (line) and mean :math:`\pm` standard deviation (band) over seeds, per method.
+
+    Args:
+        results: Method name -> ``seeds x T`` array (a 1-D array is one seed) of an error
+            measured after each of ``T`` evaluation points. ``nan`` entries (a seed not
+            evaluated there) are ignored.
+        trials: The ``T`` trial numbers of the columns (default ``1 .. T``).
+        xlabel, ylabel: Axis labels.
+        std: Draw the standard-deviation band (population std over seeds, ``ddof=0``).
+        ax: Axes to draw on.
+
+    Returns:
+        The Axes; method ``name``'s mean line has gid ``"mean_<name>"`` and its band
+        ``"std_<name>"``.
+
+    Example:
+        >>> plot_learning_curves({"ROIAL": errors_roial, "random": errors_random},
+        ...                      trials=[5, 10, 15, 20])
+    """
+    if not results:
+        raise ValueError("results is empty: give at least one method.")
+    ax = _new_axes(ax)
+    for k, (name, values) in enumerate(results.items()):
+        E = _numpy(values)
+        if E.ndim == 1:
+            E = E[None, :]
+        if E.ndim != 2:
+            raise ValueError(f"results[{name!r}] must be seeds x trials, got shape {E.shape}.")
+        T = E.shape[1]
+        x = np.arange(1, T + 1) if trials is None else np.asarray(trials, dtype=float)
+        if x.shape != (T,):
+            raise ValueError(f"trials has {x.size} entries but results[{name!r}] has {T} columns.")
+        with warnings.catch_warnings():  # an all-nan column is a nan mean, not a warning
+            warnings.simplefilter("ignore", RuntimeWarning)
+            m = np.nanmean(E, axis=0)
+            s = np.nanstd(E, axis=0)
+        color = f"C{k % 10}"
+        (line,) = ax.plot(x, m, color=color, label=f"{name} ({E.shape[0]} seeds)")
+        line.set_gid(f"mean_{name}")
+        if std:
+            band = ax.fill_between(x, m - s, m + s, color=color, alpha=0.2, linewidth=0)
+            band.set_gid(f"std_{name}")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(loc="best", fontsize="small")
+    return ax

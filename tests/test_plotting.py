@@ -1,0 +1,212 @@
+"""Numbers drawn by roial_torch.plotting equal the model's, computed independently."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+import torch
+
+from roial_torch.loop import ROIAL, ValidationReport
+from roial_torch.models import OrdinalPreferenceGP
+from roial_torch.plotting import (
+    landscape_values,
+    plot_confusion_matrix,
+    plot_landscape_2d,
+    plot_learning_curves,
+    plot_ordinal_likelihood,
+    plot_posterior_1d,
+    roi_block,
+)
+from roial_torch.simulation import GPPriorLandscape, SimulatedUser
+from roial_torch.spaces import GridSpace, Parameter
+
+
+@pytest.fixture(autouse=True)
+def _close_figures():
+    torch.set_num_threads(1)
+    yield
+    plt.close("all")
+
+
+def by_gid(ax, gid):
+    artists = [a for a in [*ax.lines, *ax.collections, *ax.patches, *ax.images] if a.get_gid() == gid]
+    return artists
+
+
+def model_1d():
+    X = torch.tensor([[0.1], [0.4], [0.7], [0.9]], dtype=torch.float64)
+    return OrdinalPreferenceGP(X, ordinal_indices=[0, 1, 2, 3], ordinal_labels=[0, 2, 4, 3], comparisons=[[2, 1], [1, 0]])
+
+
+def band_bounds(band, x):
+    """Lower and upper curves of a fill_between PolyCollection at the points x."""
+    v = band.get_paths()[0].vertices
+    n = len(x)
+    # fill_between's closed path: (x0, y2[0]), then y1 forwards, then y2 backwards, then closing points.
+    lower = np.interp(x, v[1 : n + 1, 0], v[1 : n + 1, 1])
+    back = v[n + 2 : 2 * n + 2]
+    upper = np.interp(x, back[::-1, 0], back[::-1, 1])
+    return lower, upper
+
+
+def test_posterior_1d_mean_band_threshold_and_datapoints():
+    model = model_1d()
+    X = torch.linspace(0, 1, 41, dtype=torch.float64).unsqueeze(-1)
+    ax = plot_posterior_1d(model, X, roi_lambda=-0.45, true_utility=lambda x: x[:, 0] * 0.5)
+    mean, var = model.predict(X)
+    (line,) = by_gid(ax, "posterior_mean")
+    np.testing.assert_allclose(line.get_xdata(), X[:, 0].numpy())
+    np.testing.assert_allclose(line.get_ydata(), mean.detach().numpy(), rtol=1e-12, atol=1e-12)
+    (band,) = by_gid(ax, "credible_band")
+    lo, hi = band_bounds(band, X[:, 0].numpy())
+    sd = var.detach().sqrt().numpy()
+    np.testing.assert_allclose(lo, mean.detach().numpy() - 0.45 * sd, atol=1e-10)
+    np.testing.assert_allclose(hi, mean.detach().numpy() + 0.45 * sd, atol=1e-10)
+    (thr,) = by_gid(ax, "threshold")
+    assert thr.get_ydata()[0] == pytest.approx(float(model.ordinal_likelihood.thresholds.detach()[0]))
+    (pts,) = by_gid(ax, "datapoints")
+    assert pts.get_marker() == "x"
+    np.testing.assert_allclose(pts.get_xdata(), model.datapoints[:, 0].numpy())
+    np.testing.assert_allclose(pts.get_ydata(), model.utility.detach().numpy(), atol=1e-12)
+    (true,) = by_gid(ax, "true_utility")
+    np.testing.assert_allclose(true.get_ydata(), 0.5 * X[:, 0].numpy())
+    assert len(by_gid(ax, "roi")) == 1
+
+
+def test_posterior_1d_default_band_is_two_std_and_loop_units():
+    space = GridSpace([Parameter("speed", 1.0, 3.0, num_values=21, units="m/s")])
+    loop = ROIAL(space, roi_lambda=None, seed=0)
+    for a, y in ((1.2, 0), (2.0, 3), (2.8, 4)):
+        loop.observe([a], ordinal=y, preference=None)
+    X = space.candidates()
+    ax = plot_posterior_1d(loop, X)
+    mean, var = loop.predict(X)
+    (line,) = by_gid(ax, "posterior_mean")
+    np.testing.assert_allclose(line.get_ydata(), mean.numpy(), atol=1e-12)
+    lo, hi = band_bounds(by_gid(ax, "credible_band")[0], X[:, 0].numpy())
+    np.testing.assert_allclose(hi - lo, 4 * var.sqrt().numpy(), atol=1e-10)
+    np.testing.assert_allclose(by_gid(ax, "datapoints")[0].get_xdata(), [1.2, 2.0, 2.8], atol=1e-12)
+    assert ax.get_xlabel() == "speed (m/s)"
+    assert not by_gid(ax, "roi")
+
+
+def grid_loop():
+    space = GridSpace(
+        [
+            Parameter("length", 0.1, 0.2, num_values=5, units="m"),
+            Parameter("duration", 0.8, 1.2, num_values=4, units="s"),
+            Parameter("roll", 5.0, 9.0, num_values=3, units="deg"),
+        ]
+    )
+    loop = ROIAL(space, seed=1, roi_lambda=0.45)
+    user = SimulatedUser(GPPriorLandscape(3, lengthscale=0.3, seed=2), space=space, seed=3)
+    prev = None
+    for _ in range(6):
+        x = loop.suggest().action
+        loop.observe(x, ordinal=user.label(x), preference=None if prev is None else ("better" if user.prefer(x, prev) else "worse"))
+        prev = x
+    return space, loop, user
+
+
+def test_landscape_2d_heatmap_equals_independent_average():
+    space, loop, user = grid_loop()
+    ax = plot_landscape_2d(loop, space, dims=(0, 2), quantity="mean")
+    (mesh,) = by_gid(ax, "heatmap")
+    Z = np.asarray(mesh.get_array()).reshape(3, 5)
+    # Independent computation: the posterior over the 5 x 4 x 3 grid, mean over "duration".
+    X = space.candidates()
+    with torch.no_grad():
+        mean, _ = loop.model.predict(space.normalize(X))
+    expected = mean.reshape(5, 4, 3).mean(1).T.numpy()  # rows: roll, columns: length
+    np.testing.assert_allclose(Z, expected, atol=1e-12)
+    assert ax.get_xlabel() == "length (m)" and ax.get_ylabel() == "roll (deg)"
+    (pts,) = by_gid(ax, "actions")
+    acts = torch.stack([t.action for t in loop.trials])
+    np.testing.assert_allclose(pts.get_xdata(), acts[:, 0].numpy())
+    np.testing.assert_allclose(pts.get_ydata(), acts[:, 2].numpy())
+
+
+def test_landscape_2d_std_label_and_truth():
+    space, loop, user = grid_loop()
+    X = space.candidates()
+    with torch.no_grad():
+        _, var = loop.model.predict(space.normalize(X))
+    ax = plot_landscape_2d(loop, quantity="std", colorbar=False)
+    Z = np.asarray(by_gid(ax, "heatmap")[0].get_array()).reshape(4, 5)
+    np.testing.assert_allclose(Z, var.sqrt().reshape(5, 4, 3).mean(2).T.numpy(), atol=1e-12)
+    _, _, Zl = landscape_values(loop, space, quantity="label")
+    np.testing.assert_allclose(Zl.numpy(), loop.predict_labels(X).double().reshape(5, 4, 3).mean(2).T.numpy())
+    ax = plot_landscape_2d(user, space, quantity="label", colorbar=False)
+    Zt = np.asarray(by_gid(ax, "heatmap")[0].get_array()).reshape(4, 5)
+    np.testing.assert_allclose(Zt, user.true_label(X).double().reshape(5, 4, 3).mean(2).T.numpy())
+    assert not by_gid(ax, "actions")
+    # A bare model on the unit cube: the same numbers as the loop.
+    _, _, Zm = landscape_values(loop.model, space, quantity="mean")
+    _, _, Zloop = landscape_values(loop, space, quantity="mean")
+    np.testing.assert_allclose(Zm.numpy(), Zloop.numpy(), atol=1e-12)
+    with pytest.raises(ValueError, match="std"):
+        landscape_values(user, space, quantity="std")
+
+
+def test_confusion_matrix_column_normalisation_and_roi_block():
+    C = torch.tensor([[3, 1, 0, 0], [1, 2, 1, 0], [0, 1, 4, 0], [0, 0, 2, 0]])
+    report = ValidationReport(C, 0.5, 0.9, 0.6, 15, category_names=("very bad", "bad", "ok", "good"))
+    ax = plot_confusion_matrix(report)
+    (im,) = by_gid(ax, "confusion")
+    M = np.asarray(im.get_array())
+    sums = M.sum(0)
+    np.testing.assert_allclose(sums[:3], 1.0)
+    assert np.isnan(M[:, 3]).all()  # nothing predicted "good": an empty column stays blank
+    np.testing.assert_allclose(M[:, 0], [0.75, 0.25, 0.0, 0.0])
+    rects = by_gid(ax, "roi_block")
+    assert len(rects) == 2
+    assert {(r.get_xy(), r.get_width()) for r in rects} == {((-0.5, -0.5), 1), ((0.5, 0.5), 3)}
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["very bad", "bad", "ok", "good"]
+    np.testing.assert_array_equal(roi_block(C), [[3, 1], [1, 10]])
+    assert "0.87" in ax.get_title()  # (3 + 10) / 15
+    counts = np.asarray(by_gid(plot_confusion_matrix(C.numpy(), normalize=None), "confusion")[0].get_array())
+    np.testing.assert_array_equal(counts, C.numpy())
+
+
+def test_learning_curves_mean_and_std():
+    rng = np.random.default_rng(0)
+    a, b = rng.random((3, 5)), rng.random((2, 5))
+    ax = plot_learning_curves({"ROIAL": a, "random": b}, trials=[10, 20, 30, 40, 50])
+    (line,) = by_gid(ax, "mean_ROIAL")
+    np.testing.assert_allclose(line.get_xdata(), [10, 20, 30, 40, 50])
+    np.testing.assert_allclose(line.get_ydata(), a.mean(0))
+    lo, hi = band_bounds(by_gid(ax, "std_random")[0], np.array([10, 20, 30, 40, 50.0]))
+    np.testing.assert_allclose(hi - lo, 2 * b.std(0), atol=1e-12)
+    with pytest.raises(ValueError, match="columns"):
+        plot_learning_curves({"x": a}, trials=[1, 2])
+
+
+def test_ordinal_likelihood_curves_sum_to_one():
+    model = model_1d()
+    f = torch.linspace(-1.5, 1.5, 31, dtype=torch.float64)
+    _, ax = plt.subplots()
+    assert plot_ordinal_likelihood(model, f, ax=ax) is ax
+    P = np.stack([by_gid(ax, f"category_{k}")[0].get_ydata() for k in range(5)])
+    np.testing.assert_allclose(P.sum(0), 1.0, atol=1e-12)
+    np.testing.assert_allclose(P, model.ordinal_likelihood.log_probs(f).exp().detach().numpy().T, atol=1e-12)
+    assert len(by_gid(ax, "threshold")) == 4
+
+
+def test_learning_curves_ignore_nan_entries():
+    E = np.array([[1.0, 2.0, np.nan], [3.0, np.nan, np.nan]])
+    ax = plot_learning_curves({"m": E})
+    y = by_gid(ax, "mean_m")[0].get_ydata()
+    np.testing.assert_allclose(y[:2], [2.0, 2.0])
+    assert np.isnan(y[2])
+
+
+def test_import_does_not_load_pyplot():
+    import subprocess
+    import sys
+
+    code = "import sys, roial_torch.plotting; print('matplotlib.pyplot' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
