@@ -30,6 +30,7 @@ from typing import Any, TextIO
 import torch
 
 from roial_torch.loop import DEFAULT_THRESHOLDS, ROIAL
+from roial_torch.session import StudyReplayError, StudySession, loop_from_store
 from roial_torch.simulation import GPPriorLandscape, SimulatedUser
 from roial_torch.spaces import unit_grid
 from roial_torch.studies import (
@@ -81,12 +82,17 @@ def _open_store(path: str, *, writable: bool) -> StudyStore:
 
 
 def _loop_from_store(store: StudyStore) -> ROIAL:
-    loop = ROIAL.from_config(store.config)
     try:
-        loop.replay(store.trials())
-    except ValueError as e:
-        raise CLIError(f"{store.path}: the stored trials cannot be replayed: {e}", EXIT_FILE) from None
-    return loop
+        return loop_from_store(store)
+    except StudyReplayError as e:
+        raise CLIError(str(e), EXIT_FILE) from None
+
+
+def _session(store: StudyStore) -> StudySession:
+    try:
+        return StudySession(store)
+    except StudyReplayError as e:
+        raise CLIError(str(e), EXIT_FILE) from None
 
 
 def _ask(prompt: str, out: TextIO) -> str:
@@ -126,10 +132,6 @@ def _parse_preference(answer: str) -> str | None | tuple[str]:
     if a in _SKIP:
         return None
     return (f"{answer!r} is not an answer: type b (better), w (worse), n (no preference) or q.",)
-
-
-def _same_action(a: Sequence[float], b: Sequence[float]) -> bool:
-    return len(a) == len(b) and all(abs(float(x) - float(y)) <= 1e-12 * max(1.0, abs(float(x))) for x, y in zip(a, b))
 
 
 # ---------------------------------------------------------------------- init
@@ -176,7 +178,8 @@ def _run(store: StudyStore, out: TextIO) -> int:
     config = store.config
     space = config.space
     names = config.category_names
-    loop = _loop_from_store(store)
+    session = _session(store)
+    loop = session.loop
     total = config.total_trials
     out.write(f"Study {config.name!r}: {store.num_trials} of {total} trials done.\n")
     out.write("Categories (label 0 is the worst):\n")
@@ -185,27 +188,12 @@ def _run(store: StudyStore, out: TextIO) -> int:
     out.write("Answer with a number or a name ('skip' to decline); q, Ctrl-C or Ctrl-D stops (resume any time).\n")
     out.flush()
     try:
-        while store.num_trials < total:
-            i = store.num_trials
-            phase = config.phase_of(i)
-            pending = store.pending_suggestion()
-            if pending is not None:
-                action = list(pending.action)
-                metadata = pending.metadata
-                fresh = loop.suggest()
-                if not _same_action(fresh.action.tolist(), action):
-                    store.log_event(
-                        "suggestion_mismatch",
-                        {"trial_index": i, "pending": action, "recomputed": fresh.action.tolist()},
-                    )
-            else:
-                s = loop.suggest()
-                action = s.action.tolist()
-                metadata = s.to_metadata()
-                store.record_suggestion(action, metadata=metadata)
-            out.write(f"\n--- Trial {i + 1} of {total} ({phase}) ---\n")
-            out.write(f"Try: {space.format(torch.tensor(action, dtype=torch.float64))}\n")
-            if metadata and metadata.get("roi_fallback"):
+        while not session.finished:
+            trial = session.next_trial()  # recorded in the store before it is shown
+            i = trial.trial_index
+            out.write(f"\n--- Trial {i + 1} of {total} ({trial.phase}) ---\n")
+            out.write(f"Try: {space.format(torch.tensor(trial.action, dtype=torch.float64))}\n")
+            if trial.metadata.get("roi_fallback"):
                 out.write("(note: no action was inside the region of interest; chosen among all actions)\n")
             out.flush()
             while True:
@@ -216,24 +204,22 @@ def _run(store: StudyStore, out: TextIO) -> int:
                 label = r
                 break
             preference = None
-            if i > 0:
-                prev = store.trial(i - 1).action
-                if _same_action(prev, action):
-                    out.write("(same action as the previous trial: no preference asked)\n")
-                else:
-                    out.write(f"Previous action: {space.format(torch.tensor(prev, dtype=torch.float64))}\n")
-                    while True:
-                        p = _parse_preference(
-                            _ask("Compared with the previous action, is this one better or worse? "
-                                 "[b]etter / [w]orse / [n]one: ", out)
-                        )
-                        if isinstance(p, tuple):
-                            out.write(f"  Invalid: {p[0]}\n")
-                            continue
-                        preference = p
-                        break
-            store.append_trial(action, label=label, preference=preference, phase=phase, suggestion=metadata)
-            loop.observe(action, ordinal=label, preference=preference, phase=phase)
+            if i > 0 and not trial.ask_preference:
+                out.write("(same action as the previous trial: no preference asked)\n")
+            elif trial.ask_preference:
+                prev = session.previous_action
+                out.write(f"Previous action: {space.format(torch.tensor(prev, dtype=torch.float64))}\n")
+                while True:
+                    p = _parse_preference(
+                        _ask("Compared with the previous action, is this one better or worse? "
+                             "[b]etter / [w]orse / [n]one: ", out)
+                    )
+                    if isinstance(p, tuple):
+                        out.write(f"  Invalid: {p[0]}\n")
+                        continue
+                    preference = p
+                    break
+            session.answer(label, preference)  # committed before the next suggestion
             shown = "declined" if label is None else f"{label} ({names[label]})"
             out.write(f"Recorded trial {i + 1}: label {shown}, preference {preference or 'none'}.\n")
             out.flush()

@@ -1,0 +1,161 @@
+r"""Drive a stored study from Python with the same durability guarantees as ``roial run``.
+
+A :class:`StudySession` couples a :class:`~roial_torch.studies.StudyStore` with the
+:class:`~roial_torch.loop.ROIAL` loop rebuilt from it. The order of operations is what
+makes a study lose nothing:
+
+1. :meth:`StudySession.next_action` returns the pending suggestion if one was recorded
+   (a resumed study shows the same action again), otherwise computes one and records it
+   *before* returning it;
+2. :meth:`StudySession.answer` commits the answer to the database *before* the model is
+   updated, so a crash at any point loses at most the question, never an answer.
+
+Example:
+    >>> with StudyStore.open("study.db") as store:
+    ...     session = StudySession(store)
+    ...     while not session.finished:
+    ...         action = session.next_action()          # user units
+    ...         label, preference = ask_participant(action, session.previous_action)
+    ...         session.answer(label, preference)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from roial_torch.loop import ROIAL
+from roial_torch.studies import StudyStore
+
+
+class StudyReplayError(ValueError):
+    """The trials stored in a study cannot be replayed into the loop."""
+
+
+def loop_from_store(store: StudyStore) -> ROIAL:
+    """The :class:`~roial_torch.loop.ROIAL` loop of a study with every stored trial replayed."""
+    loop = ROIAL.from_config(store.config)
+    try:
+        loop.replay(store.trials())
+    except ValueError as err:
+        raise StudyReplayError(f"{store.path}: the stored trials cannot be replayed: {err}") from None
+    return loop
+
+
+def same_action(a: Sequence[float], b: Sequence[float]) -> bool:
+    """Whether two actions (in user units) are the same, to rounding (relative 1e-12)."""
+    return len(a) == len(b) and all(
+        abs(float(x) - float(y)) <= 1e-12 * max(1.0, abs(float(x))) for x, y in zip(a, b)
+    )
+
+
+@dataclass(frozen=True)
+class PendingTrial:
+    """The action to try next, as recorded in the study.
+
+    Attributes:
+        trial_index: 0-based index of the trial.
+        phase: ``"training"`` or ``"validation"``.
+        action: The action in user units.
+        metadata: What the suggestion recorded (acquisition value, ROI fallback, ...).
+        ask_preference: Whether a preference against the previous action can be asked
+            (not on the first trial, nor when the action repeats the previous one).
+        resumed: Whether this suggestion was recorded by an earlier, interrupted session.
+    """
+
+    trial_index: int
+    phase: str
+    action: list[float]
+    metadata: dict[str, Any]
+    ask_preference: bool
+    resumed: bool
+
+
+class StudySession:
+    """A study in progress: the store, the loop rebuilt from it, and the pending trial.
+
+    Args:
+        store: A writable :class:`~roial_torch.studies.StudyStore`.
+        verify_resumed: On resume, also recompute the suggestion and log a
+            ``"suggestion_mismatch"`` event if it differs from the recorded one (the
+            recorded one is what is shown).
+    """
+
+    def __init__(self, store: StudyStore, *, verify_resumed: bool = True) -> None:
+        self.store = store
+        self.config = store.config
+        self.loop = loop_from_store(store)
+        self.verify_resumed = verify_resumed
+        self._pending: PendingTrial | None = None
+
+    @property
+    def num_trials(self) -> int:
+        return self.store.num_trials
+
+    @property
+    def finished(self) -> bool:
+        """Whether every training and validation trial of the study is recorded."""
+        return self.store.num_trials >= self.config.total_trials
+
+    @property
+    def previous_action(self) -> list[float] | None:
+        """The action of the last recorded trial (user units), or ``None``."""
+        n = self.store.num_trials
+        return None if n == 0 else list(self.store.trial(n - 1).action)
+
+    def next_trial(self) -> PendingTrial:
+        """The pending trial: recorded in the store before it is returned."""
+        if self.finished:
+            raise RuntimeError(f"{self.store.path}: all {self.config.total_trials} trials are recorded.")
+        i = self.store.num_trials
+        if self._pending is not None and self._pending.trial_index == i:
+            return self._pending
+        recorded = self.store.pending_suggestion()
+        if recorded is not None:
+            action, metadata, resumed = list(recorded.action), dict(recorded.metadata or {}), True
+            if self.verify_resumed:
+                fresh = self.loop.suggest().action.tolist()
+                if not same_action(fresh, action):
+                    self.store.log_event("suggestion_mismatch", {"trial_index": i, "pending": action, "recomputed": fresh})
+        else:
+            suggestion = self.loop.suggest()
+            action, metadata, resumed = suggestion.action.tolist(), suggestion.to_metadata(), False
+            self.store.record_suggestion(action, metadata=metadata)
+        previous = self.previous_action
+        self._pending = PendingTrial(
+            trial_index=i,
+            phase=self.config.phase_of(i),
+            action=action,
+            metadata=metadata,
+            ask_preference=previous is not None and not same_action(previous, action),
+            resumed=resumed,
+        )
+        return self._pending
+
+    def next_action(self) -> Tensor:
+        """The pending action in user units (see :meth:`next_trial`)."""
+        return torch.tensor(self.next_trial().action, dtype=torch.float64)
+
+    def answer(self, label: int | str | None, preference: str | None = None) -> None:
+        """Record the participant's answers to the pending trial, then update the model.
+
+        Args:
+            label: Ordinal label (number or category name), or ``None`` if declined.
+            preference: ``"better"`` / ``"worse"`` than the previous action, or ``None``.
+
+        Raises:
+            ValueError: For an invalid answer (nothing is stored).
+        """
+        trial = self.next_trial()
+        if preference is not None and not trial.ask_preference:
+            raise ValueError(
+                "no preference can be given for this trial (it is the first, or repeats the previous action)."
+            )
+        self.store.append_trial(trial.action, label=label, preference=preference, phase=trial.phase, suggestion=trial.metadata)
+        stored = self.store.trial(trial.trial_index)
+        self._pending = None
+        self.loop.observe(trial.action, ordinal=stored.label, preference=stored.preference, phase=trial.phase)
