@@ -163,6 +163,22 @@ class ValidationReport:
     num_trials: int
     category_names: tuple[str, ...] | None = None
 
+    @property
+    def roi_confusion(self) -> Tensor:
+        """``2 x 2`` counts of region of avoidance (label 0) vs interest (the rest).
+
+        ``[[reported ROA & predicted ROA, reported ROA & predicted ROI],
+        [reported ROI & predicted ROA, reported ROI & predicted ROI]]`` (the block the
+        paper outlines in its confusion matrices).
+        """
+        c = self.confusion
+        return torch.stack(
+            [
+                torch.stack([c[0, 0], c[0, 1:].sum()]),
+                torch.stack([c[1:, 0].sum(), c[1:, 1:].sum()]),
+            ]
+        )
+
     def format(self) -> str:
         """A plain-text table (rows: reported, columns: predicted)."""
         r = self.confusion.shape[0]

@@ -173,7 +173,10 @@ class Parameter:
         n = self.num_grid_values
         if n is None:
             raise ValueError(f"Parameter {self.name!r} is continuous: it has no list of values.")
-        return torch.linspace(self.lower, self.upper, n, dtype=dtype, device=device)
+        # linspace leaves rounding noise (0.16999999999999998 for 0.17): keep 12
+        # significant digits so stored and exported actions read as the grid's values
+        grid = torch.linspace(self.lower, self.upper, n, dtype=torch.float64).tolist()
+        return torch.tensor([float(f"{v:.12g}") for v in grid], dtype=dtype, device=device)
 
     @property
     def decimals(self) -> int:

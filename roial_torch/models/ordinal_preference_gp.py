@@ -346,17 +346,21 @@ class OrdinalPreferenceGP(Model, GP):
         r"""Posterior mean and variance (no covariance) at ``n x d`` (or ``batch x q x d``) inputs.
 
         The fast path for scoring or plotting a large set of actions: cost
-        ``O(n^2 N)`` for ``N`` inputs and ``n`` datapoints.
+        ``O(n^2 N)`` for ``N`` inputs and ``n`` datapoints. Differentiable in ``X`` when
+        ``X.requires_grad``; otherwise computed without autograd.
 
         Returns:
             ``(mean, variance)``, each of shape ``X.shape[:-1]``.
         """
         self.eval()
-        X = self.transform_inputs(X)
-        if X.dim() == 2:
-            mean, var = self._predict(X.unsqueeze(0), full_cov=False)
-            return mean[0], var[0]
-        return self._predict(X, full_cov=False)
+        # Gradients flow to X when X asks for them; otherwise the outputs are plain
+        # tensors (no graph through the hyperparameters, .numpy() works).
+        with torch.set_grad_enabled(torch.is_grad_enabled() and X.requires_grad):
+            X = self.transform_inputs(X)
+            if X.dim() == 2:
+                mean, var = self._predict(X.unsqueeze(0), full_cov=False)
+                return mean[0], var[0]
+            return self._predict(X, full_cov=False)
 
     def fantasize(
         self,

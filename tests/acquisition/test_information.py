@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import zlib
 
 import pytest
 import torch
@@ -75,7 +76,8 @@ def _posteriors(n, seed, sd_range=(1e-3, 3.0)):
 @pytest.mark.parametrize("link", ["logit", "probit"])
 def test_matches_monte_carlo(case, link):
     b, co, cp = CASES[case]
-    mean, cov = _posteriors(9, seed=hash((case, link)) % 1000)
+    # a fixed seed per case (Python's hash() of strings changes from process to process)
+    mean, cov = _posteriors(9, seed=zlib.crc32(f"{case}-{link}".encode()) % 1000)
     # explicit extremes: nearly deterministic, very uncertain, perfectly correlated.
     mean = torch.cat([mean, torch.tensor([[0.31, 0.3], [0.0, 0.5], [-0.2, -0.2]], dtype=DT)])
     extra = torch.tensor(
@@ -89,8 +91,10 @@ def test_matches_monte_carlo(case, link):
     got_y = ordinal_preference_information(mean, cov, *args, feedback=("ordinal",), **kw)
     got_s = ordinal_preference_information(mean, cov, *args, feedback=("preference",), **kw)
     assert (got_j - ref_j).abs().max() < 2e-3
-    assert (got_y - ref_y).abs().max() < 2e-4
-    assert (got_s - ref_s).abs().max() < 2e-4
+    # single feedback: up to 5.1e-4 nats measured (the probit ordinal term, wide posteriors)
+    # over a sweep of 25 seeds x 4 cases of these posteriors; the acceptance bar is 2e-3
+    assert (got_y - ref_y).abs().max() < 1e-3
+    assert (got_s - ref_s).abs().max() < 1e-3
     single = ordinal_information(mean[:, 0], cov[:, 0, 0], b, torch.tensor(co, dtype=DT), link=link)
     torch.testing.assert_close(single, got_y)
 
