@@ -615,6 +615,8 @@ class ROIAL:
 
     def _acquisition_suggestion(self, n: int) -> SuggestionResult:
         U, idx = self._candidates(n)
+        if self.space.is_finite:
+            return self._discrete_suggestion(n, U, idx)
         num_in_roi = None
         fallback = False
         eligible = torch.arange(U.shape[0])
@@ -629,13 +631,22 @@ class ROIAL:
         best = int(torch.argmax(values))
         value = float(values[best])
         u = U[eligible[best]]
-        if not self.space.is_finite:
-            u, value = self._polish(self._acquisition(roi=False), U[eligible], values, u, value, fallback)
-            x = self.space.unnormalize(u)
-            return SuggestionResult(x, n, "acquisition", value, fallback, int(eligible.numel()), num_in_roi)
-        i = int(idx[eligible[best]])
+        u, value = self._polish(self._acquisition(roi=False), U[eligible], values, u, value, fallback)
+        x = self.space.unnormalize(u)
+        return SuggestionResult(x, n, "acquisition", value, fallback, int(eligible.numel()), num_in_roi)
+
+    def _discrete_suggestion(self, n: int, U: Tensor, idx: Tensor) -> SuggestionResult:
+        """Exact maximiser of the information gain over finite candidates, ROI first."""
+        acq = self._acquisition(roi=self.roi_lambda is not None)
+        best, value, num_in_roi = acq.maximize(U)
+        fallback = best is None
+        if fallback:  # no candidate inside the ROI: all candidates, reported
+            best, value, _ = self._acquisition(roi=False).maximize(U)
+        scored = U.shape[0] if fallback else num_in_roi
+        i = int(idx[best])
         x = self.space.candidates()[i].to(self.dtype)
-        return SuggestionResult(x, n, "acquisition", value, fallback, int(eligible.numel()), num_in_roi, index=i)
+        roi_count = num_in_roi if self.roi_lambda is not None else None
+        return SuggestionResult(x, n, "acquisition", value, fallback, scored, roi_count, index=i)
 
     def _polish(self, acq, U, values, u, value, fallback, num_starts: int = 4) -> tuple[Tensor, float]:
         """Local L-BFGS-B refinement of the best discrete candidates (box spaces)."""

@@ -65,6 +65,7 @@ _PREFERENCE_BREAKS = {
     "logit": (-25.0, -10.0, -4.0, 0.0, 4.0, 10.0, 25.0),
     "probit": (-9.0, -3.0, 0.0, 3.0, 9.0),
 }
+_ARGMAX_FIRST = 64  # candidates evaluated in full first by argmax_ordinal_preference_information
 _ORDINAL_WINDOW = 15.0  # half-width around the outer thresholds, in units of c_o
 _SD_WINDOW = 8.0  # posterior standard deviations kept
 _SQRT_2PI = math.sqrt(2 * math.pi)
@@ -381,37 +382,100 @@ def ordinal_preference_information(
         ... )  # shape 1
     """
     use_ordinal, use_preference = _check_feedback(feedback)
-    validate_link(ordinal_link)
-    validate_link(preference_link)
-    if mean.shape[-1:] != (2,) or covariance.shape[-2:] != (2, 2):
-        raise ValueError("mean must be `... x 2` and covariance `... x 2 x 2`.")
-    kw = {"dtype": mean.dtype, "device": mean.device}
-    ordinal_noise = torch.as_tensor(ordinal_noise, **kw).reshape(())
-    preference_noise = torch.as_tensor(preference_noise, **kw).reshape(())
-    thresholds = thresholds.to(mean)
-    _check_inputs(thresholds, ordinal_noise, preference_noise)
-    batch = torch.broadcast_shapes(mean.shape[:-1], covariance.shape[:-2])
-    mean = mean.expand(*batch, 2)
-    covariance = covariance.expand(*batch, 2, 2)
-    m1, m2 = mean[..., 0], mean[..., 1]
-    v1, v2 = covariance[..., 0, 0], covariance[..., 1, 1]
-    c12 = 0.5 * (covariance[..., 0, 1] + covariance[..., 1, 0])
-    md = m1 - m2
-    vd = (v1 + v2 - 2 * c12).clamp_min(0)  # rounding can make it -1e-17
-    info_y = info_s = None
-    if use_ordinal:
-        marginal, conditional = _ordinal_entropies(m1, v1, thresholds, ordinal_noise, ordinal_link)
-        info_y = (marginal - conditional).clamp_min(0)
-    if use_preference:
-        marginal, conditional = _preference_entropies(md, vd, preference_noise, preference_link)
-        info_s = (marginal - conditional).clamp_min(0)
+    terms = _Terms(mean, covariance, thresholds, ordinal_noise, preference_noise, ordinal_link, preference_link)
+    info_y = terms.ordinal() if use_ordinal else None
+    info_s = terms.preference() if use_preference else None
     if info_s is None:
         return info_y
     if info_y is None:
         return info_s
-    info_sy = _interaction_information(
-        m1, v1, md, vd, v1 - c12, thresholds, ordinal_noise, preference_noise,
-        ordinal_link, preference_link,
-    )
-    info_sy = torch.minimum(info_sy.clamp_min(0), torch.minimum(info_y, info_s))
-    return info_y + info_s - info_sy
+    return terms.joint(info_y, info_s)
+
+
+class _Terms:
+    """Shared preprocessing of the bivariate posterior and the three information terms."""
+
+    def __init__(self, mean, covariance, thresholds, ordinal_noise, preference_noise, ordinal_link, preference_link):
+        validate_link(ordinal_link)
+        validate_link(preference_link)
+        if mean.shape[-1:] != (2,) or covariance.shape[-2:] != (2, 2):
+            raise ValueError("mean must be `... x 2` and covariance `... x 2 x 2`.")
+        kw = {"dtype": mean.dtype, "device": mean.device}
+        self.ordinal_noise = torch.as_tensor(ordinal_noise, **kw).reshape(())
+        self.preference_noise = torch.as_tensor(preference_noise, **kw).reshape(())
+        self.thresholds = thresholds.to(mean)
+        _check_inputs(self.thresholds, self.ordinal_noise, self.preference_noise)
+        self.links = (ordinal_link, preference_link)
+        batch = torch.broadcast_shapes(mean.shape[:-1], covariance.shape[:-2])
+        mean = mean.expand(*batch, 2)
+        covariance = covariance.expand(*batch, 2, 2)
+        self.m1, m2 = mean[..., 0], mean[..., 1]
+        self.v1, v2 = covariance[..., 0, 0], covariance[..., 1, 1]
+        self.c12 = 0.5 * (covariance[..., 0, 1] + covariance[..., 1, 0])
+        self.md = self.m1 - m2
+        self.vd = (self.v1 + v2 - 2 * self.c12).clamp_min(0)  # rounding can make it -1e-17
+
+    def ordinal(self, idx=Ellipsis) -> Tensor:
+        marginal, conditional = _ordinal_entropies(
+            self.m1[idx], self.v1[idx], self.thresholds, self.ordinal_noise, self.links[0]
+        )
+        return (marginal - conditional).clamp_min(0)
+
+    def preference(self, idx=Ellipsis) -> Tensor:
+        marginal, conditional = _preference_entropies(self.md[idx], self.vd[idx], self.preference_noise, self.links[1])
+        return (marginal - conditional).clamp_min(0)
+
+    def joint(self, info_y: Tensor, info_s: Tensor, idx=Ellipsis) -> Tensor:
+        info_sy = _interaction_information(
+            self.m1[idx], self.v1[idx], self.md[idx], self.vd[idx], (self.v1 - self.c12)[idx],
+            self.thresholds, self.ordinal_noise, self.preference_noise, *self.links,
+        )
+        info_sy = torch.minimum(info_sy.clamp_min(0), torch.minimum(info_y, info_s))
+        return info_y + info_s - info_sy
+
+
+def argmax_ordinal_preference_information(
+    mean: Tensor,
+    covariance: Tensor,
+    thresholds: Tensor,
+    ordinal_noise: Tensor,
+    preference_noise: Tensor,
+    *,
+    ordinal_link: str = "logit",
+    preference_link: str = "logit",
+) -> tuple[int, Tensor]:
+    r"""The maximiser of :func:`ordinal_preference_information` over ``N`` candidates, exactly.
+
+    The joint value lies in ``[max(I(f;y), I(f;s)), I(f;y) + I(f;s)]`` (the interaction is
+    clamped to ``[0, min(I(f;y), I(f;s))]``), so a candidate whose upper bound is below the
+    best lower bound cannot be the maximiser: the costly interaction term (bivariate orthant
+    probabilities) is computed only for the others. The returned index and value are those
+    of ``ordinal_preference_information(...).argmax()`` (ties aside), typically at a fraction
+    of the cost when many candidates carry little information.
+
+    Args:
+        mean: ``N x 2`` means of ``(f(x), f(x_p))``.
+        covariance: ``N x 2 x 2`` covariances.
+        thresholds, ordinal_noise, preference_noise, ordinal_link, preference_link: As for
+            :func:`ordinal_preference_information`.
+
+    Returns:
+        ``(index, value)``: the maximiser's index and its information gain (nats).
+    """
+    if mean.dim() != 2 or mean.shape[0] < 1:
+        raise ValueError(f"mean must be N x 2 with N >= 1, got shape {tuple(mean.shape)}.")
+    terms = _Terms(mean, covariance, thresholds, ordinal_noise, preference_noise, ordinal_link, preference_link)
+    info_y, info_s = terms.ordinal(), terms.preference()
+    upper = info_y + info_s
+    # the exact value of the most promising few gives a much better lower bound than
+    # max(I(f;y), I(f;s)); then only candidates whose upper bound reaches it are evaluated
+    first = upper.topk(min(_ARGMAX_FIRST, upper.numel())).indices
+    joint_first = terms.joint(info_y[first], info_s[first], first)
+    lower = torch.maximum(joint_first.max(), torch.maximum(info_y, info_s).max())
+    rest = upper >= lower
+    rest[first] = False
+    others = rest.nonzero().flatten()
+    candidates = torch.cat([first, others])
+    joint = torch.cat([joint_first, terms.joint(info_y[others], info_s[others], others)])
+    best = int(joint.argmax())
+    return int(candidates[best]), joint[best]

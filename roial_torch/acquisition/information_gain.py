@@ -2,6 +2,7 @@ r"""ROIAL's acquisition: the information gain of a query, restricted to the regi
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -9,7 +10,11 @@ from botorch.models.model import Model
 from botorch.utils.transforms import t_batch_mode_transform
 from torch import Tensor
 
-from roial_torch.acquisition.information import ordinal_information, ordinal_preference_information
+from roial_torch.acquisition.information import (
+    argmax_ordinal_preference_information,
+    ordinal_information,
+    ordinal_preference_information,
+)
 from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction
 
 FEEDBACK_KINDS = ("ordinal", "preference")
@@ -176,3 +181,49 @@ class ROIInformationGain(ROIAcquisitionFunction):
             lambda inside: self.information(mean, cov) if inside is None else self.information(mean[inside], cov[inside]),
             margin,
         )
+
+    def maximize(self, X: Tensor, *, chunk_size: int = 8192) -> tuple[int | None, float, int]:
+        r"""The best of ``N`` discrete candidates under the hard ROI rule, exactly.
+
+        Returns what ``self(X.unsqueeze(-2))`` and its ``argmax`` would give (with
+        ``roi_penalty="hard"``), cheaper: the joint posterior is computed once for all
+        candidates (also giving the ROI), and with both feedbacks the interaction term is
+        evaluated only where it can matter (see
+        :func:`~roial_torch.acquisition.information.argmax_ordinal_preference_information`).
+
+        Args:
+            X: ``N x d`` candidates.
+            chunk_size: Candidates per posterior pass (bounds memory).
+
+        Returns:
+            ``(index, value, num_in_roi)``: the maximiser's row in ``X`` (``None`` when no
+            candidate is inside the ROI), its information gain in nats (``-inf`` then), and
+            the number of candidates inside the ROI (``N`` without an ROI).
+        """
+        if X.dim() != 2 or X.shape[0] < 1:
+            raise ValueError(f"X must be N x d with N >= 1, got shape {tuple(X.shape)}.")
+        with torch.no_grad():
+            parts = [self.joint_posterior(c.unsqueeze(-2)) for c in X.split(chunk_size)]
+            mean = torch.cat([p[0] for p in parts])
+            cov = torch.cat([p[1] for p in parts])
+            margin = self._roi_margin(mean[..., 0], cov[..., 0, 0])
+            inside = torch.arange(X.shape[0], device=X.device) if margin is None else (margin > 0).nonzero().flatten()
+            if inside.numel() == 0:
+                return None, -math.inf, 0
+            mean, cov = mean[inside], cov[inside]
+            if self.active_feedback == ("ordinal", "preference"):
+                ordinal, preference = self.model.ordinal_likelihood, self.model.preference_likelihood
+                best, value = argmax_ordinal_preference_information(
+                    mean,
+                    cov,
+                    ordinal.thresholds,
+                    ordinal.noise.reshape(()),
+                    preference.noise.reshape(()),
+                    ordinal_link=ordinal.link,
+                    preference_link=preference.link,
+                )
+            else:
+                values = self.information(mean, cov)
+                best = int(values.argmax())
+                value = values[best]
+        return int(inside[best]), float(value), int(inside.numel())

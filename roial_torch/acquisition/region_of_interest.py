@@ -22,6 +22,8 @@ from botorch.acquisition.analytic import AnalyticAcquisitionFunction
 from botorch.models.model import Model
 from torch import Tensor
 
+from roial_torch.likelihoods.links import logsigmoid
+
 #: Rows per call to ``model.predict`` in :func:`region_of_interest` (bounds the
 #: ``n_data x chunk`` cross-covariance held in memory at once).
 ROI_CHUNK_SIZE = 2**14
@@ -206,7 +208,7 @@ class ROIAcquisitionFunction(AnalyticAcquisitionFunction):
             tau = self.roi_temperature
             if tau is None:
                 tau = self.model.ordinal_likelihood.noise.reshape(())
-            return score(None) + torch.nn.functional.logsigmoid(margin / tau)
+            return score(None) + logsigmoid(margin / tau)
         inside = margin > 0
         out = torch.full(margin.shape, -math.inf, dtype=margin.dtype, device=margin.device)
         if inside.any():

@@ -365,3 +365,19 @@ def test_hash_uniform_edge_cases():
     assert hash_uniform(X.float(), seed=0).dtype == torch.float32
     assert torch.equal(hash_uniform(X, seed=-5), hash_uniform(X, seed=-5))
     assert not torch.equal(hash_uniform(X, seed=2**40), hash_uniform(X, seed=0))
+
+
+def test_maximize_equals_the_argmax_of_forward():
+    model = _model_3d()
+    g = torch.Generator().manual_seed(7)
+    X = torch.rand(3000, 3, generator=g, dtype=D)
+    for prev, lam in [(torch.rand(1, 3, generator=g, dtype=D), -0.45), (torch.rand(1, 3, generator=g, dtype=D), None), (None, 0.45)]:
+        acqf = ROIInformationGain(model, prev, roi_lambda=lam)
+        with torch.no_grad():
+            values = acqf(X.unsqueeze(-2))
+        best, value, inside = acqf.maximize(X, chunk_size=1000)
+        assert best == int(values.argmax())
+        assert value == pytest.approx(float(values.max()), abs=1e-12)
+        assert inside == int(torch.isfinite(values).sum())
+    nothing = ROIInformationGain(model, None, roi_lambda=0.0, roi_threshold=100.0)
+    assert nothing.maximize(X) == (None, -math.inf, 0)
