@@ -5,6 +5,7 @@ Run: ``python benchmarks/bench_information.py``
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import pathlib
 import statistics
@@ -29,7 +30,53 @@ def posteriors(n, seed=0):
     return mean, cov
 
 
+def acquisition_table(repeats=7):
+    """The whole acquisition on a model with 80 datapoints: posterior + numerics (+ ROI)."""
+    from roial_torch.acquisition import ROIInformationGain
+    from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
+    from roial_torch.models import OrdinalPreferenceGP
+
+    g = torch.Generator().manual_seed(0)
+    n = 80
+    X = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    f = torch.sin(4 * X[:, 0]) + X[:, 1] - X[:, 2]
+    labels = torch.bucketize(f, B5)
+    comps = torch.stack([torch.arange(1, n), torch.arange(0, n - 1)], -1)
+    comps = torch.where((f[comps[:, 0]] >= f[comps[:, 1]]).unsqueeze(-1), comps, comps.flip(-1))
+    model = OrdinalPreferenceGP(
+        X, torch.arange(n), labels, comps,
+        ordinal_likelihood=OrdinalLikelihood(B5, CO), preference_likelihood=PreferenceLikelihood(CP),
+        utility_noise=0.01,
+    )
+    model.covar_module.base_kernel.lengthscale = torch.full((1, 3), 0.15, dtype=torch.float64)
+    model.utility
+    print(f"\nwhole acquisition, model with {n} datapoints (3-D), previous action given, float64:")
+    print(f"{'candidates':>10} | {'forward (all values)':>20} | {'maximize, lambda=-0.45':>22} | {'in ROI':>6}")
+    for N in (500, 8000, 40000):
+        C = torch.rand(N, 3, generator=g, dtype=torch.float64)
+        acq = ROIInformationGain(model, X[-1:], roi_lambda=-0.45)
+        free = ROIInformationGain(model, X[-1:])
+        times = {}
+        with torch.no_grad():
+            for name, fn in (("forward", lambda: free(C.unsqueeze(-2))), ("maximize", lambda: acq.maximize(C))):
+                fn()
+                ts = []
+                for _ in range(repeats):
+                    t = time.perf_counter()
+                    out = fn()
+                    ts.append(time.perf_counter() - t)
+                times[name] = statistics.median(ts) * 1e3
+                if name == "maximize":
+                    inside = out[2]
+        print(f"{N:>10} | {times['forward']:>17.1f} ms | {times['maximize']:>19.1f} ms | {inside:>6}")
+    print("goal: 8,000 candidates in under 50 ms")
+
+
 def main(repeats=7):
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
     print("torch threads:", torch.get_num_threads())
     print(f"{'candidates':>10} | {'ordinal only':>12} | {'preference only':>15} | {'both':>8}")
     for n in (500, 8000, 40000):
@@ -58,6 +105,7 @@ def main(repeats=7):
         )
         print(f"max |error| vs QMC (2^20 samples, 24 posteriors, {link}): "
               f"{(got - ref).abs().max().item():.2e} nats")
+    acquisition_table(repeats)
 
 
 if __name__ == "__main__":
