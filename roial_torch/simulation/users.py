@@ -203,6 +203,22 @@ class SimulatedUser:
         out = u < p.cpu()
         return bool(out[0]) if single else out
 
+    def answer(self, x: Tensor, previous: Tensor | None = None) -> tuple[int, str | None]:
+        """The answers to one trial, in the form ``ROIAL.observe`` takes them.
+
+        Args:
+            x: The action tried (``d``).
+            previous: The previous trial's action, or ``None`` on the first trial.
+
+        Returns:
+            ``(label, preference)``: a noisy ordinal label and ``"better"`` / ``"worse"``
+            (sampled) compared with ``previous``, or ``None`` without a previous action.
+        """
+        label = self.label(x)
+        if previous is None:
+            return label, None
+        return label, "better" if self.prefer(x, previous) else "worse"
+
     def __repr__(self) -> str:
         return (
             f"SimulatedUser(num_categories={self.num_categories}, thresholds={[round(v, 4) for v in self.thresholds.tolist()]}, "

@@ -132,3 +132,22 @@ def test_user_validation():
         SimulatedUser(f, ordinal_noise=0.0)
     with pytest.raises(ValueError, match="reference_points"):
         SimulatedUser(lambda X: X.sum(-1))
+
+
+def test_answer_gives_observe_ready_answers_reproducibly():
+    from roial_torch.simulation import GaussianBumpLandscape
+
+    def make():
+        return SimulatedUser(GaussianBumpLandscape([0.5]), num_categories=3, seed=4,
+                             reference_points=torch.linspace(0, 1, 101, dtype=torch.float64).unsqueeze(-1))
+
+    user, twin = make(), make()
+    x, prev = torch.tensor([0.5], dtype=torch.float64), torch.tensor([0.0], dtype=torch.float64)
+    label, pref = user.answer(x)
+    assert pref is None and label in (0, 1, 2)
+    answers = [user.answer(x, prev) for _ in range(200)]
+    assert {p for _, p in answers} <= {"better", "worse"}
+    # the peak is far better than x = 0: "better" almost always (P = g(range / c_p))
+    assert sum(p == "better" for _, p in answers) > 190
+    twin.answer(x)
+    assert [twin.answer(x, prev) for _ in range(200)] == answers
