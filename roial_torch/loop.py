@@ -220,11 +220,11 @@ class ROIAL:
         preference_likelihood: A :class:`~roial_torch.likelihoods.PreferenceLikelihood`.
         covar_module: Kernel on the unit cube; default squared exponential (ARD) with
             ``lengthscales`` and ``outputscale``.
-        lengthscales: One lengthscale per parameter in user units, or one number (default
-            0.2 of each range).
+        lengthscales: One lengthscale per parameter in user units, or one number: a
+            fraction of every parameter's range, i.e. a unit-cube lengthscale (default 0.2).
         outputscale: Kernel outputscale (default 1).
-        utility_noise: White variance on the prior at the datapoints (default 1e-4; 0 is
-            replaced by 1e-10).
+        utility_noise: White variance on the prior at the datapoints (default 1e-4; must be
+            positive: the model refuses anything else).
         roi_lambda: ``lambda`` of the ROI ``mu + lambda sigma > b_1``; ``None`` disables the ROI.
         subset_size: ``None`` or ``"all"``: every action of a finite space with at most
             ``max_candidates`` actions (else ``max_candidates`` random unsampled ones); an int
@@ -299,7 +299,9 @@ class ROIAL:
             covar_module.base_kernel.lengthscale = ls.reshape(1, -1)
             covar_module.outputscale = torch.tensor(float(outputscale), dtype=self.dtype)
         self._covar_module = covar_module
-        self.utility_noise = max(float(utility_noise), 1e-10)
+        self.utility_noise = float(utility_noise)
+        if not self.utility_noise > 0 or self.utility_noise == float("inf"):
+            raise ValueError(f"utility_noise must be a finite positive number, got {utility_noise!r}.")
         self.roi_lambda = None if roi_lambda is None else float(roi_lambda)
         if not (subset_size is None or subset_size == "all" or (isinstance(subset_size, int) and subset_size >= 1)):
             raise ValueError(f"subset_size must be None, 'all' or a positive int, got {subset_size!r}.")

@@ -312,3 +312,8 @@ def test_suggestion_maximises_the_information_gain_over_the_roi():
     best = int(torch.where(inside, values, torch.full_like(values, -math.inf)).argmax())
     assert suggestion.index == best
     assert suggestion.acquisition_value == pytest.approx(float(values[best]), abs=1e-12)
+
+
+def test_nonpositive_utility_noise_is_refused_not_replaced():
+    with pytest.raises(ValueError, match="utility_noise must be a finite positive"):
+        ROIAL(unit_grid(1, 5), utility_noise=0.0)

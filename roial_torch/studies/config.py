@@ -231,10 +231,8 @@ class StudyConfig:
             v = getattr(self, name)
             if not _is_number(v):
                 fail(key, f"must be a number, got {v!r}")
-            if name == "utility_noise" and v < 0:
-                fail(key, f"must be >= 0, got {v!r}")
-            if name != "utility_noise" and v <= 0:
-                fail(key, f"must be > 0, got {v!r}")
+            if v <= 0 or v != v or v == float("inf"):
+                fail(key, f"must be a finite number > 0, got {v!r}")
             setf(name, float(v))
 
         b = self.thresholds

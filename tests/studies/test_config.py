@@ -99,6 +99,7 @@ CASES = [
     (("model", "ordinal_noise"), 0.0, "model.ordinal_noise"),
     (("model", "preference_noise"), "0.015", "model.preference_noise"),
     (("model", "utility_noise"), -1e-5, "model.utility_noise"),
+    (("model", "utility_noise"), 0.0, "model.utility_noise"),
     (("model", "outputscale"), True, "model.outputscale"),
     (("model", "link"), "logistic", "model.link"),
     (("model", "refit_every"), 0, "model.refit_every"),
