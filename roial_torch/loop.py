@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -521,8 +522,28 @@ class ROIAL:
         self.trials.append(rec)
         self._validation_plan = None
         if self.refit_every is not None and self.num_training_trials % self.refit_every == 0:
-            self.refit()
+            self._scheduled_refit()
         return rec
+
+    def _scheduled_refit(self) -> None:
+        """A refit on the ``refit_every`` schedule: a failed fit must not stop the study.
+
+        ``fit_hyperparameters`` restores the starting values when it fails; the failure is
+        recorded in :attr:`refits` and warned about, and the loop goes on with the previous
+        hyperparameters (a replay of the same trials fails, and goes on, identically).
+        """
+        from botorch.exceptions.errors import ModelFittingError
+
+        try:
+            self.refit()
+        except (ModelFittingError, RuntimeError) as err:
+            self.refits.append({"after_trial": self.num_trials - 1, "failed": str(err)})
+            warnings.warn(
+                f"Hyperparameter refit after trial {self.num_trials} failed; keeping the previous "
+                f"hyperparameters. {err}",
+                RuntimeWarning,
+                stacklevel=3,
+            )
 
     def _update_model(self, new_u: Tensor | None, ord_idx, ord_lab, comps) -> None:
         kw = dict(

@@ -317,3 +317,21 @@ def test_suggestion_maximises_the_information_gain_over_the_roi():
 def test_nonpositive_utility_noise_is_refused_not_replaced():
     with pytest.raises(ValueError, match="utility_noise must be a finite positive"):
         ROIAL(unit_grid(1, 5), utility_noise=0.0)
+
+
+def test_a_failed_scheduled_refit_warns_and_the_study_goes_on(monkeypatch):
+    from botorch.exceptions.errors import ModelFittingError
+
+    import roial_torch.mlls as mlls
+
+    def failing(model, **kwargs):
+        raise ModelFittingError("no luck")
+
+    monkeypatch.setattr(mlls, "fit_hyperparameters", failing)
+    space = unit_grid(2, 6)
+    user = _user(space, 2)
+    loop = ROIAL(space, seed=2, refit_every=2, **PAPER)
+    with pytest.warns(RuntimeWarning, match="refit after trial 2 failed"):
+        _run(loop, user, 3)
+    assert loop.num_trials == 3 and loop.refits[0]["failed"] == "no luck"
+    assert loop.suggest().kind == "acquisition"
