@@ -495,7 +495,13 @@ class OrdinalPreferenceGP(Model, GP):
                 warm = torch.cat([f_old, f_new])
             else:
                 warm = f_old
-        new = copy.deepcopy(self)
+        # copy modules and data, not the cached n x n Laplace matrices the copy rebuilds anyway
+        state, key = self._state, self._state_key
+        self._state = self._state_key = None
+        try:
+            new = copy.deepcopy(self)
+        finally:
+            self._state, self._state_key = state, key
         new._set_data(
             X,
             torch.cat([self.ordinal_indices, idx]),
@@ -503,8 +509,6 @@ class OrdinalPreferenceGP(Model, GP):
             torch.cat([self.comparisons, comps]),
         )
         new._warm_f = warm
-        new._state = None
-        new._state_key = None
         return new
 
 class GaussianFantasyModel(Model):
