@@ -2,7 +2,6 @@ r"""Baseline acquisitions for ROIAL: uncertainty sampling within the ROI, and ra
 
 from __future__ import annotations
 
-import math
 
 import torch
 from botorch.models.model import Model

@@ -123,9 +123,9 @@ class PreferenceLikelihood(NoiseMixin, Likelihood):
         else:
             comparisons = torch.as_tensor(comparisons, device=mean.device).long()
             squeeze = False
-        w, l = comparisons[:, 0], comparisons[:, 1]
-        d_mean = mean[..., w] - mean[..., l]
-        d_var = (cov[..., w, w] + cov[..., l, l] - 2 * cov[..., w, l]).clamp_min(0.0)
+        win, los = comparisons[:, 0], comparisons[:, 1]
+        d_mean = mean[..., win] - mean[..., los]
+        d_var = (cov[..., win, win] + cov[..., los, los] - 2 * cov[..., win, los]).clamp_min(0.0)
         c = self.noise.to(mean)
         p = expected_cdf(d_mean / c, d_var / (c * c), self.link)
         return Bernoulli(probs=p[..., 0] if squeeze else p)

@@ -511,6 +511,7 @@ class OrdinalPreferenceGP(Model, GP):
         new._warm_f = warm
         return new
 
+
 class GaussianFantasyModel(Model):
     r"""The Laplace posterior of a model conditioned on Gaussian pseudo-observations.
 

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import operator
 import os
 import sqlite3

@@ -70,7 +70,6 @@ def test_value_is_the_laplace_formula_and_priors_are_added():
     mll = LaplaceMarginalLogLikelihood(model)
     s = model.laplace_state()
     with torch.no_grad():
-        log_lik = 0.0
         lik = model.ordinal_likelihood.log_likelihood(s.f[model.ordinal_indices], model.ordinal_labels).sum()
         c = model.comparisons
         lik = lik + model.preference_likelihood.log_likelihood(s.f[c[:, 0]] - s.f[c[:, 1]]).sum()
