@@ -481,10 +481,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     # The loop's matrices are small (n x n with n the number of trials): one BLAS thread is
     # fastest; on a loaded 2-core machine more threads made the default simulation 5x slower.
     threads = os.environ.get("ROIAL_NUM_THREADS", "1")
-    try:
-        torch.set_num_threads(max(1, int(threads)))
-    except ValueError:
-        pass
+    if not threads.strip().isdigit() or int(threads) < 1:
+        print(f"roial: error: ROIAL_NUM_THREADS must be a positive integer, got {threads!r}", file=sys.stderr)
+        return EXIT_USAGE
+    torch.set_num_threads(int(threads))
     try:
         return int(args.func(args))
     except CLIError as e:

@@ -269,3 +269,9 @@ def test_simulate_smoke(tmp_path, capsys):
     assert main(["simulate", "--trials", "3", "--grid", "5", "--method", "random", "--quiet",
                  "--out", str(tmp_path / "r")]) == 0
     assert json.loads((tmp_path / "r" / "summary.json").read_text())["method"] == "random"
+
+
+def test_bad_thread_setting_is_an_error_not_ignored(monkeypatch, capsys):
+    monkeypatch.setenv("ROIAL_NUM_THREADS", "two")
+    assert main(["simulate", "--trials", "2", "--quiet"]) == 2
+    assert "ROIAL_NUM_THREADS must be a positive integer" in capsys.readouterr().err
