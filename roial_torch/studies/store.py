@@ -56,7 +56,7 @@ from roial_torch.studies.config import StudyConfig, StudyConfigError
 
 try:
     import fcntl
-except ImportError:  # pragma: no cover - Windows
+except ImportError:  # pragma: no cover - Windows: writable opens are refused (see _Lock)
     fcntl = None
 
 __all__ = ["PREFERENCES", "PHASES", "StudyFileError", "StudyLockedError", "StudyStore", "Suggestion", "Trial"]
@@ -159,8 +159,13 @@ class _Lock:
     def __init__(self, study_path: Path) -> None:
         self.path = Path(f"{study_path}.lock")
         self.fd: int | None = None
-        if fcntl is None:  # pragma: no cover
-            return
+        if fcntl is None:  # pragma: no cover - platforms without flock (Windows)
+            # Refuse rather than write without a lock: two writers could interleave trials.
+            raise StudyFileError(
+                study_path,
+                "cannot be opened for writing on this platform: the exclusive writer lock needs "
+                "fcntl.flock (POSIX); open it with writable=False to read it",
+            )
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
