@@ -80,25 +80,42 @@ def likelihood_derivatives(
         and :math:`W = -\nabla^2 \log p` (``n x n``, PSD: a diagonal from the ordinal
         labels plus a ``[[1, -1], [-1, 1]]`` block per comparison).
     """
-    n = f.shape[-1]
-    g = torch.zeros_like(f)
-    W = f.new_zeros(n, n)
     total = f.new_zeros(())
+    d_o = w_o = d_p = w_p = f.new_zeros(0)
     if data.ordinal_indices.numel():
-        idx = data.ordinal_indices
-        lp, d, w = ordinal.derivatives(f[idx], data.ordinal_labels)
+        lp, d_o, w_o = ordinal.derivatives(f[data.ordinal_indices], data.ordinal_labels)
         total = total + lp.sum()
-        g = g.index_add(0, idx, d)
-        W = W.index_put((idx, idx), w, accumulate=True)
     if data.comparisons.numel():
-        win, los = data.comparisons[:, 0], data.comparisons[:, 1]
-        lp, d, w = preference.derivatives(f[win] - f[los])
+        c = data.comparisons
+        lp, d_p, w_p = preference.derivatives(f[c[:, 0]] - f[c[:, 1]])
         total = total + lp.sum()
-        g = g.index_add(0, win, d).index_add(0, los, -d)
+    g = assemble_gradient(f, data.ordinal_indices, d_o, data.comparisons, d_p)
+    W = assemble_hessian(f, data.ordinal_indices, w_o, data.comparisons, w_p)
+    return total, g, W
+
+
+def assemble_gradient(f: Tensor, idx: Tensor, d_o: Tensor, comparisons: Tensor, d_p: Tensor) -> Tensor:
+    """``n`` gradient from per-label parts ``d_o`` and per-comparison parts ``d_p`` (winner +, loser -)."""
+    g = torch.zeros_like(f)
+    if idx.numel():
+        g = g.index_add(0, idx, d_o)
+    if comparisons.numel():
+        g = g.index_add(0, comparisons[:, 0], d_p).index_add(0, comparisons[:, 1], -d_p)
+    return g
+
+
+def assemble_hessian(f: Tensor, idx: Tensor, w_o: Tensor, comparisons: Tensor, w_p: Tensor) -> Tensor:
+    """Dense ``n x n`` ``W``: ``w_o`` on the labelled diagonal, ``w_p [[1, -1], [-1, 1]]`` per comparison."""
+    n = f.shape[-1]
+    W = f.new_zeros(n, n)
+    if idx.numel():
+        W = W.index_put((idx, idx), w_o, accumulate=True)
+    if comparisons.numel():
+        win, los = comparisons[:, 0], comparisons[:, 1]
         rows = torch.cat([win, los, win, los])
         cols = torch.cat([win, los, los, win])
-        W = W.index_put((rows, cols), torch.cat([w, w, -w, -w]), accumulate=True)
-    return total, g, W
+        W = W.index_put((rows, cols), torch.cat([w_p, w_p, -w_p, -w_p]), accumulate=True)
+    return W
 
 
 def default_tolerance(dtype: torch.dtype) -> float:
@@ -142,14 +159,12 @@ class _FrozenLikelihood:
             self.c_p = preference.noise.detach().to(**kw)
             self.link_p = preference.link
             self.neg_inf = torch.full((data.comparisons.shape[0],), float("-inf"), **kw)
-            self.rows = torch.cat([self.win, self.los, self.win, self.los])
-            self.cols = torch.cat([self.win, self.los, self.los, self.win])
+        self.comparisons = data.comparisons
 
     def __call__(self, f: Tensor) -> tuple[Tensor, Tensor, tuple[Tensor, Tensor]]:
         """``(log_lik, g, (w_ordinal, w_preference))`` at ``f``."""
         total = f.new_zeros(())
-        g = torch.zeros_like(f)
-        w_o = w_p = f.new_zeros(0)
+        d_o = w_o = d_p = w_p = f.new_zeros(0)
         if self.has_ordinal:
             fi = f[self.idx]
             if self.link_o == "logit":
@@ -164,8 +179,7 @@ class _FrozenLikelihood:
             else:
                 lp, d, w = cdf_interval_derivatives((self.upper - fi) / self.c_o, (self.lower - fi) / self.c_o, self.link_o)
                 total = total + lp.sum()
-            g = g.index_add(0, self.idx, d / self.c_o)
-            w_o = w / (self.c_o * self.c_o)
+            d_o, w_o = d / self.c_o, w / (self.c_o * self.c_o)
         if self.has_preference:
             z = (f[self.win] - f[self.los]) / self.c_p
             if self.link_p == "logit":
@@ -174,20 +188,13 @@ class _FrozenLikelihood:
             else:
                 lp, d, w = cdf_interval_derivatives(z, self.neg_inf, self.link_p)
             total = total + lp.sum()
-            d = -d / self.c_p
-            g = g.index_add(0, self.win, d).index_add(0, self.los, -d)
-            w_p = w / (self.c_p * self.c_p)
+            d_p, w_p = -d / self.c_p, w / (self.c_p * self.c_p)
+        g = assemble_gradient(f, self.idx, d_o, self.comparisons, d_p)
         return total, g, (w_o, w_p)
 
     def hessian(self, w: tuple[Tensor, Tensor], like: Tensor) -> Tensor:
         """Assemble the dense ``n x n`` negated Hessian ``W`` from its per-datum parts."""
-        W = like.new_zeros(self.n, self.n)
-        w_o, w_p = w
-        if self.has_ordinal:
-            W = W.index_put((self.idx, self.idx), w_o, accumulate=True)
-        if self.has_preference:
-            W = W.index_put((self.rows, self.cols), torch.cat([w_p, w_p, -w_p, -w_p]), accumulate=True)
-        return W
+        return assemble_hessian(like.new_zeros(self.n), self.idx, w[0], self.comparisons, w[1])
 
 
 @dataclass
