@@ -44,13 +44,12 @@ from botorch.utils.probability.utils import log_ndtr, ndtr
 from torch import Tensor
 from torch.nn.functional import softplus
 
+from roial_torch.vocabulary import check_feedback
 from roial_torch.likelihoods.links import (
     PROBIT_MIXTURE_SCALES,
     PROBIT_MIXTURE_WEIGHTS,
     validate_link,
 )
-
-FEEDBACK_TYPES = ("ordinal", "preference")
 
 #: 2-component probit mixture of the logistic, ``sigmoid(z) ~ sum_i w_i Phi(s_i z)``
 #: (fitted here; maximum absolute error 5.2e-4), used for the interaction term only.
@@ -263,15 +262,8 @@ def _interaction_information(
 
 
 def _check_feedback(feedback: Sequence[str]) -> tuple[bool, bool]:
-    if isinstance(feedback, str):
-        feedback = (feedback,)
-    feedback = tuple(feedback)
-    bad = [name for name in feedback if name not in FEEDBACK_TYPES]
-    if bad or not feedback:
-        raise ValueError(
-            f"feedback must be a non-empty collection of {FEEDBACK_TYPES}, got {feedback!r}."
-        )
-    return "ordinal" in feedback, "preference" in feedback
+    kinds = check_feedback(feedback)
+    return "ordinal" in kinds, "preference" in kinds
 
 
 def _check_inputs(thresholds: Tensor, *noises: Tensor) -> None:

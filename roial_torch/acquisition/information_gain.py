@@ -16,25 +16,7 @@ from roial_torch.acquisition.information import (
     ordinal_preference_information,
 )
 from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction
-
-FEEDBACK_KINDS = ("ordinal", "preference")
-
-
-def check_feedback(feedback: str | Sequence[str]) -> tuple[str, ...]:
-    """``feedback`` as a non-empty tuple in the canonical order ``("ordinal", "preference")``."""
-    if isinstance(feedback, str):
-        feedback = (feedback,)
-    try:
-        kinds = tuple(feedback)
-    except TypeError:
-        raise TypeError(f"feedback must be a sequence of strings, got {type(feedback).__name__}.") from None
-    unknown = [k for k in kinds if k not in FEEDBACK_KINDS]
-    if unknown:
-        raise ValueError(f"feedback may contain only {FEEDBACK_KINDS}, got {unknown}.")
-    if not kinds:
-        raise ValueError("feedback must name at least one of 'ordinal', 'preference'.")
-    return tuple(k for k in FEEDBACK_KINDS if k in kinds)
-
+from roial_torch.vocabulary import FEEDBACK_KINDS, check_feedback
 
 class ROIInformationGain(ROIAcquisitionFunction):
     r"""Mutual information between the utility and the feedback on a query, within the ROI.

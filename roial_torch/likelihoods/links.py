@@ -30,7 +30,8 @@ from botorch.utils.probability.utils import log_ndtr, log_phi, log_prob_normal_i
 from botorch.utils.safe_math import log1mexp
 from torch import Tensor
 
-LINKS = ("logit", "probit")
+from roial_torch.vocabulary import LINKS, check_link
+
 
 #: Weights of the 4-component probit mixture approximating the logistic sigmoid.
 PROBIT_MIXTURE_WEIGHTS = (0.05987821, 0.36983917, 0.460526, 0.10975661)
@@ -47,11 +48,8 @@ def logsigmoid(z: Tensor) -> Tensor:
     return torch.clamp_max(z, 0.0) - torch.log1p(torch.exp(-z.abs()))
 
 
-def validate_link(link: str) -> str:
-    """Return ``link`` if it names a supported link, else raise a ``ValueError``."""
-    if link not in LINKS:
-        raise ValueError(f"link must be one of {LINKS}, got {link!r}.")
-    return link
+#: The links' validation is the vocabulary's (one rule everywhere).
+validate_link = check_link
 
 
 def cdf(z: Tensor, link: str) -> Tensor:

@@ -22,13 +22,15 @@ from torch import Tensor
 
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
 from roial_torch.likelihoods._validation import if_learnable
+from roial_torch.presets import DEFAULT
 from roial_torch.models.laplace import Feedback, LaplaceState, cholesky, laplace_state
 
-#: The paper's 3-D simulation likelihood: 5 categories, b = cumsum([-0.5, 0.4, 0.4, 0.4]).
-DEFAULT_THRESHOLDS = (-0.5, -0.1, 0.3, 0.7)
-DEFAULT_ORDINAL_NOISE = 0.1
-DEFAULT_PREFERENCE_NOISE = 0.02
-DEFAULT_LENGTHSCALE = 0.2
+#: The model's defaults are the library's (:data:`roial_torch.presets.DEFAULT`): the paper's
+#: 3-D simulation likelihood, 5 categories, b = cumsum([-0.5, 0.4, 0.4, 0.4]).
+DEFAULT_THRESHOLDS = DEFAULT.thresholds
+DEFAULT_ORDINAL_NOISE = DEFAULT.ordinal_noise
+DEFAULT_PREFERENCE_NOISE = DEFAULT.preference_noise
+DEFAULT_LENGTHSCALE = DEFAULT.lengthscales
 
 
 def default_covar_module(dim: int, *, dtype: torch.dtype = torch.float64) -> ScaleKernel:

@@ -91,6 +91,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from roial_torch.spaces import ActionSpace, space_from_dict
+from roial_torch.vocabulary import LINKS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -98,9 +99,6 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 __all__ = ["EXAMPLE_STUDY_TOML", "StudyConfig", "StudyConfigError", "load_study_file", "parse_study_toml"]
-
-_LINKS = ("logit", "probit")
-
 
 class StudyConfigError(ValueError):
     """An invalid study configuration.
@@ -246,8 +244,8 @@ class StudyConfig:
             fail("model.thresholds", f"must be strictly increasing, got {list(b)}")
         setf("thresholds", tuple(float(v) for v in b))
 
-        if self.link not in _LINKS:
-            fail("model.link", f"must be one of {list(_LINKS)}, got {self.link!r}")
+        if self.link not in LINKS:
+            fail("model.link", f"must be one of {list(LINKS)}, got {self.link!r}")
         if not _is_number(self.roi_lambda):
             fail("acquisition.roi_lambda", f"must be a number, got {self.roi_lambda!r}")
         setf("roi_lambda", float(self.roi_lambda))

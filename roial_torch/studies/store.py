@@ -53,6 +53,7 @@ from urllib.parse import quote
 import torch
 
 from roial_torch.studies.config import StudyConfig, StudyConfigError
+from roial_torch.vocabulary import PHASES, PREFERENCES
 
 try:
     import fcntl
@@ -64,8 +65,6 @@ __all__ = ["PREFERENCES", "PHASES", "StudyFileError", "StudyLockedError", "Study
 FORMAT_MARKER = "roial_torch.study"
 SCHEMA_VERSION = 1
 APPLICATION_ID = 0x524F4941
-PHASES = ("training", "validation")
-PREFERENCES = ("better", "worse")
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 _UNSET: Any = object()
 

@@ -1,0 +1,380 @@
+r"""The words every part of roial_torch shares: allowed values, one parser, one suggestion, one trial.
+
+Each allowed-value set is declared here once (as a ``Literal`` type and a tuple) and imported
+everywhere else; the loop, the study store, the session and the command line parse labels and
+preferences with the same two functions, :func:`parse_label` and :func:`parse_preference`; and
+a proposed action is a :class:`Suggestion`, a tried one a :class:`Trial`, in every layer.
+
+This module imports neither torch nor anything else heavy, so that the command line can read a
+study without loading the numerical stack.
+
+**Labels.** A label is the index ``0..r-1`` of an ordinal category (label 0 is the worst, the
+region of avoidance) or the category's name. One rule everywhere:
+
+- integers: a Python ``int``, a NumPy integer or a one-element integer tensor (anything with
+  ``__index__``); ``bool`` and floating-point numbers (``2.0``) are refused, so that a
+  mistyped ``2.5`` never becomes a label;
+- strings: a category name, matched after stripping surrounding white space and ignoring case
+  (so the names of one study must differ in more than case, which
+  :func:`check_category_names` enforces), or the decimal digits of a label (``"2"``);
+- ``None``: the participant declined to answer.
+
+**Preferences.** ``"better"`` or ``"worse"`` (the tried action compared with the previous
+one), or their first letters ``"b"`` / ``"w"``, stripped and case-insensitive; ``None`` when
+declined.
+
+**Actions** are tuples of floats in the space's user units (JSON's lists, without torch);
+:meth:`Suggestion.as_tensor` and :meth:`Trial.as_tensor` give the ``d`` float64 tensor.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Literal
+
+__all__ = [
+    "ACQUISITION_NAMES",
+    "DECLINE_WORDS",
+    "FEEDBACK_KINDS",
+    "LINKS",
+    "PHASES",
+    "PREFERENCES",
+    "PREFERENCE_WORDS",
+    "QUIT_WORDS",
+    "SUGGESTION_KINDS",
+    "FeedbackKind",
+    "LinkName",
+    "Phase",
+    "Preference",
+    "Suggestion",
+    "SuggestionKind",
+    "Trial",
+    "check_category_names",
+    "check_feedback",
+    "check_link",
+    "parse_label",
+    "parse_preference",
+]
+
+FeedbackKind = Literal["ordinal", "preference"]
+#: The feedback a trial can ask for, in canonical order.
+FEEDBACK_KINDS: tuple[FeedbackKind, ...] = ("ordinal", "preference")
+
+Preference = Literal["better", "worse"]
+#: A preference: the tried action compared with the previous trial's action.
+PREFERENCES: tuple[Preference, ...] = ("better", "worse")
+#: Words accepted for each preference (case-insensitive).
+PREFERENCE_WORDS: Mapping[Preference, tuple[str, ...]] = {"better": ("better", "b"), "worse": ("worse", "w")}
+
+Phase = Literal["training", "validation"]
+#: Study phases: training trials update the model, validation trials are scored against it.
+PHASES: tuple[Phase, ...] = ("training", "validation")
+
+LinkName = Literal["logit", "probit"]
+#: Built-in link functions ``g`` of the likelihoods.
+LINKS: tuple[LinkName, ...] = ("logit", "probit")
+
+SuggestionKind = Literal["random", "acquisition", "validation"]
+#: How a suggestion was made.
+SUGGESTION_KINDS: tuple[SuggestionKind, ...] = ("random", "acquisition", "validation")
+
+#: Acquisitions known by name (see :mod:`roial_torch.acquisition.factory`).
+ACQUISITION_NAMES: tuple[str, ...] = ("roial", "information-gain", "roi-uncertainty", "random")
+
+#: Prompt words of the interactive session that decline an answer.
+DECLINE_WORDS: tuple[str, ...] = ("skip", "none", "n", "s", "-")
+#: Prompt words of the interactive session that stop it.
+QUIT_WORDS: tuple[str, ...] = ("q", "quit", "exit")
+
+
+def _normal(text: str) -> str:
+    return " ".join(text.split()).casefold()
+
+
+def check_link(link: Any) -> LinkName:
+    """``link`` if it names a built-in link, else a ``ValueError`` listing them."""
+    if link not in LINKS:
+        raise ValueError(f"link must be one of {LINKS}, got {link!r}.")
+    return link
+
+
+def check_feedback(feedback: str | Sequence[str]) -> tuple[FeedbackKind, ...]:
+    """Feedback kinds as a non-empty tuple in the canonical order ``("ordinal", "preference")``.
+
+    A single string names one kind (``"ordinal"``), any other sequence several.
+
+    Raises:
+        TypeError: if ``feedback`` is not a string or a sequence of strings.
+        ValueError: naming an unknown kind, or if none is given.
+    """
+    if isinstance(feedback, str):
+        feedback = (feedback,)
+    try:
+        kinds = tuple(feedback)
+    except TypeError:
+        raise TypeError(f"feedback must be a string or a sequence of strings, got {type(feedback).__name__}.") from None
+    unknown = [k for k in kinds if k not in FEEDBACK_KINDS]
+    if unknown:
+        raise ValueError(f"feedback may contain only {FEEDBACK_KINDS}, got {unknown}.")
+    if not kinds:
+        raise ValueError(f"feedback must name at least one of {FEEDBACK_KINDS}.")
+    return tuple(k for k in FEEDBACK_KINDS if k in kinds)
+
+
+def check_category_names(names: Sequence[str], *, num_categories: int | None = None) -> tuple[str, ...]:
+    """Category names that :func:`parse_label` can tell apart, and that no prompt word shadows.
+
+    Names must be non-empty strings, distinct after stripping white space and ignoring case,
+    must not be a label number (``"2"`` would be read as label 2), and must not be one of the
+    interactive session's words (:data:`DECLINE_WORDS`, :data:`QUIT_WORDS`).
+
+    Raises:
+        ValueError: naming the offending names.
+    """
+    if isinstance(names, (str, bytes)) or not isinstance(names, Sequence):
+        raise ValueError(f"category names must be a list of strings, got {names!r}.")
+    out = tuple(names)
+    if num_categories is not None and len(out) != num_categories:
+        raise ValueError(f"{num_categories} categories need {num_categories} names, got {len(out)}.")
+    for n in out:
+        if not isinstance(n, str) or not n.strip():
+            raise ValueError(f"category names must be non-empty strings, got {n!r}.")
+    seen: dict[str, str] = {}
+    for n in out:
+        key = _normal(n)
+        if key in seen:
+            raise ValueError(
+                f"category names must differ in more than case and spacing: {seen[key]!r} and {n!r} "
+                "would be read as the same answer."
+            )
+        seen[key] = n
+        if key.isascii() and key.isdigit():
+            raise ValueError(f"category name {n!r} is a number: it would be read as label {int(key)}.")
+        if key in DECLINE_WORDS or key in QUIT_WORDS:
+            raise ValueError(
+                f"category name {n!r} is a word of the interactive session "
+                f"(declining: {list(DECLINE_WORDS)}; stopping: {list(QUIT_WORDS)})."
+            )
+    return out
+
+
+def parse_label(
+    value: Any, *, num_categories: int, category_names: Sequence[str] | None = None
+) -> int | None:
+    """The label ``0..r-1`` that ``value`` denotes (see the module docstring), or ``None``.
+
+    Args:
+        value: An integer, a category name or its number as a string, or ``None`` (declined).
+        num_categories: ``r``.
+        category_names: The ``r`` category names, if the study has them.
+
+    Raises:
+        ValueError: naming the value and what is accepted.
+    """
+    if value is None:
+        return None
+    r = int(num_categories)
+    accepted = f"an integer 0..{r - 1}" + (" or a category name" if category_names else "")
+    if isinstance(value, str):
+        key = _normal(value)
+        if category_names:
+            for i, n in enumerate(category_names):
+                if _normal(n) == key:
+                    return i
+        if key.isascii() and key.isdigit():
+            y = int(key)
+            if y < r:
+                return y
+            raise ValueError(f"label {value!r} is out of range: answer {accepted}.")
+        names = f"; categories: {list(category_names)}" if category_names else ""
+        raise ValueError(f"label {value!r} is not a category{names}: answer {accepted}.")
+    if isinstance(value, bool) or isinstance(value, float) or _is_floating(value):
+        raise ValueError(f"label must be {accepted}, got {value!r} (a {type(value).__name__}).")
+    try:
+        y = operator.index(value)
+    except TypeError:
+        raise ValueError(f"label must be {accepted}, got {value!r} (a {type(value).__name__}).") from None
+    if not 0 <= y < r:
+        raise ValueError(f"label {y} is out of range: answer {accepted}.")
+    return y
+
+
+def _is_floating(value: Any) -> bool:
+    # NumPy floats and floating tensors: they have a dtype whose kind is float.
+    dtype = getattr(value, "dtype", None)
+    if dtype is None:
+        return False
+    return bool(getattr(dtype, "is_floating_point", False)) or getattr(dtype, "kind", "") == "f"
+
+
+def parse_preference(value: Any) -> Preference | None:
+    """``"better"``, ``"worse"`` or ``None`` (declined) from ``value`` (see the module docstring).
+
+    Raises:
+        ValueError: naming the value and what is accepted.
+    """
+    if value is None:
+        return None
+    if isinstance(value, str):
+        key = _normal(value)
+        for pref, words in PREFERENCE_WORDS.items():
+            if key in words:
+                return pref
+    raise ValueError(f"preference must be 'better', 'worse' (or 'b', 'w') or None (declined), got {value!r}.")
+
+
+def _action_tuple(action: Any) -> tuple[float, ...]:
+    if hasattr(action, "tolist"):
+        action = action.tolist()
+    out = tuple(float(v) for v in action)
+    return out
+
+
+@dataclass(frozen=True)
+class Suggestion:
+    """An action proposed for a trial, as every layer holds it.
+
+    Attributes:
+        trial_index: The trial it is for (from 0).
+        action: The action in user units (``d`` floats).
+        phase: ``"training"`` or ``"validation"``.
+        kind: ``"random"``, ``"acquisition"`` or ``"validation"``.
+        acquisition: Name of the acquisition that chose it (``None`` for random and
+            validation suggestions).
+        acquisition_value: Its acquisition value (nats for the information gain).
+        roi_fallback: ``True`` when no candidate was inside the region of interest, so all
+            candidates were eligible.
+        num_candidates: Candidates scored.
+        num_in_roi: Candidates inside the ROI (``None`` when no ROI was computed).
+        index: Row of the action in a finite space's ``candidates()`` (else ``None``).
+        predicted_label: For validation suggestions, the label the frozen model predicts.
+        ask_preference: Whether a preference against the previous action can be asked (not on
+            the first trial, nor when the action repeats the previous one).
+        resumed: Whether the suggestion was recorded by an earlier, interrupted session.
+        timestamp: When it was recorded (UTC ISO 8601), for stored suggestions.
+        notes: Anything else the strategy reported (JSON-serialisable), e.g. a failed
+            continuous polish.
+    """
+
+    trial_index: int
+    action: tuple[float, ...]
+    phase: Phase = "training"
+    kind: SuggestionKind = "acquisition"
+    acquisition: str | None = None
+    acquisition_value: float | None = None
+    roi_fallback: bool = False
+    num_candidates: int = 0
+    num_in_roi: int | None = None
+    index: int | None = None
+    predicted_label: int | None = None
+    ask_preference: bool = False
+    resumed: bool = False
+    timestamp: str | None = None
+    notes: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "action", _action_tuple(self.action))
+        if self.phase not in PHASES:
+            raise ValueError(f"phase must be one of {PHASES}, got {self.phase!r}.")
+        if self.kind not in SUGGESTION_KINDS:
+            raise ValueError(f"kind must be one of {SUGGESTION_KINDS}, got {self.kind!r}.")
+
+    def as_tensor(self):
+        """The action as a ``d`` float64 tensor."""
+        import torch
+
+        return torch.tensor(self.action, dtype=torch.float64)
+
+    #: Fields stored as the suggestion's metadata (the rest are columns or session state).
+    _METADATA = (
+        "kind", "acquisition", "acquisition_value", "roi_fallback", "num_candidates", "num_in_roi", "index",
+        "predicted_label", "ask_preference", "notes",
+    )
+
+    def to_metadata(self) -> dict[str, Any]:
+        """JSON-serialisable description (stored with the suggestion and the trial)."""
+        out = {k: getattr(self, k) for k in self._METADATA}
+        out["trial_index"] = self.trial_index
+        out["phase"] = self.phase
+        out["notes"] = dict(self.notes)
+        if out["acquisition_value"] is not None and not math.isfinite(out["acquisition_value"]):
+            out["acquisition_value"] = None
+        return out
+
+    @classmethod
+    def from_metadata(
+        cls,
+        trial_index: int,
+        action: Sequence[float],
+        metadata: Mapping[str, Any] | None,
+        *,
+        phase: Phase | None = None,
+        timestamp: str | None = None,
+        resumed: bool = False,
+    ) -> Suggestion:
+        """Rebuild a stored suggestion; unknown or missing metadata keys are tolerated.
+
+        Metadata written by earlier versions lacks some keys (they take their defaults) and
+        may hold keys this version does not know (they are kept in ``notes``).
+        """
+        meta = dict(metadata or {})
+        known = {f.name for f in fields(cls)}
+        kwargs = {k: meta.pop(k) for k in list(meta) if k in known and k not in ("trial_index", "action")}
+        meta.pop("trial_index", None)
+        notes = dict(kwargs.pop("notes", None) or {})
+        notes.update(meta)
+        if phase is not None:
+            kwargs["phase"] = phase
+        kwargs.setdefault("kind", "acquisition")
+        return cls(
+            trial_index=int(trial_index), action=action, timestamp=timestamp, resumed=resumed, notes=notes, **kwargs
+        )
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One trial that received its answers, as every layer holds it.
+
+    Attributes:
+        index: Position in the study, from 0.
+        phase: ``"training"`` or ``"validation"``.
+        action: The action tried, in user units (``d`` floats).
+        label: Ordinal label ``0..r-1``, or ``None`` if declined.
+        preference: ``"better"`` / ``"worse"`` than the previous trial's action, or ``None``.
+        label_name: The category name of ``label``, when the categories have names.
+        timestamp: UTC ISO 8601 time at which it was recorded (stored trials).
+        suggestion: Metadata of the suggestion that produced it (stored trials), or ``None``.
+        datapoint: The model's datapoint for the action (training trials in the loop).
+        predicted_label: The label the frozen model predicted (validation trials in the loop).
+    """
+
+    index: int
+    phase: Phase
+    action: tuple[float, ...]
+    label: int | None
+    preference: Preference | None = None
+    label_name: str | None = None
+    timestamp: str | None = None
+    suggestion: Mapping[str, Any] | None = None
+    datapoint: int | None = None
+    predicted_label: int | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "action", _action_tuple(self.action))
+        if self.phase not in PHASES:
+            raise ValueError(f"phase must be one of {PHASES}, got {self.phase!r}.")
+
+    def as_tensor(self):
+        """The action as a ``d`` float64 tensor."""
+        import torch
+
+        return torch.tensor(self.action, dtype=torch.float64)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A plain dict (JSON-serialisable)."""
+        out = asdict(self)
+        out["action"] = list(self.action)
+        return out
