@@ -58,7 +58,7 @@ def acquisition_table(repeats=7):
         free = ROIInformationGain(model, X[-1:])
         times = {}
         with torch.no_grad():
-            for name, fn in (("forward", lambda: free(C.unsqueeze(-2))), ("maximize", lambda: acq.maximize(C))):
+            for name, fn in (("forward", lambda: free(C.unsqueeze(-2))), ("maximize", lambda: acq.discrete_argmax(C))):
                 fn()
                 ts = []
                 for _ in range(repeats):

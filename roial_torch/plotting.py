@@ -26,19 +26,19 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from roial_torch.likelihoods import OrdinalLikelihood
-from roial_torch.loop import ROIAL, ValidationReport
-from roial_torch.models import OrdinalPreferenceGP
 from roial_torch.spaces import ActionSpace
 
 __all__ = [
+    "PosteriorView",
     "landscape_values",
+    "posterior_view",
     "plot_confusion_matrix",
     "plot_landscape_2d",
     "plot_learning_curves",
@@ -73,9 +73,91 @@ def _axis_label(space: ActionSpace | None, k: int, default: str) -> str:
     return f"{name} ({units})" if units else name
 
 
+# ---------------------------------------------------------------------- what the plots read
+@dataclass(frozen=True)
+class PosteriorView:
+    r"""What the plots read of a posterior, in the coordinates the plot is drawn in.
+
+    Made by :func:`posterior_view` from a loop or a model; build one directly to plot
+    anything else with a Gaussian posterior over the utility.
+
+    Attributes:
+        predict: ``X -> (mean, variance)`` at ``N x d`` inputs (each ``N``).
+        thresholds: The model's thresholds :math:`b_1 < \dots < b_{r-1}`.
+        datapoints: ``n x d`` actions with feedback (or ``None``).
+        utility: ``n`` MAP utilities at ``datapoints`` (or ``None``).
+        roi_lambda: The ROI's :math:`\lambda` (``None``: no ROI).
+        space: The action space the coordinates belong to (or ``None``).
+        predict_labels: ``X -> labels``; default: the category of the posterior mean.
+    """
+
+    predict: Callable[[Tensor], tuple[Tensor, Tensor]]
+    thresholds: Tensor
+    datapoints: Tensor | None = None
+    utility: Tensor | None = None
+    roi_lambda: float | None = None
+    space: ActionSpace | None = None
+    predict_labels: Callable[[Tensor], Tensor] | None = None
+
+    @property
+    def num_categories(self) -> int:
+        return int(self.thresholds.numel()) + 1
+
+    def labels(self, X: Tensor) -> Tensor:
+        """Predicted labels at ``X``."""
+        if self.predict_labels is not None:
+            return self.predict_labels(X)
+        mean, _ = self.predict(X)
+        return torch.bucketize(mean.contiguous(), self.thresholds.contiguous(), right=True)
+
+
+def posterior_view(source: Any, space: ActionSpace | None = None, *, normalize: bool = True) -> PosteriorView:
+    """The :class:`PosteriorView` of a ROIAL loop (user units) or a model.
+
+    Args:
+        source: A :class:`~roial_torch.loop.ROIAL` loop (anything with ``model``, ``space``,
+            ``predict`` and ``predict_labels``), a model with ``predict`` and an
+            ``ordinal_likelihood`` (such as :class:`~roial_torch.models.OrdinalPreferenceGP`), or
+            a :class:`PosteriorView`.
+        space: For a model: the space whose user units the plot uses, when the model lives on
+            its unit cube (``normalize=True``, as ROIAL's does).
+        normalize: For a model with a ``space``: whether it takes unit-cube inputs.
+
+    Raises:
+        TypeError: for anything else.
+    """
+    if isinstance(source, PosteriorView):
+        return source
+    if all(hasattr(source, a) for a in ("model", "space", "predict", "predict_labels", "thresholds")):
+        gp, sp = source.model, source.space
+        return PosteriorView(
+            predict=source.predict, thresholds=source.thresholds, roi_lambda=getattr(source, "roi_lambda", None),
+            datapoints=None if gp is None else sp.unnormalize(gp.datapoints),
+            utility=None if gp is None else gp.utility.detach(), space=sp, predict_labels=source.predict_labels,
+        )
+    if hasattr(source, "predict") and hasattr(source, "ordinal_likelihood"):
+        scaled = space is not None and normalize
+
+        def predict(X: Tensor) -> tuple[Tensor, Tensor]:
+            U = space.normalize(X) if scaled else X
+            with torch.no_grad():
+                return source.predict(U.to(source.datapoints))
+
+        data = getattr(source, "datapoints", None)
+        return PosteriorView(
+            predict=predict, thresholds=source.ordinal_likelihood.thresholds.detach(),
+            datapoints=None if data is None else (space.unnormalize(data) if scaled else data),
+            utility=source.utility.detach() if data is not None else None, space=space,
+        )
+    raise TypeError(
+        f"cannot read a posterior from a {type(source).__name__}: give a ROIAL loop, a model with predict and "
+        "ordinal_likelihood, or a PosteriorView."
+    )
+
+
 # ---------------------------------------------------------------------- 1-D posterior
 def plot_posterior_1d(
-    model: OrdinalPreferenceGP | ROIAL,
+    model: Any,
     X: Tensor,
     *,
     roi_lambda: float | None = None,
@@ -93,8 +175,8 @@ def plot_posterior_1d(
 
     Args:
         model: A 1-D :class:`~roial_torch.models.OrdinalPreferenceGP` (``X`` in its input
-            coordinates), or a 1-D :class:`~roial_torch.loop.ROIAL` loop (``X`` in user
-            units; its model lives on the unit cube).
+            coordinates), a 1-D :class:`~roial_torch.loop.ROIAL` loop (``X`` in user
+            units; its model lives on the unit cube), or a :class:`PosteriorView`.
         X: ``N x 1`` (or ``N``) inputs at which to draw the posterior.
         roi_lambda: The ROI's :math:`\lambda` (the band is then :math:`\pm|\lambda|\sigma`).
             For a loop, default: the loop's own ``roi_lambda``.
@@ -112,28 +194,15 @@ def plot_posterior_1d(
         X = X.unsqueeze(-1)
     if X.dim() != 2 or X.shape[-1] != 1:
         raise ValueError(f"X must be N x 1 (a 1-D model), got shape {tuple(X.shape)}.")
-    if isinstance(model, ROIAL):
-        loop = model
-        if loop.space.dim != 1:
-            raise ValueError(f"plot_posterior_1d needs a 1-D loop, got {loop.space.dim} parameters.")
-        if roi_lambda is None:
-            roi_lambda = loop.roi_lambda
-        mean, var = loop.predict(X)
-        b1 = float(loop.thresholds[0])
-        gp = loop.model
-        data_x = None if gp is None else loop.space.unnormalize(gp.datapoints)
-        xlabel = _axis_label(loop.space, 0, "x")
-    elif isinstance(model, OrdinalPreferenceGP):
-        gp = model
-        if gp.datapoints.shape[-1] != 1:
-            raise ValueError(f"plot_posterior_1d needs a 1-D model, got {gp.datapoints.shape[-1]} inputs.")
-        with torch.no_grad():
-            mean, var = gp.predict(X.to(gp.datapoints))
-        b1 = float(gp.ordinal_likelihood.thresholds.detach()[0])
-        data_x = gp.datapoints
-        xlabel = "x"
-    else:
-        raise TypeError(f"model must be an OrdinalPreferenceGP or a ROIAL loop, got {type(model).__name__}.")
+    view = posterior_view(model)
+    d = view.space.dim if view.space is not None else (None if view.datapoints is None else view.datapoints.shape[-1])
+    if d not in (None, 1):
+        raise ValueError(f"plot_posterior_1d needs a 1-D model or loop, got {d} parameters.")
+    if roi_lambda is None:
+        roi_lambda = view.roi_lambda
+    mean, var = view.predict(X.to(torch.float64) if view.space is not None else X.to(view.thresholds))
+    b1 = float(view.thresholds[0])
+    xlabel = _axis_label(view.space, 0, "x")
     ax = _new_axes(ax)
     x = _numpy(X[:, 0])
     m = _numpy(mean)
@@ -160,11 +229,10 @@ def plot_posterior_1d(
             linewidth=0, label="ROI",
         )
         strip.set_gid("roi")
-    if gp is not None:
-        with torch.no_grad():
-            f_hat = gp.utility
+    if view.datapoints is not None:
         (pts,) = ax.plot(
-            _numpy(data_x[:, 0]), _numpy(f_hat), "x", color="k", markersize=7, linestyle="none", label="queried"
+            _numpy(view.datapoints[:, 0]), _numpy(view.utility), "x", color="k", markersize=7, linestyle="none",
+            label="queried",
         )
         pts.set_gid("datapoints")
     ax.set_xlabel(xlabel)
@@ -175,7 +243,7 @@ def plot_posterior_1d(
 
 # ---------------------------------------------------------------------- likelihood
 def plot_ordinal_likelihood(
-    likelihood: OrdinalLikelihood | OrdinalPreferenceGP,
+    likelihood: Any,
     f: Tensor | None = None,
     *,
     category_names: Sequence[str] | None = None,
@@ -195,7 +263,7 @@ def plot_ordinal_likelihood(
         The Axes; category ``y`` is the line with gid ``"category_<y>"``, the thresholds are
         dotted vertical lines with gid ``"threshold"``.
     """
-    lik = likelihood.ordinal_likelihood if isinstance(likelihood, OrdinalPreferenceGP) else likelihood
+    lik = getattr(likelihood, "ordinal_likelihood", likelihood)
     b = lik.thresholds.detach()
     if f is None:
         c = float(lik.noise.detach().reshape(-1)[0])
@@ -223,21 +291,15 @@ def _source_values(source: Any, space: ActionSpace, X: Tensor, quantity: str, no
     """``N`` values of ``quantity`` at the actions ``X`` (user units)."""
     if quantity not in QUANTITIES:
         raise ValueError(f"quantity must be one of {QUANTITIES}, got {quantity!r}.")
-    if isinstance(source, ROIAL):
+    try:
+        view = posterior_view(source, space, normalize=normalize)
+    except TypeError:
+        view = None
+    if view is not None:
         if quantity == "label":
-            return source.predict_labels(X).double()
-        mean, var = source.predict(X)
+            return view.labels(X).double()
+        mean, var = view.predict(X)
         return mean if quantity == "mean" else var.clamp_min(0).sqrt()
-    if isinstance(source, OrdinalPreferenceGP):
-        U = space.normalize(X) if normalize else X
-        with torch.no_grad():
-            mean, var = source.predict(U.to(source.datapoints))
-        if quantity == "mean":
-            return mean
-        if quantity == "std":
-            return var.clamp_min(0).sqrt()
-        b = source.ordinal_likelihood.thresholds.detach()
-        return torch.bucketize(mean.contiguous(), b.contiguous(), right=True).double()
     # A simulated user (true utility and labels) or a plain function of user-unit actions.
     if quantity == "std":
         raise ValueError("quantity='std' needs a model or a loop (a true utility has no uncertainty).")
@@ -334,9 +396,9 @@ def plot_landscape_2d(
         ``Z`` of :func:`landscape_values`.
     """
     if space is None:
-        if not isinstance(model_or_loop, ROIAL):
+        space = getattr(model_or_loop, "space", None)
+        if space is None:
             raise TypeError("space is required unless a ROIAL loop is given.")
-        space = model_or_loop.space
     a, b, Z = landscape_values(model_or_loop, space, dims=dims, quantity=quantity, normalize=normalize)
     i, j = (int(d) for d in dims)
     if quantity == "label":
@@ -367,20 +429,19 @@ def plot_landscape_2d(
 
 
 def _num_categories(source: Any) -> int | None:
-    if isinstance(source, ROIAL):
-        return source.num_categories
-    if isinstance(source, OrdinalPreferenceGP):
-        return int(source.ordinal_likelihood.num_categories)
-    return getattr(source, "num_categories", None)
+    try:
+        return posterior_view(source).num_categories
+    except TypeError:
+        return getattr(source, "num_categories", None)
 
 
 def _sampled_actions(source: Any, space: ActionSpace, normalize: bool) -> Tensor | None:
-    if isinstance(source, ROIAL):
-        rows = [t.action for t in source.trials if t.phase == "training"]
-        return torch.stack(rows) if rows else None
-    if isinstance(source, OrdinalPreferenceGP):
-        return space.unnormalize(source.datapoints) if normalize else source.datapoints
-    return None
+    if hasattr(source, "sampled_actions"):
+        return source.sampled_actions
+    try:
+        return posterior_view(source, space, normalize=normalize).datapoints
+    except TypeError:
+        return None
 
 
 # ---------------------------------------------------------------------- confusion matrix
@@ -395,7 +456,7 @@ def roi_block(confusion: Tensor | np.ndarray) -> np.ndarray:
 
 
 def plot_confusion_matrix(
-    report_or_matrix: ValidationReport | Tensor | np.ndarray,
+    report_or_matrix: Any,
     *,
     category_names: Sequence[str] | None = None,
     normalize: str | None = "column",
@@ -421,10 +482,10 @@ def plot_confusion_matrix(
         block of the other categories, so the off-diagonal blocks are the ROA/ROI
         confusions (see :func:`roi_block`).
     """
-    if isinstance(report_or_matrix, ValidationReport):
+    if hasattr(report_or_matrix, "confusion"):  # a ValidationReport
         C = _numpy(report_or_matrix.confusion)
         if category_names is None:
-            category_names = report_or_matrix.category_names
+            category_names = getattr(report_or_matrix, "category_names", None)
     else:
         C = _numpy(report_or_matrix)
     if C.ndim != 2 or C.shape[0] != C.shape[1] or C.shape[0] < 2:

@@ -159,21 +159,6 @@ class Preset:
         return out
 
 
-#: The library's defaults (see the module docstring).
-DEFAULT = Preset(
-    name="roial",
-    thresholds=(-0.5, -0.1, 0.3, 0.7),
-    ordinal_noise=0.1,
-    preference_noise=0.02,
-    link="logit",
-    lengthscales=0.2,
-    outputscale=1.0,
-    utility_noise=1e-4,
-    roi_lambda=-0.45,
-    subset_size="all",
-    description="roial_torch's defaults: the paper's simulation likelihood, every action of a finite space scored.",
-)
-
 #: The paper's 3-D simulations (GP-prior utilities, lengthscale 0.15, 20^3 grid).
 PAPER_SIMULATION = Preset(
     name="paper-simulation",
@@ -187,6 +172,16 @@ PAPER_SIMULATION = Preset(
     roi_lambda=-0.45,
     subset_size=500,
     description="The paper's 3-D simulation study: thresholds cumsum(-0.5, 0.4, 0.4, 0.4), M = 500.",
+)
+
+#: The library's defaults (see the module docstring): the paper's simulation settings with a
+#: longer lengthscale, a smaller nugget and every action of a finite space scored.
+DEFAULT = PAPER_SIMULATION.replace(
+    name="roial",
+    lengthscales=0.2,
+    utility_noise=1e-4,
+    subset_size="all",
+    description="roial_torch's defaults: the paper's simulation likelihood, every action of a finite space scored.",
 )
 
 #: The paper's exoskeleton study (4 gait parameters, 1,750 gaits, 4 named categories).

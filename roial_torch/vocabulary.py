@@ -178,6 +178,8 @@ def parse_label(
         return None
     r = int(num_categories)
     accepted = f"an integer 0..{r - 1}" + (" or a category name" if category_names else "")
+    listing = f" ({', '.join(f'{i} = {n}' for i, n in enumerate(category_names))})" if category_names else ""
+    out_of_range = f"is out of range: there are {r} categories, labels 0..{r - 1}{listing}"
     if isinstance(value, str):
         key = _normal(value)
         if category_names:
@@ -188,7 +190,7 @@ def parse_label(
             y = int(key)
             if y < r:
                 return y
-            raise ValueError(f"label {value!r} is out of range: answer {accepted}.")
+            raise ValueError(f"label {value!r} {out_of_range}.")
         names = f"; categories: {list(category_names)}" if category_names else ""
         raise ValueError(f"label {value!r} is not a category{names}: answer {accepted}.")
     if isinstance(value, bool) or isinstance(value, float) or _is_floating(value):
@@ -198,7 +200,7 @@ def parse_label(
     except TypeError:
         raise ValueError(f"label must be {accepted}, got {value!r} (a {type(value).__name__}).") from None
     if not 0 <= y < r:
-        raise ValueError(f"label {y} is out of range: answer {accepted}.")
+        raise ValueError(f"label {y} {out_of_range}.")
     return y
 
 

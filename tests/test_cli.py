@@ -258,17 +258,25 @@ def test_simulate_smoke(tmp_path, capsys):
     out_dir = tmp_path / "sim"
     assert main(["simulate", "--trials", "6", "--grid", "10", "--seed", "1", "--out", str(out_dir)]) == 0
     cap = capsys.readouterr()
-    assert "6/6 trials" in cap.err  # progress bar on stderr
+    assert "6/6" in cap.err and "trials: 100%" in cap.err  # tqdm's progress bar on stderr
     assert re.search(r"Held-out ordinal label error .* over 1000 random actions: \d\.\d{3}", cap.out)
     assert "Visits to the true region of avoidance" in cap.out and str(out_dir) in cap.out
     summary = json.loads((out_dir / "summary.json").read_text())
-    assert summary["method"] == "roial" and summary["trials"] == 6 and summary["num_actions"] == 100
+    assert summary["acquisition"] == "roial" and summary["preset"] == "paper-simulation"
+    assert summary["trials"] == 6 and summary["num_actions"] == 100
     assert 0 <= summary["label_error"] <= 4
     lines = (out_dir / "trials.csv").read_text().splitlines()
     assert len(lines) == 7 and lines[0].startswith("trial,x1,x2,label")
-    assert main(["simulate", "--trials", "3", "--grid", "5", "--method", "random", "--quiet",
+    assert main(["simulate", "--trials", "3", "--grid", "5", "--acquisition", "random", "--quiet",
                  "--out", str(tmp_path / "r")]) == 0
-    assert json.loads((tmp_path / "r" / "summary.json").read_text())["method"] == "random"
+    assert json.loads((tmp_path / "r" / "summary.json").read_text())["acquisition"] == "random"
+    capsys.readouterr()
+    for bad in (["--grid", "1"], ["--grid", "0"], ["--grid", "-5"], ["--dim", "12"], ["--trials", "0"],
+                ["--acquisition", "nope"], ["--acquisition", "no.such.module:thing"], ["--preset", "paper"]):
+        assert main(["simulate", "--quiet", "--out", str(tmp_path / "bad"), *bad]) == 2, bad
+        err = capsys.readouterr().err
+        last = err.strip().splitlines()[-1]
+        assert last.startswith("roial: error: ") and "Traceback" not in err, (bad, err)
 
 
 def test_bad_thread_setting_is_an_error_not_ignored(monkeypatch, capsys):

@@ -105,7 +105,7 @@ def grid_loop():
     user = SimulatedUser(GPPriorLandscape(3, lengthscale=0.3, seed=2), space=space, seed=3)
     prev = None
     for _ in range(6):
-        x = loop.suggest().action
+        x = loop.suggest().as_tensor()
         loop.observe(x, ordinal=user.label(x), preference=None if prev is None else ("better" if user.prefer(x, prev) else "worse"))
         prev = x
     return space, loop, user
@@ -124,7 +124,7 @@ def test_landscape_2d_heatmap_equals_independent_average():
     np.testing.assert_allclose(Z, expected, atol=1e-12)
     assert ax.get_xlabel() == "length (m)" and ax.get_ylabel() == "roll (deg)"
     (pts,) = by_gid(ax, "actions")
-    acts = torch.stack([t.action for t in loop.trials])
+    acts = torch.tensor([t.action for t in loop.trials], dtype=torch.float64)
     np.testing.assert_allclose(pts.get_xdata(), acts[:, 0].numpy())
     np.testing.assert_allclose(pts.get_ydata(), acts[:, 2].numpy())
 

@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import torch
 from botorch.models.model import Model
-from botorch.utils.transforms import t_batch_mode_transform
 from torch import Tensor
 
-from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction
+from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction, roi_batch_mode
 
 _M32 = 0xFFFFFFFF
 
@@ -36,13 +35,13 @@ class ROIUncertaintySampling(ROIAcquisitionFunction):
 
     # __init__ is ROIAcquisitionFunction's: (model, *, roi_lambda, roi_threshold, ...)
 
-    @t_batch_mode_transform(expected_q=1)
+    @roi_batch_mode
     def forward(self, X: Tensor) -> Tensor:
         r"""Posterior variance at ``batch_shape x 1 x d`` candidates, shape ``batch_shape``."""
         posterior = self.model.posterior(X)
         mean, variance = posterior.mean[..., 0, 0], posterior.variance[..., 0, 0]
-        margin = self._roi_margin(mean, variance)
-        return self._restrict(lambda inside: variance if inside is None else variance[inside], margin)
+        margin = self.roi_margin(mean, variance)
+        return self.restrict_to_roi(lambda inside: variance if inside is None else variance[inside], margin)
 
 
 def _mul32(h: Tensor, c: int) -> Tensor:
@@ -138,7 +137,7 @@ class RandomSelection(ROIAcquisitionFunction):
             raise TypeError(f"seed must be an int, got {type(seed).__name__}.")
         self.seed = seed
 
-    @t_batch_mode_transform(expected_q=1)
+    @roi_batch_mode
     def forward(self, X: Tensor) -> Tensor:
         r"""Pseudo-uniform values in ``[0, 1)`` at ``batch_shape x 1 x d`` candidates."""
         values = hash_uniform(X[..., 0, :], self.seed)
@@ -146,5 +145,5 @@ class RandomSelection(ROIAcquisitionFunction):
             return values
         with torch.no_grad():
             posterior = self.model.posterior(X)
-            margin = self._roi_margin(posterior.mean[..., 0, 0], posterior.variance[..., 0, 0])
-        return self._restrict(lambda inside: values if inside is None else values[inside], margin)
+            margin = self.roi_margin(posterior.mean[..., 0, 0], posterior.variance[..., 0, 0])
+        return self.restrict_to_roi(lambda inside: values if inside is None else values[inside], margin)

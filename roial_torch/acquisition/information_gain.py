@@ -7,7 +7,6 @@ from collections.abc import Sequence
 
 import torch
 from botorch.models.model import Model
-from botorch.utils.transforms import t_batch_mode_transform
 from torch import Tensor
 
 from roial_torch.acquisition.information import (
@@ -15,7 +14,7 @@ from roial_torch.acquisition.information import (
     ordinal_information,
     ordinal_preference_information,
 )
-from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction
+from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction, roi_batch_mode
 from roial_torch.vocabulary import FEEDBACK_KINDS, check_feedback
 
 class ROIInformationGain(ROIAcquisitionFunction):
@@ -150,7 +149,7 @@ class ROIInformationGain(ROIAcquisitionFunction):
             feedback=self.active_feedback,
         )
 
-    @t_batch_mode_transform(expected_q=1)
+    @roi_batch_mode
     def forward(self, X: Tensor) -> Tensor:
         r"""Information gain at ``batch_shape x 1 x d`` candidates.
 
@@ -158,17 +157,18 @@ class ROIInformationGain(ROIAcquisitionFunction):
             ``batch_shape`` values in nats (:math:`-\infty` outside a hard ROI).
         """
         mean, cov = self.joint_posterior(X)
-        margin = self._roi_margin(mean[..., 0], cov[..., 0, 0])
-        return self._restrict(
+        margin = self.roi_margin(mean[..., 0], cov[..., 0, 0])
+        return self.restrict_to_roi(
             lambda inside: self.information(mean, cov) if inside is None else self.information(mean[inside], cov[inside]),
             margin,
         )
 
-    def maximize(self, X: Tensor, *, chunk_size: int = 8192) -> tuple[int | None, float, int]:
+    def discrete_argmax(self, X: Tensor, *, chunk_size: int = 8192) -> tuple[int | None, float, int]:
         r"""The best of ``N`` discrete candidates under the hard ROI rule, exactly.
 
         Returns what ``self(X.unsqueeze(-2))`` and its ``argmax`` would give (with
-        ``roi_penalty="hard"``), cheaper: the joint posterior is computed once for all
+        ``roi_penalty="hard"``), cheaper (the :class:`~roial_torch.optim.DiscreteArgmax`
+        protocol, which :func:`~roial_torch.optim.maximize_discrete` uses): the joint posterior is computed once for all
         candidates (also giving the ROI), and with both feedbacks the interaction term is
         evaluated only where it can matter (see
         :func:`~roial_torch.acquisition.information.argmax_ordinal_preference_information`).
@@ -188,7 +188,7 @@ class ROIInformationGain(ROIAcquisitionFunction):
             parts = [self.joint_posterior(c.unsqueeze(-2)) for c in X.split(chunk_size)]
             mean = torch.cat([p[0] for p in parts])
             cov = torch.cat([p[1] for p in parts])
-            margin = self._roi_margin(mean[..., 0], cov[..., 0, 0])
+            margin = self.roi_margin(mean[..., 0], cov[..., 0, 0])
             inside = torch.arange(X.shape[0], device=X.device) if margin is None else (margin > 0).nonzero().flatten()
             if inside.numel() == 0:
                 return None, -math.inf, 0

@@ -14,12 +14,16 @@ its exoskeleton study :math:`+0.45`).
 
 from __future__ import annotations
 
+import functools
 import math
-from typing import Callable
+import os
+import sys
+from typing import Any, Callable
 
 import torch
 from botorch.acquisition.analytic import AnalyticAcquisitionFunction
 from botorch.models.model import Model
+from botorch.utils.transforms import t_batch_mode_transform
 from torch import Tensor
 
 from roial_torch.likelihoods.links import logsigmoid
@@ -135,18 +139,84 @@ def region_of_interest(model: Model, X: Tensor, roi_lambda: float, threshold: fl
 ROI_PENALTIES = ("hard", "soft")
 
 
+def check_candidates(X: Tensor) -> None:
+    r"""Refuse candidates an acquisition cannot score, with an error naming the problem.
+
+    Args:
+        X: ``batch_shape x 1 x d`` candidates (BoTorch's ``q = 1`` layout; ``1 x d`` is one
+            candidate).
+
+    Raises:
+        TypeError: if ``X`` is not a floating-point tensor.
+        ValueError: if ``X`` is ``N x d`` (no ``q`` dimension), has ``q > 1``, or contains
+            NaN or inf (naming the rows).
+    """
+    if not torch.is_tensor(X) or not X.is_floating_point():
+        raise TypeError(f"X must be a floating-point tensor, got {type(X).__name__} {getattr(X, 'dtype', '')}.")
+    if X.dim() < 2 or X.shape[-2] != 1:
+        shape = tuple(X.shape)
+        hint = " (for N candidates pass X.unsqueeze(-2), N x 1 x d)" if X.dim() == 2 else ""
+        raise ValueError(
+            f"X must be batch_shape x 1 x d (one action per candidate, q = 1), got shape {shape}{hint}."
+        )
+    bad = ~torch.isfinite(X).all(-1).all(-1)
+    if bad.any():
+        rows = bad.reshape(-1).nonzero().flatten()
+        raise ValueError(
+            f"X contains NaN or inf in {rows.numel()} candidate(s) (flattened batch rows {rows[:10].tolist()}"
+            f"{', ...' if rows.numel() > 10 else ''})."
+        )
+
+
+def roi_batch_mode(forward: Callable[[Any, Tensor], Tensor]) -> Callable[[Any, Tensor], Tensor]:
+    """Decorator of ``forward`` for ``q = 1`` ROI acquisitions: :func:`check_candidates`, then
+    BoTorch's ``t_batch_mode_transform(expected_q=1)`` (which also applies the model's input
+    transforms), so a wrong input is a ``ValueError`` naming it, never a bare ``AssertionError``."""
+    transformed = t_batch_mode_transform(expected_q=1)(forward)
+
+    @functools.wraps(forward)
+    def wrapper(self: Any, X: Tensor) -> Tensor:
+        check_candidates(X)
+        return transformed(self, X)
+
+    return wrapper
+
+
+#: BoTorch's modules that optimise an acquisition over a box (random-restart initialisation
+#: and the L-BFGS-B candidate generation), which a hard ROI cannot serve.
+_BOX_OPTIMISERS = ("botorch/optim/initializers.py", "botorch/generation/gen.py")
+
+
+def _called_by_box_optimiser() -> bool:
+    """Whether ``optimize_acqf``'s initialiser or candidate generator is the caller."""
+    frame = sys._getframe(2)
+    for _ in range(12):
+        if frame is None:
+            return False
+        name = frame.f_code.co_filename.replace(os.sep, "/")
+        if name.endswith(_BOX_OPTIMISERS):
+            return True
+        frame = frame.f_back
+    return False
+
+
 class ROIAcquisitionFunction(AnalyticAcquisitionFunction):
     r"""Base class of the analytic acquisition functions restricted to the ROI.
 
-    Subclasses compute a score :math:`a(x)` and hand it to :meth:`_restrict` together with
-    the ROI margin :math:`m(x) = \mu(x) + \lambda\sigma(x) - b_1` (:func:`roi_margin`):
+    **Extending it.** A subclass computes a score :math:`a(x)` in ``forward`` (decorated with
+    :func:`roi_batch_mode`) and hands it to :meth:`restrict_to_roi` together with the ROI
+    margin :meth:`roi_margin` :math:`m(x) = \mu(x) + \lambda\sigma(x) - b_1`. Its ``__init__``
+    takes ``roi_lambda``, ``roi_penalty`` (and the other ``roi_*`` keywords) and passes them on;
+    :class:`~roial_torch.loop.ROIAL` then supplies them (``roi_penalty="soft"`` on a box,
+    where ``optimize_acqf`` needs gradients). The ROI rule:
 
     - ``roi_lambda=None``: no restriction, the value is :math:`a(x)`.
     - ``roi_penalty="hard"`` (default): :math:`a(x)` inside the ROI (:math:`m(x) > 0`) and
       :math:`-\infty` outside, so ``optimize_acqf_discrete`` never picks an outside
       candidate (unless every candidate is outside; check :func:`region_of_interest` first
       and fall back to ``roi_lambda=None``, as ROIAL does). The score is computed only
-      for the candidates inside. Use it for discrete candidate sets.
+      for the candidates inside. Use it for discrete candidate sets; on a box it has no
+      gradient and ``optimize_acqf`` refuses it with an error naming ``roi_penalty="soft"``.
     - ``roi_penalty="soft"``: :math:`a(x) + \log \sigma_{\mathrm{logistic}}(m(x) / \tau)`, a
       smooth relaxation of the hard rule for gradient-based optimisation
       (``optimize_acqf``): the penalty is :math:`\approx 0` well inside the ROI,
@@ -157,13 +227,34 @@ class ROIAcquisitionFunction(AnalyticAcquisitionFunction):
       :math:`\log P(y \ne 0 \mid f = \mu + \lambda\sigma)`, the log-probability that an
       action of utility :math:`\mu + \lambda\sigma` is *not* rated in the lowest category.
 
+    These acquisitions choose one action at a time (``q = 1``): pending points
+    (``X_pending``, ``optimize_acqf(..., q > 1, sequential=True)``) are refused.
+
     Args:
-        model: An :class:`~roial_torch.models.OrdinalPreferenceGP`.
+        model: An :class:`~roial_torch.models.OrdinalPreferenceGP` (any model with
+            ``posterior``, ``predict`` and an ``ordinal_likelihood`` for the ROI).
         roi_lambda: ROI parameter :math:`\lambda` (finite), or ``None`` for no restriction.
         roi_threshold: Boundary replacing :math:`b_1` (default: the model's first threshold,
             read at every call).
         roi_penalty: ``"hard"`` or ``"soft"``.
         roi_temperature: :math:`\tau > 0` of the soft penalty (default :math:`c_o`).
+
+    Example:
+        An ROI-restricted upper confidence bound:
+
+        >>> class ROIUpperConfidenceBound(ROIAcquisitionFunction):
+        ...     def __init__(self, model, *, beta=2.0, **roi):
+        ...         super().__init__(model, **roi)
+        ...         self.beta = beta
+        ...
+        ...     @roi_batch_mode
+        ...     def forward(self, X):
+        ...         mean, variance = self.model.predict(X[..., 0, :])
+        ...         ucb = mean + self.beta**0.5 * variance.sqrt()
+        ...         return self.restrict_to_roi(
+        ...             lambda inside: ucb if inside is None else ucb[inside],
+        ...             self.roi_margin(mean, variance),
+        ...         )
     """
 
     def __init__(
@@ -186,21 +277,43 @@ class ROIAcquisitionFunction(AnalyticAcquisitionFunction):
             if roi_temperature <= 0:
                 raise ValueError(f"roi_temperature must be positive, got {roi_temperature}.")
         self.roi_temperature = roi_temperature
+        self.X_pending = None
 
-    def _roi_margin(self, mean: Tensor, variance: Tensor) -> Tensor | None:
-        """:func:`roi_margin` at marginal ``mean``/``variance`` (``None`` without an ROI)."""
+    def set_X_pending(self, X_pending: Tensor | None = None) -> None:
+        """Pending points are not supported (one action at a time); ``None`` is accepted."""
+        if X_pending is not None:
+            from botorch.exceptions.errors import UnsupportedError
+
+            raise UnsupportedError(
+                f"{type(self).__name__} chooses one action at a time (q = 1) and cannot account for "
+                "pending points (X_pending); optimise with q=1."
+            )
+        self.X_pending = None
+
+    def roi_margin(self, mean: Tensor, variance: Tensor) -> Tensor | None:
+        r"""The ROI margin :math:`\mu + \lambda\sigma - b_1` (:func:`roi_margin`) at marginal
+        ``mean`` / ``variance`` of any shape; ``None`` without an ROI (``roi_lambda=None``)."""
         if self.roi_lambda is None:
             return None
         return roi_margin(mean, variance, self.roi_lambda, roi_threshold(self.model, self.roi_threshold))
 
-    def _restrict(self, score: Callable[[Tensor | None], Tensor], margin: Tensor | None) -> Tensor:
-        r"""Apply the ROI rule to ``score(index)``.
+    def restrict_to_roi(self, score: Callable[[Tensor | None], Tensor], margin: Tensor | None) -> Tensor:
+        r"""Apply the ROI rule (the class docstring) to ``score``.
 
         Args:
             score: Computes the unrestricted values; called with ``None`` (all candidates,
                 returns ``batch_shape``) or with a boolean ``batch_shape`` mask (returns the
-                values at the masked candidates only, ``k``).
-            margin: ``batch_shape`` ROI margins, or ``None`` (no restriction).
+                values at the masked candidates only, ``k``), so that an expensive score is
+                computed only inside a hard ROI.
+            margin: ``batch_shape`` ROI margins from :meth:`roi_margin`, or ``None`` (no
+                restriction).
+
+        Returns:
+            ``batch_shape`` values.
+
+        Raises:
+            ValueError: for a hard ROI under gradient-based optimisation (``optimize_acqf``),
+                which needs ``roi_penalty="soft"``.
         """
         if margin is None:
             return score(None)
@@ -210,6 +323,12 @@ class ROIAcquisitionFunction(AnalyticAcquisitionFunction):
                 tau = self.model.ordinal_likelihood.noise.reshape(())
             return score(None) + logsigmoid(margin / tau)
         inside = margin > 0
+        if _called_by_box_optimiser():
+            raise ValueError(
+                f"{type(self).__name__} with roi_penalty='hard' is -inf outside the region of interest and has "
+                "no gradient there: it cannot be optimised over a box with optimize_acqf. Use "
+                "roi_penalty='soft' for optimize_acqf, or the hard rule with optimize_acqf_discrete."
+            )
         out = torch.full(margin.shape, -math.inf, dtype=margin.dtype, device=margin.device)
         if inside.any():
             out = out.index_put((inside,), score(inside).to(out))

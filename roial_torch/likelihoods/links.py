@@ -30,7 +30,7 @@ from botorch.utils.probability.utils import log_ndtr, log_phi, log_prob_normal_i
 from botorch.utils.safe_math import log1mexp
 from torch import Tensor
 
-from roial_torch.vocabulary import LINKS, check_link
+from roial_torch.vocabulary import LINKS, check_link  # noqa: F401  (LINKS: re-exported by likelihoods)
 
 
 #: Weights of the 4-component probit mixture approximating the logistic sigmoid.

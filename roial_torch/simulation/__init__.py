@@ -1,4 +1,4 @@
-"""Synthetic utility landscapes and simulated participants (no model dependency)."""
+"""Synthetic utility landscapes, simulated participants, and simulated studies run with the loop."""
 
 from roial_torch.simulation.landscapes import (
     GaussianBumpLandscape,
@@ -8,6 +8,7 @@ from roial_torch.simulation.landscapes import (
     squared_exponential,
 )
 from roial_torch.simulation.users import PAPER_THRESHOLD_FRACTIONS, SimulatedUser, default_threshold_fractions
+from roial_torch.simulation.runner import simulate
 
 __all__ = [
     "GPPriorLandscape",
@@ -17,5 +18,6 @@ __all__ = [
     "PAPER_THRESHOLD_FRACTIONS",
     "SimulatedUser",
     "default_threshold_fractions",
+    "simulate",
     "squared_exponential",
 ]

@@ -65,6 +65,13 @@ def default_threshold_fractions(num_categories: int) -> tuple[float, ...]:
     return tuple(round(v, 12) for v in q.tolist())
 
 
+def _float64(X: Any) -> Tensor:
+    """A tensor keeps its floating dtype; integers and sequences (tuples of floats) become float64."""
+    if torch.is_tensor(X):
+        return X if X.is_floating_point() else X.to(torch.float64)
+    return torch.as_tensor(X, dtype=torch.float64)
+
+
 class SimulatedUser:
     r"""A synthetic participant with a true utility, thresholds and response noise.
 
@@ -154,10 +161,8 @@ class SimulatedUser:
 
     # -- noiseless quantities --------------------------------------------------------
     def f(self, X: Tensor) -> Tensor:
-        """True utilities of ``n x d`` (or ``d``) actions."""
-        X = torch.as_tensor(X)
-        if not X.is_floating_point():
-            X = X.to(torch.float64)
+        """True utilities of ``n x d`` (or ``d``) actions (tensors, or sequences read as float64)."""
+        X = _float64(X)
         if self.space is not None:
             X = self.space.normalize(X)
         return self.utility(X)
@@ -188,7 +193,7 @@ class SimulatedUser:
     # -- noisy answers ---------------------------------------------------------------
     def label(self, x: Tensor) -> int | Tensor:
         """A noisy ordinal label: an ``int`` for one action ``d``, a ``n`` long tensor for ``n x d``."""
-        x = torch.as_tensor(x)
+        x = _float64(x)
         single = x.ndim == 1
         P = self.label_probabilities(x.reshape(-1, x.shape[-1]))
         y = torch.multinomial(P.cpu(), 1, generator=self.generator).squeeze(-1)
@@ -196,9 +201,9 @@ class SimulatedUser:
 
     def prefer(self, x: Tensor, previous: Tensor) -> bool | Tensor:
         """``True`` if ``x`` is preferred to ``previous`` (sampled); a bool tensor for batches."""
-        x = torch.as_tensor(x)
+        x = _float64(x)
         single = x.ndim == 1
-        p = self.preference_probability(x.reshape(-1, x.shape[-1]), torch.as_tensor(previous).reshape(-1, x.shape[-1]))
+        p = self.preference_probability(x.reshape(-1, x.shape[-1]), _float64(previous).reshape(-1, x.shape[-1]))
         u = torch.rand(p.shape, generator=self.generator, dtype=torch.float64)
         out = u < p.cpu()
         return bool(out[0]) if single else out

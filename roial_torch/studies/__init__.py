@@ -1,4 +1,9 @@
-"""Durable studies: the TOML study file and the SQLite trial store."""
+"""Durable studies: the TOML study file, the SQLite trial store and the session driving them.
+
+:class:`~roial_torch.studies.session.StudySession` (in :mod:`roial_torch.studies.session`,
+imported from there: it depends on the loop, which the file and the store do not) drives a
+stored study with the durability order of ``roial run``.
+"""
 
 from roial_torch.studies.config import (
     EXAMPLE_STUDY_TOML,
@@ -7,13 +12,8 @@ from roial_torch.studies.config import (
     load_study_file,
     parse_study_toml,
 )
-from roial_torch.studies.store import (
-    StudyFileError,
-    StudyLockedError,
-    StudyStore,
-    Suggestion,
-    Trial,
-)
+from roial_torch.studies.store import StudyFileError, StudyLockedError, StudyStore
+from roial_torch.vocabulary import Suggestion, Trial
 
 __all__ = [
     "EXAMPLE_STUDY_TOML",

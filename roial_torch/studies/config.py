@@ -5,75 +5,13 @@ space, the answer categories read to the participant, the model hyperparameters 
 schedule. Unknown keys are errors (a misspelt key must never be silently ignored), and every
 error is a :class:`StudyConfigError` naming the file, the key and the problem.
 
-Format (the paper's exoskeleton study; every key shown, defaults noted)::
-
-    [study]
-    name = "exoskeleton gait preferences"   # required
-    seed = 0                                 # default 0
-    training_trials = 30                     # default 30
-    validation_trials = 10                   # default 10
-
-    [space]
-    type = "grid"                            # "grid", "box" or "finite"
-
-    [[space.parameters]]
-    name = "step length"
-    lower = 0.09
-    upper = 0.18
-    num_values = 10                          # or: step = 0.01 (grid); neither: continuous (box)
-    units = "m"
-
-    [[space.parameters]]
-    name = "step duration"
-    lower = 0.85
-    upper = 1.15
-    num_values = 7
-    units = "s"
-
-    [[space.parameters]]
-    name = "pelvis roll"
-    lower = 5.5
-    upper = 9.5
-    num_values = 5
-    units = "deg"
-
-    [[space.parameters]]
-    name = "pelvis pitch"
-    lower = 10.5
-    upper = 14.5
-    num_values = 5
-    units = "deg"
-
-    # Ordered from worst (label 0, the region of avoidance) to best; at least 2.
-    [[categories]]
-    name = "very bad"
-    description = "You feel unsafe or uncomfortable, to the point that you never want to repeat this gait."
-
-    [[categories]]
-    name = "bad"
-    description = "You dislike the gait but do not feel unsafe or uncomfortable."
-
-    [[categories]]
-    name = "neutral"
-    description = "You neither dislike nor like the gait and would be willing to try it again."
-
-    [[categories]]
-    name = "good"
-    description = "You like the gait and would be willing to walk with it for a long time."
-
-    [model]
-    lengthscales = [0.02, 0.08, 1.0, 1.2]   # required, one per parameter, in its units
-    outputscale = 1.0                        # default 1.0
-    utility_noise = 1e-5                     # default 1e-5 (white variance on the latent utility)
-    thresholds = [-0.5, 0.0, 0.5]            # r - 1 increasing; default -0.5, 0.0, 0.5, ... (step 0.5)
-    ordinal_noise = 0.1                      # c_o, default 0.1
-    preference_noise = 0.015                 # c_p, default 0.015
-    link = "logit"                           # "logit" (default) or "probit"
-    refit_every = 5                          # refit hyperparameters every k trials; omit for never
-
-    [acquisition]
-    roi_lambda = 0.45                        # ROI: mu + lambda sigma > b_1; default 0.45
-    subset_size = 500                        # M random unsampled candidates, or "all"; default 500
+The format is that of :data:`EXAMPLE_STUDY_TOML` (the paper's exoskeleton study; every key
+shown, defaults noted). The defaults are those of the
+:data:`~roial_torch.presets.PAPER_EXOSKELETON` preset. The acquisition is any that
+:func:`~roial_torch.acquisition.factory.resolve_acquisition` accepts by name: a built-in
+(``"roial"``, ``"information-gain"``, ``"roi-uncertainty"``, ``"random"``) or
+``"package.module:attr"`` naming a BoTorch acquisition class (with ``[acquisition.options]``
+as its keyword arguments) or a factory.
 
 A ``finite`` space is given as ``names = [...]``, ``units = [...]`` and
 ``points = [[...], ...]`` in the ``[space]`` table. :meth:`StudyConfig.to_dict` returns this
@@ -87,11 +25,12 @@ import math
 import os
 import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from roial_torch.spaces import ActionSpace, space_from_dict
-from roial_torch.vocabulary import LINKS
+from roial_torch.presets import PAPER_EXOSKELETON as _EXO
+from roial_torch.vocabulary import ACQUISITION_NAMES, LINKS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -125,6 +64,13 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
+def _is_import_path(v: str) -> bool:
+    module, sep, attr = v.partition(":")
+    return bool(sep) and all(p.isidentifier() for p in module.split(".")) and all(
+        p.isidentifier() for p in attr.split(".")
+    )
+
+
 def _is_int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
@@ -151,6 +97,8 @@ class StudyConfig:
         training_trials: Number of training trials.
         validation_trials: Number of validation trials (``>= 0``).
         refit_every: Refit hyperparameters every this many trials, or ``None`` for never.
+        acquisition: A built-in acquisition name or ``"package.module:attr"``.
+        acquisition_options: Keyword arguments of an acquisition class (JSON-serialisable).
 
     Raises:
         StudyConfigError: naming the key (TOML layout, e.g. ``"model.thresholds"``).
@@ -161,17 +109,19 @@ class StudyConfig:
     categories: tuple[tuple[str, str], ...]
     lengthscales: tuple[float, ...]
     outputscale: float = 1.0
-    utility_noise: float = 1e-5
+    utility_noise: float = _EXO.utility_noise
     thresholds: tuple[float, ...] | None = None
-    ordinal_noise: float = 0.1
-    preference_noise: float = 0.015
-    link: str = "logit"
-    roi_lambda: float = 0.45
-    subset_size: int | str = 500
+    ordinal_noise: float = _EXO.ordinal_noise
+    preference_noise: float = _EXO.preference_noise
+    link: str = _EXO.link
+    roi_lambda: float = _EXO.roi_lambda
+    subset_size: int | str = _EXO.subset_size
     seed: int = 0
-    training_trials: int = 30
-    validation_trials: int = 10
+    training_trials: int = _EXO.training_trials
+    validation_trials: int = _EXO.validation_trials
     refit_every: int | None = None
+    acquisition: str = "roial"
+    acquisition_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         def fail(key: str, problem: str) -> None:
@@ -260,6 +210,15 @@ class StudyConfig:
             fail("study.validation_trials", f"must be a non-negative integer, got {self.validation_trials!r}")
         if self.refit_every is not None and (not _is_int(self.refit_every) or self.refit_every < 1):
             fail("model.refit_every", f"must be a positive integer (omit it to never refit), got {self.refit_every!r}")
+        a = self.acquisition
+        if not isinstance(a, str) or not (a in ACQUISITION_NAMES or _is_import_path(a)):
+            fail("acquisition.name", f"must be one of {list(ACQUISITION_NAMES)} or 'package.module:attr', got {a!r}")
+        opts = self.acquisition_options
+        if not isinstance(opts, Mapping) or not all(isinstance(k, str) for k in opts):
+            fail("acquisition.options", f"must be a table of keyword arguments, got {opts!r}")
+        if opts and a in ACQUISITION_NAMES:
+            fail("acquisition.options", f"the built-in acquisition {a!r} takes no options, got {sorted(opts)}")
+        setf("acquisition_options", dict(opts))
 
     # -- derived -----------------------------------------------------------------------
     @property
@@ -303,8 +262,40 @@ class StudyConfig:
                 "link": self.link,
                 "refit_every": self.refit_every,
             },
-            "acquisition": {"roi_lambda": self.roi_lambda, "subset_size": self.subset_size},
+            "acquisition": {
+                "name": self.acquisition,
+                "roi_lambda": self.roi_lambda,
+                "subset_size": self.subset_size,
+                "options": dict(self.acquisition_options),
+            },
         }
+
+    def loop_arguments(self) -> dict[str, Any]:
+        """Keyword arguments of :class:`~roial_torch.loop.ROIAL` for this study
+        (:meth:`ROIAL.from_config <roial_torch.loop.ROIAL.from_config>`)."""
+        refit = None
+        if self.refit_every is not None:
+            from roial_torch.loop.refit import RefitPolicy
+
+            refit = RefitPolicy(every=self.refit_every)
+        return dict(
+            acquisition=self.acquisition,
+            acquisition_options=self.acquisition_options or None,
+            thresholds=self.thresholds,
+            ordinal_noise=self.ordinal_noise,
+            preference_noise=self.preference_noise,
+            link=self.link,
+            lengthscales=self.lengthscales,
+            outputscale=self.outputscale,
+            utility_noise=self.utility_noise,
+            roi_lambda=self.roi_lambda,
+            subset_size=self.subset_size,
+            seed=self.seed,
+            refit=refit,
+            training_trials=self.training_trials,
+            validation_trials=self.validation_trials,
+            category_names=self.category_names,
+        )
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, path: str | os.PathLike | None = None) -> StudyConfig:
@@ -355,7 +346,7 @@ class StudyConfig:
              "link", "refit_every"},
             {"lengthscales"},
         )
-        acq = table("acquisition", {"roi_lambda", "subset_size"})
+        acq = table("acquisition", {"name", "roi_lambda", "subset_size", "options"})
         space_d = data["space"]
         if not isinstance(space_d, Mapping):
             raise StudyConfigError(f"must be a table, got {space_d!r}", key="space")
@@ -388,6 +379,10 @@ class StudyConfig:
         for k in ("roi_lambda", "subset_size"):
             if k in acq:
                 kwargs[k] = acq[k]
+        if "name" in acq:
+            kwargs["acquisition"] = acq["name"]
+        if "options" in acq:
+            kwargs["acquisition_options"] = acq["options"]
         return cls(name=study["name"], space=space, categories=cats, lengthscales=model["lengthscales"], **kwargs)
 
 
@@ -416,13 +411,76 @@ def load_study_file(path: str | os.PathLike) -> StudyConfig:
     return parse_study_toml(text, path=path)
 
 
-def _example_from_docstring() -> str:
-    doc = __doc__ or ""
-    start = doc.index("    [study]")
-    end = doc.index("A ``finite`` space")
-    lines = doc[start:end].rstrip().splitlines()
-    return "\n".join(line[4:] for line in lines) + "\n"
+#: A complete study file: the paper's exoskeleton study, every key shown with its default.
+EXAMPLE_STUDY_TOML = """\
+[study]
+name = "exoskeleton gait preferences"   # required
+seed = 0                                 # default 0
+training_trials = 30                     # default 30
+validation_trials = 10                   # default 10
 
+[space]
+type = "grid"                            # "grid", "box" or "finite"
 
-#: The complete example study file of the module docstring (the paper's exoskeleton study).
-EXAMPLE_STUDY_TOML = _example_from_docstring()
+[[space.parameters]]
+name = "step length"
+lower = 0.09
+upper = 0.18
+num_values = 10                          # or: step = 0.01 (grid); neither: continuous (box)
+units = "m"
+
+[[space.parameters]]
+name = "step duration"
+lower = 0.85
+upper = 1.15
+num_values = 7
+units = "s"
+
+[[space.parameters]]
+name = "pelvis roll"
+lower = 5.5
+upper = 9.5
+num_values = 5
+units = "deg"
+
+[[space.parameters]]
+name = "pelvis pitch"
+lower = 10.5
+upper = 14.5
+num_values = 5
+units = "deg"
+
+# Ordered from worst (label 0, the region of avoidance) to best; at least 2.
+[[categories]]
+name = "very bad"
+description = "You feel unsafe or uncomfortable, to the point that you never want to repeat this gait."
+
+[[categories]]
+name = "bad"
+description = "You dislike the gait but do not feel unsafe or uncomfortable."
+
+[[categories]]
+name = "neutral"
+description = "You neither dislike nor like the gait and would be willing to try it again."
+
+[[categories]]
+name = "good"
+description = "You like the gait and would be willing to walk with it for a long time."
+
+[model]
+lengthscales = [0.02, 0.08, 1.0, 1.2]   # required, one per parameter, in its units
+outputscale = 1.0                        # default 1.0
+utility_noise = 1e-5                     # default 1e-5 (white variance on the latent utility)
+thresholds = [-0.5, 0.0, 0.5]            # r - 1 increasing; default -0.5, 0.0, 0.5, ... (step 0.5)
+ordinal_noise = 0.1                      # c_o, default 0.1
+preference_noise = 0.015                 # c_p, default 0.015
+link = "logit"                           # "logit" (default) or "probit"
+refit_every = 5                          # refit hyperparameters every k trials; omit for never
+
+[acquisition]
+name = "roial"                           # a built-in name or "package.module:attr"; default "roial"
+roi_lambda = 0.45                        # ROI: mu + lambda sigma > b_1; default 0.45
+subset_size = 500                        # M random unsampled candidates, or "all"; default 500
+# [acquisition.options]                  # keyword arguments of an acquisition class, e.g.
+# beta = 4.0                             # for botorch.acquisition:UpperConfidenceBound
+"""

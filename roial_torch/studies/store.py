@@ -40,11 +40,9 @@ from __future__ import annotations
 
 import csv
 import json
-import operator
 import os
 import sqlite3
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -53,14 +51,14 @@ from urllib.parse import quote
 import torch
 
 from roial_torch.studies.config import StudyConfig, StudyConfigError
-from roial_torch.vocabulary import PHASES, PREFERENCES
+from roial_torch.vocabulary import PHASES, Suggestion, Trial, parse_label, parse_preference
 
 try:
     import fcntl
 except ImportError:  # pragma: no cover - Windows: writable opens are refused (see _Lock)
     fcntl = None
 
-__all__ = ["PREFERENCES", "PHASES", "StudyFileError", "StudyLockedError", "StudyStore", "Suggestion", "Trial"]
+__all__ = ["StudyFileError", "StudyLockedError", "StudyStore"]
 
 FORMAT_MARKER = "roial_torch.study"
 SCHEMA_VERSION = 1
@@ -104,41 +102,6 @@ class StudyFileError(Exception):
 
 class StudyLockedError(StudyFileError):
     """Another process (or another store in this process) has the study open for writing."""
-
-
-@dataclass(frozen=True)
-class Trial:
-    """One completed trial.
-
-    Attributes:
-        index: Position in the study, from 0.
-        phase: ``"training"`` or ``"validation"``.
-        action: The action tried, in user units (``d`` floats).
-        label: Ordinal label ``0..r-1``, or ``None`` if declined.
-        label_name: The category name of ``label`` (``None`` if declined).
-        preference: ``"better"`` / ``"worse"`` than the previous trial's action, or ``None``.
-        timestamp: UTC ISO 8601 time at which it was recorded.
-        suggestion: Metadata of the suggestion that produced it, or ``None``.
-    """
-
-    index: int
-    phase: str
-    action: tuple[float, ...]
-    label: int | None
-    label_name: str | None
-    preference: str | None
-    timestamp: str
-    suggestion: dict[str, Any] | None = None
-
-
-@dataclass(frozen=True)
-class Suggestion:
-    """An action proposed by the algorithm for trial ``trial_index``."""
-
-    trial_index: int
-    action: tuple[float, ...]
-    metadata: dict[str, Any] | None
-    timestamp: str
 
 
 def _now() -> str:
@@ -405,39 +368,15 @@ class StudyStore:
         return tuple(float(v) for v in x.tolist())
 
     def _check_label(self, label: Any) -> int | None:
-        if label is None:
-            return None
         names = self.config.category_names
-        if isinstance(label, str):
-            if label not in names:
-                raise ValueError(f"label {label!r} is not a category; categories: {list(names)}.")
-            return names.index(label)
-        if isinstance(label, bool):
-            raise ValueError(f"label must be an int 0..{len(names) - 1} or a category name, got {label!r}.")
-        try:
-            y = operator.index(label)
-        except TypeError:
-            raise ValueError(
-                f"label must be an int 0..{len(names) - 1} or a category name, got {label!r}."
-            ) from None
-        if not 0 <= y < len(names):
-            raise ValueError(
-                f"label {y} is out of range: this study has {len(names)} categories, labels 0..{len(names) - 1} "
-                f"({', '.join(f'{i} = {n}' for i, n in enumerate(names))})."
-            )
-        return y
+        return parse_label(label, num_categories=len(names), category_names=names)
 
     @staticmethod
     def _check_preference(preference: Any, index: int) -> str | None:
-        if preference is None:
-            return None
-        if preference not in PREFERENCES:
-            raise ValueError(
-                f"preference must be 'better', 'worse' or None (declined), got {preference!r}."
-            )
-        if index == 0:
+        pref = parse_preference(preference)
+        if pref is not None and index == 0:
             raise ValueError("the first trial has no previous action: its preference must be None.")
-        return preference
+        return pref
 
     def _row_to_trial(self, row: tuple) -> Trial:
         idx, phase, action, label, preference, timestamp, suggestion = row
@@ -454,8 +393,8 @@ class StudyStore:
             phase=phase,
             action=act,
             label=label,
-            label_name=None if label is None else names[label],
             preference=preference,
+            label_name=None if label is None else names[label],
             timestamp=timestamp,
             suggestion=meta,
         )
@@ -502,7 +441,7 @@ class StudyStore:
         label: int | str | None = None,
         preference: str | None = None,
         phase: str | None = None,
-        suggestion: Mapping[str, Any] | None = None,
+        suggestion: Suggestion | Mapping[str, Any] | None = None,
         timestamp: str | None = None,
     ) -> Trial:
         """Validate and durably record the next trial; it is committed when this returns.
@@ -515,7 +454,8 @@ class StudyStore:
                 trial's; ``None`` when declined (and always for the first trial).
             phase: ``"training"`` or ``"validation"``; default from the trial count and
                 ``config.training_trials``. A training trial cannot follow a validation one.
-            suggestion: JSON-serialisable metadata (acquisition value, ROI fallback, ...).
+            suggestion: The :class:`~roial_torch.vocabulary.Suggestion` that proposed the action
+                (its metadata is stored), or JSON-serialisable metadata.
             timestamp: UTC ISO time; default now.
 
         Returns:
@@ -537,8 +477,10 @@ class StudyStore:
             last = self.conn.execute("SELECT phase FROM trials ORDER BY idx DESC LIMIT 1").fetchone()[0]
             if last == "validation":
                 raise ValueError(f"trial {index}: a training trial cannot follow a validation trial.")
+        if isinstance(suggestion, Suggestion):
+            suggestion = suggestion.to_metadata()
         if suggestion is not None and not isinstance(suggestion, Mapping):
-            raise ValueError(f"suggestion must be a mapping (dict) or None, got {type(suggestion).__name__}.")
+            raise ValueError(f"suggestion must be a Suggestion, a mapping (dict) or None, got {type(suggestion).__name__}.")
         meta = None if suggestion is None else _dumps(dict(suggestion), "suggestion")
         ts = timestamp if timestamp is not None else _now()
         self._write(
@@ -582,16 +524,26 @@ class StudyStore:
         return self.trial(index)
 
     # -- suggestions and events ----------------------------------------------------------
-    def record_suggestion(self, action: Any, *, metadata: Mapping[str, Any] | None = None) -> Suggestion:
-        """Durably record the action proposed for the next trial (index ``num_trials``).
+    def record_suggestion(self, suggestion: Suggestion) -> Suggestion:
+        """Durably record the suggestion for the next trial (index ``num_trials``).
 
         A resumed run can compare its own next suggestion with :meth:`pending_suggestion`.
+
+        Returns:
+            The suggestion as stored (canonical action, the recording time).
+
+        Raises:
+            ValueError: if it is not for the next trial or its action is not in the space.
         """
         self._require_writable()
-        x = self._check_action(action, "suggested action")
-        meta = None if metadata is None else _dumps(dict(metadata), "metadata")
-        ts = _now()
+        if not isinstance(suggestion, Suggestion):
+            raise TypeError(f"record_suggestion takes a Suggestion, got {type(suggestion).__name__}.")
         index = self.num_trials
+        if suggestion.trial_index != index:
+            raise ValueError(f"the suggestion is for trial {suggestion.trial_index}, but the next trial is {index}.")
+        x = self._check_action(suggestion.action, "suggested action")
+        meta = _dumps(suggestion.to_metadata(), "suggestion metadata")
+        ts = _now()
         self._write(
             [
                 (
@@ -600,16 +552,19 @@ class StudyStore:
                 )
             ]
         )
-        return Suggestion(index, x, None if meta is None else json.loads(meta), ts)
+        return self._to_suggestion(index, x, json.loads(meta), ts)
+
+    def _to_suggestion(self, index: int, action: Any, meta: Any, timestamp: str) -> Suggestion:
+        return Suggestion.from_metadata(
+            index, action, meta, phase=self.config.phase_of(index), timestamp=timestamp
+        )
 
     def suggestions(self) -> list[Suggestion]:
         """All recorded suggestions, oldest first."""
         rows = self.conn.execute(
             "SELECT trial_index, action, metadata, timestamp FROM suggestions ORDER BY id"
         ).fetchall()
-        return [
-            Suggestion(i, tuple(json.loads(a)), None if m is None else json.loads(m), ts) for i, a, m, ts in rows
-        ]
+        return [self._to_suggestion(i, json.loads(a), None if m is None else json.loads(m), ts) for i, a, m, ts in rows]
 
     def pending_suggestion(self) -> Suggestion | None:
         """The latest suggestion for the next, not yet recorded, trial (or ``None``)."""

@@ -126,8 +126,14 @@ def test_validation():
     assert ROIInformationGain(model, feedback="ordinal").feedback == ("ordinal",)
     assert ROIInformationGain(model, feedback=["preference", "ordinal"]).feedback == ("ordinal", "preference")
     acqf = ROIInformationGain(model)
-    with pytest.raises(AssertionError, match="q=1"):
+    with pytest.raises(ValueError, match="q = 1"):
         acqf(torch.rand(4, 2, 3, dtype=D))
+    with pytest.raises(ValueError, match=r"unsqueeze\(-2\)"):
+        acqf(torch.rand(4, 3, dtype=D))  # N x d: the q dimension is missing
+    X = torch.rand(5, 1, 3, dtype=D)
+    X[3, 0, 1] = math.nan
+    with pytest.raises(ValueError, match=r"NaN or inf in 1 candidate\(s\) \(flattened batch rows \[3\]"):
+        acqf(X)
 
 
 def test_one_posterior_pass_per_forward(monkeypatch):
@@ -252,9 +258,13 @@ def test_symmetric_landscape_maximiser_is_far_from_the_data():
     assert torch.isclose(v_best.squeeze(), values.max())
     distance = (x_best - model.datapoints.T).abs().min()
     assert distance > 0.2
-    # Continuous optimisation over the box finds the same maximal value.
+    # Continuous optimisation over the box finds the same maximal value (every action is
+    # inside this ROI, so the unrestricted acquisition has the same values); the hard ROI
+    # itself is refused there, naming the soft penalty.
     bounds = torch.tensor([[0.0], [1.0]], dtype=D)
-    x_cont, v_cont = optimize_acqf(acqf, bounds=bounds, q=1, num_restarts=4, raw_samples=32)
+    with pytest.raises(ValueError, match="roi_penalty='soft'"):
+        optimize_acqf(acqf, bounds=bounds, q=1, num_restarts=4, raw_samples=32)
+    x_cont, v_cont = optimize_acqf(ROIInformationGain(model), bounds=bounds, q=1, num_restarts=4, raw_samples=32)
     assert v_cont.item() >= values.max().item() - 1e-3
     assert (x_cont - model.datapoints.T).abs().min() > 0.2
 
@@ -375,9 +385,9 @@ def test_maximize_equals_the_argmax_of_forward():
         acqf = ROIInformationGain(model, prev, roi_lambda=lam)
         with torch.no_grad():
             values = acqf(X.unsqueeze(-2))
-        best, value, inside = acqf.maximize(X, chunk_size=1000)
+        best, value, inside = acqf.discrete_argmax(X, chunk_size=1000)
         assert best == int(values.argmax())
         assert value == pytest.approx(float(values.max()), abs=1e-12)
         assert inside == int(torch.isfinite(values).sum())
     nothing = ROIInformationGain(model, None, roi_lambda=0.0, roi_threshold=100.0)
-    assert nothing.maximize(X) == (None, -math.inf, 0)
+    assert nothing.discrete_argmax(X) == (None, -math.inf, 0)

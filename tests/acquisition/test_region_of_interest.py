@@ -155,7 +155,7 @@ def test_roi_margin_has_finite_gradient_at_zero_variance():
 class _Variance(ROIAcquisitionFunction):
     def forward(self, X):
         mean, var = self.model.predict(X[..., 0, :])
-        return self._restrict(lambda inside: var if inside is None else var[inside], self._roi_margin(mean, var))
+        return self.restrict_to_roi(lambda inside: var if inside is None else var[inside], self.roi_margin(mean, var))
 
 
 def test_acquisition_base_validation():

@@ -9,6 +9,7 @@ import textwrap
 
 import pytest
 
+from roial_torch.vocabulary import Suggestion
 from roial_torch.studies import (
     EXAMPLE_STUDY_TOML,
     StudyConfig,
@@ -144,7 +145,7 @@ def test_append_validation(tmp_path, short_config):
         assert s.num_trials == 0  # nothing was recorded by failed calls
         t = s.append_trial([0.12 + 1e-12, 1.0, 7.5, 12.5], label=1)
         assert t.action == (0.12, 1.0, 7.5, 12.5)  # canonical grid value stored
-        with pytest.raises(ValueError, match="'better', 'worse' or None"):
+        with pytest.raises(ValueError, match="'better', 'worse' .*or None"):
             s.append_trial(A1, label=1, preference="same")
         s.append_trial(A1, label=1, preference="worse")
         t2 = s.append_trial(A2, label="very bad")
@@ -166,11 +167,14 @@ def test_amend_suggestions_and_events(tmp_path, config):
         assert ev["data"]["new"] == {"label": 2, "preference": "better"}
         with pytest.raises(ValueError, match="reason"):
             s.amend_trial(0, label=0, reason="")
-        sug = s.record_suggestion(A2, metadata={"info_gain": 0.8, "roi_fallback": True})
-        assert sug.trial_index == 2
+        with pytest.raises(ValueError, match="for trial 5, but the next trial is 2"):
+            s.record_suggestion(Suggestion(5, A2))
+        sug = s.record_suggestion(Suggestion(2, A2, acquisition_value=0.8, roi_fallback=True, notes={"info": 1}))
+        assert sug.trial_index == 2 and sug.timestamp is not None and sug.roi_fallback
         assert s.pending_suggestion() == sug
-        s.append_trial(A2, label=0, preference="worse", suggestion=sug.metadata)
+        s.append_trial(A2, label=0, preference="worse", suggestion=sug)
         assert s.pending_suggestion() is None and len(s.suggestions()) == 1
+        assert s.trial(2).suggestion["acquisition_value"] == 0.8 and s.trial(2).suggestion["notes"] == {"info": 1}
         s.log_event("refit", {"ordinal_noise": 0.12})
         assert [e["kind"] for e in s.events()] == ["amend", "refit"]
 

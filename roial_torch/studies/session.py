@@ -1,11 +1,12 @@
 r"""Drive a stored study from Python with the same durability guarantees as ``roial run``.
 
 A :class:`StudySession` couples a :class:`~roial_torch.studies.StudyStore` with the
-:class:`~roial_torch.loop.ROIAL` loop rebuilt from it. The order of operations is what
+:class:`~roial_torch.loop.ROIAL` loop rebuilt from it (with the study's acquisition, which may
+be any that :mod:`roial_torch.acquisition.factory` accepts). The order of operations is what
 makes a study lose nothing:
 
-1. :meth:`StudySession.next_action` returns the pending suggestion if one was recorded
-   (a resumed study shows the same action again), otherwise computes one and records it
+1. :meth:`StudySession.next_trial` returns the pending suggestion if one was recorded (a
+   resumed study shows the same action again), otherwise computes one and records it
    *before* returning it;
 2. :meth:`StudySession.answer` commits the answer to the database *before* the model is
    updated, so a crash at any point loses at most the question, never an answer.
@@ -14,22 +15,24 @@ Example:
     >>> with StudyStore.open("study.db") as store:
     ...     session = StudySession(store)
     ...     while not session.finished:
-    ...         action = session.next_action()          # user units
-    ...         label, preference = ask_participant(action, session.previous_action)
-    ...         session.answer(label, preference)
+    ...         trial = session.next_trial()                 # trial.action in user units
+    ...         label, preference = ask_participant(trial.action, session.previous_action)
+    ...         session.answer(label, preference if trial.ask_preference else None)
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import replace
 
 import torch
 from torch import Tensor
 
 from roial_torch.loop import ROIAL
-from roial_torch.studies import StudyStore
+from roial_torch.studies.store import StudyStore
+from roial_torch.vocabulary import Suggestion
+
+__all__ = ["StudyReplayError", "StudySession", "loop_from_store", "same_action"]
 
 
 class StudyReplayError(ValueError):
@@ -38,7 +41,10 @@ class StudyReplayError(ValueError):
 
 def loop_from_store(store: StudyStore) -> ROIAL:
     """The :class:`~roial_torch.loop.ROIAL` loop of a study with every stored trial replayed."""
-    loop = ROIAL.from_config(store.config)
+    try:
+        loop = ROIAL.from_config(store.config)
+    except (ValueError, TypeError) as err:
+        raise StudyReplayError(f"{store.path}: the study's settings cannot build the loop: {err}") from None
     try:
         loop.replay(store.trials())
     except ValueError as err:
@@ -51,28 +57,6 @@ def same_action(a: Sequence[float], b: Sequence[float]) -> bool:
     return len(a) == len(b) and all(
         abs(float(x) - float(y)) <= 1e-12 * max(1.0, abs(float(x))) for x, y in zip(a, b)
     )
-
-
-@dataclass(frozen=True)
-class PendingTrial:
-    """The action to try next, as recorded in the study.
-
-    Attributes:
-        trial_index: 0-based index of the trial.
-        phase: ``"training"`` or ``"validation"``.
-        action: The action in user units.
-        metadata: What the suggestion recorded (acquisition value, ROI fallback, ...).
-        ask_preference: Whether a preference against the previous action can be asked
-            (not on the first trial, nor when the action repeats the previous one).
-        resumed: Whether this suggestion was recorded by an earlier, interrupted session.
-    """
-
-    trial_index: int
-    phase: str
-    action: list[float]
-    metadata: dict[str, Any]
-    ask_preference: bool
-    resumed: bool
 
 
 class StudySession:
@@ -90,7 +74,7 @@ class StudySession:
         self.config = store.config
         self.loop = loop_from_store(store)
         self.verify_resumed = verify_resumed
-        self._pending: PendingTrial | None = None
+        self._pending: Suggestion | None = None
 
     @property
     def num_trials(self) -> int:
@@ -102,13 +86,14 @@ class StudySession:
         return self.store.num_trials >= self.config.total_trials
 
     @property
-    def previous_action(self) -> list[float] | None:
+    def previous_action(self) -> tuple[float, ...] | None:
         """The action of the last recorded trial (user units), or ``None``."""
         n = self.store.num_trials
-        return None if n == 0 else list(self.store.trial(n - 1).action)
+        return None if n == 0 else self.store.trial(n - 1).action
 
-    def next_trial(self) -> PendingTrial:
-        """The pending trial: recorded in the store before it is returned."""
+    def next_trial(self) -> Suggestion:
+        """The pending trial's :class:`~roial_torch.vocabulary.Suggestion`, recorded in the
+        store before it is returned (``resumed=True`` when an earlier session recorded it)."""
         if self.finished:
             raise RuntimeError(f"{self.store.path}: all {self.config.total_trials} trials are recorded.")
         i = self.store.num_trials
@@ -116,24 +101,19 @@ class StudySession:
             return self._pending
         recorded = self.store.pending_suggestion()
         if recorded is not None:
-            action, metadata, resumed = list(recorded.action), dict(recorded.metadata or {}), True
+            suggestion = replace(recorded, resumed=True)
             if self.verify_resumed:
-                fresh = self.loop.suggest().action.tolist()
-                if not same_action(fresh, action):
-                    self.store.log_event("suggestion_mismatch", {"trial_index": i, "pending": action, "recomputed": fresh})
+                fresh = self.loop.suggest().action
+                if not same_action(fresh, suggestion.action):
+                    self.store.log_event(
+                        "suggestion_mismatch",
+                        {"trial_index": i, "pending": list(suggestion.action), "recomputed": list(fresh)},
+                    )
         else:
-            suggestion = self.loop.suggest()
-            action, metadata, resumed = suggestion.action.tolist(), suggestion.to_metadata(), False
-            self.store.record_suggestion(action, metadata=metadata)
+            suggestion = self.store.record_suggestion(self.loop.suggest())
         previous = self.previous_action
-        self._pending = PendingTrial(
-            trial_index=i,
-            phase=self.config.phase_of(i),
-            action=action,
-            metadata=metadata,
-            ask_preference=previous is not None and not same_action(previous, action),
-            resumed=resumed,
-        )
+        ask = previous is not None and not same_action(previous, suggestion.action)
+        self._pending = replace(suggestion, phase=self.config.phase_of(i), ask_preference=ask)
         return self._pending
 
     def next_action(self) -> Tensor:
@@ -155,7 +135,8 @@ class StudySession:
             raise ValueError(
                 "no preference can be given for this trial (it is the first, or repeats the previous action)."
             )
-        self.store.append_trial(trial.action, label=label, preference=preference, phase=trial.phase, suggestion=trial.metadata)
-        stored = self.store.trial(trial.trial_index)
+        stored = self.store.append_trial(
+            trial.action, label=label, preference=preference, phase=trial.phase, suggestion=trial
+        )
         self._pending = None
-        self.loop.observe(trial.action, ordinal=stored.label, preference=stored.preference, phase=trial.phase)
+        self.loop.observe(stored.action, ordinal=stored.label, preference=stored.preference, phase=stored.phase)

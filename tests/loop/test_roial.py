@@ -1,4 +1,4 @@
-"""Tests of the ROIAL ask/tell loop (roial_torch/loop.py)."""
+"""Tests of the ROIAL ask/tell loop (roial_torch/loop/roial.py)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,11 @@ import pytest
 import torch
 
 from roial_torch.acquisition import ROIInformationGain, region_of_interest
-from roial_torch.loop import ROIAL, SuggestionResult
+from roial_torch.loop import ROIAL, RefitPolicy
 from roial_torch.simulation import GPPriorLandscape, SimulatedUser
 from roial_torch.spaces import BoxSpace, FiniteSpace, GridSpace, Parameter, unit_grid
 from roial_torch.studies import StudyConfig, StudyStore
+from roial_torch.vocabulary import Suggestion
 
 PAPER = dict(
     thresholds=(-0.5, -0.1, 0.3, 0.7),
@@ -35,15 +36,14 @@ def _user(space, seed, **kw):
     )
 
 
-def _run(loop: ROIAL, user: SimulatedUser, trials: int) -> list[SuggestionResult]:
+def _run(loop: ROIAL, user: SimulatedUser, trials: int) -> list[Suggestion]:
     out, prev = [], None
     for _ in range(trials):
         s = loop.suggest()
-        y = user.label(s.action)
-        p = None if prev is None else ("better" if user.prefer(s.action, prev) else "worse")
+        y, p = user.answer(s.as_tensor(), prev)
         loop.observe(s.action, ordinal=y, preference=p)
         out.append(s)
-        prev = s.action
+        prev = s.as_tensor()
     return out
 
 
@@ -61,9 +61,9 @@ def test_roial_beats_random_on_gp_prior_landscapes():
     for seed in range(4):
         for method in ("roial", "random"):
             user = _user(space, seed)
-            loop = ROIAL(space, seed=seed, method=method, **PAPER)
+            loop = ROIAL(space, seed=seed, acquisition=method, **PAPER)
             sugg = _run(loop, user, 60)
-            X = torch.stack([s.action for s in sugg])
+            X = torch.tensor([s.action for s in sugg], dtype=torch.float64)
             visits[method].append(int(user.in_region_of_avoidance(X).sum()))
             err[method].append(_label_error(loop, user, seed))
             if method == "roial":
@@ -84,7 +84,7 @@ def _scripted(loop: ROIAL, answers, trials):
         y, p = answers[i]
         loop.observe(s.action, ordinal=y, preference=None if i == 0 else p)
         actions.append(s.action)
-    return torch.stack(actions)
+    return torch.tensor(actions, dtype=torch.float64)
 
 
 def test_reproducible_from_seed():
@@ -98,7 +98,7 @@ def test_reproducible_from_seed():
     # suggest() is pure: asking twice gives the same action
     loop = ROIAL(space, seed=3, **PAPER)
     _scripted(loop, answers, 5)
-    assert torch.equal(loop.suggest().action, loop.suggest().action)
+    assert loop.suggest() == loop.suggest()
 
 
 def test_first_suggestion_is_random_and_later_ones_maximise_information():
@@ -111,9 +111,10 @@ def test_first_suggestion_is_random_and_later_ones_maximise_information():
     s2 = loop.suggest()
     assert s2.kind == "acquisition" and s2.acquisition_value > 0
     assert s2.num_candidates == s2.num_in_roi <= 100 and not s2.roi_fallback
-    assert torch.equal(s2.action, space.candidates()[s2.index])
+    assert torch.equal(s2.as_tensor(), space.candidates()[s2.index])
     meta = s2.to_metadata()
     assert meta["kind"] == "acquisition" and meta["num_candidates"] == s2.num_candidates
+    assert meta["acquisition"] == "roial" and s2.ask_preference
 
 
 def test_subset_of_candidates():
@@ -182,10 +183,12 @@ def test_category_names_and_bad_answers():
         loop.observe([0.0], ordinal="terrible")
     with pytest.raises(ValueError, match="0..3"):
         loop.observe([0.0], ordinal=4)
+    with pytest.raises(ValueError, match="float"):
+        loop.observe([0.0], ordinal=2.0)  # one rule everywhere: integers, never floats
     with pytest.raises(ValueError):
         loop.observe([0.1], ordinal=1)  # not a grid action
     assert loop.num_trials == 0
-    loop.observe([0.0], ordinal="good")
+    loop.observe([0.0], ordinal=" Good ")  # names match ignoring case and surrounding space
     with pytest.raises(ValueError, match="preference"):
         loop.observe([0.25], ordinal=1, preference="maybe")
     assert loop.trials[0].label == 3 and loop.num_trials == 1
@@ -199,7 +202,7 @@ def test_replay_reproduces_the_model_and_the_next_suggestion(tmp_path):
     again = ROIAL(space, seed=5, **PAPER).replay(loop.trials)
     assert torch.equal(again.model.utility, loop.model.utility)
     assert torch.equal(again.model.datapoints, loop.model.datapoints)
-    assert torch.equal(again.suggest().action, loop.suggest().action)
+    assert again.suggest().action == loop.suggest().action
     # through a study store (actions as JSON floats, labels, preferences)
     config = StudyConfig(
         name="replay", space=space, categories=[(f"c{i}", "") for i in range(5)],
@@ -208,11 +211,11 @@ def test_replay_reproduces_the_model_and_the_next_suggestion(tmp_path):
     )
     with StudyStore.create(tmp_path / "s.db", config) as store:
         for t in loop.trials:
-            store.append_trial(t.action.tolist(), label=t.label, preference=t.preference)
+            store.append_trial(t.action, label=t.label, preference=t.preference)
         stored = store.trials()
     from_store = ROIAL.from_config(config).replay(stored)
     assert torch.equal(from_store.model.utility, loop.model.utility)
-    assert torch.equal(from_store.suggest().action, loop.suggest().action)
+    assert from_store.suggest().action == loop.suggest().action
 
 
 def test_refit_every_k_trials_and_replay():
@@ -221,10 +224,10 @@ def test_refit_every_k_trials_and_replay():
         pytest.skip("roial_torch.mlls.fit_hyperparameters is not available yet")
     space = unit_grid(2, 10)
     user = _user(space, 1)
-    loop = ROIAL(space, seed=1, refit_every=4, **PAPER)
+    loop = ROIAL(space, seed=1, refit=RefitPolicy(every=4), **PAPER)
     _run(loop, user, 9)
     assert [r["after_trial"] for r in loop.refits] == [3, 7]
-    again = ROIAL(space, seed=1, refit_every=4, **PAPER).replay(loop.trials)
+    again = ROIAL(space, seed=1, refit=RefitPolicy(every=4), **PAPER).replay(loop.trials)
     assert len(again.refits) == 2
     assert torch.equal(again.model.utility, loop.model.utility)
     assert torch.equal(again.thresholds, loop.thresholds)
@@ -235,14 +238,14 @@ def test_validation_phase_and_confusion_matrix():
     user = _user(space, 2)
     loop = ROIAL(space, seed=2, training_trials=20, validation_trials=8, **PAPER)
     _run(loop, user, 20)
-    trained = {int(space.index(t.action)) for t in loop.trials}
+    trained = {int(space.index(t.as_tensor())) for t in loop.trials}
     plan = loop.suggest_validation()
     assert len(plan) == 8
     assert all(s.kind == "validation" and s.index not in trained for s in plan)
     assert len({s.index for s in plan}) == 8
     predicted = [s.predicted_label for s in plan]
     assert all(p > 0 for p in predicted)  # nothing predicted in the region of avoidance
-    assert torch.equal(loop.predict_labels(torch.stack([s.action for s in plan])), torch.tensor(predicted))
+    assert torch.equal(loop.predict_labels(torch.tensor([s.action for s in plan])), torch.tensor(predicted))
     counts = torch.bincount(loop.predict_labels(space.candidates()), minlength=5)
     for c in range(1, 5):  # at least 2 per non-avoided category, where the model predicts one
         if counts[c] >= 2:
@@ -251,8 +254,8 @@ def test_validation_phase_and_confusion_matrix():
     reported = []
     for k in range(8):
         s = loop.suggest()
-        assert s.kind == "validation" and torch.equal(s.action, plan[k].action)
-        y = user.label(s.action)
+        assert s.kind == "validation" and s.action == plan[k].action and s.phase == "validation"
+        y = user.label(s.as_tensor())
         reported.append(y)
         loop.observe(s.action, ordinal=y if k != 3 else None, preference="better")
     assert torch.equal(loop.model.utility, utility)  # validation answers do not train the model
@@ -277,6 +280,7 @@ def test_box_space_suggestions_stay_in_bounds():
         assert space.contains(s.action)
         loop.observe(s.action, ordinal=i % 5, preference=None if prev is None else "better")
         prev = s.action
+        assert s.kind == "random" or not s.notes.get("polish_error")
     assert loop.model.num_datapoints == 4
 
 
@@ -303,7 +307,7 @@ def test_suggestion_maximises_the_information_gain_over_the_roi():
     suggestion = loop.suggest()
     # independent: score every candidate with the acquisition and apply the ROI by hand
     U = space.normalize(space.candidates())
-    prev = loop._previous_unit().unsqueeze(0)
+    prev = space.normalize(loop.trials[-1].as_tensor()).unsqueeze(0)
     acq = ROIInformationGain(loop.model, prev)
     with torch.no_grad():
         values = acq(U.unsqueeze(-2))
@@ -315,7 +319,7 @@ def test_suggestion_maximises_the_information_gain_over_the_roi():
 
 
 def test_nonpositive_utility_noise_is_refused_not_replaced():
-    with pytest.raises(ValueError, match="utility_noise must be a finite positive"):
+    with pytest.raises(ValueError, match="utility_noise must be a finite number > 0"):
         ROIAL(unit_grid(1, 5), utility_noise=0.0)
 
 
@@ -327,10 +331,10 @@ def test_a_failed_scheduled_refit_warns_and_the_study_goes_on(monkeypatch):
     def failing(model, **kwargs):
         raise ModelFittingError("no luck")
 
-    monkeypatch.setattr(mlls, "fit_hyperparameters", failing)
+    monkeypatch.setattr(mlls, "fit_hyperparameters", failing)  # the refit policy looks it up at refit time
     space = unit_grid(2, 6)
     user = _user(space, 2)
-    loop = ROIAL(space, seed=2, refit_every=2, **PAPER)
+    loop = ROIAL(space, seed=2, refit=RefitPolicy(every=2), **PAPER)
     with pytest.warns(RuntimeWarning, match="refit after trial 2 failed"):
         _run(loop, user, 3)
     assert loop.num_trials == 3 and loop.refits[0]["failed"] == "no luck"

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from roial_torch.session import StudySession, loop_from_store, same_action
+from roial_torch.studies.session import StudySession, loop_from_store, same_action
 from roial_torch.studies import StudyStore, parse_study_toml
 
 STUDY = """

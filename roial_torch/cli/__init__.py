@@ -1,0 +1,113 @@
+r"""The ``roial`` command line: create, run, inspect and export studies; simulate the loop.
+
+Subcommands::
+
+    roial init STUDY.toml [--db PATH]      create a study database (default STUDY.db)
+    roial run STUDY.db                     interactive trials (stop with q / Ctrl-C / EOF, resume any time)
+    roial status STUDY.db                  progress, last trial, ROI size, predicted label counts
+    roial export STUDY.db --csv OUT.csv | --json OUT.json [--overwrite]
+    roial simulate [--dim 2] [--trials 60] [--seed 0] [--acquisition NAME|module:attr] [--out DIR]
+
+The command line only parses, prints and maps errors to exit codes; the work is done by the
+library (:mod:`roial_torch.studies`, :mod:`roial_torch.simulation`). Each subcommand's module
+is imported when it runs, so ``roial --help`` does not load the numerical stack.
+
+``run`` commits every answer to the database before the next suggestion is computed, and
+records every suggestion before it is shown, so that a run stopped at any point (even
+killed) resumes with all answered trials and shows the same pending suggestion. Exit codes:
+0 success (or stopped by the user), 1 unusable study file, 2 bad arguments or study file
+(TOML), 3 study locked by another process, 130 interrupted by Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from collections.abc import Sequence
+
+from roial_torch.cli.common import EXIT_FILE, EXIT_INTERRUPTED, EXIT_USAGE, CLIError
+
+__all__ = ["build_parser", "main"]
+
+
+def _command(module: str, name: str):
+    def run(args: argparse.Namespace) -> int:
+        return getattr(importlib.import_module(f"roial_torch.cli.{module}"), name)(args)
+
+    return run
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="roial",
+        description="ROIAL: learn a person's preference landscape from ordinal labels and pairwise preferences.",
+    )
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    q = sub.add_parser("init", help="create a study database from a TOML study file")
+    q.add_argument("study", metavar="STUDY.toml")
+    q.add_argument("--db", metavar="PATH", help="database to create (default: STUDY.db next to the TOML file)")
+    q.set_defaults(func=_command("study", "cmd_init"))
+
+    q = sub.add_parser("run", help="run (or resume) the interactive trials of a study")
+    q.add_argument("study", metavar="STUDY.db")
+    q.set_defaults(func=_command("study", "cmd_run"))
+
+    q = sub.add_parser("status", help="show a study's progress and current model")
+    q.add_argument("study", metavar="STUDY.db")
+    q.set_defaults(func=_command("study", "cmd_status"))
+
+    q = sub.add_parser("export", help="export a study's trials as CSV and/or JSON")
+    q.add_argument("study", metavar="STUDY.db")
+    q.add_argument("--csv", metavar="OUT.csv")
+    q.add_argument("--json", metavar="OUT.json")
+    q.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    q.set_defaults(func=_command("study", "cmd_export"))
+
+    q = sub.add_parser("simulate", help="run the whole loop against a simulated user (no files needed)")
+    q.add_argument("--dim", type=int, default=2)
+    q.add_argument("--trials", type=int, default=60)
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument(
+        "--acquisition", default="roial", metavar="NAME",
+        help="roial (default), information-gain, roi-uncertainty, random, or package.module:attr "
+        "(a BoTorch acquisition class or a factory)",
+    )
+    q.add_argument("--preset", default="paper-simulation", help="loop settings (default: %(default)s)")
+    q.add_argument("--grid", type=int, default=None, help="values per axis (default: 30 in 2-D, 20 in 3-D)")
+    q.add_argument("--out", metavar="DIR", default="roial-simulation", help="results folder (default: %(default)s)")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=_command("simulate", "cmd_simulate"))
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``roial`` console script; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    # The loop's matrices are small (n x n with n the number of trials): one BLAS thread is
+    # fastest; on a loaded 2-core machine more threads made the default simulation 5x slower.
+    threads = os.environ.get("ROIAL_NUM_THREADS", "1")
+    if not (threads.strip().isascii() and threads.strip().isdigit()) or int(threads) < 1:
+        print(f"roial: error: ROIAL_NUM_THREADS must be a positive integer, got {threads!r}", file=sys.stderr)
+        return EXIT_USAGE
+    os.environ["ROIAL_NUM_THREADS"] = threads.strip()
+    try:
+        return int(args.func(args))
+    except CLIError as e:
+        print(f"roial: error: {e}", file=sys.stderr)
+        return e.code
+    except KeyboardInterrupt:
+        print("\nroial: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as e:  # the library's own one-line errors
+        from roial_torch.cli.study import describe_library_error
+
+        message = describe_library_error(e, getattr(args, "study", ""))
+        if message is None:
+            raise
+        print(f"roial: error: {message}", file=sys.stderr)
+        return EXIT_FILE

@@ -1,0 +1,217 @@
+r"""The loop's record of trials, and the model updates they imply.
+
+:class:`TrialHistory` holds the answered trials and maps each tried action to one of the
+model's datapoints (a repeated action reuses its datapoint). :meth:`TrialHistory.update_for`
+turns one training answer into a :class:`FeedbackUpdate` *without changing anything*, and
+:meth:`TrialHistory.commit` records it once the model has accepted it, so a failed model
+update leaves the history as it was.
+
+Rules (the paper's Algorithm 1): a declined answer (``None``) adds nothing; a preference
+between two identical actions carries no information (its likelihood ``g(0)`` is constant)
+and is recorded but not added to the model; validation trials are recorded and never train
+the model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
+from roial_torch.models import OrdinalPreferenceGP, default_covar_module
+from roial_torch.presets import Preset
+from roial_torch.spaces import ActionSpace
+from roial_torch.vocabulary import Phase, Preference, Trial
+
+__all__ = ["FeedbackUpdate", "ModelSetup", "TrialHistory"]
+
+
+@dataclass(frozen=True)
+class FeedbackUpdate:
+    """The feedback one training trial adds to the model.
+
+    Attributes:
+        datapoint: Index of the trial's datapoint (new or existing).
+        new_point: ``d`` unit-cube coordinates when the action is new, else ``None``.
+        ordinal_indices: Datapoints labelled (``[datapoint]``, or ``[]`` if declined).
+        ordinal_labels: Their labels.
+        comparisons: ``[winner, loser]`` rows (at most one).
+    """
+
+    datapoint: int
+    new_point: Tensor | None
+    ordinal_indices: list[int] = field(default_factory=list)
+    ordinal_labels: list[int] = field(default_factory=list)
+    comparisons: list[list[int]] = field(default_factory=list)
+
+
+@dataclass
+class ModelSetup:
+    """The modules a model is built from before its first datapoint (hyperparameters live there).
+
+    Attributes:
+        ordinal_likelihood: The ordinal likelihood.
+        preference_likelihood: The preference likelihood.
+        covar_module: The kernel on the unit cube.
+        utility_noise: The nugget on the prior at the datapoints.
+    """
+
+    ordinal_likelihood: torch.nn.Module
+    preference_likelihood: torch.nn.Module
+    covar_module: torch.nn.Module
+    utility_noise: float
+
+    @classmethod
+    def from_settings(
+        cls, settings: Preset, space: ActionSpace, *, ordinal=None, preference=None, kernel=None
+    ) -> ModelSetup:
+        """The modules of ``settings`` (float64), except those given.
+
+        Lengthscales: one number is a fraction of every parameter's range (a unit-cube
+        lengthscale), a tuple one lengthscale per parameter in its units.
+        """
+        dtype = torch.float64
+        if ordinal is None:
+            ordinal = OrdinalLikelihood(
+                torch.tensor(settings.thresholds, dtype=dtype), torch.tensor(settings.ordinal_noise, dtype=dtype),
+                link=settings.link,
+            )
+        if preference is None:
+            preference = PreferenceLikelihood(torch.tensor(settings.preference_noise, dtype=dtype), link=settings.link)
+        if kernel is None:
+            kernel = default_covar_module(space.dim, dtype=dtype)
+            ls = torch.as_tensor(settings.lengthscales, dtype=dtype).reshape(-1)
+            if not isinstance(settings.lengthscales, tuple):
+                ls = ls.expand(space.dim)
+            elif ls.numel() == space.dim:  # user units -> unit cube
+                ls = ls / (space.bounds[1] - space.bounds[0]).to(dtype)
+            else:
+                raise ValueError(f"lengthscales needs {space.dim} values (one per parameter), got {ls.numel()}.")
+            kernel.base_kernel.lengthscale = ls.reshape(1, -1)
+            kernel.outputscale = torch.tensor(settings.outputscale, dtype=dtype)
+        return cls(ordinal, preference, kernel, settings.utility_noise)
+
+    @property
+    def prior_variance(self) -> float:
+        """The prior variance of the utility (the kernel's outputscale; 1 without one)."""
+        return float(getattr(self.covar_module, "outputscale", 1.0))
+
+    def apply(self, model: OrdinalPreferenceGP | None, update: FeedbackUpdate) -> OrdinalPreferenceGP:
+        """The model with ``update`` added (a new model on the first datapoint, else warm-started)."""
+        kw = dict(
+            ordinal_indices=torch.tensor(update.ordinal_indices, dtype=torch.long),
+            ordinal_labels=torch.tensor(update.ordinal_labels, dtype=torch.long),
+            comparisons=torch.tensor(update.comparisons, dtype=torch.long).reshape(-1, 2),
+        )
+        new = None if update.new_point is None else update.new_point.unsqueeze(0)
+        if model is None:
+            return OrdinalPreferenceGP(
+                new,
+                ordinal_likelihood=self.ordinal_likelihood,
+                preference_likelihood=self.preference_likelihood,
+                covar_module=self.covar_module,
+                utility_noise=self.utility_noise,
+                **kw,
+            )
+        return model.condition_on_feedback(datapoints=new, **kw)
+
+
+class TrialHistory:
+    """Answered trials and the model's datapoints.
+
+    Args:
+        space: The action space.
+        dtype: Floating dtype of the unit-cube coordinates.
+    """
+
+    def __init__(self, space: ActionSpace, dtype: torch.dtype = torch.float64) -> None:
+        self.space = space
+        self.dtype = dtype
+        self.trials: list[Trial] = []
+        self.datapoints: list[Tensor] = []  # unit-cube rows
+        self._finite_index: dict[int, int] = {}  # space index -> datapoint
+        self.unit_candidates = space.normalize(space.candidates()).to(dtype) if space.is_finite else None
+
+    @property
+    def num_trials(self) -> int:
+        return len(self.trials)
+
+    @property
+    def num_training_trials(self) -> int:
+        return sum(t.phase == "training" for t in self.trials)
+
+    def sampled_indices(self) -> Tensor:
+        """Sorted indices (into a finite space's candidates) of the actions tried in training."""
+        return torch.tensor(sorted(self._finite_index), dtype=torch.long)
+
+    def datapoint_tensor(self) -> Tensor | None:
+        """``n x d`` unit-cube datapoints, or ``None`` before the first."""
+        return torch.stack(self.datapoints) if self.datapoints else None
+
+    def previous_unit(self) -> Tensor | None:
+        """The last trial's datapoint (unit cube), ``None`` on the first trial or after validation."""
+        if not self.trials or self.trials[-1].datapoint is None:
+            return None
+        return self.datapoints[self.trials[-1].datapoint]
+
+    def locate(self, action) -> tuple[Tensor, Tensor, int | None]:
+        """``(x, u, index)``: the action in user units (snapped to a finite space's candidate),
+        its unit-cube coordinates and its index in a finite space (else ``None``).
+
+        Raises:
+            ValueError: naming what is wrong (shape, non-finite, not in the space).
+        """
+        space = self.space
+        x = space._as_tensor(action).to(self.dtype)
+        if x.ndim != 1:
+            raise ValueError(f"action must be a single action of {space.dim} values, got shape {tuple(x.shape)}.")
+        if not bool(torch.isfinite(x).all()):
+            raise ValueError(f"action must be finite, got {x.tolist()}.")
+        if space.is_finite:
+            idx = int(space.index(x))
+            return space.candidates()[idx].to(self.dtype), self.unit_candidates[idx], idx
+        if not space.contains(x):
+            raise ValueError(f"action ({space.format(x)}) is outside the space.")
+        return x, space.normalize(x).to(self.dtype), None
+
+    def _datapoint_of(self, u: Tensor, idx: int | None) -> int | None:
+        if idx is not None:
+            return self._finite_index.get(idx)
+        for j, p in enumerate(self.datapoints):
+            if torch.equal(p, u):
+                return j
+        return None
+
+    def update_for(
+        self, u: Tensor, idx: int | None, label: int | None, preference: Preference | None
+    ) -> FeedbackUpdate:
+        """The :class:`FeedbackUpdate` of a training answer (nothing is recorded yet)."""
+        j = self._datapoint_of(u, idx)
+        new_point = u if j is None else None
+        if j is None:
+            j = len(self.datapoints)
+        comps: list[list[int]] = []
+        if preference is not None:
+            pj = self.trials[-1].datapoint
+            if pj is None:
+                raise ValueError("the previous trial is not a training trial; no preference can be recorded.")
+            if pj != j:  # identical actions: constant likelihood, nothing to add
+                comps.append([j, pj] if preference == "better" else [pj, j])
+        labelled = [] if label is None else [j]
+        return FeedbackUpdate(j, new_point, labelled, [] if label is None else [label], comps)
+
+    def commit(self, trial: Trial, update: FeedbackUpdate | None = None, idx: int | None = None) -> Trial:
+        """Record ``trial`` (and the datapoint a training ``update`` created)."""
+        if update is not None and update.new_point is not None:
+            self.datapoints.append(update.new_point)
+            if idx is not None:
+                self._finite_index[idx] = update.datapoint
+        self.trials.append(trial)
+        return trial
+
+    def check_phase_order(self, phase: Phase) -> None:
+        """A training trial cannot follow a validation trial."""
+        if phase == "training" and any(t.phase == "validation" for t in self.trials):
+            raise ValueError("a training trial cannot follow a validation trial.")

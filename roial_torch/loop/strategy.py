@@ -1,0 +1,441 @@
+r"""Generation strategies: the explicit order "random first, then the model, then validation".
+
+A :class:`GenerationStrategy` is a sequence of steps, each responsible for a number of
+consecutive trials (as Ax's generation strategies are); the last step also takes every trial
+after its count. A step is any object with ``num_trials``, ``phase`` and
+``generate(context) -> Suggestion`` (:class:`GenerationStep`): it gets what it needs in a
+:class:`GenerationContext` and never calls back into the loop. Built-in steps:
+
+- :class:`RandomStep`: a uniformly random action (the paper's first trial);
+- :class:`AcquisitionStep`: the maximiser of an acquisition over the candidates of the trial,
+  restricted to the region of interest (any acquisition, see
+  :mod:`roial_torch.acquisition.factory`), with the fallback to all candidates reported when
+  no candidate is inside it; on a box the best random candidate is refined by L-BFGS-B;
+- :class:`ValidationStep`: the validation plan of the frozen model
+  (:mod:`roial_torch.loop.validation`).
+
+:func:`roial_strategy` builds the paper's order: one random trial, the acquisition for the
+rest of the training trials, then validation when ``training_trials`` is given.
+
+Example:
+    >>> strategy = GenerationStrategy([RandomStep(3), AcquisitionStep("roi-uncertainty", num_trials=10),
+    ...                                AcquisitionStep("roial")])
+    >>> loop = ROIAL(space, strategy=strategy)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import torch
+from torch import Tensor
+
+from roial_torch.acquisition.factory import AcquisitionContext, AcquisitionSpec, resolve_acquisition
+from roial_torch.acquisition.region_of_interest import region_of_interest
+from roial_torch.loop.candidates import DEFAULT_MAX_CANDIDATES, box_candidates, finite_candidates
+from roial_torch.loop.history import TrialHistory
+from roial_torch.loop.seeds import derived_seed, generator
+from roial_torch.loop.validation import predict_labels, validation_plan
+from roial_torch.optim import maximize_discrete, polish_on_box, score_candidates
+from roial_torch.presets import Preset
+from roial_torch.spaces import ActionSpace
+from roial_torch.vocabulary import FeedbackKind, Phase, Suggestion
+
+__all__ = [
+    "AcquisitionStep",
+    "GenerationContext",
+    "GenerationStep",
+    "GenerationStrategy",
+    "RandomStep",
+    "ValidationStep",
+    "roial_strategy",
+]
+
+
+@dataclass(frozen=True)
+class GenerationContext:
+    """What a generation step may use to propose trial ``trial_index`` (read-only).
+
+    Attributes:
+        space: The action space (suggestions are in its user units).
+        model: The current model on the unit cube, or ``None`` before any training trial.
+        history: The answered trials and the model's datapoints.
+        settings: The loop's settings (ROI, subset size, ...).
+        feedback: The feedback the trials ask for.
+        seed: The loop's seed (derive per-purpose seeds with
+            :func:`roial_torch.loop.seeds.generator`).
+        trial_index: The trial to propose (from 0).
+        first_trial: The first trial of the step being asked.
+        training_trials: The strategy's number of training trials (``None``: open-ended).
+        ordinal_likelihood: The likelihood the model has or will have (its thresholds
+            predict labels before the first datapoint).
+        prior_variance: The prior variance of the utility (predictions without a model).
+        cache: A dict the loop clears whenever its model changes, for a step's expensive
+            model-dependent results (the validation plan).
+    """
+
+    space: ActionSpace
+    model: Any
+    history: TrialHistory
+    settings: Preset
+    feedback: tuple[FeedbackKind, ...]
+    seed: int
+    trial_index: int
+    first_trial: int = 0
+    training_trials: int | None = None
+    ordinal_likelihood: Any = None
+    prior_variance: float = 1.0
+    cache: dict = field(default_factory=dict)
+
+    def predict_labels(self, U: Tensor) -> Tensor:
+        """Predicted labels (``"mean"`` method) of unit-cube actions under the current model."""
+        return predict_labels(self.model, U, likelihood=self.ordinal_likelihood, prior_variance=self.prior_variance)
+
+
+class GenerationStep(Protocol):
+    """One step of a :class:`GenerationStrategy`.
+
+    Attributes:
+        num_trials: Trials this step proposes (``None``: all remaining; only the last step).
+        phase: ``"training"`` or ``"validation"``: the phase of its trials.
+    """
+
+    num_trials: int | None
+    phase: Phase
+
+    def generate(self, context: GenerationContext) -> Suggestion:
+        """The suggestion for ``context.trial_index``."""
+        ...
+
+
+def random_suggestion(context: GenerationContext, *, phase: Phase = "training") -> Suggestion:
+    """A uniformly random action of the space (seeded by the seed and the trial)."""
+    n = context.trial_index
+    space = context.space
+    x = space.sample(1, generator=generator(context.seed, "random", n))[0].to(torch.float64)
+    idx = int(space.index(x)) if space.is_finite else None
+    return Suggestion(trial_index=n, action=x, phase=phase, kind="random", index=idx, num_candidates=0)
+
+
+def _check_count(num_trials: Any, name: str, *, allow_none: bool) -> int | None:
+    if num_trials is None and allow_none:
+        return None
+    if isinstance(num_trials, bool) or not isinstance(num_trials, int) or num_trials < 0:
+        allowed = " or None" if allow_none else ""
+        raise ValueError(f"{name} must be a non-negative integer{allowed}, got {num_trials!r}.")
+    return num_trials
+
+
+class RandomStep:
+    """Uniformly random actions (the paper's first trial).
+
+    Args:
+        num_trials: How many trials.
+    """
+
+    phase: Phase = "training"
+
+    def __init__(self, num_trials: int | None = 1) -> None:
+        self.num_trials = _check_count(num_trials, "num_trials", allow_none=True)
+
+    def generate(self, context: GenerationContext) -> Suggestion:
+        return random_suggestion(context)
+
+    def __repr__(self) -> str:
+        return f"RandomStep({self.num_trials})"
+
+
+class AcquisitionStep:
+    r"""The maximiser of an acquisition over the trial's candidates, within the ROI.
+
+    Candidates (:mod:`roial_torch.loop.candidates`): the whole finite space, or ``M`` random
+    unsampled actions plus the sampled ones; on a box, ``M`` random points plus the sampled
+    ones, the best ``polish_starts`` of them refined by L-BFGS-B (``optimize_acqf``, with the
+    acquisition's soft ROI penalty where it has one) and the result kept only if it is inside
+    the ROI and better. Without a model (no training answer yet) the step proposes a random
+    action.
+
+    The region of interest :math:`\mu + \lambda\sigma > b_1` (``lambda`` from the loop's
+    settings) restricts the candidates of every acquisition whose spec uses it; when no
+    candidate is inside, all candidates are scored with the acquisition built without the
+    ROI, and the suggestion says so (``roi_fallback=True``).
+
+    Args:
+        acquisition: Anything :func:`~roial_torch.acquisition.factory.resolve_acquisition`
+            accepts (default ``"roial"``, the paper's ROI information gain).
+        num_trials: How many trials (``None``: the rest).
+        options: Keyword arguments for an acquisition class.
+        subset_size: ``"all"`` or ``M`` (default: the loop's setting).
+        max_candidates: Largest finite space scored whole under ``"all"``.
+        polish_starts: Starting points of the continuous refinement on a box (0: none).
+        polish_maxiter: L-BFGS-B iterations per start.
+    """
+
+    phase: Phase = "training"
+
+    def __init__(
+        self,
+        acquisition: Any = "roial",
+        *,
+        num_trials: int | None = None,
+        options: Mapping[str, Any] | None = None,
+        subset_size: int | str | None = None,
+        max_candidates: int = DEFAULT_MAX_CANDIDATES,
+        polish_starts: int = 4,
+        polish_maxiter: int = 50,
+    ) -> None:
+        self.spec: AcquisitionSpec = resolve_acquisition(acquisition, options=options)
+        self.num_trials = _check_count(num_trials, "num_trials", allow_none=True)
+        if not (subset_size is None or subset_size == "all" or (
+            isinstance(subset_size, int) and not isinstance(subset_size, bool) and subset_size >= 1
+        )):
+            raise ValueError(f"subset_size must be None, 'all' or a positive integer, got {subset_size!r}.")
+        self.subset_size = subset_size
+        self.max_candidates = int(max_candidates)
+        self.polish_starts = int(polish_starts)
+        self.polish_maxiter = int(polish_maxiter)
+
+    def __repr__(self) -> str:
+        return f"AcquisitionStep({self.spec.name!r}, num_trials={self.num_trials})"
+
+    def generate(self, context: GenerationContext) -> Suggestion:
+        if context.model is None:
+            return random_suggestion(context)
+        n = context.trial_index
+        history = context.history
+        subset = self.subset_size if self.subset_size is not None else context.settings.subset_size
+        prev = history.previous_unit()
+        actx = AcquisitionContext(
+            trial_index=n,
+            previous_X=None if prev is None else prev.unsqueeze(0),
+            roi_lambda=context.settings.roi_lambda,
+            feedback=context.feedback,
+            seed=derived_seed(context.seed, "acquisition", n),
+            num_trials=history.num_trials,
+        )
+        g = generator(context.seed, "candidates", n)
+        if context.space.is_finite:
+            U, idx = finite_candidates(
+                history.unit_candidates, history.sampled_indices(), subset, g, max_candidates=self.max_candidates
+            )
+            return self._discrete(context, actx, U, idx)
+        U = box_candidates(context.space.dim, subset, g, history.datapoint_tensor(), dtype=history.dtype)
+        return self._box(context, actx, U)
+
+    def _roi(self, context: GenerationContext) -> float | None:
+        return context.settings.roi_lambda if self.spec.uses_roi else None
+
+    def _discrete(self, context: GenerationContext, actx: AcquisitionContext, U: Tensor, idx: Tensor) -> Suggestion:
+        model, lam = context.model, self._roi(context)
+        choice = maximize_discrete(self.spec.build(model, actx), U, model=model, roi_lambda=lam)
+        fallback = choice.index is None
+        if fallback:  # no candidate inside the ROI: all candidates, reported
+            choice = maximize_discrete(self.spec.build(model, actx.replace(roi_lambda=None)), U, model=model)
+            if choice.index is None:
+                raise RuntimeError(f"acquisition {self.spec.name!r} is -inf at every one of {U.shape[0]} candidates.")
+        i = int(idx[choice.index])
+        return Suggestion(
+            trial_index=context.trial_index,
+            action=context.space.candidates()[i],
+            kind="acquisition",
+            acquisition=self.spec.name,
+            acquisition_value=choice.value,
+            roi_fallback=fallback,
+            num_candidates=U.shape[0] if fallback else choice.num_scored,
+            num_in_roi=None if lam is None else (0 if fallback else choice.num_in_roi),
+            index=i,
+        )
+
+    def _box(self, context: GenerationContext, actx: AcquisitionContext, U: Tensor) -> Suggestion:
+        model, lam = context.model, self._roi(context)
+        num_in_roi, fallback, eligible = None, False, torch.arange(U.shape[0])
+        if lam is not None:
+            mask = region_of_interest(model, U, lam)
+            num_in_roi = int(mask.sum())
+            fallback = num_in_roi == 0
+            if not fallback:
+                eligible = mask.nonzero().flatten()
+        plain = self.spec.build(model, actx.replace(roi_lambda=None))
+        values = score_candidates(plain, U[eligible])
+        best = int(values.argmax())
+        u, value = U[eligible[best]], float(values[best])
+        notes: dict[str, Any] = {}
+        if self.polish_starts > 0 and self.spec.differentiable:
+            smooth = plain if fallback or lam is None else self.spec.build(model, actx.replace(roi_penalty="soft"))
+            starts = U[eligible][values.topk(min(self.polish_starts, values.numel())).indices]
+            bounds = torch.stack([torch.zeros(U.shape[-1]), torch.ones(U.shape[-1])]).to(U)
+            cand, error = polish_on_box(smooth, starts, bounds=bounds, maxiter=self.polish_maxiter)
+            if error is not None:
+                notes["polish_error"] = error
+            else:
+                val = float(score_candidates(plain, cand.unsqueeze(0))[0])
+                inside = fallback or lam is None or bool(region_of_interest(model, cand.unsqueeze(0), lam)[0])
+                if inside and math.isfinite(val) and val > value:
+                    u, value = cand, val
+        return Suggestion(
+            trial_index=context.trial_index,
+            action=context.space.unnormalize(u),
+            kind="acquisition",
+            acquisition=self.spec.name,
+            acquisition_value=value,
+            roi_fallback=fallback,
+            num_candidates=int(eligible.numel()),
+            num_in_roi=num_in_roi,
+            notes=notes,
+        )
+
+
+class ValidationStep:
+    """The validation phase: the frozen model's validation plan, then random actions.
+
+    Args:
+        num_trials: Size of the validation plan (the step continues with random actions, and
+            their predicted labels, if the study goes on after it).
+        per_category: Actions per non-avoided predicted category in the plan.
+        pool_size: Random points the plan draws from on a box.
+    """
+
+    phase: Phase = "validation"
+
+    def __init__(self, num_trials: int = 10, *, per_category: int = 2, pool_size: int = 4096) -> None:
+        self.num_trials = _check_count(num_trials, "num_trials", allow_none=False)
+        self.per_category = _check_count(per_category, "per_category", allow_none=False)
+        self.pool_size = int(pool_size)
+
+    def __repr__(self) -> str:
+        return f"ValidationStep({self.num_trials})"
+
+    def plan(self, context: GenerationContext, num: int | None = None) -> list[Suggestion]:
+        """The validation plan (deterministic given the seed and the training answers)."""
+        num = self.num_trials if num is None else int(num)
+        history = context.history
+        key = ("validation-plan", num, self.per_category, history.num_training_trials)
+        if key in context.cache:
+            return context.cache[key]
+        g = generator(context.seed, "validation", history.num_training_trials)
+        space = context.space
+        if space.is_finite:
+            U = history.unit_candidates
+            keep = torch.ones(U.shape[0], dtype=torch.bool)
+            keep[history.sampled_indices()] = False
+            pool = keep.nonzero().flatten()
+        else:
+            U = torch.rand(self.pool_size, space.dim, generator=g, dtype=history.dtype)
+            pool = torch.arange(U.shape[0])
+        labels = context.predict_labels(U[pool]) if pool.numel() else torch.zeros(0, dtype=torch.long)
+        r = int(context.ordinal_likelihood.num_categories)
+        start = context.training_trials if context.training_trials is not None else history.num_training_trials
+        plan = [
+            Suggestion(
+                trial_index=start + k,
+                action=space.candidates()[i] if space.is_finite else space.unnormalize(U[i]),
+                phase="validation",
+                kind="validation",
+                index=i if space.is_finite else None,
+                predicted_label=label,
+            )
+            for k, (i, label) in enumerate(validation_plan(labels, pool, num, self.per_category, r, g))
+        ]
+        context.cache[key] = plan
+        return plan
+
+    def generate(self, context: GenerationContext) -> Suggestion:
+        done = sum(t.phase == "validation" for t in context.history.trials)
+        plan = self.plan(context)
+        n = context.trial_index
+        if done < len(plan):
+            s = plan[done]
+            return Suggestion(
+                trial_index=n, action=s.action, phase="validation", kind="validation", index=s.index,
+                predicted_label=s.predicted_label,
+            )
+        r = random_suggestion(context, phase="validation")  # plan exhausted: a random action
+        u = context.space.normalize(r.as_tensor().unsqueeze(0)).to(context.history.dtype)
+        label = int(context.predict_labels(u)[0])
+        return Suggestion(
+            trial_index=n, action=r.action, phase="validation", kind="validation", index=r.index,
+            predicted_label=label,
+        )
+
+
+class GenerationStrategy:
+    """Steps in order, each for ``num_trials`` consecutive trials; the last one goes on after its count.
+
+    Args:
+        steps: The steps; every step but the last needs a ``num_trials``; validation steps
+            come after every training step.
+
+    Attributes:
+        training_trials: The number of training trials before the first validation step
+            (``None`` when the strategy has no validation step: open-ended training).
+    """
+
+    def __init__(self, steps: Sequence[GenerationStep]) -> None:
+        steps = list(steps)
+        if not steps:
+            raise ValueError("a generation strategy needs at least one step.")
+        for k, step in enumerate(steps):
+            for attr in ("num_trials", "phase", "generate"):
+                if not hasattr(step, attr):
+                    raise TypeError(f"step {k} ({step!r}) has no {attr!r}: it is not a generation step.")
+            if step.phase not in ("training", "validation"):
+                raise ValueError(f"step {k} has phase {step.phase!r}; must be 'training' or 'validation'.")
+            if step.num_trials is None and k < len(steps) - 1:
+                raise ValueError(f"step {k} ({step!r}) has num_trials=None but is not the last step.")
+        phases = [s.phase for s in steps]
+        if "validation" in phases and "training" in phases[phases.index("validation"):]:
+            raise ValueError(f"training steps cannot follow a validation step: {phases}.")
+        self.steps = steps
+        self.training_trials = (
+            sum(s.num_trials for s in steps[: phases.index("validation")]) if "validation" in phases else None
+        )
+
+    def __repr__(self) -> str:
+        return f"GenerationStrategy({self.steps!r})"
+
+    def step_at(self, trial_index: int) -> tuple[GenerationStep, int]:
+        """``(step, first trial of that step)`` for a trial."""
+        start = 0
+        for step in self.steps[:-1]:
+            if trial_index < start + step.num_trials:
+                return step, start
+            start += step.num_trials
+        return self.steps[-1], start
+
+    def phase_of(self, trial_index: int) -> Phase:
+        """The phase of a trial."""
+        return self.step_at(trial_index)[0].phase
+
+    def validation_step(self) -> GenerationStep | None:
+        """The first validation step with a ``plan(context, num)`` method, if any."""
+        return next((s for s in self.steps if s.phase == "validation" and hasattr(s, "plan")), None)
+
+
+def roial_strategy(
+    acquisition: Any = "roial",
+    *,
+    options: Mapping[str, Any] | None = None,
+    initial_random: int = 1,
+    training_trials: int | None = None,
+    validation_trials: int = 10,
+    subset_size: int | str | None = None,
+) -> GenerationStrategy:
+    """The paper's order: ``initial_random`` random trials, the acquisition for the rest of the
+    ``training_trials`` (all remaining when ``None``), then ``validation_trials`` validation trials.
+
+    Raises:
+        ValueError: for ``training_trials < 1`` or fewer training trials than random ones.
+    """
+    initial_random = _check_count(initial_random, "initial_random", allow_none=False)
+    step = AcquisitionStep(acquisition, options=options, subset_size=subset_size)
+    if training_trials is None:
+        return GenerationStrategy([RandomStep(initial_random), step])
+    if isinstance(training_trials, bool) or not isinstance(training_trials, int) or training_trials < 1:
+        raise ValueError(f"training_trials must be a positive integer or None, got {training_trials!r}.")
+    if training_trials < initial_random:
+        raise ValueError(f"training_trials ({training_trials}) is smaller than initial_random ({initial_random}).")
+    step.num_trials = training_trials - initial_random
+    return GenerationStrategy([RandomStep(initial_random), step, ValidationStep(validation_trials)])

@@ -1,0 +1,166 @@
+r"""Predicted labels, the validation plan and the validation report (the paper's exoskeleton study).
+
+After the training trials the model is frozen and the participant labels actions chosen to
+test it: :func:`validation_plan` picks at least ``per_category`` actions predicted in each
+category except the lowest (fewer where the space has fewer), the rest at random among the
+actions not predicted in the lowest category, never an action tried in training, in random
+order. :func:`validation_report` compares the reported with the predicted labels.
+
+The *predicted label* of an action (:func:`predict_labels`):
+
+- ``method="mean"`` (default): the category containing the posterior mean utility,
+  :math:`\hat y = \#\{j : b_j \le \mu(x)\}`;
+- ``method="predictive"``: the most probable category under the posterior predictive
+  :math:`P(y) = E_f P(y \mid f)` (the mode, which minimises the expected 0-1 loss).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+__all__ = ["LABEL_METHODS", "ValidationReport", "predict_labels", "validation_plan", "validation_report"]
+
+LABEL_METHODS = ("mean", "predictive")
+
+
+def predict_labels(model, U: Tensor, *, method: str = "mean", likelihood=None, prior_variance: float = 1.0) -> Tensor:
+    """Predicted labels (long) of ``m x d`` unit-cube actions; see the module docstring.
+
+    Args:
+        model: The model, or ``None`` before any data (the prior: mean 0, ``prior_variance``).
+        U: ``m x d`` actions in the model's input space.
+        method: ``"mean"`` or ``"predictive"``.
+        likelihood: The ordinal likelihood when ``model`` is ``None``.
+        prior_variance: The prior variance when ``model`` is ``None``.
+    """
+    if method not in LABEL_METHODS:
+        raise ValueError(f"method must be one of {LABEL_METHODS}, got {method!r}.")
+    lik = likelihood if model is None else model.ordinal_likelihood
+    if model is None:
+        mean = torch.zeros(U.shape[0], dtype=U.dtype)
+        var = torch.full_like(mean, float(prior_variance))
+    else:
+        with torch.no_grad():
+            mean, var = model.predict(U)
+    b = lik.thresholds.detach()
+    if method == "mean":
+        return torch.bucketize(mean.contiguous(), b.contiguous(), right=True)
+    from gpytorch.distributions import MultivariateNormal
+
+    with torch.no_grad():
+        probs = lik.marginal(MultivariateNormal(mean, torch.diag_embed(var.clamp_min(1e-12)))).probs
+    return probs.argmax(-1)
+
+
+def validation_plan(
+    labels: Tensor, pool: Tensor, num: int, per_category: int, num_categories: int, generator: torch.Generator
+) -> list[tuple[int, int]]:
+    """The validation plan as ``(pool row, predicted label)`` pairs (module docstring).
+
+    Args:
+        labels: Predicted labels of the ``pool`` actions.
+        pool: Indices (into the candidate set) of the eligible actions.
+        num: Plan length.
+        per_category: Actions per non-avoided predicted category.
+        num_categories: ``r``.
+        generator: Source of the random choices.
+    """
+    chosen: list[int] = []
+    for c in range(1, num_categories):
+        members = pool[labels == c]
+        members = members[torch.randperm(members.numel(), generator=generator)]
+        chosen.extend(members[:per_category].tolist())
+    rest = pool[labels > 0]
+    if rest.numel() == 0:
+        rest = pool
+    rest = rest[torch.randperm(rest.numel(), generator=generator)].tolist()
+    taken = set(chosen)
+    for i in rest:
+        if len(chosen) >= num:
+            break
+        if i not in taken:
+            chosen.append(i)
+            taken.add(i)
+    chosen = chosen[:num]
+    order = torch.randperm(len(chosen), generator=generator).tolist()
+    lab_of = dict(zip(pool.tolist(), labels.tolist()))
+    return [(chosen[k], int(lab_of[chosen[k]])) for k in order]
+
+
+@dataclass(frozen=True)
+class ValidationReport:
+    """Predicted versus reported labels over the labelled validation trials.
+
+    Attributes:
+        confusion: ``r x r`` long tensor; ``confusion[reported, predicted]`` counts trials
+            (columns are predicted categories, as in the paper's figure).
+        accuracy: Fraction of trials whose reported label equals the predicted one
+            (``nan`` with no labelled validation trial).
+        within_one: Fraction with ``|reported - predicted| <= 1``.
+        mean_absolute_error: Mean ``|reported - predicted|``.
+        num_trials: Number of labelled validation trials counted.
+        category_names: The ``r`` category names (label 0 first), if known.
+    """
+
+    confusion: Tensor
+    accuracy: float
+    within_one: float
+    mean_absolute_error: float
+    num_trials: int
+    category_names: tuple[str, ...] | None = None
+
+    @property
+    def roi_confusion(self) -> Tensor:
+        """``2 x 2`` counts of region of avoidance (label 0) vs interest (the rest).
+
+        ``[[reported ROA & predicted ROA, reported ROA & predicted ROI],
+        [reported ROI & predicted ROA, reported ROI & predicted ROI]]`` (the block the
+        paper outlines in its confusion matrices).
+        """
+        c = self.confusion
+        return torch.stack(
+            [
+                torch.stack([c[0, 0], c[0, 1:].sum()]),
+                torch.stack([c[1:, 0].sum(), c[1:, 1:].sum()]),
+            ]
+        )
+
+    def format(self) -> str:
+        """A plain-text table (rows: reported, columns: predicted)."""
+        r = self.confusion.shape[0]
+        names = self.category_names or tuple(str(i) for i in range(r))
+        w = max(8, *(len(n) for n in names)) + 1
+        lines = ["reported \\ predicted".ljust(w + 2) + "".join(n.rjust(w) for n in names)]
+        for i in range(r):
+            lines.append(names[i].ljust(w + 2) + "".join(str(int(v)).rjust(w) for v in self.confusion[i]))
+        lines.append(
+            f"accuracy {self.accuracy:.2f}, within one category {self.within_one:.2f}, "
+            f"mean |error| {self.mean_absolute_error:.2f} over {self.num_trials} trials"
+        )
+        return "\n".join(lines)
+
+
+def validation_report(trials: Sequence, num_categories: int, category_names=None) -> ValidationReport:
+    """The :class:`ValidationReport` of the validation trials that have a label and a prediction."""
+    r = num_categories
+    C = torch.zeros(r, r, dtype=torch.long)
+    diffs = []
+    for t in trials:
+        if t.phase != "validation" or t.label is None or t.predicted_label is None:
+            continue
+        C[t.label, t.predicted_label] += 1
+        diffs.append(abs(t.label - t.predicted_label))
+    m = len(diffs)
+    nan = float("nan")
+    return ValidationReport(
+        confusion=C,
+        accuracy=sum(d == 0 for d in diffs) / m if m else nan,
+        within_one=sum(d <= 1 for d in diffs) / m if m else nan,
+        mean_absolute_error=sum(diffs) / m if m else nan,
+        num_trials=m,
+        category_names=None if category_names is None else tuple(category_names),
+    )

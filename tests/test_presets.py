@@ -1,0 +1,62 @@
+"""Named presets: the defaults of every entry point come from them."""
+
+from __future__ import annotations
+
+import pytest
+
+from roial_torch.loop import ROIAL
+from roial_torch.models.ordinal_preference_gp import DEFAULT_ORDINAL_NOISE, DEFAULT_THRESHOLDS
+from roial_torch.presets import DEFAULT, PAPER_EXOSKELETON, PAPER_SIMULATION, PRESETS, get_preset
+from roial_torch.spaces import paper_gait_space, unit_grid
+from roial_torch.studies import StudyConfig
+
+
+def test_the_papers_numbers():
+    # method.md: 3-D simulation and exoskeleton settings
+    assert PAPER_SIMULATION.thresholds == pytest.approx((-0.5, -0.1, 0.3, 0.7))
+    assert (PAPER_SIMULATION.lengthscales, PAPER_SIMULATION.utility_noise, PAPER_SIMULATION.roi_lambda,
+            PAPER_SIMULATION.subset_size, PAPER_SIMULATION.preference_noise) == (0.15, 0.01, -0.45, 500, 0.02)
+    assert PAPER_EXOSKELETON.thresholds == (-0.5, 0.0, 0.5) and PAPER_EXOSKELETON.roi_lambda == 0.45
+    assert PAPER_EXOSKELETON.lengthscales == (0.02, 0.08, 1.0, 1.2) and PAPER_EXOSKELETON.utility_noise == 1e-5
+    assert PAPER_EXOSKELETON.category_names == ("very bad", "bad", "neutral", "good")
+    assert (PAPER_EXOSKELETON.training_trials, PAPER_EXOSKELETON.validation_trials) == (30, 10)
+    assert set(PRESETS) == {"roial", "paper-simulation", "paper-exoskeleton"}
+    assert get_preset(None) is DEFAULT and get_preset("paper-simulation") is PAPER_SIMULATION
+
+
+def test_entry_points_take_their_defaults_from_presets():
+    loop = ROIAL(unit_grid(2, 5))
+    assert loop.settings == DEFAULT and loop.roi_lambda == DEFAULT.roi_lambda
+    assert DEFAULT_THRESHOLDS == DEFAULT.thresholds and DEFAULT_ORDINAL_NOISE == DEFAULT.ordinal_noise
+    config = StudyConfig(name="s", space=unit_grid(1, 5), categories=[("a", ""), ("b", "")], lengthscales=(0.2,))
+    for key in ("utility_noise", "ordinal_noise", "preference_noise", "roi_lambda", "subset_size", "link",
+                "training_trials", "validation_trials"):
+        assert getattr(config, key) == getattr(PAPER_EXOSKELETON, key), key
+    exo = ROIAL(paper_gait_space(), preset="paper-exoskeleton")
+    assert exo.category_names == PAPER_EXOSKELETON.category_names and exo.training_trials == 30
+    lengthscale = exo._setup.covar_module.base_kernel.lengthscale.detach().reshape(-1).tolist()
+    assert lengthscale == pytest.approx([0.02 / 0.09, 0.08 / 0.3, 1.0 / 4.0, 1.2 / 4.0])
+
+
+def test_settings_are_validated_by_name():
+    with pytest.raises(TypeError, match="unknown setting.*roi_lamda"):
+        ROIAL(unit_grid(1, 5), roi_lamda=0.1)
+    with pytest.raises(TypeError, match="refit=RefitPolicy"):
+        ROIAL(unit_grid(1, 5), refit_every=3)
+    with pytest.raises(TypeError, match="acquisition='random'"):
+        ROIAL(unit_grid(1, 5), method="random")
+    for bad, message in (
+        (dict(lengthscales=float("inf")), "lengthscales must be finite"), (dict(utility_noise=0.0), "utility_noise"),
+        (dict(thresholds=(0.5, 0.1)), "strictly increasing"), (dict(subset_size=0), "subset_size"),
+        (dict(validation_trials=-1), "validation_trials"), (dict(training_trials=0), "training_trials"),
+        (dict(link="cauchit"), "link must be one of"), (dict(roi_lambda=float("nan")), "roi_lambda"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            ROIAL(unit_grid(1, 5), **bad)
+    with pytest.raises(TypeError, match="seed must be an integer"):
+        ROIAL(unit_grid(1, 5), seed=1.5)
+    with pytest.raises(ValueError, match="unknown preset"):
+        ROIAL(unit_grid(1, 5), preset="paper")
+    with pytest.raises(ValueError, match="lengthscales needs 2 values"):
+        ROIAL(unit_grid(2, 5), lengthscales=(0.1, 0.2, 0.3))
+    assert ROIAL(unit_grid(1, 5), feedback="ordinal").feedback == ("ordinal",)

@@ -1,0 +1,99 @@
+"""One parser and one set of allowed values, used by the loop, the store and the command line."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from roial_torch.vocabulary import (
+    DECLINE_WORDS,
+    QUIT_WORDS,
+    Suggestion,
+    Trial,
+    check_category_names,
+    check_feedback,
+    parse_label,
+    parse_preference,
+)
+
+NAMES = ("very bad", "bad", "neutral", "good")
+
+
+@pytest.mark.parametrize(
+    "value, expected",
+    [
+        (0, 0), (3, 3), (np.int64(2), 2), (torch.tensor(1), 1), ("2", 2), (" good ", 3), ("Very  Bad", 0),
+        ("NEUTRAL", 2), (None, None),
+    ],
+)
+def test_labels_one_rule(value, expected):
+    assert parse_label(value, num_categories=4, category_names=NAMES) == expected
+
+
+@pytest.mark.parametrize(
+    "value, message",
+    [
+        (4, "out of range.*0 = very bad"), (-1, "out of range"), ("4", "out of range"), (2.0, "float"),
+        (np.float64(1.0), "float64"), (torch.tensor(1.0), "an integer"), (True, "bool"), ("²", "not a category"),
+        ("terrible", "not a category.*categories: \\['very bad'"), ([1], "an integer"),
+    ],
+)
+def test_bad_labels_are_refused_by_name(value, message):
+    with pytest.raises(ValueError, match=message):
+        parse_label(value, num_categories=4, category_names=NAMES)
+
+
+def test_labels_without_names_and_preferences():
+    assert parse_label("3", num_categories=5) == 3
+    with pytest.raises(ValueError, match="not a category: answer an integer 0..4."):
+        parse_label("good", num_categories=5)
+    for text, pref in (("better", "better"), (" B ", "better"), ("Worse", "worse"), ("w", "worse"), (None, None)):
+        assert parse_preference(text) == pref
+    for bad in ("same", "", 1, True):
+        with pytest.raises(ValueError, match="preference must be"):
+            parse_preference(bad)
+
+
+def test_category_names_must_be_tellable_apart_from_each_other_and_the_prompt():
+    assert check_category_names(NAMES) == NAMES
+    for names, message in (
+        (("very bad", "Very Bad"), "differ in more than case"),
+        (("bad", "2", "good"), "is a number"),
+        (("bad", "skip"), "word of the interactive session"),
+        (("q", "good"), "word of the interactive session"),
+        (("bad", ""), "non-empty"),
+        ("ab", "list of strings"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            check_category_names(names)
+    assert "skip" in DECLINE_WORDS and "q" in QUIT_WORDS
+    with pytest.raises(ValueError, match="3 categories need 3 names"):
+        check_category_names(("a", "b"), num_categories=3)
+
+
+def test_feedback_kinds():
+    assert check_feedback("ordinal") == ("ordinal",)
+    assert check_feedback(["preference", "ordinal"]) == ("ordinal", "preference")
+    with pytest.raises(ValueError, match="may contain only"):
+        check_feedback(("ordinal", "likert"))
+    with pytest.raises(ValueError, match="at least one"):
+        check_feedback(())
+
+
+def test_suggestion_metadata_round_trip_and_old_metadata():
+    s = Suggestion(3, torch.tensor([0.5, 1.25]), kind="acquisition", acquisition="roial", acquisition_value=0.7,
+                   num_candidates=10, num_in_roi=4, index=7, ask_preference=True, notes={"x": 1})
+    assert s.action == (0.5, 1.25) and s.as_tensor().dtype == torch.float64
+    back = Suggestion.from_metadata(3, s.action, s.to_metadata(), timestamp="t")
+    assert back == Suggestion(**{**s.__dict__, "timestamp": "t"})
+    # metadata written by the previous version: fewer keys, an unknown one kept in notes
+    old = {"trial_index": 2, "kind": "random", "acquisition_value": None, "roi_fallback": False,
+           "num_candidates": 0, "num_in_roi": None, "index": 5, "predicted_label": None, "info_gain": 1.5}
+    o = Suggestion.from_metadata(2, [0.1, 0.2], old, phase="training")
+    assert o.kind == "random" and o.index == 5 and o.notes == {"info_gain": 1.5} and o.acquisition is None
+    assert Suggestion(0, [1.0], acquisition_value=float("inf")).to_metadata()["acquisition_value"] is None
+    with pytest.raises(ValueError, match="phase"):
+        Suggestion(0, [1.0], phase="test")
+    t = Trial(0, "training", np.array([1.0, 2.0]), 2, None)
+    assert t.action == (1.0, 2.0) and t.to_dict()["action"] == [1.0, 2.0]
