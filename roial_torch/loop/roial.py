@@ -342,7 +342,8 @@ class ROIAL:
 
     def predict_labels(self, X: Any, *, method: str = "mean") -> Tensor:
         """Predicted labels (long) of ``n x d`` actions in user units
-        (:func:`~roial_torch.loop.validation.predict_labels`: ``"mean"`` or ``"predictive"``)."""
+        (:func:`~roial_torch.loop.validation.predict_labels`: ``"mean"``, the default, minimises
+        the expected absolute error of the noiseless label; ``"median"``, ``"predictive"``)."""
         U = self._unit(X)
         ctx = self._context(self.num_trials)
         flat = U.reshape(-1, self.space.dim)

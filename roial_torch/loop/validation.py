@@ -6,12 +6,24 @@ category except the lowest (fewer where the space has fewer), the rest at random
 actions not predicted in the lowest category, never an action tried in training, in random
 order. :func:`validation_report` compares the reported with the predicted labels.
 
-The *predicted label* of an action (:func:`predict_labels`):
+The *predicted label* of an action (:func:`predict_labels`), and the loss each minimises:
 
 - ``method="mean"`` (default): the category containing the posterior mean utility,
-  :math:`\hat y = \#\{j : b_j \le \mu(x)\}`;
+  :math:`\hat y = \#\{j : b_j \le \mu(x)\}`. It is the median of the posterior of the
+  *noiseless* label :math:`\#\{j : b_j \le f(x)\}` (since
+  :math:`P(f \le b_j) = \Phi((b_j - \mu)/\sigma) \ge 1/2` exactly when :math:`b_j \ge \mu`), so it
+  minimises the expected absolute error :math:`E|\hat y - y|` of the noiseless label, the
+  label error this library reports (:mod:`roial_torch.simulation` metrics, the paper's).
+- ``method="median"``: the median of the posterior predictive of a *reported* (noisy) label,
+  :math:`\min\{k : \sum_{y \le k} P(y) \ge 1/2\}` with :math:`P(y) = E_f P(y \mid f)`: it
+  minimises the expected absolute error against a reported label. For a symmetric link (both
+  built-in links) :math:`P(y \le k) = E_f\, g((b_{k+1} - f)/c_o) \ge 1/2` exactly when
+  :math:`b_{k+1} \ge \mu`, so it equals ``"mean"`` (up to ties); it differs for asymmetric links.
 - ``method="predictive"``: the most probable category under the posterior predictive
-  :math:`P(y) = E_f P(y \mid f)` (the mode, which minimises the expected 0-1 loss).
+  (the mode), which minimises the expected 0-1 loss. In sparsely sampled regions the
+  predictive is wide and its mode is often an extreme category (measured on the paper's
+  benchmark with labels only: ROI label error 1.16 against 0.55 for ``"mean"``), so it is
+  a poor choice for the absolute error.
 """
 
 from __future__ import annotations
@@ -24,7 +36,7 @@ from torch import Tensor
 
 __all__ = ["LABEL_METHODS", "ValidationReport", "predict_labels", "validation_plan", "validation_report"]
 
-LABEL_METHODS = ("mean", "predictive")
+LABEL_METHODS = ("mean", "median", "predictive")
 
 
 def predict_labels(model, U: Tensor, *, method: str = "mean", likelihood=None, prior_variance: float = 1.0) -> Tensor:
@@ -33,7 +45,7 @@ def predict_labels(model, U: Tensor, *, method: str = "mean", likelihood=None, p
     Args:
         model: The model, or ``None`` before any data (the prior: mean 0, ``prior_variance``).
         U: ``m x d`` actions in the model's input space.
-        method: ``"mean"`` or ``"predictive"``.
+        method: ``"mean"``, ``"median"`` or ``"predictive"`` (module docstring).
         likelihood: The ordinal likelihood when ``model`` is ``None``.
         prior_variance: The prior variance when ``model`` is ``None``.
     """
@@ -53,6 +65,9 @@ def predict_labels(model, U: Tensor, *, method: str = "mean", likelihood=None, p
 
     with torch.no_grad():
         probs = lik.marginal(MultivariateNormal(mean, torch.diag_embed(var.clamp_min(1e-12)))).probs
+    if method == "median":
+        below_half = probs.cumsum(-1) < 0.5
+        return below_half.sum(-1).clamp_max(probs.shape[-1] - 1)
     return probs.argmax(-1)
 
 

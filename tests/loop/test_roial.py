@@ -339,3 +339,28 @@ def test_a_failed_scheduled_refit_warns_and_the_study_goes_on(monkeypatch):
         _run(loop, user, 3)
     assert loop.num_trials == 3 and loop.refits[0]["failed"] == "no luck"
     assert loop.suggest().kind == "acquisition"
+
+
+def test_label_estimators_and_the_losses_they_minimise():
+    """'mean' is the median of the noiseless label's posterior; 'median' equals it for a symmetric link."""
+    space = unit_grid(2, 15)
+    user = _user(space, 4)
+    loop = ROIAL(space, seed=4, **PAPER)
+    _run(loop, user, 12)
+    X = space.candidates()
+    mean_labels = loop.predict_labels(X)
+    median_labels = loop.predict_labels(X, method="median")
+    mu, var = loop.predict(X)
+    b = loop.thresholds
+    near_tie = ((mu.unsqueeze(-1) - b).abs() < 1e-9).any(-1)
+    assert torch.equal(mean_labels[~near_tie], median_labels[~near_tie])
+    # Independent check of the loss: by Monte Carlo over the Laplace posterior, the category of the
+    # mean has the smallest expected absolute error against the noiseless label at every action.
+    g = torch.Generator().manual_seed(0)
+    f = mu + var.sqrt() * torch.randn(4000, mu.numel(), generator=g, dtype=mu.dtype)
+    y = torch.bucketize(f.contiguous(), b.contiguous(), right=True)  # 4000 x N noiseless labels
+    risk = torch.stack([(y - k).abs().double().mean(0) for k in range(5)])  # 5 x N
+    chosen = risk.gather(0, mean_labels.unsqueeze(0))[0]
+    assert bool((chosen <= risk.min(0).values + 0.02).all())  # MC error of a 4000-sample mean
+    with pytest.raises(ValueError, match="method must be one of"):
+        loop.predict_labels(X, method="mode")
