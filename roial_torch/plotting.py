@@ -9,9 +9,15 @@ r"""Matplotlib views of a ROIAL model, loop, study and simulation (the paper's f
 - :func:`plot_learning_curves`: an error against the trial number, mean and standard
   deviation over seeds, one curve per method (the paper's Figs. 3 and 5).
 - :func:`plot_ordinal_likelihood`: :math:`P(y \mid f)` of every category against ``f``.
+- :func:`plot_pair_landscapes`: every parameter-pair panel of a ``d``-D landscape, one row per
+  participant (the paper's landscape figure); returns the Figure.
+- :func:`plot_posterior_strip`: the 1-D posterior and ROI after successive trials (the paper's
+  Fig. 1); returns the Figure.
 
-Every function takes an optional ``ax=`` (a new figure is made when it is ``None``) and
-returns the Axes it drew on. Matplotlib is imported inside the functions only, and
+Axes-level functions take an optional ``ax=`` (a new figure is made when it is ``None``) and
+return the Axes they drew on (``ax.figure`` is the Figure), as matplotlib's own plotting
+methods and seaborn's axes-level functions do; figure-level ones take ``fig=`` and return the
+Figure. Matplotlib is imported inside the functions only, and
 ``pyplot`` only when a new figure is needed, so importing this module never touches a
 display (headless sessions get matplotlib's non-interactive fallback backend).
 
@@ -43,7 +49,9 @@ __all__ = [
     "plot_landscape_2d",
     "plot_learning_curves",
     "plot_ordinal_likelihood",
+    "plot_pair_landscapes",
     "plot_posterior_1d",
+    "plot_posterior_strip",
     "roi_block",
 ]
 
@@ -587,3 +595,136 @@ def plot_learning_curves(
     ax.set_ylabel(ylabel)
     ax.legend(loc="best", fontsize="small")
     return ax
+
+
+# ---------------------------------------------------------------------- figure-level views
+def _new_figure(fig: Any, nrows: int, ncols: int, figsize: tuple[float, float]) -> tuple[Any, np.ndarray]:
+    import matplotlib.pyplot as plt
+
+    if fig is None:
+        fig, axes = plt.subplots(nrows, ncols, figsize=figsize, squeeze=False)
+        return fig, axes
+    fig.clear()
+    return fig, np.asarray(fig.subplots(nrows, ncols, squeeze=False))
+
+
+def plot_pair_landscapes(
+    sources: Any,
+    space: ActionSpace | None = None,
+    *,
+    quantity: str = "mean",
+    titles: Sequence[str] | None = None,
+    show_actions: bool = True,
+    share_scale: bool = True,
+    fig: Any = None,
+    panel_size: float = 2.6,
+) -> Any:
+    r"""Every parameter-pair panel of a ``d``-D landscape, averaged over the other parameters.
+
+    The paper's landscape figure: for a ``d``-parameter finite space, the ``d (d - 1) / 2``
+    heatmaps of :func:`plot_landscape_2d`, one per pair, each averaged over the remaining
+    parameters; for several participants (loops, models or simulated users) one row each.
+
+    Args:
+        sources: One loop / model / :class:`~roial_torch.simulation.SimulatedUser`, or a
+            sequence of them (one row each).
+        space: The finite space (default: the first loop's).
+        quantity: ``"mean"``, ``"std"`` or ``"label"`` (see :func:`plot_landscape_2d`).
+        titles: Row titles (e.g. participant ids).
+        show_actions: Overlay the sampled actions.
+        share_scale: One colour scale for all panels (else one per panel).
+        fig: A Figure to draw into (cleared); default a new one.
+        panel_size: Inches per panel.
+
+    Returns:
+        The Figure; its axes are ``rows x pairs``, panel ``(i, k)`` has gid ``"pair_<a>_<b>"``.
+    """
+    rows = list(sources) if isinstance(sources, (list, tuple)) else [sources]
+    if not rows:
+        raise ValueError("sources is empty.")
+    if space is None:
+        space = getattr(rows[0], "space", None)
+        if space is None:
+            raise TypeError("space is required unless a ROIAL loop is given.")
+    if space.dim < 2:
+        raise ValueError(f"pair panels need at least 2 parameters, got {space.dim}.")
+    pairs = [(a, b) for a in range(space.dim) for b in range(a + 1, space.dim)]
+    if titles is not None and len(titles) != len(rows):
+        raise ValueError(f"{len(rows)} rows but {len(titles)} titles.")
+    grids = [[landscape_values(src, space, dims=p, quantity=quantity) for p in pairs] for src in rows]
+    vmin = vmax = None
+    if share_scale:
+        finite = np.concatenate([_numpy(Z).ravel() for row in grids for (_, _, Z) in row])
+        finite = finite[np.isfinite(finite)]
+        vmin, vmax = (float(finite.min()), float(finite.max())) if finite.size else (None, None)
+        if quantity == "label":
+            r = _num_categories(rows[0])
+            vmin, vmax = (0, r - 1) if r is not None else (vmin, vmax)
+    fig, axes = _new_figure(fig, len(rows), len(pairs), (panel_size * len(pairs), panel_size * len(rows)))
+    for i, src in enumerate(rows):
+        for k, p in enumerate(pairs):
+            ax = axes[i, k]
+            plot_landscape_2d(src, space, dims=p, quantity=quantity, show_actions=show_actions,
+                              colorbar=not share_scale, vmin=vmin, vmax=vmax, ax=ax)
+            ax.set_gid(f"pair_{p[0]}_{p[1]}")
+        if titles is not None:
+            axes[i, 0].annotate(titles[i], xy=(-0.45, 0.5), xycoords="axes fraction", rotation=90, va="center",
+                                ha="center", fontsize="large")
+    if share_scale and vmin is not None:
+        mesh = next(c for c in axes[0, 0].collections if c.get_gid() == "heatmap")
+        label = {"mean": "utility", "std": "posterior std", "label": "label"}[quantity]
+        fig.colorbar(mesh, ax=list(axes.ravel()), label=f"{label} (averaged over the other parameters)",
+                     shrink=0.9)
+    return fig
+
+
+def plot_posterior_strip(
+    models: Sequence[Any],
+    X: Tensor,
+    *,
+    space: ActionSpace | None = None,
+    roi_lambda: float | None = None,
+    titles: Sequence[str] | None = None,
+    true_utility: Callable[[Tensor], Tensor] | Tensor | None = None,
+    true_threshold: float | None = None,
+    fig: Any = None,
+    panel_size: tuple[float, float] = (3.6, 2.8),
+) -> Any:
+    r"""The 1-D posterior and its ROI after successive trials, side by side (the paper's Fig. 1).
+
+    Args:
+        models: The models after each shown iteration (``ROIAL.model`` is a new model after
+            every answer, so keeping ``loop.model`` after trials 1, 3, 5 and 20 gives the
+            snapshots), or :class:`PosteriorView` objects.
+        X: ``N x 1`` points to draw at, in user units when ``space`` is given.
+        space: The 1-D space whose unit interval the models live on (``None``: ``X`` in the
+            models' coordinates).
+        roi_lambda: The ROI's :math:`\lambda` (band :math:`\pm|\lambda|\sigma` and ROI strip).
+        titles: Panel titles (default ``"after trial k"`` with ``k`` the number of datapoints).
+        true_utility, true_threshold: Drawn in every panel (see :func:`plot_posterior_1d`).
+        fig: A Figure to draw into (cleared); default a new one.
+        panel_size: Inches per panel.
+
+    Returns:
+        The Figure (one Axes per model, shared y axis).
+    """
+    if not models:
+        raise ValueError("models is empty.")
+    fig, axes = _new_figure(fig, 1, len(models), (panel_size[0] * len(models), panel_size[1]))
+    axes = axes[0]
+    for k, m in enumerate(models):
+        view = posterior_view(m, space)
+        plot_posterior_1d(view, X, roi_lambda=roi_lambda, true_utility=true_utility, true_threshold=true_threshold,
+                          ax=axes[k])
+        n = 0 if view.datapoints is None else view.datapoints.shape[0]
+        axes[k].set_title(titles[k] if titles is not None else f"{n} datapoint{'s' if n != 1 else ''}")
+        if k:
+            axes[k].set_ylabel("")
+            legend = axes[k].get_legend()
+            if legend is not None:
+                legend.remove()
+    lo = min(a.get_ylim()[0] for a in axes)
+    hi = max(a.get_ylim()[1] for a in axes)
+    for a in axes:
+        a.set_ylim(lo, hi)
+    return fig

@@ -17,7 +17,9 @@ from roial_torch.plotting import (
     plot_landscape_2d,
     plot_learning_curves,
     plot_ordinal_likelihood,
+    plot_pair_landscapes,
     plot_posterior_1d,
+    plot_posterior_strip,
     roi_block,
 )
 from roial_torch.simulation import GPPriorLandscape, SimulatedUser
@@ -210,3 +212,40 @@ def test_import_does_not_load_pyplot():
     code = "import sys, roial_torch.plotting; print('matplotlib.pyplot' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_pair_landscapes_every_pair_and_rows_per_participant():
+    space, loop, user = grid_loop()
+    fig = plot_pair_landscapes([loop, user], titles=["model", "truth"])
+    axes = np.asarray(fig.axes[:6]).reshape(2, 3)
+    assert [a.get_gid() for a in axes[0]] == ["pair_0_1", "pair_0_2", "pair_1_2"]
+    for row, src in enumerate((loop, user)):
+        for col, dims in enumerate(((0, 1), (0, 2), (1, 2))):
+            (mesh,) = by_gid(axes[row, col], "heatmap")
+            _, _, Z = landscape_values(src, space, dims=dims)
+            np.testing.assert_allclose(np.asarray(mesh.get_array()).reshape(Z.shape), Z.numpy(), atol=1e-12)
+    # one shared colour scale
+    limits = {by_gid(a, "heatmap")[0].get_clim() for a in axes.ravel()}
+    assert len(limits) == 1
+    with pytest.raises(ValueError, match="at least 2 parameters"):
+        plot_pair_landscapes(ROIAL(GridSpace([Parameter("a", 0, 1, num_values=3)])))
+
+
+def test_posterior_strip_one_panel_per_snapshot_in_user_units():
+    space = GridSpace([Parameter("speed", 1.0, 3.0, num_values=41, units="m/s")])
+    loop = ROIAL(space, roi_lambda=-0.45, seed=0)
+    snapshots = []
+    for k, (a, y) in enumerate(((1.2, 0), (2.0, 3), (2.8, 4), (1.6, 2))):
+        loop.observe([a], ordinal=y, preference=None if k == 0 else "better")
+        if k in (0, 2, 3):
+            snapshots.append(loop.model)
+    X = space.candidates()
+    fig = plot_posterior_strip(snapshots, X, space=space, roi_lambda=-0.45)
+    assert len(fig.axes) == 3 and [a.get_title() for a in fig.axes] == ["1 datapoint", "3 datapoints", "4 datapoints"]
+    for ax, m in zip(fig.axes, snapshots):
+        (line,) = by_gid(ax, "posterior_mean")
+        with torch.no_grad():
+            mean, _ = m.predict(space.normalize(X))
+        np.testing.assert_allclose(line.get_ydata(), mean.numpy(), atol=1e-12)
+        assert len(by_gid(ax, "roi")) == 1
+    assert len({a.get_ylim() for a in fig.axes}) == 1
