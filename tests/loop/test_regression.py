@@ -50,7 +50,11 @@ def test_roial_acquisition_reproduces_the_previous_suggestions(case):
         else:
             assert list(s.action) == r["action"], (case, k)
             assert s.index == r["index"], (case, k)
-            assert s.acquisition_value == r["acquisition_value"], (case, k)
+            # the same suggestion; its value to rounding (a faster solver may change the last bits)
+            if r["acquisition_value"] is None:
+                assert s.acquisition_value is None, (case, k)
+            else:
+                assert s.acquisition_value == pytest.approx(r["acquisition_value"], rel=1e-9, abs=1e-12), (case, k)
         assert s.roi_fallback == r["roi_fallback"] and s.num_candidates == r["num_candidates"], (case, k)
         assert s.num_in_roi == r["num_in_roi"] and s.predicted_label == r["predicted_label"], (case, k)
         loop.observe(s.action, ordinal=r["label"], preference=r["preference"])
