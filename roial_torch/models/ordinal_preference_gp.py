@@ -6,6 +6,7 @@ import copy
 import math
 from typing import Any
 
+import numpy as np
 import torch
 from botorch.models.model import Model
 from botorch.models.transforms.input import InputTransform
@@ -78,7 +79,11 @@ class OrdinalPreferenceGP(Model, GP):
     cached and recomputed (warm-started) when the data or any hyperparameter changes.
 
     Args:
-        datapoints: ``n x d`` actions that received feedback (or will).
+        datapoints: ``n x d`` actions that received feedback (or will). The model computes
+            in their dtype: a floating tensor or array keeps its dtype, anything else
+            (Python lists, integer tensors) becomes float64, the recommended dtype (float32
+            works, with the looser Newton tolerance below). Inputs ``X`` of ``posterior``,
+            ``predict`` and ``predict_with_reference`` must have the model's dtype.
         ordinal_indices: ``n_o`` indices into ``datapoints`` of labelled actions (an action
             may be labelled several times).
         ordinal_labels: ``n_o`` integer labels in ``0..r-1``.
@@ -282,6 +287,23 @@ class OrdinalPreferenceGP(Model, GP):
         return self.laplace_state().f
 
     # ------------------------------------------------------------------ prediction
+    @property
+    def dtype(self) -> torch.dtype:
+        """The dtype the model computes in (that of its datapoints)."""
+        return self.datapoints.dtype
+
+    def _check_dtype(self, X: Tensor, name: str = "X") -> None:
+        # A clear error rather than a silent cast: casting float64 inputs to a float32 model
+        # would lose precision unnoticed, and casting the other way would return a dtype the
+        # caller did not ask for. (Without this check torch fails deep inside a matmul.)
+        if not torch.is_tensor(X):
+            raise TypeError(f"{name} must be a tensor, got {type(X).__name__}.")
+        if X.dtype != self.dtype:
+            raise ValueError(
+                f"{name} has dtype {X.dtype} but the model computes in {self.dtype}; pass "
+                f"{name}.to({self.dtype}) or build the model from {X.dtype} datapoints."
+            )
+
     def forward(self, x: Tensor) -> MultivariateNormal:
         """The GP *prior* at ``x`` (``batch x q x d``), as GPyTorch models define ``forward``."""
         mean = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
@@ -331,9 +353,13 @@ class OrdinalPreferenceGP(Model, GP):
         Returns:
             A ``GPyTorchPosterior`` over a ``MultivariateNormal`` with mean
             ``batch_shape x q`` and full ``q x q`` covariance.
+
+        Raises:
+            ValueError: If ``X`` does not have the model's dtype or dimension.
         """
         if output_indices is not None and list(output_indices) != [0]:
             raise ValueError(f"OrdinalPreferenceGP has a single output; got output_indices={output_indices}.")
+        self._check_dtype(X)
         self.eval()
         X = self.transform_inputs(X)
         mean, cov = self._predict(X, full_cov=True)
@@ -353,7 +379,11 @@ class OrdinalPreferenceGP(Model, GP):
 
         Returns:
             ``(mean, variance)``, each of shape ``X.shape[:-1]``.
+
+        Raises:
+            ValueError: If ``X`` does not have the model's dtype or dimension.
         """
+        self._check_dtype(X)
         self.eval()
         # Gradients flow to X when X asks for them; otherwise the outputs are plain
         # tensors (no graph through the hyperparameters, .numpy() works).
@@ -421,7 +451,12 @@ class OrdinalPreferenceGP(Model, GP):
         Returns:
             ``(mean, covariance)`` of shapes ``... x 2`` and ``... x 2 x 2``, the first
             coordinate for ``x`` and the second for the reference.
+
+        Raises:
+            ValueError: If ``X`` does not have the model's dtype or dimension (``reference``
+                is converted to ``X``'s dtype).
         """
+        self._check_dtype(X)
         self.eval()
         reference = torch.as_tensor(reference).to(X).reshape(1, -1)
         batch = X.shape[:-1]
@@ -570,9 +605,17 @@ def _accepts_X(transform) -> bool:
 
 
 def _check_datapoints(datapoints, *, dtype=None, device=None) -> Tensor:
+    """``datapoints`` as an ``n x d`` floating tensor.
+
+    ``dtype`` given: that dtype. Otherwise a floating tensor or array keeps its dtype and
+    anything else (Python lists, integer tensors) becomes float64, not torch's default
+    float32: float64 is the recommended dtype, and a list must not lose digits on the way.
+    """
+    if dtype is None and not (torch.is_tensor(datapoints) or isinstance(datapoints, np.ndarray)):
+        dtype = torch.float64
     X = torch.as_tensor(datapoints, dtype=dtype, device=device)
     if not X.is_floating_point():
-        X = X.to(torch.get_default_dtype())
+        X = X.to(torch.float64)
     if X.dim() != 2:
         raise ValueError(f"datapoints must be an n x d tensor, got shape {tuple(X.shape)}.")
     if X.shape[-1] < 1:

@@ -371,3 +371,48 @@ def test_predict_with_reference_equals_the_q2_joint_posterior():
     assert torch.isfinite(Xc.grad).all()
     m2, c2 = model.predict_with_reference(Xc.detach().reshape(7, 1, 2), ref.unsqueeze(0))
     assert m2.shape == (7, 1, 2) and c2.shape == (7, 1, 2, 2)
+
+
+def test_lists_and_integer_tensors_give_a_float64_model():
+    # The README's float64 predict must work on a model built from plain Python data.
+    lists = OrdinalPreferenceGP([[0.1, 0.2], [0.7, 0.9], [0.4, 0.4]], [0, 1], [1, 3], [[1, 0]])
+    assert lists.dtype == torch.float64 and lists.datapoints[0, 0].item() == 0.1  # no float32 round trip
+    ints = OrdinalPreferenceGP(torch.tensor([[0, 1], [1, 0], [1, 1]]), [0, 1], [1, 3], [[1, 0]])
+    assert ints.dtype == torch.float64 and ints.utility.dtype == torch.float64
+    for model in (lists, ints):
+        mean, var = model.predict(torch.tensor([[0.5, 0.5]], dtype=torch.float64))
+        assert mean.dtype == var.dtype == torch.float64 and torch.isfinite(var).all()
+    # a float32 tensor keeps its dtype, and so does a float32 array
+    assert OrdinalPreferenceGP(torch.rand(3, 2)).dtype == torch.float32
+    assert OrdinalPreferenceGP(np.random.rand(3, 2).astype(np.float32)).dtype == torch.float32
+
+
+def test_dtype_mismatch_is_a_clear_error_and_float32_with_float32_works():
+    X, idx, labels, pairs = _data()
+    m64 = _model(X, idx, labels, pairs)
+    m32 = OrdinalPreferenceGP(
+        X.float(), idx, labels, pairs,
+        ordinal_likelihood=OrdinalLikelihood([-0.5, 0.0, 0.5], 0.1),
+        preference_likelihood=PreferenceLikelihood(0.05),
+        utility_noise=1e-2,
+    )
+    X32, X64 = torch.rand(4, 2), torch.rand(4, 2, dtype=D)
+    for model, bad in ((m64, X32), (m32, X64)):
+        for call in (
+            lambda: model.predict(bad),
+            lambda: model.posterior(bad.unsqueeze(-2)),
+            lambda: model.predict_with_reference(bad, bad[0]),
+        ):
+            with pytest.raises(ValueError, match=f"X has dtype {bad.dtype} but the model computes in {model.dtype}"):
+                call()
+    mean, var = m32.predict(X32)
+    post = m32.posterior(X32.unsqueeze(-2))
+    m_ref, c_ref = m32.predict_with_reference(X32, X32[0].tolist())  # a list reference takes X's dtype
+    assert mean.dtype == post.mean.dtype == c_ref.dtype == torch.float32
+    torch.testing.assert_close(post.mean.reshape(-1), mean)
+    torch.testing.assert_close(c_ref[:, 0, 0], var)
+    # float32 agrees with float64 to float32 accuracy
+    mean64, var64 = m64.predict(X32.double())
+    torch.testing.assert_close(mean.double(), mean64, atol=5e-3, rtol=0)
+    torch.testing.assert_close(var.double(), var64, atol=5e-3, rtol=0)
+
