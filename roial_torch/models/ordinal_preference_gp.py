@@ -305,9 +305,59 @@ class OrdinalPreferenceGP(Model, GP):
             )
 
     def forward(self, x: Tensor) -> MultivariateNormal:
-        """The GP *prior* at ``x`` (``batch x q x d``), as GPyTorch models define ``forward``."""
-        mean = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
-        return MultivariateNormal(mean, self.covar_module(x))
+        r"""The latent utility at ``x``: the Laplace posterior in eval mode, the prior in train mode.
+
+        ``model(x)`` follows GPyTorch's ``ExactGP`` and BoTorch's ``PairwiseGP``:
+
+        - **eval mode** (``model.eval()``; ``posterior`` and ``predict`` switch to it): the
+          joint Laplace *posterior* of :math:`f(x)`, mean :math:`k_*^\top K^{-1} \hat f` and
+          covariance :math:`k(x, x) - k_*^\top (K + W^{-1})^{-1} k_*` (the distribution
+          ``posterior(x)`` wraps). So the GPyTorch idiom ``likelihood(model(x))`` gives
+          posterior predictive probabilities: ``model.ordinal_likelihood(model(x)).probs``
+          is the ``q x r`` matrix of :math:`P(y \mid \mathcal D)` (each point's marginal)
+          and ``model.preference_likelihood(model(x_pair))`` the probability that the first
+          of two actions is preferred.
+        - **train mode** (a new model's mode, and ``fit_hyperparameters``'s while it runs):
+          the GP *prior* :math:`N(0, k(x, x))`, as ``ExactGP`` returns in training. Nothing is
+          solved as a side effect; the evidence (:class:`~roial_torch.mlls.LaplaceMarginalLogLikelihood`)
+          does not call ``forward``.
+
+        Args:
+            x: ``batch_shape x q x d`` (or ``q x d``) inputs in the units of ``datapoints``
+                (the input transform, if any, is applied here, as in ``PairwiseGP``), of the
+                model's dtype.
+
+        Returns:
+            A ``MultivariateNormal`` with mean ``batch_shape x q`` and ``q x q`` covariance.
+
+        Example:
+            >>> model.eval()
+            >>> model.ordinal_likelihood(model(X)).probs  # q x r posterior predictive
+        """
+        self._check_dtype(x, "x")
+        x = self._transform_fixed(x)
+        if self.training:
+            mean = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
+            return MultivariateNormal(mean, self.covar_module(x))
+        return self._posterior_mvn(x)
+
+    def _transform_fixed(self, X: Tensor) -> Tensor:
+        """``X`` through the input transform in eval mode (never learning from ``X``)."""
+        if not hasattr(self, "input_transform"):
+            return X
+        was_training = self.input_transform.training
+        self.input_transform.eval()
+        try:
+            return self.input_transform(X)
+        finally:
+            self.input_transform.train(was_training)
+
+    def _posterior_mvn(self, X: Tensor) -> MultivariateNormal:
+        """Joint posterior at transformed ``batch x q x d`` inputs."""
+        mean, cov = self._predict(X, full_cov=True)
+        # A lazy covariance: torch's MultivariateNormal would factorise a dense one at once
+        # and fail on legal singular cases (a candidate equal to another point of X).
+        return MultivariateNormal(mean, to_linear_operator(cov))
 
     def _predict(self, X: Tensor, full_cov: bool) -> tuple[Tensor, Tensor]:
         if X.dim() < 2:
@@ -362,10 +412,7 @@ class OrdinalPreferenceGP(Model, GP):
         self._check_dtype(X)
         self.eval()
         X = self.transform_inputs(X)
-        mean, cov = self._predict(X, full_cov=True)
-        # A lazy covariance: torch's MultivariateNormal would factorise a dense one at once
-        # and fail on legal singular cases (a candidate equal to another point of X).
-        post = GPyTorchPosterior(MultivariateNormal(mean, to_linear_operator(cov)))
+        post = GPyTorchPosterior(self._posterior_mvn(X))
         if posterior_transform is not None:
             return posterior_transform(post, X=X) if _accepts_X(posterior_transform) else posterior_transform(post)
         return post

@@ -416,3 +416,50 @@ def test_dtype_mismatch_is_a_clear_error_and_float32_with_float32_works():
     torch.testing.assert_close(mean.double(), mean64, atol=5e-3, rtol=0)
     torch.testing.assert_close(var.double(), var64, atol=5e-3, rtol=0)
 
+
+def test_model_call_in_eval_mode_is_the_posterior_and_likelihood_of_it_the_predictive():
+    from botorch.utils.probability.utils import ndtr
+
+    X, idx, labels, pairs = _data(n=10, n_o=10, m=8)
+    model = _model(X, idx, labels, pairs, link="probit")
+    Xt = torch.rand(6, 2, dtype=D, generator=torch.Generator().manual_seed(3))
+    # train mode (a new model's): the prior, as ExactGP's forward in training
+    assert model.training
+    prior = model(Xt)
+    torch.testing.assert_close(prior.mean, torch.zeros(6, dtype=D))
+    torch.testing.assert_close(prior.covariance_matrix, model.covar_module(Xt).to_dense().detach())
+    model.eval()
+    dist = model(Xt)
+    post = model.posterior(Xt).distribution
+    torch.testing.assert_close(dist.mean, post.mean)
+    torch.testing.assert_close(dist.covariance_matrix, post.covariance_matrix)
+    mean, var = model.predict(Xt)
+    # probit: P(y) = Phi((b_{y+1} - m) / sqrt(c^2 + v)) - Phi((b_y - m) / sqrt(c^2 + v)), by hand
+    lik = model.ordinal_likelihood
+    probs = lik(model(Xt)).probs.detach()
+    b = torch.cat([torch.tensor([-math.inf], dtype=D), lik.thresholds.detach(), torch.tensor([math.inf], dtype=D)])
+    cdf = ndtr((b - mean.unsqueeze(-1)) / torch.sqrt(lik.noise.detach() ** 2 + var).unsqueeze(-1))
+    torch.testing.assert_close(probs, cdf[:, 1:] - cdf[:, :-1], atol=1e-12, rtol=0)
+    pref = model.preference_likelihood
+    p_first = pref(model(Xt[:2])).probs.detach()
+    cov = post.covariance_matrix.detach()
+    d_var = cov[0, 0] + cov[1, 1] - 2 * cov[0, 1]
+    torch.testing.assert_close(p_first, ndtr((mean[0] - mean[1]) / torch.sqrt(pref.noise.detach()[0] ** 2 + d_var)))
+
+
+def test_likelihood_of_model_call_agrees_with_monte_carlo_over_the_laplace_posterior():
+    X, idx, labels, pairs = _data(n=10, n_o=10, m=8)
+    model = _model(X, idx, labels, pairs)  # logistic: the closed form goes through the probit mixture
+    model.eval()
+    Xt = torch.rand(5, 2, dtype=D, generator=torch.Generator().manual_seed(4))
+    probs = model.ordinal_likelihood(model(Xt)).probs.detach()
+    mean, var = model.predict(Xt)
+    g = torch.Generator().manual_seed(0)
+    f = mean + var.sqrt() * torch.randn(400_000, 5, dtype=D, generator=g)
+    mc = model.ordinal_likelihood.log_probs(f).exp().mean(0).detach()
+    torch.testing.assert_close(probs, mc, atol=3e-3, rtol=0)
+    # the joint: P(first preferred) by Monte Carlo over the bivariate posterior
+    joint = model(Xt[:2])
+    s = joint.mean + torch.randn(400_000, 2, dtype=D, generator=g) @ torch.linalg.cholesky(joint.covariance_matrix).T
+    mc_pref = model.preference_likelihood.log_likelihood(s[:, 0] - s[:, 1]).exp().mean().detach()
+    torch.testing.assert_close(model.preference_likelihood(joint).probs.detach(), mc_pref, atol=3e-3, rtol=0)
