@@ -1,7 +1,19 @@
-"""Likelihoods for ordinal labels and pairwise preferences, with their link functions."""
+"""Likelihoods for ordinal labels and pairwise preferences, with their link functions.
 
-from roial_torch.likelihoods.links import LINKS
+Any likelihood following :mod:`roial_torch.likelihoods.protocol` can replace the built-in
+ones, and any :class:`Link` the built-in links.
+"""
+
+from roial_torch.likelihoods.links import LINKS, Link
 from roial_torch.likelihoods.ordinal import OrdinalLikelihood
 from roial_torch.likelihoods.preference import PreferenceLikelihood
+from roial_torch.likelihoods.protocol import OrdinalLikelihoodLike, PreferenceLikelihoodLike
 
-__all__ = ["LINKS", "OrdinalLikelihood", "PreferenceLikelihood"]
+__all__ = [
+    "LINKS",
+    "Link",
+    "OrdinalLikelihood",
+    "OrdinalLikelihoodLike",
+    "PreferenceLikelihood",
+    "PreferenceLikelihoodLike",
+]

@@ -33,6 +33,24 @@ def as_increasing_vector(value, name: str) -> Tensor:
     return t
 
 
+def check_ordinal_labels(labels, num_categories: int) -> Tensor:
+    """``labels`` as a long tensor after checking they are integers in ``0..num_categories-1``."""
+    labels = torch.as_tensor(labels)
+    if labels.is_floating_point():
+        if not torch.isfinite(labels).all() or not (labels == labels.round()).all():
+            raise ValueError(f"ordinal labels must be integers, got {labels.tolist()}.")
+    elif labels.dtype == torch.bool or labels.is_complex():
+        raise ValueError(f"ordinal labels must be integers, got dtype {labels.dtype}.")
+    labels = labels.long()
+    bad = (labels < 0) | (labels >= num_categories)
+    if bad.any():
+        raise ValueError(
+            f"ordinal labels must lie in 0..{num_categories - 1} for {num_categories} "
+            f"categories, got {labels[bad].unique().tolist()}."
+        )
+    return labels
+
+
 def if_learnable(raw_name: str, setter: str):
     """A prior's setting closure that leaves a fixed hyperparameter alone.
 

@@ -1,10 +1,15 @@
 r"""Link functions ``g`` and their log-space helpers.
 
-A link maps a standardised utility difference ``z`` to a probability ``g(z)``. Two links
-are supported, both symmetric (``g(-z) = 1 - g(z)``):
+A link maps a standardised utility difference ``z`` to a probability ``g(z)``: it is the
+CDF of a continuous distribution on the real line. Two links are built in, both symmetric
+(``g(-z) = 1 - g(z)``), with closed-form derivatives and Gaussian expectations:
 
 - ``"logit"``: the logistic sigmoid :math:`g(z) = 1 / (1 + e^{-z})` (the paper's choice);
 - ``"probit"``: the standard normal CDF :math:`g(z) = \Phi(z)`.
+
+Any other link is a :class:`Link` object (subclass it and implement :meth:`Link.log_cdf`;
+everything else has a generic default). Every function below takes ``link`` as one of the
+two names or a :class:`Link`; the names take the closed-form fast paths.
 
 Every quantity the likelihoods need is computed here in log space so that it is finite
 for any finite argument (``|z|`` up to ``1e6`` and beyond):
@@ -14,23 +19,30 @@ for any finite argument (``|z|`` up to ``1e6`` and beyond):
   allowed to be infinite (the outer ordinal categories);
 - :func:`cdf_interval_derivatives`: the first and negated second derivative of
   :math:`\log(g(a - t) - g(c - t))` with respect to ``t`` at ``t = 0``, in closed form
-  for the Newton solver.
+  for the Newton solver (by automatic differentiation for a :class:`Link` that does not
+  override :meth:`Link.interval_derivatives`).
 
 The logistic sigmoid is also available as a mixture of probits,
 :math:`\sigma(z) \approx \sum_i w_i \Phi(s_i z)` (:data:`PROBIT_MIXTURE_WEIGHTS`,
 :data:`PROBIT_MIXTURE_SCALES`, maximum absolute error 5e-6), which makes Gaussian
 expectations of the link closed form (:func:`expected_cdf`).
+
+The acquisition numerics (:mod:`roial_torch.acquisition.information`) know only the two
+built-in links and refuse a :class:`Link` through :data:`validate_link`.
 """
 
 from __future__ import annotations
 
+
+import math
+from collections.abc import Callable
 
 import torch
 from botorch.utils.probability.utils import log_ndtr, log_phi, log_prob_normal_in, ndtr
 from botorch.utils.safe_math import log1mexp
 from torch import Tensor
 
-from roial_torch.vocabulary import LINKS, check_link
+from roial_torch.vocabulary import LINKS, LinkName, check_link
 
 
 #: Weights of the 4-component probit mixture approximating the logistic sigmoid.
@@ -48,17 +60,211 @@ def logsigmoid(z: Tensor) -> Tensor:
     return torch.clamp_max(z, 0.0) - torch.log1p(torch.exp(-z.abs()))
 
 
-#: The links' validation is the vocabulary's (one rule everywhere).
+#: The built-in links' validation is the vocabulary's (one rule everywhere). It refuses a
+#: :class:`Link`: code that knows only the built-in links (the information gain) uses it.
 validate_link = check_link
 
 
-def cdf(z: Tensor, link: str) -> Tensor:
+class Link:
+    r"""A link function :math:`g`, the CDF of a continuous distribution, in log space.
+
+    The likelihoods take a ``Link`` wherever they take ``"logit"`` or ``"probit"``
+    (``OrdinalLikelihood(..., link=MyLink())``, ``PreferenceLikelihood(..., link=MyLink())``),
+    and the model, its Newton solver and the evidence then use it throughout. Only
+    :meth:`log_cdf` is required; the other methods have generic defaults that a subclass
+    may override with closed forms (faster, or more accurate where the default cancels):
+
+    ===============================  ==========================================  ======================
+    method                           computes (elementwise)                      default
+    ===============================  ==========================================  ======================
+    ``log_cdf(z)`` (required)        :math:`\log g(z)`                           --
+    ``cdf(z)``                       :math:`g(z)`                                :math:`e^{\log g}`
+    ``log_sf(z)``                    :math:`\log(1 - g(z))`                      ``log1mexp(log g)``
+    ``log_cdf_interval(a, c)``       :math:`\log(g(a) - g(c))`, ``c < a``        log-space identity
+    ``interval_derivatives(a, c)``   :math:`(\ell, \ell'(0), -\ell''(0))`,        autograd of the above
+                                     :math:`\ell(t) = \log(g(a-t) - g(c-t))`
+    ``expected_cdf(m, v)``           :math:`E[g(Z)]`, :math:`Z \sim N(m, v)`      trapezoid rule
+    ===============================  ==========================================  ======================
+
+    Contract: every method takes and returns tensors of one broadcast shape and of the
+    input's dtype; ``a`` may be ``+inf`` and ``c`` ``-inf`` (the outer ordinal
+    categories). ``log_cdf`` must be accurate to *relative* precision in both tails: for
+    :math:`z \to -\infty` (``log g`` large and negative) and for :math:`z \to +\infty`,
+    where :math:`\log g(z) \approx -(1 - g(z))` must not round to 0 (compute it as
+    ``log1p(-survival(z))`` there). Then the default interval probabilities are accurate in
+    both tails too, and so are their derivatives once ``log_sf`` is given as well (see
+    :meth:`log_sf` for the default's error in the upper tail).
+
+    The solver's guarantees (a unique MAP, Newton steps with :math:`H \succeq I`) need a
+    log-concave :math:`g` (a log-concave density suffices: logistic, normal, Gumbel).
+    Heavy-tailed links (Cauchy, Student-t) are not log-concave far in their tails; the
+    solver then damps the negative curvature (a modified Newton step) and converges to a
+    local MAP, where the Laplace approximation uses the exact curvature.
+
+    Symmetric links (:math:`g(-z) = 1 - g(z)`) make preferences consistent
+    (:math:`P(a \succ b) + P(b \succ a) = 1`); an asymmetric link is accepted and used as
+    written, :math:`P(x_w \succ x_l) = g((f_w - f_l)/c_p)`.
+
+    Example:
+        >>> class CauchyLink(Link):
+        ...     def log_cdf(self, z):  # g(z) = 1/2 + atan(z)/pi, in log space in both tails
+        ...         lower = torch.log(torch.atan2(torch.ones_like(z), -z) / math.pi)
+        ...         upper = torch.log1p(-torch.atan2(torch.ones_like(z), z) / math.pi)
+        ...         return torch.where(z < 0, lower, upper)
+        >>> lik = OrdinalLikelihood([-0.5, 0.0, 0.5], 0.1, link=CauchyLink())
+    """
+
+    #: Name shown in messages (default: the class name).
+    name: str | None = None
+
+    def log_cdf(self, z: Tensor) -> Tensor:
+        r""":math:`\log g(z)` for ``z`` of any shape (finite ``z``)."""
+        raise NotImplementedError(f"{type(self).__name__} must implement log_cdf(z).")
+
+    def cdf(self, z: Tensor) -> Tensor:
+        r""":math:`g(z)`."""
+        return torch.exp(self.log_cdf(z))
+
+    def log_sf(self, z: Tensor) -> Tensor:
+        r""":math:`\log(1 - g(z))`, the log survival function.
+
+        Default: :math:`\log(1 - e^{\log g(z)})` (BoTorch's ``log1mexp``): accurate in
+        value wherever ``log_cdf`` is, but its second derivative (the curvature of intervals
+        in the upper tail) carries an absolute error of about
+        :math:`\epsilon / (1 - g(z))` and overflows where :math:`1 - g(z) < 10^{-150}`.
+        Override it (e.g. ``log_cdf(-z)`` for a symmetric link) for full accuracy there.
+        """
+        return log1mexp(self.log_cdf(z))
+
+    def log_cdf_interval(self, upper: Tensor, lower: Tensor) -> Tensor:
+        r""":math:`\log(g(a) - g(c))` for ``c < a``, ``a = +inf`` and ``c = -inf`` allowed.
+
+        Default, with :math:`\log g(+\infty) = 0` and :math:`\log g(-\infty) = -\infty`:
+        :math:`\log g(a) + \log(1 - e^{\log g(c) - \log g(a)})`, and for intervals in the
+        upper half (:math:`g(c) > 1/2`) the same on the survival function,
+        :math:`\log S(c) + \log(1 - e^{\log S(a) - \log S(c)})`, so that neither tail
+        loses digits. Finite, with finite derivatives, wherever ``c < a``.
+        """
+        upper, lower = torch.broadcast_tensors(upper, lower)
+        has_upper, has_lower = torch.isfinite(upper), torch.isfinite(lower)
+        a, c = _safe(upper, has_upper), _safe(lower, has_lower)
+        with torch.no_grad():
+            up = has_lower & (self.log_cdf(c) > -math.log(2.0))
+        lo = ~up
+        # each form on its own entries, benign zeros elsewhere ("double where": no NaN
+        # gradient from the entries a form does not serve)
+        zero = torch.zeros_like(a)
+        a_lo, c_lo, a_up, c_up = (torch.where(m, x, zero) for m, x in ((lo, a), (lo, c), (up, a), (up, c)))
+        log_ga = torch.where(has_upper & lo, self.log_cdf(a_lo), zero)
+        log_gc = torch.where(has_lower & lo, self.log_cdf(c_lo), torch.full_like(c, -math.inf))
+        log_sc = torch.where(up, self.log_sf(c_up), zero)
+        log_sa = torch.where(has_upper & up, self.log_sf(a_up), torch.full_like(a, -math.inf))
+        return torch.where(up, log_sc + log1mexp(log_sa - log_sc), log_ga + log1mexp(log_gc - log_ga))
+
+    def interval_derivatives(self, upper: Tensor, lower: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        r"""``(l(0), l'(0), -l''(0))`` of :math:`\ell(t) = \log(g(a - t) - g(c - t))`.
+
+        Default: two reverse-mode passes through :meth:`log_cdf_interval`
+        (:func:`elementwise_derivatives`); differentiable in ``upper`` and ``lower`` when
+        autograd is on.
+        """
+        upper, lower = torch.broadcast_tensors(upper, lower)
+        return elementwise_derivatives(lambda t: self.log_cdf_interval(upper - t, lower - t), torch.zeros_like(upper))
+
+    def expected_cdf(self, z_mean: Tensor, z_var: Tensor) -> Tensor:
+        r""":math:`E[g(Z)]` for :math:`Z \sim N(\mu, v)` (``mu = +-inf`` gives 1 or 0).
+
+        Default: the trapezoid rule in :math:`\epsilon` over :math:`Z = \mu + \sqrt v\,\epsilon`,
+        :math:`|\epsilon| \le 8.5`, with spacing :math:`\min(1, 1/\sqrt v)/4`, so that it
+        resolves both the Gaussian and the link (unit width). For a link analytic in the
+        strip :math:`|\mathrm{Im}\, z| < 1` (logistic, normal, Cauchy, Student-t) the error
+        is below 1e-9 while :math:`\sqrt v \le 60` (up to 4,081 nodes); beyond, the node
+        count is capped and the spacing exceeds the link's width.
+        """
+        z_mean, z_var = torch.broadcast_tensors(z_mean, z_var)
+        finite = torch.isfinite(z_mean)
+        m = _safe(z_mean, finite)
+        sd = z_var.clamp_min(0.0).sqrt()
+        sd_max = sd[finite].max().item() if finite.any() else 0.0
+        spacing = min(1.0, 1.0 / sd_max if sd_max > 0 else 1.0) / 4
+        nodes = min(2 * math.ceil(8.5 / spacing) + 1, _MAX_EXPECTATION_NODES)
+        eps = torch.linspace(-8.5, 8.5, nodes, dtype=m.dtype, device=m.device)
+        weights = torch.exp(-0.5 * eps * eps)
+        weights = weights / weights.sum()
+        flat_m, flat_sd = m.reshape(-1, 1), sd.reshape(-1, 1)
+        step = max(1, (1 << 22) // nodes)  # bound the memory of one block
+        parts = [
+            (self.cdf(flat_m[i : i + step] + flat_sd[i : i + step] * eps) * weights).sum(-1)
+            for i in range(0, flat_m.shape[0], step)
+        ]
+        out = torch.cat(parts).reshape(m.shape) if parts else m.clone()
+        return torch.where(finite, out, (z_mean > 0).to(m.dtype))
+
+    def __repr__(self) -> str:
+        return self.name or f"{type(self).__name__}()"
+
+
+_MAX_EXPECTATION_NODES = 4081
+
+
+def as_link(link: LinkName | Link) -> LinkName | Link:
+    """``link`` if it is a built-in link's name (checked by the vocabulary) or a :class:`Link`.
+
+    Raises:
+        ValueError: naming the built-in links, for any other value.
+    """
+    if isinstance(link, Link):
+        return link
+    if isinstance(link, str):
+        return check_link(link)
+    raise ValueError(f"link must be one of {LINKS} or a roial_torch.likelihoods.Link, got {link!r}.")
+
+
+def elementwise_derivatives(fn: Callable[[Tensor], Tensor], x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    r"""``(fn(x), fn'(x), -fn''(x))`` of an *elementwise* function, by automatic differentiation.
+
+    ``fn(x)[i]`` must depend on ``x[i]`` alone (and on fixed parameters), so the gradient
+    of ``fn(x).sum()`` is the vector of derivatives: two reverse-mode passes give both
+    derivatives for every element at once. This is the fallback for likelihoods and links
+    that do not provide closed forms.
+
+    With autograd enabled the results stay differentiable (in ``x`` and in whatever
+    ``fn`` depends on, e.g. hyperparameters), as the evidence needs; under
+    ``torch.no_grad()`` (the Newton solver) they are plain tensors.
+
+    Args:
+        fn: Elementwise function, ``... -> ...``.
+        x: Points, any shape.
+
+    Returns:
+        Three tensors of ``x``'s shape.
+    """
+    keep_graph = torch.is_grad_enabled()
+    with torch.enable_grad():
+        t = x if keep_graph and x.requires_grad else x.detach().requires_grad_(True)
+        value = fn(t)
+        (d,) = torch.autograd.grad(value.sum(), t, create_graph=True, allow_unused=True)
+        d = torch.zeros_like(value) if d is None else d
+        dd = None
+        if d.requires_grad:
+            (dd,) = torch.autograd.grad(d.sum(), t, create_graph=keep_graph, allow_unused=True)
+        dd = torch.zeros_like(value) if dd is None else dd
+    if not keep_graph:
+        value, d, dd = value.detach(), d.detach(), dd.detach()
+    return value, d, -dd
+
+
+def cdf(z: Tensor, link: LinkName | Link) -> Tensor:
     r"""The link :math:`g(z)`."""
+    if isinstance(link, Link):
+        return link.cdf(z)
     return torch.sigmoid(z) if link == "logit" else ndtr(z)
 
 
-def log_cdf(z: Tensor, link: str) -> Tensor:
+def log_cdf(z: Tensor, link: LinkName | Link) -> Tensor:
     r"""Log of the link, :math:`\log g(z)`, accurate in both tails."""
+    if isinstance(link, Link):
+        return link.log_cdf(z)
     return logsigmoid(z) if link == "logit" else log_ndtr(z)
 
 
@@ -68,7 +274,7 @@ def _safe(x: Tensor, keep: Tensor) -> Tensor:
     return torch.where(keep, x, torch.zeros_like(x))
 
 
-def log_cdf_interval(upper: Tensor, lower: Tensor, link: str) -> Tensor:
+def log_cdf_interval(upper: Tensor, lower: Tensor, link: LinkName | Link) -> Tensor:
     r"""Log-probability of an interval, :math:`\log(g(a) - g(c))` for ``c < a``.
 
     ``upper`` (``a``) may be ``+inf`` and ``lower`` (``c``) may be ``-inf``; the result and
@@ -82,11 +288,13 @@ def log_cdf_interval(upper: Tensor, lower: Tensor, link: str) -> Tensor:
     Args:
         upper: Upper bounds ``a``, any shape.
         lower: Lower bounds ``c``, broadcastable with ``upper``.
-        link: ``"logit"`` or ``"probit"``.
+        link: ``"logit"``, ``"probit"`` or a :class:`Link`.
 
     Returns:
         The log-probabilities, of the broadcast shape.
     """
+    if isinstance(link, Link):
+        return link.log_cdf_interval(upper, lower)
     upper, lower = torch.broadcast_tensors(upper, lower)
     has_upper = torch.isfinite(upper)
     has_lower = torch.isfinite(lower)
@@ -117,7 +325,7 @@ def log_cdf_interval(upper: Tensor, lower: Tensor, link: str) -> Tensor:
 
 
 def cdf_interval_derivatives(
-    upper: Tensor, lower: Tensor, link: str
+    upper: Tensor, lower: Tensor, link: LinkName | Link
 ) -> tuple[Tensor, Tensor, Tensor]:
     r"""Log-probability of an interval and its derivatives under a common shift.
 
@@ -144,11 +352,14 @@ def cdf_interval_derivatives(
     Args:
         upper: Upper bounds ``a`` (``+inf`` allowed).
         lower: Lower bounds ``c`` (``-inf`` allowed), broadcastable with ``upper``.
-        link: ``"logit"`` or ``"probit"``.
+        link: ``"logit"``, ``"probit"`` or a :class:`Link` (its
+            :meth:`Link.interval_derivatives`).
 
     Returns:
         ``(log_prob, d, w)``, each of the broadcast shape.
     """
+    if isinstance(link, Link):
+        return link.interval_derivatives(upper, lower)
     upper, lower = torch.broadcast_tensors(upper, lower)
     log_p = log_cdf_interval(upper, lower, link)
     has_upper = torch.isfinite(upper)
@@ -201,7 +412,7 @@ def _probit_curvature(a, c, has_upper, has_lower, r_a, r_c, d) -> Tensor:
     return w.clamp(0.0, 1.0)
 
 
-def expected_cdf(z_mean: Tensor, z_var: Tensor, link: str) -> Tensor:
+def expected_cdf(z_mean: Tensor, z_var: Tensor, link: LinkName | Link) -> Tensor:
     r"""Gaussian expectation of the link, :math:`E[g(Z)]` for :math:`Z \sim N(\mu, v)`.
 
     Probit: exactly :math:`\Phi(\mu / \sqrt{1 + v})`. Logit: through the probit mixture,
@@ -210,11 +421,13 @@ def expected_cdf(z_mean: Tensor, z_var: Tensor, link: str) -> Tensor:
     Args:
         z_mean: Means ``mu``, any shape.
         z_var: Variances ``v >= 0``, broadcastable with ``z_mean``.
-        link: ``"logit"`` or ``"probit"``.
+        link: ``"logit"``, ``"probit"`` or a :class:`Link` (its :meth:`Link.expected_cdf`).
 
     Returns:
         The expectations, of the broadcast shape.
     """
+    if isinstance(link, Link):
+        return link.expected_cdf(z_mean, z_var)
     if link == "probit":
         return ndtr(z_mean / torch.sqrt(1 + z_var))
     w, s = mixture_tensors(z_mean)

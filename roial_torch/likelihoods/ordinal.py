@@ -12,14 +12,15 @@ from gpytorch.priors import LogNormalPrior, NormalPrior, Prior
 from torch import Tensor
 from torch.distributions import Categorical
 
-from roial_torch.likelihoods._validation import as_increasing_vector, as_positive_scalar
+from roial_torch.likelihoods._validation import as_increasing_vector, as_positive_scalar, check_ordinal_labels
 from roial_torch.likelihoods._validation import NoiseMixin
 from roial_torch.likelihoods._validation import if_learnable as _if_learnable
 from roial_torch.likelihoods.links import (
     cdf_interval_derivatives,
     expected_cdf,
     log_cdf_interval,
-    validate_link,
+    Link,
+    as_link,
 )
 
 
@@ -48,7 +49,9 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
     Args:
         thresholds: ``r - 1`` strictly increasing finite thresholds (``r >= 2``).
         noise: The ordinal noise :math:`c_o > 0`.
-        link: ``"logit"`` (the paper's) or ``"probit"``.
+        link: ``"logit"`` (the paper's), ``"probit"``, or any
+            :class:`~roial_torch.likelihoods.Link` (e.g. a heavy-tailed one); ``link`` is
+            then that object. The built-in names take closed-form fast paths.
         noise_prior: Prior on ``noise``; default ``LogNormal(log c_o, 0.5)``.
         threshold_gaps_prior: Prior on the gaps; default ``LogNormal(log gaps, 0.5)``.
         first_threshold_prior: Prior on ``b_1``; default ``Normal(b_1, 0.5)``.
@@ -65,7 +68,7 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
         thresholds,
         noise,
         *,
-        link: str = "logit",
+        link: str | Link = "logit",
         noise_prior: Prior | None = None,
         threshold_gaps_prior: Prior | None = None,
         first_threshold_prior: Prior | None = None,
@@ -73,7 +76,7 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
         learn_first_threshold: bool = False,
     ) -> None:
         super().__init__()
-        self.link = validate_link(link)
+        self.link = as_link(link)
         b = as_increasing_vector(thresholds, "thresholds")
         c = as_positive_scalar(noise, "noise").to(b)
         self.num_categories = b.numel() + 1
@@ -176,20 +179,7 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
 
     def check_labels(self, labels: Tensor) -> Tensor:
         """Return ``labels`` as a long tensor after checking they are integers in ``0..r-1``."""
-        labels = torch.as_tensor(labels)
-        if labels.is_floating_point():
-            if not torch.isfinite(labels).all() or not (labels == labels.round()).all():
-                raise ValueError(f"ordinal labels must be integers, got {labels.tolist()}.")
-        elif labels.dtype == torch.bool or labels.is_complex():
-            raise ValueError(f"ordinal labels must be integers, got dtype {labels.dtype}.")
-        labels = labels.long()
-        bad = (labels < 0) | (labels >= self.num_categories)
-        if bad.any():
-            raise ValueError(
-                f"ordinal labels must lie in 0..{self.num_categories - 1} for {self.num_categories} "
-                f"categories, got {labels[bad].unique().tolist()}."
-            )
-        return labels
+        return check_ordinal_labels(labels, self.num_categories)
 
     def log_probs(self, f: Tensor) -> Tensor:
         r"""Log-probabilities of every category, ``... x r``, for utilities ``f`` of shape ``...``."""
@@ -228,7 +218,8 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
         r"""Closed-form marginal :math:`P(y) = E_{f \sim N(m, v)}[P(y \mid f)]`.
 
         Exact for the probit link; for the logistic link through the probit mixture
-        (absolute error below 1e-5).
+        (absolute error below 1e-5); for a :class:`~roial_torch.likelihoods.Link` its
+        ``expected_cdf``.
         """
         m, v = function_dist.mean, function_dist.variance
         inf = torch.full((1,), float("inf"), dtype=m.dtype, device=m.device)

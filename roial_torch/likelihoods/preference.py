@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import torch
+from botorch.utils.safe_math import log1mexp
 from gpytorch.constraints import Interval, Positive
 from gpytorch.distributions import MultivariateNormal
 from gpytorch.likelihoods import Likelihood
@@ -18,7 +19,8 @@ from roial_torch.likelihoods.links import (
     cdf_interval_derivatives,
     expected_cdf,
     log_cdf,
-    validate_link,
+    Link,
+    as_link,
 )
 
 
@@ -33,7 +35,8 @@ class PreferenceLikelihood(NoiseMixin, Likelihood):
 
     Args:
         noise: The preference noise :math:`c_p > 0`.
-        link: ``"logit"`` (the paper's) or ``"probit"``.
+        link: ``"logit"`` (the paper's), ``"probit"``, or any
+            :class:`~roial_torch.likelihoods.Link` (``link`` is then that object).
         noise_prior: Prior on ``noise``; default ``LogNormal(log c_p, 0.5)``.
         noise_constraint: Constraint on ``noise``; default ``Positive()``.
 
@@ -46,12 +49,12 @@ class PreferenceLikelihood(NoiseMixin, Likelihood):
         self,
         noise,
         *,
-        link: str = "logit",
+        link: str | Link = "logit",
         noise_prior: Prior | None = None,
         noise_constraint: Interval | None = None,
     ) -> None:
         super().__init__()
-        self.link = validate_link(link)
+        self.link = as_link(link)
         c = as_positive_scalar(noise, "noise")
         self.register_parameter("raw_noise", torch.nn.Parameter(torch.zeros(1, dtype=c.dtype)))
         self.register_constraint("raw_noise", noise_constraint if noise_constraint is not None else Positive())
@@ -106,7 +109,10 @@ class PreferenceLikelihood(NoiseMixin, Likelihood):
             A ``Bernoulli`` of batch shape ``...`` (or ``... x m``).
         """
         diff = self._difference(function_samples, comparisons)
-        return Bernoulli(logits=self.log_likelihood(diff) - self.log_likelihood(-diff))
+        log_p = self.log_likelihood(diff)
+        if isinstance(self.link, Link):  # log g - log(1 - g): no symmetry assumed
+            return Bernoulli(logits=log_p - log1mexp(log_p))
+        return Bernoulli(logits=log_p - self.log_likelihood(-diff))
 
     def marginal(
         self, function_dist: MultivariateNormal, comparisons: Tensor | None = None, *args: Any, **kwargs: Any

@@ -24,13 +24,18 @@ import warnings
 from dataclasses import dataclass
 
 import torch
+from botorch.utils.safe_math import log1mexp
 from linear_operator.utils.cholesky import psd_safe_cholesky
 from torch import Tensor
 
-from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
-from botorch.utils.safe_math import log1mexp
-
+from roial_torch.likelihoods import (
+    OrdinalLikelihood,
+    OrdinalLikelihoodLike,
+    PreferenceLikelihood,
+    PreferenceLikelihoodLike,
+)
 from roial_torch.likelihoods.links import cdf_interval_derivatives, logsigmoid
+from roial_torch.likelihoods.protocol import ordinal_derivatives, preference_derivatives
 
 
 class LaplaceConvergenceWarning(RuntimeWarning):
@@ -55,7 +60,7 @@ class Feedback:
 
 
 def log_likelihood(
-    f: Tensor, data: Feedback, ordinal: OrdinalLikelihood, preference: PreferenceLikelihood
+    f: Tensor, data: Feedback, ordinal: OrdinalLikelihoodLike, preference: PreferenceLikelihoodLike
 ) -> Tensor:
     r"""Total :math:`\log p(\mathcal D \mid f)` (differentiable in ``f`` and the likelihoods)."""
     total = f.new_zeros(())
@@ -68,9 +73,12 @@ def log_likelihood(
 
 
 def likelihood_derivatives(
-    f: Tensor, data: Feedback, ordinal: OrdinalLikelihood, preference: PreferenceLikelihood
+    f: Tensor, data: Feedback, ordinal: OrdinalLikelihoodLike, preference: PreferenceLikelihoodLike
 ) -> tuple[Tensor, Tensor, Tensor]:
-    r"""Closed-form log-likelihood, gradient and negated Hessian at ``f``.
+    r"""Log-likelihood, gradient and negated Hessian at ``f`` (differentiable).
+
+    Each likelihood's ``derivatives`` where it has them, else automatic differentiation
+    (:mod:`roial_torch.likelihoods.protocol`).
 
     Args:
         f: ``n`` utilities at the datapoints.
@@ -83,11 +91,11 @@ def likelihood_derivatives(
     total = f.new_zeros(())
     d_o = w_o = d_p = w_p = f.new_zeros(0)
     if data.ordinal_indices.numel():
-        lp, d_o, w_o = ordinal.derivatives(f[data.ordinal_indices], data.ordinal_labels)
+        lp, d_o, w_o = ordinal_derivatives(ordinal, f[data.ordinal_indices], data.ordinal_labels)
         total = total + lp.sum()
     if data.comparisons.numel():
         c = data.comparisons
-        lp, d_p, w_p = preference.derivatives(f[c[:, 0]] - f[c[:, 1]])
+        lp, d_p, w_p = preference_derivatives(preference, f[c[:, 0]] - f[c[:, 1]])
         total = total + lp.sum()
     g = assemble_gradient(f, data.ordinal_indices, d_o, data.comparisons, d_p)
     W = assemble_hessian(f, data.ordinal_indices, w_o, data.comparisons, w_p)
@@ -124,20 +132,26 @@ def default_tolerance(dtype: torch.dtype) -> float:
 
 
 class _FrozenLikelihood:
-    """The log-likelihood and its closed-form derivatives with hyperparameters frozen.
+    """The log-likelihood and its derivatives with hyperparameters frozen.
 
-    The Newton solver runs without autograd; looking the thresholds, noises and per-datum
-    interval edges up once per solve (instead of through the modules at every
-    evaluation) keeps each iteration to a few vectorised tensor operations.
+    The Newton solver runs without autograd. For the built-in likelihoods with a built-in
+    link, looking the thresholds, noises and per-datum interval edges up once per solve
+    (instead of through the modules at every evaluation) keeps each iteration to a few
+    vectorised tensor operations; any other likelihood (or link) is evaluated through the
+    protocol (:mod:`roial_torch.likelihoods.protocol`) at every call.
     """
 
-    def __init__(self, data: Feedback, ordinal: OrdinalLikelihood, preference: PreferenceLikelihood, like: Tensor):
+    def __init__(self, data: Feedback, ordinal, preference, like: Tensor):
         kw = {"dtype": like.dtype, "device": like.device}
         self.n = data.num_datapoints
         self.idx = data.ordinal_indices
         self.has_ordinal = self.idx.numel() > 0
         self.has_preference = data.comparisons.numel() > 0
-        if self.has_ordinal:
+        # exact types: a subclass may override log_likelihood, which the fast path would skip
+        self.fast_o = type(ordinal) is OrdinalLikelihood and isinstance(ordinal.link, str)
+        self.fast_p = type(preference) is PreferenceLikelihood and isinstance(preference.link, str)
+        self.ordinal, self.preference, self.labels = ordinal, preference, data.ordinal_labels
+        if self.has_ordinal and self.fast_o:
             inf = torch.full((1,), float("inf"), **kw)
             edges = torch.cat([-inf, ordinal.thresholds.detach().to(**kw), inf])
             self.upper = edges[data.ordinal_labels + 1]
@@ -156,6 +170,7 @@ class _FrozenLikelihood:
                 self.log_width = torch.where(self.both, log1mexp(gap), torch.zeros_like(gap)).sum()
         if self.has_preference:
             self.win, self.los = data.comparisons[:, 0], data.comparisons[:, 1]
+        if self.has_preference and self.fast_p:
             self.c_p = preference.noise.detach().to(**kw)
             self.link_p = preference.link
             self.neg_inf = torch.full((data.comparisons.shape[0],), float("-inf"), **kw)
@@ -165,7 +180,10 @@ class _FrozenLikelihood:
         """``(log_lik, g, (w_ordinal, w_preference))`` at ``f``."""
         total = f.new_zeros(())
         d_o = w_o = d_p = w_p = f.new_zeros(0)
-        if self.has_ordinal:
+        if self.has_ordinal and not self.fast_o:
+            lp, d_o, w_o = ordinal_derivatives(self.ordinal, f[self.idx], self.labels)
+            total = total + lp.sum()
+        elif self.has_ordinal:
             fi = f[self.idx]
             if self.link_o == "logit":
                 # log P = log s(a) + log s(-c) + log(1 - e^{c-a}); the last term is constant
@@ -180,7 +198,10 @@ class _FrozenLikelihood:
                 lp, d, w = cdf_interval_derivatives((self.upper - fi) / self.c_o, (self.lower - fi) / self.c_o, self.link_o)
                 total = total + lp.sum()
             d_o, w_o = d / self.c_o, w / (self.c_o * self.c_o)
-        if self.has_preference:
+        if self.has_preference and not self.fast_p:
+            lp, d_p, w_p = preference_derivatives(self.preference, f[self.win] - f[self.los])
+            total = total + lp.sum()
+        elif self.has_preference:
             z = (f[self.win] - f[self.los]) / self.c_p
             if self.link_p == "logit":
                 s = torch.sigmoid(z)
@@ -213,8 +234,8 @@ class NewtonResult:
 def newton_solve(
     L: Tensor,
     data: Feedback,
-    ordinal: OrdinalLikelihood,
-    preference: PreferenceLikelihood,
+    ordinal: OrdinalLikelihoodLike,
+    preference: PreferenceLikelihoodLike,
     v0: Tensor,
     *,
     tolerance: float | None = None,
@@ -259,10 +280,11 @@ def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations) -
     psi = 0.5 * v.dot(v) - log_lik
     for it in range(1, max_iterations + 1):
         grad = v - L.T @ g
-        W = lik.hessian(w, L)
-        C = torch.linalg.cholesky(eye + L.T @ W @ L)
+        W, C, exact = _factor(lik, w, L, eye)
         step = -torch.cholesky_solve(grad.unsqueeze(-1), C).squeeze(-1)
         step_size = step.abs().max().item()
+        if not exact:  # a damped step: the exact factorisation at the MAP is laplace_state's
+            W = C = None
         if step_size <= tol:
             return NewtonResult(v=v, converged=True, iterations=it, objective=psi.item(), W=W, C=C)
         slope = grad.dot(step).item()  # negative: H is positive definite
@@ -290,6 +312,27 @@ def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations) -
             return NewtonResult(v=v, converged=True, iterations=it, objective=psi.item())
     _warn(max_iterations, step_size, tol)
     return NewtonResult(v=v, converged=False, iterations=max_iterations, objective=psi.item())
+
+
+def _factor(lik: _FrozenLikelihood, w: tuple[Tensor, Tensor], L: Tensor, eye: Tensor) -> tuple[Tensor, Tensor, bool]:
+    r"""``(W, chol(H), exact)`` for the Newton step, :math:`H = I + L^\top W L`.
+
+    Log-concave likelihoods have :math:`W \succeq 0`, so :math:`H \succeq I`. Where a
+    likelihood is not log-concave (negative curvature in a heavy tail) ``H`` may be
+    indefinite away from the MAP; the step then uses ``W`` with its negative per-datum
+    curvatures set to 0 (a positive definite metric, so still a descent direction for the
+    line search), and ``exact`` is ``False``.
+    """
+    W = lik.hessian(w, L)
+    H = eye + L.T @ W @ L
+    C, info = torch.linalg.cholesky_ex(H)
+    if info.item() == 0:
+        return W, C, True
+    if not any((part < 0).any() for part in w):
+        torch.linalg.cholesky(H)  # not the curvature's sign: torch's own error, as without this check
+    damped = tuple(part.clamp_min(0.0) for part in w)
+    C = torch.linalg.cholesky(eye + L.T @ lik.hessian(damped, L) @ L)
+    return W, C, False
 
 
 def _warn(iterations: int, step_size: float, tol: float) -> None:
@@ -336,8 +379,8 @@ def cholesky(K: Tensor) -> Tensor:
 def laplace_state(
     L: Tensor,
     data: Feedback,
-    ordinal: OrdinalLikelihood,
-    preference: PreferenceLikelihood,
+    ordinal: OrdinalLikelihoodLike,
+    preference: PreferenceLikelihoodLike,
     v0: Tensor,
     *,
     tolerance: float | None = None,
@@ -355,7 +398,13 @@ def laplace_state(
             frozen = _FrozenLikelihood(data, ordinal, preference, L)
             W = frozen.hessian(frozen(f)[2], L)
             n = L.shape[-1]
-            C = torch.linalg.cholesky(torch.eye(n, dtype=L.dtype, device=L.device) + L.T @ W @ L)
+            C, info = torch.linalg.cholesky_ex(torch.eye(n, dtype=L.dtype, device=L.device) + L.T @ W @ L)
+            if info.item() != 0:
+                raise RuntimeError(
+                    "The Laplace approximation is undefined at the MAP found: I + L^T W L is "
+                    "not positive definite there (the likelihood is not log-concave and its "
+                    "curvature outweighs the prior's). Use a log-concave link or check the data."
+                )
         alpha = torch.linalg.solve_triangular(L.T, v.unsqueeze(-1), upper=True).squeeze(-1)
         D = torch.linalg.solve_triangular(C, L.T @ W, upper=False)
         M = W - D.T @ D

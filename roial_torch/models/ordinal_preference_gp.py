@@ -23,6 +23,13 @@ from torch import Tensor
 
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
 from roial_torch.likelihoods._validation import if_learnable
+from roial_torch.likelihoods.protocol import (
+    OrdinalLikelihoodLike,
+    PreferenceLikelihoodLike,
+    check_ordinal_likelihood,
+    check_preference_likelihood,
+    ordinal_labels,
+)
 from roial_torch.presets import DEFAULT
 from roial_torch.models.laplace import Feedback, LaplaceState, cholesky, laplace_state
 
@@ -89,9 +96,15 @@ class OrdinalPreferenceGP(Model, GP):
         ordinal_labels: ``n_o`` integer labels in ``0..r-1``.
         comparisons: ``m x 2`` integer ``[winner, loser]`` rows indexing ``datapoints``
             (BoTorch's ``PairwiseGP`` convention).
-        ordinal_likelihood: Default: the paper's 3-D simulation values, 5 categories,
-            thresholds ``(-0.5, -0.1, 0.3, 0.7)``, ``c_o = 0.1``, logistic link.
-        preference_likelihood: Default: ``c_p = 0.02``, logistic link.
+        ordinal_likelihood: An :class:`~roial_torch.likelihoods.OrdinalLikelihood` (with any
+            link, built-in or a :class:`~roial_torch.likelihoods.Link`) or any module that
+            follows :class:`~roial_torch.likelihoods.OrdinalLikelihoodLike` (see
+            :mod:`roial_torch.likelihoods.protocol`). Default: the paper's 3-D simulation
+            values, 5 categories, thresholds ``(-0.5, -0.1, 0.3, 0.7)``, ``c_o = 0.1``,
+            logistic link.
+        preference_likelihood: A :class:`~roial_torch.likelihoods.PreferenceLikelihood` or
+            any :class:`~roial_torch.likelihoods.PreferenceLikelihoodLike`. Default:
+            ``c_p = 0.02``, logistic link.
         covar_module: Any GPyTorch kernel; default :func:`default_covar_module`.
         utility_noise: The nugget :math:`\sigma_u^2 > 0` on the prior at the datapoints.
         utility_noise_prior: Prior on the nugget; default ``LogNormal(log sigma_u^2, 1)``.
@@ -119,8 +132,8 @@ class OrdinalPreferenceGP(Model, GP):
         ordinal_labels: Tensor | None = None,
         comparisons: Tensor | None = None,
         *,
-        ordinal_likelihood: OrdinalLikelihood | None = None,
-        preference_likelihood: PreferenceLikelihood | None = None,
+        ordinal_likelihood: OrdinalLikelihoodLike | None = None,
+        preference_likelihood: PreferenceLikelihoodLike | None = None,
         covar_module: Kernel | None = None,
         utility_noise: float = 1e-4,
         utility_noise_prior: Prior | None = None,
@@ -140,12 +153,8 @@ class OrdinalPreferenceGP(Model, GP):
             )
         if preference_likelihood is None:
             preference_likelihood = PreferenceLikelihood(torch.tensor(DEFAULT_PREFERENCE_NOISE, dtype=dtype))
-        if not isinstance(ordinal_likelihood, OrdinalLikelihood):
-            raise TypeError(f"ordinal_likelihood must be an OrdinalLikelihood, got {type(ordinal_likelihood).__name__}.")
-        if not isinstance(preference_likelihood, PreferenceLikelihood):
-            raise TypeError(
-                f"preference_likelihood must be a PreferenceLikelihood, got {type(preference_likelihood).__name__}."
-            )
+        check_ordinal_likelihood(ordinal_likelihood)
+        check_preference_likelihood(preference_likelihood)
         self.ordinal_likelihood = ordinal_likelihood.to(dtype=dtype, device=device)
         self.preference_likelihood = preference_likelihood.to(dtype=dtype, device=device)
         self.covar_module = (covar_module if covar_module is not None else default_covar_module(d, dtype=dtype)).to(
@@ -462,14 +471,20 @@ class OrdinalPreferenceGP(Model, GP):
             observation_noise: The pseudo-observation variance :math:`\sigma^2`. Default
                 :math:`(2 c_o)^2` for the logistic link (the inverse of the peak curvature
                 :math:`1 / (4 c_o^2)` of a one-sided ordinal category) and :math:`c_o^2`
-                for the probit link: roughly what one ordinal label is worth.
+                for the probit link and any other: roughly what one ordinal label is worth.
+                Required for an ordinal likelihood without a ``noise``.
 
         Returns:
             A :class:`GaussianFantasyModel` with batch shape ``sample_shape x batch_shape``.
         """
         if observation_noise is None or observation_noise is True:
+            if not hasattr(self.ordinal_likelihood, "noise"):
+                raise ValueError(
+                    f"fantasize needs observation_noise: the default is derived from the ordinal noise c_o, "
+                    f"which {type(self.ordinal_likelihood).__name__} does not have."
+                )
             c = self.ordinal_likelihood.noise.detach().reshape(())
-            observation_noise = (2 * c) ** 2 if self.ordinal_likelihood.link == "logit" else c**2
+            observation_noise = (2 * c) ** 2 if getattr(self.ordinal_likelihood, "link", None) == "logit" else c**2
         noise = torch.as_tensor(observation_noise, dtype=X.dtype, device=X.device).reshape(())
         if not torch.isfinite(noise) or noise <= 0:
             raise ValueError(f"observation_noise must be a finite positive variance, got {noise.item()}.")
@@ -685,7 +700,7 @@ def _as_long(value, name: str, device) -> Tensor:
     return t.long()
 
 
-def _check_ordinal(indices, labels, n: int, likelihood: OrdinalLikelihood, device) -> tuple[Tensor, Tensor]:
+def _check_ordinal(indices, labels, n: int, likelihood: OrdinalLikelihoodLike, device) -> tuple[Tensor, Tensor]:
     if indices is None and labels is None:
         empty = torch.zeros(0, dtype=torch.long, device=device)
         return empty, empty.clone()
@@ -697,7 +712,7 @@ def _check_ordinal(indices, labels, n: int, likelihood: OrdinalLikelihood, devic
     lab_t = torch.as_tensor(labels, device=device)
     if lab_t.dim() > 1:
         raise ValueError(f"ordinal_labels must be 1-d, got shape {tuple(lab_t.shape)}.")
-    lab = likelihood.check_labels(lab_t.reshape(-1))
+    lab = ordinal_labels(likelihood, lab_t.reshape(-1))
     if idx.numel() != lab.numel():
         raise ValueError(
             f"ordinal_indices and ordinal_labels must have the same length, got {idx.numel()} and {lab.numel()}."

@@ -70,8 +70,8 @@ def test_log_likelihood_matches_direct_formula():
     torch.testing.assert_close(lik.log_likelihood(f, y), want)
 
 
-def test_forward_returns_categorical_and_marginal_matches_monte_carlo():
-    for link in ["logit", "probit"]:
+def test_forward_returns_categorical_and_marginal_matches_monte_carlo(make_link):
+    for link in ["logit", "probit", make_link("cauchy")]:
         lik = _lik(link=link)
         cat = lik(torch.tensor([0.1, 2.0], dtype=torch.float64))
         assert isinstance(cat, torch.distributions.Categorical)
@@ -83,6 +83,7 @@ def test_forward_returns_categorical_and_marginal_matches_monte_carlo():
         samples = mean + var.sqrt() * torch.randn(200_000, 3, generator=g, dtype=torch.float64)
         mc = lik.log_probs(samples).exp().mean(0)
         torch.testing.assert_close(marg.probs, mc, atol=4e-3, rtol=0)
+        torch.testing.assert_close(cat.probs.sum(-1), torch.ones(2, dtype=torch.float64))
 
 
 def test_thresholds_and_noise_properties_round_trip_and_stay_ordered():

@@ -81,3 +81,28 @@ def test_noise_property_prior_and_errors():
             PreferenceLikelihood(bad)
     with pytest.raises(ValueError, match="link must be one of"):
         PreferenceLikelihood(0.1, link="logistic")
+
+
+def test_custom_links_forward_marginal_and_derivatives(make_link):
+    from roial_torch.likelihoods import Link
+
+    class Gumbel(Link):  # asymmetric, log-concave: g(z) = exp(-exp(-z))
+        def log_cdf(self, z):
+            return -torch.exp(-z)
+
+    d = torch.tensor([-0.3, 0.0, 0.05, 2.0], dtype=torch.float64)
+    for link, cdf in ((Gumbel(), lambda z: torch.exp(-torch.exp(-z))), (make_link("cauchy"), lambda z: 0.5 + torch.atan(z) / math.pi)):
+        lik = PreferenceLikelihood(0.1, link=link).double()
+        torch.testing.assert_close(lik.log_likelihood(d).exp(), cdf(d / 0.1))
+        # forward: P(first preferred) = g(diff / c) as written, no symmetry assumed
+        torch.testing.assert_close(lik(torch.stack([d, torch.zeros_like(d)], -1)).probs, cdf(d / 0.1))
+        t = d.clone().requires_grad_(True)
+        (g1,) = torch.autograd.grad(lik.log_likelihood(t).sum(), t, create_graph=True)
+        (g2,) = torch.autograd.grad(g1.sum(), t)
+        lp, grad, w = lik.derivatives(d)
+        torch.testing.assert_close(grad, g1.detach())
+        torch.testing.assert_close(w, -g2)
+        mean = torch.tensor([0.2, -0.1], dtype=torch.float64)
+        cov = torch.tensor([[0.3, 0.1], [0.1, 0.2]], dtype=torch.float64)
+        z = (mean[0] - mean[1] + math.sqrt(0.3) * torch.randn(400_000, dtype=torch.float64, generator=torch.Generator().manual_seed(2)))
+        assert lik.marginal(MultivariateNormal(mean, cov)).probs.item() == pytest.approx(cdf(z / 0.1).mean().item(), abs=3e-3)

@@ -38,10 +38,11 @@ def _evidence(mll):
         return mll.log_evidence().item()
 
 
-@pytest.mark.parametrize("link", ["logit", "probit"])
+@pytest.mark.parametrize("link", ["logit", "probit", "cauchy"])
 @pytest.mark.parametrize("case", ["ordinal", "preference", "mixed"])
-def test_gradient_matches_central_finite_differences_for_every_hyperparameter(case, link):
-    model = _model(case, link)
+def test_gradient_matches_central_finite_differences_for_every_hyperparameter(case, link, make_link):
+    # "cauchy": a custom Link whose derivatives come from autograd, also inside the evidence
+    model = _model(case, make_link(link))
     for p in model.parameters():
         p.requires_grad_(True)  # free everything, b_1 and outputscale included
     mll = LaplaceMarginalLogLikelihood(model)

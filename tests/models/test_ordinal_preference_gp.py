@@ -43,7 +43,7 @@ def _neg_log_posterior(model, K_inv, f):
     return total
 
 
-def _scipy_map(model, K):
+def _scipy_map(model, K, x0=None):
     K_inv = torch.linalg.inv(K)
 
     def fun(x):
@@ -56,7 +56,8 @@ def _scipy_map(model, K):
         f = torch.tensor(x, dtype=D)
         return torch.autograd.functional.hessian(lambda t: _neg_log_posterior(model, K_inv, t), f).numpy()
 
-    res = minimize(fun, np.zeros(K.shape[0]), jac=True, hess=hess, method="trust-exact", options={"gtol": 1e-12})
+    x0 = np.zeros(K.shape[0]) if x0 is None else np.asarray(x0, dtype=float)
+    res = minimize(fun, x0, jac=True, hess=hess, method="trust-exact", options={"gtol": 1e-12})
     # trust-exact may stop at the rounding floor before gtol=1e-12: polish with plain dense
     # Newton steps in f (autograd gradient and Hessian), then check the gradient.
     x = res.x
@@ -455,11 +456,156 @@ def test_likelihood_of_model_call_agrees_with_monte_carlo_over_the_laplace_poste
     probs = model.ordinal_likelihood(model(Xt)).probs.detach()
     mean, var = model.predict(Xt)
     g = torch.Generator().manual_seed(0)
-    f = mean + var.sqrt() * torch.randn(400_000, 5, dtype=D, generator=g)
+    f = mean + var.sqrt() * torch.randn(150_000, 5, dtype=D, generator=g)
     mc = model.ordinal_likelihood.log_probs(f).exp().mean(0).detach()
-    torch.testing.assert_close(probs, mc, atol=3e-3, rtol=0)
+    torch.testing.assert_close(probs, mc, atol=5e-3, rtol=0)  # 4.5 MC standard errors
     # the joint: P(first preferred) by Monte Carlo over the bivariate posterior
     joint = model(Xt[:2])
-    s = joint.mean + torch.randn(400_000, 2, dtype=D, generator=g) @ torch.linalg.cholesky(joint.covariance_matrix).T
+    s = joint.mean + torch.randn(150_000, 2, dtype=D, generator=g) @ torch.linalg.cholesky(joint.covariance_matrix).T
     mc_pref = model.preference_likelihood.log_likelihood(s[:, 0] - s[:, 1]).exp().mean().detach()
-    torch.testing.assert_close(model.preference_likelihood(joint).probs.detach(), mc_pref, atol=3e-3, rtol=0)
+    torch.testing.assert_close(model.preference_likelihood(joint).probs.detach(), mc_pref, atol=5e-3, rtol=0)
+
+
+# ---------------------------------------------------------------------------- open likelihoods
+def _consistent_data(n=12, n_o=10, m=10, seed=0):
+    """Labels and preferences that agree with one utility (a unimodal posterior even for a
+    heavy-tailed link, checked by multi-start below)."""
+    g = torch.Generator().manual_seed(seed)
+    X = torch.rand(n, 2, generator=g, dtype=D)
+    f = torch.sin(3 * X[:, 0]) + X[:, 1] - 0.8
+    idx = torch.randperm(n, generator=g)[:n_o]
+    labels = torch.bucketize(f[idx], torch.tensor([-0.5, 0.0, 0.5], dtype=D))
+    pairs = torch.stack([torch.randperm(n, generator=g)[:2] for _ in range(m)]) if m else None
+    if m:
+        pairs = torch.where((f[pairs[:, 0]] >= f[pairs[:, 1]]).unsqueeze(-1), pairs, pairs.flip(-1))
+    return X, (idx if n_o else None), (labels if n_o else None), pairs
+
+
+def _dense_objective_derivatives(model, f):
+    """Gradient and Hessian of 0.5 f^T K^-1 f - log p(D | f) by autograd on dense matrices."""
+    with torch.no_grad():
+        K_inv = torch.linalg.inv(model.prior_covariance())
+    fun = lambda t: _neg_log_posterior(model, K_inv, t)  # noqa: E731
+    f = f.detach().clone().requires_grad_(True)
+    (grad,) = torch.autograd.grad(fun(f), f)
+    return grad, torch.autograd.functional.hessian(fun, f.detach())
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_custom_link_map_equals_independent_optimisation(case, make_link):
+    X, idx, labels, pairs = _consistent_data(**CASES[case])
+    model = _model(X, idx, labels, pairs, link=make_link("cauchy"))
+    with torch.no_grad():
+        K = model.prior_covariance()
+    L = torch.linalg.cholesky(K)
+    g = torch.Generator().manual_seed(1)
+    starts = [None] + [2 * L @ torch.randn(12, dtype=D, generator=g) for _ in range(2)]
+    for x0 in starts:  # every start reaches the same optimum: it is the MAP
+        torch.testing.assert_close(model.utility, _scipy_map(model, K, x0), atol=1e-6, rtol=0)
+    assert model.laplace_state().result.converged
+
+
+def test_custom_link_on_contradicting_data_reaches_a_local_map_through_damped_steps(make_link):
+    # Random labels and preferences: the Cauchy posterior is multimodal here and its
+    # curvature negative at the zero start, so the first Newton steps are damped.
+    X, idx, labels, pairs = _data()
+    model = _model(X, idx, labels, pairs, link=make_link("cauchy"))
+    from roial_torch.models.laplace import likelihood_derivatives
+
+    _, _, W0 = likelihood_derivatives(torch.zeros(12, dtype=D), model.feedback, model.ordinal_likelihood, model.preference_likelihood)
+    assert torch.diagonal(W0).min() < 0
+    assert model.laplace_state().result.converged
+    grad, hess = _dense_objective_derivatives(model, model.utility)
+    assert grad.abs().max() < 1e-8
+    assert torch.linalg.eigvalsh(hess).min() > 0  # a strict local minimum
+    torch.testing.assert_close(model.laplace_state().W, -torch.autograd.functional.hessian(
+        lambda t: -_neg_log_posterior(model, torch.zeros(12, 12, dtype=D), t), model.utility), atol=1e-8, rtol=1e-8)
+
+
+def test_custom_link_posterior_equals_dense_laplace(make_link):
+    X, idx, labels, pairs = _consistent_data(n=8, n_o=8, m=6)
+    model = _model(X, idx, labels, pairs, link=make_link("cauchy"), utility_noise=0.05)
+    X_test = torch.tensor([[0.1, 0.9], [0.5, 0.5], [0.95, 0.05], [0.3, 0.2]], dtype=D)
+    mean_ref, cov_ref = _dense_laplace(model, X_test)
+    post = model.posterior(X_test)
+    torch.testing.assert_close(post.mean.squeeze(-1), mean_ref, atol=1e-6, rtol=0)
+    torch.testing.assert_close(post.distribution.covariance_matrix, cov_ref, atol=1e-6, rtol=0)
+    mean, var = model.predict(X_test)
+    torch.testing.assert_close(var, torch.diagonal(cov_ref), atol=1e-6, rtol=0)
+
+
+class _NoDerivativesOrdinal(torch.nn.Module):
+    """The protocol's minimum: num_categories and log_likelihood (derivatives by autograd)."""
+
+    def __init__(self, inner):
+        super().__init__()
+        self.inner = inner
+        self.num_categories = inner.num_categories
+
+    def log_likelihood(self, f, labels):
+        return self.inner.log_likelihood(f, labels)
+
+
+class _NoDerivativesPreference(torch.nn.Module):
+    def __init__(self, inner):
+        super().__init__()
+        self.inner = inner
+
+    def log_likelihood(self, difference):
+        return self.inner.log_likelihood(difference)
+
+
+@pytest.mark.parametrize("link", ["logit", "probit"])
+def test_likelihoods_without_derivatives_agree_with_the_closed_form_built_ins(link):
+    from roial_torch.mlls import LaplaceMarginalLogLikelihood
+
+    X, idx, labels, pairs = _data(n=12)
+    built_in = _model(X, idx, labels, pairs, link=link)
+    generic = OrdinalPreferenceGP(
+        X, idx, labels, pairs,
+        ordinal_likelihood=_NoDerivativesOrdinal(built_in.ordinal_likelihood),
+        preference_likelihood=_NoDerivativesPreference(built_in.preference_likelihood),
+        utility_noise=1e-2,
+    )
+    torch.testing.assert_close(generic.utility, built_in.utility, atol=1e-10, rtol=0)
+    Xt = torch.rand(5, 2, dtype=D, generator=torch.Generator().manual_seed(1))
+    for a, b in zip(generic.predict(Xt), built_in.predict(Xt)):
+        torch.testing.assert_close(a, b, atol=1e-10, rtol=0)
+    # the evidence and its gradient (the autograd fallback stays differentiable)
+    values = []
+    for model in (built_in, generic):
+        model.covar_module.base_kernel.raw_lengthscale.grad = None
+        evidence = LaplaceMarginalLogLikelihood(model).log_evidence()
+        evidence.backward()
+        values.append((evidence.detach(), model.covar_module.base_kernel.raw_lengthscale.grad.clone()))
+    torch.testing.assert_close(values[0][0], values[1][0], atol=1e-10, rtol=0)
+    torch.testing.assert_close(values[0][1], values[1][1], atol=1e-8, rtol=1e-8)
+
+
+def test_likelihood_protocol_violations_are_named():
+    X = torch.rand(3, 2, dtype=D)
+    with pytest.raises(TypeError, match="torch.nn.Module"):
+        OrdinalPreferenceGP(X, ordinal_likelihood=object())
+    with pytest.raises(TypeError, match="no log_likelihood"):
+        OrdinalPreferenceGP(X, preference_likelihood=torch.nn.Linear(1, 1))
+    nameless = _NoDerivativesOrdinal(OrdinalLikelihood([-0.5, 0.5], 0.1))
+    nameless.num_categories = 1
+    with pytest.raises(TypeError, match="num_categories >= 2"):
+        OrdinalPreferenceGP(X, ordinal_likelihood=nameless)
+    minimal = OrdinalPreferenceGP(X, [0], [2], ordinal_likelihood=_NoDerivativesOrdinal(OrdinalLikelihood([-0.5, 0.5], 0.1)))
+    with pytest.raises(ValueError, match="0..2"):
+        minimal.condition_on_feedback(ordinal_indices=[1], ordinal_labels=[3])  # default label check
+    with pytest.raises(ValueError, match="observation_noise"):
+        minimal.fantasize(torch.rand(2, 1, 2, dtype=D), sampler=None)
+
+
+def test_information_gain_refuses_a_custom_link_by_name(make_link):
+    from roial_torch.acquisition import ROIInformationGain
+
+    X, idx, labels, pairs = _data()
+    model = _model(X, idx, labels, pairs, link=make_link("cauchy"))
+    acq = ROIInformationGain(model, previous_X=X[:1])
+    with pytest.raises(ValueError, match="link must be one of .*CauchyLink"):
+        acq(torch.rand(4, 1, 2, dtype=D))
+    with pytest.raises(ValueError, match="link must be one of .*CauchyLink"):
+        acq.maximize(torch.rand(4, 2, dtype=D))
