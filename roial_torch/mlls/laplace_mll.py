@@ -8,7 +8,7 @@ import torch
 from gpytorch.mlls import MarginalLogLikelihood
 from torch import Tensor
 
-from roial_torch.models.laplace import cholesky, likelihood_derivatives, log_likelihood
+from roial_torch.models.laplace import cholesky, likelihood_curvature, log_likelihood
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 
 
@@ -66,15 +66,16 @@ class LaplaceMarginalLogLikelihood(MarginalLogLikelihood):
         if n == 0:
             return K.new_zeros(())
         v0 = state.v.detach()
-        _, g, W0 = likelihood_derivatives(L @ v0, data, ordinal, preference)
-        eye = torch.eye(n, dtype=L.dtype, device=L.device)
-        with torch.no_grad():
-            C0 = torch.linalg.cholesky(eye + L.T @ W0 @ L)
+        _, g, _ = likelihood_curvature(L @ v0, data, ordinal, preference)
+        # The state's factor of H at v0 (the same K, factorised without autograd); H may be
+        # detached because it multiplies a zero gradient.
+        C0 = state.C
         grad = v0 - L.T @ g
         v1 = v0 - torch.cholesky_solve(grad.unsqueeze(-1), C0).squeeze(-1)
         f1 = L @ v1
-        _, _, W = likelihood_derivatives(f1, data, ordinal, preference)
-        C = torch.linalg.cholesky(eye + L.T @ W @ L)
+        _, _, curvature = likelihood_curvature(f1, data, ordinal, preference)
+        H = L.T @ curvature.matmul(L)  # W L from the per-datum parts, O(n^2)
+        C = torch.linalg.cholesky(H + torch.eye(n, dtype=L.dtype, device=L.device))
         log_det = 2 * torch.log(torch.diagonal(C)).sum()
         return log_likelihood(f1, data, ordinal, preference) - 0.5 * v1.dot(v1) - 0.5 * log_det
 

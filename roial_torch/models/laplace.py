@@ -20,6 +20,8 @@ the detached MAP carries the implicit derivative of the MAP).
 
 from __future__ import annotations
 
+import functools
+import math
 import warnings
 from dataclasses import dataclass
 
@@ -85,21 +87,12 @@ def likelihood_derivatives(
 
     Returns:
         ``(log_lik, g, W)``: the total log-likelihood (scalar), its gradient ``g`` (``n``)
-        and :math:`W = -\nabla^2 \log p` (``n x n``, PSD: a diagonal from the ordinal
-        labels plus a ``[[1, -1], [-1, 1]]`` block per comparison).
+        and :math:`W = -\nabla^2 \log p` (``n x n`` dense: a diagonal from the ordinal
+        labels plus a ``[[1, -1], [-1, 1]]`` block per comparison; see
+        :func:`likelihood_curvature` for the parts).
     """
-    total = f.new_zeros(())
-    d_o = w_o = d_p = w_p = f.new_zeros(0)
-    if data.ordinal_indices.numel():
-        lp, d_o, w_o = ordinal_derivatives(ordinal, f[data.ordinal_indices], data.ordinal_labels)
-        total = total + lp.sum()
-    if data.comparisons.numel():
-        c = data.comparisons
-        lp, d_p, w_p = preference_derivatives(preference, f[c[:, 0]] - f[c[:, 1]])
-        total = total + lp.sum()
-    g = assemble_gradient(f, data.ordinal_indices, d_o, data.comparisons, d_p)
-    W = assemble_hessian(f, data.ordinal_indices, w_o, data.comparisons, w_p)
-    return total, g, W
+    total, g, curvature = likelihood_curvature(f, data, ordinal, preference)
+    return total, g, curvature.dense()
 
 
 def assemble_gradient(f: Tensor, idx: Tensor, d_o: Tensor, comparisons: Tensor, d_p: Tensor) -> Tensor:
@@ -124,6 +117,97 @@ def assemble_hessian(f: Tensor, idx: Tensor, w_o: Tensor, comparisons: Tensor, w
         cols = torch.cat([win, los, los, win])
         W = W.index_put((rows, cols), torch.cat([w_p, w_p, -w_p, -w_p]), accumulate=True)
     return W
+
+
+@dataclass(frozen=True)
+class Curvature:
+    r"""The negated Hessian :math:`W` of the log-likelihood, held as its per-datum parts.
+
+    .. math::
+        W = \sum_i w^o_i\, e_{j_i} e_{j_i}^\top
+            + \sum_p w^p_p\, (e_{a_p} - e_{b_p})(e_{a_p} - e_{b_p})^\top
+
+    over labels ``i`` of datapoints :math:`j_i` and comparisons ``p`` of winner :math:`a_p`
+    and loser :math:`b_p`: about ``n_o + m`` numbers instead of ``n^2``. Products with ``W``
+    cost ``O((n_o + m) k)`` for ``n x k`` operands instead of ``O(n^2 k)``; they are
+    differentiable in the parts (the evidence uses them with autograd).
+
+    Attributes:
+        num_datapoints: ``n``.
+        ordinal_indices: ``n_o`` datapoints of the labels.
+        ordinal: ``n_o`` label curvatures :math:`w^o`.
+        comparisons: ``m x 2`` ``[winner, loser]`` rows.
+        preference: ``m`` comparison curvatures :math:`w^p`.
+    """
+
+    num_datapoints: int
+    ordinal_indices: Tensor
+    ordinal: Tensor
+    comparisons: Tensor
+    preference: Tensor
+
+    def matmul(self, X: Tensor) -> Tensor:
+        """``W @ X`` for ``X`` of shape ``n`` or ``n x k``."""
+        out = torch.zeros_like(X)
+        w_o, w_p = (self.ordinal, self.preference) if X.dim() == 1 else (self.ordinal[:, None], self.preference[:, None])
+        if self.ordinal_indices.numel():
+            out = out.index_add(0, self.ordinal_indices, w_o * X[self.ordinal_indices])
+        if self.comparisons.numel():
+            win, los = self.comparisons[:, 0], self.comparisons[:, 1]
+            t = w_p * (X[win] - X[los])
+            out = out.index_add(0, win, t).index_add(0, los, -t)
+        return out
+
+    def dense(self) -> Tensor:
+        """``W`` as a dense ``n x n`` tensor."""
+        like = self.ordinal.new_zeros(self.num_datapoints)
+        return assemble_hessian(like, self.ordinal_indices, self.ordinal, self.comparisons, self.preference)
+
+    def has_negative(self) -> bool:
+        """Whether some per-datum curvature is negative (a likelihood that is not log-concave there)."""
+        return bool((self.ordinal < 0).any() or (self.preference < 0).any())
+
+    def damped(self) -> Curvature:
+        """The same with negative per-datum curvatures set to 0 (positive semidefinite)."""
+        return Curvature(
+            self.num_datapoints, self.ordinal_indices, self.ordinal.clamp_min(0.0), self.comparisons,
+            self.preference.clamp_min(0.0),
+        )
+
+    def tail(self, num_ordinal: int, num_comparisons: int) -> Curvature:
+        """The parts of the labels after the first ``num_ordinal`` and comparisons after ``num_comparisons``."""
+        return Curvature(
+            self.num_datapoints, self.ordinal_indices[num_ordinal:], self.ordinal[num_ordinal:],
+            self.comparisons[num_comparisons:], self.preference[num_comparisons:],
+        )
+
+    def root_columns(self, L: Tensor) -> Tensor:
+        r"""``L^T R`` for the factor :math:`W = R R^\top` (``n x (n_o + m)``; parts must be >= 0)."""
+        rows = [self.ordinal.sqrt()[:, None] * L[self.ordinal_indices]]
+        if self.comparisons.numel():
+            win, los = self.comparisons[:, 0], self.comparisons[:, 1]
+            rows.append(self.preference.sqrt()[:, None] * (L[win] - L[los]))
+        return torch.cat(rows).T
+
+
+def likelihood_curvature(
+    f: Tensor, data: Feedback, ordinal: OrdinalLikelihoodLike, preference: PreferenceLikelihoodLike
+) -> tuple[Tensor, Tensor, Curvature]:
+    r"""Log-likelihood, gradient and :class:`Curvature` at ``f`` (differentiable).
+
+    As :func:`likelihood_derivatives`, with ``W`` in its per-datum parts.
+    """
+    d_o = w_o = d_p = w_p = f.new_zeros(0)
+    total = f.new_zeros(())
+    if data.ordinal_indices.numel():
+        lp, d_o, w_o = ordinal_derivatives(ordinal, f[data.ordinal_indices], data.ordinal_labels)
+        total = total + lp.sum()
+    if data.comparisons.numel():
+        c = data.comparisons
+        lp, d_p, w_p = preference_derivatives(preference, f[c[:, 0]] - f[c[:, 1]])
+        total = total + lp.sum()
+    g = assemble_gradient(f, data.ordinal_indices, d_o, data.comparisons, d_p)
+    return total, g, Curvature(f.shape[-1], data.ordinal_indices, w_o, data.comparisons, w_p)
 
 
 def default_tolerance(dtype: torch.dtype) -> float:
@@ -213,22 +297,150 @@ class _FrozenLikelihood:
         g = assemble_gradient(f, self.idx, d_o, self.comparisons, d_p)
         return total, g, (w_o, w_p)
 
-    def hessian(self, w: tuple[Tensor, Tensor], like: Tensor) -> Tensor:
-        """Assemble the dense ``n x n`` negated Hessian ``W`` from its per-datum parts."""
-        return assemble_hessian(like.new_zeros(self.n), self.idx, w[0], self.comparisons, w[1])
+    def curvature(self, w: tuple[Tensor, Tensor]) -> Curvature:
+        """``W`` from its per-datum parts (a :class:`Curvature`)."""
+        return Curvature(self.n, self.idx, w[0], self.comparisons, w[1])
 
 
+# ---------------------------------------------------------------------------- step metrics
+class _Metric:
+    """A positive definite matrix ``P`` with a solver: the matrix of a Newton-type step ``-P^{-1} grad``.
+
+    ``exact`` says that ``P`` is the Hessian at the point it was built for; ``C`` is its
+    Cholesky factor when it has one (only a factor may serve the Laplace state).
+    """
+
+    exact: bool = False
+    C: Tensor | None = None
+    curvature: Curvature | None = None
+
+    def solve(self, r: Tensor) -> Tensor:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class _CholeskyMetric(_Metric):
+    """``P = C C^T``."""
+
+    def __init__(self, C: Tensor, exact: bool, curvature: Curvature | None) -> None:
+        self.C, self.exact, self.curvature = C, exact, curvature
+
+    def solve(self, r: Tensor) -> Tensor:
+        return torch.cholesky_solve(r.unsqueeze(-1), self.C).squeeze(-1)
+
+
+class _BorderedMetric(_Metric):
+    r"""``P = blockdiag(C_0 C_0^T, I) + V V^T`` solved by Woodbury in ``O(n^2 k)``.
+
+    With ``B = blockdiag(C_0 C_0^T, I)`` and ``S = I_k + V^T B^{-1} V``:
+    :math:`P^{-1} r = B^{-1} r - B^{-1} V S^{-1} V^\top B^{-1} r`.
+    """
+
+    def __init__(self, C0: Tensor, V: Tensor, exact: bool) -> None:
+        self.C0, self.exact = C0, exact
+        self.n0 = C0.shape[-1]
+        self.BV = self._solve_B(V)
+        S = V.T @ self.BV
+        S.diagonal().add_(1.0)
+        self.S = torch.linalg.cholesky(S)
+
+    def _solve_B(self, r: Tensor) -> Tensor:
+        top = torch.cholesky_solve(r[: self.n0].reshape(self.n0, -1), self.C0).reshape(r[: self.n0].shape)
+        return torch.cat([top, r[self.n0 :]])
+
+    def solve(self, r: Tensor) -> Tensor:
+        y = self._solve_B(r)
+        return y - self.BV @ torch.cholesky_solve((self.BV.T @ r).unsqueeze(-1), self.S).squeeze(-1)
+
+
+def bordered_metric(C0: Tensor, num_ordinal: int, num_comparisons: int):
+    r"""The exact Hessian at the warm start of a model with more data, from the old factor.
+
+    A model with ``n_0`` datapoints solved to its MAP :math:`\hat v_0` has the Cholesky
+    factor ``C_0`` of :math:`H_0 = I + L_0^\top W_0 L_0`. After new datapoints (appended:
+    ``L = [[L_0, 0], [L_{10}, L_{11}]]``) and new labels and comparisons (appended to the
+    feedback), start at :math:`v = (\hat v_0, 0)` (the GP conditional mean at the new
+    datapoints). The old observations involve only old datapoints, whose utilities are
+    unchanged, so their curvature is :math:`W_0` again and the Hessian there is
+
+    .. math::
+        H = \mathrm{blockdiag}(H_0, I) + L^\top W_{\mathrm{new}} L
+          = \mathrm{blockdiag}(C_0 C_0^\top, I) + V V^\top, \qquad V = L^\top R,
+
+    with :math:`W_{\mathrm{new}} = R R^\top` from the ``k`` new observations: a rank-``k``
+    update solved in ``O(n^2 k)`` (:class:`_BorderedMetric`), no ``O(n^3)`` factorisation.
+    Negative new curvatures (a likelihood that is not log-concave) are set to 0, and the
+    metric is then marked inexact.
+
+    Returns:
+        A function of ``(L, curvature at the warm start)`` giving the metric, for
+        :func:`newton_solve`'s ``initial_metric``.
+    """
+
+    def make(L: Tensor, curvature: Curvature) -> _Metric:
+        new = curvature.tail(num_ordinal, num_comparisons)
+        exact = not new.has_negative()
+        V = new.damped().root_columns(L)
+        return _BorderedMetric(C0, V, exact)
+
+    return make
+
+
+def _factorize(L: Tensor, curvature: Curvature) -> _CholeskyMetric:
+    r"""The Cholesky factor of :math:`H = I + L^\top W L` (``W L`` from the parts in ``O(n^2)``).
+
+    Log-concave likelihoods have :math:`W \succeq 0`, so :math:`H \succeq I`. Where a
+    likelihood is not log-concave (negative curvature in a heavy tail) ``H`` may be
+    indefinite away from the MAP; the step then uses ``W`` with its negative per-datum
+    curvatures set to 0 (a positive definite metric, so still a descent direction for the
+    line search), and the metric is marked inexact.
+    """
+    H = L.T @ curvature.matmul(L)
+    H.diagonal().add_(1.0)
+    C, info = torch.linalg.cholesky_ex(H)
+    if info.item() == 0:
+        return _CholeskyMetric(C, True, curvature)
+    if not curvature.has_negative():
+        torch.linalg.cholesky(H)  # not the curvature's sign: torch's own error, as without damping
+    H = L.T @ curvature.damped().matmul(L)
+    H.diagonal().add_(1.0)
+    return _CholeskyMetric(torch.linalg.cholesky(H), False, None)
+
+
+# ---------------------------------------------------------------------------- the solver
 @dataclass
 class NewtonResult:
-    """Outcome of :func:`newton_solve`."""
+    """Outcome of :func:`newton_solve`.
+
+    Attributes:
+        v: ``n`` whitened MAP.
+        converged: Whether the step tolerance was met.
+        iterations: Steps taken (Newton and chord steps, each with a line search).
+        objective: :math:`\\psi(v)`.
+        C: Cholesky factor of :math:`H = I + L^\\top W L` at ``v`` when the solver ended on one.
+        curvature: The :class:`Curvature` at ``v`` that ``C`` factorises.
+        factorizations: ``O(n^3)`` factorisations of ``H`` made.
+    """
 
     v: Tensor
     converged: bool
     iterations: int
     objective: float
-    #: ``W`` and the Cholesky factor of ``H`` at ``v``, when the last iteration computed them.
-    W: Tensor | None = None
     C: Tensor | None = None
+    curvature: Curvature | None = None
+    factorizations: int = 0
+
+    @property
+    def W(self) -> Tensor | None:
+        """Dense ``W`` at ``v`` (with ``C``), or ``None``."""
+        return None if self.curvature is None else self.curvature.dense()
+
+
+#: A chord step (reusing the last factorisation) is kept while each step is at most this
+#: fraction of the previous one; otherwise ``H`` is factorised afresh at the current point.
+CHORD_CONTRACTION = 0.25
+#: Below this many datapoints a factorisation costs about what a chord step does (both are
+#: dominated by per-operation overhead), so every step is a Newton step, which needs fewer.
+CHORD_MIN_DATAPOINTS = 128
 
 
 def newton_solve(
@@ -240,15 +452,24 @@ def newton_solve(
     *,
     tolerance: float | None = None,
     max_iterations: int = 100,
+    initial_metric=None,
 ) -> NewtonResult:
     r"""Minimise :math:`\psi(v) = \frac12 v^\top v - \log p(\mathcal D \mid L v)` by Newton's method.
 
-    Each iteration solves :math:`H \Delta = -(v - L^\top g)` with :math:`H = I + L^\top W L`
-    (Cholesky), then backtracks from the full step until the Armijo condition holds.
-    Converged when the largest entry of the Newton step is below ``tolerance`` (the step
-    bounds the distance to the optimum in whitened coordinates, since :math:`H \succeq I`),
-    or when a step below ``sqrt(tolerance)`` changes the objective only by rounding (the
-    quadratic convergence of Newton's method puts the next step below ``tolerance``).
+    Each step solves :math:`P \Delta = -(v - L^\top g)` and backtracks from the full step
+    until the Armijo condition holds. ``P`` is the Hessian :math:`H = I + L^\top W L`
+    (Cholesky, ``O(n^3)``) where it was last factorised: a Newton step right after a
+    factorisation, a *chord* step (``O(n^2)``) after it, kept while the steps shrink by
+    :data:`CHORD_CONTRACTION` or faster (near the MAP, ``W`` hardly changes). ``W L`` is
+    formed from the ``~n_o + m`` per-datum curvatures (:class:`Curvature`) in ``O(n^2)``.
+
+    Converged when the largest entry of the exact Newton step -- with ``H`` factorised at
+    the current point -- is below ``tolerance`` (the step bounds the distance to the
+    optimum in whitened coordinates, since :math:`H \succeq I`), or when a step below
+    ``sqrt(tolerance)`` changes the objective only by rounding (the quadratic convergence of
+    Newton's method puts the next step below ``tolerance``). Hence the result does not
+    depend on how many chord steps were taken, and it ends with the factor of ``H`` at the
+    MAP that the Laplace state needs.
 
     Args:
         L: ``n x n`` lower Cholesky factor of the prior covariance at the datapoints.
@@ -257,37 +478,69 @@ def newton_solve(
         preference: The preference likelihood.
         v0: ``n`` starting point (whitened).
         tolerance: Step tolerance; default :func:`default_tolerance` of the dtype.
-        max_iterations: Newton iterations before giving up.
+        max_iterations: Factorisations of ``H`` (Newton iterations) before giving up; chord
+            steps in between are limited to ``20 * max_iterations`` in all.
+        initial_metric: Optional ``(L, curvature at v0) -> metric`` for the first step
+            (:func:`bordered_metric`: the exact Hessian at a warm start without an
+            ``O(n^3)`` factorisation).
 
     Returns:
         A :class:`NewtonResult`. Non-convergence is reported there *and* by a
         :class:`LaplaceConvergenceWarning`; it is never silent.
     """
     with torch.no_grad():
-        return _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations)
+        return _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric)
 
 
-def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations) -> NewtonResult:
+def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric) -> NewtonResult:
     tol = default_tolerance(L.dtype) if tolerance is None else tolerance
     n = L.shape[-1]
     v = v0.clone()
     if n == 0:
         return NewtonResult(v=v, converged=True, iterations=0, objective=0.0)
     lik = _FrozenLikelihood(data, ordinal, preference, L)
-    eye = torch.eye(n, dtype=L.dtype, device=L.device)
-    floor_eps = 64 * torch.finfo(L.dtype).eps
+    eps = torch.finfo(L.dtype).eps
     log_lik, g, w = lik(L @ v)
     psi = 0.5 * v.dot(v) - log_lik
-    for it in range(1, max_iterations + 1):
+    metric = None if initial_metric is None else initial_metric(L, lik.curvature(w))
+    fresh = metric is not None  # the metric was built at the current v
+    factorizations, steps = 0, 0
+    last_size = last_newton = step_size = math.inf
+    # Polishing: once the objective stops changing representably (the rounding floor of
+    # psi, reached while the step is still above a tight tolerance), take full steps
+    # without the line search (chord steps while they contract, else Newton steps) until
+    # the Newton step is below the tolerance or stops shrinking.
+    polishing = False
+    while True:
         grad = v - L.T @ g
-        W, C, exact = _factor(lik, w, L, eye)
-        step = -torch.cholesky_solve(grad.unsqueeze(-1), C).squeeze(-1)
+        if metric is None:
+            if factorizations == max_iterations:
+                break
+            metric, fresh = _factorize(L, lik.curvature(w)), True
+            factorizations += 1
+        step = -metric.solve(grad)
         step_size = step.abs().max().item()
-        if not exact:  # a damped step: the exact factorisation at the MAP is laplace_state's
-            W = C = None
-        if step_size <= tol:
-            return NewtonResult(v=v, converged=True, iterations=it, objective=psi.item(), W=W, C=C)
-        slope = grad.dot(step).item()  # negative: H is positive definite
+        newton = fresh and metric.exact and metric.C is not None
+        floor = polishing and newton and step_size > 0.5 * last_newton
+        if step_size <= tol or floor:
+            if newton:
+                return _result(v, True, steps, psi, metric, factorizations)
+            if fresh and metric.C is not None:
+                # damped at the optimum: the Laplace state factorises the exact H (and says if it cannot)
+                return _result(v, True, steps, psi, None, factorizations)
+            metric = None  # confirm with H factorised here
+            continue
+        if newton:
+            last_newton = step_size
+        if not fresh and step_size > CHORD_CONTRACTION * last_size:
+            metric = None  # the chord contracts too slowly: factorise here
+            continue
+        if steps == 20 * max_iterations:
+            break
+        steps += 1
+        slope = grad.dot(step).item()  # negative: the metric is positive definite
+        rounding = 64 * eps * max(1.0, abs(psi.item()))
+        small = step_size <= tol**0.5
         t = 1.0
         while True:
             v_new = v + t * step
@@ -295,44 +548,41 @@ def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations) -
             psi_new = 0.5 * v_new.dot(v_new) - log_lik_new
             if torch.isfinite(psi_new) and psi_new.item() <= psi.item() + 1e-4 * t * slope:
                 break
+            if t == 1.0 and small and torch.isfinite(psi_new) and psi_new.item() <= psi.item() + rounding:
+                polishing = True  # a small full step within rounding of psi: the floor
+                break
             t *= 0.5
-            if t * step_size <= torch.finfo(L.dtype).eps * (1.0 + v.abs().max().item()):
-                # No decrease representable along a descent direction: the optimum to
-                # working precision unless the step is still large.
-                converged = step_size <= tol**0.5
-                if not converged:
-                    _warn(it, step_size, tol)
-                return NewtonResult(v=v, converged=converged, iterations=it, objective=psi.item(), W=W, C=C)
-        # At the rounding floor the computed step stays just above a tight tolerance while
-        # the objective no longer changes: accept once the step is small and the decrease
-        # is within rounding of psi.
-        stalled = (psi - psi_new).item() <= floor_eps * max(1.0, abs(psi.item())) and step_size <= tol**0.5
+            if t * step_size <= eps * (1.0 + v.abs().max().item()):
+                t = 0.0
+                break
+        if t == 0.0:  # no decrease representable along a descent direction
+            if not newton:
+                metric = None  # retry with a Newton step
+                continue
+            if step_size > tol**0.5:
+                _warn(factorizations, step_size, tol)
+                return _result(v, False, steps, psi, None, factorizations)
+            polishing = True  # the rounding floor of psi with a small step: polish
+            continue
+        # A small step that changes psi only by rounding: psi can no longer tell better
+        # points from worse ones, so continue by full steps.
+        if (psi - psi_new).item() <= rounding and small:
+            polishing = True
         v, psi, g, w = v_new, psi_new, g_new, w_new
-        if stalled:
-            return NewtonResult(v=v, converged=True, iterations=it, objective=psi.item())
-    _warn(max_iterations, step_size, tol)
-    return NewtonResult(v=v, converged=False, iterations=max_iterations, objective=psi.item())
+        last_size, fresh = step_size, False
+        if n < CHORD_MIN_DATAPOINTS:
+            metric = None
+    _warn(factorizations, step_size, tol)
+    return _result(v, False, steps, psi, None, factorizations)
 
 
-def _factor(lik: _FrozenLikelihood, w: tuple[Tensor, Tensor], L: Tensor, eye: Tensor) -> tuple[Tensor, Tensor, bool]:
-    r"""``(W, chol(H), exact)`` for the Newton step, :math:`H = I + L^\top W L`.
-
-    Log-concave likelihoods have :math:`W \succeq 0`, so :math:`H \succeq I`. Where a
-    likelihood is not log-concave (negative curvature in a heavy tail) ``H`` may be
-    indefinite away from the MAP; the step then uses ``W`` with its negative per-datum
-    curvatures set to 0 (a positive definite metric, so still a descent direction for the
-    line search), and ``exact`` is ``False``.
-    """
-    W = lik.hessian(w, L)
-    H = eye + L.T @ W @ L
-    C, info = torch.linalg.cholesky_ex(H)
-    if info.item() == 0:
-        return W, C, True
-    if not any((part < 0).any() for part in w):
-        torch.linalg.cholesky(H)  # not the curvature's sign: torch's own error, as without this check
-    damped = tuple(part.clamp_min(0.0) for part in w)
-    C = torch.linalg.cholesky(eye + L.T @ lik.hessian(damped, L) @ L)
-    return W, C, False
+def _result(v, converged, iterations, psi, metric, factorizations) -> NewtonResult:
+    exact = metric is not None and metric.exact and metric.C is not None
+    return NewtonResult(
+        v=v, converged=converged, iterations=iterations, objective=psi.item(),
+        C=metric.C if exact else None, curvature=metric.curvature if exact else None,
+        factorizations=factorizations,
+    )
 
 
 def _warn(iterations: int, step_size: float, tol: float) -> None:
@@ -345,6 +595,7 @@ def _warn(iterations: int, step_size: float, tol: float) -> None:
     )
 
 
+# ---------------------------------------------------------------------------- the state
 @dataclass
 class LaplaceState:
     r"""Everything prediction needs, computed once per (data, hyperparameters).
@@ -353,27 +604,78 @@ class LaplaceState:
         L: ``n x n`` Cholesky factor of the prior covariance at the datapoints.
         v: ``n`` whitened MAP, :math:`\hat f = L v`.
         f: ``n`` MAP of the utility at the datapoints.
-        W: ``n x n`` negated Hessian of the log-likelihood at the MAP.
         C: ``n x n`` Cholesky factor of :math:`H = I + L^\top W L`.
         alpha: ``n``, :math:`K^{-1} \hat f = L^{-\top} v` (predictive mean weights).
-        M: ``n x n``, :math:`(K + W^{-1})^{-1} = W - W L H^{-1} L^\top W` (predictive
-            covariance correction; no inverse of ``K`` or ``W`` is formed).
         result: The :class:`NewtonResult`.
+        curvature: :math:`W` at the MAP in its per-datum parts (:class:`Curvature`).
+        exact_prior_factor: Whether ``L`` factorises ``K`` without added jitter.
+
+    ``W`` (dense) and ``M`` are computed on first use and kept: a hyperparameter fit
+    solves the MAP many times and never predicts.
     """
 
     L: Tensor
     v: Tensor
     f: Tensor
-    W: Tensor
     C: Tensor
     alpha: Tensor
-    M: Tensor
     result: NewtonResult
+    curvature: Curvature
+    exact_prior_factor: bool = True
+
+    @functools.cached_property
+    def W(self) -> Tensor:
+        """``n x n`` negated Hessian of the log-likelihood at the MAP (dense)."""
+        return self.curvature.dense()
+
+    @functools.cached_property
+    def M(self) -> Tensor:
+        r"""``n x n``, :math:`(K + W^{-1})^{-1} = W - D^\top D`, :math:`D = C^{-1} L^\top W`.
+
+        The predictive covariance correction; no inverse of ``K`` or ``W`` is formed
+        (``W`` may be singular). ``L^T W = (W L)^T`` comes from the parts in ``O(n^2)``, so
+        ``M`` costs one triangular solve and one product, ``3 n^3`` flops.
+        """
+        with torch.no_grad():
+            D = torch.linalg.solve_triangular(self.C, self.curvature.matmul(self.L).T, upper=False)
+            M = self.W - D.T @ D
+            return 0.5 * (M + M.T)
 
 
 def cholesky(K: Tensor) -> Tensor:
     """Cholesky factor with GPyTorch's jitter retries (clear error if it still fails)."""
     return psd_safe_cholesky(K)
+
+
+def prior_factor(K: Tensor) -> tuple[Tensor, bool]:
+    """``(L, exact)``: the Cholesky factor of ``K``, and whether it needed no jitter (see :func:`cholesky`)."""
+    L, info = torch.linalg.cholesky_ex(K)
+    if info.item() == 0:
+        return L, True
+    return psd_safe_cholesky(K), False
+
+
+def extend_cholesky(L0: Tensor, K10: Tensor, K11: Tensor) -> Tensor | None:
+    r"""The Cholesky factor of ``[[K_00, K_10^T], [K_10, K_11]]`` from that of ``K_00 = L_0 L_0^T``.
+
+    :math:`L_{10} = K_{10} L_0^{-\top}` and :math:`L_{11} = \mathrm{chol}(K_{11} - L_{10} L_{10}^\top)`:
+    ``O(n^2 k)`` for ``k`` new rows. The same factor as a fresh Cholesky of the whole
+    matrix (the algorithm computes the same quantities), to rounding.
+
+    Returns:
+        The ``(n + k) x (n + k)`` factor, or ``None`` when the Schur complement is not
+        numerically positive definite (then factorise the whole matrix, with jitter).
+    """
+    n, k = L0.shape[-1], K11.shape[-1]
+    L10 = torch.linalg.solve_triangular(L0, K10.T, upper=False).T
+    L11, info = torch.linalg.cholesky_ex(K11 - L10 @ L10.T)
+    if info.item() != 0:
+        return None
+    L = L0.new_zeros(n + k, n + k)
+    L[:n, :n] = L0
+    L[n:, :n] = L10
+    L[n:, n:] = L11
+    return L
 
 
 def laplace_state(
@@ -385,28 +687,35 @@ def laplace_state(
     *,
     tolerance: float | None = None,
     max_iterations: int = 100,
+    initial_metric=None,
+    exact_prior_factor: bool = True,
 ) -> LaplaceState:
-    """Solve for the MAP and assemble the :class:`LaplaceState` (no autograd)."""
+    """Solve for the MAP and assemble the :class:`LaplaceState` (no autograd).
+
+    Raises:
+        RuntimeError: If :math:`I + L^T W L` is not positive definite at the MAP found
+            (possible only for a likelihood that is not log-concave).
+    """
     with torch.no_grad():
         res = newton_solve(
-            L, data, ordinal, preference, v0, tolerance=tolerance, max_iterations=max_iterations
+            L, data, ordinal, preference, v0, tolerance=tolerance, max_iterations=max_iterations,
+            initial_metric=initial_metric,
         )
         v = res.v
         f = L @ v
-        W, C = res.W, res.C
-        if W is None or C is None:  # the solver stopped after a step: factorise at v
+        C, curvature = res.C, res.curvature
+        if C is None:  # the solver stopped after a step: factorise at v
             frozen = _FrozenLikelihood(data, ordinal, preference, L)
-            W = frozen.hessian(frozen(f)[2], L)
-            n = L.shape[-1]
-            C, info = torch.linalg.cholesky_ex(torch.eye(n, dtype=L.dtype, device=L.device) + L.T @ W @ L)
-            if info.item() != 0:
+            curvature = frozen.curvature(frozen(f)[2])
+            metric = _factorize(L, curvature)
+            if not metric.exact:
                 raise RuntimeError(
                     "The Laplace approximation is undefined at the MAP found: I + L^T W L is "
                     "not positive definite there (the likelihood is not log-concave and its "
                     "curvature outweighs the prior's). Use a log-concave link or check the data."
                 )
+            C = metric.C
         alpha = torch.linalg.solve_triangular(L.T, v.unsqueeze(-1), upper=True).squeeze(-1)
-        D = torch.linalg.solve_triangular(C, L.T @ W, upper=False)
-        M = W - D.T @ D
-        M = 0.5 * (M + M.T)
-    return LaplaceState(L=L, v=v, f=f, W=W, C=C, alpha=alpha, M=M, result=res)
+    return LaplaceState(
+        L=L, v=v, f=f, C=C, alpha=alpha, result=res, curvature=curvature, exact_prior_factor=exact_prior_factor
+    )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -31,7 +32,14 @@ from roial_torch.likelihoods.protocol import (
     ordinal_labels,
 )
 from roial_torch.presets import DEFAULT
-from roial_torch.models.laplace import Feedback, LaplaceState, cholesky, laplace_state
+from roial_torch.models.laplace import (
+    Feedback,
+    LaplaceState,
+    bordered_metric,
+    extend_cholesky,
+    laplace_state,
+    prior_factor,
+)
 
 #: The model's defaults are the library's (:data:`roial_torch.presets.DEFAULT`): the paper's
 #: 3-D simulation likelihood, 5 categories, b = cumsum([-0.5, 0.4, 0.4, 0.4]).
@@ -65,6 +73,16 @@ def default_covar_module(dim: int, *, dtype: torch.dtype = torch.float64) -> Sca
     kernel.outputscale = torch.tensor(1.0, dtype=dtype)
     kernel.raw_outputscale.requires_grad_(False)
     return kernel
+
+
+@dataclass(frozen=True)
+class _Parent:
+    """What a model made by ``condition_on_feedback`` keeps of its parent until it solves."""
+
+    state: LaplaceState
+    key: tuple[Tensor, ...]
+    transformed: Tensor
+    feedback: Feedback
 
 
 class OrdinalPreferenceGP(Model, GP):
@@ -185,6 +203,7 @@ class OrdinalPreferenceGP(Model, GP):
         self._warm_f: Tensor | None = None
         self._state: LaplaceState | None = None
         self._state_key: tuple[Tensor, ...] | None = None
+        self._parent: _Parent | None = None
 
     # ------------------------------------------------------------------ data
     def _set_data(self, datapoints, ordinal_indices, ordinal_labels, comparisons) -> None:
@@ -265,19 +284,40 @@ class OrdinalPreferenceGP(Model, GP):
         )
 
     def laplace_state(self) -> LaplaceState:
-        """The converged Laplace state for the current data and hyperparameters (cached)."""
+        """The converged Laplace state for the current data and hyperparameters (cached).
+
+        A model made by :meth:`condition_on_feedback` reuses its parent's solved state when
+        the hyperparameters are unchanged: the Cholesky factor of ``K`` is extended by the
+        new rows (:func:`~roial_torch.models.laplace.extend_cholesky`, ``O(n^2)``), the
+        Newton solver starts at the parent's MAP with the exact Hessian there from the
+        parent's factor updated by the new observations
+        (:func:`~roial_torch.models.laplace.bordered_metric`, ``O(n^2)``), and only the
+        factorisation at the new MAP costs ``O(n^3)``. The result is the state a fresh solve
+        gives, to the Newton tolerance.
+        """
         if self._state is not None and self._key_matches():
             return self._state
         with torch.no_grad():
-            L = cholesky(self.prior_covariance())
-            # Warm start from the last MAP unless that solve failed (e.g. at an extreme
-            # trial point of a hyperparameter optimizer); then start afresh.
-            previous = self._state if self._state is not None and self._state.result.converged else None
-            f0 = previous.f if previous is not None else self._warm_f
-            if f0 is None:
-                v0 = torch.zeros(self.num_datapoints, dtype=L.dtype, device=L.device)
+            parent, self._parent = self._parent, None
+            L = metric = v0 = None
+            exact_factor = True
+            if parent is not None and self._extends(parent):
+                L = self._extended_prior_factor(parent)
+            if L is not None:
+                k = self.num_datapoints - parent.state.v.shape[-1]
+                v0 = torch.cat([parent.state.v, parent.state.v.new_zeros(k)])  # the GP conditional mean
+                metric = bordered_metric(parent.state.C, parent.feedback.ordinal_indices.numel(),
+                                         parent.feedback.comparisons.shape[0])
             else:
-                v0 = torch.linalg.solve_triangular(L, f0.to(L).unsqueeze(-1), upper=False).squeeze(-1)
+                L, exact_factor = prior_factor(self.prior_covariance())
+                # Warm start from the last MAP unless that solve failed (e.g. at an extreme
+                # trial point of a hyperparameter optimizer); then start afresh.
+                previous = self._state if self._state is not None and self._state.result.converged else None
+                f0 = previous.f if previous is not None else self._warm_start(parent)
+                if f0 is None:
+                    v0 = torch.zeros(self.num_datapoints, dtype=L.dtype, device=L.device)
+                else:
+                    v0 = torch.linalg.solve_triangular(L, f0.to(L).unsqueeze(-1), upper=False).squeeze(-1)
         self._state = laplace_state(
             L,
             self.feedback,
@@ -286,9 +326,47 @@ class OrdinalPreferenceGP(Model, GP):
             v0,
             tolerance=self.newton_tolerance,
             max_iterations=self.max_newton_iterations,
+            initial_metric=metric,
+            exact_prior_factor=exact_factor,
         )
         self._state_key = self._key()
         return self._state
+
+    def _extends(self, parent: _Parent) -> bool:
+        """Whether this model is ``parent``'s with datapoints and feedback appended, same hyperparameters."""
+        state, old = parent.state, parent.feedback
+        if not (state.result.converged and state.exact_prior_factor):
+            return False
+        params = list(self.parameters())
+        if len(params) != len(parent.key) or not all(torch.equal(p.detach(), k) for p, k in zip(params, parent.key)):
+            return False
+        n0, n_o, m = parent.transformed.shape[0], old.ordinal_indices.numel(), old.comparisons.shape[0]
+        X, new = self.transformed_datapoints, self.feedback
+        return (
+            X.shape[0] >= n0
+            and torch.equal(X[:n0], parent.transformed)
+            and torch.equal(new.ordinal_indices[:n_o], old.ordinal_indices)
+            and torch.equal(new.ordinal_labels[:n_o], old.ordinal_labels)
+            and torch.equal(new.comparisons[:m], old.comparisons)
+        )
+
+    def _extended_prior_factor(self, parent: _Parent) -> Tensor | None:
+        """The parent's factor of ``K`` extended by the new datapoints' rows (``None``: factorise afresh)."""
+        n0 = parent.transformed.shape[0]
+        if self.num_datapoints == n0:
+            return parent.state.L
+        X1 = self.transformed_datapoints[n0:]
+        K1 = self.covar_module(X1, self.transformed_datapoints).to_dense()  # the new rows of K, one kernel call
+        K11 = K1[:, n0:] + self.utility_noise * torch.eye(X1.shape[0], dtype=K1.dtype, device=K1.device)
+        return extend_cholesky(parent.state.L, K1[:, :n0], K11)
+
+    def _warm_start(self, parent: _Parent | None) -> Tensor | None:
+        """The parent's MAP and its conditional mean at the new datapoints, else ``_warm_f``."""
+        if parent is None:
+            return self._warm_f
+        n0 = parent.transformed.shape[0]
+        f_new = self.covar_module(self.transformed_datapoints[n0:], parent.transformed).to_dense() @ parent.state.alpha
+        return torch.cat([parent.state.f, f_new])
 
     @property
     def utility(self) -> Tensor:
@@ -572,7 +650,10 @@ class OrdinalPreferenceGP(Model, GP):
 
         Returns:
             A new :class:`OrdinalPreferenceGP` with copies of this model's likelihoods and
-            kernel (hyperparameters carried over) and all old plus new feedback.
+            kernel (hyperparameters carried over; the priors and constraints, which fitting
+            never changes, are shared) and all old plus new feedback. This model's MAP is
+            solved first (if it was not), and the new model's Laplace state is built from it
+            in ``O(n^2)`` plus one ``O(n^3)`` factorisation (see :meth:`laplace_state`).
         """
         old_X = self.datapoints
         if datapoints is not None:
@@ -587,28 +668,32 @@ class OrdinalPreferenceGP(Model, GP):
         n = X.shape[0]
         idx, labels = _check_ordinal(ordinal_indices, ordinal_labels, n, self.ordinal_likelihood, X.device)
         comps = _check_comparisons(comparisons, n, X.device)
-        with torch.no_grad():
-            f_old = self.utility
-            if n > old_X.shape[0]:
-                f_new, _ = self.predict(X[old_X.shape[0]:])
-                warm = torch.cat([f_old, f_new])
-            else:
-                warm = f_old
-        # copy modules and data, not the cached n x n Laplace matrices the copy rebuilds anyway
-        state, key = self._state, self._state_key
-        self._state = self._state_key = None
-        try:
-            new = copy.deepcopy(self)
-        finally:
-            self._state, self._state_key = state, key
+        state = self.laplace_state()  # the new model starts from it
+        new = self._copy()
         new._set_data(
             X,
             torch.cat([self.ordinal_indices, idx]),
             torch.cat([self.ordinal_labels, labels]),
             torch.cat([self.comparisons, comps]),
         )
-        new._warm_f = warm
+        new._parent = _Parent(state, self._state_key, self.transformed_datapoints, self.feedback)
         return new
+
+    def _copy(self) -> OrdinalPreferenceGP:
+        """A deep copy without the cached Laplace state, sharing priors and constraints.
+
+        Priors and constraints are configuration, never changed by fitting; sharing them
+        instead of copying them cuts the copy's cost about fourfold (most of the module
+        tree are priors and constraints). Parameters, buffers, kernel, likelihoods and the
+        input transform are copied.
+        """
+        saved = self._state, self._state_key, self._parent, self._warm_f
+        self._state = self._state_key = self._parent = self._warm_f = None
+        try:
+            memo = {id(m): m for m in self.modules() if isinstance(m, (Prior, Interval))}
+            return copy.deepcopy(self, memo)
+        finally:
+            self._state, self._state_key, self._parent, self._warm_f = saved
 
 
 class GaussianFantasyModel(Model):

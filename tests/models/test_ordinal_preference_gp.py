@@ -567,10 +567,11 @@ def test_likelihoods_without_derivatives_agree_with_the_closed_form_built_ins(li
         preference_likelihood=_NoDerivativesPreference(built_in.preference_likelihood),
         utility_noise=1e-2,
     )
-    torch.testing.assert_close(generic.utility, built_in.utility, atol=1e-10, rtol=0)
+    # both solves stop within the Newton tolerance (1e-9 in whitened coordinates) of the MAP
+    torch.testing.assert_close(generic.utility, built_in.utility, atol=1e-8, rtol=0)
     Xt = torch.rand(5, 2, dtype=D, generator=torch.Generator().manual_seed(1))
     for a, b in zip(generic.predict(Xt), built_in.predict(Xt)):
-        torch.testing.assert_close(a, b, atol=1e-10, rtol=0)
+        torch.testing.assert_close(a, b, atol=1e-8, rtol=0)
     # the evidence and its gradient (the autograd fallback stays differentiable)
     values = []
     for model in (built_in, generic):
@@ -578,8 +579,8 @@ def test_likelihoods_without_derivatives_agree_with_the_closed_form_built_ins(li
         evidence = LaplaceMarginalLogLikelihood(model).log_evidence()
         evidence.backward()
         values.append((evidence.detach(), model.covar_module.base_kernel.raw_lengthscale.grad.clone()))
-    torch.testing.assert_close(values[0][0], values[1][0], atol=1e-10, rtol=0)
-    torch.testing.assert_close(values[0][1], values[1][1], atol=1e-8, rtol=1e-8)
+    torch.testing.assert_close(values[0][0], values[1][0], atol=1e-8, rtol=0)
+    torch.testing.assert_close(values[0][1], values[1][1], atol=1e-7, rtol=1e-7)
 
 
 def test_likelihood_protocol_violations_are_named():
@@ -609,3 +610,108 @@ def test_information_gain_refuses_a_custom_link_by_name(make_link):
         acq(torch.rand(4, 1, 2, dtype=D))
     with pytest.raises(ValueError, match="link must be one of .*CauchyLink"):
         acq.maximize(torch.rand(4, 2, dtype=D))
+
+
+# ---------------------------------------------------------------------------- incremental updates
+def _sequential_data(n, d=3, seed=0):
+    """A loop's data: one label per datapoint, a comparison of each with the previous one."""
+    g = torch.Generator().manual_seed(seed)
+    X = torch.rand(n, d, dtype=D, generator=g)
+    f = torch.sin(4 * X[:, 0]) + X[:, 1] - 0.5 * X[:, -1]
+    labels = torch.bucketize(f + 0.1 * torch.randn(n, dtype=D, generator=g), torch.tensor([-0.5, 0.0, 0.5], dtype=D))
+    i = torch.arange(n - 1)
+    better = f[1:] + 0.05 * torch.randn(n - 1, dtype=D, generator=g) > f[:-1]
+    pairs = torch.stack([torch.where(better, i + 1, i), torch.where(better, i, i + 1)], -1)
+    return X, labels, pairs
+
+
+def _assert_same_posterior(model, fresh, X_test, atol=1e-8):
+    a, b = model.laplace_state(), fresh.laplace_state()
+    torch.testing.assert_close(a.L, b.L, atol=1e-10, rtol=1e-10)
+    torch.testing.assert_close(a.f, b.f, atol=atol, rtol=0)
+    scale = b.M.abs().max()
+    torch.testing.assert_close(a.M / scale, b.M / scale, atol=atol, rtol=0)
+    for x, y in zip(model.predict(X_test), fresh.predict(X_test)):
+        torch.testing.assert_close(x, y, atol=atol, rtol=0)
+
+
+@pytest.mark.parametrize("link", ["logit", "probit", "cauchy"])
+def test_sequential_updates_reuse_the_parent_and_equal_fresh_solves(link, make_link, monkeypatch):
+    import roial_torch.models.ordinal_preference_gp as opg
+
+    X, labels, pairs = _sequential_data(150)
+    n0 = 135  # above CHORD_MIN_DATAPOINTS: chord steps too
+    model = _model(X[:n0], torch.arange(n0), labels[:n0], pairs[: n0 - 1], link=make_link(link), utility_noise=1e-4)
+    model.laplace_state()
+    fresh_factor = opg.prior_factor
+    calls = []
+    monkeypatch.setattr(opg, "prior_factor", lambda K: calls.append(1) or fresh_factor(K))
+    for n in range(n0, 150):  # 15 trials, one datapoint, its label and a comparison each
+        model = model.condition_on_feedback(X[n : n + 1], [n], labels[n : n + 1], pairs[n - 1 : n])
+        model.laplace_state()
+    assert calls == []  # no fresh Cholesky of K: every update extended the parent's
+    monkeypatch.setattr(opg, "prior_factor", fresh_factor)
+    fresh = _model(X, torch.arange(150), labels, pairs, link=make_link(link), utility_noise=1e-4)
+    _assert_same_posterior(model, fresh, torch.rand(20, 3, dtype=D, generator=torch.Generator().manual_seed(5)))
+    assert model.laplace_state().result.factorizations < fresh.laplace_state().result.factorizations
+
+
+def test_updates_of_every_kind_equal_fresh_solves():
+    X, labels, pairs = _sequential_data(14, d=2)
+    base = _model(X[:10], torch.arange(10), labels[:10], pairs[:9])
+    Xt = torch.rand(6, 2, dtype=D, generator=torch.Generator().manual_seed(2))
+    cases = {
+        "labels on existing datapoints": (None, [0, 4], [3, 0], None, X[:10], [0, 4], [3, 0], None),
+        "a comparison of existing datapoints": (None, None, None, [[2, 7]], X[:10], None, None, [[2, 7]]),
+        "several new datapoints": (X[10:13], [10, 12, 1], [1, 2, 0], [[11, 10], [12, 3]], X[:13], [10, 12, 1], [1, 2, 0], [[11, 10], [12, 3]]),
+        "a new datapoint without feedback": (X[10:11], None, None, None, X[:11], None, None, None),
+    }
+    for name, (x_new, idx, lab, comps, X_all, idx_all, lab_all, comps_all) in cases.items():
+        new = base.condition_on_feedback(x_new, idx, lab, comps)
+        cat = lambda a, b: a if b is None else torch.cat([a, torch.as_tensor(b)])  # noqa: E731
+        fresh = _model(X_all, cat(torch.arange(10), idx_all), cat(labels[:10], lab_all), cat(pairs[:9], comps_all))
+        _assert_same_posterior(new, fresh, Xt)
+        assert new._parent is None  # released once solved
+
+
+def test_update_after_a_hyperparameter_change_solves_afresh():
+    X, labels, pairs = _sequential_data(12, d=2)
+    model = _model(X[:11], torch.arange(11), labels[:11], pairs[:10])
+    new = model.condition_on_feedback(X[11:], [11], labels[11:], pairs[10:])
+    new.ordinal_likelihood.noise = 0.2  # the parent's factors no longer apply
+    fresh = _model(X, torch.arange(12), labels, pairs)
+    fresh.ordinal_likelihood.noise = 0.2
+    _assert_same_posterior(new, fresh, torch.rand(5, 2, dtype=D))
+    # an input transform that learns its bounds from the data changes the old inputs too
+    from botorch.models.transforms.input import Normalize
+
+    scaled = _model(3 * X[:11], torch.arange(11), labels[:11], pairs[:10], input_transform=Normalize(d=2))
+    new = scaled.condition_on_feedback(3 * X[11:] + 1, [11], labels[11:], pairs[10:])
+    fresh = _model(torch.cat([3 * X[:11], 3 * X[11:] + 1]), torch.arange(12), labels, pairs, input_transform=Normalize(d=2))
+    _assert_same_posterior(new, fresh, torch.rand(5, 2, dtype=D))
+
+
+def test_float32_updates_equal_fresh_float32_solves():
+    X, labels, pairs = _sequential_data(150)
+    kw = dict(ordinal_likelihood=OrdinalLikelihood([-0.5, 0.0, 0.5], 0.1), preference_likelihood=PreferenceLikelihood(0.05))
+    model = OrdinalPreferenceGP(X[:140].float(), torch.arange(140), labels[:140], pairs[:139], utility_noise=1e-2, **kw)
+    for n in range(140, 150):
+        model = model.condition_on_feedback(X[n : n + 1].float(), [n], labels[n : n + 1], pairs[n - 1 : n])
+    fresh = OrdinalPreferenceGP(X.float(), torch.arange(150), labels, pairs, utility_noise=1e-2, **kw)
+    assert model.laplace_state().result.converged
+    Xt = torch.rand(8, 3)
+    for x, y in zip(model.predict(Xt), fresh.predict(Xt)):
+        torch.testing.assert_close(x, y, atol=5e-3, rtol=0)  # the float32 Newton tolerance is 1e-3
+
+
+def test_condition_on_feedback_copies_hyperparameters_and_shares_priors_and_constraints():
+    X, labels, pairs = _sequential_data(8, d=2)
+    model = _model(X[:7], torch.arange(7), labels[:7], pairs[:6])
+    new = model.condition_on_feedback(X[7:], [7], labels[7:])
+    assert new.ordinal_likelihood is not model.ordinal_likelihood
+    assert new.covar_module.base_kernel.raw_lengthscale is not model.covar_module.base_kernel.raw_lengthscale
+    assert new.ordinal_likelihood.noise_prior is model.ordinal_likelihood.noise_prior
+    assert new.ordinal_likelihood.raw_noise_constraint is model.ordinal_likelihood.raw_noise_constraint
+    with torch.no_grad():
+        new.covar_module.base_kernel.raw_lengthscale.add_(1.0)
+    assert not torch.equal(new.covar_module.base_kernel.lengthscale, model.covar_module.base_kernel.lengthscale)
