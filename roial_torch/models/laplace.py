@@ -9,9 +9,25 @@ the utility-noise nugget) and whitened coordinates ``f = L v``, the negative log
     \psi(v) = \tfrac12 v^\top v - \log p(\mathcal D \mid L v),
 
 with gradient :math:`v - L^\top g` and Hessian :math:`H = I + L^\top W L \succeq I`, where
-:math:`g = \nabla_f \log p` and :math:`W = -\nabla_f^2 \log p \succeq 0` (both likelihoods
-are log-concave, so the MAP is unique). Newton's method with a backtracking (Armijo) line
-search converges to it in a handful of steps even when ``K`` is nearly singular.
+:math:`g = \nabla_f \log p` and :math:`W = -\nabla_f^2 \log p \succeq 0` (the built-in
+likelihoods are log-concave, so the MAP is unique). Newton's method with a backtracking
+(Armijo) line search converges to it in a handful of steps even when ``K`` is nearly
+singular; a likelihood that is not log-concave gets damped steps and a local MAP.
+
+What one solve costs, and how a trial's update avoids most of it:
+
+- ``W`` has about ``n_o + m`` nonzeros (a diagonal from the labels, a 2 x 2 block per
+  comparison); it is held as those numbers (:class:`Curvature`), so ``W L`` costs
+  ``O(n^2)`` and :math:`H = I + L^\top (W L)` one matrix product.
+- Between factorisations of ``H`` the solver takes *chord* steps with the last factor while
+  they contract fast (``O(n^2)`` each; :func:`newton_solve`), and it ends with ``H``
+  factorised at the MAP, which the Laplace state needs anyway.
+- After new feedback, the factor of ``K`` is extended by the new rows
+  (:func:`extend_cholesky`) and the Hessian at the warm start is the old factor updated by
+  the new observations (:func:`bordered_metric`): both ``O(n^2)``, no ``O(n^3)`` work before
+  the last factorisation.
+- The predictive matrix ``M`` is built on first use (:class:`LaplaceState`), so the many
+  solves of a hyperparameter fit never pay for it.
 
 Everything here is a plain function of tensors so that the same code serves the model
 (without autograd) and the evidence (with autograd, one differentiable Newton step from
@@ -23,6 +39,7 @@ from __future__ import annotations
 import functools
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -344,8 +361,9 @@ class _BorderedMetric(_Metric):
         self.S = torch.linalg.cholesky(S)
 
     def _solve_B(self, r: Tensor) -> Tensor:
-        top = torch.cholesky_solve(r[: self.n0].reshape(self.n0, -1), self.C0).reshape(r[: self.n0].shape)
-        return torch.cat([top, r[self.n0 :]])
+        top = r[: self.n0]
+        top = torch.cholesky_solve(top if r.dim() == 2 else top.unsqueeze(-1), self.C0)
+        return torch.cat([top if r.dim() == 2 else top.squeeze(-1), r[self.n0 :]])
 
     def solve(self, r: Tensor) -> Tensor:
         y = self._solve_B(r)
@@ -452,7 +470,7 @@ def newton_solve(
     *,
     tolerance: float | None = None,
     max_iterations: int = 100,
-    initial_metric=None,
+    initial_metric: Callable[[Tensor, Curvature], _Metric] | None = None,
 ) -> NewtonResult:
     r"""Minimise :math:`\psi(v) = \frac12 v^\top v - \log p(\mathcal D \mid L v)` by Newton's method.
 
@@ -687,7 +705,7 @@ def laplace_state(
     *,
     tolerance: float | None = None,
     max_iterations: int = 100,
-    initial_metric=None,
+    initial_metric: Callable[[Tensor, Curvature], _Metric] | None = None,
     exact_prior_factor: bool = True,
 ) -> LaplaceState:
     """Solve for the MAP and assemble the :class:`LaplaceState` (no autograd).

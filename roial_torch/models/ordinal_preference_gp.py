@@ -335,7 +335,7 @@ class OrdinalPreferenceGP(Model, GP):
     def _extends(self, parent: _Parent) -> bool:
         """Whether this model is ``parent``'s with datapoints and feedback appended, same hyperparameters."""
         state, old = parent.state, parent.feedback
-        if not (state.result.converged and state.exact_prior_factor):
+        if not (state.result.converged and state.exact_prior_factor and parent.transformed.shape[0] > 0):
             return False
         params = list(self.parameters())
         if len(params) != len(parent.key) or not all(torch.equal(p.detach(), k) for p, k in zip(params, parent.key)):

@@ -32,6 +32,14 @@ def _model(X, idx, labels, pairs, link="logit", **kw):
     return OrdinalPreferenceGP(X, idx, labels, pairs, ordinal_likelihood=ordinal, preference_likelihood=pref, **kw)
 
 
+def _model32(X, idx, labels, pairs):
+    """``_model``'s float32 counterpart (likelihoods from plain numbers take the datapoints' dtype)."""
+    ordinal, pref = OrdinalLikelihood([-0.5, 0.0, 0.5], 0.1), PreferenceLikelihood(0.05)
+    return OrdinalPreferenceGP(
+        X.float(), idx, labels, pairs, ordinal_likelihood=ordinal, preference_likelihood=pref, utility_noise=1e-2
+    )
+
+
 def _neg_log_posterior(model, K_inv, f):
     """Independent objective: 0.5 f^T K^-1 f - log p(D | f), via the likelihoods' log_likelihood."""
     total = 0.5 * f @ K_inv @ f
@@ -225,12 +233,7 @@ def test_hyperparameter_change_invalidates_the_cached_map():
 def test_float32_supported_and_close_to_float64():
     X, idx, labels, pairs = _data()
     m64 = _model(X, idx, labels, pairs)
-    m32 = OrdinalPreferenceGP(
-        X.float(), idx, labels, pairs,
-        ordinal_likelihood=OrdinalLikelihood([-0.5, 0.0, 0.5], 0.1),
-        preference_likelihood=PreferenceLikelihood(0.05),
-        utility_noise=1e-2,
-    )
+    m32 = _model32(X, idx, labels, pairs)
     assert m32.utility.dtype == torch.float32
     assert m32.laplace_state().result.converged
     torch.testing.assert_close(m32.utility.double(), m64.utility, atol=2e-3, rtol=0)
@@ -391,12 +394,7 @@ def test_lists_and_integer_tensors_give_a_float64_model():
 def test_dtype_mismatch_is_a_clear_error_and_float32_with_float32_works():
     X, idx, labels, pairs = _data()
     m64 = _model(X, idx, labels, pairs)
-    m32 = OrdinalPreferenceGP(
-        X.float(), idx, labels, pairs,
-        ordinal_likelihood=OrdinalLikelihood([-0.5, 0.0, 0.5], 0.1),
-        preference_likelihood=PreferenceLikelihood(0.05),
-        utility_noise=1e-2,
-    )
+    m32 = _model32(X, idx, labels, pairs)
     X32, X64 = torch.rand(4, 2), torch.rand(4, 2, dtype=D)
     for model, bad in ((m64, X32), (m32, X64)):
         for call in (
@@ -672,6 +670,9 @@ def test_updates_of_every_kind_equal_fresh_solves():
         fresh = _model(X_all, cat(torch.arange(10), idx_all), cat(labels[:10], lab_all), cat(pairs[:9], comps_all))
         _assert_same_posterior(new, fresh, Xt)
         assert new._parent is None  # released once solved
+    empty = _model(torch.zeros(0, 2, dtype=D), None, None, None)
+    first = empty.condition_on_feedback(X[:2], [0, 1], labels[:2], [[1, 0]])
+    _assert_same_posterior(first, _model(X[:2], [0, 1], labels[:2], [[1, 0]]), Xt)
 
 
 def test_update_after_a_hyperparameter_change_solves_afresh():
@@ -693,11 +694,10 @@ def test_update_after_a_hyperparameter_change_solves_afresh():
 
 def test_float32_updates_equal_fresh_float32_solves():
     X, labels, pairs = _sequential_data(150)
-    kw = dict(ordinal_likelihood=OrdinalLikelihood([-0.5, 0.0, 0.5], 0.1), preference_likelihood=PreferenceLikelihood(0.05))
-    model = OrdinalPreferenceGP(X[:140].float(), torch.arange(140), labels[:140], pairs[:139], utility_noise=1e-2, **kw)
+    model = _model32(X[:140], torch.arange(140), labels[:140], pairs[:139])
     for n in range(140, 150):
         model = model.condition_on_feedback(X[n : n + 1].float(), [n], labels[n : n + 1], pairs[n - 1 : n])
-    fresh = OrdinalPreferenceGP(X.float(), torch.arange(150), labels, pairs, utility_noise=1e-2, **kw)
+    fresh = _model32(X, torch.arange(150), labels, pairs)
     assert model.laplace_state().result.converged
     Xt = torch.rand(8, 3)
     for x, y in zip(model.predict(Xt), fresh.predict(Xt)):
