@@ -11,7 +11,16 @@ Measures
 2. **posterior**: mean and variance at 1e3, 1e4 and 4e4 actions through ``model.predict(X)``
    (``N x d``) and through ``model.posterior(X.unsqueeze(-2))`` (a batch of ``q = 1``
    joint posteriors, reading ``.mean`` and ``.variance``), under ``torch.no_grad()``;
-3. **correctness sanity**: ``predict`` against ``posterior``, and the MAP / predictive
+3. **per trial** (``--per-trial``): what the loop pays after each answer, for ``n`` from 10
+   to 1,000 datapoints: ``condition_on_feedback`` (one new datapoint, its label and a
+   comparison with the previous datapoint) + ``laplace_state()``, then the posterior pass
+   over 8,000 candidates against the previous action (``predict_with_reference``, what the
+   information gain needs; its first call builds the predictive matrix ``M``). With
+   ``--baseline PATH`` the same public calls are timed, in the same run, on another
+   checkout of the library (a subprocess with ``PYTHONPATH=PATH``), and the table gives
+   both and their ratio; a breakdown of the current version's update follows, and
+   ``--plot FILE`` draws the per-trial cost against ``n``;
+4. **correctness sanity**: ``predict`` against ``posterior``, and the MAP / predictive
    mean and variance of a preference-only probit model with ``c_p = sqrt(2)`` against
    ``PairwiseGP`` (whose ``PairwiseProbitLikelihood`` is ``Phi((f_w - f_l) / sqrt(2))``).
 
@@ -28,17 +37,21 @@ Small CPU tensor ops are dominated by dispatch overhead, and with more than one 
 thread each op can pay a thread hand-off of several milliseconds when the other cores are
 busy, so the thread count is an argument (default 1) and is printed.
 
-Run: ``python benchmarks/bench_model.py`` (about a minute; ``--help`` for options).
+Run: ``python benchmarks/bench_model.py`` (about a minute; ``--help`` for options), and
+``python benchmarks/bench_model.py --per-trial --baseline OLD_CHECKOUT --plot docs/benchmark-model-per-trial.png``
+for the per-trial table (a few minutes).
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+import json
 import math
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 import warnings
@@ -133,7 +146,207 @@ def posterior_reps(num: int, scale: float) -> int:
     return max(1, round(base * scale))
 
 
+PER_TRIAL_SIZES = (10, 30, 80, 240, 500, 1000)
+PER_TRIAL_CANDIDATES = 8_000
+
+
 # ---------------------------------------------------------------------------- benchmarks
+def per_trial_reps(n: int, scale: float) -> int:
+    base = 30 if n <= 80 else 10 if n <= 240 else 5 if n <= 500 else 3
+    return max(1, round(base * scale))
+
+
+def per_trial_samples(n: int, reps: int) -> dict:
+    """Wall times (ms) of one trial's model work after ``n`` datapoints, through public calls only.
+
+    ``update``: ``condition_on_feedback`` + ``laplace_state()``; ``first_pass``: the first
+    ``predict_with_reference`` over the candidates (it may build the predictive matrix);
+    ``pass``: a later one; ``trial``: update + first pass. Works on any version of the
+    library that has these calls (the baseline's worker runs it too).
+    """
+    X, _, labels, comps = make_data(n + 1)
+    cand = torch.rand(PER_TRIAL_CANDIDATES, DIM, dtype=DTYPE, generator=torch.Generator().manual_seed(7))
+    model = fit_model(X[:n], labels[:n], comps[: n - 1])
+    out = {"update": [], "first_pass": [], "pass": [], "trial": []}
+    for rep in range(reps + 1):  # the first repetition is a warm-up
+        gc.collect()
+        t0 = time.perf_counter()
+        new = model.condition_on_feedback(X[n:], [n], labels[n:], comps[n - 1 :])
+        state = new.laplace_state()
+        t1 = time.perf_counter()
+        with torch.no_grad():
+            new.predict_with_reference(cand, X[n - 1])
+            t2 = time.perf_counter()
+            new.predict_with_reference(cand, X[n - 1])
+            t3 = time.perf_counter()
+        if rep:
+            for key, dt in (("update", t1 - t0), ("first_pass", t2 - t1), ("pass", t3 - t2), ("trial", t2 - t0)):
+                out[key].append(dt * 1e3)
+    out["iterations"] = state.result.iterations
+    out["factorizations"] = getattr(state.result, "factorizations", None)
+    return out
+
+
+_WORKER = """
+import json, sys, importlib.util
+import torch
+torch.set_num_threads(int(sys.argv[2]))
+spec = importlib.util.spec_from_file_location("bench_model", sys.argv[3])
+mod = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(mod)
+import roial_torch
+assert roial_torch.__file__.startswith(sys.argv[1]), roial_torch.__file__
+for line in sys.stdin:
+    n, reps = map(int, line.split())
+    print(json.dumps(mod.per_trial_samples(n, reps)), flush=True)
+"""
+
+
+class _Worker:
+    """A subprocess timing :func:`per_trial_samples` on the library checkout at ``root``."""
+
+    def __init__(self, root: str, threads: int) -> None:
+        root = os.path.abspath(root)
+        env = dict(os.environ, PYTHONPATH=root)
+        # cwd=root: ``python -c`` puts the working directory first on sys.path
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _WORKER, root, str(threads), os.path.abspath(__file__)],
+            env=env, cwd=root, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+        )
+
+    def run(self, n: int, reps: int) -> dict:
+        self.proc.stdin.write(f"{n} {reps}\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"benchmark worker exited with {self.proc.wait()}")
+        return json.loads(line)
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
+
+
+def _merge(parts: list[dict]) -> dict:
+    stats = lambda ts: (statistics.median(ts), min(ts))  # noqa: E731
+    out = {k: stats([t for p in parts for t in p[k]]) for k in ("update", "first_pass", "pass", "trial")}
+    out["iterations"], out["factorizations"] = parts[-1]["iterations"], parts[-1]["factorizations"]
+    return out
+
+
+def per_trial_breakdown(n: int, reps: int) -> dict:
+    """Median (ms) of the current version's update, piece by piece (uses its internals)."""
+    from roial_torch.models import laplace as lp
+
+    X, _, labels, comps = make_data(n + 1)
+    model = fit_model(X[:n], labels[:n], comps[: n - 1])
+    new = model.condition_on_feedback(X[n:], [n], labels[n:], comps[n - 1 :])
+    parent = new._parent
+    out = {}
+    with torch.no_grad():
+        out["copy"] = timeit(model._copy, reps)
+        L = new._extended_prior_factor(parent)
+        out["extend_L"] = timeit(lambda: new._extended_prior_factor(parent), reps)
+        out["fresh_chol_K"] = timeit(lambda: lp.prior_factor(new.prior_covariance()), reps)
+        v0 = torch.cat([parent.state.v, parent.state.v.new_zeros(1)])
+        metric = lp.bordered_metric(parent.state.C, parent.feedback.ordinal_indices.numel(), parent.feedback.comparisons.shape[0])
+        args = (L, new.feedback, new.ordinal_likelihood, new.preference_likelihood, v0)
+        out["newton"] = timeit(lambda: lp.newton_solve(*args, initial_metric=metric), reps)
+        state = lp.laplace_state(*args, initial_metric=metric)
+        out["M"] = timeit(lambda: lp.LaplaceState.M.func(state), reps)
+        out["iterations"], out["factorizations"] = state.result.iterations, state.result.factorizations
+    return out
+
+
+def bench_per_trial(sizes, scale: float, baseline: str | None, threads: int, rounds: int = 3) -> tuple[list[str], dict]:
+    """The per-trial table; with a baseline, both versions run in worker processes, interleaved.
+
+    Each ``n`` is timed in ``rounds`` rounds; in each round both versions run their share of
+    the repetitions, in alternating order, so that both see the same machine load.
+    """
+    cols = "| n | update, ms | + first pass (builds M), ms | trial, ms | later pass, ms | iters / factorisations |"
+    sep = "|---:|---:|---:|---:|---:|---:|"
+    if baseline:
+        cols += " baseline update, ms | baseline trial, ms | baseline iters | update speed-up | trial speed-up |"
+        sep += "---:|---:|---:|---:|---:|"
+    rows, results = [cols, sep], {}
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    workers = {"new": _Worker(here, threads), "old": _Worker(baseline, threads)} if baseline else None
+    try:
+        for n in sizes:
+            reps = per_trial_reps(n, scale)
+            share = max(1, -(-reps // rounds))
+            parts = {"new": [], "old": []}
+            for r in range(rounds if workers else 1):
+                order = ("new", "old") if r % 2 == 0 else ("old", "new")
+                for version in order if workers else ("new",):
+                    if workers:
+                        parts[version].append(workers[version].run(n, share))
+                    else:
+                        parts[version].append(per_trial_samples(n, reps))
+            new = _merge(parts["new"])
+            results[n] = {"new": new}
+            row = (
+                f"| {n} | {fmt(new['update'])} | {fmt(new['first_pass'])} | {fmt(new['trial'])} | {fmt(new['pass'])} | "
+                f"{new['iterations']} / {new['factorizations']} |"
+            )
+            if workers:
+                old = results[n]["old"] = _merge(parts["old"])
+                row += (
+                    f" {fmt(old['update'])} | {fmt(old['trial'])} | {old['iterations']} | "
+                    f"{old['update'][0] / new['update'][0]:.1f}x ({old['update'][1] / new['update'][1]:.1f}x) | "
+                    f"{old['trial'][0] / new['trial'][0]:.1f}x ({old['trial'][1] / new['trial'][1]:.1f}x) |"
+                )
+            rows.append(row)
+            print(f"  ... per-trial n={n} done", file=sys.stderr, flush=True)
+    finally:
+        if workers:
+            for w in workers.values():
+                w.close()
+    return rows, results
+
+
+def bench_breakdown(sizes, scale: float) -> list[str]:
+    rows = [
+        "| n | copy | kernel rows + extend L | (fresh chol K) | Newton (iters / fact.) | M (first pass) |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+    for n in sizes:
+        b = per_trial_breakdown(n, per_trial_reps(n, scale))
+        rows.append(
+            f"| {n} | {fmt(b['copy'])} | {fmt(b['extend_L'])} | {fmt(b['fresh_chol_K'])} | "
+            f"{fmt(b['newton'])} ({b['iterations']} / {b['factorizations']}) | {fmt(b['M'])} |"
+        )
+    return rows
+
+
+def plot_per_trial(results: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ns = sorted(results)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for key, label, marker, color in (("update", "update", "o", "C0"), ("trial", "update + posterior pass", "s", "C2")):
+        ax.plot(ns, [results[n]["new"][key][0] for n in ns], marker=marker, color=color, label=f"this version: {label}")
+        if "old" in results[ns[0]]:
+            ax.plot(ns, [results[n]["old"][key][0] for n in ns], marker=marker, color=color, alpha=0.5,
+                    linestyle="--", label=f"baseline: {label}")
+    ax.plot(ns, [results[ns[-1]]["new"]["update"][0] * (n / ns[-1]) ** 3 for n in ns], color="0.6", linewidth=0.8,
+            linestyle=":", label="n^3 through the last point")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("datapoints n")
+    ax.set_ylabel("ms per trial (median, 1 thread)")
+    ax.set_title(f"OrdinalPreferenceGP: model work per trial ({PER_TRIAL_CANDIDATES:,} candidates)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def fit_model(X, labels, comparisons) -> OrdinalPreferenceGP:
     model = OrdinalPreferenceGP(X, torch.arange(X.shape[0]), labels, comparisons)
     model.laplace_state()
@@ -299,6 +512,10 @@ def main(argv=None) -> None:
     parser.add_argument("--no-pairwise", action="store_true", help="skip BoTorch's PairwiseGP columns")
     parser.add_argument("--no-posterior", action="store_true", help="skip the posterior table")
     parser.add_argument("--no-sanity", action="store_true", help="skip the correctness checks")
+    parser.add_argument("--per-trial", action="store_true", help="only the per-trial table (and breakdown)")
+    parser.add_argument("--per-trial-sizes", type=int, nargs="+", default=list(PER_TRIAL_SIZES))
+    parser.add_argument("--baseline", metavar="PATH", help="another checkout to time beside this one (per-trial)")
+    parser.add_argument("--plot", metavar="FILE", help="write the per-trial plot (PNG) here")
     parser.add_argument(
         "--no-thread-check",
         action="store_true",
@@ -323,12 +540,40 @@ def main(argv=None) -> None:
     print("- every cell: median (min) wall time over repeated runs, in milliseconds\n")
     cpu_start = time.process_time()
 
+    if args.per_trial:
+        rows, res = bench_per_trial(args.per_trial_sizes, args.reps_scale, args.baseline, args.threads)
+        print("## Per-trial model work\n")
+        caption = (
+            f"One trial after n datapoints: update = `condition_on_feedback(x_new, label, comparison with "
+            f"datapoint n - 1)` + `laplace_state()`; pass = `predict_with_reference` over "
+            f"{PER_TRIAL_CANDIDATES:,} random candidates against datapoint n - 1 (the information gain's "
+            "posterior pass); trial = update + first pass (which builds M where M is built lazily)."
+        )
+        if args.baseline:
+            caption += (
+                f" Baseline: the library at `{args.baseline}`, timed in the same run with the same calls: both "
+                "versions in worker processes, interleaved in 3 rounds per n. Speed-ups: ratio of medians "
+                "(ratio of minima)."
+            )
+        print(caption + "\n")
+        print("\n".join(rows) + "\n")
+        print("### Where this version's update goes\n")
+        print("Medians (min) in ms, each piece timed alone; the fresh Cholesky of K is what the update no longer does.\n")
+        print("\n".join(bench_breakdown(args.per_trial_sizes, args.reps_scale)) + "\n")
+        if args.plot:
+            plot_per_trial(res, args.plot)
+            print(f"Plot: `{args.plot}`\n")
+        wall = time.perf_counter() - start
+        print(f"Total benchmark time: {wall:.0f} s wall; load average at end: {_loadavg()}")
+        return
+
     fit_rows, fit_res = bench_fit(args.sizes, args.reps_scale, not args.no_pairwise)
     print("## Table 1: fit latency\n")
     caption = (
         "Fit = `OrdinalPreferenceGP(...)` + `.laplace_state()` on n labels and n - 1 comparisons. "
         "Update = `condition_on_feedback(x_new, label, comparison with the previous datapoint)` + "
-        "`.laplace_state()`, warm-started from the n-point model."
+        "`.laplace_state()`, warm-started from the n-point model (this version builds the predictive matrix M "
+        "at the first prediction instead: see the per-trial table, `--per-trial`)."
     )
     if not args.no_pairwise:
         caption += (
