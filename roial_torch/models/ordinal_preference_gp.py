@@ -131,7 +131,8 @@ class OrdinalPreferenceGP(Model, GP):
         input_transform: Optional BoTorch input transform, applied to ``datapoints`` at
             construction (learning its bounds there) and to every ``X`` of ``posterior``.
         newton_tolerance: Newton step tolerance (default 1e-9 in float64, 1e-3 in float32).
-        max_newton_iterations: Newton iterations before a ``LaplaceConvergenceWarning``.
+        max_newton_iterations: Newton iterations (factorisations of the Hessian; the cheap
+            chord steps between them are not counted) before a ``LaplaceConvergenceWarning``.
 
     Example:
         >>> X = torch.rand(6, 2, dtype=torch.float64)
