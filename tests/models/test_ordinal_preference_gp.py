@@ -606,8 +606,10 @@ def test_information_gain_refuses_a_custom_link_by_name(make_link):
     acq = ROIInformationGain(model, previous_X=X[:1])
     with pytest.raises(ValueError, match="link must be one of .*CauchyLink"):
         acq(torch.rand(4, 1, 2, dtype=D))
+    # the exact discrete maximiser (named maximize or discrete_argmax, by version) refuses it too
+    argmax = getattr(acq, "discrete_argmax", None) or getattr(acq, "maximize")
     with pytest.raises(ValueError, match="link must be one of .*CauchyLink"):
-        acq.maximize(torch.rand(4, 2, dtype=D))
+        argmax(torch.rand(4, 2, dtype=D))
 
 
 # ---------------------------------------------------------------------------- incremental updates
