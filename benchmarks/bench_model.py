@@ -333,8 +333,10 @@ def plot_per_trial(results: dict, path: str) -> None:
         if "old" in results[ns[0]]:
             ax.plot(ns, [results[n]["old"][key][0] for n in ns], marker=marker, color=color, alpha=0.5,
                     linestyle="--", label=f"baseline: {label}")
-    ax.plot(ns, [results[ns[-1]]["new"]["update"][0] * (n / ns[-1]) ** 3 for n in ns], color="0.6", linewidth=0.8,
-            linestyle=":", label="n^3 through the last point")
+    big = [n for n in ns if n >= 100]  # a guide where O(n^3) work can dominate
+    if len(big) > 1:
+        ax.plot(big, [results[ns[-1]]["new"]["update"][0] * (n / ns[-1]) ** 3 for n in big], color="0.6",
+                linewidth=0.8, linestyle=":", label="n^3 through this version's last point")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("datapoints n")
