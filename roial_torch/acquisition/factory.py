@@ -13,7 +13,8 @@ Everything that chooses the next action (:class:`~roial_torch.loop.ROIAL`, a stu
 - a **class**, any BoTorch ``AcquisitionFunction`` subclass with ``q = 1`` (e.g.
   ``botorch.acquisition.UpperConfidenceBound``), constructed anew every trial as
   ``cls(model, **options, **context_kwargs)`` where ``context_kwargs`` holds ``previous_X``,
-  ``roi_lambda``, ``roi_penalty`` and ``feedback`` for those of them its ``__init__`` accepts
+  ``roi_lambda``, ``roi_penalty``, ``feedback`` and ``reference_points`` for those of them its
+  ``__init__`` accepts
   (``roi_penalty="soft"`` on a box, where the optimiser needs gradients);
 - a ``functools.partial`` of such a class (its keywords are the options);
 - a **factory**, any other callable ``(model, context) -> AcquisitionFunction``, with the
@@ -67,6 +68,9 @@ class AcquisitionContext:
         feedback: The feedback the trial asks for.
         seed: A seed derived from the loop's seed and the trial (for randomised rules).
         num_trials: Trials answered so far (training and validation).
+        reference_points: ``m x d`` actions (model input space) standing for the whole space,
+            for acquisitions that integrate over it (at most
+            :data:`~roial_torch.loop.candidates.REFERENCE_POINTS` of the candidates, seeded).
     """
 
     trial_index: int = 0
@@ -76,6 +80,7 @@ class AcquisitionContext:
     feedback: tuple[FeedbackKind, ...] = FEEDBACK_KINDS
     seed: int = 0
     num_trials: int = 0
+    reference_points: Tensor | None = None
 
     def replace(self, **changes: Any) -> AcquisitionContext:
         """A copy with some fields changed."""
@@ -162,7 +167,7 @@ def _accepted(cls: type, names: Sequence[str]) -> set[str]:
 
 
 def _class_factory(cls: type, options: Mapping[str, Any]) -> AcquisitionFactory:
-    accepted = _accepted(cls, ("previous_X", "roi_lambda", "roi_penalty", "feedback"))
+    accepted = _accepted(cls, ("previous_X", "roi_lambda", "roi_penalty", "feedback", "reference_points"))
     clash = sorted(set(options) & accepted)
     if clash:
         raise ValueError(
@@ -180,6 +185,8 @@ def _class_factory(cls: type, options: Mapping[str, Any]) -> AcquisitionFactory:
                 kwargs["roi_penalty"] = ctx.roi_penalty
         if "feedback" in accepted:
             kwargs["feedback"] = ctx.feedback
+        if "reference_points" in accepted and ctx.reference_points is not None:
+            kwargs["reference_points"] = ctx.reference_points
         return cls(model, **kwargs)
 
     return factory

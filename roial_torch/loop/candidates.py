@@ -15,12 +15,24 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["BOX_CANDIDATES", "DEFAULT_MAX_CANDIDATES", "box_candidates", "finite_candidates"]
+__all__ = [
+    "BOX_CANDIDATES", "DEFAULT_MAX_CANDIDATES", "REFERENCE_POINTS", "box_candidates", "finite_candidates",
+    "reference_points",
+]
 
 #: Largest finite space scored exhaustively when ``subset_size`` is ``"all"``.
 DEFAULT_MAX_CANDIDATES = 50_000
 #: Random points scored on a box under ``subset_size="all"``.
 BOX_CANDIDATES = 1024
+#: Reference actions standing for the space in integrated acquisitions.
+REFERENCE_POINTS = 1024
+
+
+def reference_points(points: Tensor, generator: torch.Generator, *, size: int = REFERENCE_POINTS) -> Tensor:
+    """At most ``size`` of ``points`` (``N x d``), a seeded random subset when there are more."""
+    if points.shape[0] <= size:
+        return points
+    return points[torch.randperm(points.shape[0], generator=generator)[:size]]
 
 
 def finite_candidates(

@@ -35,7 +35,7 @@ from torch import Tensor
 
 from roial_torch.acquisition.factory import AcquisitionContext, AcquisitionSpec, resolve_acquisition
 from roial_torch.acquisition.region_of_interest import region_of_interest
-from roial_torch.loop.candidates import DEFAULT_MAX_CANDIDATES, box_candidates, finite_candidates
+from roial_torch.loop.candidates import DEFAULT_MAX_CANDIDATES, box_candidates, finite_candidates, reference_points
 from roial_torch.loop.history import TrialHistory
 from roial_torch.loop.seeds import derived_seed, generator
 from roial_torch.loop.validation import predict_labels, validation_plan
@@ -221,9 +221,11 @@ class AcquisitionStep:
             U, idx = finite_candidates(
                 history.unit_candidates, history.sampled_indices(), subset, g, max_candidates=self.max_candidates
             )
-            return self._discrete(context, actx, U, idx)
+            reference = reference_points(history.unit_candidates, generator(context.seed, "reference", n))
+            return self._discrete(context, actx.replace(reference_points=reference), U, idx)
         U = box_candidates(context.space.dim, subset, g, history.datapoint_tensor(), dtype=history.dtype)
-        return self._box(context, actx, U)
+        reference = reference_points(U, generator(context.seed, "reference", n))
+        return self._box(context, actx.replace(reference_points=reference), U)
 
     def _roi(self, context: GenerationContext) -> float | None:
         return context.settings.roi_lambda if self.spec.uses_roi else None

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import copy
 import math
+from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 from botorch.models.model import Model
 from botorch.models.transforms.input import InputTransform
@@ -22,8 +24,22 @@ from torch import Tensor
 
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
 from roial_torch.likelihoods._validation import if_learnable
+from roial_torch.likelihoods.protocol import (
+    OrdinalLikelihoodLike,
+    PreferenceLikelihoodLike,
+    check_ordinal_likelihood,
+    check_preference_likelihood,
+    ordinal_labels,
+)
 from roial_torch.presets import DEFAULT
-from roial_torch.models.laplace import Feedback, LaplaceState, cholesky, laplace_state
+from roial_torch.models.laplace import (
+    Feedback,
+    LaplaceState,
+    bordered_metric,
+    extend_cholesky,
+    laplace_state,
+    prior_factor,
+)
 
 #: The model's defaults are the library's (:data:`roial_torch.presets.DEFAULT`): the paper's
 #: 3-D simulation likelihood, 5 categories, b = cumsum([-0.5, 0.4, 0.4, 0.4]).
@@ -59,6 +75,16 @@ def default_covar_module(dim: int, *, dtype: torch.dtype = torch.float64) -> Sca
     return kernel
 
 
+@dataclass(frozen=True)
+class _Parent:
+    """What a model made by ``condition_on_feedback`` keeps of its parent until it solves."""
+
+    state: LaplaceState
+    key: tuple[Tensor, ...]
+    transformed: Tensor
+    feedback: Feedback
+
+
 class OrdinalPreferenceGP(Model, GP):
     r"""Laplace-approximation GP over a latent utility from ordinal and preference feedback.
 
@@ -78,15 +104,25 @@ class OrdinalPreferenceGP(Model, GP):
     cached and recomputed (warm-started) when the data or any hyperparameter changes.
 
     Args:
-        datapoints: ``n x d`` actions that received feedback (or will).
+        datapoints: ``n x d`` actions that received feedback (or will). The model computes
+            in their dtype: a floating tensor or array keeps its dtype, anything else
+            (Python lists, integer tensors) becomes float64, the recommended dtype (float32
+            works, with the looser Newton tolerance below). Inputs ``X`` of ``posterior``,
+            ``predict`` and ``predict_with_reference`` must have the model's dtype.
         ordinal_indices: ``n_o`` indices into ``datapoints`` of labelled actions (an action
             may be labelled several times).
         ordinal_labels: ``n_o`` integer labels in ``0..r-1``.
         comparisons: ``m x 2`` integer ``[winner, loser]`` rows indexing ``datapoints``
             (BoTorch's ``PairwiseGP`` convention).
-        ordinal_likelihood: Default: the paper's 3-D simulation values, 5 categories,
-            thresholds ``(-0.5, -0.1, 0.3, 0.7)``, ``c_o = 0.1``, logistic link.
-        preference_likelihood: Default: ``c_p = 0.02``, logistic link.
+        ordinal_likelihood: An :class:`~roial_torch.likelihoods.OrdinalLikelihood` (with any
+            link, built-in or a :class:`~roial_torch.likelihoods.Link`) or any module that
+            follows :class:`~roial_torch.likelihoods.OrdinalLikelihoodLike` (see
+            :mod:`roial_torch.likelihoods.protocol`). Default: the paper's 3-D simulation
+            values, 5 categories, thresholds ``(-0.5, -0.1, 0.3, 0.7)``, ``c_o = 0.1``,
+            logistic link.
+        preference_likelihood: A :class:`~roial_torch.likelihoods.PreferenceLikelihood` or
+            any :class:`~roial_torch.likelihoods.PreferenceLikelihoodLike`. Default:
+            ``c_p = 0.02``, logistic link.
         covar_module: Any GPyTorch kernel; default :func:`default_covar_module`.
         utility_noise: The nugget :math:`\sigma_u^2 > 0` on the prior at the datapoints.
         utility_noise_prior: Prior on the nugget; default ``LogNormal(log sigma_u^2, 1)``.
@@ -95,7 +131,8 @@ class OrdinalPreferenceGP(Model, GP):
         input_transform: Optional BoTorch input transform, applied to ``datapoints`` at
             construction (learning its bounds there) and to every ``X`` of ``posterior``.
         newton_tolerance: Newton step tolerance (default 1e-9 in float64, 1e-3 in float32).
-        max_newton_iterations: Newton iterations before a ``LaplaceConvergenceWarning``.
+        max_newton_iterations: Newton iterations (factorisations of the Hessian; the cheap
+            chord steps between them are not counted) before a ``LaplaceConvergenceWarning``.
 
     Example:
         >>> X = torch.rand(6, 2, dtype=torch.float64)
@@ -114,8 +151,8 @@ class OrdinalPreferenceGP(Model, GP):
         ordinal_labels: Tensor | None = None,
         comparisons: Tensor | None = None,
         *,
-        ordinal_likelihood: OrdinalLikelihood | None = None,
-        preference_likelihood: PreferenceLikelihood | None = None,
+        ordinal_likelihood: OrdinalLikelihoodLike | None = None,
+        preference_likelihood: PreferenceLikelihoodLike | None = None,
         covar_module: Kernel | None = None,
         utility_noise: float = 1e-4,
         utility_noise_prior: Prior | None = None,
@@ -135,12 +172,8 @@ class OrdinalPreferenceGP(Model, GP):
             )
         if preference_likelihood is None:
             preference_likelihood = PreferenceLikelihood(torch.tensor(DEFAULT_PREFERENCE_NOISE, dtype=dtype))
-        if not isinstance(ordinal_likelihood, OrdinalLikelihood):
-            raise TypeError(f"ordinal_likelihood must be an OrdinalLikelihood, got {type(ordinal_likelihood).__name__}.")
-        if not isinstance(preference_likelihood, PreferenceLikelihood):
-            raise TypeError(
-                f"preference_likelihood must be a PreferenceLikelihood, got {type(preference_likelihood).__name__}."
-            )
+        check_ordinal_likelihood(ordinal_likelihood)
+        check_preference_likelihood(preference_likelihood)
         self.ordinal_likelihood = ordinal_likelihood.to(dtype=dtype, device=device)
         self.preference_likelihood = preference_likelihood.to(dtype=dtype, device=device)
         self.covar_module = (covar_module if covar_module is not None else default_covar_module(d, dtype=dtype)).to(
@@ -171,6 +204,7 @@ class OrdinalPreferenceGP(Model, GP):
         self._warm_f: Tensor | None = None
         self._state: LaplaceState | None = None
         self._state_key: tuple[Tensor, ...] | None = None
+        self._parent: _Parent | None = None
 
     # ------------------------------------------------------------------ data
     def _set_data(self, datapoints, ordinal_indices, ordinal_labels, comparisons) -> None:
@@ -251,19 +285,40 @@ class OrdinalPreferenceGP(Model, GP):
         )
 
     def laplace_state(self) -> LaplaceState:
-        """The converged Laplace state for the current data and hyperparameters (cached)."""
+        """The converged Laplace state for the current data and hyperparameters (cached).
+
+        A model made by :meth:`condition_on_feedback` reuses its parent's solved state when
+        the hyperparameters are unchanged: the Cholesky factor of ``K`` is extended by the
+        new rows (:func:`~roial_torch.models.laplace.extend_cholesky`, ``O(n^2)``), the
+        Newton solver starts at the parent's MAP with the exact Hessian there from the
+        parent's factor updated by the new observations
+        (:func:`~roial_torch.models.laplace.bordered_metric`, ``O(n^2)``), and only the
+        factorisation at the new MAP costs ``O(n^3)``. The result is the state a fresh solve
+        gives, to the Newton tolerance.
+        """
         if self._state is not None and self._key_matches():
             return self._state
         with torch.no_grad():
-            L = cholesky(self.prior_covariance())
-            # Warm start from the last MAP unless that solve failed (e.g. at an extreme
-            # trial point of a hyperparameter optimizer); then start afresh.
-            previous = self._state if self._state is not None and self._state.result.converged else None
-            f0 = previous.f if previous is not None else self._warm_f
-            if f0 is None:
-                v0 = torch.zeros(self.num_datapoints, dtype=L.dtype, device=L.device)
+            parent, self._parent = self._parent, None
+            L = metric = v0 = None
+            exact_factor = True
+            if parent is not None and self._extends(parent):
+                L = self._extended_prior_factor(parent)
+            if L is not None:
+                k = self.num_datapoints - parent.state.v.shape[-1]
+                v0 = torch.cat([parent.state.v, parent.state.v.new_zeros(k)])  # the GP conditional mean
+                metric = bordered_metric(parent.state.C, parent.feedback.ordinal_indices.numel(),
+                                         parent.feedback.comparisons.shape[0])
             else:
-                v0 = torch.linalg.solve_triangular(L, f0.to(L).unsqueeze(-1), upper=False).squeeze(-1)
+                L, exact_factor = prior_factor(self.prior_covariance())
+                # Warm start from the last MAP unless that solve failed (e.g. at an extreme
+                # trial point of a hyperparameter optimizer); then start afresh.
+                previous = self._state if self._state is not None and self._state.result.converged else None
+                f0 = previous.f if previous is not None else self._warm_start(parent)
+                if f0 is None:
+                    v0 = torch.zeros(self.num_datapoints, dtype=L.dtype, device=L.device)
+                else:
+                    v0 = torch.linalg.solve_triangular(L, f0.to(L).unsqueeze(-1), upper=False).squeeze(-1)
         self._state = laplace_state(
             L,
             self.feedback,
@@ -272,9 +327,47 @@ class OrdinalPreferenceGP(Model, GP):
             v0,
             tolerance=self.newton_tolerance,
             max_iterations=self.max_newton_iterations,
+            initial_metric=metric,
+            exact_prior_factor=exact_factor,
         )
         self._state_key = self._key()
         return self._state
+
+    def _extends(self, parent: _Parent) -> bool:
+        """Whether this model is ``parent``'s with datapoints and feedback appended, same hyperparameters."""
+        state, old = parent.state, parent.feedback
+        if not (state.result.converged and state.exact_prior_factor and parent.transformed.shape[0] > 0):
+            return False
+        params = list(self.parameters())
+        if len(params) != len(parent.key) or not all(torch.equal(p.detach(), k) for p, k in zip(params, parent.key)):
+            return False
+        n0, n_o, m = parent.transformed.shape[0], old.ordinal_indices.numel(), old.comparisons.shape[0]
+        X, new = self.transformed_datapoints, self.feedback
+        return (
+            X.shape[0] >= n0
+            and torch.equal(X[:n0], parent.transformed)
+            and torch.equal(new.ordinal_indices[:n_o], old.ordinal_indices)
+            and torch.equal(new.ordinal_labels[:n_o], old.ordinal_labels)
+            and torch.equal(new.comparisons[:m], old.comparisons)
+        )
+
+    def _extended_prior_factor(self, parent: _Parent) -> Tensor | None:
+        """The parent's factor of ``K`` extended by the new datapoints' rows (``None``: factorise afresh)."""
+        n0 = parent.transformed.shape[0]
+        if self.num_datapoints == n0:
+            return parent.state.L
+        X1 = self.transformed_datapoints[n0:]
+        K1 = self.covar_module(X1, self.transformed_datapoints).to_dense()  # the new rows of K, one kernel call
+        K11 = K1[:, n0:] + self.utility_noise * torch.eye(X1.shape[0], dtype=K1.dtype, device=K1.device)
+        return extend_cholesky(parent.state.L, K1[:, :n0], K11)
+
+    def _warm_start(self, parent: _Parent | None) -> Tensor | None:
+        """The parent's MAP and its conditional mean at the new datapoints, else ``_warm_f``."""
+        if parent is None:
+            return self._warm_f
+        n0 = parent.transformed.shape[0]
+        f_new = self.covar_module(self.transformed_datapoints[n0:], parent.transformed).to_dense() @ parent.state.alpha
+        return torch.cat([parent.state.f, f_new])
 
     @property
     def utility(self) -> Tensor:
@@ -282,10 +375,77 @@ class OrdinalPreferenceGP(Model, GP):
         return self.laplace_state().f
 
     # ------------------------------------------------------------------ prediction
+    @property
+    def dtype(self) -> torch.dtype:
+        """The dtype the model computes in (that of its datapoints)."""
+        return self.datapoints.dtype
+
+    def _check_dtype(self, X: Tensor, name: str = "X") -> None:
+        # A clear error rather than a silent cast: casting float64 inputs to a float32 model
+        # would lose precision unnoticed, and casting the other way would return a dtype the
+        # caller did not ask for. (Without this check torch fails deep inside a matmul.)
+        if not torch.is_tensor(X):
+            raise TypeError(f"{name} must be a tensor, got {type(X).__name__}.")
+        if X.dtype != self.dtype:
+            raise ValueError(
+                f"{name} has dtype {X.dtype} but the model computes in {self.dtype}; pass "
+                f"{name}.to({self.dtype}) or build the model from {X.dtype} datapoints."
+            )
+
     def forward(self, x: Tensor) -> MultivariateNormal:
-        """The GP *prior* at ``x`` (``batch x q x d``), as GPyTorch models define ``forward``."""
-        mean = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
-        return MultivariateNormal(mean, self.covar_module(x))
+        r"""The latent utility at ``x``: the Laplace posterior in eval mode, the prior in train mode.
+
+        ``model(x)`` follows GPyTorch's ``ExactGP`` and BoTorch's ``PairwiseGP``:
+
+        - **eval mode** (``model.eval()``; ``posterior`` and ``predict`` switch to it): the
+          joint Laplace *posterior* of :math:`f(x)`, mean :math:`k_*^\top K^{-1} \hat f` and
+          covariance :math:`k(x, x) - k_*^\top (K + W^{-1})^{-1} k_*` (the distribution
+          ``posterior(x)`` wraps). So the GPyTorch idiom ``likelihood(model(x))`` gives
+          posterior predictive probabilities: ``model.ordinal_likelihood(model(x)).probs``
+          is the ``q x r`` matrix of :math:`P(y \mid \mathcal D)` (each point's marginal)
+          and ``model.preference_likelihood(model(x_pair))`` the probability that the first
+          of two actions is preferred.
+        - **train mode** (a new model's mode, and ``fit_hyperparameters``'s while it runs):
+          the GP *prior* :math:`N(0, k(x, x))`, as ``ExactGP`` returns in training. Nothing is
+          solved as a side effect; the evidence (:class:`~roial_torch.mlls.LaplaceMarginalLogLikelihood`)
+          does not call ``forward``.
+
+        Args:
+            x: ``batch_shape x q x d`` (or ``q x d``) inputs in the units of ``datapoints``
+                (the input transform, if any, is applied here, as in ``PairwiseGP``), of the
+                model's dtype.
+
+        Returns:
+            A ``MultivariateNormal`` with mean ``batch_shape x q`` and ``q x q`` covariance.
+
+        Example:
+            >>> model.eval()
+            >>> model.ordinal_likelihood(model(X)).probs  # q x r posterior predictive
+        """
+        self._check_dtype(x, "x")
+        x = self._transform_fixed(x)
+        if self.training:
+            mean = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
+            return MultivariateNormal(mean, self.covar_module(x))
+        return self._posterior_mvn(x)
+
+    def _transform_fixed(self, X: Tensor) -> Tensor:
+        """``X`` through the input transform in eval mode (never learning from ``X``)."""
+        if not hasattr(self, "input_transform"):
+            return X
+        was_training = self.input_transform.training
+        self.input_transform.eval()
+        try:
+            return self.input_transform(X)
+        finally:
+            self.input_transform.train(was_training)
+
+    def _posterior_mvn(self, X: Tensor) -> MultivariateNormal:
+        """Joint posterior at transformed ``batch x q x d`` inputs."""
+        mean, cov = self._predict(X, full_cov=True)
+        # A lazy covariance: torch's MultivariateNormal would factorise a dense one at once
+        # and fail on legal singular cases (a candidate equal to another point of X).
+        return MultivariateNormal(mean, to_linear_operator(cov))
 
     def _predict(self, X: Tensor, full_cov: bool) -> tuple[Tensor, Tensor]:
         if X.dim() < 2:
@@ -331,15 +491,16 @@ class OrdinalPreferenceGP(Model, GP):
         Returns:
             A ``GPyTorchPosterior`` over a ``MultivariateNormal`` with mean
             ``batch_shape x q`` and full ``q x q`` covariance.
+
+        Raises:
+            ValueError: If ``X`` does not have the model's dtype or dimension.
         """
         if output_indices is not None and list(output_indices) != [0]:
             raise ValueError(f"OrdinalPreferenceGP has a single output; got output_indices={output_indices}.")
+        self._check_dtype(X)
         self.eval()
         X = self.transform_inputs(X)
-        mean, cov = self._predict(X, full_cov=True)
-        # A lazy covariance: torch's MultivariateNormal would factorise a dense one at once
-        # and fail on legal singular cases (a candidate equal to another point of X).
-        post = GPyTorchPosterior(MultivariateNormal(mean, to_linear_operator(cov)))
+        post = GPyTorchPosterior(self._posterior_mvn(X))
         if posterior_transform is not None:
             return posterior_transform(post, X=X) if _accepts_X(posterior_transform) else posterior_transform(post)
         return post
@@ -353,7 +514,11 @@ class OrdinalPreferenceGP(Model, GP):
 
         Returns:
             ``(mean, variance)``, each of shape ``X.shape[:-1]``.
+
+        Raises:
+            ValueError: If ``X`` does not have the model's dtype or dimension.
         """
+        self._check_dtype(X)
         self.eval()
         # Gradients flow to X when X asks for them; otherwise the outputs are plain
         # tensors (no graph through the hyperparameters, .numpy() works).
@@ -385,14 +550,20 @@ class OrdinalPreferenceGP(Model, GP):
             observation_noise: The pseudo-observation variance :math:`\sigma^2`. Default
                 :math:`(2 c_o)^2` for the logistic link (the inverse of the peak curvature
                 :math:`1 / (4 c_o^2)` of a one-sided ordinal category) and :math:`c_o^2`
-                for the probit link: roughly what one ordinal label is worth.
+                for the probit link and any other: roughly what one ordinal label is worth.
+                Required for an ordinal likelihood without a ``noise``.
 
         Returns:
             A :class:`GaussianFantasyModel` with batch shape ``sample_shape x batch_shape``.
         """
         if observation_noise is None or observation_noise is True:
+            if not hasattr(self.ordinal_likelihood, "noise"):
+                raise ValueError(
+                    f"fantasize needs observation_noise: the default is derived from the ordinal noise c_o, "
+                    f"which {type(self.ordinal_likelihood).__name__} does not have."
+                )
             c = self.ordinal_likelihood.noise.detach().reshape(())
-            observation_noise = (2 * c) ** 2 if self.ordinal_likelihood.link == "logit" else c**2
+            observation_noise = (2 * c) ** 2 if getattr(self.ordinal_likelihood, "link", None) == "logit" else c**2
         noise = torch.as_tensor(observation_noise, dtype=X.dtype, device=X.device).reshape(())
         if not torch.isfinite(noise) or noise <= 0:
             raise ValueError(f"observation_noise must be a finite positive variance, got {noise.item()}.")
@@ -421,7 +592,12 @@ class OrdinalPreferenceGP(Model, GP):
         Returns:
             ``(mean, covariance)`` of shapes ``... x 2`` and ``... x 2 x 2``, the first
             coordinate for ``x`` and the second for the reference.
+
+        Raises:
+            ValueError: If ``X`` does not have the model's dtype or dimension (``reference``
+                is converted to ``X``'s dtype).
         """
+        self._check_dtype(X)
         self.eval()
         reference = torch.as_tensor(reference).to(X).reshape(1, -1)
         batch = X.shape[:-1]
@@ -475,7 +651,10 @@ class OrdinalPreferenceGP(Model, GP):
 
         Returns:
             A new :class:`OrdinalPreferenceGP` with copies of this model's likelihoods and
-            kernel (hyperparameters carried over) and all old plus new feedback.
+            kernel (hyperparameters carried over; the priors and constraints, which fitting
+            never changes, are shared) and all old plus new feedback. This model's MAP is
+            solved first (if it was not), and the new model's Laplace state is built from it
+            in ``O(n^2)`` plus one ``O(n^3)`` factorisation (see :meth:`laplace_state`).
         """
         old_X = self.datapoints
         if datapoints is not None:
@@ -490,28 +669,32 @@ class OrdinalPreferenceGP(Model, GP):
         n = X.shape[0]
         idx, labels = _check_ordinal(ordinal_indices, ordinal_labels, n, self.ordinal_likelihood, X.device)
         comps = _check_comparisons(comparisons, n, X.device)
-        with torch.no_grad():
-            f_old = self.utility
-            if n > old_X.shape[0]:
-                f_new, _ = self.predict(X[old_X.shape[0]:])
-                warm = torch.cat([f_old, f_new])
-            else:
-                warm = f_old
-        # copy modules and data, not the cached n x n Laplace matrices the copy rebuilds anyway
-        state, key = self._state, self._state_key
-        self._state = self._state_key = None
-        try:
-            new = copy.deepcopy(self)
-        finally:
-            self._state, self._state_key = state, key
+        state = self.laplace_state()  # the new model starts from it
+        new = self._copy()
         new._set_data(
             X,
             torch.cat([self.ordinal_indices, idx]),
             torch.cat([self.ordinal_labels, labels]),
             torch.cat([self.comparisons, comps]),
         )
-        new._warm_f = warm
+        new._parent = _Parent(state, self._state_key, self.transformed_datapoints, self.feedback)
         return new
+
+    def _copy(self) -> OrdinalPreferenceGP:
+        """A deep copy without the cached Laplace state, sharing priors and constraints.
+
+        Priors and constraints are configuration, never changed by fitting; sharing them
+        instead of copying them cuts the copy's cost about fourfold (most of the module
+        tree are priors and constraints). Parameters, buffers, kernel, likelihoods and the
+        input transform are copied.
+        """
+        saved = self._state, self._state_key, self._parent, self._warm_f
+        self._state = self._state_key = self._parent = self._warm_f = None
+        try:
+            memo = {id(m): m for m in self.modules() if isinstance(m, (Prior, Interval))}
+            return copy.deepcopy(self, memo)
+        finally:
+            self._state, self._state_key, self._parent, self._warm_f = saved
 
 
 class GaussianFantasyModel(Model):
@@ -570,9 +753,17 @@ def _accepts_X(transform) -> bool:
 
 
 def _check_datapoints(datapoints, *, dtype=None, device=None) -> Tensor:
+    """``datapoints`` as an ``n x d`` floating tensor.
+
+    ``dtype`` given: that dtype. Otherwise a floating tensor or array keeps its dtype and
+    anything else (Python lists, integer tensors) becomes float64, not torch's default
+    float32: float64 is the recommended dtype, and a list must not lose digits on the way.
+    """
+    if dtype is None and not (torch.is_tensor(datapoints) or isinstance(datapoints, np.ndarray)):
+        dtype = torch.float64
     X = torch.as_tensor(datapoints, dtype=dtype, device=device)
     if not X.is_floating_point():
-        X = X.to(torch.get_default_dtype())
+        X = X.to(torch.float64)
     if X.dim() != 2:
         raise ValueError(f"datapoints must be an n x d tensor, got shape {tuple(X.shape)}.")
     if X.shape[-1] < 1:
@@ -595,7 +786,7 @@ def _as_long(value, name: str, device) -> Tensor:
     return t.long()
 
 
-def _check_ordinal(indices, labels, n: int, likelihood: OrdinalLikelihood, device) -> tuple[Tensor, Tensor]:
+def _check_ordinal(indices, labels, n: int, likelihood: OrdinalLikelihoodLike, device) -> tuple[Tensor, Tensor]:
     if indices is None and labels is None:
         empty = torch.zeros(0, dtype=torch.long, device=device)
         return empty, empty.clone()
@@ -607,7 +798,7 @@ def _check_ordinal(indices, labels, n: int, likelihood: OrdinalLikelihood, devic
     lab_t = torch.as_tensor(labels, device=device)
     if lab_t.dim() > 1:
         raise ValueError(f"ordinal_labels must be 1-d, got shape {tuple(lab_t.shape)}.")
-    lab = likelihood.check_labels(lab_t.reshape(-1))
+    lab = ordinal_labels(likelihood, lab_t.reshape(-1))
     if idx.numel() != lab.numel():
         raise ValueError(
             f"ordinal_indices and ordinal_labels must have the same length, got {idx.numel()} and {lab.numel()}."

@@ -32,6 +32,14 @@ def _model(X, idx, labels, pairs, link="logit", **kw):
     return OrdinalPreferenceGP(X, idx, labels, pairs, ordinal_likelihood=ordinal, preference_likelihood=pref, **kw)
 
 
+def _model32(X, idx, labels, pairs):
+    """``_model``'s float32 counterpart (likelihoods from plain numbers take the datapoints' dtype)."""
+    ordinal, pref = OrdinalLikelihood([-0.5, 0.0, 0.5], 0.1), PreferenceLikelihood(0.05)
+    return OrdinalPreferenceGP(
+        X.float(), idx, labels, pairs, ordinal_likelihood=ordinal, preference_likelihood=pref, utility_noise=1e-2
+    )
+
+
 def _neg_log_posterior(model, K_inv, f):
     """Independent objective: 0.5 f^T K^-1 f - log p(D | f), via the likelihoods' log_likelihood."""
     total = 0.5 * f @ K_inv @ f
@@ -43,7 +51,7 @@ def _neg_log_posterior(model, K_inv, f):
     return total
 
 
-def _scipy_map(model, K):
+def _scipy_map(model, K, x0=None):
     K_inv = torch.linalg.inv(K)
 
     def fun(x):
@@ -56,7 +64,8 @@ def _scipy_map(model, K):
         f = torch.tensor(x, dtype=D)
         return torch.autograd.functional.hessian(lambda t: _neg_log_posterior(model, K_inv, t), f).numpy()
 
-    res = minimize(fun, np.zeros(K.shape[0]), jac=True, hess=hess, method="trust-exact", options={"gtol": 1e-12})
+    x0 = np.zeros(K.shape[0]) if x0 is None else np.asarray(x0, dtype=float)
+    res = minimize(fun, x0, jac=True, hess=hess, method="trust-exact", options={"gtol": 1e-12})
     # trust-exact may stop at the rounding floor before gtol=1e-12: polish with plain dense
     # Newton steps in f (autograd gradient and Hessian), then check the gradient.
     x = res.x
@@ -224,12 +233,7 @@ def test_hyperparameter_change_invalidates_the_cached_map():
 def test_float32_supported_and_close_to_float64():
     X, idx, labels, pairs = _data()
     m64 = _model(X, idx, labels, pairs)
-    m32 = OrdinalPreferenceGP(
-        X.float(), idx, labels, pairs,
-        ordinal_likelihood=OrdinalLikelihood([-0.5, 0.0, 0.5], 0.1),
-        preference_likelihood=PreferenceLikelihood(0.05),
-        utility_noise=1e-2,
-    )
+    m32 = _model32(X, idx, labels, pairs)
     assert m32.utility.dtype == torch.float32
     assert m32.laplace_state().result.converged
     torch.testing.assert_close(m32.utility.double(), m64.utility, atol=2e-3, rtol=0)
@@ -371,3 +375,345 @@ def test_predict_with_reference_equals_the_q2_joint_posterior():
     assert torch.isfinite(Xc.grad).all()
     m2, c2 = model.predict_with_reference(Xc.detach().reshape(7, 1, 2), ref.unsqueeze(0))
     assert m2.shape == (7, 1, 2) and c2.shape == (7, 1, 2, 2)
+
+
+def test_lists_and_integer_tensors_give_a_float64_model():
+    # The README's float64 predict must work on a model built from plain Python data.
+    lists = OrdinalPreferenceGP([[0.1, 0.2], [0.7, 0.9], [0.4, 0.4]], [0, 1], [1, 3], [[1, 0]])
+    assert lists.dtype == torch.float64 and lists.datapoints[0, 0].item() == 0.1  # no float32 round trip
+    ints = OrdinalPreferenceGP(torch.tensor([[0, 1], [1, 0], [1, 1]]), [0, 1], [1, 3], [[1, 0]])
+    assert ints.dtype == torch.float64 and ints.utility.dtype == torch.float64
+    for model in (lists, ints):
+        mean, var = model.predict(torch.tensor([[0.5, 0.5]], dtype=torch.float64))
+        assert mean.dtype == var.dtype == torch.float64 and torch.isfinite(var).all()
+    # a float32 tensor keeps its dtype, and so does a float32 array
+    assert OrdinalPreferenceGP(torch.rand(3, 2)).dtype == torch.float32
+    assert OrdinalPreferenceGP(np.random.rand(3, 2).astype(np.float32)).dtype == torch.float32
+
+
+def test_dtype_mismatch_is_a_clear_error_and_float32_with_float32_works():
+    X, idx, labels, pairs = _data()
+    m64 = _model(X, idx, labels, pairs)
+    m32 = _model32(X, idx, labels, pairs)
+    X32, X64 = torch.rand(4, 2), torch.rand(4, 2, dtype=D)
+    for model, bad in ((m64, X32), (m32, X64)):
+        for call in (
+            lambda: model.predict(bad),
+            lambda: model.posterior(bad.unsqueeze(-2)),
+            lambda: model.predict_with_reference(bad, bad[0]),
+        ):
+            with pytest.raises(ValueError, match=f"X has dtype {bad.dtype} but the model computes in {model.dtype}"):
+                call()
+    mean, var = m32.predict(X32)
+    post = m32.posterior(X32.unsqueeze(-2))
+    m_ref, c_ref = m32.predict_with_reference(X32, X32[0].tolist())  # a list reference takes X's dtype
+    assert mean.dtype == post.mean.dtype == c_ref.dtype == torch.float32
+    torch.testing.assert_close(post.mean.reshape(-1), mean)
+    torch.testing.assert_close(c_ref[:, 0, 0], var)
+    # float32 agrees with float64 to float32 accuracy
+    mean64, var64 = m64.predict(X32.double())
+    torch.testing.assert_close(mean.double(), mean64, atol=5e-3, rtol=0)
+    torch.testing.assert_close(var.double(), var64, atol=5e-3, rtol=0)
+
+
+def test_model_call_in_eval_mode_is_the_posterior_and_likelihood_of_it_the_predictive():
+    from botorch.utils.probability.utils import ndtr
+
+    X, idx, labels, pairs = _data(n=10, n_o=10, m=8)
+    model = _model(X, idx, labels, pairs, link="probit")
+    Xt = torch.rand(6, 2, dtype=D, generator=torch.Generator().manual_seed(3))
+    # train mode (a new model's): the prior, as ExactGP's forward in training
+    assert model.training
+    prior = model(Xt)
+    torch.testing.assert_close(prior.mean, torch.zeros(6, dtype=D))
+    torch.testing.assert_close(prior.covariance_matrix, model.covar_module(Xt).to_dense().detach())
+    model.eval()
+    dist = model(Xt)
+    post = model.posterior(Xt).distribution
+    torch.testing.assert_close(dist.mean, post.mean)
+    torch.testing.assert_close(dist.covariance_matrix, post.covariance_matrix)
+    mean, var = model.predict(Xt)
+    # probit: P(y) = Phi((b_{y+1} - m) / sqrt(c^2 + v)) - Phi((b_y - m) / sqrt(c^2 + v)), by hand
+    lik = model.ordinal_likelihood
+    probs = lik(model(Xt)).probs.detach()
+    b = torch.cat([torch.tensor([-math.inf], dtype=D), lik.thresholds.detach(), torch.tensor([math.inf], dtype=D)])
+    cdf = ndtr((b - mean.unsqueeze(-1)) / torch.sqrt(lik.noise.detach() ** 2 + var).unsqueeze(-1))
+    torch.testing.assert_close(probs, cdf[:, 1:] - cdf[:, :-1], atol=1e-12, rtol=0)
+    pref = model.preference_likelihood
+    p_first = pref(model(Xt[:2])).probs.detach()
+    cov = post.covariance_matrix.detach()
+    d_var = cov[0, 0] + cov[1, 1] - 2 * cov[0, 1]
+    torch.testing.assert_close(p_first, ndtr((mean[0] - mean[1]) / torch.sqrt(pref.noise.detach()[0] ** 2 + d_var)))
+
+
+def test_likelihood_of_model_call_agrees_with_monte_carlo_over_the_laplace_posterior():
+    X, idx, labels, pairs = _data(n=10, n_o=10, m=8)
+    model = _model(X, idx, labels, pairs)  # logistic: the closed form goes through the probit mixture
+    model.eval()
+    Xt = torch.rand(5, 2, dtype=D, generator=torch.Generator().manual_seed(4))
+    probs = model.ordinal_likelihood(model(Xt)).probs.detach()
+    mean, var = model.predict(Xt)
+    g = torch.Generator().manual_seed(0)
+    f = mean + var.sqrt() * torch.randn(150_000, 5, dtype=D, generator=g)
+    mc = model.ordinal_likelihood.log_probs(f).exp().mean(0).detach()
+    torch.testing.assert_close(probs, mc, atol=5e-3, rtol=0)  # 4.5 MC standard errors
+    # the joint: P(first preferred) by Monte Carlo over the bivariate posterior
+    joint = model(Xt[:2])
+    s = joint.mean + torch.randn(150_000, 2, dtype=D, generator=g) @ torch.linalg.cholesky(joint.covariance_matrix).T
+    mc_pref = model.preference_likelihood.log_likelihood(s[:, 0] - s[:, 1]).exp().mean().detach()
+    torch.testing.assert_close(model.preference_likelihood(joint).probs.detach(), mc_pref, atol=5e-3, rtol=0)
+
+
+# ---------------------------------------------------------------------------- open likelihoods
+def _consistent_data(n=12, n_o=10, m=10, seed=0):
+    """Labels and preferences that agree with one utility (a unimodal posterior even for a
+    heavy-tailed link, checked by multi-start below)."""
+    g = torch.Generator().manual_seed(seed)
+    X = torch.rand(n, 2, generator=g, dtype=D)
+    f = torch.sin(3 * X[:, 0]) + X[:, 1] - 0.8
+    idx = torch.randperm(n, generator=g)[:n_o]
+    labels = torch.bucketize(f[idx], torch.tensor([-0.5, 0.0, 0.5], dtype=D))
+    pairs = torch.stack([torch.randperm(n, generator=g)[:2] for _ in range(m)]) if m else None
+    if m:
+        pairs = torch.where((f[pairs[:, 0]] >= f[pairs[:, 1]]).unsqueeze(-1), pairs, pairs.flip(-1))
+    return X, (idx if n_o else None), (labels if n_o else None), pairs
+
+
+def _dense_objective_derivatives(model, f):
+    """Gradient and Hessian of 0.5 f^T K^-1 f - log p(D | f) by autograd on dense matrices."""
+    with torch.no_grad():
+        K_inv = torch.linalg.inv(model.prior_covariance())
+    fun = lambda t: _neg_log_posterior(model, K_inv, t)  # noqa: E731
+    f = f.detach().clone().requires_grad_(True)
+    (grad,) = torch.autograd.grad(fun(f), f)
+    return grad, torch.autograd.functional.hessian(fun, f.detach())
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_custom_link_map_equals_independent_optimisation(case, make_link):
+    X, idx, labels, pairs = _consistent_data(**CASES[case])
+    model = _model(X, idx, labels, pairs, link=make_link("cauchy"))
+    with torch.no_grad():
+        K = model.prior_covariance()
+    L = torch.linalg.cholesky(K)
+    g = torch.Generator().manual_seed(1)
+    starts = [None] + [2 * L @ torch.randn(12, dtype=D, generator=g) for _ in range(2)]
+    for x0 in starts:  # every start reaches the same optimum: it is the MAP
+        torch.testing.assert_close(model.utility, _scipy_map(model, K, x0), atol=1e-6, rtol=0)
+    assert model.laplace_state().result.converged
+
+
+def test_custom_link_on_contradicting_data_reaches_a_local_map_through_damped_steps(make_link):
+    # Random labels and preferences: the Cauchy posterior is multimodal here and its
+    # curvature negative at the zero start, so the first Newton steps are damped.
+    X, idx, labels, pairs = _data()
+    model = _model(X, idx, labels, pairs, link=make_link("cauchy"))
+    from roial_torch.models.laplace import likelihood_derivatives
+
+    _, _, W0 = likelihood_derivatives(torch.zeros(12, dtype=D), model.feedback, model.ordinal_likelihood, model.preference_likelihood)
+    assert torch.diagonal(W0).min() < 0
+    assert model.laplace_state().result.converged
+    grad, hess = _dense_objective_derivatives(model, model.utility)
+    assert grad.abs().max() < 1e-8
+    assert torch.linalg.eigvalsh(hess).min() > 0  # a strict local minimum
+    torch.testing.assert_close(model.laplace_state().W, -torch.autograd.functional.hessian(
+        lambda t: -_neg_log_posterior(model, torch.zeros(12, 12, dtype=D), t), model.utility), atol=1e-8, rtol=1e-8)
+
+
+def test_custom_link_posterior_equals_dense_laplace(make_link):
+    X, idx, labels, pairs = _consistent_data(n=8, n_o=8, m=6)
+    model = _model(X, idx, labels, pairs, link=make_link("cauchy"), utility_noise=0.05)
+    X_test = torch.tensor([[0.1, 0.9], [0.5, 0.5], [0.95, 0.05], [0.3, 0.2]], dtype=D)
+    mean_ref, cov_ref = _dense_laplace(model, X_test)
+    post = model.posterior(X_test)
+    torch.testing.assert_close(post.mean.squeeze(-1), mean_ref, atol=1e-6, rtol=0)
+    torch.testing.assert_close(post.distribution.covariance_matrix, cov_ref, atol=1e-6, rtol=0)
+    mean, var = model.predict(X_test)
+    torch.testing.assert_close(var, torch.diagonal(cov_ref), atol=1e-6, rtol=0)
+
+
+class _NoDerivativesOrdinal(torch.nn.Module):
+    """The protocol's minimum: num_categories and log_likelihood (derivatives by autograd)."""
+
+    def __init__(self, inner):
+        super().__init__()
+        self.inner = inner
+        self.num_categories = inner.num_categories
+
+    def log_likelihood(self, f, labels):
+        return self.inner.log_likelihood(f, labels)
+
+
+class _NoDerivativesPreference(torch.nn.Module):
+    def __init__(self, inner):
+        super().__init__()
+        self.inner = inner
+
+    def log_likelihood(self, difference):
+        return self.inner.log_likelihood(difference)
+
+
+@pytest.mark.parametrize("link", ["logit", "probit"])
+def test_likelihoods_without_derivatives_agree_with_the_closed_form_built_ins(link):
+    from roial_torch.mlls import LaplaceMarginalLogLikelihood
+
+    X, idx, labels, pairs = _data(n=12)
+    built_in = _model(X, idx, labels, pairs, link=link)
+    generic = OrdinalPreferenceGP(
+        X, idx, labels, pairs,
+        ordinal_likelihood=_NoDerivativesOrdinal(built_in.ordinal_likelihood),
+        preference_likelihood=_NoDerivativesPreference(built_in.preference_likelihood),
+        utility_noise=1e-2,
+    )
+    # both solves stop within the Newton tolerance (1e-9 in whitened coordinates) of the MAP
+    torch.testing.assert_close(generic.utility, built_in.utility, atol=1e-8, rtol=0)
+    Xt = torch.rand(5, 2, dtype=D, generator=torch.Generator().manual_seed(1))
+    for a, b in zip(generic.predict(Xt), built_in.predict(Xt)):
+        torch.testing.assert_close(a, b, atol=1e-8, rtol=0)
+    # the evidence and its gradient (the autograd fallback stays differentiable)
+    values = []
+    for model in (built_in, generic):
+        model.covar_module.base_kernel.raw_lengthscale.grad = None
+        evidence = LaplaceMarginalLogLikelihood(model).log_evidence()
+        evidence.backward()
+        values.append((evidence.detach(), model.covar_module.base_kernel.raw_lengthscale.grad.clone()))
+    torch.testing.assert_close(values[0][0], values[1][0], atol=1e-8, rtol=0)
+    torch.testing.assert_close(values[0][1], values[1][1], atol=1e-7, rtol=1e-7)
+
+
+def test_likelihood_protocol_violations_are_named():
+    X = torch.rand(3, 2, dtype=D)
+    with pytest.raises(TypeError, match="torch.nn.Module"):
+        OrdinalPreferenceGP(X, ordinal_likelihood=object())
+    with pytest.raises(TypeError, match="no log_likelihood"):
+        OrdinalPreferenceGP(X, preference_likelihood=torch.nn.Linear(1, 1))
+    nameless = _NoDerivativesOrdinal(OrdinalLikelihood([-0.5, 0.5], 0.1))
+    nameless.num_categories = 1
+    with pytest.raises(TypeError, match="num_categories >= 2"):
+        OrdinalPreferenceGP(X, ordinal_likelihood=nameless)
+    minimal = OrdinalPreferenceGP(X, [0], [2], ordinal_likelihood=_NoDerivativesOrdinal(OrdinalLikelihood([-0.5, 0.5], 0.1)))
+    with pytest.raises(ValueError, match="0..2"):
+        minimal.condition_on_feedback(ordinal_indices=[1], ordinal_labels=[3])  # default label check
+    with pytest.raises(ValueError, match="observation_noise"):
+        minimal.fantasize(torch.rand(2, 1, 2, dtype=D), sampler=None)
+
+
+def test_information_gain_refuses_a_custom_link_by_name(make_link):
+    from roial_torch.acquisition import ROIInformationGain
+
+    X, idx, labels, pairs = _data()
+    model = _model(X, idx, labels, pairs, link=make_link("cauchy"))
+    acq = ROIInformationGain(model, previous_X=X[:1])
+    with pytest.raises(ValueError, match="link must be one of .*CauchyLink"):
+        acq(torch.rand(4, 1, 2, dtype=D))
+    # the exact discrete maximiser (named maximize or discrete_argmax, by version) refuses it too
+    argmax = getattr(acq, "discrete_argmax", None) or getattr(acq, "maximize")
+    with pytest.raises(ValueError, match="link must be one of .*CauchyLink"):
+        argmax(torch.rand(4, 2, dtype=D))
+
+
+# ---------------------------------------------------------------------------- incremental updates
+def _sequential_data(n, d=3, seed=0):
+    """A loop's data: one label per datapoint, a comparison of each with the previous one."""
+    g = torch.Generator().manual_seed(seed)
+    X = torch.rand(n, d, dtype=D, generator=g)
+    f = torch.sin(4 * X[:, 0]) + X[:, 1] - 0.5 * X[:, -1]
+    labels = torch.bucketize(f + 0.1 * torch.randn(n, dtype=D, generator=g), torch.tensor([-0.5, 0.0, 0.5], dtype=D))
+    i = torch.arange(n - 1)
+    better = f[1:] + 0.05 * torch.randn(n - 1, dtype=D, generator=g) > f[:-1]
+    pairs = torch.stack([torch.where(better, i + 1, i), torch.where(better, i, i + 1)], -1)
+    return X, labels, pairs
+
+
+def _assert_same_posterior(model, fresh, X_test, atol=1e-8):
+    a, b = model.laplace_state(), fresh.laplace_state()
+    torch.testing.assert_close(a.L, b.L, atol=1e-10, rtol=1e-10)
+    torch.testing.assert_close(a.f, b.f, atol=atol, rtol=0)
+    scale = b.M.abs().max()
+    torch.testing.assert_close(a.M / scale, b.M / scale, atol=atol, rtol=0)
+    for x, y in zip(model.predict(X_test), fresh.predict(X_test)):
+        torch.testing.assert_close(x, y, atol=atol, rtol=0)
+
+
+@pytest.mark.parametrize("link", ["logit", "probit", "cauchy"])
+def test_sequential_updates_reuse_the_parent_and_equal_fresh_solves(link, make_link, monkeypatch):
+    import roial_torch.models.ordinal_preference_gp as opg
+
+    X, labels, pairs = _sequential_data(150)
+    n0 = 135  # above CHORD_MIN_DATAPOINTS: chord steps too
+    model = _model(X[:n0], torch.arange(n0), labels[:n0], pairs[: n0 - 1], link=make_link(link), utility_noise=1e-4)
+    model.laplace_state()
+    fresh_factor = opg.prior_factor
+    calls = []
+    monkeypatch.setattr(opg, "prior_factor", lambda K: calls.append(1) or fresh_factor(K))
+    for n in range(n0, 150):  # 15 trials, one datapoint, its label and a comparison each
+        model = model.condition_on_feedback(X[n : n + 1], [n], labels[n : n + 1], pairs[n - 1 : n])
+        model.laplace_state()
+    assert calls == []  # no fresh Cholesky of K: every update extended the parent's
+    monkeypatch.setattr(opg, "prior_factor", fresh_factor)
+    fresh = _model(X, torch.arange(150), labels, pairs, link=make_link(link), utility_noise=1e-4)
+    _assert_same_posterior(model, fresh, torch.rand(20, 3, dtype=D, generator=torch.Generator().manual_seed(5)))
+    assert model.laplace_state().result.factorizations < fresh.laplace_state().result.factorizations
+
+
+def test_updates_of_every_kind_equal_fresh_solves():
+    X, labels, pairs = _sequential_data(14, d=2)
+    base = _model(X[:10], torch.arange(10), labels[:10], pairs[:9])
+    Xt = torch.rand(6, 2, dtype=D, generator=torch.Generator().manual_seed(2))
+    cases = {
+        "labels on existing datapoints": (None, [0, 4], [3, 0], None, X[:10], [0, 4], [3, 0], None),
+        "a comparison of existing datapoints": (None, None, None, [[2, 7]], X[:10], None, None, [[2, 7]]),
+        "several new datapoints": (X[10:13], [10, 12, 1], [1, 2, 0], [[11, 10], [12, 3]], X[:13], [10, 12, 1], [1, 2, 0], [[11, 10], [12, 3]]),
+        "a new datapoint without feedback": (X[10:11], None, None, None, X[:11], None, None, None),
+    }
+    for name, (x_new, idx, lab, comps, X_all, idx_all, lab_all, comps_all) in cases.items():
+        new = base.condition_on_feedback(x_new, idx, lab, comps)
+        cat = lambda a, b: a if b is None else torch.cat([a, torch.as_tensor(b)])  # noqa: E731
+        fresh = _model(X_all, cat(torch.arange(10), idx_all), cat(labels[:10], lab_all), cat(pairs[:9], comps_all))
+        _assert_same_posterior(new, fresh, Xt)
+        assert new._parent is None  # released once solved
+    empty = _model(torch.zeros(0, 2, dtype=D), None, None, None)
+    first = empty.condition_on_feedback(X[:2], [0, 1], labels[:2], [[1, 0]])
+    _assert_same_posterior(first, _model(X[:2], [0, 1], labels[:2], [[1, 0]]), Xt)
+
+
+def test_update_after_a_hyperparameter_change_solves_afresh():
+    X, labels, pairs = _sequential_data(12, d=2)
+    model = _model(X[:11], torch.arange(11), labels[:11], pairs[:10])
+    new = model.condition_on_feedback(X[11:], [11], labels[11:], pairs[10:])
+    new.ordinal_likelihood.noise = 0.2  # the parent's factors no longer apply
+    fresh = _model(X, torch.arange(12), labels, pairs)
+    fresh.ordinal_likelihood.noise = 0.2
+    _assert_same_posterior(new, fresh, torch.rand(5, 2, dtype=D))
+    # an input transform that learns its bounds from the data changes the old inputs too
+    from botorch.models.transforms.input import Normalize
+
+    scaled = _model(3 * X[:11], torch.arange(11), labels[:11], pairs[:10], input_transform=Normalize(d=2))
+    new = scaled.condition_on_feedback(3 * X[11:] + 1, [11], labels[11:], pairs[10:])
+    fresh = _model(torch.cat([3 * X[:11], 3 * X[11:] + 1]), torch.arange(12), labels, pairs, input_transform=Normalize(d=2))
+    _assert_same_posterior(new, fresh, torch.rand(5, 2, dtype=D))
+
+
+def test_float32_updates_equal_fresh_float32_solves():
+    X, labels, pairs = _sequential_data(150)
+    model = _model32(X[:140], torch.arange(140), labels[:140], pairs[:139])
+    for n in range(140, 150):
+        model = model.condition_on_feedback(X[n : n + 1].float(), [n], labels[n : n + 1], pairs[n - 1 : n])
+    fresh = _model32(X, torch.arange(150), labels, pairs)
+    assert model.laplace_state().result.converged
+    Xt = torch.rand(8, 3)
+    for x, y in zip(model.predict(Xt), fresh.predict(Xt)):
+        torch.testing.assert_close(x, y, atol=5e-3, rtol=0)  # the float32 Newton tolerance is 1e-3
+
+
+def test_condition_on_feedback_copies_hyperparameters_and_shares_priors_and_constraints():
+    X, labels, pairs = _sequential_data(8, d=2)
+    model = _model(X[:7], torch.arange(7), labels[:7], pairs[:6])
+    new = model.condition_on_feedback(X[7:], [7], labels[7:])
+    assert new.ordinal_likelihood is not model.ordinal_likelihood
+    assert new.covar_module.base_kernel.raw_lengthscale is not model.covar_module.base_kernel.raw_lengthscale
+    assert new.ordinal_likelihood.noise_prior is model.ordinal_likelihood.noise_prior
+    assert new.ordinal_likelihood.raw_noise_constraint is model.ordinal_likelihood.raw_noise_constraint
+    with torch.no_grad():
+        new.covar_module.base_kernel.raw_lengthscale.add_(1.0)
+    assert not torch.equal(new.covar_module.base_kernel.lengthscale, model.covar_module.base_kernel.lengthscale)
