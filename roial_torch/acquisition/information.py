@@ -19,67 +19,53 @@ Numerics (see ``docs/benchmark-information.md`` for the measured error and speed
 
 - Outcome marginals :math:`P(y)`, :math:`P(s)` are closed form: exact for the probit link,
   through the 4-component probit mixture of the logistic (error below 5e-6) otherwise.
-- Conditional entropies :math:`E[H(y \mid f)]`, :math:`E[H(s \mid \Delta)]` are 1-D Gaussian
-  expectations of functions that vanish farther than ~15 ``c_o`` from every threshold
-  (resp. ~25 ``c_p`` from 0); they are integrated by Gauss-Legendre on those windows
-  intersected with +-8 posterior standard deviations, in standardised coordinates (so a
-  posterior standard deviation of 1e-150 is as safe as one of 3).
+- Conditional entropies :math:`E[H(y \mid f)]`, :math:`E[H(s \mid \Delta)]` are Gaussian
+  expectations of fixed functions of the standardised latent value, tabulated once per
+  setting as bicubic splines (:mod:`~roial_torch.acquisition.expected_entropy`, interpolation
+  error below 1e-6 nats for every mean and every standard deviation from 0 to infinity):
+  a lookup of 16 coefficients per candidate instead of a quadrature.
 - The joint information uses :math:`I(f; s, y) = I(f; y) + I(f; s) - I(s; y)` (valid since
   ``s`` and ``y`` are conditionally independent given ``f``). Only the interaction
   :math:`I(s; y)` needs the bivariate posterior; it is computed exactly (probit) or under a
   2-component probit mixture of the logistic (max error 5e-4), consistently for all its
-  marginals, from bivariate normal orthant probabilities.
+  marginals, from bivariate normal orthant probabilities
+  (:mod:`~roial_torch.acquisition.bivariate_normal`, error below 1e-7, all thresholds of a
+  candidate in one pass).
+
+Measured against scrambled-Sobol Monte Carlo (2^20 samples, ``tests/acquisition``): within
+6e-4 nats (logit links; the interaction's 2-component mixture dominates), 2e-4 (probit).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from functools import lru_cache
 
-import numpy as np
 import torch
-from botorch.utils.probability.bvn import _bvnu_polar, _bvnu_taylor
-from botorch.utils.probability.utils import log_ndtr, ndtr
+from botorch.utils.probability.utils import ndtr
 from torch import Tensor
-from torch.nn.functional import softplus
 
-from roial_torch.vocabulary import check_feedback
+from roial_torch.acquisition.bivariate_normal import bivariate_normal_orthants
+from roial_torch.acquisition.expected_entropy import (
+    ordinal_entropy_table,
+    preference_entropy_table,
+)
 from roial_torch.likelihoods.links import (
     PROBIT_MIXTURE_SCALES,
     PROBIT_MIXTURE_WEIGHTS,
     validate_link,
 )
+from roial_torch.vocabulary import check_feedback
 
 #: 2-component probit mixture of the logistic, ``sigmoid(z) ~ sum_i w_i Phi(s_i z)``
 #: (fitted here; maximum absolute error 5.2e-4), used for the interaction term only.
 _INTERACTION_WEIGHTS = (0.43544116, 0.56455884)
 _INTERACTION_SCALES = (0.43526575, 0.76848086)
 
-_ORDINAL_NODES = 40  # Gauss-Legendre nodes for E[H(y | f)]
-_PREFERENCE_NODES = 6  # Gauss-Legendre nodes per panel for E[H(s | Delta)]
-#: Panel breakpoints for E[H(s | Delta)] in units of c_p (logistic tails decay like
-#: |z| e^{-|z|}, normal ones like e^{-z^2/2}).
-_PREFERENCE_BREAKS = {
-    "logit": (-25.0, -10.0, -4.0, 0.0, 4.0, 10.0, 25.0),
-    "probit": (-9.0, -3.0, 0.0, 3.0, 9.0),
-}
-_CHUNK = 2048  # candidates per block in argmax_ordinal_preference_information
+_CHUNK = 2048  # candidates per block (the arrays of a block stay in cache)
 _ARGMAX_FIRST = 64  # candidates evaluated in full first by argmax_ordinal_preference_information
-_ORDINAL_WINDOW = 15.0  # half-width around the outer thresholds, in units of c_o
-_SD_WINDOW = 8.0  # posterior standard deviations kept
-_SQRT_2PI = math.sqrt(2 * math.pi)
-
-
-@lru_cache(maxsize=None)
-def _leggauss_np(n: int) -> tuple[np.ndarray, np.ndarray]:
-    return np.polynomial.legendre.leggauss(n)
-
-
-def _leggauss(n: int, like: Tensor) -> tuple[Tensor, Tensor]:
-    x, w = _leggauss_np(n)
-    kw = {"dtype": like.dtype, "device": like.device}
-    return torch.as_tensor(x, **kw), torch.as_tensor(w, **kw)
+#: Slack (nats) of the pruning bounds of argmax_ordinal_preference_information against the
+#: rounding and rule errors of the values they bound (about 1e-6).
+_PRUNE_SLACK = 1e-5
 
 
 def _as(values: Sequence[float], like: Tensor) -> Tensor:
@@ -95,65 +81,30 @@ def _mixture(link: str, like: Tensor, *, interaction: bool = False) -> tuple[Ten
     return _as(PROBIT_MIXTURE_WEIGHTS, like), _as(PROBIT_MIXTURE_SCALES, like)
 
 
-def _entropy(p: Tensor) -> Tensor:
-    r"""Entropy :math:`-\sum p \log p` over the last dimension.
+def _entropy(p: Tensor, dim: int = -1) -> Tensor:
+    r"""Entropy :math:`-\sum p \log p` over ``dim``.
 
     Probabilities computed as differences may be ``-1e-17`` or exactly 0; they are clamped
     to ``[0, ...]`` (rounding) and ``log`` is taken of ``max(p, tiny)``, which keeps both
     the value and the gradient finite at ``p = 0`` (where ``p log p`` is continuous).
     """
     p = p.clamp_min(0)
-    return -(p * torch.log(p.clamp_min(torch.finfo(p.dtype).tiny))).sum(-1)
+    return -(p * torch.log(p.clamp_min(torch.finfo(p.dtype).tiny))).sum(dim)
 
 
 def _tail_to_probs(tail: Tensor, total: Tensor | None = None) -> Tensor:
-    """Category probabilities from ``P(y >= k)``, ``k = 1..r-1`` (last dim), ``P(y >= 0) = total``."""
-    first = torch.ones_like(tail[..., :1]) if total is None else total.unsqueeze(-1)
-    full = torch.cat([first, tail, torch.zeros_like(tail[..., :1])], dim=-1)
-    return full[..., :-1] - full[..., 1:]
+    """Category probabilities ``r x ...`` from ``P(y >= k)``, ``k = 1..r-1`` (first dim)."""
+    first = torch.ones_like(tail[:1]) if total is None else total.unsqueeze(0)
+    full = torch.cat([first, tail, torch.zeros_like(tail[:1])], dim=0)
+    return full[:-1] - full[1:]
 
 
-def _cdf(z: Tensor, link: str) -> Tensor:
-    return torch.sigmoid(z) if link == "logit" else ndtr(z)
-
-
-def _binary_entropy(z: Tensor, link: str) -> Tensor:
-    r"""Entropy of a Bernoulli with success probability ``g(z)``, in log space."""
-    if link == "logit":
-        # H = log(1 + e^{-|z|}) + |z| sigmoid(-|z|)
-        a = z.abs()
-        return softplus(-a) + a * torch.sigmoid(-a)
-    lp, lq = log_ndtr(z), log_ndtr(-z)
-    return -(lp.exp() * lp + lq.exp() * lq)
-
-
-def _sd(variance: Tensor) -> Tensor:
-    # tiny floor: the gradient of sqrt stays finite at a zero variance; the expectations
-    # below are even in the standard deviation, so their derivative vanishes there anyway.
-    return torch.sqrt(variance.clamp_min(torch.finfo(variance.dtype).tiny))
-
-
-def _window_nodes(mean: Tensor, sd: Tensor, breaks: Tensor, n: int, extra: Tensor | None = None):
-    r"""Composite Gauss-Legendre nodes for :math:`E[h(F)]`, :math:`F \sim N(m, s^2)`.
-
-    The panels ``[breaks[j], breaks[j+1]]`` (``breaks`` increasing, shape ``P+1``) are
-    intersected with ``[m - 8 s, m + 8 s]`` in standardised coordinates
-    ``t = (F - m)/s``, so that no ``1/s`` factor appears; each panel gets ``n`` nodes and
-    empty panels get zero weights. ``extra`` breakpoints (standardised, within +-8) are
-    merged in, so that a posterior much narrower than a panel is still resolved.
-
-    Returns:
-        Nodes ``F`` and weights including the normal density, both ``... x (P n)``.
-    """
-    x, w = _leggauss(n, mean)
-    t = ((breaks - mean.unsqueeze(-1)) / sd.unsqueeze(-1)).clamp(-_SD_WINDOW, _SD_WINDOW)
-    if extra is not None:  # breakpoints in standardised units, merged with ``breaks``
-        t = torch.cat([t, extra.expand(*t.shape[:-1], -1)], -1).sort(-1).values
-    t_lo, t_hi = t[..., :-1], t[..., 1:]  # ... x P, ordered since breaks are
-    half = (0.5 * (t_hi - t_lo)).unsqueeze(-1)
-    nodes = ((0.5 * (t_hi + t_lo)).unsqueeze(-1) + half * x).flatten(-2)
-    weights = (half * w).flatten(-2) * torch.exp(-0.5 * nodes * nodes) / _SQRT_2PI
-    return mean.unsqueeze(-1) + sd.unsqueeze(-1) * nodes, weights
+def _tails(z: Tensor, variance: Tensor, w: Tensor, s: Tensor) -> Tensor:
+    r""":math:`\sum_i w_i \Phi(s_i z / \sqrt{1 + s_i^2 v})` for standardised ``z`` (``K x ...``)."""
+    out = torch.zeros_like(z)
+    for wi, si in zip(w.tolist(), s.tolist()):
+        out = out + wi * ndtr(z * (si * torch.rsqrt(1 + si * si * variance)))
+    return out
 
 
 def _ordinal_entropies(
@@ -161,14 +112,12 @@ def _ordinal_entropies(
 ) -> tuple[Tensor, Tensor]:
     r"""``(H[P(y)], E[H(y | f)])`` for :math:`f \sim N(m, v)`, each of shape ``...``."""
     w, s = _mixture(link, mean)
-    # P(y >= k) = E[g((f - b_k)/c)] = sum_i w_i Phi(s_i (m - b_k) / sqrt(c^2 + s_i^2 v))
-    z = (mean.unsqueeze(-1) - thresholds).unsqueeze(-1) * s
-    z = z / torch.sqrt(noise * noise + s * s * variance.unsqueeze(-1).unsqueeze(-1))
-    marginal = _tail_to_probs((w * ndtr(z)).sum(-1))
-    breaks = torch.stack([thresholds[0] - _ORDINAL_WINDOW * noise, thresholds[-1] + _ORDINAL_WINDOW * noise])
-    f, weights = _window_nodes(mean, _sd(variance), breaks, _ORDINAL_NODES)
-    conditional = _entropy(_tail_to_probs(_cdf((f.unsqueeze(-1) - thresholds) / noise, link)))
-    return _entropy(marginal), (weights * conditional).sum(-1)
+    # P(y >= k) = E[g((f - b_k)/c)] = sum_i w_i Phi(s_i (m - b_k)/c / sqrt(1 + s_i^2 v / c^2))
+    z = (mean - thresholds.view(-1, *([1] * mean.dim()))) / noise
+    v = variance / (noise * noise)
+    marginal = _entropy(_tail_to_probs(_tails(z, v, w, s)), dim=0)
+    table, origin = ordinal_entropy_table(thresholds, noise, link)
+    return marginal, table((mean - origin) / noise, v)
 
 
 def _preference_entropies(
@@ -176,46 +125,13 @@ def _preference_entropies(
 ) -> tuple[Tensor, Tensor]:
     r"""``(H[P(s)], E[H(s | Delta)])`` for :math:`\Delta \sim N(m, v)`, each of shape ``...``."""
     w, s = _mixture(link, mean)
-    p = (w * ndtr(mean.unsqueeze(-1) * s / torch.sqrt(noise * noise + s * s * variance.unsqueeze(-1)))).sum(-1)
-    breaks = _as(_PREFERENCE_BREAKS[link], mean) * noise
-    extra = _as((-3.0, 0.0, 3.0), mean)
-    d, weights = _window_nodes(mean, _sd(variance), breaks, _PREFERENCE_NODES, extra)
-    marginal = _entropy(torch.stack([p, 1 - p], dim=-1))
-    return marginal, (weights * _binary_entropy(d / noise, link)).sum(-1)
+    z, v = mean / noise, variance / (noise * noise)
+    p = _tails(z, v, w, s)
+    marginal = _entropy(torch.stack([p, 1 - p]), dim=0)
+    return marginal, preference_entropy_table(link)(z, v)
 
 
-def _bvn_upper(r: Tensor, h: Tensor, k: Tensor) -> Tensor:
-    r"""Orthant probability :math:`P(X > h, Y > k)` of a standard bivariate normal.
-
-    Genz's (2004) schemes as in BoTorch's ``bvnu``, with node counts chosen per entry for
-    an absolute error below ~1e-7 instead of 5e-16 (8-node polar rule for
-    ``|r| < 0.925``, 6-node Taylor rule above); entries with ``h`` or ``k`` beyond +-8.5
-    (probability mass below 1e-17) are closed form.
-    """
-    out = torch.zeros_like(r)
-    big = 8.5
-    zero = (h > big) | (k > big)
-    h_free = (h < -big) & ~zero
-    k_free = (k < -big) & ~zero & ~h_free
-    both_free = h_free & (k < -big)
-    h_only = h_free & ~both_free
-    rest = ~(zero | h_free | k_free)
-    high = rest & (r.abs() >= 0.925)
-    low = rest & ~high
-    if both_free.any():
-        out = out.masked_fill(both_free, 1.0)
-    if h_only.any():
-        out = out.index_put((h_only,), ndtr(-k[h_only]))
-    if k_free.any():
-        out = out.index_put((k_free,), ndtr(-h[k_free]))
-    if low.any():
-        out = out.index_put((low,), _bvnu_polar(r[low], h[low], k[low], num_points=8))
-    if high.any():
-        out = out.index_put((high,), _bvnu_taylor(r[high], h[high], k[high], num_points=6))
-    return out
-
-
-def _interaction_information(
+def _interaction_tails(
     m1: Tensor,
     v1: Tensor,
     md: Tensor,
@@ -226,39 +142,49 @@ def _interaction_information(
     preference_noise: Tensor,
     ordinal_link: str,
     preference_link: str,
-) -> Tensor:
-    r"""Mutual information :math:`I(s; y)` of the two outcomes (shape ``...``).
+) -> tuple[Tensor, Tensor, Tensor]:
+    r"""``(P(s = 1), P(y >= k), P(s = 1, y >= k))`` under the interaction's mixtures.
 
-    With the mixtures :math:`g_o \approx \sum_i w_i \Phi(s_i\,\cdot)`,
-    :math:`g_p \approx \sum_j u_j \Phi(t_j\,\cdot)` (exact for probit),
+    With :math:`g_o \approx \sum_i w_i \Phi(s_i\,\cdot)`, :math:`g_p \approx \sum_j u_j
+    \Phi(t_j\,\cdot)` (exact for probit),
 
     .. math::
         P(s = 1, y \ge k) = \sum_{ij} w_i u_j\, P(U_i > 0, V_j > 0),\quad
         U_i = f(x) - b_k + \tfrac{c_o}{s_i}\epsilon_1,\ V_j = \Delta + \tfrac{c_p}{t_j}\epsilon_2,
 
     a bivariate normal orthant probability with correlation
-    :math:`\mathrm{Cov}(f(x), \Delta) / (\sigma_{U_i}\sigma_{V_j})`. ``P(y)`` and ``P(s)``
-    are taken from the same mixtures so that the result is the exact mutual information of
-    a (slightly perturbed) valid model, hence non-negative.
+    :math:`\mathrm{Cov}(f(x), \Delta) / (\sigma_{U_i}\sigma_{V_j})`; the ``r - 1``
+    thresholds of one pair ``(i, j)`` share that correlation and are computed in one pass.
+
+    Args:
+        m1, v1, md, vd, cov: ``C`` means and variances of ``f(x)`` and ``Delta`` and their
+            covariance.
+
+    Returns:
+        ``C``, ``(r-1) x C`` and ``(r-1) x C`` probabilities.
     """
     wo, so = _mixture(ordinal_link, m1, interaction=True)
     wp, sp = _mixture(preference_link, m1, interaction=True)
-    su = torch.sqrt(v1.unsqueeze(-1) + (ordinal_noise / so) ** 2)  # ... x Ko
-    sv = torch.sqrt(vd.unsqueeze(-1) + (preference_noise / sp) ** 2)  # ... x Kp
-    h = (thresholds - m1.unsqueeze(-1)).unsqueeze(-1) / su.unsqueeze(-2)  # ... x (r-1) x Ko
-    k = -md.unsqueeze(-1) / sv  # ... x Kp
-    rho = cov.unsqueeze(-1).unsqueeze(-1) / (su.unsqueeze(-1) * sv.unsqueeze(-2))  # ... x Ko x Kp
-    shape = (*h.shape, sp.shape[0])  # ... x (r-1) x Ko x Kp
-    hh = h.unsqueeze(-1).expand(shape)
-    kk = k.unsqueeze(-2).unsqueeze(-2).expand(shape)
-    rr = rho.unsqueeze(-3).expand(shape)
-    orthant = _bvn_upper(rr.reshape(-1), hh.reshape(-1), kk.reshape(-1)).reshape(shape)
-    joint_tail = (orthant * wo.unsqueeze(-1) * wp).sum((-1, -2))  # P(s=1, y >= k)
-    p_s = (wp * ndtr(-k)).sum(-1)
-    p_y = _tail_to_probs((wo * ndtr(-h)).sum(-1))
+    su = torch.sqrt(v1 + (ordinal_noise / so).unsqueeze(-1) ** 2)  # I x C
+    sv = torch.sqrt(vd + (preference_noise / sp).unsqueeze(-1) ** 2)  # J x C
+    h = (thresholds.view(-1, 1, 1) - m1) / su  # K x I x C
+    k = -md / sv  # J x C
+    rho = cov / (su.unsqueeze(1) * sv)  # I x J x C
+    I, J = su.shape[0], sv.shape[0]
+    orthants = bivariate_normal_orthants(h.unsqueeze(2), k, rho)  # K x I x J x C
+    weights = (wo.unsqueeze(-1) * wp).view(1, I, J, 1)
+    joint_tail = (orthants * weights).sum((1, 2))
+    p_s = (wp.unsqueeze(-1) * ndtr(-k)).sum(0)
+    y_tail = (wo.view(1, I, 1) * ndtr(-h)).sum(1)
+    return p_s, y_tail, joint_tail
+
+
+def _mutual_information(p_s: Tensor, y_tail: Tensor, joint_tail: Tensor) -> Tensor:
+    r""":math:`I(s; y)` from ``P(s = 1)``, ``P(y >= k)`` and ``P(s = 1, y >= k)`` (first dim ``k``)."""
+    p_y = _tail_to_probs(y_tail)
     p_s1y = _tail_to_probs(joint_tail, total=p_s)
-    h_sy = _entropy(torch.cat([p_s1y, p_y - p_s1y], dim=-1))
-    return _entropy(torch.stack([p_s, 1 - p_s], dim=-1)) + _entropy(p_y) - h_sy
+    h_sy = _entropy(torch.cat([p_s1y, p_y - p_s1y], dim=0), dim=0)
+    return _entropy(torch.stack([p_s, 1 - p_s]), dim=0) + _entropy(p_y, dim=0) - h_sy
 
 
 def _check_feedback(feedback: Sequence[str]) -> tuple[bool, bool]:
@@ -344,9 +270,9 @@ def ordinal_preference_information(
                      - E\big[H(s \mid \Delta)\big]
                    = I(f; y) + I(f; s) - I(s; y).
 
-    ``I(f; y)`` and ``I(f; s)`` are 1-D quantities (closed-form marginals, Gauss-Legendre
+    ``I(f; y)`` and ``I(f; s)`` are 1-D quantities (closed-form marginals, tabulated
     conditional entropies); the interaction ``I(s; y)`` uses bivariate normal orthant
-    probabilities (see :func:`_interaction_information`). It is clamped to
+    probabilities (see :func:`_interaction_tails`). It is clamped to
     ``[0, min(I(f; y), I(f; s))]``, which are exact bounds it can only miss by its own
     approximation error, so that always
     ``max(I(f;y), I(f;s)) <= I(f; s, y) <= I(f;y) + I(f;s)``.
@@ -375,31 +301,25 @@ def ordinal_preference_information(
         ... )  # shape 1
     """
     use_ordinal, use_preference = _check_feedback(feedback)
-    batch = torch.broadcast_shapes(mean.shape[:-1], covariance.shape[:-2]) if mean.dim() and covariance.dim() > 1 else None
-    if batch is not None and math.prod(batch) > _CHUNK:
-        # large batches in blocks whose quadrature arrays stay in cache
-        flat_m = mean.expand(*batch, mean.shape[-1]).reshape(-1, mean.shape[-1])
-        flat_c = covariance.expand(*batch, *covariance.shape[-2:]).reshape(-1, *covariance.shape[-2:])
-        parts = [
-            ordinal_preference_information(
-                m, c, thresholds, ordinal_noise, preference_noise,
-                ordinal_link=ordinal_link, preference_link=preference_link, feedback=feedback,
-            )
-            for m, c in zip(flat_m.split(_CHUNK), flat_c.split(_CHUNK))
-        ]
-        return torch.cat(parts).reshape(batch)
     terms = _Terms(mean, covariance, thresholds, ordinal_noise, preference_noise, ordinal_link, preference_link)
-    info_y = terms.ordinal() if use_ordinal else None
-    info_s = terms.preference() if use_preference else None
+    blocks = terms.blocks()
+    info_y = torch.cat([terms.ordinal(b) for b in blocks]) if use_ordinal else None
+    info_s = torch.cat([terms.preference(b) for b in blocks]) if use_preference else None
     if info_s is None:
-        return info_y
-    if info_y is None:
-        return info_s
-    return terms.joint(info_y, info_s)
+        out = info_y
+    elif info_y is None:
+        out = info_s
+    else:
+        out = torch.cat([terms.joint(info_y[b], info_s[b], b) for b in blocks])
+    return out.reshape(terms.batch)
 
 
 class _Terms:
-    """Shared preprocessing of the bivariate posterior and the three information terms."""
+    """Shared preprocessing of the bivariate posterior and the three information terms.
+
+    The batch is flattened to ``C`` candidates; each term takes a block of indices (a
+    slice or an index tensor) so that its arrays stay in cache.
+    """
 
     def __init__(self, mean, covariance, thresholds, ordinal_noise, preference_noise, ordinal_link, preference_link):
         validate_link(ordinal_link)
@@ -412,32 +332,56 @@ class _Terms:
         self.thresholds = thresholds.to(mean)
         _check_inputs(self.thresholds, self.ordinal_noise, self.preference_noise)
         self.links = (ordinal_link, preference_link)
-        batch = torch.broadcast_shapes(mean.shape[:-1], covariance.shape[:-2])
-        mean = mean.expand(*batch, 2)
-        covariance = covariance.expand(*batch, 2, 2)
-        self.m1, m2 = mean[..., 0], mean[..., 1]
-        self.v1, v2 = covariance[..., 0, 0], covariance[..., 1, 1]
-        self.c12 = 0.5 * (covariance[..., 0, 1] + covariance[..., 1, 0])
+        self.batch = torch.broadcast_shapes(mean.shape[:-1], covariance.shape[:-2])
+        mean = mean.expand(*self.batch, 2).reshape(-1, 2)
+        covariance = covariance.expand(*self.batch, 2, 2).reshape(-1, 2, 2)
+        self.m1, m2 = mean[:, 0], mean[:, 1]
+        self.v1, v2 = covariance[:, 0, 0], covariance[:, 1, 1]
+        c12 = 0.5 * (covariance[:, 0, 1] + covariance[:, 1, 0])
         self.md = self.m1 - m2
-        self.vd = (self.v1 + v2 - 2 * self.c12).clamp_min(0)  # rounding can make it -1e-17
+        self.vd = (self.v1 + v2 - 2 * c12).clamp_min(0)  # rounding can make it -1e-17
+        self.cov = self.v1 - c12  # Cov(f(x), Delta)
 
-    def ordinal(self, idx=Ellipsis) -> Tensor:
+    def blocks(self) -> list[slice]:
+        n = self.m1.shape[0]
+        return [slice(i, min(i + _CHUNK, n)) for i in range(0, max(n, 1), _CHUNK)]
+
+    def ordinal(self, idx=slice(None)) -> Tensor:
         marginal, conditional = _ordinal_entropies(
             self.m1[idx], self.v1[idx], self.thresholds, self.ordinal_noise, self.links[0]
         )
         return (marginal - conditional).clamp_min(0)
 
-    def preference(self, idx=Ellipsis) -> Tensor:
+    def preference(self, idx=slice(None)) -> Tensor:
         marginal, conditional = _preference_entropies(self.md[idx], self.vd[idx], self.preference_noise, self.links[1])
         return (marginal - conditional).clamp_min(0)
 
-    def joint(self, info_y: Tensor, info_s: Tensor, idx=Ellipsis) -> Tensor:
-        info_sy = _interaction_information(
-            self.m1[idx], self.v1[idx], self.md[idx], self.vd[idx], (self.v1 - self.c12)[idx],
-            self.thresholds, self.ordinal_noise, self.preference_noise, *self.links,
+    def interaction(self, idx=slice(None), thresholds: Tensor | None = None) -> Tensor:
+        r""":math:`I(s; y)`, or :math:`I(s; 1[y \ge k])` for per-candidate ``thresholds`` ``1 x C``."""
+        b = self.thresholds.view(-1, 1) if thresholds is None else thresholds
+        tails = _interaction_tails(
+            self.m1[idx], self.v1[idx], self.md[idx], self.vd[idx], self.cov[idx],
+            b, self.ordinal_noise, self.preference_noise, *self.links,
         )
-        info_sy = torch.minimum(info_sy.clamp_min(0), torch.minimum(info_y, info_s))
+        return _mutual_information(*tails)
+
+    def joint(self, info_y: Tensor, info_s: Tensor, idx=slice(None)) -> Tensor:
+        info_sy = torch.minimum(self.interaction(idx).clamp_min(0), torch.minimum(info_y, info_s))
         return info_y + info_s - info_sy
+
+    def joint_upper_bound(self, info_y: Tensor, info_s: Tensor, idx: Tensor) -> Tensor:
+        r"""An upper bound on :meth:`joint` at a quarter of its cost (``r = 5``).
+
+        Coarsening ``y`` to the binary outcome ``1[y >= k]`` can only lose information
+        (data processing), so :math:`I(s; 1[y \ge k]) \le I(s; y)` for the same (mixture)
+        joint distribution, and ``joint`` decreases in the interaction: one orthant per
+        mixture pair instead of ``r - 1``. ``k`` is the threshold nearest to the mean,
+        where the binary label carries most of the label's information.
+        """
+        m1 = self.m1[idx]
+        nearest = (self.thresholds.unsqueeze(-1) - m1).abs().argmin(0)
+        coarse = self.interaction(idx, self.thresholds[nearest].unsqueeze(0))
+        return info_y + info_s - torch.minimum(coarse.clamp_min(0), torch.minimum(info_y, info_s))
 
 
 def argmax_ordinal_preference_information(
@@ -452,12 +396,20 @@ def argmax_ordinal_preference_information(
 ) -> tuple[int, Tensor]:
     r"""The maximiser of :func:`ordinal_preference_information` over ``N`` candidates, exactly.
 
-    The joint value lies in ``[max(I(f;y), I(f;s)), I(f;y) + I(f;s)]`` (the interaction is
-    clamped to ``[0, min(I(f;y), I(f;s))]``), so a candidate whose upper bound is below the
-    best lower bound cannot be the maximiser: the costly interaction term (bivariate orthant
-    probabilities) is computed only for the others. The returned index and value are those
-    of ``ordinal_preference_information(...).argmax()`` (ties aside), typically at a fraction
-    of the cost when many candidates carry little information.
+    Branch and bound on the costly term, the interaction :math:`I(s; y)` (bivariate orthant
+    probabilities, ``4 (r - 1)`` per candidate), with two upper bounds on the joint value
+    ``J = I(f;y) + I(f;s) - I(s;y)`` (the interaction clamped to ``[0, min(I(f;y), I(f;s))]``):
+
+    1. ``U_0 = I(f;y) + I(f;s)``, from the tabulated single-feedback terms (cheap);
+    2. ``U_1 = U_0 - I(s; 1[y >= k])`` for the threshold ``k`` nearest to the mean
+       (:meth:`_Terms.joint_upper_bound`: 4 orthants per candidate, data processing).
+
+    The exact ``J`` of the ``64`` best ``U_0`` gives a first incumbent; ``U_1`` is computed
+    only where ``U_0`` reaches it, and ``J`` only where ``U_1`` does, in decreasing order of
+    ``U_1`` and in blocks, stopping as soon as no remaining bound reaches the incumbent. A
+    slack of ``1e-5`` nats covers the rule errors of the bounded values, so the returned
+    index and value are those of ``ordinal_preference_information(...).argmax()`` unless two
+    candidates tie within it. The cost follows the candidates that can win, not ``N``.
 
     Args:
         mean: ``N x 2`` means of ``(f(x), f(x_p))``.
@@ -471,20 +423,30 @@ def argmax_ordinal_preference_information(
     if mean.dim() != 2 or mean.shape[0] < 1:
         raise ValueError(f"mean must be N x 2 with N >= 1, got shape {tuple(mean.shape)}.")
     terms = _Terms(mean, covariance, thresholds, ordinal_noise, preference_noise, ordinal_link, preference_link)
-    # in chunks: the quadrature arrays of a chunk stay in cache (measured ~1.4x faster)
-    blocks = torch.arange(mean.shape[0], device=mean.device).split(_CHUNK)
+    blocks = terms.blocks()
     info_y = torch.cat([terms.ordinal(b) for b in blocks])
     info_s = torch.cat([terms.preference(b) for b in blocks])
     upper = info_y + info_s
-    # the exact value of the most promising few gives a much better lower bound than
-    # max(I(f;y), I(f;s)); then only candidates whose upper bound reaches it are evaluated
     first = upper.topk(min(_ARGMAX_FIRST, upper.numel())).indices
     joint_first = terms.joint(info_y[first], info_s[first], first)
-    lower = torch.maximum(joint_first.max(), torch.maximum(info_y, info_s).max())
-    rest = upper >= lower
-    rest[first] = False
-    others = rest.nonzero().flatten()
-    candidates = torch.cat([first, others])
-    joint = torch.cat([joint_first, *(terms.joint(info_y[b], info_s[b], b) for b in others.split(_CHUNK))])
-    best = int(joint.argmax())
-    return int(candidates[best]), joint[best]
+    best_at = int(joint_first.argmax())
+    best_index, best_value = int(first[best_at]), joint_first[best_at]
+    open_ = upper + _PRUNE_SLACK >= best_value
+    open_[first] = False
+    others = open_.nonzero().flatten()
+    if others.numel() == 0:
+        return best_index, best_value
+    bound = torch.cat([terms.joint_upper_bound(info_y[b], info_s[b], b) for b in others.split(_CHUNK)])
+    order = bound.argsort(descending=True)
+    others, bound = others[order], bound[order]
+    start = 0
+    while start < others.numel() and float(bound[start]) + _PRUNE_SLACK >= float(best_value):
+        stop = start + _ARGMAX_FIRST
+        # the open candidates of this block only
+        block = others[start:stop][bound[start:stop] + _PRUNE_SLACK >= best_value]
+        values = terms.joint(info_y[block], info_s[block], block)
+        at = int(values.argmax())
+        if values[at] > best_value:
+            best_index, best_value = int(block[at]), values[at]
+        start = stop
+    return best_index, best_value
