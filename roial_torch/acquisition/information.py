@@ -159,6 +159,7 @@ def _interaction_tails(
     Args:
         m1, v1, md, vd, cov: ``C`` means and variances of ``f(x)`` and ``Delta`` and their
             covariance.
+        thresholds: ``K x 1`` thresholds, or ``K x C`` per candidate.
 
     Returns:
         ``C``, ``(r-1) x C`` and ``(r-1) x C`` probabilities.
@@ -167,7 +168,7 @@ def _interaction_tails(
     wp, sp = _mixture(preference_link, m1, interaction=True)
     su = torch.sqrt(v1 + (ordinal_noise / so).unsqueeze(-1) ** 2)  # I x C
     sv = torch.sqrt(vd + (preference_noise / sp).unsqueeze(-1) ** 2)  # J x C
-    h = (thresholds.view(-1, 1, 1) - m1) / su  # K x I x C
+    h = (thresholds.unsqueeze(1) - m1) / su  # K x I x C
     k = -md / sv  # J x C
     rho = cov / (su.unsqueeze(1) * sv)  # I x J x C
     I, J = su.shape[0], sv.shape[0]

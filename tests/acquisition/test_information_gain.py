@@ -367,11 +367,14 @@ def test_hash_uniform_edge_cases():
     assert not torch.equal(hash_uniform(X, seed=2**40), hash_uniform(X, seed=0))
 
 
-def test_maximize_equals_the_argmax_of_forward():
-    model = _model_3d()
-    g = torch.Generator().manual_seed(7)
-    X = torch.rand(3000, 3, generator=g, dtype=D)
-    for prev, lam in [(torch.rand(1, 3, generator=g, dtype=D), -0.45), (torch.rand(1, 3, generator=g, dtype=D), None), (None, 0.45)]:
+@pytest.mark.parametrize("n, seed", [(12, 0), (30, 1), (30, 2), (60, 3)])
+def test_maximize_equals_the_argmax_of_forward(n, seed):
+    model = _model_3d(n, seed)
+    g = torch.Generator().manual_seed(7 + seed)
+    # random candidates plus the datapoints themselves (posterior sd ~ 0, x = x_prev)
+    X = torch.cat([torch.rand(3000, 3, generator=g, dtype=D), model.datapoints])
+    settings = [(model.datapoints[-1:], -0.45), (torch.rand(1, 3, generator=g, dtype=D), None), (None, 0.45)]
+    for prev, lam in settings:
         acqf = ROIInformationGain(model, prev, roi_lambda=lam)
         with torch.no_grad():
             values = acqf(X.unsqueeze(-2))
