@@ -9,6 +9,8 @@ import pytest
 import torch
 
 from roial_torch.acquisition.information import (
+    _Terms,
+    argmax_ordinal_preference_information,
     ordinal_information,
     ordinal_preference_information,
 )
@@ -206,8 +208,6 @@ def test_bad_link_and_shapes():
 
 @pytest.mark.parametrize("link", ["logit", "probit"])
 def test_pruning_bounds_and_exact_argmax(link):
-    from roial_torch.acquisition.information import _Terms, argmax_ordinal_preference_information
-
     mean, cov = _posteriors(600, seed=21, sd_range=(1e-4, 3.0))
     args = (*_args(), link, link)
     terms = _Terms(mean, cov, *args)
