@@ -1,6 +1,23 @@
-"""Timing and accuracy of ``ordinal_preference_information`` (float64, CPU).
+"""Timing and accuracy of the ROI information gain, against a baseline revision (CPU).
 
-Run: ``python benchmarks/bench_information.py``
+Run: ``python benchmarks/bench_information.py [--threads 1] [--repeats 7] [--baseline REV]``
+
+The model is the loop's own after ``n`` trials at random actions of the paper's 3-D
+8,000-action grid (``unit_grid(3, 20)``), answered by a simulated user (GP-prior utility,
+lengthscale 0.15, 5 categories, c_o = 0.1, c_p = 0.02; ``benchmarks/bench_loop.py``'s
+setting), with the last trial's action as the previous action (both feedbacks). For each
+``n`` and each candidate set (500 random actions, all 8,000) it times
+
+- ``forward``: ``ROIInformationGain(model, x_prev)(X)``, every value;
+- ``maximize``: ``ROIInformationGain(model, x_prev, roi_lambda=-0.45).maximize(X)``, the
+  exact discrete maximiser the loop uses;
+- the joint posterior alone (``joint_posterior``, the model's part of both),
+
+for this checkout and for the baseline revision's ``information.py`` (loaded with ``git
+show``; the same posterior, the same ROI rule, its numerics). Medians and minima over
+``repeats`` runs after a warm-up (which builds the entropy tables once), and the ratio of
+the medians, measured in the same process. Then the accuracy of both against
+scrambled-Sobol Monte Carlo (``tests/acquisition/test_information.py``).
 """
 
 from __future__ import annotations
@@ -8,104 +25,138 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import pathlib
+import platform
 import statistics
+import subprocess
 import time
+import types
 
 import torch
 
-from roial_torch.acquisition.information import ordinal_preference_information
+import roial_torch.acquisition.information as current
+from roial_torch.acquisition import ROIInformationGain
+from roial_torch.loop import ROIAL
+from roial_torch.simulation import GPPriorLandscape, SimulatedUser
+from roial_torch.spaces import unit_grid
 
-DT = torch.float64
-B5 = torch.cumsum(torch.tensor([-0.5, 0.4, 0.4, 0.4], dtype=DT), 0)
-CO, CP = torch.tensor(0.1, dtype=DT), torch.tensor(0.02, dtype=DT)
-
-
-def posteriors(n, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    sd = 0.05 + 0.95 * torch.rand(n, 2, generator=g, dtype=DT)
-    rho = 1.8 * torch.rand(n, generator=g, dtype=DT) - 0.9
-    mean = -1.5 + 3 * torch.rand(n, 2, generator=g, dtype=DT)
-    off = rho * sd[:, 0] * sd[:, 1]
-    cov = torch.stack([torch.stack([sd[:, 0] ** 2, off], -1), torch.stack([off, sd[:, 1] ** 2], -1)], -2)
-    return mean, cov
+ROOT = pathlib.Path(__file__).parents[1]
+#: The last revision before the tables and the own orthant (issue 12).
+BASELINE = "9c47e3c"
 
 
-def acquisition_table(repeats=7):
-    """The whole acquisition on a model with 80 datapoints: posterior + numerics (+ ROI)."""
-    from roial_torch.acquisition import ROIInformationGain
-    from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
-    from roial_torch.models import OrdinalPreferenceGP
+def load_baseline(rev: str) -> types.ModuleType:
+    source = subprocess.run(
+        ["git", "-C", str(ROOT), "show", f"{rev}:roial_torch/acquisition/information.py"],
+        capture_output=True, text=True, check=True,
+    ).stdout
+    module = types.ModuleType(f"information_at_{rev}")
+    exec(compile(source, module.__name__, "exec"), module.__dict__)
+    return module
 
-    g = torch.Generator().manual_seed(0)
-    n = 80
-    X = torch.rand(n, 3, generator=g, dtype=torch.float64)
-    f = torch.sin(4 * X[:, 0]) + X[:, 1] - X[:, 2]
-    labels = torch.bucketize(f, B5)
-    comps = torch.stack([torch.arange(1, n), torch.arange(0, n - 1)], -1)
-    comps = torch.where((f[comps[:, 0]] >= f[comps[:, 1]]).unsqueeze(-1), comps, comps.flip(-1))
-    model = OrdinalPreferenceGP(
-        X, torch.arange(n), labels, comps,
-        ordinal_likelihood=OrdinalLikelihood(B5, CO), preference_likelihood=PreferenceLikelihood(CP),
-        utility_noise=0.01,
+
+def loop_model(n: int, seed: int = 0):
+    """The loop's model after ``n`` random trials, its 8,000 unit-cube actions and x_prev."""
+    space = unit_grid(3, 20)
+    user = SimulatedUser(GPPriorLandscape(3, lengthscale=0.15, seed=seed), seed=seed, space=space)
+    loop = ROIAL(
+        space, thresholds=(-0.5, -0.1, 0.3, 0.7), ordinal_noise=0.1, preference_noise=0.02,
+        lengthscales=0.15, utility_noise=0.01, roi_lambda=-0.45, subset_size="all", seed=seed,
     )
-    model.covar_module.base_kernel.lengthscale = torch.full((1, 3), 0.15, dtype=torch.float64)
-    model.utility
-    print(f"\nwhole acquisition, model with {n} datapoints (3-D), previous action given, float64:")
-    print(f"{'candidates':>10} | {'forward (all values)':>20} | {'maximize, lambda=-0.45':>22} | {'in ROI':>6}")
-    for N in (500, 8000, 40000):
-        C = torch.rand(N, 3, generator=g, dtype=torch.float64)
-        acq = ROIInformationGain(model, X[-1:], roi_lambda=-0.45)
-        free = ROIInformationGain(model, X[-1:])
-        times = {}
-        with torch.no_grad():
-            for name, fn in (("forward", lambda: free(C.unsqueeze(-2))), ("maximize", lambda: acq.maximize(C))):
-                fn()
-                ts = []
-                for _ in range(repeats):
-                    t = time.perf_counter()
-                    out = fn()
-                    ts.append(time.perf_counter() - t)
-                times[name] = statistics.median(ts) * 1e3
-                if name == "maximize":
-                    inside = out[2]
-        print(f"{N:>10} | {times['forward']:>17.1f} ms | {times['maximize']:>19.1f} ms | {inside:>6}")
-    print("goal: 8,000 candidates in under 50 ms")
+    prev = None
+    for x in space.sample(n, generator=seed):
+        pref = None if prev is None else ("better" if user.prefer(x, prev) else "worse")
+        loop.observe(x, ordinal=user.label(x), preference=pref)
+        prev = x
+    return loop.model, loop._unit_candidates, loop._previous_unit().unsqueeze(0)
 
 
-def main(repeats=7):
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    print("torch threads:", torch.get_num_threads())
-    print(f"{'candidates':>10} | {'ordinal only':>12} | {'preference only':>15} | {'both':>8}")
-    for n in (500, 8000, 40000):
-        mean, cov = posteriors(n)
-        row = []
-        for fb in (("ordinal",), ("preference",), ("ordinal", "preference")):
-            ordinal_preference_information(mean, cov, B5, CO, CP, feedback=fb)
-            ts = []
-            for _ in range(repeats):
-                t = time.perf_counter()
-                ordinal_preference_information(mean, cov, B5, CO, CP, feedback=fb)
-                ts.append(time.perf_counter() - t)
-            row.append(statistics.median(ts) * 1e3)
-        print(f"{n:>10} | {row[0]:>9.1f} ms | {row[1]:>12.1f} ms | {row[2]:>5.1f} ms")
-    print("reference: about 0.6 s per trial for 500 candidates with 1000 MC samples per "
-          "candidate in the paper's code")
-    path = pathlib.Path(__file__).parents[1] / "tests" / "acquisition" / "test_information.py"
+def timed(fn, repeats: int) -> tuple[float, float]:
+    fn()
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts) * 1e3, min(ts) * 1e3
+
+
+def numerics_args(acq: ROIInformationGain, mean, cov):
+    o, p = acq.model.ordinal_likelihood, acq.model.preference_likelihood
+    return (mean, cov, o.thresholds, o.noise.reshape(()), p.noise.reshape(())), {
+        "ordinal_link": o.link, "preference_link": p.link,
+    }
+
+
+def baseline_forward(module, acq, X):
+    mean, cov = acq.joint_posterior(X.unsqueeze(-2))
+    args, kw = numerics_args(acq, mean, cov)
+    return module.ordinal_preference_information(*args, **kw)
+
+
+def baseline_maximize(module, acq, X):
+    """``ROIInformationGain.maximize`` with the baseline's numerics (same posterior and ROI)."""
+    mean, cov = acq.joint_posterior(X.unsqueeze(-2))
+    inside = (acq._roi_margin(mean[..., 0], cov[..., 0, 0]) > 0).nonzero().flatten()
+    args, kw = numerics_args(acq, mean[inside], cov[inside])
+    best, value = module.argmax_ordinal_preference_information(*args, **kw)
+    return int(inside[best]), float(value), int(inside.numel())
+
+
+def speed_table(baseline, trials, repeats) -> None:
+    print("| n | candidates | in ROI | posterior ms | forward ms (base) | forward ms (new) | ratio | "
+          "maximize ms (base) | maximize ms (new) | ratio |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    g = torch.Generator().manual_seed(1)
+    for n in trials:
+        model, U, x_prev = loop_model(n)
+        free = ROIInformationGain(model, x_prev)
+        roi = ROIInformationGain(model, x_prev, roi_lambda=-0.45)
+        for X in (U[torch.randperm(U.shape[0], generator=g)[:500]], U):
+            with torch.no_grad():
+                new_best = roi.maximize(X)
+                post = timed(lambda: free.joint_posterior(X.unsqueeze(-2)), repeats)
+                fb = timed(lambda: baseline_forward(baseline, free, X), repeats)
+                fn = timed(lambda: free(X.unsqueeze(-2)), repeats)
+                mb = timed(lambda: baseline_maximize(baseline, roi, X), repeats)
+                mn = timed(lambda: roi.maximize(X), repeats)
+            print(f"| {n} | {X.shape[0]} | {new_best[2]} | {post[0]:.1f} | {fb[0]:.1f} (min {fb[1]:.1f}) | "
+                  f"{fn[0]:.1f} (min {fn[1]:.1f}) | {fb[0] / fn[0]:.1f}x | {mb[0]:.1f} (min {mb[1]:.1f}) | "
+                  f"{mn[0]:.1f} (min {mn[1]:.1f}) | {mb[0] / mn[0]:.1f}x |")
+
+
+def accuracy(baseline) -> None:
+    path = ROOT / "tests" / "acquisition" / "test_information.py"
     spec = importlib.util.spec_from_file_location("_t", path)
     t = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(t)
     mean, cov = t._posteriors(24, seed=123)
-    for link in ("logit", "probit"):
-        ref, _, _ = t.monte_carlo(mean, cov, B5, 0.1, 0.02, link, link)
-        got = ordinal_preference_information(
-            mean, cov, B5, CO, CP, ordinal_link=link, preference_link=link
-        )
-        print(f"max |error| vs QMC (2^20 samples, 24 posteriors, {link}): "
-              f"{(got - ref).abs().max().item():.2e} nats")
-    acquisition_table(repeats)
+    for case in sorted(t.CASES):
+        b, co, cp = t.CASES[case]
+        for link in ("logit", "probit"):
+            ref, _, _ = t.monte_carlo(mean, cov, b, co, cp, link, link)
+            kw = {"ordinal_link": link, "preference_link": link}
+            args = (mean, cov, b, torch.tensor(co, dtype=b.dtype), torch.tensor(cp, dtype=b.dtype))
+            err_new = (current.ordinal_preference_information(*args, **kw) - ref).abs().max()
+            err_old = (baseline.ordinal_preference_information(*args, **kw) - ref).abs().max()
+            print(f"| {case} | {link} | {err_old:.2e} | {err_new:.2e} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--baseline", default=BASELINE)
+    parser.add_argument("--trials", type=int, nargs="+", default=[30, 80, 240])
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    baseline = load_baseline(args.baseline)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), {platform.machine()}, "
+          f"baseline {args.baseline}, median of {args.repeats}")
+    speed_table(baseline, args.trials, args.repeats)
+    print("\nmax |error| vs QMC (2^20 samples, 24 posteriors), nats:")
+    print("| case | link | baseline | new |")
+    print("|---|---|---:|---:|")
+    accuracy(baseline)
 
 
 if __name__ == "__main__":

@@ -217,9 +217,12 @@ def ordinal_information(
 
     with :math:`P(y \mid f) = g((b_{y+1} - f)/c_o) - g((b_y - f)/c_o)`. The first term is
     closed form (probit exact, logit through the 4-component probit mixture); the second is
-    a Gauss-Legendre integral on ``[b_1 - 15 c_o, b_{r-1} + 15 c_o] ∩ [m - 8 sqrt(v),
-    m + 8 sqrt(v)]``. Deterministic and differentiable in ``mean`` and ``variance``.
-    Measured against Monte Carlo: within 5e-5 nats in float64 (see the module docstring).
+    read from a table of :math:`E[H(y \mid f)]` over ``((m - b_1)/c_o, v/c_o^2)`` built once
+    for the gaps ``(b_{k+1} - b_k)/c_o`` (about 0.1 s, then cached; interpolation error below
+    6e-7 nats, see :mod:`~roial_torch.acquisition.expected_entropy`). Deterministic and
+    differentiable in ``mean`` and ``variance`` (not in the thresholds' gaps or ``c_o``
+    beyond the table's coordinates). Measured against Monte Carlo: within 5e-4 nats in
+    float64 (the probit term on wide posteriors; see the module docstring).
 
     Args:
         mean: Posterior means ``m``, shape ``...``.
@@ -357,32 +360,17 @@ class _Terms:
         marginal, conditional = _preference_entropies(self.md[idx], self.vd[idx], self.preference_noise, self.links[1])
         return (marginal - conditional).clamp_min(0)
 
-    def interaction(self, idx=slice(None), thresholds: Tensor | None = None) -> Tensor:
-        r""":math:`I(s; y)`, or :math:`I(s; 1[y \ge k])` for per-candidate ``thresholds`` ``1 x C``."""
-        b = self.thresholds.view(-1, 1) if thresholds is None else thresholds
+    def interaction(self, idx=slice(None)) -> Tensor:
+        r""":math:`I(s; y)` of the candidates ``idx``."""
         tails = _interaction_tails(
             self.m1[idx], self.v1[idx], self.md[idx], self.vd[idx], self.cov[idx],
-            b, self.ordinal_noise, self.preference_noise, *self.links,
+            self.thresholds.view(-1, 1), self.ordinal_noise, self.preference_noise, *self.links,
         )
         return _mutual_information(*tails)
 
     def joint(self, info_y: Tensor, info_s: Tensor, idx=slice(None)) -> Tensor:
         info_sy = torch.minimum(self.interaction(idx).clamp_min(0), torch.minimum(info_y, info_s))
         return info_y + info_s - info_sy
-
-    def joint_upper_bound(self, info_y: Tensor, info_s: Tensor, idx: Tensor) -> Tensor:
-        r"""An upper bound on :meth:`joint` at a quarter of its cost (``r = 5``).
-
-        Coarsening ``y`` to the binary outcome ``1[y >= k]`` can only lose information
-        (data processing), so :math:`I(s; 1[y \ge k]) \le I(s; y)` for the same (mixture)
-        joint distribution, and ``joint`` decreases in the interaction: one orthant per
-        mixture pair instead of ``r - 1``. ``k`` is the threshold nearest to the mean,
-        where the binary label carries most of the label's information.
-        """
-        m1 = self.m1[idx]
-        nearest = (self.thresholds.unsqueeze(-1) - m1).abs().argmin(0)
-        coarse = self.interaction(idx, self.thresholds[nearest].unsqueeze(0))
-        return info_y + info_s - torch.minimum(coarse.clamp_min(0), torch.minimum(info_y, info_s))
 
 
 def argmax_ordinal_preference_information(
@@ -398,19 +386,20 @@ def argmax_ordinal_preference_information(
     r"""The maximiser of :func:`ordinal_preference_information` over ``N`` candidates, exactly.
 
     Branch and bound on the costly term, the interaction :math:`I(s; y)` (bivariate orthant
-    probabilities, ``4 (r - 1)`` per candidate), with two upper bounds on the joint value
-    ``J = I(f;y) + I(f;s) - I(s;y)`` (the interaction clamped to ``[0, min(I(f;y), I(f;s))]``):
+    probabilities, ``4 (r - 1)`` per candidate): the joint value
+    ``J = I(f;y) + I(f;s) - I(s;y)`` (the interaction clamped to ``[0, min(I(f;y), I(f;s))]``)
+    is at most ``U = I(f;y) + I(f;s)``, from the tabulated single-feedback terms (cheap). The
+    exact ``J`` of the ``64`` best ``U`` gives a first incumbent; the others whose ``U``
+    reaches it are evaluated in decreasing order of ``U``, in blocks of growing size,
+    stopping as soon as no remaining bound reaches the incumbent. A slack of ``1e-5`` nats
+    covers the rule errors of the bounded values, so the returned index and value are those
+    of ``ordinal_preference_information(...).argmax()`` unless two candidates tie within it.
 
-    1. ``U_0 = I(f;y) + I(f;s)``, from the tabulated single-feedback terms (cheap);
-    2. ``U_1 = U_0 - I(s; 1[y >= k])`` for the threshold ``k`` nearest to the mean
-       (:meth:`_Terms.joint_upper_bound`: 4 orthants per candidate, data processing).
-
-    The exact ``J`` of the ``64`` best ``U_0`` gives a first incumbent; ``U_1`` is computed
-    only where ``U_0`` reaches it, and ``J`` only where ``U_1`` does, in decreasing order of
-    ``U_1`` and in blocks, stopping as soon as no remaining bound reaches the incumbent. A
-    slack of ``1e-5`` nats covers the rule errors of the bounded values, so the returned
-    index and value are those of ``ordinal_preference_information(...).argmax()`` unless two
-    candidates tie within it. The cost follows the candidates that can win, not ``N``.
+    How much this saves depends on the interaction: measured on the loop's models (8,000
+    actions, ROI lambda = -0.45), ``U`` discards 20% of the ROI at 30 and 80 trials and 68%
+    at 240 trials. (A tighter bound from coarsening ``y`` to the binary outcome at the
+    nearest threshold, valid by data processing, discarded a further 20-70% but cost half
+    of the exact term it saved, so it is not used.)
 
     Args:
         mean: ``N x 2`` means of ``(f(x), f(x_p))``.
@@ -437,17 +426,17 @@ def argmax_ordinal_preference_information(
     others = open_.nonzero().flatten()
     if others.numel() == 0:
         return best_index, best_value
-    bound = torch.cat([terms.joint_upper_bound(info_y[b], info_s[b], b) for b in others.split(_CHUNK)])
+    bound = upper[others]
     order = bound.argsort(descending=True)
     others, bound = others[order], bound[order]
-    start = 0
+    start, size = 0, _ARGMAX_FIRST
     while start < others.numel() and float(bound[start]) + _PRUNE_SLACK >= float(best_value):
-        stop = start + _ARGMAX_FIRST
-        # the open candidates of this block only
+        # the open candidates of the next block (blocks grow geometrically: few iterations)
+        stop = start + size
         block = others[start:stop][bound[start:stop] + _PRUNE_SLACK >= best_value]
-        values = terms.joint(info_y[block], info_s[block], block)
+        values = torch.cat([terms.joint(info_y[b], info_s[b], b) for b in block.split(_CHUNK)])
         at = int(values.argmax())
         if values[at] > best_value:
             best_index, best_value = int(block[at]), values[at]
-        start = stop
+        start, size = stop, min(2 * size, _CHUNK)
     return best_index, best_value

@@ -207,21 +207,14 @@ def test_bad_link_and_shapes():
 
 
 @pytest.mark.parametrize("link", ["logit", "probit"])
-def test_pruning_bounds_and_exact_argmax(link):
+def test_exact_argmax(link):
     mean, cov = _posteriors(600, seed=21, sd_range=(1e-4, 3.0))
     args = (*_args(), link, link)
     terms = _Terms(mean, cov, *args)
     info_y, info_s = terms.ordinal(), terms.preference()
     joint = terms.joint(info_y, info_s)
     torch.testing.assert_close(joint, ordinal_preference_information(mean, cov, *_args(), ordinal_link=link, preference_link=link))
-    # coarsening y to one binary outcome loses information: an upper bound on the joint value
-    bound = terms.joint_upper_bound(info_y, info_s, torch.arange(600))
-    # (up to the orthants' rule error, 5e-8 measured; the pruning slack is 1e-5)
-    assert (bound >= joint - 1e-6).all() and (bound <= info_y + info_s + 1e-12).all()
-    # and a useful one: it recovers most of a large interaction
-    gap, coarse = info_y + info_s - joint, info_y + info_s - bound
-    big = gap > 0.05
-    assert big.sum() > 20 and (coarse[big] > 0.5 * gap[big]).float().mean() > 0.75
+    assert (joint <= info_y + info_s + 1e-12).all()  # the pruning bound
     for n in (1, 7, 600):
         index, value = argmax_ordinal_preference_information(
             mean[:n], cov[:n], *_args(), ordinal_link=link, preference_link=link
