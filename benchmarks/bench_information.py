@@ -28,6 +28,7 @@ import pathlib
 import platform
 import statistics
 import subprocess
+import tempfile
 import time
 import types
 
@@ -45,12 +46,16 @@ BASELINE = "9c47e3c"
 
 
 def load_baseline(rev: str) -> types.ModuleType:
+    """The baseline revision's ``information.py``, imported from a temporary copy."""
     source = subprocess.run(
         ["git", "-C", str(ROOT), "show", f"{rev}:roial_torch/acquisition/information.py"],
         capture_output=True, text=True, check=True,
     ).stdout
-    module = types.ModuleType(f"information_at_{rev}")
-    exec(compile(source, module.__name__, "exec"), module.__dict__)
+    path = pathlib.Path(tempfile.mkdtemp()) / f"information_at_{rev}.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
     return module
 
 
@@ -114,11 +119,11 @@ def speed_table(baseline, trials, repeats) -> None:
         for X in (U[torch.randperm(U.shape[0], generator=g)[:500]], U):
             with torch.no_grad():
                 new_best = roi.maximize(X)
-                post = timed(lambda: free.joint_posterior(X.unsqueeze(-2)), repeats)
-                fb = timed(lambda: baseline_forward(baseline, free, X), repeats)
-                fn = timed(lambda: free(X.unsqueeze(-2)), repeats)
-                mb = timed(lambda: baseline_maximize(baseline, roi, X), repeats)
-                mn = timed(lambda: roi.maximize(X), repeats)
+                post = timed(lambda a=free, X=X: a.joint_posterior(X.unsqueeze(-2)), repeats)
+                fb = timed(lambda a=free, X=X: baseline_forward(baseline, a, X), repeats)
+                fn = timed(lambda a=free, X=X: a(X.unsqueeze(-2)), repeats)
+                mb = timed(lambda a=roi, X=X: baseline_maximize(baseline, a, X), repeats)
+                mn = timed(lambda a=roi, X=X: a.maximize(X), repeats)
             print(f"| {n} | {X.shape[0]} | {new_best[2]} | {post[0]:.1f} | {fb[0]:.1f} (min {fb[1]:.1f}) | "
                   f"{fn[0]:.1f} (min {fn[1]:.1f}) | {fb[0] / fn[0]:.1f}x | {mb[0]:.1f} (min {mb[1]:.1f}) | "
                   f"{mn[0]:.1f} (min {mn[1]:.1f}) | {mb[0] / mn[0]:.1f}x |")
