@@ -9,6 +9,8 @@ import pytest
 import torch
 
 from roial_torch.acquisition.information import (
+    _Terms,
+    argmax_ordinal_preference_information,
     ordinal_information,
     ordinal_preference_information,
 )
@@ -202,3 +204,19 @@ def test_bad_link_and_shapes():
         ordinal_information(mean[:, 0], cov[:, 0, 0], *_args()[:2], link="cloglog")
     with pytest.raises(ValueError):
         ordinal_preference_information(mean[:, :1], cov, *_args())
+
+
+@pytest.mark.parametrize("link", ["logit", "probit"])
+def test_exact_argmax(link):
+    mean, cov = _posteriors(600, seed=21, sd_range=(1e-4, 3.0))
+    args = (*_args(), link, link)
+    terms = _Terms(mean, cov, *args)
+    info_y, info_s = terms.ordinal(), terms.preference()
+    joint = terms.joint(info_y, info_s)
+    torch.testing.assert_close(joint, ordinal_preference_information(mean, cov, *_args(), ordinal_link=link, preference_link=link))
+    assert (joint <= info_y + info_s + 1e-12).all()  # the pruning bound
+    for n in (1, 7, 600):
+        index, value = argmax_ordinal_preference_information(
+            mean[:n], cov[:n], *_args(), ordinal_link=link, preference_link=link
+        )
+        assert index == int(joint[:n].argmax()) and float(value) == pytest.approx(float(joint[:n].max()), abs=1e-12)
