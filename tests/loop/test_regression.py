@@ -1,8 +1,15 @@
-"""The redesigned loop makes exactly the suggestions of the pre-redesign ``ROIAL``.
+"""The redesigned loop makes the suggestions of the pre-redesign ``ROIAL``.
 
 ``tests/data/loop_regression.json`` holds the suggestions that ``ROIAL`` of commit 9c47e3c
 (before generation strategies and acquisitions as a parameter) made on fixed answer sequences;
 ``tests/data/make_loop_regression.py`` is the script that recorded them with that version.
+
+The loop is driven with the recorded actions and answers. At commit 592f92d (the redesign)
+every suggestion was identical, value for value. The faster information numerics since then
+(tabulated expected entropies, error below 6e-7 nats) change values by up to about 3e-7 nats
+and break *exact* ties differently: with a single datapoint, candidates at the same distance
+from it have the same information in exact arithmetic, and the old code's choice among them was
+decided by its rounding. So a suggestion must equal the recorded one, or tie with it exactly.
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from roial_torch.acquisition import ROIInformationGain
 from roial_torch.loop import ROIAL, RefitPolicy
 from roial_torch.spaces import BoxSpace, Parameter, unit_grid
 
@@ -41,20 +49,30 @@ def _arguments(settings: dict) -> dict:
 @pytest.mark.parametrize("case", sorted(SPACES))
 def test_roial_acquisition_reproduces_the_previous_suggestions(case):
     recorded = DATA[case]
-    loop = ROIAL(SPACES[case](), acquisition="roial", **_arguments(recorded["settings"]))
+    space = SPACES[case]()
+    loop = ROIAL(space, acquisition="roial", **_arguments(recorded["settings"]))
+    ties = 0
     for k, r in enumerate(recorded["trials"]):
         s = loop.suggest()
         assert s.kind == r["kind"], (case, k)
-        if case == "box":  # a continuous optimiser: equal to rounding
-            torch.testing.assert_close(torch.tensor(s.action), torch.tensor(r["action"]), rtol=0, atol=1e-9)
-        else:
-            assert list(s.action) == r["action"], (case, k)
-            assert s.index == r["index"], (case, k)
-            # the same suggestion; its value to rounding (a faster solver may change the last bits)
-            if r["acquisition_value"] is None:
-                assert s.acquisition_value is None, (case, k)
-            else:
-                assert s.acquisition_value == pytest.approx(r["acquisition_value"], rel=1e-9, abs=1e-12), (case, k)
         assert s.roi_fallback == r["roi_fallback"] and s.num_candidates == r["num_candidates"], (case, k)
         assert s.num_in_roi == r["num_in_roi"] and s.predicted_label == r["predicted_label"], (case, k)
-        loop.observe(s.action, ordinal=r["label"], preference=r["preference"])
+        if r["acquisition_value"] is None:
+            assert s.acquisition_value is None and list(s.action) == r["action"], (case, k)
+        elif case == "box":  # a continuous optimiser from the same starts
+            torch.testing.assert_close(torch.tensor(s.action), torch.tensor(r["action"]), rtol=0, atol=1e-6)
+            assert s.acquisition_value == pytest.approx(r["acquisition_value"], abs=1e-6), (case, k)
+        else:
+            # after a refit the hyperparameters agree to the fit's tolerance, the values less closely
+            tol = 1e-4 if loop.refits else 1e-6
+            assert s.acquisition_value == pytest.approx(r["acquisition_value"], abs=tol), (case, k)
+            if list(s.action) != r["action"]:
+                ties += 1
+                prev = space.normalize(loop.trials[-1].as_tensor()).unsqueeze(0)
+                acq = ROIInformationGain(loop.model, prev, roi_lambda=loop.roi_lambda)
+                U = space.normalize(torch.tensor([r["action"]], dtype=torch.float64)).unsqueeze(-2)
+                with torch.no_grad():
+                    value_of_recorded = float(acq(U)[0])
+                assert value_of_recorded == pytest.approx(s.acquisition_value, abs=1e-12), (case, k)
+        loop.observe(r["action"], ordinal=r["label"], preference=r["preference"])
+    assert ties <= 2, (case, ties)
