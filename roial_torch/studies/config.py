@@ -26,18 +26,48 @@ import os
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from roial_torch.spaces import ActionSpace, space_from_dict
 from roial_torch.presets import PAPER_EXOSKELETON as _EXO
-from roial_torch.vocabulary import ACQUISITION_NAMES, LINKS
+from roial_torch.vocabulary import ACQUISITION_NAMES, LINKS, check_category_names
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["EXAMPLE_STUDY_TOML", "StudyConfig", "StudyConfigError", "load_study_file", "parse_study_toml"]
+if TYPE_CHECKING:
+    from roial_torch.spaces import ActionSpace
+
+__all__ = [
+    "EXAMPLE_STUDY_TOML",
+    "HYPERPARAMETER_RANGES",
+    "MAX_ACTIONS",
+    "StudyConfig",
+    "StudyConfigError",
+    "StudyOutline",
+    "load_study_file",
+    "parse_study_toml",
+]
+
+#: The most actions a finite space (a grid or a list of points) may have. Every action is held
+#: in memory and scored for the model summary of ``roial status``; a larger space belongs in a
+#: ``box`` (continuous) space, whose candidates are drawn at random.
+MAX_ACTIONS = 1_000_000
+
+#: Accepted ranges ``(low, high)`` of the model's numbers; far outside them the model's
+#: arithmetic overflows or underflows (``outputscale = 1e308`` makes every posterior infinite)
+#: and the study would stop at its first trial. Lengthscales are compared as a fraction of
+#: their parameter's range, ``acquisition.subset_size`` is capped by :data:`MAX_ACTIONS`.
+HYPERPARAMETER_RANGES: Mapping[str, tuple[float, float]] = {
+    "model.lengthscales": (1e-6, 1e6),
+    "model.outputscale": (1e-6, 1e6),
+    "model.utility_noise": (1e-12, 1e6),
+    "model.ordinal_noise": (1e-6, 1e6),
+    "model.preference_noise": (1e-6, 1e6),
+    "model.thresholds": (-1e6, 1e6),
+    "acquisition.roi_lambda": (-1e6, 1e6),
+}
 
 class StudyConfigError(ValueError):
     """An invalid study configuration.
@@ -75,8 +105,169 @@ def _is_int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
+def _check_range(key: str, values: Sequence[float], fail) -> None:
+    lo, hi = HYPERPARAMETER_RANGES[key]
+    bad = [v for v in values if not lo <= v <= hi]
+    if bad:
+        fail(key, f"must be between {lo:g} and {hi:g}, got {bad[0]!r}")
+
+
+def _too_many_actions(count: int) -> str:
+    return (
+        f"has {count:,} actions, more than the limit of {MAX_ACTIONS:,} (roial_torch.studies.MAX_ACTIONS): "
+        "use fewer values per parameter, or a \"box\" (continuous) space"
+    )
+
+
+def _space_outline(d: Any) -> tuple[str, tuple[str, ...], tuple[str, ...], int | None]:
+    """``(type, names, units, number of actions)`` of a space description, checked without torch.
+
+    Catches what building the space would choke on before it is built: a string where a list
+    is required (``names = "ab"`` is not ``["a", "b"]``), a range too wide to subtract, and
+    more than :data:`MAX_ACTIONS` actions (a grid of ``10**12`` values must never be
+    allocated). The rest is checked by :func:`~roial_torch.spaces.space_from_dict`.
+    """
+
+    def fail(key: str, problem: str) -> None:
+        raise StudyConfigError(problem, key=key)
+
+    if not isinstance(d, Mapping):
+        fail("space", f"must be a table, got {d!r}")
+    kind = d.get("type")
+    if kind in ("grid", "box"):
+        params = d.get("parameters")
+        if not isinstance(params, list) or not params:
+            fail("space.parameters", f"must be a non-empty list of [[space.parameters]] tables, got {params!r}")
+        names, units, count = [], [], 1
+        for i, p in enumerate(params):
+            key = f"space.parameters[{i}]"
+            if not isinstance(p, Mapping):
+                fail(key, f"must be a table, got {p!r}")
+            name, unit = p.get("name"), p.get("units", "")
+            if not isinstance(name, str) or not isinstance(unit, str):
+                fail(key, f"name and units must be strings, got {name!r} and {unit!r}")
+            lower, upper = p.get("lower"), p.get("upper")
+            if _is_number(lower) and _is_number(upper) and lower < upper:
+                width = upper - lower
+                if not math.isfinite(width):
+                    fail(key, f"the range {lower!r}..{upper!r} is too wide: upper - lower overflows")
+                n, step = p.get("num_values"), p.get("step")
+                if kind == "grid" and _is_number(step) and step > 0:
+                    ratio = width / step
+                    if not ratio < MAX_ACTIONS:
+                        fail(f"{key}.step", f"gives {ratio:.3g} values, more than the limit of {MAX_ACTIONS:,}")
+                    n = round(ratio) + 1
+                if kind == "grid" and _is_int(n):
+                    if n > MAX_ACTIONS:
+                        fail(f"{key}.num_values", f"is {n:,}, more than the limit of {MAX_ACTIONS:,} actions")
+                    count *= max(n, 1)
+            names.append(name)
+            units.append(unit)
+        if kind == "grid" and count > MAX_ACTIONS:
+            fail("space", _too_many_actions(count))
+        return kind, tuple(names), tuple(units), count if kind == "grid" else None
+    if kind == "finite":
+        for key in ("names", "units", "points"):
+            v = d.get(key, [])
+            if not isinstance(v, list):
+                fail(f"space.{key}", f"must be a list, got {v!r}")
+        names, points = d.get("names", []), d["points"] if "points" in d else []
+        units = d.get("units") or [""] * len(names)
+        if not all(isinstance(v, str) for v in (*names, *units)):
+            fail("space", f"names and units must be lists of strings, got {names!r} and {units!r}")
+        if len(points) > MAX_ACTIONS:
+            fail("space.points", _too_many_actions(len(points)))
+        return kind, tuple(names), tuple(units), len(points)
+    fail("space.type", f'must be "grid", "box" or "finite", got {kind!r}')
+    raise AssertionError  # unreachable: fail raises
+
+
+class _Schedule:
+    """The trial schedule shared by :class:`StudyConfig` and :class:`StudyOutline`."""
+
+    training_trials: int
+    validation_trials: int
+
+    @property
+    def total_trials(self) -> int:
+        """``training_trials + validation_trials``."""
+        return self.training_trials + self.validation_trials
+
+    def phase_of(self, trial_index: int) -> str:
+        """``"training"`` for the first ``training_trials`` trials, then ``"validation"``."""
+        return "training" if trial_index < self.training_trials else "validation"
+
+
 @dataclass(frozen=True)
-class StudyConfig:
+class StudyOutline(_Schedule):
+    """What reading a study needs of its configuration, taken from the stored dict without torch.
+
+    ``roial status`` and ``roial export`` read a study through this (building the
+    :class:`StudyConfig`, whose action space is made of tensors, would import torch).
+
+    Attributes:
+        name: Study name.
+        space_type: ``"grid"``, ``"box"`` or ``"finite"``.
+        parameter_names: The ``d`` parameter names.
+        units: Their units (``""`` for none).
+        num_actions: Number of actions of a finite space, ``None`` for a box.
+        category_names: The ``r`` category names, label 0 first.
+        training_trials: Number of training trials.
+        validation_trials: Number of validation trials.
+    """
+
+    name: str
+    space_type: str
+    parameter_names: tuple[str, ...]
+    units: tuple[str, ...]
+    num_actions: int | None
+    category_names: tuple[str, ...]
+    training_trials: int
+    validation_trials: int
+
+    @property
+    def dim(self) -> int:
+        """Number of parameters ``d``."""
+        return len(self.parameter_names)
+
+    @property
+    def num_categories(self) -> int:
+        """Number of ordinal categories ``r``."""
+        return len(self.category_names)
+
+    @classmethod
+    def from_dict(cls, data: Any) -> StudyOutline:
+        """The outline of :meth:`StudyConfig.to_dict` output (a stored configuration).
+
+        Raises:
+            StudyConfigError: naming the key that is missing or of the wrong type.
+        """
+        if not isinstance(data, Mapping):
+            raise StudyConfigError(f"the configuration must be a table/dict, got {type(data).__name__}")
+        study = data.get("study")
+        if not isinstance(study, Mapping):
+            raise StudyConfigError(f"must be a table, got {study!r}", key="study")
+        name = study.get("name")
+        if not isinstance(name, str) or not name.strip():
+            raise StudyConfigError(f"must be a non-empty string, got {name!r}", key="study.name")
+        counts = []
+        for key, default, least in (("training_trials", _EXO.training_trials, 1),
+                                    ("validation_trials", _EXO.validation_trials, 0)):
+            v = study.get(key, default)
+            if not _is_int(v) or v < least:
+                raise StudyConfigError(f"must be an integer >= {least}, got {v!r}", key=f"study.{key}")
+            counts.append(v)
+        kind, names, units, size = _space_outline(data.get("space"))
+        cats = data.get("categories")
+        if not isinstance(cats, list) or not all(isinstance(c, Mapping) and isinstance(c.get("name"), str)
+                                                 for c in cats) or len(cats) < 2:
+            raise StudyConfigError(f"must be a list of at least 2 {{name, description}} tables, got {cats!r}",
+                                   key="categories")
+        return cls(name, kind, names, units, size, tuple(c["name"] for c in cats), *counts)
+
+
+@dataclass(frozen=True)
+class StudyConfig(_Schedule):
     r"""Everything fixed about a study before it starts.
 
     Args:
@@ -132,8 +323,12 @@ class StudyConfig:
 
         if not isinstance(self.name, str) or not self.name.strip():
             fail("study.name", f"must be a non-empty string, got {self.name!r}")
+        from roial_torch.spaces import ActionSpace
+
         if not isinstance(self.space, ActionSpace):
             fail("space", f"must be an action space, got {self.space!r}")
+        if self.space.is_finite and self.space.size > MAX_ACTIONS:
+            fail("space", _too_many_actions(self.space.size))
         cats = self.categories
         if isinstance(cats, (str, bytes)) or not isinstance(cats, Sequence):
             fail("categories", f"must be a list of (name, description) pairs, got {cats!r}")
@@ -151,10 +346,10 @@ class StudyConfig:
             out.append((n, d))
         if len(out) < 2:
             fail("categories", f"at least 2 categories are needed, got {len(out)}")
-        names = [n for n, _ in out]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            fail("categories", f"category names must be unique; repeated: {dup}")
+        try:
+            check_category_names([n for n, _ in out])
+        except ValueError as e:
+            fail("categories", str(e).rstrip("."))
         setf("categories", tuple(out))
         r = len(out)
 
@@ -168,6 +363,15 @@ class StudyConfig:
             )
         if not all(v > 0 for v in ls):
             fail("model.lengthscales", f"must all be > 0, got {list(ls)}")
+        lo, hi = HYPERPARAMETER_RANGES["model.lengthscales"]
+        ranges = (self.space.bounds[1] - self.space.bounds[0]).tolist()
+        for name, v, width in zip(self.space.names, ls, ranges):
+            if not lo <= v / width <= hi:
+                fail(
+                    "model.lengthscales",
+                    f"the lengthscale of {name!r} ({v:g}) must be between {lo:g} and {hi:g} times its "
+                    f"range ({width:g})",
+                )
         setf("lengthscales", tuple(float(v) for v in ls))
 
         for key, name in (
@@ -181,6 +385,7 @@ class StudyConfig:
                 fail(key, f"must be a number, got {v!r}")
             if v <= 0 or v != v or v == float("inf"):
                 fail(key, f"must be a finite number > 0, got {v!r}")
+            _check_range(key, [v], fail)
             setf(name, float(v))
 
         b = self.thresholds
@@ -192,18 +397,20 @@ class StudyConfig:
             fail("model.thresholds", f"{r} categories need {r - 1} thresholds, got {len(b)}")
         if any(b[j + 1] <= b[j] for j in range(len(b) - 1)):
             fail("model.thresholds", f"must be strictly increasing, got {list(b)}")
+        _check_range("model.thresholds", b, fail)
         setf("thresholds", tuple(float(v) for v in b))
 
         if self.link not in LINKS:
             fail("model.link", f"must be one of {list(LINKS)}, got {self.link!r}")
         if not _is_number(self.roi_lambda):
             fail("acquisition.roi_lambda", f"must be a number, got {self.roi_lambda!r}")
+        _check_range("acquisition.roi_lambda", [self.roi_lambda], fail)
         setf("roi_lambda", float(self.roi_lambda))
         M = self.subset_size
-        if not (M == "all" or (_is_int(M) and M >= 1)):
-            fail("acquisition.subset_size", f"must be a positive integer or \"all\", got {M!r}")
-        if not _is_int(self.seed) or self.seed < 0:
-            fail("study.seed", f"must be a non-negative integer, got {self.seed!r}")
+        if not (M == "all" or (_is_int(M) and 1 <= M <= MAX_ACTIONS)):
+            fail("acquisition.subset_size", f"must be an integer 1..{MAX_ACTIONS:,} or \"all\", got {M!r}")
+        if not _is_int(self.seed) or not 0 <= self.seed < 2**63:
+            fail("study.seed", f"must be an integer 0..2**63 - 1, got {self.seed!r}")
         if not _is_int(self.training_trials) or self.training_trials < 1:
             fail("study.training_trials", f"must be a positive integer, got {self.training_trials!r}")
         if not _is_int(self.validation_trials) or self.validation_trials < 0:
@@ -232,13 +439,9 @@ class StudyConfig:
         return tuple(n for n, _ in self.categories)
 
     @property
-    def total_trials(self) -> int:
-        """``training_trials + validation_trials``."""
-        return self.training_trials + self.validation_trials
-
-    def phase_of(self, trial_index: int) -> str:
-        """``"training"`` for the first ``training_trials`` trials, then ``"validation"``."""
-        return "training" if trial_index < self.training_trials else "validation"
+    def outline(self) -> StudyOutline:
+        """The :class:`StudyOutline` of this configuration."""
+        return StudyOutline.from_dict(self.to_dict())
 
     # -- serialisation ---------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -352,6 +555,10 @@ class StudyConfig:
             raise StudyConfigError(f"must be a table, got {space_d!r}", key="space")
         if "type" not in space_d:
             raise StudyConfigError('is required ("grid", "box" or "finite")', key="space.type")
+        if space_d["type"] in ("grid", "box", "finite"):
+            _space_outline(space_d)
+        from roial_torch.spaces import space_from_dict
+
         try:
             space = space_from_dict(space_d)
         except (ValueError, TypeError) as e:
