@@ -4,19 +4,22 @@ Subcommands::
 
     roial init STUDY.toml [--db PATH]      create a study database (default STUDY.db)
     roial run STUDY.db                     interactive trials (stop with q / Ctrl-C / EOF, resume any time)
-    roial status STUDY.db                  progress, last trial, ROI size, predicted label counts
+    roial status STUDY.db [--model]        progress, last trial, ROI size, predicted labels, warnings
     roial export STUDY.db --csv OUT.csv | --json OUT.json [--overwrite]
     roial simulate [--dim 2] [--trials 60] [--seed 0] [--acquisition NAME|module:attr] [--out DIR]
 
 The command line only parses, prints and maps errors to exit codes; the work is done by the
 library (:mod:`roial_torch.studies`, :mod:`roial_torch.simulation`). Each subcommand's module
-is imported when it runs, so ``roial --help`` does not load the numerical stack.
+is imported when it runs, and ``--help``, ``status`` and ``export`` never import torch, so
+they answer at once.
 
 ``run`` commits every answer to the database before the next suggestion is computed, and
 records every suggestion before it is shown, so that a run stopped at any point (even
-killed) resumes with all answered trials and shows the same pending suggestion. Exit codes:
-0 success (or stopped by the user), 1 unusable study file, 2 bad arguments or study file
-(TOML), 3 study locked by another process, 130 interrupted by Ctrl-C.
+killed) resumes with all answered trials and shows the same pending suggestion. Every failure
+is one line ``roial: error: ...`` and an exit code (:mod:`roial_torch.cli.common`): 0 success
+(or stopped by the user), 1 unusable study or output file, 2 bad arguments or study file
+(TOML), 3 study locked by another process, 4 study cannot be written (the pending answer was
+not recorded), 130 interrupted by Ctrl-C, 141 output closed early.
 """
 
 from __future__ import annotations
@@ -27,7 +30,14 @@ import os
 import sys
 from collections.abc import Sequence
 
-from roial_torch.cli.common import EXIT_FILE, EXIT_INTERRUPTED, EXIT_USAGE, CLIError
+from roial_torch.cli.common import (
+    EXIT_BROKEN_PIPE,
+    EXIT_CODES,
+    EXIT_INTERRUPTED,
+    EXIT_USAGE,
+    CLIError,
+    describe_library_error,
+)
 
 __all__ = ["build_parser", "main"]
 
@@ -43,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="roial",
         description="ROIAL: learn a person's preference landscape from ordinal labels and pairwise preferences.",
+        epilog=EXIT_CODES,
     )
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -56,16 +67,18 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("study", metavar="STUDY.db")
     q.set_defaults(func=_command("study", "cmd_run"))
 
-    q = sub.add_parser("status", help="show a study's progress and current model")
+    q = sub.add_parser("status", help="show a study's progress, current model and logged warnings")
     q.add_argument("study", metavar="STUDY.db")
-    q.set_defaults(func=_command("study", "cmd_status"))
+    q.add_argument("--model", action="store_true",
+                   help="rebuild the model from the trials instead of showing the summary roial run recorded")
+    q.set_defaults(func=_command("records", "cmd_status"))
 
     q = sub.add_parser("export", help="export a study's trials as CSV and/or JSON")
     q.add_argument("study", metavar="STUDY.db")
     q.add_argument("--csv", metavar="OUT.csv")
     q.add_argument("--json", metavar="OUT.json")
     q.add_argument("--overwrite", action="store_true", help="replace existing output files")
-    q.set_defaults(func=_command("study", "cmd_export"))
+    q.set_defaults(func=_command("records", "cmd_export"))
 
     q = sub.add_parser("simulate", help="run the whole loop against a simulated user (no files needed)")
     q.add_argument("--dim", type=int, default=2)
@@ -84,8 +97,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _quiet_stdout() -> None:
+    """After a closed pipe: send what is left to /dev/null, so exiting prints nothing more."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass  # no real stdout (tests): nothing to silence
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``roial`` console script; returns the exit code."""
+    try:  # a path that is not UTF-8 is printed with escapes, never an exception
+        sys.stdout.reconfigure(errors="backslashreplace")
+    except (AttributeError, ValueError):
+        pass  # a replaced stdout (tests) keeps its own setting
     parser = build_parser()
     args = parser.parse_args(argv)
     # The loop's matrices are small (n x n with n the number of trials): one BLAS thread is
@@ -103,11 +129,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("\nroial: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        _quiet_stdout()
+        return EXIT_BROKEN_PIPE
     except Exception as e:  # the library's own one-line errors
-        from roial_torch.cli.study import describe_library_error
-
-        message = describe_library_error(e, getattr(args, "study", ""))
-        if message is None:
+        described = describe_library_error(e, getattr(args, "study", ""))
+        if described is None:
             raise
-        print(f"roial: error: {message}", file=sys.stderr)
-        return EXIT_FILE
+        print(f"roial: error: {described[0]}", file=sys.stderr)
+        return described[1]

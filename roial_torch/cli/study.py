@@ -1,86 +1,50 @@
-r"""``roial init``, ``run``, ``status`` and ``export``: the study commands (parsing and printing only)."""
+r"""``roial init`` and ``roial run``: create a study and run its trials (parsing and printing only).
+
+``run`` checks everything it can before a participant is asked: the study opens writable
+(not read-only, not locked, undamaged), a first write succeeds (so a full disk or a
+read-only folder stops it here), and a pending suggestion is an action of the space. If the
+answer still cannot be written, the message names the cause, repeats the answer that was not
+recorded, and offers to try again once the cause is fixed.
+"""
 
 from __future__ import annotations
 
 import argparse
-import sqlite3
 import sys
 from pathlib import Path
 from typing import TextIO
 
-import torch
-
 from roial_torch.cli.common import (
+    EXIT_CANNOT_WRITE,
     EXIT_FILE,
     EXIT_INTERRUPTED,
-    EXIT_LOCKED,
     EXIT_OK,
     EXIT_USAGE,
     CLIError,
     configure_torch,
+    describe_library_error,
+    open_store,
 )
-from roial_torch.loop import ROIAL
-from roial_torch.studies import (
-    StudyConfigError,
-    StudyFileError,
-    StudyLockedError,
-    StudyStore,
-    load_study_file,
-)
-from roial_torch.studies.session import StudyReplayError, StudySession, loop_from_store
+from roial_torch.studies import StudyConfigError, StudyFileError, StudyStore, StudyWriteError, load_study_file
+from roial_torch.studies.session import StudyReplayError, StudySession, check_loop_settings
 from roial_torch.vocabulary import DECLINE_WORDS, QUIT_WORDS, parse_label, parse_preference
 
-__all__ = ["cmd_export", "cmd_init", "cmd_run", "cmd_status", "describe_library_error"]
+__all__ = ["cmd_init", "cmd_run"]
 
 
 class _Quit(Exception):
     """The user asked to stop (q or EOF)."""
 
 
-def describe_library_error(err: BaseException, study: str) -> str | None:
-    """The one-line message of a library error the command line expects, else ``None``."""
-    if isinstance(err, (StudyFileError, StudyConfigError)):
-        return str(err)
-    if isinstance(err, sqlite3.DatabaseError):
-        return f"{study}: the study database is damaged or unreadable ({err})"
-    return None
-
-
-# ---------------------------------------------------------------------- helpers
-def _open_store(path: str, *, writable: bool) -> StudyStore:
-    try:
-        return StudyStore.open(path, writable=writable)
-    except StudyLockedError as e:
-        raise CLIError(str(e), EXIT_LOCKED) from None
-    except FileNotFoundError as e:
-        raise CLIError(str(e), EXIT_FILE) from None
-    except StudyFileError as e:
-        raise CLIError(str(e), EXIT_FILE) from None
-    except OSError as e:
-        raise CLIError(f"{path}: cannot open: {e}", EXIT_FILE) from None
-
-
-def _loop_from_store(store: StudyStore) -> ROIAL:
-    try:
-        return loop_from_store(store)
-    except StudyReplayError as e:
-        raise CLIError(str(e), EXIT_FILE) from None
-
-
-def _session(store: StudyStore) -> StudySession:
-    try:
-        return StudySession(store)
-    except StudyReplayError as e:
-        raise CLIError(str(e), EXIT_FILE) from None
-
-
 def _ask(prompt: str, out: TextIO) -> str:
     out.write(prompt)
     out.flush()
-    line = sys.stdin.readline()
-    if line == "":
+    stdin = sys.stdin
+    raw = stdin.buffer.readline() if hasattr(stdin, "buffer") else stdin.readline()
+    if not raw:
         raise _Quit
-    answer = line.strip()
+    # bytes that are not UTF-8 become U+FFFD and then an invalid answer, never an exception
+    answer = (raw.decode("utf-8", errors="replace") if isinstance(raw, bytes) else raw).strip()
     if answer.casefold() in QUIT_WORDS:
         raise _Quit
     return answer
@@ -111,21 +75,22 @@ def cmd_init(args: argparse.Namespace) -> int:
     toml = Path(args.study)
     try:
         config = load_study_file(toml)
+        check_loop_settings(config, str(toml))  # everything the loop would refuse at the first trial
     except FileNotFoundError:
         raise CLIError(f"{toml}: no such study file.", EXIT_USAGE) from None
-    except StudyConfigError as e:
+    except (StudyConfigError, StudyReplayError) as e:
         raise CLIError(str(e), EXIT_USAGE) from None
     except OSError as e:
-        raise CLIError(f"{toml}: cannot read: {e}", EXIT_USAGE) from None
+        raise CLIError(f"{toml}: cannot read: {e.strerror or e}", EXIT_USAGE) from None
     db = Path(args.db) if args.db else toml.with_suffix(".db")
     try:
         store = StudyStore.create(db, config)
     except FileExistsError as e:
         raise CLIError(str(e), EXIT_FILE) from None
     except StudyFileError as e:
-        raise CLIError(str(e), EXIT_FILE) from None
+        raise CLIError(*describe_library_error(e, str(db))) from None
     except OSError as e:
-        raise CLIError(f"{db}: cannot create: {e}", EXIT_FILE) from None
+        raise CLIError(f"{db}: cannot create: {e.strerror or e}", EXIT_FILE) from None
     store.close()
     s = config.space
     print(f"Created study {config.name!r} in {db}")
@@ -139,20 +104,53 @@ def cmd_init(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------- run
 def cmd_run(args: argparse.Namespace) -> int:
     configure_torch()
-    out = sys.stdout
-    store = _open_store(args.study, writable=True)
+    store = open_store(args.study, writable=True)
     try:
-        return _run(store, out)
+        try:
+            session = StudySession(store)  # replays the trials and proves the study can be written
+        except (StudyReplayError, StudyFileError) as e:
+            raise CLIError(*describe_library_error(e, args.study)) from None
+        return _run(session, sys.stdout)
     finally:
         store.close()
 
 
-def _run(store: StudyStore, out: TextIO) -> int:
-    config = store.config
+def _describe(label: int | None, preference: str | None, names) -> str:
+    shown = "declined" if label is None else f"{label} ({names[label]})"
+    return f"label {shown}, preference {preference or 'none'}"
+
+
+def _record(session: StudySession, trial_number: int, label, preference, out: TextIO) -> None:
+    """Commit the answer; on a write failure say why and what was not recorded, and offer a retry."""
+    names = session.config.category_names
+    while True:
+        try:
+            session.answer(label, preference)  # committed before the next suggestion
+            return
+        except StudyWriteError as e:
+            out.write(f"  NOT RECORDED: {e}.\n  The answer to trial {trial_number} "
+                      f"({_describe(label, preference, names)}) is not in the study. "
+                      f"{e.remedy[0].upper()}{e.remedy[1:]}, then press Enter to try again, or type q to stop.\n")
+            out.flush()
+            try:
+                _ask("Retry [Enter] or q: ", out)
+            except _Quit:
+                raise CLIError(f"{e}; the answer to trial {trial_number} ({_describe(label, preference, names)}) "
+                               f"was not recorded: {e.remedy}, then resume with roial run {session.store.path}",
+                               EXIT_CANNOT_WRITE) from None
+
+
+def _flush(session: StudySession, out: TextIO) -> None:
+    try:
+        session.flush()
+    except StudyWriteError as e:  # every answer is recorded; only the log entry is missing
+        out.write(f"(note: the model summary was not logged: {e}; roial status rebuilds it)\n")
+
+
+def _run(session: StudySession, out: TextIO) -> int:
+    store, config = session.store, session.config
     space = config.space
     names = config.category_names
-    session = _session(store)
-    loop = session.loop
     total = config.total_trials
     out.write(f"Study {config.name!r}: {store.num_trials} of {total} trials done.\n")
     out.write("Categories (label 0 is the worst):\n")
@@ -162,7 +160,11 @@ def _run(store: StudyStore, out: TextIO) -> int:
     out.flush()
     try:
         while not session.finished:
-            trial = session.next_trial()  # recorded in the store before it is shown
+            try:
+                trial = session.next_trial()  # recorded (and checked) before it is shown
+            except StudyFileError as e:
+                message, code = describe_library_error(e, str(store.path))
+                raise CLIError(f"{message}; nothing was asked", code) from None
             i = trial.trial_index
             out.write(f"\n--- Trial {i + 1} of {total} ({trial.phase}) ---\n")
             out.write(f"Try: {space.format(trial.as_tensor())}\n")
@@ -181,7 +183,7 @@ def _run(store: StudyStore, out: TextIO) -> int:
                 out.write("(same action as the previous trial: no preference asked)\n")
             elif trial.ask_preference:
                 prev = session.previous_action
-                out.write(f"Previous action: {space.format(torch.tensor(prev, dtype=torch.float64))}\n")
+                out.write(f"Previous action: {space.format(prev)}\n")
                 while True:
                     p = _parse_preference(
                         _ask("Compared with the previous action, is this one better or worse? "
@@ -192,11 +194,12 @@ def _run(store: StudyStore, out: TextIO) -> int:
                         continue
                     preference = p
                     break
-            session.answer(label, preference)  # committed before the next suggestion
-            shown = "declined" if label is None else f"{label} ({names[label]})"
-            out.write(f"Recorded trial {i + 1}: label {shown}, preference {preference or 'none'}.\n")
+            _record(session, i + 1, label, preference, out)
+            out.write(f"Recorded trial {i + 1}: {_describe(label, preference, names)}.\n")
             out.flush()
+        _flush(session, out)
     except _Quit:
+        _flush(session, out)
         out.write(f"\nStopped with {store.num_trials} of {total} trials recorded. "
                   f"Resume with: roial run {store.path}\n")
         return EXIT_OK
@@ -206,68 +209,6 @@ def _run(store: StudyStore, out: TextIO) -> int:
         return EXIT_INTERRUPTED
     out.write(f"\nStudy complete: {total} trials recorded in {store.path}.\n")
     if config.validation_trials:
-        out.write("Validation (rows: reported, columns: predicted):\n" + loop.validation_report().format() + "\n")
-    return EXIT_OK
-
-
-# ---------------------------------------------------------------------- status
-def cmd_status(args: argparse.Namespace) -> int:
-    configure_torch()
-    store = _open_store(args.study, writable=False)
-    try:
-        config = store.config
-        trials = store.trials()
-        tr = sum(t.phase == "training" for t in trials)
-        va = sum(t.phase == "validation" for t in trials)
-        print(f"Study {config.name!r} ({store.path})")
-        print(f"Trials: {len(trials)} of {config.total_trials} "
-              f"(training {tr}/{config.training_trials}, validation {va}/{config.validation_trials})")
-        space = config.space
-        if trials:
-            t = trials[-1]
-            lab = "declined" if t.label is None else f"{t.label} ({t.label_name})"
-            print(f"Last trial: #{t.index + 1} ({t.phase}, {t.timestamp}): {space.format(torch.tensor(t.action))}; "
-                  f"label {lab}; preference {t.preference or 'none'}")
-        else:
-            print("Last trial: none yet")
-        pending = store.pending_suggestion()
-        if pending is not None:
-            print(f"Pending suggestion for trial #{pending.trial_index + 1}: "
-                  f"{space.format(torch.tensor(pending.action))}")
-        loop = _loop_from_store(store)
-        if space.is_finite:
-            roi = loop.roi_mask()
-            n = roi.numel()
-            print(f"Region of interest: {int(roi.sum())} of {n} actions ({100.0 * float(roi.sum()) / n:.1f}%)")
-            labels = loop.predict_labels(space.candidates())
-            counts = torch.bincount(labels, minlength=config.num_categories).tolist()
-            print("Predicted labels: " + ", ".join(f"{nm}: {c}" for nm, c in zip(config.category_names, counts)))
-        if va:
-            print("Validation (rows: reported, columns: predicted):")
-            print(loop.validation_report().format())
-    finally:
-        store.close()
-    return EXIT_OK
-
-
-# ---------------------------------------------------------------------- export
-def cmd_export(args: argparse.Namespace) -> int:
-    if not args.csv and not args.json:
-        raise CLIError("export needs --csv OUT.csv and/or --json OUT.json.", EXIT_USAGE)
-    configure_torch()
-    store = _open_store(args.study, writable=False)
-    try:
-        n = store.num_trials
-        for kind, target in (("csv", args.csv), ("json", args.json)):
-            if not target:
-                continue
-            try:
-                path = getattr(store, f"export_{kind}")(target, overwrite=args.overwrite)
-            except (FileExistsError, ValueError) as e:
-                raise CLIError(str(e), EXIT_FILE) from None
-            except OSError as e:
-                raise CLIError(f"{target}: cannot write: {e}", EXIT_FILE) from None
-            print(f"Wrote {n} trials to {path} ({kind.upper()})")
-    finally:
-        store.close()
+        out.write("Validation (rows: reported, columns: predicted):\n"
+                  + session.loop.validation_report().format() + "\n")
     return EXIT_OK

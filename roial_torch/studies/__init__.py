@@ -2,26 +2,33 @@
 
 :class:`~roial_torch.studies.session.StudySession` (in :mod:`roial_torch.studies.session`,
 imported from there: it depends on the loop, which the file and the store do not) drives a
-stored study with the durability order of ``roial run``.
+stored study with the durability order of ``roial run``. Importing this package does not
+import torch: the store reads a study through its stored configuration
+(:class:`StudyOutline`) and builds the :class:`StudyConfig` only when it is needed.
 """
 
 from roial_torch.studies.config import (
     EXAMPLE_STUDY_TOML,
+    MAX_ACTIONS,
     StudyConfig,
     StudyConfigError,
+    StudyOutline,
     load_study_file,
     parse_study_toml,
 )
-from roial_torch.studies.store import StudyFileError, StudyLockedError, StudyStore
+from roial_torch.studies.store import StudyFileError, StudyLockedError, StudyStore, StudyWriteError
 from roial_torch.vocabulary import Suggestion, Trial
 
 __all__ = [
     "EXAMPLE_STUDY_TOML",
+    "MAX_ACTIONS",
     "StudyConfig",
     "StudyConfigError",
     "StudyFileError",
     "StudyLockedError",
+    "StudyOutline",
     "StudyStore",
+    "StudyWriteError",
     "Suggestion",
     "Trial",
     "load_study_file",

@@ -5,11 +5,20 @@ A :class:`StudySession` couples a :class:`~roial_torch.studies.StudyStore` with 
 be any that :mod:`roial_torch.acquisition.factory` accepts). The order of operations is what
 makes a study lose nothing:
 
-1. :meth:`StudySession.next_trial` returns the pending suggestion if one was recorded (a
-   resumed study shows the same action again), otherwise computes one and records it
-   *before* returning it;
-2. :meth:`StudySession.answer` commits the answer to the database *before* the model is
-   updated, so a crash at any point loses at most the question, never an answer.
+1. opening the session proves that the study can be written (it commits a ``"session"``
+   event), so a read-only file or a full disk is reported before anyone is asked anything;
+2. :meth:`StudySession.next_trial` returns the pending suggestion if one was recorded (a
+   resumed study shows the same action again, after checking that it is an action of the
+   space), otherwise computes one and records it *before* returning it;
+3. :meth:`StudySession.answer` commits the answer to the database *before* the model is
+   updated, so a crash at any point loses at most the question, never an answer. It is the
+   answer's only write: the next :meth:`StudySession.flush` (the next :meth:`next_trial`
+   calls it) records a small summary of the model (:func:`model_summary`) that
+   ``roial status`` shows without rebuilding the model.
+
+Warnings raised while the loop works (a :class:`~roial_torch.models.LaplaceConvergenceWarning`
+of a replayed refit, say) are written to the study's event log (kind ``"warning"``, each
+distinct one once) instead of the participant's screen; ``roial status`` lists them.
 
 Example:
     >>> with StudyStore.open("study.db") as store:
@@ -22,34 +31,81 @@ Example:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import os
+import warnings
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import replace
+from typing import Any
 
 import torch
 from torch import Tensor
 
 from roial_torch.loop import ROIAL
-from roial_torch.studies.store import StudyStore
+from roial_torch.studies.config import StudyConfig
+from roial_torch.studies.store import StudyFileError, StudyStore
 from roial_torch.vocabulary import Suggestion
 
-__all__ = ["StudyReplayError", "StudySession", "loop_from_store", "same_action"]
+__all__ = [
+    "SUMMARY_MAX_ACTIONS",
+    "StudyReplayError",
+    "StudySession",
+    "check_loop_settings",
+    "loop_from_store",
+    "model_summary",
+    "same_action",
+]
+
+#: Largest finite space whose every action the model summary scores after each answer.
+SUMMARY_MAX_ACTIONS = 200_000
 
 
 class StudyReplayError(ValueError):
     """The trials stored in a study cannot be replayed into the loop."""
 
 
+def check_loop_settings(config: StudyConfig, where: str) -> ROIAL:
+    """The loop of ``config``, built to check its settings (``roial init`` does this).
+
+    Raises:
+        StudyReplayError: naming ``where`` and what the loop refuses (an acquisition that
+            cannot be imported, say).
+    """
+    try:
+        return ROIAL.from_config(config)
+    except (ValueError, TypeError) as err:
+        raise StudyReplayError(f"{where}: the study's settings cannot build the loop: {err}") from None
+
+
 def loop_from_store(store: StudyStore) -> ROIAL:
     """The :class:`~roial_torch.loop.ROIAL` loop of a study with every stored trial replayed."""
-    try:
-        loop = ROIAL.from_config(store.config)
-    except (ValueError, TypeError) as err:
-        raise StudyReplayError(f"{store.path}: the study's settings cannot build the loop: {err}") from None
+    loop = check_loop_settings(store.config, os.fspath(store.path))
     try:
         loop.replay(store.trials())
     except ValueError as err:
         raise StudyReplayError(f"{store.path}: the stored trials cannot be replayed: {err}") from None
     return loop
+
+
+def model_summary(loop: ROIAL, *, max_actions: int = SUMMARY_MAX_ACTIONS) -> dict[str, Any]:
+    """What ``roial status`` shows of the model, as JSON-serialisable numbers.
+
+    Keys: ``num_trials``; for a finite space of at most ``max_actions`` actions also
+    ``num_actions``, ``roi`` (actions in the region of interest) and ``predicted_labels``
+    (actions predicted in each category, label 0 first); once validation trials are answered,
+    ``validation`` (the :meth:`~roial_torch.loop.validation.ValidationReport.format` table).
+    """
+    out: dict[str, Any] = {"num_trials": loop.num_trials}
+    space = loop.space
+    if space.is_finite and space.size <= max_actions:
+        roi = loop.roi_mask()
+        labels = loop.predict_labels(space.candidates())
+        out["num_actions"] = int(space.size)
+        out["roi"] = int(roi.sum())
+        out["predicted_labels"] = torch.bincount(labels, minlength=loop.num_categories).tolist()
+    if any(t.phase == "validation" for t in loop.trials):
+        out["validation"] = loop.validation_report().format()
+    return out
 
 
 def same_action(a: Sequence[float], b: Sequence[float]) -> bool:
@@ -67,14 +123,74 @@ class StudySession:
         verify_resumed: On resume, also recompute the suggestion and log a
             ``"suggestion_mismatch"`` event if it differs from the recorded one (the
             recorded one is what is shown).
+
+    Raises:
+        StudyFileError: if the store is read-only or damaged;
+            :class:`~roial_torch.studies.StudyWriteError` if it cannot be written (disk
+            full, read-only file), found before any question is asked.
+        StudyReplayError: if the stored trials cannot be replayed.
     """
 
     def __init__(self, store: StudyStore, *, verify_resumed: bool = True) -> None:
+        if not store.writable:
+            raise StudyFileError(store.path, "is open read-only; a session records answers: open it with writable=True")
         self.store = store
         self.config = store.config
-        self.loop = loop_from_store(store)
         self.verify_resumed = verify_resumed
         self._pending: Suggestion | None = None
+        self._logged = {(e["data"] or {}).get("message") for e in store.events("warning")}
+        self._unlogged: list[dict[str, Any]] = []
+        from roial_torch import __version__
+
+        # A committed write before anyone is asked: the study can record answers.
+        store.log_event("session", {"pid": os.getpid(), "library_version": __version__,
+                                    "num_trials": store.num_trials})
+        with self._collect_warnings():
+            self.loop = loop_from_store(store)
+        models = store.events("model")
+        last = (models[-1]["data"] or {}).get("num_trials") if models else None
+        # trials recorded without a session, or a run killed before it logged the summary
+        self._summary_due = store.num_trials > 0 and last != store.num_trials
+        self.flush()
+
+    @contextmanager
+    def _collect_warnings(self) -> Iterator[None]:
+        """Keep the warnings raised inside for the event log (each distinct message once)."""
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            yield
+        for w in caught:
+            message = str(w.message)
+            if message not in self._logged:
+                self._logged.add(message)
+                self._unlogged.append(
+                    {"category": w.category.__name__, "message": message, "num_trials": self._observed()}
+                )
+
+    def _observed(self) -> int:
+        """Trials the loop has observed (the store's count while it is being rebuilt)."""
+        loop = getattr(self, "loop", None)
+        return self.store.num_trials if loop is None else loop.num_trials
+
+    def flush(self) -> None:
+        """Write what the session keeps for the event log: the warnings raised so far and,
+        after an answer, the :func:`model_summary`. :meth:`next_trial` calls it before it
+        computes the next suggestion, so that :meth:`answer` itself makes one write only, the
+        answer's; call it when you stop.
+
+        Raises:
+            StudyWriteError: if the log cannot be written (no answer is affected).
+        """
+        summary = None
+        if self._summary_due:
+            with self._collect_warnings():
+                summary = model_summary(self.loop)
+        while self._unlogged:
+            self.store.log_event("warning", self._unlogged[0])
+            self._unlogged.pop(0)
+        if summary is not None:
+            self.store.log_event("model", summary)
+            self._summary_due = False
 
     @property
     def num_trials(self) -> int:
@@ -93,24 +209,36 @@ class StudySession:
 
     def next_trial(self) -> Suggestion:
         """The pending trial's :class:`~roial_torch.vocabulary.Suggestion`, recorded in the
-        store before it is returned (``resumed=True`` when an earlier session recorded it)."""
+        store before it is returned (``resumed=True`` when an earlier session recorded it).
+
+        Raises:
+            StudyFileError: if the recorded pending suggestion is not an action of the space
+                (a damaged row): it is never shown.
+            StudyWriteError: if the new suggestion cannot be recorded (nothing is shown).
+        """
         if self.finished:
             raise RuntimeError(f"{self.store.path}: all {self.config.total_trials} trials are recorded.")
         i = self.store.num_trials
         if self._pending is not None and self._pending.trial_index == i:
             return self._pending
+        self.flush()
         recorded = self.store.pending_suggestion()
         if recorded is not None:
+            self.store.check_suggestion(recorded)
             suggestion = replace(recorded, resumed=True)
             if self.verify_resumed:
-                fresh = self.loop.suggest().action
+                with self._collect_warnings():
+                    fresh = self.loop.suggest().action
                 if not same_action(fresh, suggestion.action):
                     self.store.log_event(
                         "suggestion_mismatch",
                         {"trial_index": i, "pending": list(suggestion.action), "recomputed": list(fresh)},
                     )
         else:
-            suggestion = self.store.record_suggestion(self.loop.suggest())
+            with self._collect_warnings():
+                fresh_suggestion = self.loop.suggest()
+            suggestion = self.store.record_suggestion(fresh_suggestion)
+        self.flush()
         previous = self.previous_action
         ask = previous is not None and not same_action(previous, suggestion.action)
         self._pending = replace(suggestion, phase=self.config.phase_of(i), ask_preference=ask)
@@ -129,6 +257,9 @@ class StudySession:
 
         Raises:
             ValueError: For an invalid answer (nothing is stored).
+            StudyWriteError: If the answer cannot be written (its cause named; nothing is
+                stored, and the same trial can be answered again). The answer is the only
+                write: the model summary and warnings are logged by the next :meth:`flush`.
         """
         trial = self.next_trial()
         if preference is not None and not trial.ask_preference:
@@ -136,7 +267,10 @@ class StudySession:
                 "no preference can be given for this trial (it is the first, or repeats the previous action)."
             )
         stored = self.store.append_trial(
-            trial.action, label=label, preference=preference, phase=trial.phase, suggestion=trial
+            trial.action, label=label, preference=preference, phase=trial.phase, suggestion=trial,
+            index=trial.trial_index,
         )
         self._pending = None
-        self.loop.observe(stored.action, ordinal=stored.label, preference=stored.preference, phase=stored.phase)
+        self._summary_due = True
+        with self._collect_warnings():
+            self.loop.observe(stored.action, ordinal=stored.label, preference=stored.preference, phase=stored.phase)

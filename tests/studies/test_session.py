@@ -80,7 +80,7 @@ def test_resumed_session_shows_the_same_pending_action_and_reproduces_the_model(
         again = resumed.next_trial()
         assert again.resumed and again.action == pending.action and again.trial_index == 2
         assert torch.equal(resumed.loop.model.utility, utility)
-        assert not [e for e in store.events() if e.kind == "suggestion_mismatch"]
+        assert not store.events("suggestion_mismatch")
         torch.testing.assert_close(loop_from_store(store).model.utility, utility)
 
 

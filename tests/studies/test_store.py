@@ -245,7 +245,7 @@ def test_damaged_file_gives_study_file_error(tmp_path, config, damage):
 def _locked(p):
     import fcntl
 
-    with open(f"{p}.lock", "a+") as fh:
+    with open(p, "rb") as fh:  # the writer lock is a flock on the study file itself
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -1,0 +1,122 @@
+r"""``roial status`` and ``roial export``: read a study's records without loading torch.
+
+Both open the study read-only, through its stored configuration
+(:class:`~roial_torch.studies.StudyOutline`), so they answer in a fraction of a second. The
+model part of ``status`` (region of interest, predicted labels, validation table) is the
+summary that ``roial run`` records after each answer; only when it is missing or older than
+the last trial (trials recorded from Python, a run killed right after an answer), or with
+``--model``, is the model rebuilt from the trials, which imports torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import warnings
+from collections.abc import Sequence
+from typing import Any
+
+from roial_torch.cli.common import EXIT_FILE, EXIT_OK, EXIT_USAGE, CLIError, configure_torch, open_store
+from roial_torch.studies import MAX_ACTIONS, StudyOutline, StudyStore
+
+__all__ = ["cmd_export", "cmd_status", "format_action"]
+
+
+def format_action(outline: StudyOutline, action: Sequence[float]) -> str:
+    """``"step length = 0.12 m, step duration = 1 s"``: each value as stored (12 significant digits)."""
+    return ", ".join(
+        f"{n} = {v:.12g}" + (f" {u}" if u else "") for n, u, v in zip(outline.parameter_names, outline.units, action)
+    )
+
+
+def _first_line(text: str, width: int = 160) -> str:
+    line = text.strip().splitlines()[0] if text.strip() else ""
+    return line if len(line) <= width else line[: width - 3] + "..."
+
+
+def _rebuilt_summary(store: StudyStore) -> tuple[dict[str, Any], list[warnings.WarningMessage]]:
+    configure_torch()
+    from roial_torch.studies.session import loop_from_store, model_summary
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        summary = model_summary(loop_from_store(store), max_actions=MAX_ACTIONS)
+    return summary, list(caught)
+
+
+def _print_model(outline: StudyOutline, summary: dict[str, Any]) -> None:
+    if "roi" in summary:
+        roi, n = summary["roi"], summary["num_actions"]
+        print(f"Region of interest: {roi} of {n} actions ({100.0 * roi / n:.1f}%)")
+        counts = summary["predicted_labels"]
+        print("Predicted labels: " + ", ".join(f"{nm}: {c}" for nm, c in zip(outline.category_names, counts)))
+    elif outline.num_actions is not None:
+        print("Region of interest: not recorded for a space this large (roial status --model computes it)")
+    if "validation" in summary:
+        print("Validation (rows: reported, columns: predicted):")
+        print(summary["validation"])
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    store = open_store(args.study, writable=False)
+    try:
+        o = store.outline
+        trials = store.trials()
+        tr = sum(t.phase == "training" for t in trials)
+        va = len(trials) - tr
+        print(f"Study {o.name!r} ({store.path})")
+        print(f"Trials: {len(trials)} of {o.total_trials} "
+              f"(training {tr}/{o.training_trials}, validation {va}/{o.validation_trials})")
+        if trials:
+            t = trials[-1]
+            lab = "declined" if t.label is None else f"{t.label} ({t.label_name})"
+            print(f"Last trial: #{t.index + 1} ({t.phase}, {t.timestamp}): {format_action(o, t.action)}; "
+                  f"label {lab}; preference {t.preference or 'none'}")
+        else:
+            print("Last trial: none yet")
+        pending = store.pending_suggestion()
+        if pending is not None:
+            print(f"Pending suggestion for trial #{pending.trial_index + 1}: {format_action(o, pending.action)}")
+        if trials:
+            recorded = store.events("model")
+            summary = (recorded[-1]["data"] or {}) if recorded else {}
+            if args.model or summary.get("num_trials") != len(trials):
+                summary, caught = _rebuilt_summary(store)
+                print(f"Model after trial #{len(trials)} (rebuilt from the trials):")
+                if caught:
+                    print(f"  {len(caught)} warning(s) while rebuilding it; first: "
+                          f"{caught[0].category.__name__}: {_first_line(str(caught[0].message))}")
+            else:
+                print(f"Model after trial #{len(trials)} (as recorded by roial run):")
+            _print_model(o, summary)
+        logged = store.events("warning")
+        if logged:
+            w = logged[-1]["data"] or {}
+            print(f"Warnings logged: {len(logged)}; latest (after trial #{w.get('num_trials', '?')}): "
+                  f"{w.get('category', 'Warning')}: {_first_line(str(w.get('message', '')))}")
+    finally:
+        store.close()
+    return EXIT_OK
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    if not args.csv and not args.json:
+        raise CLIError("export needs --csv OUT.csv and/or --json OUT.json.", EXIT_USAGE)
+    store = open_store(args.study, writable=False)
+    try:
+        n = store.num_trials
+        for kind, target in (("csv", args.csv), ("json", args.json)):
+            if not target:
+                continue
+            try:
+                path = getattr(store, f"export_{kind}")(target, overwrite=args.overwrite)
+            except FileExistsError:
+                raise CLIError(f"{target}: a file already exists there; add --overwrite to replace it.",
+                               EXIT_FILE) from None
+            except ValueError as e:
+                raise CLIError(str(e), EXIT_FILE) from None
+            except OSError as e:
+                raise CLIError(f"{target}: cannot write: {e.strerror or e}", EXIT_FILE) from None
+            print(f"Wrote {n} trials to {path} ({kind.upper()})")
+    finally:
+        store.close()
+    return EXIT_OK
