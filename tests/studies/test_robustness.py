@@ -183,28 +183,29 @@ def test_1e_two_runs_through_a_symlink_cannot_misattribute_an_answer(study, tmp_
 
 
 # ========================================== 2 and 3: check before asking; name the real cause
+EVERY = ("run", "status", "export")
 DAMAGED = [
     # (case, SQL applied to a study with 3 trials and a pending suggestion, message, commands)
     ("2b-pending-suggestion-off-the-grid", "UPDATE suggestions SET action = '[0.125, 1.0, 7.5, 12.5]' "
      "WHERE trial_index = 3", r"the suggestion for trial 3 cannot be shown.*nothing was asked", ("run",)),
     ("2c-renumbered-trial", "UPDATE trials SET idx = 3 WHERE idx = 2",
-     r"does not number its trials 0\.\.2 \(missing \[2\]\)", ("run", "status", "export")),
+     r"does not number its trials 0\.\.2 \(missing \[2\]\)", EVERY),
     ("2d-deleted-trial", "DELETE FROM trials WHERE idx = 1",
-     r"does not number its trials 0\.\.1 \(missing \[1\]\)", ("run", "status", "export")),
+     r"does not number its trials 0\.\.1 \(missing \[1\]\)", EVERY),
     ("8a-suggestion-action-not-json", "UPDATE suggestions SET action = '[0.12, oops' WHERE id = 1",
-     r"is damaged: the action of suggestion 1 is not valid JSON", ("run", "status", "export")),
+     r"is damaged: the action of suggestion 1 is not valid JSON", EVERY),
     ("8b-suggestion-action-wrong-length", "UPDATE suggestions SET action = '[0.12, 1.0]' WHERE id = 1",
-     r"the action of suggestion 1 is \[0.12, 1.0\], not a list of 4 finite numbers", ("run", "status", "export")),
+     r"the action of suggestion 1 is \[0.12, 1.0\], not a list of 4 finite numbers", EVERY),
     ("8c-suggestion-action-nan", "UPDATE suggestions SET action = '[NaN, 1.0, 7.5, 12.5]' WHERE id = 2",
-     r"the action of suggestion 2 .*not a list of 4 finite numbers", ("run", "status", "export")),
+     r"the action of suggestion 2 .*not a list of 4 finite numbers", EVERY),
     ("8d-metadata-json-list", "UPDATE suggestions SET metadata = '[1, 2]' WHERE id = 1",
-     r"the metadata of suggestion 1 is '\[1, 2\]', not a JSON object", ("run", "status", "export")),
+     r"the metadata of suggestion 1 is '\[1, 2\]', not a JSON object", EVERY),
     ("8e-trial-action-not-json", "UPDATE trials SET action = 'xx' WHERE idx = 1",
-     r"the action of trial 1 is not valid JSON", ("run", "status", "export")),
+     r"the action of trial 1 is not valid JSON", EVERY),
     ("8f-trial-metadata-json-list", "UPDATE trials SET suggestion = '[]' WHERE idx = 0",
-     r"the suggestion metadata of trial 0 is '\[\]', not a JSON object", ("run", "status", "export")),
+     r"the suggestion metadata of trial 0 is '\[\]', not a JSON object", EVERY),
     ("8g-event-data-not-json", "UPDATE events SET data = '{' WHERE id = (SELECT MIN(id) FROM events)",
-     r"the data of event \d+ is not valid JSON", ("run", "status", "export")),
+     r"the data of event \d+ is not valid JSON", EVERY),
 ]
 
 
@@ -486,7 +487,7 @@ def test_10b_invalid_utf8_is_an_invalid_answer(study):
 def test_10c_ctrl_c_during_start_up(study):
     child = subprocess.Popen([sys.executable, "-m", "roial_torch.cli", "run", str(study)], env=ENV,
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    time.sleep(1.0)  # inside the start-up: importing torch, replaying the trials
+    time.sleep(1.5)  # inside the start-up (importing torch, replaying) or at the first prompt
     child.send_signal(signal.SIGINT)
     out, err = child.communicate(timeout=60)
     assert child.returncode == 130, (out, err)
