@@ -349,15 +349,20 @@ def _finite_study(names='names = "ab"'):
         """)
 
 
+def _named(second):
+    """The study file with its second category renamed."""
+    return STUDY_TOML.replace('name = "bad"\n', f'name = "{second}"\n')
+
+
 BAD_STUDY_FILES = [
     # (case, study file text, message)
-    ("4a-names-equal-ignoring-case", STUDY_TOML.replace('name = "bad"\n', 'name = "Very Bad"\n'),
+    ("4a-names-equal-ignoring-case", _named("Very Bad"),
      r"key 'categories'.*'very bad' and 'Very Bad' would be read as the same answer"),
-    ("4b-name-that-is-a-number", STUDY_TOML.replace('name = "bad"\n', 'name = "2"\n'),
+    ("4b-name-that-is-a-number", _named("2"),
      r"key 'categories'.*'2' is a number"),
-    ("4c-name-skip", STUDY_TOML.replace('name = "bad"\n', 'name = "skip"\n'),
+    ("4c-name-skip", _named("skip"),
      r"key 'categories'.*'skip' is a word of the interactive session"),
-    ("4d-name-q", STUDY_TOML.replace('name = "bad"\n', 'name = "q"\n'),
+    ("4d-name-q", _named("q"),
      r"key 'categories'.*'q' is a word of the interactive session"),
     ("7a-infinite-bounds", STUDY_TOML.replace("lower = 0.09\nupper = 0.18", "lower = -1.7e308\nupper = 1.7e308"),
      r"key 'space.parameters\[0\]'.*too wide: upper - lower overflows"),
