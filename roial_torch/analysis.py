@@ -77,8 +77,25 @@ class Importance:
         return lo, hi
 
 
+class _Truth:
+    """A known utility of user-unit actions (a simulated user's), as a model without uncertainty."""
+
+    def __init__(self, f) -> None:
+        self.f = f
+
+    def predict(self, X: Tensor) -> tuple[Tensor, Tensor]:
+        u = torch.as_tensor(self.f(X), dtype=torch.float64).reshape(X.shape[:-1])
+        return u, torch.zeros_like(u)
+
+
 def _setup(source, space: ActionSpace | None):
-    """``(model, space, to_model, thresholds)`` of a loop (user units) or a model (+ space)."""
+    """``(model, space, to_model, thresholds)`` of a loop (user units), a model (+ space), or a
+    simulated user's truth (+ space)."""
+    if hasattr(source, "f") and hasattr(source, "true_label") and hasattr(source, "thresholds"):
+        space = getattr(source, "space", None) if space is None else space
+        if space is None:
+            raise ValueError("a simulated user needs the space whose actions to analyse (space=...).")
+        return _Truth(source.f), space, lambda X: X.to(torch.float64), source.thresholds
     if hasattr(source, "model") and hasattr(source, "space"):  # a ROIAL loop
         model, space = source.model, source.space if space is None else space
         if model is None:
@@ -92,7 +109,9 @@ def _setup(source, space: ActionSpace | None):
         data = getattr(source, "datapoints", None)
         ref = data if data is not None else torch.zeros(1, dtype=torch.float64)
         return source, space, lambda X: space.normalize(X).to(ref), thresholds
-    raise TypeError(f"cannot analyse a {type(source).__name__}: give a ROIAL loop or a model with posterior.")
+    raise TypeError(
+        f"cannot analyse a {type(source).__name__}: give a ROIAL loop, a model with posterior, or a simulated user."
+    )
 
 
 def _mean(model, U: Tensor) -> Tensor:
@@ -119,6 +138,8 @@ def posterior_samples(
     """
     X = torch.as_tensor(X)
     S = int(num_samples)
+    if isinstance(model, _Truth):  # no uncertainty: every sample is the truth
+        return model.predict(X)[0].expand(S, -1).clone()
     if not hasattr(model, "laplace_state"):
         seed = int(torch.randint(0, 2**62, (1,), generator=generator)) if generator is not None else None
         with torch.no_grad(), torch.random.fork_rng():
@@ -174,19 +195,23 @@ def permutation_importance(
     *,
     num_permutations: int = 4,
     num_samples: int = 0,
-    max_actions: int = 1024,
+    max_actions: int | None = None,
     thresholds: Tensor | None = None,
     seed: int = 0,
 ) -> Importance:
     r"""Permutation importance of each parameter for the predicted labels (module docstring).
 
     Args:
-        source: A :class:`~roial_torch.loop.ROIAL` loop, or a model (with ``space``; the model
-            takes the space's unit-cube coordinates, as ROIAL's does).
-        space: The action space (default: the loop's).
+        source: A :class:`~roial_torch.loop.ROIAL` loop, a model (with ``space``; the model
+            takes the space's unit-cube coordinates, as ROIAL's does), or a
+            :class:`~roial_torch.simulation.SimulatedUser` (its true utility and thresholds: the
+            importance to compare with).
+        space: The action space (default: the loop's or the user's).
         num_permutations: Random permutations averaged per parameter.
         num_samples: Posterior function samples for the uncertainty (0: none).
         max_actions: Actions used (a seeded subset of a larger finite space; random points of a box).
+            Default 1,024, or with ``num_samples`` the most that one joint posterior sample over
+            the actions and their permutations allows (:data:`MAX_DENSE_SAMPLES` points in all).
         thresholds: The label boundaries (default: the model's ordinal thresholds).
         seed: Seed of the subset, the permutations and the samples.
 
@@ -196,6 +221,11 @@ def permutation_importance(
     model, space, to_model, model_thresholds = _setup(source, space)
     thresholds = model_thresholds if thresholds is None else torch.as_tensor(thresholds, dtype=torch.float64)
     g = torch.Generator().manual_seed(int(seed))
+    if max_actions is None:
+        max_actions = 1024
+        if num_samples > 0:
+            n = getattr(model, "num_datapoints", 0)
+            max_actions = min(max_actions, (MAX_DENSE_SAMPLES - n) // (1 + space.dim * num_permutations))
     X = _actions(space, max_actions, g)
     N, d = X.shape
     perms = [[torch.randperm(N, generator=g) for _ in range(num_permutations)] for _ in range(d)]
@@ -248,8 +278,9 @@ def sobol_indices(
     r"""First-order and total Sobol indices of the posterior utility (module docstring).
 
     Args:
-        source: A :class:`~roial_torch.loop.ROIAL` loop, or a model (with ``space``).
-        space: The action space (default: the loop's).
+        source: A :class:`~roial_torch.loop.ROIAL` loop, a model (with ``space``), or a
+            :class:`~roial_torch.simulation.SimulatedUser` (its true utility).
+        space: The action space (default: the loop's or the user's).
         num_samples: Posterior function samples for the uncertainty (0: none).
         num_points: Monte Carlo base points (``A`` and ``B`` of the Saltelli design) off a grid.
         seed: Seed of the Monte Carlo design and the samples.

@@ -601,8 +601,8 @@ def plot_learning_curves(
 def _new_figure(fig: Any, nrows: int, ncols: int, figsize: tuple[float, float]) -> tuple[Any, np.ndarray]:
     import matplotlib.pyplot as plt
 
-    if fig is None:
-        fig, axes = plt.subplots(nrows, ncols, figsize=figsize, squeeze=False)
+    if fig is None:  # constrained layout keeps the labels of neighbouring panels apart
+        fig, axes = plt.subplots(nrows, ncols, figsize=figsize, squeeze=False, layout="constrained")
         return fig, axes
     fig.clear()
     return fig, np.asarray(fig.subplots(nrows, ncols, squeeze=False))

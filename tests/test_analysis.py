@@ -111,3 +111,29 @@ def test_bad_sources_are_refused():
         sobol_indices(object(), unit_grid(1, 3))
     with pytest.raises(ValueError, match="no data yet"):
         permutation_importance(ROIAL(unit_grid(2, 4)))
+
+
+def test_a_simulated_users_truth_and_default_sizes_with_samples():
+    space = unit_grid(4, 5)
+    user = SimulatedUser(FirstParameterOnly4(), space=space, seed=0)
+    truth = permutation_importance(user, num_samples=2)
+    assert truth.value[0] > 0 and truth.value[1:].abs().max() == 0 and torch.equal(truth.samples[0], truth.value)
+    sob = sobol_indices(user)
+    torch.testing.assert_close(sob.value, torch.tensor([1.0, 0, 0, 0], dtype=D), atol=1e-12, rtol=0)
+    # with posterior samples the default number of actions fits one joint sample
+    loop = ROIAL(space, seed=0, acquisition="random", roi_lambda=None)
+    previous = None
+    for _ in range(12):
+        x = loop.suggest().as_tensor()
+        label, pref = user.answer(x, previous)
+        loop.observe(x, ordinal=label, preference=pref)
+        previous = x
+    imp = permutation_importance(loop, num_samples=4)
+    assert imp.samples.shape == (4, 4) and bool(torch.isfinite(imp.samples).all())
+
+
+class FirstParameterOnly4(Landscape):
+    dim = 4
+
+    def forward(self, X):
+        return torch.sin(2 * math.pi * X[..., 0])
