@@ -15,7 +15,7 @@ from roial_torch.acquisition.information import (
     ordinal_preference_information,
 )
 from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction, roi_batch_mode
-from roial_torch.vocabulary import FEEDBACK_KINDS, check_feedback
+from roial_torch.vocabulary import FEEDBACK_KINDS, LINKS, check_feedback
 
 class ROIInformationGain(ROIAcquisitionFunction):
     r"""Mutual information between the utility and the feedback on a query, within the ROI.
@@ -80,6 +80,14 @@ class ROIInformationGain(ROIAcquisitionFunction):
             roi_temperature=roi_temperature,
         )
         self.feedback = check_feedback(feedback)
+        for which in ("ordinal_likelihood", "preference_likelihood"):
+            link = getattr(getattr(model, which, None), "link", None)
+            if link not in LINKS:
+                raise ValueError(
+                    f"ROIInformationGain's closed-form numerics support the links {LINKS}; the model's {which} "
+                    f"has link {link!r}. Use an acquisition that needs only the posterior (e.g. "
+                    "ROIUncertaintySampling or ROIIntegratedVarianceReduction)."
+                )
         d = model.datapoints.shape[-1]
         if previous_X is not None:
             previous_X = torch.as_tensor(previous_X).to(model.datapoints)

@@ -603,13 +603,9 @@ def test_information_gain_refuses_a_custom_link_by_name(make_link):
 
     X, idx, labels, pairs = _data()
     model = _model(X, idx, labels, pairs, link=make_link("cauchy"))
-    acq = ROIInformationGain(model, previous_X=X[:1])
-    with pytest.raises(ValueError, match="link must be one of .*CauchyLink"):
-        acq(torch.rand(4, 1, 2, dtype=D))
-    # the exact discrete maximiser (named maximize or discrete_argmax, by version) refuses it too
-    argmax = getattr(acq, "discrete_argmax", None) or getattr(acq, "maximize")
-    with pytest.raises(ValueError, match="link must be one of .*CauchyLink"):
-        argmax(torch.rand(4, 2, dtype=D))
+    # refused when it is built, naming the link and what to use instead
+    with pytest.raises(ValueError, match="support the links .*CauchyLink.*ROIUncertaintySampling"):
+        ROIInformationGain(model, previous_X=X[:1])
 
 
 # ---------------------------------------------------------------------------- incremental updates
