@@ -82,7 +82,9 @@ SuggestionKind = Literal["random", "acquisition", "validation"]
 SUGGESTION_KINDS: tuple[SuggestionKind, ...] = ("random", "acquisition", "validation")
 
 #: Acquisitions known by name (see :mod:`roial_torch.acquisition.factory`).
-ACQUISITION_NAMES: tuple[str, ...] = ("roial", "information-gain", "roi-uncertainty", "random")
+ACQUISITION_NAMES: tuple[str, ...] = (
+    "roial", "information-gain", "roi-uncertainty", "random", "roi-variance", "roi-label-error",
+)
 
 #: Prompt words of the interactive session that decline an answer.
 DECLINE_WORDS: tuple[str, ...] = ("skip", "none", "n", "s", "-")

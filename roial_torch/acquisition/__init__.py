@@ -15,6 +15,11 @@ from roial_torch.acquisition.factory import (
     AcquisitionSpec,
     resolve_acquisition,
 )
+from roial_torch.acquisition.variance import (
+    ROIExpectedLabelErrorReduction,
+    ROIIntegratedVarianceReduction,
+    posterior_cross_covariance,
+)
 from roial_torch.acquisition.region_of_interest import (
     ROIAcquisitionFunction,
     check_candidates,
@@ -28,12 +33,15 @@ __all__ = [
     "AcquisitionFactory",
     "AcquisitionSpec",
     "ROIAcquisitionFunction",
+    "ROIExpectedLabelErrorReduction",
+    "ROIIntegratedVarianceReduction",
     "ROIInformationGain",
     "ROIUncertaintySampling",
     "RandomSelection",
     "check_candidates",
     "ordinal_information",
     "ordinal_preference_information",
+    "posterior_cross_covariance",
     "region_of_interest",
     "resolve_acquisition",
     "roi_batch_mode",

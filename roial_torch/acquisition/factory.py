@@ -8,8 +8,11 @@ Everything that chooses the next action (:class:`~roial_torch.loop.ROIAL`, a stu
 - a **built-in name**: ``"roial"`` (:class:`~roial_torch.acquisition.ROIInformationGain`
   restricted to the ROI: the paper's method), ``"information-gain"`` (the same without the
   ROI), ``"roi-uncertainty"``
-  (:class:`~roial_torch.acquisition.ROIUncertaintySampling`) and ``"random"`` (uniformly
-  random actions, :class:`~roial_torch.acquisition.RandomSelection`, no ROI);
+  (:class:`~roial_torch.acquisition.ROIUncertaintySampling`), ``"random"`` (uniformly
+  random actions, :class:`~roial_torch.acquisition.RandomSelection`, no ROI), ``"roi-variance"``
+  (:class:`~roial_torch.acquisition.ROIIntegratedVarianceReduction` over the trial's reference
+  actions) and ``"roi-label-error"``
+  (:class:`~roial_torch.acquisition.ROIExpectedLabelErrorReduction`, 128 reference actions);
 - a **class**, any BoTorch ``AcquisitionFunction`` subclass with ``q = 1`` (e.g.
   ``botorch.acquisition.UpperConfidenceBound``), constructed anew every trial as
   ``cls(model, **options, **context_kwargs)`` where ``context_kwargs`` holds ``previous_X``,
@@ -49,6 +52,7 @@ from torch import Tensor
 
 from roial_torch.acquisition.baselines import RandomSelection, ROIUncertaintySampling
 from roial_torch.acquisition.information_gain import ROIInformationGain
+from roial_torch.acquisition.variance import ROIExpectedLabelErrorReduction, ROIIntegratedVarianceReduction
 from roial_torch.vocabulary import ACQUISITION_NAMES, FEEDBACK_KINDS, FeedbackKind
 
 __all__ = ["AcquisitionContext", "AcquisitionFactory", "AcquisitionSpec", "resolve_acquisition"]
@@ -136,12 +140,25 @@ def _random(model: Model, ctx: AcquisitionContext) -> RandomSelection:
     return RandomSelection(model, seed=ctx.seed)
 
 
+def _look_ahead(cls: type, **options: Any) -> AcquisitionFactory:
+    def factory(model: Model, ctx: AcquisitionContext) -> AcquisitionFunction:
+        reference = ctx.reference_points if ctx.reference_points is not None else model.datapoints
+        return cls(
+            model, reference, ctx.previous_X, feedback=ctx.feedback, roi_lambda=ctx.roi_lambda,
+            roi_penalty=ctx.roi_penalty, **options,
+        )
+
+    return factory
+
+
 #: The built-in acquisitions: name -> (factory, whether the ROI applies, differentiable).
 BUILTIN: Mapping[str, tuple[AcquisitionFactory, bool, bool]] = {
     "roial": (_information_gain, True, True),
     "information-gain": (_information_gain, False, True),
     "roi-uncertainty": (_roi_uncertainty, True, True),
     "random": (_random, False, False),
+    "roi-variance": (_look_ahead(ROIIntegratedVarianceReduction), True, True),
+    "roi-label-error": (_look_ahead(ROIExpectedLabelErrorReduction, num_reference=128), True, True),
 }
 
 
