@@ -10,7 +10,8 @@ A :class:`SimulatedUser` holds a true utility ``f`` (a callable on ``n x d`` ten
   :math:`P(x \succ x') = g((f(x) - f(x'))/c_p)`,
 
 with ``g`` the logistic sigmoid (``link="logit"``) or the standard normal CDF
-(``link="probit"``). Noise levels are in the utility's own units.
+(``link="probit"``). Noise levels are in the utility's own units. A noise of 0 is the
+noiseless limit: the true label, and the truly better action (a tie is a coin flip).
 
 **Default thresholds.** As in the paper's simulations, thresholds sit at fixed fractions of
 the utility's range ``[min, max]`` measured on ``reference_points``:
@@ -33,6 +34,7 @@ and the same sequence of calls give the same answers.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -81,8 +83,9 @@ class SimulatedUser:
         num_categories: Number of ordinal categories ``r``.
         thresholds: ``r - 1`` increasing true thresholds; default: fractions of the range
             (module docstring).
-        ordinal_noise: ``c_o > 0`` (the paper's simulated users: 0.1-0.3).
-        preference_noise: ``c_p > 0`` (the paper's simulated users: 0.02-0.06).
+        ordinal_noise: ``c_o >= 0`` (the paper's simulated users: 0.1-0.3; 0: noiseless labels).
+        preference_noise: ``c_p >= 0`` (the paper's simulated users: 0.02-0.06; 0: noiseless
+            preferences).
         link: ``"logit"`` or ``"probit"``.
         seed: Seed of the answer generator.
         reference_points: ``m x d`` actions on which the range ``[min, max]`` of the utility
@@ -117,8 +120,8 @@ class SimulatedUser:
         if isinstance(num_categories, bool) or not isinstance(num_categories, int) or num_categories < 2:
             raise ValueError(f"num_categories must be an int >= 2, got {num_categories!r}.")
         for name, c in (("ordinal_noise", ordinal_noise), ("preference_noise", preference_noise)):
-            if not float(c) > 0:
-                raise ValueError(f"{name} must be > 0, got {c!r}.")
+            if not float(c) >= 0 or not math.isfinite(float(c)):
+                raise ValueError(f"{name} must be a finite number >= 0, got {c!r}.")
         self.utility = utility
         self.space = space
         self.num_categories = num_categories
@@ -169,7 +172,9 @@ class SimulatedUser:
 
     def true_label(self, X: Tensor) -> Tensor:
         """Noiseless labels ``n`` (long): ``y`` such that ``b_y <= f(x) < b_{y+1}``."""
-        f = self.f(X)
+        return self._bucket(self.f(X))
+
+    def _bucket(self, f: Tensor) -> Tensor:
         return torch.bucketize(f.to(torch.float64), self.thresholds.to(f.device), right=True)
 
     def in_region_of_avoidance(self, X: Tensor) -> Tensor:
@@ -179,6 +184,8 @@ class SimulatedUser:
     def label_probabilities(self, X: Tensor) -> Tensor:
         """``P(y | f(x))`` for every category, ``n x r``."""
         f = self.f(X).to(torch.float64)
+        if self.ordinal_noise == 0:
+            return torch.nn.functional.one_hot(self._bucket(f), self.num_categories).to(torch.float64)
         inf = torch.tensor([float("inf")], dtype=torch.float64, device=f.device)
         b = torch.cat([-inf, self.thresholds.to(f.device), inf])
         z = (b - f.unsqueeze(-1)) / self.ordinal_noise
@@ -187,8 +194,10 @@ class SimulatedUser:
 
     def preference_probability(self, x: Tensor, previous: Tensor) -> Tensor:
         """``P(x preferred to previous) = g((f(x) - f(previous)) / c_p)``."""
-        z = (self.f(x) - self.f(previous)).to(torch.float64) / self.preference_noise
-        return cdf(z, self.link)
+        diff = (self.f(x) - self.f(previous)).to(torch.float64)
+        if self.preference_noise == 0:
+            return (torch.sign(diff) + 1) / 2
+        return cdf(diff / self.preference_noise, self.link)
 
     # -- noisy answers ---------------------------------------------------------------
     def label(self, x: Tensor) -> int | Tensor:

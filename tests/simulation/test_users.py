@@ -129,7 +129,9 @@ def test_user_validation():
     with pytest.raises(ValueError, match="link"):
         SimulatedUser(f, link="cauchit")
     with pytest.raises(ValueError, match="ordinal_noise"):
-        SimulatedUser(f, ordinal_noise=0.0)
+        SimulatedUser(f, ordinal_noise=-0.1)
+    with pytest.raises(ValueError, match="preference_noise"):
+        SimulatedUser(f, preference_noise=float("inf"))
     with pytest.raises(ValueError, match="reference_points"):
         SimulatedUser(lambda X: X.sum(-1))
 
@@ -151,3 +153,17 @@ def test_answer_gives_observe_ready_answers_reproducibly():
     assert sum(p == "better" for _, p in answers) > 190
     twin.answer(x)
     assert [twin.answer(x, prev) for _ in range(200)] == answers
+
+
+def test_zero_noise_is_the_noiseless_limit():
+    f = GaussianBumpLandscape((0.5,), width=0.3)
+    user = SimulatedUser(f, thresholds=[0.2, 0.4, 0.6, 0.8], ordinal_noise=0.0, preference_noise=0.0, seed=3)
+    X = torch.linspace(0, 1, 41, dtype=torch.float64).unsqueeze(-1)
+    P = user.label_probabilities(X)
+    torch.testing.assert_close(P, torch.nn.functional.one_hot(user.true_label(X), 5).double())
+    assert torch.equal(user.label(X), user.true_label(X))  # every draw is the true label
+    better, worse = torch.tensor([0.5], dtype=torch.float64), torch.tensor([0.9], dtype=torch.float64)
+    assert user.preference_probability(better, worse).item() == 1.0
+    assert user.preference_probability(worse, better).item() == 0.0
+    assert user.preference_probability(better, better).item() == 0.5  # a tie: a coin flip
+    assert all(user.answer(better, worse)[1] == "better" for _ in range(20))
