@@ -1,31 +1,383 @@
-r"""One simulated study: the loop against a simulated user on a synthetic landscape.
+r"""Simulated studies: the loop against a simulated user, measured at checkpoints.
 
-:func:`simulate` is what ``roial simulate`` runs (the command line only parses and prints):
-a GP-prior utility on a grid of the unit cube, a :class:`~roial_torch.simulation.SimulatedUser`
-with the paper's thresholds (fractions of the utility's range) and noise, and a
-:class:`~roial_torch.loop.ROIAL` loop with the :data:`~roial_torch.presets.PAPER_SIMULATION`
-settings and any acquisition.
+- :class:`SimulatedStudy` is one simulated study, a (benchmark function, strategy with its
+  settings, seed) triple held as plain values (so it can be hashed, stored and sent to another
+  process); :func:`run_study` runs it and returns a tidy :class:`pandas.DataFrame`, one row per
+  checkpoint (:data:`COLUMNS`). The sweeps (:mod:`roial_torch.simulation.sweep`) run many.
+- :func:`simulate` is what ``roial simulate`` runs: one 2-D (or any ``d``) GP-prior run with
+  a summary dict.
+
+Both go through :func:`run_trials`, the one trial loop: suggest, answer, observe.
+
+**Determinism.** A study's table is a function of its fields: function ``k`` of a benchmark
+is seeded by the benchmark's name and ``k``, the loop's and the user's random streams by
+``(seed, benchmark, k)`` (the same for every strategy, so strategies are compared on the same
+functions and users), the evaluation pairs by ``(benchmark, k)``. Only
+:data:`TIMING_COLUMNS` are measurements of the machine.
+
+**Throughput.** Everything that depends only on the function (its utility and labels on the
+evaluation actions, the user's thresholds, the evaluation pairs) is computed once per process
+and function (:func:`function_truth`); a checkpoint costs one posterior mean over the
+evaluation actions (:func:`~roial_torch.simulation.metrics.posterior_mean`, no variances).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import hashlib
+import json
+import math
 import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import torch
+from torch import Tensor
 
-from roial_torch.loop import ROIAL
+from roial_torch.loop import ROIAL, AcquisitionStep, GenerationStrategy, RandomStep, RefitPolicy
+from roial_torch.loop.seeds import derived_seed, generator
 from roial_torch.presets import Preset, get_preset
+from roial_torch.simulation.benchmarks import Benchmark, get_benchmark
 from roial_torch.simulation.landscapes import GPPriorLandscape
+from roial_torch.simulation.metrics import evaluate_predictions, posterior_mean, random_pairs, to_model_scale
 from roial_torch.simulation.users import SimulatedUser
 from roial_torch.spaces import unit_grid
 
-__all__ = ["DEFAULT_GRID", "simulate"]
+__all__ = [
+    "COLUMNS",
+    "DEFAULT_GRID",
+    "FunctionTruth",
+    "SimulatedStudy",
+    "TIMING_COLUMNS",
+    "TrialRecord",
+    "comparable",
+    "function_truth",
+    "run_study",
+    "run_trials",
+    "simulate",
+]
 
-#: Values per axis of the simulation grid by dimension (8 beyond 3-D).
+#: Values per axis of the :func:`simulate` grid by dimension (8 beyond 3-D).
 DEFAULT_GRID = {1: 200, 2: 30, 3: 20}
 #: Largest grid :func:`simulate` builds (actions).
 MAX_ACTIONS = 2_000_000
+
+#: Columns describing the study (constant within a study).
+STUDY_COLUMNS = (
+    "benchmark", "function", "strategy", "acquisition", "roi_lambda", "subset_size", "ordinal_noise",
+    "preference_noise", "seed",
+)
+#: Columns measured at each checkpoint (``trial``: trials completed), before the confusion counts.
+METRIC_COLUMNS = (
+    "trial", "label_error", "label_error_roi", "preference_error", "preference_error_roi", "paper_error",
+    "utility_error_roi", "roi_accuracy", "roa_visits", "roi_fallbacks", "roi_fraction",
+)
+#: Evaluation actions on which the estimated ROI's size (``roi_fraction``) is measured.
+ROI_SAMPLE = 1000
+#: Wall-clock measurements (the only columns that differ between two runs of a study).
+TIMING_COLUMNS = ("seconds_per_trial", "elapsed")
+
+
+def comparable(table: Any) -> Any:
+    """The table without :data:`TIMING_COLUMNS`: what two runs of the same studies must agree on exactly."""
+    return table.drop(columns=[c for c in TIMING_COLUMNS if c in table.columns])
+
+
+def confusion_columns(num_categories: int) -> tuple[str, ...]:
+    """``confusion_<true><predicted>`` column names, row-major (``r <= 10``)."""
+    return tuple(f"confusion_{t}{p}" for t in range(num_categories) for p in range(num_categories))
+
+
+#: Every column of a study's table, for 5 categories (the paper's).
+COLUMNS = STUDY_COLUMNS + METRIC_COLUMNS + confusion_columns(5) + TIMING_COLUMNS
+
+
+def _items(mapping: Mapping[str, Any] | Sequence | None) -> tuple[tuple[str, Any], ...]:
+    if not mapping:
+        return ()
+    pairs = mapping.items() if isinstance(mapping, Mapping) else mapping
+    return tuple(sorted((str(k), tuple(v) if isinstance(v, list) else v) for k, v in pairs))
+
+
+@dataclass(frozen=True)
+class SimulatedStudy:
+    r"""One simulated study: a benchmark function, a strategy with its settings, a seed.
+
+    Attributes:
+        benchmark: A benchmark name or ``"package.module:attr"``
+            (:mod:`roial_torch.simulation.benchmarks`).
+        function: The function ``k``.
+        strategy: A label for the strategy (a column of the table).
+        acquisition: The acquisition after the random trials: a built-in name or
+            ``"package.module:attr"``.
+        options: Keyword arguments of an acquisition class (a mapping, stored sorted).
+        initial_random: Random trials first (the paper: 1).
+        roi_lambda: :math:`\lambda` of the ROI; ``inf`` for no ROI (the paper's
+            :math:`\lambda = \infty`); ``None``: the benchmark's setting.
+        subset_size: ``M`` or ``"all"``; ``None``: the benchmark's setting.
+        ordinal_noise: The user's :math:`\tilde c_o` (0: noiseless labels); ``None``: the
+            benchmark's.
+        preference_noise: The user's :math:`\tilde c_p`; ``None``: the benchmark's.
+        seed: The seed of the loop and of the user.
+        trials: Trials to run.
+        checkpoints: Trial counts at which the metrics are measured (0: before any trial).
+        num_pairs: Random pairs for each preference error.
+        refit_every: Refit the hyperparameters every this many trials (``None``: never).
+        settings: Other :class:`~roial_torch.presets.Preset` fields for the loop (a mapping,
+            stored sorted), e.g. ``{"lengthscales": 0.2}``.
+    """
+
+    benchmark: str
+    function: int = 0
+    strategy: str = "roial"
+    acquisition: str = "roial"
+    options: Any = ()
+    initial_random: int = 1
+    roi_lambda: float | None = None
+    subset_size: int | str | None = None
+    ordinal_noise: float | None = None
+    preference_noise: float | None = None
+    seed: int = 0
+    trials: int = 80
+    checkpoints: Sequence[int] = (10, 20, 30, 40, 50, 60, 70, 80)
+    num_pairs: int = 1000
+    refit_every: int | None = None
+    settings: Any = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "options", _items(self.options))
+        object.__setattr__(self, "settings", _items(self.settings))
+        cps = tuple(int(c) for c in self.checkpoints)
+        object.__setattr__(self, "checkpoints", cps)
+        for name in ("function", "seed", "trials", "initial_random", "num_pairs"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "trials" else 0):
+                raise ValueError(f"{name} must be an integer >= {1 if name == 'trials' else 0}, got {v!r}.")
+        if not cps or any(c < 0 or c > self.trials for c in cps) or list(cps) != sorted(set(cps)):
+            raise ValueError(f"checkpoints must be increasing trial counts in 0..{self.trials}, got {list(cps)}.")
+        if self.roi_lambda is not None:
+            lam = float(self.roi_lambda)
+            if math.isnan(lam) or lam == -math.inf:
+                raise ValueError(f"roi_lambda must be a number or inf (no ROI), got {self.roi_lambda!r}.")
+            object.__setattr__(self, "roi_lambda", lam)
+        for name in ("ordinal_noise", "preference_noise"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, float(v))
+
+    @property
+    def key(self) -> str:
+        """A 16-hex-digit digest of every field: the study's identity (its file name in a sweep)."""
+        text = json.dumps(dataclasses.asdict(self), sort_keys=True, default=repr)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def resolved(self) -> SimulatedStudy:
+        """A copy with the benchmark's defaults filled in (``roi_lambda``, ``subset_size``, noises)."""
+        bench = get_benchmark(self.benchmark)
+        lam = bench.preset.roi_lambda
+        return dataclasses.replace(
+            self,
+            roi_lambda=self.roi_lambda if self.roi_lambda is not None else (math.inf if lam is None else lam),
+            subset_size=self.subset_size if self.subset_size is not None else bench.preset.subset_size,
+            ordinal_noise=self.ordinal_noise if self.ordinal_noise is not None else bench.ordinal_noise,
+            preference_noise=self.preference_noise if self.preference_noise is not None else bench.preference_noise,
+        )
+
+
+@dataclass(frozen=True)
+class FunctionTruth:
+    """What a study needs to know about its function, computed once per process.
+
+    Attributes:
+        X: ``N x d`` evaluation actions (user units).
+        U: The same on the unit cube.
+        utility: ``N`` true utilities.
+        thresholds: The user's true thresholds (fractions of the range of ``utility``).
+        labels: ``N`` true labels.
+        pairs: Random pairs of evaluation actions (the preference error).
+        roi_pairs: Random pairs among those in the true ROI.
+        roi_sample: Indices of :data:`ROI_SAMPLE` random evaluation actions (the size of the
+            estimated ROI is measured on them: it needs posterior variances).
+    """
+
+    X: Tensor
+    U: Tensor
+    utility: Tensor
+    thresholds: Tensor
+    labels: Tensor
+    pairs: Tensor
+    roi_pairs: Tensor
+    roi_sample: Tensor
+
+
+@functools.lru_cache(maxsize=16)
+def function_truth(benchmark: Benchmark, function: int, num_pairs: int = 1000) -> FunctionTruth:
+    """The :class:`FunctionTruth` of function ``function`` (cached per process)."""
+    X = benchmark.evaluation_actions()
+    user = benchmark.user(function)  # thresholds from the range over X
+    utility = user.f(X).to(torch.float64)
+    labels = user.true_label(X)
+    g = generator(0, "pairs", benchmark.name, function)
+    return FunctionTruth(
+        X=X,
+        U=benchmark.space.normalize(X).to(torch.float64),
+        utility=utility,
+        thresholds=user.thresholds.clone(),
+        labels=labels,
+        pairs=random_pairs(X.shape[0], num_pairs, g),
+        roi_pairs=random_pairs((labels > 0).nonzero().flatten(), num_pairs, g),
+        roi_sample=torch.randperm(X.shape[0], generator=g)[:ROI_SAMPLE],
+    )
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    """One answered trial of :func:`run_trials`.
+
+    Attributes:
+        suggestion: What the loop suggested.
+        label: The user's (noisy) label.
+        preference: ``"better"``/``"worse"`` against the previous action, or ``None``.
+        true_label: The user's noiseless label of the action.
+        seconds: Wall time of suggest, answer and observe.
+    """
+
+    suggestion: Any
+    label: int
+    preference: str | None
+    true_label: int
+    seconds: float
+
+
+def run_trials(loop: ROIAL, user: SimulatedUser, trials: int, *, true_labels: Tensor | None = None,
+               progress: bool = False) -> Iterator[TrialRecord]:
+    """Run ``trials`` trials of ``loop`` answered by ``user``, yielding each as it is answered.
+
+    Args:
+        loop: The loop (its trials continue from where it is).
+        user: Answers in the loop's user units.
+        trials: Number of trials.
+        true_labels: Optional true labels of a finite space's actions (by index), to skip
+            evaluating the utility again.
+        progress: Show a tqdm bar on standard error.
+    """
+    steps: Any = range(trials)
+    if progress:
+        from tqdm.auto import tqdm
+
+        steps = tqdm(steps, desc="trials", unit="trial", leave=True)
+    previous = loop.trials[-1].as_tensor() if loop.trials else None
+    for _ in steps:
+        start = time.perf_counter()
+        s = loop.suggest()
+        x = s.as_tensor()
+        label, pref = user.answer(x, previous)
+        loop.observe(x, ordinal=label, preference=pref)
+        seconds = time.perf_counter() - start
+        if true_labels is not None and s.index is not None:
+            true = int(true_labels[s.index])
+        else:
+            true = int(user.true_label(x.unsqueeze(0))[0])
+        previous = x
+        yield TrialRecord(s, label, pref, true, seconds)
+
+
+def _loop_for(study: SimulatedStudy, bench: Benchmark) -> ROIAL:
+    lam = study.roi_lambda
+    strategy = GenerationStrategy([
+        RandomStep(study.initial_random),
+        AcquisitionStep(study.acquisition, options=dict(study.options)),
+    ])
+    refit = None if study.refit_every is None else RefitPolicy(every=study.refit_every)
+    return ROIAL(
+        bench.space,
+        strategy=strategy,
+        refit=refit,
+        preset=bench.preset,
+        seed=derived_seed(study.seed, "loop", bench.name, study.function),
+        roi_lambda=None if lam == math.inf else lam,
+        subset_size=study.subset_size,
+        **dict(study.settings),
+    )
+
+
+def run_study(study: SimulatedStudy | None = None, /, **fields: Any) -> Any:
+    r"""Run one simulated study; a :class:`pandas.DataFrame` with one row per checkpoint.
+
+    Args:
+        study: The study; or give its fields as keywords
+            (``run_study(benchmark="paper-3d", function=3, trials=80)``).
+
+    Returns:
+        The table, columns :data:`STUDY_COLUMNS` (the resolved study; ``benchmark`` is the
+        benchmark's name), the metrics of
+        :func:`~roial_torch.simulation.metrics.evaluate_predictions` at each checkpoint
+        (``trial`` trials done; the labels are predicted from the posterior mean, truths
+        over every action of a finite space), ``roa_visits`` and ``roi_fallbacks`` (cumulative
+        counts), ``roi_fraction`` (share of :data:`ROI_SAMPLE` random evaluation actions
+        inside the estimated ROI :math:`\mu + \lambda\sigma > b_1`; 1 without an ROI), the
+        confusion counts ``confusion_<true><predicted>``, and :data:`TIMING_COLUMNS` (mean
+        seconds per trial since the previous checkpoint, and cumulative seconds of the
+        trials, metrics excluded).
+
+    Example:
+        >>> table = run_study(benchmark="paper-3d", function=0, trials=20, checkpoints=(10, 20))
+        >>> table[["trial", "label_error", "roa_visits"]]
+    """
+    import pandas as pd
+
+    if study is None:
+        study = SimulatedStudy(**fields)
+    elif fields:
+        raise TypeError("give a SimulatedStudy or its fields, not both.")
+    study = study.resolved()
+    bench = get_benchmark(study.benchmark)
+    bench.check_function(study.function)
+    truth = function_truth(bench, study.function, study.num_pairs)
+    user = bench.user(
+        study.function, seed=derived_seed(study.seed, "user", bench.name, study.function),
+        ordinal_noise=study.ordinal_noise, preference_noise=study.preference_noise, thresholds=truth.thresholds,
+    )
+    loop = _loop_for(study, bench)
+    r = user.num_categories
+    ident = {name: getattr(study, name) for name in STUDY_COLUMNS}
+    ident["benchmark"], ident["subset_size"] = bench.name, str(study.subset_size)
+    rows: list[dict[str, Any]] = []
+    counts = {"roa_visits": 0, "roi_fallbacks": 0}
+    clock = {"elapsed": 0.0, "since": 0.0, "trials": 0}
+
+    def checkpoint(trial: int) -> None:
+        model = loop.model
+        mean = torch.zeros_like(truth.utility) if model is None else posterior_mean(model, truth.U)
+        b = loop.thresholds
+        m = evaluate_predictions(
+            mean, b, truth.utility, truth.labels, pairs=truth.pairs, roi_pairs=truth.roi_pairs,
+            model_utility=to_model_scale(truth.utility, truth.thresholds, b),
+        )
+        C = m.pop("confusion").reshape(-1).tolist()
+        roi_fraction = float(loop.roi_mask(truth.X[truth.roi_sample]).double().mean())
+        row = {**ident, "trial": trial, **m, **counts, "roi_fraction": roi_fraction}
+        row.update(zip(confusion_columns(r), C))
+        row["seconds_per_trial"] = clock["since"] / clock["trials"] if clock["trials"] else math.nan
+        row["elapsed"] = clock["elapsed"]
+        rows.append(row)
+        clock["since"], clock["trials"] = 0.0, 0
+
+    todo = set(study.checkpoints)
+    if 0 in todo:
+        checkpoint(0)
+    for i, rec in enumerate(run_trials(loop, user, study.trials, true_labels=truth.labels), start=1):
+        counts["roa_visits"] += rec.true_label == 0
+        counts["roi_fallbacks"] += bool(rec.suggestion.roi_fallback)
+        clock["elapsed"] += rec.seconds
+        clock["since"] += rec.seconds
+        clock["trials"] += 1
+        if i in todo:
+            checkpoint(i)
+    table = pd.DataFrame(rows, columns=list(STUDY_COLUMNS + METRIC_COLUMNS + confusion_columns(r) + TIMING_COLUMNS))
+    return table.astype({"roa_visits": "int64", "roi_fallbacks": "int64"})
 
 
 def simulate(
@@ -82,31 +434,14 @@ def simulate(
     landscape = GPPriorLandscape(dim, lengthscale=ls if isinstance(ls, float) else list(ls), seed=seed)
     user = SimulatedUser(landscape, num_categories=5, ordinal_noise=0.1, preference_noise=0.02, seed=seed, space=space)
     loop = ROIAL(space, acquisition=acquisition, preset=settings, seed=seed)
-    start = time.perf_counter()
     rows = []
-    previous = None
-    steps = range(trials)
-    if progress:
-        from tqdm.auto import tqdm
-
-        steps = tqdm(steps, desc="trials", unit="trial", leave=True)
-    for i in steps:
-        s = loop.suggest()
-        x = s.as_tensor()
-        label, pref = user.answer(x, previous)
-        loop.observe(x, ordinal=label, preference=pref)
-        rows.append(
-            {
-                "trial": i,
-                "action": list(s.action),
-                "label": label,
-                "preference": pref,
-                "true_label": int(user.true_label(x.unsqueeze(0))[0]),
-                "acquisition_value": s.acquisition_value,
-                "roi_fallback": s.roi_fallback,
-            }
-        )
-        previous = x
+    start = time.perf_counter()
+    for i, rec in enumerate(run_trials(loop, user, trials, progress=progress)):
+        s = rec.suggestion
+        rows.append({
+            "trial": i, "action": list(s.action), "label": rec.label, "preference": rec.preference,
+            "true_label": rec.true_label, "acquisition_value": s.acquisition_value, "roi_fallback": s.roi_fallback,
+        })
     elapsed = time.perf_counter() - start
     g = torch.Generator().manual_seed(10_000 + seed)
     X_test = space.unnormalize(torch.rand(num_test, dim, generator=g, dtype=torch.float64))
