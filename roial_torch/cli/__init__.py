@@ -7,9 +7,11 @@ Subcommands::
     roial status STUDY.db                  progress, last trial, ROI size, predicted label counts
     roial export STUDY.db --csv OUT.csv | --json OUT.json [--overwrite]
     roial simulate [--dim 2] [--trials 60] [--seed 0] [--acquisition NAME|module:attr] [--out DIR]
+    roial sweep SWEEP.toml [--out DIR] [--workers N | --scheduler tcp://HOST:PORT] [--csv]
 
 The command line only parses, prints and maps errors to exit codes; the work is done by the
-library (:mod:`roial_torch.studies`, :mod:`roial_torch.simulation`). Each subcommand's module
+library (:mod:`roial_torch.studies`, :mod:`roial_torch.simulation`,
+:mod:`roial_torch.simulation.sweep`). Each subcommand's module
 is imported when it runs, so ``roial --help`` does not load the numerical stack.
 
 ``run`` commits every answer to the database before the next suggestion is computed, and
@@ -81,6 +83,16 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", metavar="DIR", default="roial-simulation", help="results folder (default: %(default)s)")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_command("simulate", "cmd_simulate"))
+
+    q = sub.add_parser("sweep", help="run (or resume) a simulation sweep from a TOML sweep file")
+    q.add_argument("sweep", metavar="SWEEP.toml")
+    q.add_argument("--out", metavar="DIR", help="results folder (default: SWEEP-results beside the file)")
+    q.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: the number of CPUs; 1: in this process)")
+    q.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run the cells on this Dask distributed scheduler")
+    q.add_argument("--csv", action="store_true", help="also write results.csv")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=_command("sweep", "cmd_sweep"))
     return p
 
 

@@ -4,4 +4,5 @@ import sys
 
 from roial_torch.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when a spawned worker process (roial sweep --workers N) imports it
+    sys.exit(main())

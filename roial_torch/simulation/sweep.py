@@ -1,0 +1,547 @@
+r"""Sweeps: many simulated studies from one TOML file, into one results table.
+
+A sweep file names a benchmark, its functions, seeds, trials and checkpoints, a set of
+strategies, and a grid of settings; every combination is a
+:class:`~roial_torch.simulation.runner.SimulatedStudy` (a *cell*)::
+
+    benchmark = "paper-3d"        # or "hartmann3", "illustration-1d", "package.module:attr"
+    functions = 10                # functions 0..9 (or a list of indices)
+    seeds = 1                     # seeds 0..0 (or a list)
+    trials = 80
+    checkpoints = 10              # 0, 10, 20, ..., trials (or a list of trial counts; 0: before any)
+    num_pairs = 1000              # optional: random pairs for the preference errors
+
+    [strategies.roial]            # one table per strategy; the name labels its rows
+    acquisition = "roial"         # a built-in name or "package.module:attr"
+
+    [strategies.random]
+    acquisition = "random"
+    roi_lambda = ["none"]         # a strategy may replace any grid axis
+
+    [grid]                        # crossed with every strategy (optional; default: the benchmark's)
+    roi_lambda = [-0.45, 0.45, "none"]   # "none" (or "inf"): no ROI, the paper's lambda = infinity
+    subset_size = [500, "all"]
+    noise = [[0.1, 0.02], [0.3, 0.06]]   # the user's (c_o, c_p); c_o = 0: noiseless labels
+
+A strategy table takes ``acquisition``, ``options`` (a table of keyword arguments),
+``initial_random``, ``refit_every``, ``settings`` (a table of
+:class:`~roial_torch.presets.Preset` fields for the loop) and the grid axes. Unknown keys
+are errors naming the key and the table.
+
+**Results on disk** (:func:`run_sweep`, ``roial sweep SWEEP.toml``), in the output folder:
+
+- ``cells/<key>.parquet``: one file per finished cell, named by the cell's digest
+  (:attr:`~roial_torch.simulation.runner.SimulatedStudy.key`), written to a temporary file
+  and renamed into place (``os.replace`` is atomic), so a cell file is either complete or
+  absent; the cell's fields are in the file's metadata and checked when it is read back;
+- ``results.parquet`` (and ``results.csv`` on request): every cell of the sweep in the sweep's
+  order, rebuilt from the cell files at the end of each run (atomically too);
+- ``runs.jsonl``: one line per run (cells run and skipped, trials, wall seconds, workers).
+
+**Resuming.** A run skips every cell whose file is there and valid (a damaged file is run
+again, with a warning), so a killed sweep restarts where it was and its table equals an
+uninterrupted one. A changed sweep file reuses the cells it still contains.
+
+**Where cells run.** In this process (``workers=1``), in local worker processes
+(``workers > 1``, spawned, one torch thread each), or on a Dask distributed cluster
+(``scheduler="tcp://HOST:PORT"``; the workers need ``roial_torch`` installed, and the
+benchmark's module for a user-defined one). Results come back to this process, which alone
+writes the files, so workers need no shared disk. A cell's table is a function of the cell
+(:mod:`~roial_torch.simulation.runner`), so all three give identical tables except for the
+timing columns.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+import uuid
+import warnings
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from roial_torch.presets import Preset
+from roial_torch.simulation.runner import SimulatedStudy, comparable, run_study
+
+__all__ = ["StrategySpec", "Sweep", "SweepError", "comparable", "load_results", "run_cell", "run_sweep"]
+
+_TOP_KEYS = ("benchmark", "functions", "seeds", "trials", "checkpoints", "num_pairs", "strategies", "grid")
+_GRID_KEYS = ("roi_lambda", "subset_size", "noise")
+_STRATEGY_KEYS = ("acquisition", "options", "initial_random", "refit_every", "settings", *_GRID_KEYS)
+_PRESET_FIELDS = tuple(f.name for f in dataclasses.fields(Preset) if f.name not in ("name", "description"))
+#: Metadata key of a cell file holding the cell's fields (JSON).
+CELL_METADATA_KEY = b"roial_simulated_study"
+RESULTS_FILE = "results.parquet"
+
+
+class SweepError(ValueError):
+    """A sweep file that cannot be run; the message names the file, the table and the key."""
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+@dataclass(frozen=True)
+class StrategySpec:
+    """One ``[strategies.NAME]`` table: an acquisition with its settings and grid axes.
+
+    Attributes:
+        name: The strategy's label in the results.
+        acquisition: A built-in acquisition name or ``"package.module:attr"``.
+        options: Keyword arguments of an acquisition class.
+        initial_random: Random trials first.
+        refit_every: Refit the hyperparameters every this many trials (``None``: never).
+        settings: Preset fields for the loop.
+        roi_lambda: The lambdas (``inf``: no ROI; ``None``: the benchmark's).
+        subset_size: The subset sizes (``None``: the benchmark's).
+        noise: The user's ``(c_o, c_p)`` pairs (``None``: the benchmark's).
+    """
+
+    name: str
+    acquisition: str = "roial"
+    options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    initial_random: int = 1
+    refit_every: int | None = None
+    settings: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    roi_lambda: tuple[float | None, ...] = (None,)
+    subset_size: tuple[int | str | None, ...] = (None,)
+    noise: tuple[tuple[float, float] | None, ...] = (None,)
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A parsed sweep file (see the module docstring).
+
+    Attributes:
+        benchmark: The benchmark's name or ``"package.module:attr"``.
+        functions: Function indices.
+        seeds: Seeds.
+        trials: Trials per cell.
+        checkpoints: Trial counts at which the metrics are measured.
+        strategies: The strategies, in file order.
+        num_pairs: Random pairs for the preference errors.
+        source: Where the sweep came from (for messages).
+    """
+
+    benchmark: str
+    functions: tuple[int, ...]
+    seeds: tuple[int, ...]
+    trials: int
+    checkpoints: tuple[int, ...]
+    strategies: tuple[StrategySpec, ...]
+    num_pairs: int = 1000
+    source: str = "<sweep>"
+
+    @classmethod
+    def from_toml(cls, path: str | os.PathLike) -> Sweep:
+        """Read and check a sweep file.
+
+        Raises:
+            SweepError: naming what is wrong (unreadable file, TOML syntax, unknown key, bad value).
+        """
+        if sys.version_info >= (3, 11):
+            import tomllib
+        else:  # pragma: no cover
+            import tomli as tomllib
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
+        except OSError as err:
+            raise SweepError(f"{p}: cannot read the sweep file: {err.strerror or err}") from None
+        except tomllib.TOMLDecodeError as err:
+            raise SweepError(f"{p}: not valid TOML: {err}") from None
+        return cls.from_dict(data, source=str(p))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, source: str = "<sweep>") -> Sweep:
+        """Check a sweep given as a dict (the TOML file's contents).
+
+        Raises:
+            SweepError: naming what is wrong.
+        """
+        def fail(where: str, message: str) -> SweepError:
+            return SweepError(f"{source}: {where}: {message}")
+
+        _check_keys(data, _TOP_KEYS, "the top level", fail)
+        from roial_torch.simulation.benchmarks import get_benchmark
+
+        if "benchmark" not in data:
+            raise fail("the top level", "missing key 'benchmark' (e.g. benchmark = \"paper-3d\")")
+        name = data["benchmark"]
+        if not isinstance(name, str):
+            raise fail("benchmark", f"must be a string, got {name!r}")
+        try:
+            bench = get_benchmark(name)
+        except (ValueError, TypeError) as err:
+            raise fail("benchmark", str(err)) from None
+        trials = data.get("trials", 80)
+        if not _is_int(trials) or trials < 1:
+            raise fail("trials", f"must be an integer >= 1, got {trials!r}")
+        functions = _indices(data.get("functions", 1), "functions", fail)
+        for k in functions:
+            try:
+                bench.check_function(k)
+            except ValueError as err:
+                raise fail("functions", str(err)) from None
+        seeds = _indices(data.get("seeds", 1), "seeds", fail)
+        checkpoints = _checkpoints(data.get("checkpoints", 10), trials, fail)
+        num_pairs = data.get("num_pairs", 1000)
+        if not _is_int(num_pairs) or num_pairs < 1:
+            raise fail("num_pairs", f"must be an integer >= 1, got {num_pairs!r}")
+        grid = data.get("grid", {})
+        if not isinstance(grid, Mapping):
+            raise fail("grid", "must be a table ([grid])")
+        _check_keys(grid, _GRID_KEYS, "[grid]", fail)
+        axes = {k: _axis(k, grid[k], "[grid]", fail) for k in grid}
+        raw = data.get("strategies")
+        if not isinstance(raw, Mapping) or not raw:
+            raise fail("[strategies]", "give at least one strategy, e.g. [strategies.roial] acquisition = \"roial\"")
+        strategies = tuple(_strategy(n, t, axes, fail) for n, t in raw.items())
+        return cls(
+            benchmark=name, functions=functions, seeds=seeds, trials=trials, checkpoints=checkpoints,
+            strategies=strategies, num_pairs=num_pairs, source=source,
+        )
+
+    def studies(self) -> list[SimulatedStudy]:
+        """Every cell, resolved against the benchmark's defaults, in the sweep's order
+        (function, seed, strategy, lambda, subset size, noise; the last varies fastest)."""
+        out: list[SimulatedStudy] = []
+        for k in self.functions:
+            for seed in self.seeds:
+                for st in self.strategies:
+                    for lam in st.roi_lambda:
+                        for M in st.subset_size:
+                            for noise in st.noise:
+                                s = SimulatedStudy(
+                                    benchmark=self.benchmark, function=k, strategy=st.name,
+                                    acquisition=st.acquisition, options=st.options,
+                                    initial_random=st.initial_random, roi_lambda=lam, subset_size=M,
+                                    ordinal_noise=None if noise is None else noise[0],
+                                    preference_noise=None if noise is None else noise[1],
+                                    seed=seed, trials=self.trials, checkpoints=self.checkpoints,
+                                    num_pairs=self.num_pairs, refit_every=st.refit_every, settings=st.settings,
+                                ).resolved()
+                                out.append(s)
+        return out
+
+
+def _check_keys(table: Mapping[str, Any], allowed: Sequence[str], where: str, fail) -> None:
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise fail(where, f"unknown key(s) {unknown}; allowed: {list(allowed)}")
+
+
+def _indices(value: Any, name: str, fail) -> tuple[int, ...]:
+    if _is_int(value):
+        if value < 1:
+            raise fail(name, f"a count must be >= 1, got {value}")
+        return tuple(range(value))
+    if isinstance(value, list) and value and all(_is_int(v) and v >= 0 for v in value):
+        if len(set(value)) != len(value):
+            raise fail(name, f"repeated entries in {value}")
+        return tuple(value)
+    raise fail(name, f"must be a count (an integer >= 1) or a non-empty list of integers >= 0, got {value!r}")
+
+
+def _checkpoints(value: Any, trials: int, fail) -> tuple[int, ...]:
+    if _is_int(value):
+        if value < 1:
+            raise fail("checkpoints", f"an interval must be >= 1, got {value}")
+        cps = list(range(0, trials + 1, value))
+        if not cps or cps[-1] != trials:
+            cps.append(trials)
+        return tuple(cps)
+    if isinstance(value, list) and value and all(_is_int(v) for v in value):
+        if sorted(set(value)) != value or value[0] < 0 or value[-1] > trials:
+            raise fail("checkpoints", f"must be increasing trial counts in 0..{trials}, got {value}")
+        return tuple(value)
+    raise fail("checkpoints", f"must be an interval (integer) or a list of trial counts, got {value!r}")
+
+
+def _axis(name: str, value: Any, where: str, fail) -> tuple:
+    if not isinstance(value, list) or not value:
+        raise fail(f"{where} {name}", f"must be a non-empty list, got {value!r}")
+    out = []
+    for v in value:
+        if name == "roi_lambda":
+            if isinstance(v, str) and v.lower() in ("none", "inf"):
+                out.append(math.inf)
+            elif _is_number(v) and math.isfinite(v):
+                out.append(float(v))
+            else:
+                raise fail(f"{where} roi_lambda", f"entries are numbers or \"none\" (no ROI), got {v!r}")
+        elif name == "subset_size":
+            if v == "all" or (_is_int(v) and v >= 1):
+                out.append(v)
+            else:
+                raise fail(f"{where} subset_size", f"entries are integers >= 1 or \"all\", got {v!r}")
+        else:  # noise
+            ok = isinstance(v, list) and len(v) == 2 and all(_is_number(c) and math.isfinite(c) and c >= 0 for c in v)
+            if not ok:
+                raise fail(f"{where} noise", f"entries are [c_o, c_p] pairs of numbers >= 0, got {v!r}")
+            out.append((float(v[0]), float(v[1])))
+    if len(set(out)) != len(out):
+        raise fail(f"{where} {name}", f"repeated entries in {value}")
+    return tuple(out)
+
+
+def _strategy(name: str, table: Any, axes: Mapping[str, tuple], fail) -> StrategySpec:
+    where = f"[strategies.{name}]"
+    if not isinstance(table, Mapping):
+        raise fail(where, "must be a table")
+    _check_keys(table, _STRATEGY_KEYS, where, fail)
+    acq = table.get("acquisition", "roial")
+    if not isinstance(acq, str):
+        raise fail(f"{where} acquisition", f"must be a name or \"package.module:attr\", got {acq!r}")
+    try:
+        from roial_torch.acquisition.factory import resolve_acquisition
+
+        resolve_acquisition(acq, options=table.get("options") or None)
+    except (ValueError, TypeError, ImportError, AttributeError) as err:
+        raise fail(f"{where} acquisition", str(err)) from None
+    for key in ("options", "settings"):
+        if not isinstance(table.get(key, {}), Mapping):
+            raise fail(f"{where} {key}", "must be a table")
+    settings = dict(table.get("settings", {}))
+    bad = sorted(set(settings) - set(_PRESET_FIELDS))
+    if bad:
+        raise fail(f"{where} settings", f"unknown setting(s) {bad}; allowed: {list(_PRESET_FIELDS)}")
+    if set(settings) & set(_GRID_KEYS) - {"noise"}:
+        raise fail(f"{where} settings", "give roi_lambda and subset_size as grid axes (roi_lambda = [...]), not settings")
+    initial = table.get("initial_random", 1)
+    if not _is_int(initial) or initial < 0:
+        raise fail(f"{where} initial_random", f"must be an integer >= 0, got {initial!r}")
+    refit = table.get("refit_every")
+    if refit is not None and (not _is_int(refit) or refit < 1):
+        raise fail(f"{where} refit_every", f"must be an integer >= 1, got {refit!r}")
+    own = {k: _axis(k, table[k], where, fail) for k in _GRID_KEYS if k in table}
+    merged = {k: own.get(k, axes.get(k, (None,))) for k in _GRID_KEYS}
+    return StrategySpec(
+        name=str(name), acquisition=acq, options=dict(table.get("options", {})), initial_random=initial,
+        refit_every=refit, settings=settings, **merged,
+    )
+
+
+# ---------------------------------------------------------------------- cell files
+def _study_json(study: SimulatedStudy) -> str:
+    return json.dumps(dataclasses.asdict(study), sort_keys=True, default=repr)
+
+
+def _write_atomically(path: Path, write) -> None:
+    """``write(tmp_path)`` then rename over ``path``: readers see the old file or the new one."""
+    tmp = path.with_name(f".tmp-{path.stem}-{os.getpid()}-{uuid.uuid4().hex[:8]}{path.suffix}")
+    try:
+        write(tmp)
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _write_cell(path: Path, study: SimulatedStudy, table: Any) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    t = pa.Table.from_pandas(table, preserve_index=False)
+    t = t.replace_schema_metadata({**(t.schema.metadata or {}), CELL_METADATA_KEY: _study_json(study).encode()})
+    _write_atomically(path, lambda tmp: pq.write_table(t, tmp))
+
+
+def _read_cell(path: Path, study: SimulatedStudy) -> Any | None:
+    """The cell's table, or ``None`` (with a warning) when the file is damaged or another cell's."""
+    import pyarrow.parquet as pq
+
+    try:
+        t = pq.read_table(path)
+    except Exception as err:  # a damaged file of any kind: the cell is run again
+        warnings.warn(f"{path}: unreadable cell file ({type(err).__name__}: {err}); running the cell again.",
+                      RuntimeWarning, stacklevel=3)
+        return None
+    meta = (t.schema.metadata or {}).get(CELL_METADATA_KEY)
+    if meta is None or meta.decode() != _study_json(study) or t.num_rows != len(study.checkpoints):
+        warnings.warn(f"{path}: the file does not hold this cell's results; running the cell again.",
+                      RuntimeWarning, stacklevel=3)
+        return None
+    return t.to_pandas()
+
+
+# ---------------------------------------------------------------------- execution
+def _init_worker() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def run_cell(study: SimulatedStudy) -> Any:
+    """A worker's task: :func:`~roial_torch.simulation.runner.run_study` with one torch thread."""
+    _init_worker()
+    return run_study(study)
+
+
+def _run_here(studies: Sequence[SimulatedStudy]) -> Iterator[tuple[SimulatedStudy, Any]]:
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for s in studies:
+            yield s, run_study(s)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run_processes(studies: Sequence[SimulatedStudy], workers: int) -> Iterator[tuple[SimulatedStudy, Any]]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch's thread pools
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker)
+    try:
+        futures = {pool.submit(run_cell, s): s for s in studies}
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+    finally:
+        # the results are in: do not wait for the workers' interpreters to shut down
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _run_dask(studies: Sequence[SimulatedStudy], scheduler: str) -> Iterator[tuple[SimulatedStudy, Any]]:
+    from distributed import Client, as_completed
+
+    with Client(scheduler, set_as_default=False) as client:
+        futures = [client.submit(run_cell, s, key=f"roial-study-{s.key}", pure=False) for s in studies]
+        by_key = {f.key: s for f, s in zip(futures, studies)}
+        try:
+            for fut in as_completed(futures, loop=client.loop):
+                yield by_key[fut.key], fut.result()
+        finally:
+            client.cancel(futures)
+
+
+def _progress(total_trials: int, done_trials: int, cells: int, done_cells: int, enabled: bool):
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total_trials, initial=done_trials, unit="trial", desc="sweep", disable=not enabled,
+               dynamic_ncols=True, smoothing=0.1)
+    bar.set_postfix_str(f"cells {done_cells}/{cells}")
+    return bar
+
+
+def run_sweep(
+    sweep: Sweep | str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    progress: bool = False,
+    csv: bool = False,
+) -> Any:
+    """Run every cell of a sweep that is not finished yet; return the whole results table.
+
+    Args:
+        sweep: A :class:`Sweep` or the path of a sweep file.
+        out: The output folder (default: ``<sweep file stem>-results`` beside the file).
+        workers: Local worker processes (1: in this process).
+        scheduler: A Dask scheduler address (``tcp://HOST:PORT``) to run the cells on instead.
+        progress: Show a tqdm bar (trials done, trials per second, time left, cells done).
+        csv: Also write ``results.csv``.
+
+    Returns:
+        The :class:`pandas.DataFrame` of every cell, in the sweep's order (also in
+        ``results.parquet``).
+
+    Raises:
+        SweepError: for a bad sweep file.
+        ValueError: for ``workers < 1`` or no output folder for a sweep given as an object.
+    """
+    import pandas as pd
+
+    if not isinstance(sweep, Sweep):
+        if out is None:
+            p = Path(sweep)
+            out = p.with_name(f"{p.stem}-results")
+        sweep = Sweep.from_toml(sweep)
+    if out is None:
+        raise ValueError("give the output folder (out=...) for a Sweep object.")
+    if not _is_int(workers) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}.")
+    out = Path(out)
+    cells_dir = out / "cells"
+    cells_dir.mkdir(parents=True, exist_ok=True)
+    for stale in cells_dir.glob(".tmp-*"):  # a cell being written when a run was killed
+        stale.unlink()
+    studies = sweep.studies()
+    tables: dict[str, Any] = {}
+    for s in studies:
+        path = cells_dir / f"{s.key}.parquet"
+        if path.exists():
+            t = _read_cell(path, s)
+            if t is not None:
+                tables[s.key] = t
+    pending = [s for s in studies if s.key not in tables]
+    total_trials = sum(s.trials for s in studies)
+    done_trials = total_trials - sum(s.trials for s in pending)
+    bar = _progress(total_trials, done_trials, len(studies), len(tables), progress)
+    start = time.perf_counter()
+    if not pending:
+        runner: Iterable = ()
+    elif scheduler is not None:
+        runner = _run_dask(pending, scheduler)
+    elif workers == 1:
+        runner = _run_here(pending)
+    else:
+        runner = _run_processes(pending, min(workers, len(pending)))
+    ran = 0
+    try:
+        for s, table in runner:
+            _write_cell(cells_dir / f"{s.key}.parquet", s, table)
+            tables[s.key] = table
+            ran += 1
+            bar.set_postfix_str(f"cells {len(tables)}/{len(studies)}", refresh=False)
+            bar.update(s.trials)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - start
+    results = pd.concat([tables[s.key] for s in studies], ignore_index=True)
+    _write_atomically(out / RESULTS_FILE, lambda tmp: results.to_parquet(tmp, index=False))
+    if csv:
+        _write_atomically(out / "results.csv", lambda tmp: results.to_csv(tmp, index=False))
+    record = {
+        "sweep": sweep.source, "cells": len(studies), "cells_run": ran, "cells_skipped": len(studies) - len(pending),
+        "trials_run": sum(s.trials for s in pending), "wall_seconds": round(wall, 3), "workers": workers,
+        "scheduler": scheduler, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    with open(out / "runs.jsonl", "a", encoding="utf-8") as fh:
+        fh.write(json.dumps(record) + "\n")
+    results.attrs["run"] = record
+    return results
+
+
+def load_results(path: str | os.PathLike) -> Any:
+    """A results table from ``results.parquet``, a ``.csv`` file, or a sweep's output folder.
+
+    Raises:
+        FileNotFoundError: when there is no results table there.
+    """
+    import pandas as pd
+
+    p = Path(path)
+    if p.is_dir():
+        p = p / RESULTS_FILE
+    if not p.exists():
+        raise FileNotFoundError(f"{p}: no results table (run the sweep first: roial sweep SWEEP.toml).")
+    return pd.read_csv(p) if p.suffix == ".csv" else pd.read_parquet(p)

@@ -1,0 +1,188 @@
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from roial_torch.simulation.sweep import Sweep, SweepError, comparable, load_results, run_sweep
+
+REPO = Path(__file__).resolve().parents[2]
+
+SWEEP = """
+benchmark = "tests.extension_benchmarks:TINY"
+functions = 2
+seeds = [5]
+trials = 6
+checkpoints = 3
+
+[strategies.roial]
+acquisition = "roial"
+
+[strategies.random]
+acquisition = "random"
+roi_lambda = ["none"]
+
+[grid]
+roi_lambda = [-0.45, "none"]
+"""
+
+
+@pytest.fixture(scope="module")
+def sweep_file(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("sweep") / "tiny.toml"
+    p.write_text(SWEEP)
+    return p
+
+
+@pytest.fixture(scope="module")
+def reference_dir(sweep_file, tmp_path_factory) -> Path:
+    """The uninterrupted sweep, run in this process."""
+    out = tmp_path_factory.mktemp("reference")
+    run_sweep(sweep_file, out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference(reference_dir) -> pd.DataFrame:
+    return load_results(reference_dir)
+
+
+def test_cells_in_sweep_order(sweep_file):
+    sweep = Sweep.from_toml(sweep_file)
+    cells = sweep.studies()
+    assert sweep.checkpoints == (0, 3, 6)
+    got = [(c.function, c.seed, c.strategy, c.roi_lambda) for c in cells]
+    assert got == [(k, 5, s, lam) for k in (0, 1)
+                   for s, lam in (("roial", -0.45), ("roial", math.inf), ("random", math.inf))]
+    assert all(c.subset_size == "all" and c.ordinal_noise == 0.1 for c in cells)  # the benchmark's defaults
+    assert len({c.key for c in cells}) == 6
+
+
+def test_reference_table(reference):
+    assert len(reference) == 6 * 3
+    assert reference["strategy"].tolist()[:3] == ["roial"] * 3
+    assert reference.groupby(["function", "strategy", "roi_lambda"]).size().eq(3).all()
+    # random actions do not avoid the region of avoidance; nothing else to check for so few trials
+    assert (reference["roa_visits"] >= 0).all()
+
+
+def _finished(cells: Path) -> list[Path]:
+    return sorted(p for p in cells.glob("*.parquet") if not p.name.startswith("."))
+
+
+def test_sigkill_mid_sweep_then_resume_equals_uninterrupted(sweep_file, reference, tmp_path):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "roial_torch.cli", "sweep", str(sweep_file), "--out", str(out), "--workers", "1",
+           "--quiet"]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    cells = out / "cells"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if cells.is_dir() and _finished(cells):
+            break
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    done = len(_finished(cells))
+    assert 1 <= done < 6, f"the kill came after {done} of 6 cells: {proc.stderr.read().decode()[-500:]}"
+    assert not (out / "results.parquet").exists()
+    # a half-written cell (the temporary file of the kill) and a damaged cell file: both harmless
+    (cells / ".tmp-0123456789abcdef-1-0.parquet").write_bytes(b"PAR1 half a file")
+    victim = _finished(cells)[0]
+    victim.write_bytes(victim.read_bytes()[:100])
+    with pytest.warns(RuntimeWarning, match="unreadable cell file"):
+        resumed = run_sweep(sweep_file, out)
+    run = resumed.attrs["run"]
+    assert run["cells_skipped"] == done - 1 and run["cells_run"] == 6 - done + 1
+    assert not list(cells.glob(".tmp-*"))
+    pd.testing.assert_frame_equal(comparable(resumed), comparable(reference))
+    pd.testing.assert_frame_equal(comparable(load_results(out)), comparable(reference))
+    again = run_sweep(sweep_file, out)  # nothing left to do
+    assert again.attrs["run"]["cells_run"] == 0
+    pd.testing.assert_frame_equal(again, resumed)
+
+
+def test_dask_cluster_gives_the_same_table(sweep_file, reference, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1",
+                                  protocol="tcp", dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        table = run_sweep(sweep_file, tmp_path / "dask", scheduler=cluster.scheduler_address)
+    assert table.attrs["run"]["scheduler"] == cluster.scheduler_address
+    pd.testing.assert_frame_equal(comparable(table), comparable(reference))
+
+
+def test_cli_sweep_resume(sweep_file, reference_dir, reference, capsys):
+    from roial_torch.cli import main
+
+    assert main(["sweep", str(sweep_file), "--out", str(reference_dir), "--workers", "1", "--csv"]) == 0
+    cap = capsys.readouterr()
+    assert "6 cells: 0 run, 6 already done; 0 trials in" in cap.out and str(reference_dir) in cap.out
+    assert "sweep: 100%" in cap.err and "cells 6/6" in cap.err  # tqdm's bar
+    csv = pd.read_csv(reference_dir / "results.csv")
+    assert len(csv) == 18 and csv["label_error"].tolist() == pytest.approx(reference["label_error"].tolist())
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ('benchmark = "paper-3d"\ncolour = 1\n[strategies.a]\n', r"the top level: unknown key\(s\) \['colour'\]"),
+        ('benchmark = "paper-3d"\n[strategies.a]\nacqusition = "roial"\n', r"\[strategies.a\]: unknown key\(s\) \['acqusition'\]"),
+        ('benchmark = "paper-3d"\n[strategies.a]\n[grid]\nlambda = [0.1]\n', r"\[grid\]: unknown key\(s\) \['lambda'\]"),
+        ('benchmark = "paper-3d"\n[strategies.a]\n[grid]\nroi_lambda = ["big"]\n', "roi_lambda: entries are numbers"),
+        ('benchmark = "paper-3d"\n[strategies.a]\n[grid]\nnoise = [0.1]\n', r"noise: entries are \[c_o, c_p\] pairs"),
+        ('benchmark = "paper-3d"\n[strategies.a]\n[grid]\nsubset_size = [0]\n', "subset_size: entries are integers"),
+        ('benchmark = "paper-3d"\ntrials = 20\ncheckpoints = [10, 30]\n[strategies.a]\n', "checkpoints: must be increasing"),
+        ('benchmark = "paper-3d"\nfunctions = 0\n[strategies.a]\n', "functions: a count must be >= 1"),
+        ('benchmark = "hartmann3"\nfunctions = 2\n[strategies.a]\n', "functions: benchmark 'hartmann3' has 1 function"),
+        ('benchmark = "paper-4d"\n[strategies.a]\n', "benchmark: unknown benchmark 'paper-4d'"),
+        ('benchmark = "paper-3d"\n', r"\[strategies\]: give at least one strategy"),
+        ('benchmark = "paper-3d"\n[strategies.a]\nacquisition = "nope"\n', r"\[strategies.a\] acquisition: .*nope"),
+        ('benchmark = "paper-3d"\n[strategies.a]\nsettings = {lenghtscales = 0.2}\n', r"unknown setting\(s\) \['lenghtscales'\]"),
+        ('functions = 3\n[strategies.a]\n', "missing key 'benchmark'"),
+        ('benchmark = "paper-3d"\n[strategies.a\n', "not valid TOML"),
+    ],
+)
+def test_sweep_file_errors_name_the_file_table_and_key(tmp_path, text, message):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(SweepError, match=message) as info:
+        Sweep.from_toml(p)
+    assert str(info.value).startswith(f"{p}: ")
+
+
+def test_cli_sweep_file_error_is_a_usage_error(tmp_path, capsys):
+    from roial_torch.cli import main
+
+    p = tmp_path / "bad.toml"
+    p.write_text('benchmark = "paper-3d"\n[strategies.a]\nbeta = 2\n')
+    assert main(["sweep", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("roial: error: ") and "unknown key(s) ['beta']" in err and "Traceback" not in err
+
+
+def test_strategy_axes_settings_and_duplicates():
+    sweep = Sweep.from_dict({
+        "benchmark": "paper-3d", "trials": 20, "checkpoints": [10, 20], "functions": [4],
+        "strategies": {
+            "fit": {"acquisition": "roial", "refit_every": 10, "settings": {"lengthscales": 0.2},
+                    "noise": [[0.0, 0.02]]},
+            "plain": {"roi_lambda": ["none"]},
+        },
+        "grid": {"roi_lambda": [-0.45, 0.45], "subset_size": [5, "all"]},
+    })
+    cells = sweep.studies()
+    fit = [c for c in cells if c.strategy == "fit"]
+    plain = [c for c in cells if c.strategy == "plain"]
+    assert len(fit) == 4 and all(c.ordinal_noise == 0.0 and c.refit_every == 10 for c in fit)
+    assert fit[0].settings == (("lengthscales", 0.2),)
+    assert len(plain) == 2 and {c.subset_size for c in plain} == {5, "all"}
+    assert all(c.roi_lambda == math.inf for c in plain) and all(c.function == 4 for c in cells)
+    with pytest.raises(SweepError, match=r"\[strategies.plain\] roi_lambda: repeated entries"):
+        Sweep.from_dict({"benchmark": "paper-3d", "strategies": {"plain": {"roi_lambda": ["none", "inf"]}}})
