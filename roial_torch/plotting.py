@@ -539,6 +539,8 @@ def plot_learning_curves(
     xlabel: str = "trial",
     ylabel: str = "held-out label error",
     std: bool = True,
+    band: str = "std",
+    count_label: str = "seeds",
     ax: Any = None,
 ) -> Any:
     r"""Mean (line) and mean :math:`\pm` standard deviation (band) over seeds, per method.
@@ -549,12 +551,17 @@ def plot_learning_curves(
             evaluated there) are ignored.
         trials: The ``T`` trial numbers of the columns (default ``1 .. T``).
         xlabel, ylabel: Axis labels.
-        std: Draw the standard-deviation band (population std over seeds, ``ddof=0``).
+        std: Draw the band.
+        band: ``"std"``: mean :math:`\pm` the standard deviation over seeds (population,
+            ``ddof=0``); ``"sem"``: mean :math:`\pm` the standard error of the mean
+            (``ddof=1`` standard deviation over :math:`\sqrt{n}`, ``n`` the seeds counted at
+            that point; no band where ``n < 2``).
+        count_label: What the rows are, for the legend (``"ROIAL (5 seeds)"``).
         ax: Axes to draw on.
 
     Returns:
         The Axes; method ``name``'s mean line has gid ``"mean_<name>"`` and its band
-        ``"std_<name>"``.
+        ``"std_<name>"`` (``"sem_<name>"`` for the standard error).
 
     Example:
         >>> plot_learning_curves({"ROIAL": errors_roial, "random": errors_random},
@@ -562,6 +569,8 @@ def plot_learning_curves(
     """
     if not results:
         raise ValueError("results is empty: give at least one method.")
+    if band not in ("std", "sem"):
+        raise ValueError(f"band must be 'std' or 'sem', got {band!r}.")
     ax = _new_axes(ax)
     for k, (name, values) in enumerate(results.items()):
         E = _numpy(values)
@@ -576,13 +585,17 @@ def plot_learning_curves(
         with warnings.catch_warnings():  # an all-nan column is a nan mean, not a warning
             warnings.simplefilter("ignore", RuntimeWarning)
             m = np.nanmean(E, axis=0)
-            s = np.nanstd(E, axis=0)
+            if band == "std":
+                s = np.nanstd(E, axis=0)
+            else:
+                n = np.sum(~np.isnan(E), axis=0)
+                s = np.where(n > 1, np.nanstd(E, axis=0, ddof=1) / np.sqrt(np.maximum(n, 1)), np.nan)
         color = f"C{k % 10}"
-        (line,) = ax.plot(x, m, color=color, label=f"{name} ({E.shape[0]} seeds)")
+        (line,) = ax.plot(x, m, color=color, label=f"{name} ({E.shape[0]} {count_label})")
         line.set_gid(f"mean_{name}")
         if std:
-            band = ax.fill_between(x, m - s, m + s, color=color, alpha=0.2, linewidth=0)
-            band.set_gid(f"std_{name}")
+            patch = ax.fill_between(x, m - s, m + s, color=color, alpha=0.2, linewidth=0)
+            patch.set_gid(f"{band}_{name}")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.legend(loc="best", fontsize="small")

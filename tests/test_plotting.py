@@ -184,6 +184,17 @@ def test_learning_curves_mean_and_std():
         plot_learning_curves({"x": a}, trials=[1, 2])
 
 
+def test_learning_curves_standard_error_band():
+    E = np.array([[1.0, 2.0], [3.0, 2.0], [5.0, 8.0]])
+    ax = plot_learning_curves({"m": E}, band="sem", count_label="units")
+    lo, hi = band_bounds(by_gid(ax, "sem_m")[0], np.array([1.0, 2.0]))
+    # column 1: values 1, 3, 5 (sd 2, se 2/sqrt 3); column 2: 2, 2, 8 (sd sqrt 12, se 2)
+    np.testing.assert_allclose((hi - lo) / 2, [2 / np.sqrt(3), 2.0], atol=1e-12)
+    assert "m (3 units)" in [t.get_text() for t in ax.get_legend().get_texts()]
+    with pytest.raises(ValueError, match="band"):
+        plot_learning_curves({"m": E}, band="iqr")
+
+
 def test_ordinal_likelihood_curves_sum_to_one():
     model = model_1d()
     f = torch.linspace(-1.5, 1.5, 31, dtype=torch.float64)

@@ -8,10 +8,11 @@ Subcommands::
     roial export STUDY.db --csv OUT.csv | --json OUT.json [--overwrite]
     roial simulate [--dim 2] [--trials 60] [--seed 0] [--acquisition NAME|module:attr] [--out DIR]
     roial sweep SWEEP.toml [--out DIR] [--workers N | --scheduler tcp://HOST:PORT] [--csv]
+    roial figures RESULTS [--out DIR] [--format png,pdf] [--at 80,240] [--reference CONDITION]
 
 The command line only parses, prints and maps errors to exit codes; the work is done by the
 library (:mod:`roial_torch.studies`, :mod:`roial_torch.simulation`,
-:mod:`roial_torch.simulation.sweep`). Each subcommand's module
+:mod:`roial_torch.simulation.sweep`, :mod:`roial_torch.simulation.figures`). Each subcommand's module
 is imported when it runs, so ``roial --help`` does not load the numerical stack.
 
 ``run`` commits every answer to the database before the next suggestion is computed, and
@@ -93,6 +94,15 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--csv", action="store_true", help="also write results.csv")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_command("sweep", "cmd_sweep"))
+
+    q = sub.add_parser("figures", help="draw the simulation figures and a Markdown summary from a results table")
+    q.add_argument("results", metavar="RESULTS", help="a sweep's results folder, results.parquet or a .csv")
+    q.add_argument("--out", metavar="DIR", help="figures folder (default: RESULTS/figures)")
+    q.add_argument("--format", default="png", help="comma-separated: png, pdf, svg (default: %(default)s)")
+    q.add_argument("--at", metavar="TRIALS", help="checkpoints of the confusion matrices and summary (default: 80,last)")
+    q.add_argument("--reference", metavar="CONDITION", help="reference condition of the paired differences")
+    q.add_argument("--prefix", default="", help="prefix of the file names")
+    q.set_defaults(func=_command("sweep", "cmd_figures"))
     return p
 
 

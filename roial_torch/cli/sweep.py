@@ -1,4 +1,4 @@
-r"""``roial sweep``: run a simulation sweep (parsing and printing only)."""
+r"""``roial sweep`` and ``roial figures``: run a simulation sweep, draw its figures (parsing and printing only)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,16 @@ from pathlib import Path
 
 from roial_torch.cli.common import EXIT_FILE, EXIT_OK, EXIT_USAGE, CLIError, configure_torch
 
-__all__ = ["cmd_sweep"]
+__all__ = ["cmd_figures", "cmd_sweep"]
+
+
+def _int_list(text: str | None, what: str) -> list[int] | None:
+    if text is None:
+        return None
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise CLIError(f"{what} must be comma-separated integers, got {text!r}", EXIT_USAGE) from None
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -41,5 +50,28 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(f"{run['cells']} cells: {run['cells_run']} run, {run['cells_skipped']} already done; "
           f"{trials} trials in {wall:.1f} s{rate}")
     print(f"Results: {out / 'results.parquet'}" + (f", {out / 'results.csv'}" if args.csv else "")
-          + f" ({len(table)} rows)")
+          + f" ({len(table)} rows); draw them with: roial figures {out}")
+    return EXIT_OK
+
+
+def cmd_figures(args: argparse.Namespace) -> int:
+    from roial_torch.simulation.figures import draw_figures
+    from roial_torch.simulation.sweep import load_results
+
+    try:
+        table = load_results(args.results)
+    except FileNotFoundError as e:
+        raise CLIError(str(e), EXIT_FILE) from None
+    except (OSError, ValueError) as e:
+        raise CLIError(f"{args.results}: cannot read the results table: {e}", EXIT_FILE) from None
+    src = Path(args.results)
+    out = Path(args.out) if args.out else (src if src.is_dir() else src.parent) / "figures"
+    formats = [f.strip().lower() for f in args.format.split(",") if f.strip()]
+    try:
+        files = draw_figures(table, out, formats=formats, prefix=args.prefix, at=_int_list(args.at, "--at"),
+                             reference=args.reference)
+    except ValueError as e:
+        raise CLIError(str(e), EXIT_USAGE) from None
+    for f in files:
+        print(f)
     return EXIT_OK

@@ -118,7 +118,7 @@ def test_dask_cluster_gives_the_same_table(sweep_file, reference, tmp_path):
     pd.testing.assert_frame_equal(comparable(table), comparable(reference))
 
 
-def test_cli_sweep_resume(sweep_file, reference_dir, reference, capsys):
+def test_cli_sweep_resume_and_figures(sweep_file, reference_dir, reference, capsys):
     from roial_torch.cli import main
 
     assert main(["sweep", str(sweep_file), "--out", str(reference_dir), "--workers", "1", "--csv"]) == 0
@@ -127,6 +127,12 @@ def test_cli_sweep_resume(sweep_file, reference_dir, reference, capsys):
     assert "sweep: 100%" in cap.err and "cells 6/6" in cap.err  # tqdm's bar
     csv = pd.read_csv(reference_dir / "results.csv")
     assert len(csv) == 18 and csv["label_error"].tolist() == pytest.approx(reference["label_error"].tolist())
+    assert main(["figures", str(reference_dir), "--at", "3,6"]) == 0
+    files = capsys.readouterr().out.split()
+    assert sorted(Path(f).name for f in files) == ["summary.md", "tiny-bump-confusion.png", "tiny-bump-curves.png"]
+    assert all(Path(f).parent == reference_dir / "figures" and Path(f).stat().st_size > 1000 for f in files)
+    assert main(["figures", str(reference_dir / "nothing")]) == 1
+    assert "no results table" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
