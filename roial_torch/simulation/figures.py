@@ -164,8 +164,9 @@ def paired_differences(table: Any, *, reference: str | None = None, at: Sequence
 
     Returns:
         A :class:`pandas.DataFrame`: ``benchmark``, ``trial``, ``condition``, ``reference``,
-        ``n`` (shared units), and for each metric ``<metric>_diff``, ``<metric>_se`` and
-        ``<metric>_lower`` (the fraction of units where the condition is lower).
+        ``n`` (shared units), and for each metric ``<metric>_diff``, ``<metric>_se``,
+        ``<metric>_lower`` and ``<metric>_higher`` (the fractions of units where the condition
+        is lower, higher; the rest are ties).
     """
     import pandas as pd
 
@@ -189,7 +190,9 @@ def paired_differences(table: Any, *, reference: str | None = None, at: Sequence
                 d = other.loc[shared, m].to_numpy(dtype=float) - base.loc[shared, m].to_numpy(dtype=float)
                 row[f"{m}_diff"] = float(np.nanmean(d)) if np.isfinite(d).any() else math.nan
                 row[f"{m}_se"] = _sem(d)
-                row[f"{m}_lower"] = float(np.mean(d[~np.isnan(d)] < 0)) if np.isfinite(d).any() else math.nan
+                ok = d[~np.isnan(d)]
+                row[f"{m}_lower"] = float(np.mean(ok < 0)) if ok.size else math.nan
+                row[f"{m}_higher"] = float(np.mean(ok > 0)) if ok.size else math.nan
             rows.append(row)
     return pd.DataFrame(rows)
 
@@ -223,7 +226,8 @@ def summary_markdown(table: Any, *, at: Sequence[int] | None = None, reference: 
         d = paired_differences(table[table["benchmark"] == bench], at=at, reference=reference)
         if not d.empty:
             lines.append(f"Paired differences, condition minus **{d['reference'].iloc[0]}** over the same units "
-                         "(mean ± standard error; in brackets the fraction of units where the condition is lower):")
+                         "(mean ± standard error; in brackets the fractions of units where the condition is "
+                         "lower | higher, the rest are ties):")
             lines.append("")
             metrics = [c[: -len("_diff")] for c in d.columns if c.endswith("_diff")]
             head = ["trials", "condition", "n", *(SUMMARY_METRICS.get(m, m) for m in metrics)]
@@ -233,7 +237,8 @@ def summary_markdown(table: Any, *, at: Sequence[int] | None = None, reference: 
                 cells = [str(r["trial"]), r["condition"], str(r["n"])]
                 for m in metrics:
                     digits = 2 if m == "roa_visits" else 3
-                    cells.append(f"{_pm(r[m + '_diff'], r[m + '_se'], digits)} [{r[m + '_lower']:.2f}]")
+                    cells.append(f"{_pm(r[m + '_diff'], r[m + '_se'], digits)} "
+                                 f"[{r[m + '_lower']:.2f} \\| {r[m + '_higher']:.2f}]")
                 lines.append("| " + " | ".join(cells) + " |")
             lines.append("")
     return "\n".join(lines)

@@ -54,11 +54,11 @@ def test_summary_statistics_by_hand():
     assert d["condition"] == "λ=-0.45" and d["n"] == 3
     assert d["roa_visits_diff"] == pytest.approx(-2.0)
     assert d["roa_visits_se"] == pytest.approx(np.std([-3, 0, -3], ddof=1) / math.sqrt(3))
-    assert d["roa_visits_lower"] == pytest.approx(2 / 3)
+    assert d["roa_visits_lower"] == pytest.approx(2 / 3) and d["roa_visits_higher"] == 0.0
     assert d["label_error_diff"] == pytest.approx(-0.05)
     md = summary_markdown(table(), at=[80], reference="λ=none")
     assert "| 80 | λ=-0.45 | 3 | 4.0 ± 1.2 | 0.400 ± 0.058 |" in md
-    assert "| 80 | λ=-0.45 | 3 | -2.00 ± 1.00 [0.67] |" in md
+    assert "| 80 | λ=-0.45 | 3 | -2.00 ± 1.00 [0.67 \\| 0.00] |" in md
     with pytest.raises(ValueError, match="no checkpoint at trial"):
         summary_table(table(), at=[40])
 
