@@ -15,6 +15,8 @@ for every condition, so pairing removes the spread between functions).
   columns, column-normalised, summed over units) at chosen checkpoints, the ROI block
   outlined: the paper's Fig. 5b;
 - :func:`summary_markdown`: the statistics at chosen checkpoints as Markdown tables;
+- :func:`plot_illustration_1d`: the paper's Fig. 1, a 1-D study's posterior after 1, 3, 5
+  and 20 trials (it runs the study: 1-D trials take milliseconds);
 - :func:`draw_figures`: all of them into a folder (what ``roial figures RESULTS`` runs).
 """
 
@@ -28,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from roial_torch.plotting import plot_confusion_matrix, plot_learning_curves
+from roial_torch.plotting import plot_confusion_matrix, plot_learning_curves, plot_posterior_1d
 
 __all__ = [
     "CONDITION_COLUMNS",
@@ -37,6 +39,7 @@ __all__ = [
     "draw_figures",
     "paired_differences",
     "plot_confusion_grid",
+    "plot_illustration_1d",
     "plot_curves",
     "summary_markdown",
     "summary_table",
@@ -317,6 +320,49 @@ def plot_confusion_grid(table: Any, *, at: Sequence[int] | None = None, max_cond
             ax.set_ylabel("true label")
             ax.set_title(f"{cond}, {trial} trials\nROI accuracy {(B[0, 0] + B[1, 1]) / B.sum():.3f} ({len(rows)} units)",
                          fontsize="small")
+    fig.tight_layout()
+    return fig
+
+
+def plot_illustration_1d(
+    function: int = 0, trials: Sequence[int] = (1, 3, 5, 20), *, benchmark: str = "illustration-1d", seed: int = 0,
+    fig: Any = None,
+) -> Any:
+    r"""The paper's Fig. 1: the posterior of a 1-D study after each of ``trials`` trials.
+
+    Runs :class:`~roial_torch.simulation.runner.SimulatedStudy` ``(benchmark, function, seed)``
+    with the benchmark's settings (``illustration-1d``: lambda = 0.5) and draws, per panel, the
+    posterior mean, the band :math:`\mu \pm \lambda\sigma`, the estimated ROI, the queried
+    actions and the true utility in the model's units
+    (:func:`~roial_torch.simulation.metrics.to_model_scale`, so the true and the model's
+    :math:`b_1` coincide).
+    """
+    import matplotlib.pyplot as plt
+
+    from roial_torch.simulation.benchmarks import get_benchmark
+    from roial_torch.simulation.metrics import to_model_scale
+    from roial_torch.simulation.runner import SimulatedStudy, function_truth, loop_for, run_trials, user_for
+
+    study = SimulatedStudy(benchmark=benchmark, function=function, seed=seed, trials=max(trials),
+                           checkpoints=(max(trials),)).resolved()
+    bench = get_benchmark(benchmark)
+    if bench.space.dim != 1:
+        raise ValueError(f"plot_illustration_1d needs a 1-D benchmark, {benchmark!r} has {bench.space.dim} parameters.")
+    truth = function_truth(bench, function, study.num_pairs)
+    user, loop = user_for(study, bench), loop_for(study, bench)
+    if fig is None:
+        fig = plt.figure(figsize=(3.6 * len(trials), 3.2))
+    axes = fig.subplots(1, len(trials), squeeze=False)[0]
+    done = 0
+    for ax, n in zip(axes, sorted(trials)):
+        for _ in run_trials(loop, user, n - done, true_labels=truth.labels):
+            pass
+        done = n
+        f = to_model_scale(truth.utility, truth.thresholds, loop.thresholds)
+        plot_posterior_1d(loop, truth.X, true_utility=f, ax=ax)
+        ax.set_title(f"trial {n}", fontsize="medium")
+        if ax is not axes[0]:
+            ax.get_legend().remove()
     fig.tight_layout()
     return fig
 

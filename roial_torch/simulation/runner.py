@@ -54,6 +54,8 @@ __all__ = [
     "TrialRecord",
     "comparable",
     "function_truth",
+    "loop_for",
+    "user_for",
     "run_study",
     "run_trials",
     "simulate",
@@ -284,7 +286,8 @@ def run_trials(loop: ROIAL, user: SimulatedUser, trials: int, *, true_labels: Te
         yield TrialRecord(s, label, pref, true, seconds)
 
 
-def _loop_for(study: SimulatedStudy, bench: Benchmark) -> ROIAL:
+def loop_for(study: SimulatedStudy, bench: Benchmark) -> ROIAL:
+    """The loop of a resolved study (its strategy, settings and seed) on the benchmark's space."""
     lam = study.roi_lambda
     strategy = GenerationStrategy([
         RandomStep(study.initial_random),
@@ -300,6 +303,15 @@ def _loop_for(study: SimulatedStudy, bench: Benchmark) -> ROIAL:
         roi_lambda=None if lam == math.inf else lam,
         subset_size=study.subset_size,
         **dict(study.settings),
+    )
+
+
+def user_for(study: SimulatedStudy, bench: Benchmark) -> SimulatedUser:
+    """The simulated user of a resolved study (its function, noise and seed)."""
+    return bench.user(
+        study.function, seed=derived_seed(study.seed, "user", bench.name, study.function),
+        ordinal_noise=study.ordinal_noise, preference_noise=study.preference_noise,
+        thresholds=function_truth(bench, study.function, study.num_pairs).thresholds,
     )
 
 
@@ -336,11 +348,8 @@ def run_study(study: SimulatedStudy | None = None, /, **fields: Any) -> Any:
     bench = get_benchmark(study.benchmark)
     bench.check_function(study.function)
     truth = function_truth(bench, study.function, study.num_pairs)
-    user = bench.user(
-        study.function, seed=derived_seed(study.seed, "user", bench.name, study.function),
-        ordinal_noise=study.ordinal_noise, preference_noise=study.preference_noise, thresholds=truth.thresholds,
-    )
-    loop = _loop_for(study, bench)
+    user = user_for(study, bench)
+    loop = loop_for(study, bench)
     r = user.num_categories
     ident = {name: getattr(study, name) for name in STUDY_COLUMNS}
     ident["benchmark"], ident["subset_size"] = bench.name, str(study.subset_size)

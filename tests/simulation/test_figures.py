@@ -80,3 +80,13 @@ def test_curves_and_confusion_figures_draw_the_numbers(tmp_path):
     assert sorted(f.name for f in files) == ["lam-paper-3d-confusion.png", "lam-paper-3d-curves.png", "lam-summary.md"]
     with pytest.raises(ValueError, match="format"):
         draw_figures(table(), tmp_path, formats=("gif",))
+
+
+def test_illustration_1d_panels():
+    from roial_torch.simulation.figures import plot_illustration_1d
+
+    fig = plot_illustration_1d(0, trials=(1, 3))
+    assert [ax.get_title() for ax in fig.axes] == ["trial 1", "trial 3"]
+    pts = [a for a in fig.axes[1].get_children() if getattr(a, "get_gid", lambda: None)() == "datapoints"][0]
+    assert len(pts.get_xdata()) == 3  # three distinct actions queried
+    plt.close(fig)

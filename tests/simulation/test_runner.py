@@ -5,7 +5,7 @@ import torch
 
 from roial_torch.simulation import SimulatedStudy, get_benchmark, run_study
 from roial_torch.simulation.metrics import evaluate
-from roial_torch.simulation.runner import COLUMNS, TIMING_COLUMNS, _loop_for, comparable, function_truth, run_trials
+from roial_torch.simulation.runner import COLUMNS, TIMING_COLUMNS, comparable, function_truth, loop_for, run_trials, user_for
 
 TINY = "tests.extension_benchmarks:TINY"
 
@@ -47,10 +47,7 @@ def test_study_is_deterministic_and_matches_evaluate():
     # The same trials replayed by hand with the public pieces give the same numbers.
     bench = get_benchmark(TINY)
     s = study.resolved()
-    loop = _loop_for(s, bench)
-    from roial_torch.loop.seeds import derived_seed
-
-    user = bench.user(2, seed=derived_seed(1, "user", bench.name, 2))
+    loop, user = loop_for(s, bench), user_for(s, bench)
     records = list(run_trials(loop, user, 10))
     m = evaluate(loop, user, bench.space.candidates())
     last = a.iloc[-1]
