@@ -265,7 +265,7 @@ def plot_curves(table: Any, *, metrics: Sequence[str] | None = None, fig: Any = 
     t = _with_conditions(table)
     order = list(dict.fromkeys(t["condition"]))
     trials = sorted(int(v) for v in t["trial"].unique())
-    ncols = min(3, len(metrics))
+    ncols = 2 if len(metrics) == 4 else min(3, len(metrics))
     nrows = math.ceil(len(metrics) / ncols)
     if fig is None:
         fig = plt.figure(figsize=(4.2 * ncols, 3.1 * nrows + 0.5))
