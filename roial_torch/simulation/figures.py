@@ -283,8 +283,10 @@ def plot_curves(table: Any, *, metrics: Sequence[str] | None = None, fig: Any = 
     for ax in axes[len(metrics):]:
         ax.set_visible(False)
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="upper center", ncol=min(len(labels), 4), fontsize="small", frameon=False)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_size_inches()[1] * (1 + (len(labels) - 1) // 4)))
+    width, height = fig.get_size_inches()
+    per_row = max(1, min(len(labels), int(width // (0.5 + 0.07 * max(len(t) for t in labels)))))
+    fig.legend(handles, labels, loc="upper center", ncol=per_row, fontsize="small", frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.22 / height * (1 + math.ceil(len(labels) / per_row))))
     return fig
 
 
