@@ -495,7 +495,9 @@ def test_10c_ctrl_c_during_start_up(study):
     time.sleep(1.5)  # inside the start-up (importing torch, replaying) or at the first prompt
     child.send_signal(signal.SIGINT)
     out, err = child.communicate(timeout=60)
-    assert child.returncode == 130, (out, err)
+    # 130, or killed by SIGINT (-2) when the interrupt lands in the interpreter's own start-up or
+    # shutdown (seen under heavy load): a shell reports 128 + 2 = 130 for both
+    assert child.returncode in (130, -signal.SIGINT), (out, err)
     assert b"Traceback" not in err and b"KeyboardInterrupt" not in err
 
 
