@@ -103,6 +103,10 @@ def _items(mapping: Mapping[str, Any] | Sequence | None) -> tuple[tuple[str, Any
     return tuple(sorted((str(k), tuple(v) if isinstance(v, list) else v) for k, v in pairs))
 
 
+#: Fields of :class:`SimulatedStudy` left out of its :attr:`~SimulatedStudy.key` at these values.
+_KEYLESS_DEFAULTS = {"refit_start_after": 0, "refit_learn": None}
+
+
 @dataclass(frozen=True)
 class SimulatedStudy:
     r"""One simulated study: a benchmark function, a strategy with its settings, a seed.
@@ -127,6 +131,10 @@ class SimulatedStudy:
         checkpoints: Trial counts at which the metrics are measured (0: before any trial).
         num_pairs: Random pairs for each preference error.
         refit_every: Refit the hyperparameters every this many trials (``None``: never).
+        refit_start_after: No refit before this many trials
+            (:class:`~roial_torch.loop.RefitPolicy` ``start_after``).
+        refit_learn: The hyperparameters a refit learns (names from
+            :data:`~roial_torch.loop.refit.HYPERPARAMETERS`); ``None``: the model's defaults.
         settings: Other :class:`~roial_torch.presets.Preset` fields for the loop (a mapping,
             stored sorted), e.g. ``{"lengthscales": 0.2}``.
     """
@@ -147,9 +155,19 @@ class SimulatedStudy:
     num_pairs: int = 1000
     refit_every: int | None = None
     settings: Any = ()
+    refit_start_after: int = 0
+    refit_learn: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "options", _items(self.options))
+        if self.refit_learn is not None:
+            learn = (self.refit_learn,) if isinstance(self.refit_learn, str) else tuple(self.refit_learn)
+            object.__setattr__(self, "refit_learn", learn)
+        if self.refit_every is None and (self.refit_start_after or self.refit_learn is not None):
+            raise ValueError("refit_start_after and refit_learn need refit_every (how often to refit).")
+        if self.refit_every is not None:
+            # the policy checks every, start_after and the names, with messages naming them
+            RefitPolicy(every=self.refit_every, start_after=self.refit_start_after, learn=self.refit_learn)
         object.__setattr__(self, "settings", _items(self.settings))
         cps = tuple(int(c) for c in self.checkpoints)
         object.__setattr__(self, "checkpoints", cps)
@@ -172,8 +190,16 @@ class SimulatedStudy:
     @property
     def key(self) -> str:
         """A 16-hex-digit digest of every field: the study's identity (its file name in a sweep)."""
-        text = json.dumps(dataclasses.asdict(self), sort_keys=True, default=repr)
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
+        return hashlib.sha256(self.identity().encode()).hexdigest()[:16]
+
+    def identity(self) -> str:
+        """Every field as sorted JSON (fields added in later versions are left out at their
+        defaults, so the keys and cell files of older sweeps stay valid)."""
+        fields = dataclasses.asdict(self)
+        for name, default in _KEYLESS_DEFAULTS.items():
+            if fields[name] == default:
+                del fields[name]
+        return json.dumps(fields, sort_keys=True, default=repr)
 
     def resolved(self) -> SimulatedStudy:
         """A copy with the benchmark's defaults filled in (``roi_lambda``, ``subset_size``, noises)."""
@@ -293,7 +319,8 @@ def loop_for(study: SimulatedStudy, bench: Benchmark) -> ROIAL:
         RandomStep(study.initial_random),
         AcquisitionStep(study.acquisition, options=dict(study.options)),
     ])
-    refit = None if study.refit_every is None else RefitPolicy(every=study.refit_every)
+    refit = None if study.refit_every is None else RefitPolicy(
+        every=study.refit_every, start_after=study.refit_start_after, learn=study.refit_learn)
     return ROIAL(
         bench.space,
         strategy=strategy,

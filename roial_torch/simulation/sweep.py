@@ -24,9 +24,10 @@ strategies, and a grid of settings; every combination is a
     noise = [[0.1, 0.02], [0.3, 0.06]]   # the user's (c_o, c_p); c_o = 0: noiseless labels
 
 A strategy table takes ``acquisition``, ``options`` (a table of keyword arguments),
-``initial_random``, ``refit_every``, ``settings`` (a table of
-:class:`~roial_torch.presets.Preset` fields for the loop) and the grid axes. Unknown keys
-are errors naming the key and the table.
+``initial_random``, ``refit_every`` or ``refit`` (a :class:`~roial_torch.loop.RefitPolicy`
+as a table, e.g. ``refit = {every = 5, start_after = 30, learn = ["ordinal_noise",
+"threshold_gaps"]}``), ``settings`` (a table of :class:`~roial_torch.presets.Preset` fields
+for the loop) and the grid axes. Unknown keys are errors naming the key and the table.
 
 **Results on disk** (:func:`run_sweep`, ``roial sweep SWEEP.toml``), in the output folder:
 
@@ -43,7 +44,8 @@ again, with a warning), so a killed sweep restarts where it was and its table eq
 uninterrupted one. A changed sweep file reuses the cells it still contains.
 
 **Where cells run.** In this process (``workers=1``), in local worker processes
-(``workers > 1``, spawned, one torch thread each), or on a Dask distributed cluster
+(``workers > 1``, spawned, one torch thread each; they exit when the sweep process dies, even
+by SIGKILL), or on a Dask distributed cluster
 (``scheduler="tcp://HOST:PORT"``; the workers need ``roial_torch`` installed, and the
 benchmark's module for a user-defined one). Results come back to this process, which alone
 writes the files, so workers need no shared disk. A cell's table is a function of the cell
@@ -73,7 +75,8 @@ __all__ = ["StrategySpec", "Sweep", "SweepError", "comparable", "load_results", 
 
 _TOP_KEYS = ("benchmark", "functions", "seeds", "trials", "checkpoints", "num_pairs", "strategies", "grid")
 _GRID_KEYS = ("roi_lambda", "subset_size", "noise")
-_STRATEGY_KEYS = ("acquisition", "options", "initial_random", "refit_every", "settings", *_GRID_KEYS)
+_STRATEGY_KEYS = ("acquisition", "options", "initial_random", "refit_every", "refit", "settings", *_GRID_KEYS)
+_REFIT_KEYS = ("every", "start_after", "learn")
 _PRESET_FIELDS = tuple(f.name for f in dataclasses.fields(Preset) if f.name not in ("name", "description"))
 #: Metadata key of a cell file holding the cell's fields (JSON).
 CELL_METADATA_KEY = b"roial_simulated_study"
@@ -102,6 +105,8 @@ class StrategySpec:
         options: Keyword arguments of an acquisition class.
         initial_random: Random trials first.
         refit_every: Refit the hyperparameters every this many trials (``None``: never).
+        refit_start_after: No refit before this many trials.
+        refit_learn: The hyperparameters a refit learns (``None``: the model's defaults).
         settings: Preset fields for the loop.
         roi_lambda: The lambdas (``inf``: no ROI; ``None``: the benchmark's).
         subset_size: The subset sizes (``None``: the benchmark's).
@@ -113,6 +118,8 @@ class StrategySpec:
     options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     initial_random: int = 1
     refit_every: int | None = None
+    refit_start_after: int = 0
+    refit_learn: tuple[str, ...] | None = None
     settings: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     roi_lambda: tuple[float | None, ...] = (None,)
     subset_size: tuple[int | str | None, ...] = (None,)
@@ -231,6 +238,7 @@ class Sweep:
                                     preference_noise=None if noise is None else noise[1],
                                     seed=seed, trials=self.trials, checkpoints=self.checkpoints,
                                     num_pairs=self.num_pairs, refit_every=st.refit_every, settings=st.settings,
+                                    refit_start_after=st.refit_start_after, refit_learn=st.refit_learn,
                                 ).resolved()
                                 out.append(s)
         return out
@@ -325,17 +333,35 @@ def _strategy(name: str, table: Any, axes: Mapping[str, tuple], fail) -> Strateg
     refit = table.get("refit_every")
     if refit is not None and (not _is_int(refit) or refit < 1):
         raise fail(f"{where} refit_every", f"must be an integer >= 1, got {refit!r}")
+    start_after, learn = 0, None
+    if "refit" in table:
+        policy = table["refit"]
+        if refit is not None:
+            raise fail(where, "give refit_every or a refit table, not both")
+        if not isinstance(policy, Mapping) or "every" not in policy:
+            raise fail(f"{where} refit", "must be a table with every (and optionally start_after, learn)")
+        _check_keys(policy, _REFIT_KEYS, f"{where} refit", fail)
+        refit, start_after, learn = policy["every"], policy.get("start_after", 0), policy.get("learn")
+        if learn is not None and (isinstance(learn, str) or not isinstance(learn, Sequence)):
+            raise fail(f"{where} refit learn", f"must be a list of hyperparameter names, got {learn!r}")
+        try:
+            from roial_torch.loop import RefitPolicy
+
+            RefitPolicy(every=refit, start_after=start_after, learn=learn)
+        except ValueError as err:
+            raise fail(f"{where} refit", str(err)) from None
+        learn = None if learn is None else tuple(learn)
     own = {k: _axis(k, table[k], where, fail) for k in _GRID_KEYS if k in table}
     merged = {k: own.get(k, axes.get(k, (None,))) for k in _GRID_KEYS}
     return StrategySpec(
         name=str(name), acquisition=acq, options=dict(table.get("options", {})), initial_random=initial,
-        refit_every=refit, settings=settings, **merged,
+        refit_every=refit, refit_start_after=start_after, refit_learn=learn, settings=settings, **merged,
     )
 
 
 # ---------------------------------------------------------------------- cell files
 def _study_json(study: SimulatedStudy) -> str:
-    return json.dumps(dataclasses.asdict(study), sort_keys=True, default=repr)
+    return study.identity()
 
 
 def _write_atomically(path: Path, write) -> None:
@@ -386,6 +412,22 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
+def _init_pool_worker(parent: int) -> None:
+    """A local worker's initialiser: one torch thread, and exit as soon as the sweep process
+    is gone (killed by SIGKILL or SIGTERM, which run no clean-up), instead of finishing cells
+    nobody will write."""
+    import threading
+
+    _init_worker()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="roial-sweep-parent-watch", daemon=True).start()
+
+
 def run_cell(study: SimulatedStudy) -> Any:
     """A worker's task: :func:`~roial_torch.simulation.runner.run_study` with one torch thread."""
     _init_worker()
@@ -409,7 +451,8 @@ def _run_processes(studies: Sequence[SimulatedStudy], workers: int) -> Iterator[
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch's thread pools
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_pool_worker,
+                               initargs=(os.getpid(),))
     try:
         futures = {pool.submit(run_cell, s): s for s in studies}
         for fut in as_completed(futures):

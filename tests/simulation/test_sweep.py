@@ -192,3 +192,108 @@ def test_strategy_axes_settings_and_duplicates():
     assert all(c.roi_lambda == math.inf for c in plain) and all(c.function == 4 for c in cells)
     with pytest.raises(SweepError, match=r"\[strategies.plain\] roi_lambda: repeated entries"):
         Sweep.from_dict({"benchmark": "paper-3d", "strategies": {"plain": {"roi_lambda": ["none", "inf"]}}})
+
+
+def test_refit_table_reaches_the_loop_and_keys_stay_stable():
+    from roial_torch.loop import RefitPolicy
+    from roial_torch.simulation.benchmarks import get_benchmark
+    from roial_torch.simulation.runner import SimulatedStudy, loop_for
+
+    sweep = Sweep.from_dict({
+        "benchmark": "paper-3d", "trials": 20, "checkpoints": [20], "functions": [1],
+        "strategies": {
+            "learn": {"acquisition": "roi-variance",
+                      "refit": {"every": 5, "start_after": 10, "learn": ["ordinal_noise", "threshold_gaps"]}},
+            "old": {"refit_every": 10},
+        },
+    })
+    learn, old = sweep.studies()
+    assert (learn.refit_every, learn.refit_start_after, learn.refit_learn) == (5, 10, ("ordinal_noise", "threshold_gaps"))
+    assert (old.refit_every, old.refit_start_after, old.refit_learn) == (10, 0, None)
+    bench = get_benchmark("paper-3d")
+    policy = loop_for(learn, bench).refit_policy
+    assert policy == RefitPolicy(every=5, start_after=10, learn=("ordinal_noise", "threshold_gaps"))
+    assert [n for n in range(1, 21) if policy.due(n)] == [10, 15, 20]
+    # keys recorded before refit_start_after / refit_learn existed: old sweeps' cell files stay valid
+    assert SimulatedStudy(benchmark="paper-3d", function=3, refit_every=10).key == "d872405d30ef6b52"
+    assert SimulatedStudy(benchmark="paper-3d").resolved().key == "f4beb720064ca822"
+    assert learn.key != dataclasses_replace(learn, refit_learn=None).key
+    with pytest.raises(ValueError, match="need refit_every"):
+        SimulatedStudy(benchmark="paper-3d", refit_start_after=5)
+    with pytest.raises(ValueError, match=r"unknown hyperparameter\(s\) \['colour'\]"):
+        SimulatedStudy(benchmark="paper-3d", refit_every=5, refit_learn=("colour",))
+
+
+def dataclasses_replace(obj, **changes):
+    import dataclasses
+
+    return dataclasses.replace(obj, **changes)
+
+
+@pytest.mark.parametrize(
+    "table, message",
+    [
+        ('refit_every = 5\nrefit = {every = 5}', "give refit_every or a refit table, not both"),
+        ('refit = {start_after = 5}', "must be a table with every"),
+        ('refit = 5', "must be a table with every"),
+        ('refit = {every = 5, often = true}', r"refit: unknown key\(s\) \['often'\]"),
+        ('refit = {every = 0}', "every must be a positive integer"),
+        ('refit = {every = 5, start_after = -1}', "start_after must be a non-negative integer"),
+        ('refit = {every = 5, learn = "ordinal_noise"}', "learn: must be a list"),
+        ('refit = {every = 5, learn = ["lengthscale"]}', r"unknown hyperparameter\(s\) \['lengthscale'\]"),
+    ],
+)
+def test_refit_table_errors(tmp_path, table, message):
+    p = tmp_path / "bad.toml"
+    p.write_text(f'benchmark = "paper-3d"\n[strategies.a]\n{table}\n')
+    with pytest.raises(SweepError, match=message) as info:
+        Sweep.from_toml(p)
+    assert str(info.value).startswith(f"{p}: [strategies.a]")
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+def test_workers_exit_when_the_sweep_process_is_killed(tmp_path, sig):
+    """A killed ``roial sweep --workers 2`` leaves no worker computing cells nobody will write."""
+    p = tmp_path / "slow.toml"
+    p.write_text(SWEEP.replace("trials = 6", "trials = 400").replace("checkpoints = 3", "checkpoints = 200"))
+    cmd = [sys.executable, "-m", "roial_torch.cli", "sweep", str(p), "--out", str(tmp_path / "out"), "--workers", "2",
+           "--quiet"]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    workers: list[int] = []
+    while time.monotonic() < deadline and len(workers) < 2 and proc.poll() is None:
+        time.sleep(0.2)
+        workers = [c for c in _children(proc.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
+    assert len(workers) == 2, "the sweep did not start its workers"
+    time.sleep(1.0)  # the workers are running cells now
+    proc.send_signal(sig)
+    proc.wait(timeout=30)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and any(_alive(w) for w in workers):
+        time.sleep(0.2)
+    left = [w for w in workers if _alive(w)]
+    for w in left:
+        os.kill(w, signal.SIGKILL)
+    assert not left, f"workers {left} outlived the sweep process"
