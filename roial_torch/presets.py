@@ -20,7 +20,13 @@ ROI ``lambda``           -0.45                -0.45                  +0.45
 candidates ``M``         all                  500                    500
 trials                   open-ended           open-ended             30 training + 10
                                                                      validation
+acquisition              ``"roial"``          ``"roial"``            ``"roial"``
+refit                    never                never                  never
 =======================  ===================  =====================  =====================
+
+The acquisition and the refit policy (``refit_every``, ``refit_start_after``, ``refit_learn``)
+are what :class:`~roial_torch.loop.ROIAL` uses when its ``acquisition`` and ``refit``
+arguments are left out; what was measured before choosing them is in ``docs/learning.md``.
 
 ``DEFAULT`` is what :class:`~roial_torch.loop.ROIAL` uses unless told otherwise: the paper's
 simulation likelihood, a somewhat longer lengthscale and a smaller nugget than the paper's
@@ -43,7 +49,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from roial_torch.vocabulary import LinkName, check_link
+from roial_torch.vocabulary import ACQUISITION_NAMES, HYPERPARAMETERS, LinkName, check_link
 
 __all__ = ["DEFAULT", "PAPER_EXOSKELETON", "PAPER_SIMULATION", "PRESETS", "Preset", "get_preset"]
 
@@ -70,6 +76,14 @@ class Preset:
         training_trials: Training trials of a study (``None``: open-ended).
         validation_trials: Validation trials after the training ones.
         description: What the preset reproduces.
+        acquisition: The acquisition :class:`~roial_torch.loop.ROIAL` maximises unless told
+            otherwise: a built-in name (:data:`~roial_torch.vocabulary.ACQUISITION_NAMES`) or
+            ``"package.module:attr"``.
+        refit_every: The loop's default refit policy (:meth:`refit_policy`): refit every this
+            many training trials (``None``: never) ...
+        refit_start_after: ... from this many on ...
+        refit_learn: ... learning these hyperparameters
+            (:data:`~roial_torch.vocabulary.HYPERPARAMETERS`; ``None``: the model's own flags).
     """
 
     name: str
@@ -86,6 +100,10 @@ class Preset:
     training_trials: int | None = None
     validation_trials: int = 10
     description: str = ""
+    acquisition: str = "roial"
+    refit_every: int | None = None
+    refit_start_after: int = 0
+    refit_learn: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         b = tuple(float(v) for v in self.thresholds)
@@ -114,6 +132,21 @@ class Preset:
         M = self.subset_size
         if not (M == "all" or (isinstance(M, int) and not isinstance(M, bool) and M >= 1)):
             raise ValueError(f"subset_size must be 'all' or a positive integer, got {M!r}.")
+        acq = self.acquisition
+        if not isinstance(acq, str) or not (acq in ACQUISITION_NAMES or ":" in acq):
+            raise ValueError(f"acquisition must be one of {list(ACQUISITION_NAMES)} or 'package.module:attr', got {acq!r}.")
+        for name, low in (("refit_every", 1), ("refit_start_after", 0)):
+            v = getattr(self, name)
+            if not (v is None and name == "refit_every") and (isinstance(v, bool) or not isinstance(v, int) or v < low):
+                raise ValueError(f"{name} must be an integer >= {low}{' or None' if low else ''}, got {v!r}.")
+        if self.refit_learn is not None:
+            learn = (self.refit_learn,) if isinstance(self.refit_learn, str) else tuple(self.refit_learn)
+            unknown = sorted(set(learn) - set(HYPERPARAMETERS))
+            if unknown:
+                raise ValueError(f"unknown hyperparameter(s) {unknown} in refit_learn; choose from {list(HYPERPARAMETERS)}.")
+            object.__setattr__(self, "refit_learn", learn)
+        if self.refit_every is None and (self.refit_start_after or self.refit_learn is not None):
+            raise ValueError("refit_start_after and refit_learn need refit_every (how often to refit).")
         if self.categories is not None:
             cats = tuple((str(n), str(d)) for n, d in self.categories)
             if len(cats) != len(b) + 1:
@@ -148,6 +181,15 @@ class Preset:
             raise TypeError(f"unknown setting(s) {unknown}; the settings are {sorted(names)}.")
         return dataclasses.replace(self, **changes)
 
+    def refit_policy(self) -> Any:
+        """The :class:`~roial_torch.loop.RefitPolicy` of :attr:`refit_every`,
+        :attr:`refit_start_after` and :attr:`refit_learn` (``None`` when ``refit_every`` is)."""
+        if self.refit_every is None:
+            return None
+        from roial_torch.loop.refit import RefitPolicy
+
+        return RefitPolicy(every=self.refit_every, start_after=self.refit_start_after, learn=self.refit_learn)
+
     def to_dict(self) -> dict[str, Any]:
         """The settings as a JSON-serialisable dict."""
         out = dataclasses.asdict(self)
@@ -156,6 +198,8 @@ class Preset:
             out["lengthscales"] = list(self.lengthscales)
         if self.categories is not None:
             out["categories"] = [list(c) for c in self.categories]
+        if self.refit_learn is not None:
+            out["refit_learn"] = list(self.refit_learn)
         return out
 
 

@@ -39,6 +39,7 @@ __all__ = [
     "ACQUISITION_NAMES",
     "DECLINE_WORDS",
     "FEEDBACK_KINDS",
+    "HYPERPARAMETERS",
     "LINKS",
     "PHASES",
     "PREFERENCES",
@@ -84,6 +85,12 @@ SUGGESTION_KINDS: tuple[SuggestionKind, ...] = ("random", "acquisition", "valida
 #: Acquisitions known by name (see :mod:`roial_torch.acquisition.factory`).
 ACQUISITION_NAMES: tuple[str, ...] = (
     "roial", "information-gain", "roi-uncertainty", "random", "roi-variance", "roi-label-error",
+)
+
+#: Hyperparameters a refit can learn (:class:`~roial_torch.loop.RefitPolicy` ``learn``).
+HYPERPARAMETERS: tuple[str, ...] = (
+    "ordinal_noise", "threshold_gaps", "first_threshold", "preference_noise", "lengthscales", "outputscale",
+    "utility_noise",
 )
 
 #: Prompt words of the interactive session that decline an answer.

@@ -60,3 +60,37 @@ def test_settings_are_validated_by_name():
     with pytest.raises(ValueError, match="lengthscales needs 2 values"):
         ROIAL(unit_grid(2, 5), lengthscales=(0.1, 0.2, 0.3))
     assert ROIAL(unit_grid(1, 5), feedback="ordinal").feedback == ("ordinal",)
+
+
+def test_a_preset_carries_the_loops_acquisition_and_refit_policy():
+    from roial_torch.loop import RefitPolicy
+
+    learning = PAPER_SIMULATION.replace(
+        name="learning", acquisition="roi-variance", refit_every=5, refit_start_after=30,
+        refit_learn=["ordinal_noise", "threshold_gaps"],
+    )
+    policy = RefitPolicy(every=5, start_after=30, learn=("ordinal_noise", "threshold_gaps"))
+    assert learning.refit_policy() == policy and learning.refit_learn == ("ordinal_noise", "threshold_gaps")
+    assert learning.to_dict()["refit_learn"] == ["ordinal_noise", "threshold_gaps"]
+    loop = ROIAL(unit_grid(2, 5), preset=learning)
+    assert loop.refit_policy == policy
+    assert [s.spec.name for s in loop.strategy.steps[1:]] == ["roi-variance"]
+    # explicit arguments win: refit=None is never, an explicit policy or acquisition replaces the preset's
+    assert ROIAL(unit_grid(2, 5), preset=learning, refit=None).refit_policy is None
+    other = RefitPolicy(every=2)
+    assert ROIAL(unit_grid(2, 5), preset=learning, refit=other).refit_policy is other
+    assert ROIAL(unit_grid(2, 5), preset=learning, acquisition="random").strategy.steps[1].spec.name == "random"
+    for preset in (PAPER_SIMULATION, PAPER_EXOSKELETON):  # the paper's method, exactly
+        assert preset.acquisition == "roial" and preset.refit_policy() is None
+    for bad, message in (
+        (dict(acquisition="ucb"), "acquisition must be one of"), (dict(refit_every=0), "refit_every must be"),
+        (dict(refit_every=5, refit_start_after=-1), "refit_start_after must be"),
+        (dict(refit_every=5, refit_learn=("colour",)), r"unknown hyperparameter\(s\) \['colour'\]"),
+        (dict(refit_start_after=5), "need refit_every"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            PAPER_SIMULATION.replace(**bad)
+    with pytest.raises(TypeError, match="refit=RefitPolicy"):
+        ROIAL(unit_grid(1, 5), refit_learn=("ordinal_noise",))
+    with pytest.raises(TypeError, match="'preset'"):
+        ROIAL(unit_grid(1, 5), refit="never")

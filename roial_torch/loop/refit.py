@@ -21,6 +21,8 @@ from typing import Any
 
 import torch
 
+from roial_torch.vocabulary import HYPERPARAMETERS
+
 __all__ = ["HYPERPARAMETERS", "RefitPolicy", "plain"]
 
 
@@ -42,11 +44,6 @@ def _raw(model, name: str) -> list[torch.nn.Parameter]:
     return [p]
 
 
-#: The hyperparameters a policy can name in ``learn``.
-HYPERPARAMETERS = (
-    "ordinal_noise", "threshold_gaps", "first_threshold", "preference_noise", "lengthscales", "outputscale",
-    "utility_noise",
-)
 
 
 @dataclass(frozen=True)

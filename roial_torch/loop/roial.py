@@ -45,7 +45,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
-from typing import Any
+from typing import Any, Literal
 
 import torch
 from torch import Tensor
@@ -71,11 +71,13 @@ from roial_torch.vocabulary import (
 
 __all__ = ["ROIAL"]
 
-#: Former keyword arguments and what replaces them.
+#: Keywords that are not ROIAL arguments (former ones, and refit fields of a preset) and what to use.
 _RENAMED = {
     "method": "acquisition='random' (or any acquisition)",
     "refit_every": "refit=RefitPolicy(every=k)",
     "refit_options": "refit=RefitPolicy(every=k, fit_options=...)",
+    "refit_start_after": "refit=RefitPolicy(every=k, start_after=n)",
+    "refit_learn": "refit=RefitPolicy(every=k, learn=...)",
     "max_candidates": "strategy=roial_strategy(...) with AcquisitionStep(max_candidates=...)",
 }
 
@@ -85,15 +87,18 @@ class ROIAL:
 
     Args:
         space: The action space (:mod:`roial_torch.spaces`).
-        acquisition: What the default strategy maximises: a built-in name (``"roial"``, the
-            default; ``"information-gain"``, ``"roi-uncertainty"``, ``"random"``),
-            ``"module:attr"``, a BoTorch ``AcquisitionFunction`` class or a factory
-            ``(model, context) -> acquisition`` (:mod:`roial_torch.acquisition.factory`).
-            Not with ``strategy``.
+        acquisition: What the default strategy maximises: a built-in name
+            (:data:`~roial_torch.vocabulary.ACQUISITION_NAMES`), ``"module:attr"``, a BoTorch
+            ``AcquisitionFunction`` class or a factory ``(model, context) -> acquisition``
+            (:mod:`roial_torch.acquisition.factory`); ``None``: the preset's
+            (:attr:`Preset.acquisition <roial_torch.presets.Preset.acquisition>`). Not with
+            ``strategy``.
         acquisition_options: Keyword arguments for an acquisition class.
         strategy: A :class:`~roial_torch.loop.strategy.GenerationStrategy` (or its list of
             steps) instead of the default :func:`~roial_torch.loop.strategy.roial_strategy`.
-        refit: When and which hyperparameters to refit (``None``: never).
+        refit: When and which hyperparameters to refit: a
+            :class:`~roial_torch.loop.RefitPolicy`, ``None`` (never) or ``"preset"`` (the
+            default: the preset's :meth:`~roial_torch.presets.Preset.refit_policy`).
         preset: Settings by name or :class:`~roial_torch.presets.Preset` (default
             ``"roial"``, :data:`~roial_torch.presets.DEFAULT`).
         seed: Seed of every random choice (an integer).
@@ -117,7 +122,7 @@ class ROIAL:
         acquisition: Any = None,
         acquisition_options: Mapping[str, Any] | None = None,
         strategy: GenerationStrategy | Sequence[Any] | None = None,
-        refit: RefitPolicy | None = None,
+        refit: RefitPolicy | Literal["preset"] | None = "preset",
         preset: str | Preset | None = None,
         seed: int = 0,
         feedback: str | Sequence[str] = FEEDBACK_KINDS,
@@ -131,7 +136,7 @@ class ROIAL:
             raise TypeError(f"space must be an ActionSpace, got {type(space).__name__}.")
         renamed = sorted(set(settings) & set(_RENAMED))
         if renamed:
-            raise TypeError("; ".join(f"{k} is no longer an argument: use {_RENAMED[k]}" for k in renamed) + ".")
+            raise TypeError("; ".join(f"{k} is not an argument of ROIAL: use {_RENAMED[k]}" for k in renamed) + ".")
         if settings.get("subset_size", "all") is None:
             settings["subset_size"] = "all"
         if category_names is not None:
@@ -140,8 +145,10 @@ class ROIAL:
         self.settings: Preset = get_preset(preset).replace(**settings)
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise TypeError(f"seed must be an integer, got {seed!r}.")
-        if refit is not None and not isinstance(refit, RefitPolicy):
-            raise TypeError(f"refit must be a RefitPolicy or None, got {type(refit).__name__}.")
+        if isinstance(refit, str) and refit == "preset":
+            refit = self.settings.refit_policy()
+        elif refit is not None and not isinstance(refit, RefitPolicy):
+            raise TypeError(f"refit must be a RefitPolicy, None (never) or 'preset', got {refit!r}.")
         self.space, self.seed, self.refit_policy = space, seed, refit
         self.feedback = check_feedback(feedback)
         self._setup = ModelSetup.from_settings(
@@ -154,7 +161,7 @@ class ROIAL:
         self.category_names = None if names is None else check_category_names(names)
         if strategy is None:
             strategy = roial_strategy(
-                "roial" if acquisition is None else acquisition,
+                self.settings.acquisition if acquisition is None else acquisition,
                 options=acquisition_options,
                 training_trials=self.settings.training_trials,
                 validation_trials=self.settings.validation_trials,

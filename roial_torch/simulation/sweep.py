@@ -77,7 +77,11 @@ _TOP_KEYS = ("benchmark", "functions", "seeds", "trials", "checkpoints", "num_pa
 _GRID_KEYS = ("roi_lambda", "subset_size", "noise")
 _STRATEGY_KEYS = ("acquisition", "options", "initial_random", "refit_every", "refit", "settings", *_GRID_KEYS)
 _REFIT_KEYS = ("every", "start_after", "learn")
-_PRESET_FIELDS = tuple(f.name for f in dataclasses.fields(Preset) if f.name not in ("name", "description"))
+#: Preset fields a strategy's ``settings`` may set (the acquisition and the refit have keys of their own).
+_PRESET_FIELDS = tuple(
+    f.name for f in dataclasses.fields(Preset)
+    if f.name not in ("name", "description", "acquisition", "refit_every", "refit_start_after", "refit_learn")
+)
 #: Metadata key of a cell file holding the cell's fields (JSON).
 CELL_METADATA_KEY = b"roial_simulated_study"
 RESULTS_FILE = "results.parquet"
