@@ -432,11 +432,26 @@ def _run_dask(studies: Sequence[SimulatedStudy], scheduler: str) -> Iterator[tup
             client.cancel(futures)
 
 
+class _NoProgress:
+    """What :func:`run_sweep` uses for a bar when ``progress=False``: nothing is imported or shown."""
+
+    def set_postfix_str(self, *args: Any, **kwargs: Any) -> None:
+        pass
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 def _progress(total_trials: int, done_trials: int, cells: int, done_cells: int, enabled: bool):
+    if not enabled:  # no tqdm import: in a notebook without ipywidgets tqdm.auto warns on import
+        return _NoProgress()
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=total_trials, initial=done_trials, unit="trial", desc="sweep", disable=not enabled,
-               dynamic_ncols=True, smoothing=0.1)
+    bar = tqdm(total=total_trials, initial=done_trials, unit="trial", desc="sweep", dynamic_ncols=True,
+               smoothing=0.1)
     bar.set_postfix_str(f"cells {done_cells}/{cells}")
     return bar
 

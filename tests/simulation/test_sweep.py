@@ -108,6 +108,15 @@ def test_sigkill_mid_sweep_then_resume_equals_uninterrupted(sweep_file, referenc
     pd.testing.assert_frame_equal(again, resumed)
 
 
+def test_no_progress_bar_needs_no_tqdm(sweep_file, reference_dir, monkeypatch):
+    # tqdm.auto warns when imported in a notebook without ipywidgets: progress=False must not import it
+    monkeypatch.setitem(sys.modules, "tqdm.auto", None)  # any import of it now raises ImportError
+    again = run_sweep(sweep_file, reference_dir)  # progress=False, the default
+    assert again.attrs["run"]["cells_run"] == 0
+    with pytest.raises(ImportError):
+        run_sweep(sweep_file, reference_dir, progress=True)
+
+
 def test_dask_cluster_gives_the_same_table(sweep_file, reference, tmp_path):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1",
