@@ -27,7 +27,7 @@ def _missing() -> str | None:
 
 
 def test_there_are_tutorials():
-    assert len(NOTEBOOKS) >= 7, f"expected the tutorial notebooks in {TUTORIALS}"
+    assert len(NOTEBOOKS) >= 8, f"expected the tutorial notebooks in {TUTORIALS}"
 
 
 @pytest.mark.parametrize("notebook", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
