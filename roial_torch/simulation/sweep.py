@@ -37,7 +37,9 @@ for the loop) and the grid axes. Unknown keys are errors naming the key and the 
   absent; the cell's fields are in the file's metadata and checked when it is read back;
 - ``results.parquet`` (and ``results.csv`` on request): every cell of the sweep in the sweep's
   order, rebuilt from the cell files at the end of each run (atomically too);
-- ``runs.jsonl``: one line per run (cells run and skipped, trials, wall seconds, workers).
+- ``runs.jsonl``: one line per run (cells run and skipped, trials, wall seconds, workers, and
+  the versions of roial_torch, torch, gpytorch and botorch: a resumed run reuses the cells
+  an older version wrote, so compare the versions before mixing runs).
 
 **Resuming.** A run skips every cell whose file is there and valid (a damaged file is run
 again, with a warning), so a killed sweep restarts where it was and its table equals an
@@ -585,12 +587,27 @@ def run_sweep(
     record = {
         "sweep": sweep.source, "cells": len(studies), "cells_run": ran, "cells_skipped": len(studies) - len(pending),
         "trials_run": sum(s.trials for s in pending), "wall_seconds": round(wall, 3), "workers": workers,
-        "scheduler": scheduler, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "scheduler": scheduler, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "versions": _versions(),
     }
     with open(out / "runs.jsonl", "a", encoding="utf-8") as fh:
         fh.write(json.dumps(record) + "\n")
     results.attrs["run"] = record
     return results
+
+
+def _versions() -> dict[str, str]:
+    """The versions that computed a run's cells (a resumed sweep reuses cells of any version)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    import roial_torch
+
+    out = {"roial_torch": roial_torch.__version__}
+    for name in ("torch", "gpytorch", "botorch"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:  # pragma: no cover - they are dependencies
+            out[name] = "unknown"
+    return out
 
 
 def load_results(path: str | os.PathLike) -> Any:

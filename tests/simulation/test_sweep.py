@@ -99,6 +99,11 @@ def test_sigkill_mid_sweep_then_resume_equals_uninterrupted(sweep_file, referenc
     with pytest.warns(RuntimeWarning, match="unreadable cell file"):
         resumed = run_sweep(sweep_file, out)
     run = resumed.attrs["run"]
+    import botorch
+
+    import roial_torch
+
+    assert run["versions"]["roial_torch"] == roial_torch.__version__ and run["versions"]["botorch"] == botorch.__version__
     assert run["cells_skipped"] == done - 1 and run["cells_run"] == 6 - done + 1
     assert not list(cells.glob(".tmp-*"))
     pd.testing.assert_frame_equal(comparable(resumed), comparable(reference))
