@@ -17,10 +17,10 @@ lengthscales             0.2 (of each range)  0.15 (of each range)   0.02, 0.08,
 outputscale              1                    1                      1
 utility noise            1e-4                 0.01                   1e-5
 ROI ``lambda``           -0.45                -0.45                  +0.45
-candidates ``M``         all                  500                    500
+candidates ``M``         500                  500                    500
 trials                   open-ended           open-ended             30 training + 10
                                                                      validation
-acquisition              ``"roial"``          ``"roial"``            ``"roial"``
+acquisition              ``"roi-variance"``   ``"roial"``            ``"roial"``
 refit                    never                never                  never
 =======================  ===================  =====================  =====================
 
@@ -30,8 +30,11 @@ arguments are left out; what was measured before choosing them is in ``docs/lear
 
 ``DEFAULT`` is what :class:`~roial_torch.loop.ROIAL` uses unless told otherwise: the paper's
 simulation likelihood, a somewhat longer lengthscale and a smaller nugget than the paper's
-code, and the whole finite space scored (affordable here; the paper sampled 500 candidates
-because its implementation was slow). ``PAPER_SIMULATION`` is the paper's 3-D simulation
+code, and ROI-integrated variance reduction
+(:class:`~roial_torch.acquisition.ROIIntegratedVarianceReduction`) on 500 random candidates
+per trial: on 30 held-out functions of the paper's 3-D benchmark it predicted the labels in
+the ROI better than the paper's ROI information gain, without more visits to the region of
+avoidance (the measurements, and what did not help, are in ``docs/learning.md``). ``PAPER_SIMULATION`` is the paper's 3-D simulation
 exactly (``roial simulate`` uses it), ``PAPER_EXOSKELETON`` its exoskeleton study (the
 defaults of a study file, :class:`~roial_torch.studies.StudyConfig`).
 
@@ -224,8 +227,11 @@ DEFAULT = PAPER_SIMULATION.replace(
     name="roial",
     lengthscales=0.2,
     utility_noise=1e-4,
-    subset_size="all",
-    description="roial_torch's defaults: the paper's simulation likelihood, every action of a finite space scored.",
+    acquisition="roi-variance",
+    description=(
+        "roial_torch's defaults: the paper's simulation likelihood, ROI-integrated variance reduction on 500 "
+        "random candidates (docs/learning.md)."
+    ),
 )
 
 #: The paper's exoskeleton study (4 gait parameters, 1,750 gaits, 4 named categories).

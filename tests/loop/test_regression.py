@@ -39,6 +39,7 @@ SPACES = {
 
 def _arguments(settings: dict) -> dict:
     kw = dict(settings)
+    kw.setdefault("subset_size", "all")  # the default when the suggestions were recorded
     if "refit_every" in kw:
         kw["refit"] = RefitPolicy(every=kw.pop("refit_every"))
     if isinstance(kw.get("lengthscales"), list):

@@ -14,7 +14,9 @@ from roial_torch.spaces import BoxSpace, FiniteSpace, GridSpace, Parameter, unit
 from roial_torch.studies import StudyConfig, StudyStore
 from roial_torch.vocabulary import Suggestion
 
-PAPER = dict(
+PAPER = dict(  # the paper's simulation model and method, every action scored
+    acquisition="roial",
+    subset_size="all",
     thresholds=(-0.5, -0.1, 0.3, 0.7),
     ordinal_noise=0.1,
     preference_noise=0.02,
@@ -61,7 +63,7 @@ def test_roial_beats_random_on_gp_prior_landscapes():
     for seed in range(4):
         for method in ("roial", "random"):
             user = _user(space, seed)
-            loop = ROIAL(space, seed=seed, acquisition=method, **PAPER)
+            loop = ROIAL(space, seed=seed, **{**PAPER, "acquisition": method})
             sugg = _run(loop, user, 60)
             X = torch.tensor([s.action for s in sugg], dtype=torch.float64)
             visits[method].append(int(user.in_region_of_avoidance(X).sum()))
@@ -357,10 +359,11 @@ def test_label_estimators_and_the_losses_they_minimise():
     # Independent check of the loss: by Monte Carlo over the Laplace posterior, the category of the
     # mean has the smallest expected absolute error against the noiseless label at every action.
     g = torch.Generator().manual_seed(0)
-    f = mu + var.sqrt() * torch.randn(4000, mu.numel(), generator=g, dtype=mu.dtype)
-    y = torch.bucketize(f.contiguous(), b.contiguous(), right=True)  # 4000 x N noiseless labels
+    f = mu + var.sqrt() * torch.randn(65536, mu.numel(), generator=g, dtype=mu.dtype)
+    y = torch.bucketize(f.contiguous(), b.contiguous(), right=True)  # 65536 x N noiseless labels
     risk = torch.stack([(y - k).abs().double().mean(0) for k in range(5)])  # 5 x N
     chosen = risk.gather(0, mean_labels.unsqueeze(0))[0]
-    assert bool((chosen <= risk.min(0).values + 0.02).all())  # MC error of a 4000-sample mean
+    # adjacent risks differ by 2 P(y <= k) - 1, whose MC error is at most 2 * 0.5 / 256 = 0.0039: 5 sigma
+    assert bool((chosen <= risk.min(0).values + 0.02).all())
     with pytest.raises(ValueError, match="method must be one of"):
         loop.predict_labels(X, method="mode")
