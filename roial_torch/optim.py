@@ -9,6 +9,10 @@ candidates and return a choice, and know nothing of their caller.
   An acquisition that can find its discrete maximiser faster than by scoring every candidate
   says so by implementing the :class:`DiscreteArgmax` protocol (as
   :class:`~roial_torch.acquisition.ROIInformationGain` does); no ``isinstance`` check.
+- :func:`maximize_discrete_blocks`: the same over ``N`` candidates that are materialised one
+  block at a time (a huge finite space scored by blocks of its index range), the argmax kept
+  across blocks; an acquisition whose ``discrete_argmax`` takes an ``incumbent`` prunes each
+  block by the best value of the blocks before it.
 - :func:`score_candidates`: the values of ``N`` candidates, chunked, with a clear error for
   NaN values.
 - :func:`polish_on_box`: local L-BFGS-B refinement with BoTorch's ``optimize_acqf`` from
@@ -26,8 +30,10 @@ candidates without the ROI and reports ``roi_fallback``).
 
 from __future__ import annotations
 
+import inspect
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -37,7 +43,10 @@ from torch import Tensor
 
 from roial_torch.acquisition.region_of_interest import check_candidates, region_of_interest
 
-__all__ = ["DiscreteArgmax", "DiscreteChoice", "maximize_discrete", "polish_on_box", "score_candidates"]
+__all__ = [
+    "DiscreteArgmax", "DiscreteChoice", "maximize_discrete", "maximize_discrete_blocks", "polish_on_box",
+    "score_candidates",
+]
 
 #: Candidates per acquisition call (bounds the memory of one call).
 DEFAULT_CHUNK_SIZE = 8192
@@ -69,6 +78,12 @@ class DiscreteArgmax(Protocol):
     num_in_roi)`` with ``index`` the row of the best candidate in the ``N x d`` tensor ``X``
     (``None`` when no candidate is inside the ROI), ``value`` its value and ``num_in_roi``
     the number of candidates inside the ROI (``N`` without an ROI).
+
+    It may also take a keyword ``incumbent`` (a float, default ``-inf``), the best value of
+    candidates scored before: it then returns the best candidate whose value *exceeds* the
+    incumbent (``None`` when none does, ``num_in_roi`` still counting all of ``X``), which
+    lets it prune by bounds; :func:`maximize_discrete_blocks` passes it when the signature
+    has it.
     """
 
     def discrete_argmax(self, X: Tensor) -> tuple[int | None, float, int]: ...
@@ -133,20 +148,46 @@ def maximize_discrete(
     """
     if X.dim() != 2 or X.shape[0] < 1:
         raise ValueError(f"candidates must be an N x d tensor with N >= 1, got shape {tuple(X.shape)}.")
+    if roi_lambda is not None and not _uses_own_roi(acquisition) and model is None:
+        raise ValueError("maximize_discrete needs the model to restrict candidates to its region of interest.")
+    index, value, scored, num_in_roi = _maximize_block(acquisition, X, model, roi_lambda, chunk_size)
+    if index is None:
+        return DiscreteChoice(None, -math.inf, 0, num_in_roi)
+    return DiscreteChoice(index, value, scored, num_in_roi)
+
+
+def _takes_incumbent(fast: Any) -> bool:
+    try:
+        return "incumbent" in inspect.signature(fast).parameters
+    except (TypeError, ValueError):  # pragma: no cover - builtins without a signature
+        return False
+
+
+def _maximize_block(
+    acquisition: AcquisitionFunction,
+    X: Tensor,
+    model: Any,
+    roi_lambda: float | None,
+    chunk_size: int,
+    incumbent: float = -math.inf,
+) -> tuple[int | None, float, int, int | None]:
+    """``(row, value, num_scored, num_in_roi)`` of the best of ``X`` (``N x d``) whose value
+    exceeds ``incumbent`` (``row=None``, value ``-inf``, when none does)."""
     check_candidates(X.unsqueeze(-2))
     rows = None  # rows of X kept by the ROI restriction applied here, if any
     num_in_roi: int | None = None
     if roi_lambda is not None and not _uses_own_roi(acquisition):
-        if model is None:
-            raise ValueError("maximize_discrete needs the model to restrict candidates to its region of interest.")
         rows = region_of_interest(model, X, roi_lambda).nonzero().flatten()
         num_in_roi = int(rows.numel())
         if num_in_roi == 0:
-            return DiscreteChoice(None, -math.inf, 0, 0)
+            return None, -math.inf, 0, 0
         X = X[rows]
     fast = getattr(acquisition, "discrete_argmax", None)
     if callable(fast):
-        best, value, inside = fast(X)
+        if incumbent > -math.inf and _takes_incumbent(fast):
+            best, value, inside = fast(X, incumbent=incumbent)
+        else:
+            best, value, inside = fast(X)
         if _uses_own_roi(acquisition):
             num_in_roi = int(inside)
         if best is not None and math.isnan(value):
@@ -158,10 +199,88 @@ def maximize_discrete(
         best = int(values.argmax()) if bool((values > -math.inf).any()) else None
         value = float(values[best]) if best is not None else -math.inf
     scored = X.shape[0] if num_in_roi is None else num_in_roi
-    if best is None:
-        return DiscreteChoice(None, -math.inf, 0, num_in_roi)
+    if best is None or not float(value) > incumbent:
+        return None, -math.inf, scored, num_in_roi
     index = int(best) if rows is None else int(rows[best])
-    return DiscreteChoice(index, float(value), scored, num_in_roi)
+    return index, float(value), scored, num_in_roi
+
+
+def _check_size(value: Any, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}.")
+    return value
+
+
+def maximize_discrete_blocks(
+    acquisition: AcquisitionFunction,
+    candidates: Callable[[Tensor], Tensor],
+    num_candidates: int,
+    *,
+    block_size: int,
+    model: Any = None,
+    roi_lambda: float | None = None,
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+) -> DiscreteChoice:
+    r"""The maximiser of an acquisition over ``N`` discrete candidates made a block at a time.
+
+    The result of :func:`maximize_discrete` on all ``N`` candidates stacked (up to the
+    rounding of the posteriors, which are computed per block), holding only one block of
+    ``block_size`` candidates, their posteriors and values at a time: memory does not grow
+    with ``N``. Blocks are rows ``0 .. block_size - 1``, then the next ``block_size``, ...;
+    the best value so far is kept across blocks, and a tie keeps the earlier row (as
+    ``argmax`` keeps the first). An acquisition whose ``discrete_argmax`` takes an
+    ``incumbent`` (:class:`DiscreteArgmax`) is given the best value so far, so it can discard
+    by bounds the candidates of a block that cannot beat it.
+
+    Args:
+        acquisition: Any ``q = 1`` BoTorch acquisition (as for :func:`maximize_discrete`).
+        candidates: Maps ``k`` long row indices (a contiguous range, ``k <= block_size``) to
+            the ``k x d`` candidates of those rows, in the model's input space (e.g. a grid's
+            actions computed from their indices, never the whole grid).
+        num_candidates: ``N >= 1``.
+        block_size: Candidates per block (bounds memory).
+        model: As for :func:`maximize_discrete`.
+        roi_lambda: As for :func:`maximize_discrete`.
+        chunk_size: Candidates per acquisition call within a block.
+
+    Returns:
+        A :class:`DiscreteChoice` whose ``index`` is a row in ``0 .. N - 1`` and whose counts
+        are over all blocks.
+
+    Raises:
+        ValueError: for a ``num_candidates`` or ``block_size`` that is not a positive integer,
+            a block of the wrong shape, or what :func:`maximize_discrete` refuses.
+
+    Example:
+        >>> space = unit_grid(6, 10)                                  # 10^6 actions
+        >>> points = lambda rows: space.normalize(space.candidates_at(rows))
+        >>> choice = maximize_discrete_blocks(acqf, points, space.size, block_size=65_536)
+        >>> x_next = space.candidates_at([choice.index])[0]
+    """
+    N = _check_size(num_candidates, "num_candidates")
+    block_size = _check_size(block_size, "block_size")
+    if roi_lambda is not None and not _uses_own_roi(acquisition) and model is None:
+        raise ValueError("maximize_discrete_blocks needs the model to restrict candidates to its region of interest.")
+    best, best_value, scored, in_roi = None, -math.inf, 0, None
+    for start in range(0, N, block_size):
+        rows = torch.arange(start, min(start + block_size, N))
+        X = candidates(rows)
+        if not torch.is_tensor(X) or X.dim() != 2 or X.shape[0] != rows.numel():
+            raise ValueError(
+                f"candidates(rows) must return a {rows.numel()} x d tensor for {rows.numel()} rows, got "
+                f"{tuple(X.shape) if torch.is_tensor(X) else type(X).__name__}."
+            )
+        index, value, block_scored, block_in_roi = _maximize_block(
+            acquisition, X, model, roi_lambda, chunk_size, best_value
+        )
+        scored += block_scored
+        if block_in_roi is not None:
+            in_roi = (in_roi or 0) + block_in_roi
+        if index is not None:
+            best, best_value = start + index, value
+    if best is None:
+        return DiscreteChoice(None, -math.inf, 0, in_roi)
+    return DiscreteChoice(best, best_value, scored, in_roi)
 
 
 def polish_on_box(

@@ -64,8 +64,9 @@ class Preset:
         utility_noise: White variance on the prior at the datapoints (the paper's
             ``GP_noise_var``).
         roi_lambda: ``lambda`` of the ROI ``mu + lambda sigma > b_1``; ``None``: no ROI.
-        subset_size: ``"all"`` (every action of a finite space) or ``M`` random unsampled
-            actions plus the sampled ones per trial.
+        subset_size: ``"all"`` (every action of a finite space, up to the acquisition step's
+            ``max_candidates``, 50,000 by default: see :mod:`roial_torch.loop.candidates`) or
+            ``M`` random unsampled actions plus the sampled ones per trial.
         categories: ``(name, description)`` of each category, worst first, or ``None``.
         training_trials: Training trials of a study (``None``: open-ended).
         validation_trials: Validation trials after the training ones.

@@ -9,7 +9,8 @@ experimenter's units (metres, seconds, degrees). Three kinds of space are provid
 - :class:`BoxSpace`: a continuous hyper-rectangle.
 
 All share one interface (:class:`ActionSpace`): ``dim``, ``names``, ``units``, ``bounds``
-(``2 x d``, user units), ``is_finite``, ``size``, ``candidates()``, ``normalize`` /
+(``2 x d``, user units), ``is_finite``, ``size``, ``candidates()`` (and ``candidates_at(index)``,
+the actions of some indices only: a grid never lists its other actions), ``normalize`` /
 ``unnormalize`` to and from the unit cube ``[0, 1]^d`` (where models and synthetic
 landscapes live), ``sample``, ``contains`` / ``index``, ``format`` and ``to_dict`` /
 :func:`space_from_dict` (JSON-serialisable, used to store a study's configuration).
@@ -272,6 +273,49 @@ class ActionSpace:
             "(use sample(n) to draw random actions)."
         )
 
+    def candidates_at(self, index: Any) -> Tensor:
+        """The actions with the given indices, ``k x d`` float64 (user units). Finite spaces only.
+
+        Equal to ``candidates()[index]`` value for value; a :class:`GridSpace` computes them
+        from the indices without listing the other actions, so a huge grid can be scored by
+        blocks of its index range (``candidates_at(range(start, stop))``).
+
+        Args:
+            index: ``k`` integer indices into :meth:`candidates`, in ``0 .. size - 1`` (a long
+                tensor, a sequence of ints or a ``range``).
+
+        Returns:
+            A ``k x d`` float64 tensor.
+
+        Raises:
+            TypeError: for a continuous space or non-integer indices.
+            ValueError: for indices that are not one-dimensional.
+            IndexError: for an index outside ``0 .. size - 1``.
+        """
+        if not self.is_finite:
+            raise TypeError(f"{type(self).__name__} is continuous: its actions have no index.")
+        return self.candidates()[self._check_index(index)]
+
+    def _check_index(self, index: Any) -> Tensor:
+        """``index`` as a one-dimensional long tensor within ``0 .. size - 1``."""
+        if isinstance(index, range):
+            index = torch.arange(index.start, index.stop, index.step, dtype=torch.long)
+        elif not isinstance(index, Tensor):
+            index = torch.as_tensor(index)
+            if index.numel() == 0:
+                index = index.long()
+        if index.dtype == torch.bool or index.is_floating_point() or index.is_complex():
+            raise TypeError(f"indices must be integers, got dtype {index.dtype}.")
+        if index.dim() != 1:
+            raise ValueError(f"indices must be one-dimensional (k), got shape {tuple(index.shape)}.")
+        index = index.long()
+        if index.numel() and (int(index.min()) < 0 or int(index.max()) >= self.size):
+            bad = index[(index < 0) | (index >= self.size)]
+            raise IndexError(
+                f"index {int(bad[0])} is outside the {type(self).__name__}'s 0 .. {self.size - 1}."
+            )
+        return index
+
     # -- coordinates -----------------------------------------------------------------
     def _as_tensor(self, X: Any) -> Tensor:
         if isinstance(X, Tensor):
@@ -438,6 +482,15 @@ class GridSpace(_ParameterSpace):
             self._candidates = torch.stack([g.reshape(-1) for g in grids], dim=-1)
         return self._candidates.clone()
 
+    def candidates_at(self, index: Any) -> Tensor:
+        # per-parameter value indices of the flat indices, the inverse of index(): the same
+        # values as candidates()[index], without the meshgrid of all actions
+        index = self._check_index(index)
+        digits = (index.unsqueeze(-1) // self._strides) % torch.tensor(self.shape, dtype=torch.long)
+        if index.numel() == 0:
+            return torch.zeros(0, self.dim, dtype=torch.float64)
+        return torch.stack([self._values[k][digits[:, k]] for k in range(self.dim)], dim=-1)
+
     def _value_indices(self, X: Tensor, tol: float) -> tuple[Tensor, Tensor]:
         """Per-parameter nearest value index ``n x d`` and whether all match within tol."""
         X = X.to(torch.float64)
@@ -591,6 +644,9 @@ class FiniteSpace(ActionSpace):
 
     def candidates(self) -> Tensor:
         return self._points.clone()
+
+    def candidates_at(self, index: Any) -> Tensor:
+        return self._points[self._check_index(index)]
 
     def _match(self, X: Tensor, tol: float) -> tuple[Tensor, Tensor]:
         U = _bt_normalize(X.to(torch.float64), self._bounds.to(X.device))

@@ -1,4 +1,5 @@
-"""The discrete maximiser against brute force, for acquisitions with and without their own ROI."""
+"""The discrete maximiser against brute force, for acquisitions with and without their own ROI,
+and block by block against the maximiser of the materialised candidates."""
 
 from __future__ import annotations
 
@@ -6,11 +7,11 @@ import math
 
 import pytest
 import torch
-from botorch.acquisition import PosteriorMean, UpperConfidenceBound
+from botorch.acquisition import AcquisitionFunction, PosteriorMean, UpperConfidenceBound
 
 from roial_torch.acquisition import ROIInformationGain, ROIUncertaintySampling, region_of_interest
 from roial_torch.models import OrdinalPreferenceGP
-from roial_torch.optim import maximize_discrete, score_candidates
+from roial_torch.optim import maximize_discrete, maximize_discrete_blocks, score_candidates
 from roial_torch.spaces import unit_grid
 
 D = torch.float64
@@ -79,3 +80,111 @@ def test_bad_candidates_and_nan_values_are_errors():
         score_candidates(NaNAtOne(model), X)
     with pytest.raises(ValueError, match="needs the model"):
         maximize_discrete(PosteriorMean(model), X, roi_lambda=0.0)
+
+
+def _model_3d(n=40, seed=2):
+    g = torch.Generator().manual_seed(seed)
+    X = torch.rand(n, 3, generator=g, dtype=D)
+    labels = torch.randint(0, 5, (n,), generator=g)
+    pairs = torch.stack([torch.arange(1, n), torch.arange(0, n - 1)], -1)
+    return OrdinalPreferenceGP(X, ordinal_indices=torch.arange(n), ordinal_labels=labels, comparisons=pairs)
+
+
+class _Recording:
+    """The rows the blocks asked for, and the largest candidate set the acquisition was given."""
+
+    def __init__(self, X):
+        self.X, self.rows = X, []
+
+    def __call__(self, rows):
+        self.rows.append(rows.clone())
+        return self.X[rows]
+
+
+class _RecordedInformationGain(ROIInformationGain):
+    largest = 0
+    incumbents: list = []
+
+    def discrete_argmax(self, X, *, chunk_size=8192, incumbent=-math.inf):
+        type(self).largest = max(type(self).largest, X.shape[0])
+        type(self).incumbents.append(incumbent)
+        return super().discrete_argmax(X, chunk_size=chunk_size, incumbent=incumbent)
+
+
+def _same_choice(blocks, whole, acq, X):
+    """The same maximiser (or an exact tie with it), value, and counts."""
+    assert blocks.num_scored == whole.num_scored and blocks.num_in_roi == whole.num_in_roi
+    assert (blocks.index is None) == (whole.index is None)
+    if whole.index is None:
+        return
+    assert blocks.value == pytest.approx(whole.value, abs=1e-12)
+    if blocks.index != whole.index:
+        with torch.no_grad():
+            a, b = acq(X[[blocks.index, whole.index]].unsqueeze(-2))
+        assert float(a) == pytest.approx(float(b), abs=1e-12)
+
+
+@pytest.mark.parametrize("block_size", [500, 3001, 8000, 10**6])
+def test_blocks_give_the_maximiser_of_the_materialised_candidates(block_size):
+    """unit_grid(3, 20) by blocks of its index range, against maximize_discrete on the listed grid."""
+    space = unit_grid(3, 20)
+    model, X = _model_3d(), space.normalize(space.candidates())
+    prev = model.datapoints[-1:]
+    cases = [
+        (_RecordedInformationGain(model, prev, roi_lambda=-0.45), None),  # own ROI, pruned by the incumbent
+        (_RecordedInformationGain(model, prev), None),  # no ROI
+        (_RecordedInformationGain(model, None, roi_lambda=0.45), None),  # first trial: ordinal term only
+        (ROIUncertaintySampling(model, roi_lambda=-0.45), None),  # own ROI, scored
+        (UpperConfidenceBound(model, beta=4.0), -0.45),  # the ROI applied by the maximiser
+    ]
+    for acq, lam in cases:
+        whole = maximize_discrete(acq, X, model=model, roi_lambda=lam)
+        _RecordedInformationGain.largest, _RecordedInformationGain.incumbents = 0, []
+        points = _Recording(X)
+        blocks = maximize_discrete_blocks(acq, points, X.shape[0], block_size=block_size, model=model,
+                                          roi_lambda=lam)
+        _same_choice(blocks, whole, acq, X)
+        # memory bound, structurally: contiguous blocks of at most block_size rows, each row once
+        assert all(r.numel() <= block_size for r in points.rows)
+        assert torch.equal(torch.cat(points.rows), torch.arange(X.shape[0]))
+        assert _RecordedInformationGain.largest <= block_size
+        if isinstance(acq, _RecordedInformationGain) and block_size < X.shape[0]:  # later blocks get the best so far
+            incumbents = _RecordedInformationGain.incumbents
+            assert incumbents[0] == -math.inf and incumbents == sorted(incumbents) and incumbents[-1] > -math.inf
+    inside = region_of_interest(model, X, -0.45)
+    assert inside.any() and not inside.all()
+
+
+def test_blocks_keep_the_first_of_tied_maxima_and_report_no_candidate_in_the_roi():
+    class Periodic(AcquisitionFunction):  # the same values in every block of 100 rows
+        def forward(self, X):
+            return torch.cos(2 * math.pi * 7 * X[..., 0, 0])
+
+    model = _model_3d()
+    X = torch.arange(1000, dtype=D).remainder(100).div(100).unsqueeze(-1).expand(1000, 3).contiguous()
+    acq = Periodic(model)
+    whole = maximize_discrete(acq, X)
+    for block_size in (100, 37, 1000):
+        c = maximize_discrete_blocks(acq, lambda rows: X[rows], 1000, block_size=block_size)
+        assert c.index == whole.index == 0 and c.value == whole.value and c.num_scored == 1000
+    none = maximize_discrete_blocks(ROIUncertaintySampling(model, roi_lambda=-50.0), lambda rows: X[rows], 1000,
+                                    block_size=64, model=model)
+    assert none.index is None and none.value == -math.inf and none.num_in_roi == 0
+    plain = maximize_discrete_blocks(UpperConfidenceBound(model, beta=1.0), lambda rows: X[rows], 1000,
+                                     block_size=64, model=model, roi_lambda=-50.0)
+    assert plain.index is None and plain.num_in_roi == 0
+
+
+def test_block_arguments_are_validated():
+    model = _model_3d()
+    X = unit_grid(3, 4).candidates()
+    acq = PosteriorMean(model)
+    for bad in (0, -1, 2.5, True, None):
+        with pytest.raises(ValueError, match="block_size must be a positive integer"):
+            maximize_discrete_blocks(acq, lambda rows: X[rows], X.shape[0], block_size=bad)
+    with pytest.raises(ValueError, match="num_candidates must be a positive integer"):
+        maximize_discrete_blocks(acq, lambda rows: X[rows], 0, block_size=8)
+    with pytest.raises(ValueError, match=r"must return a 8 x d tensor for 8 rows, got \(7, 3\)"):
+        maximize_discrete_blocks(acq, lambda rows: X[rows][:-1], X.shape[0], block_size=8)
+    with pytest.raises(ValueError, match="needs the model"):
+        maximize_discrete_blocks(acq, lambda rows: X[rows], X.shape[0], block_size=8, roi_lambda=0.0)

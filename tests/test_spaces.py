@@ -216,3 +216,56 @@ def test_space_from_dict_errors():
     with pytest.raises(ValueError, match="non-empty list"):
         space_from_dict({"type": "box", "parameters": []})
     assert math.isclose(space_from_dict(paper_gait_space().to_dict()).bounds[1, 0].item(), 0.18)
+
+
+@pytest.mark.parametrize(
+    "space", [paper_gait_space(), unit_grid(3, 20), GridSpace([Parameter("a", -1.0, 2.0, step=0.5),
+                                                               Parameter("b", 10.0, 11.0, num_values=3)])],
+)
+def test_grid_candidates_at_equals_the_listed_candidates(space):
+    """Index ranges and arbitrary indices map to exactly the rows of candidates() (no tolerance)."""
+    X = space.candidates()
+    N = space.size
+    for start, stop in ((0, N), (0, 1), (N - 1, N), (N // 3, min(N, N // 3 + 37)), (5, 5)):
+        assert torch.equal(space.candidates_at(range(start, stop)), X[start:stop])
+        assert torch.equal(space.candidates_at(torch.arange(start, stop)), X[start:stop])
+    g = torch.Generator().manual_seed(3)
+    idx = torch.randint(N, (500,), generator=g)
+    assert torch.equal(space.candidates_at(idx), X[idx])
+    assert torch.equal(space.candidates_at(idx.tolist()), X[idx])
+    assert space.candidates_at([]).shape == (0, space.dim)
+    # normalised blocks equal the normalised list row for row (what the loop scores)
+    assert torch.equal(space.normalize(space.candidates_at(range(7, min(N, 900)))), space.normalize(X)[7:900])
+    # the inverse of index()
+    assert torch.equal(space.index(space.candidates_at(idx)), idx)
+
+
+def test_a_huge_grid_maps_indices_without_listing_its_actions(monkeypatch):
+    space = unit_grid(6, 10)  # 10^6 actions
+    monkeypatch.setattr(GridSpace, "candidates", lambda self: pytest.fail("the grid was listed"))
+    idx = torch.tensor([0, 1, 10, 999_999, 123_456])
+    X = space.candidates_at(idx)
+    expected = torch.tensor([[int(c) / 9 for c in f"{i:06d}"] for i in idx.tolist()], dtype=torch.float64)
+    torch.testing.assert_close(X, expected, rtol=0, atol=1e-11)  # grid values keep 12 digits
+    assert torch.equal(space.index(X), idx)
+
+
+def test_candidates_at_errors_and_finite_spaces():
+    grid = unit_grid(2, 3)
+    with pytest.raises(IndexError, match="index 9 is outside the GridSpace's 0 .. 8"):
+        grid.candidates_at([0, 9])
+    with pytest.raises(IndexError, match="index -1"):
+        grid.candidates_at(torch.tensor([-1]))
+    with pytest.raises(TypeError, match="integers"):
+        grid.candidates_at(torch.tensor([0.0, 1.0]))
+    with pytest.raises(TypeError, match="integers"):
+        grid.candidates_at(torch.tensor([True, False]))
+    with pytest.raises(ValueError, match="one-dimensional"):
+        grid.candidates_at(torch.zeros(2, 2, dtype=torch.long))
+    with pytest.raises(TypeError, match="continuous"):
+        BoxSpace([Parameter("a", 0.0, 1.0)]).candidates_at([0])
+    finite = FiniteSpace([[0.1, 1.0], [0.2, 0.9], [0.3, 0.5]], names=["a", "b"])
+    assert torch.equal(finite.candidates_at(range(1, 3)), finite.candidates()[1:3])
+    assert torch.equal(finite.candidates_at(torch.tensor([2, 0])), finite.candidates()[[2, 0]])
+    with pytest.raises(IndexError, match="FiniteSpace's 0 .. 2"):
+        finite.candidates_at([3])

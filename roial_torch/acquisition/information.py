@@ -38,6 +38,7 @@ Measured against scrambled-Sobol Monte Carlo (2^20 samples, ``tests/acquisition`
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -382,7 +383,8 @@ def argmax_ordinal_preference_information(
     *,
     ordinal_link: str = "logit",
     preference_link: str = "logit",
-) -> tuple[int, Tensor]:
+    incumbent: float = -math.inf,
+) -> tuple[int | None, Tensor]:
     r"""The maximiser of :func:`ordinal_preference_information` over ``N`` candidates, exactly.
 
     Branch and bound on the costly term, the interaction :math:`I(s; y)` (bivariate orthant
@@ -395,6 +397,12 @@ def argmax_ordinal_preference_information(
     covers the rule errors of the bounded values, so the returned index and value are those
     of ``ordinal_preference_information(...).argmax()`` unless two candidates tie within it.
 
+    **Across blocks.** With an ``incumbent`` (the best value of the candidates scored before,
+    e.g. in earlier blocks of a huge space), the candidates whose bound ``U`` cannot reach it
+    are discarded before any exact value, and the result is the best candidate whose value
+    *exceeds* the incumbent, or ``None`` when none does (a tie keeps the earlier candidate,
+    as ``argmax`` keeps the first).
+
     How much this saves depends on the interaction: measured on the loop's models (8,000
     actions, ROI lambda = -0.45), ``U`` discards 20% of the ROI at 30 and 80 trials and 68%
     at 240 trials. (A tighter bound from coarsening ``y`` to the binary outcome at the
@@ -406,9 +414,11 @@ def argmax_ordinal_preference_information(
         covariance: ``N x 2 x 2`` covariances.
         thresholds, ordinal_noise, preference_noise, ordinal_link, preference_link: As for
             :func:`ordinal_preference_information`.
+        incumbent: A value to beat (default ``-inf``: none).
 
     Returns:
-        ``(index, value)``: the maximiser's index and its information gain (nats).
+        ``(index, value)``: the maximiser's index and its information gain (nats); with an
+        incumbent that no candidate exceeds, ``(None, -inf)``.
     """
     if mean.dim() != 2 or mean.shape[0] < 1:
         raise ValueError(f"mean must be N x 2 with N >= 1, got shape {tuple(mean.shape)}.")
@@ -417,15 +427,23 @@ def argmax_ordinal_preference_information(
     info_y = torch.cat([terms.ordinal(b) for b in blocks])
     info_s = torch.cat([terms.preference(b) for b in blocks])
     upper = info_y + info_s
-    first = upper.topk(min(_ARGMAX_FIRST, upper.numel())).indices
+    if incumbent > -math.inf:
+        pool = (upper + _PRUNE_SLACK >= incumbent).nonzero().flatten()  # those that may beat it
+        if pool.numel() == 0:
+            return None, upper.new_tensor(-math.inf)
+        first = pool[upper[pool].topk(min(_ARGMAX_FIRST, pool.numel())).indices]
+    else:
+        first = upper.topk(min(_ARGMAX_FIRST, upper.numel())).indices
     joint_first = terms.joint(info_y[first], info_s[first], first)
     best_at = int(joint_first.argmax())
     best_index, best_value = int(first[best_at]), joint_first[best_at]
+    if not bool(best_value > incumbent):
+        best_index, best_value = None, upper.new_tensor(incumbent)
     open_ = upper + _PRUNE_SLACK >= best_value
     open_[first] = False
     others = open_.nonzero().flatten()
     if others.numel() == 0:
-        return best_index, best_value
+        return (best_index, best_value) if best_index is not None else (None, upper.new_tensor(-math.inf))
     bound = upper[others]
     order = bound.argsort(descending=True)
     others, bound = others[order], bound[order]
@@ -435,8 +453,11 @@ def argmax_ordinal_preference_information(
         stop = start + size
         block = others[start:stop][bound[start:stop] + _PRUNE_SLACK >= best_value]
         values = torch.cat([terms.joint(info_y[b], info_s[b], b) for b in block.split(_CHUNK)])
-        at = int(values.argmax())
-        if values[at] > best_value:
-            best_index, best_value = int(block[at]), values[at]
+        if block.numel():
+            at = int(values.argmax())
+            if values[at] > best_value:
+                best_index, best_value = int(block[at]), values[at]
         start, size = stop, min(2 * size, _CHUNK)
+    if best_index is None:
+        return None, upper.new_tensor(-math.inf)
     return best_index, best_value

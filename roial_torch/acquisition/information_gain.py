@@ -171,7 +171,9 @@ class ROIInformationGain(ROIAcquisitionFunction):
             margin,
         )
 
-    def discrete_argmax(self, X: Tensor, *, chunk_size: int = 8192) -> tuple[int | None, float, int]:
+    def discrete_argmax(
+        self, X: Tensor, *, chunk_size: int = 8192, incumbent: float = -math.inf
+    ) -> tuple[int | None, float, int]:
         r"""The best of ``N`` discrete candidates under the hard ROI rule, exactly.
 
         Returns what ``self(X.unsqueeze(-2))`` and its ``argmax`` would give (with
@@ -184,11 +186,16 @@ class ROIInformationGain(ROIAcquisitionFunction):
         Args:
             X: ``N x d`` candidates.
             chunk_size: Candidates per posterior pass (bounds memory).
+            incumbent: A value to beat, the best of candidates scored before (a block of a
+                huge space after others, :func:`~roial_torch.optim.maximize_discrete_blocks`):
+                the maximiser is then sought among the candidates whose value exceeds it,
+                and the bound prunes the others at once.
 
         Returns:
             ``(index, value, num_in_roi)``: the maximiser's row in ``X`` (``None`` when no
-            candidate is inside the ROI), its information gain in nats (``-inf`` then), and
-            the number of candidates inside the ROI (``N`` without an ROI).
+            candidate is inside the ROI, or none exceeds the incumbent), its information
+            gain in nats (``-inf`` then), and the number of candidates inside the ROI (``N``
+            without an ROI).
         """
         if X.dim() != 2 or X.shape[0] < 1:
             raise ValueError(f"X must be N x d with N >= 1, got shape {tuple(X.shape)}.")
@@ -211,9 +218,14 @@ class ROIInformationGain(ROIAcquisitionFunction):
                     preference.noise.reshape(()),
                     ordinal_link=ordinal.link,
                     preference_link=preference.link,
+                    incumbent=incumbent,
                 )
             else:
                 values = self.information(mean, cov)
                 best = int(values.argmax())
                 value = values[best]
+                if not bool(value > incumbent):
+                    best = None
+        if best is None:
+            return None, -math.inf, int(inside.numel())
         return int(inside[best]), float(value), int(inside.numel())

@@ -132,7 +132,25 @@ class TrialHistory:
         self.trials: list[Trial] = []
         self.datapoints: list[Tensor] = []  # unit-cube rows
         self._finite_index: dict[int, int] = {}  # space index -> datapoint
-        self.unit_candidates = space.normalize(space.candidates()).to(dtype) if space.is_finite else None
+        self._unit_candidates: Tensor | None = None
+
+    @property
+    def unit_candidates(self) -> Tensor | None:
+        """``N x d`` every action of a finite space on the unit cube (``None`` for a box).
+
+        Listed on first use and kept; a trial never needs it when the space is larger than
+        its candidate block (see :meth:`unit_candidates_at`).
+        """
+        if self._unit_candidates is None and self.space.is_finite:
+            self._unit_candidates = self.space.normalize(self.space.candidates()).to(self.dtype)
+        return self._unit_candidates
+
+    def unit_candidates_at(self, index: Tensor) -> Tensor:
+        """``k x d`` unit-cube coordinates of the actions with ``k`` indices of a finite space:
+        ``unit_candidates[index]`` value for value, without listing the others."""
+        if self._unit_candidates is not None:
+            return self._unit_candidates[index]
+        return self.space.normalize(self.space.candidates_at(index)).to(self.dtype)
 
     @property
     def num_trials(self) -> int:
@@ -171,7 +189,8 @@ class TrialHistory:
             raise ValueError(f"action must be finite, got {x.tolist()}.")
         if space.is_finite:
             idx = int(space.index(x))
-            return space.candidates()[idx].to(self.dtype), self.unit_candidates[idx], idx
+            at = torch.tensor([idx])
+            return space.candidates_at(at)[0].to(self.dtype), self.unit_candidates_at(at)[0], idx
         if not space.contains(x):
             raise ValueError(f"action ({space.format(x)}) is outside the space.")
         return x, space.normalize(x).to(self.dtype), None

@@ -76,7 +76,7 @@ _RENAMED = {
     "method": "acquisition='random' (or any acquisition)",
     "refit_every": "refit=RefitPolicy(every=k)",
     "refit_options": "refit=RefitPolicy(every=k, fit_options=...)",
-    "max_candidates": "strategy=roial_strategy(...) with AcquisitionStep(max_candidates=...)",
+    "max_candidates": "strategy=roial_strategy(max_candidates=...)",
 }
 
 

@@ -35,11 +35,18 @@ from torch import Tensor
 
 from roial_torch.acquisition.factory import AcquisitionContext, AcquisitionSpec, resolve_acquisition
 from roial_torch.acquisition.region_of_interest import region_of_interest
-from roial_torch.loop.candidates import DEFAULT_MAX_CANDIDATES, box_candidates, finite_candidates, reference_points
+from roial_torch.loop.candidates import (
+    DEFAULT_BLOCK_SIZE,
+    DEFAULT_MAX_CANDIDATES,
+    box_candidates,
+    finite_candidate_indices,
+    reference_indices,
+    reference_points,
+)
 from roial_torch.loop.history import TrialHistory
 from roial_torch.loop.seeds import derived_seed, generator
 from roial_torch.loop.validation import predict_labels, validation_plan
-from roial_torch.optim import maximize_discrete, polish_on_box, score_candidates
+from roial_torch.optim import maximize_discrete, maximize_discrete_blocks, polish_on_box, score_candidates
 from roial_torch.presets import Preset
 from roial_torch.spaces import ActionSpace
 from roial_torch.vocabulary import FeedbackKind, Phase, Suggestion
@@ -111,6 +118,10 @@ class GenerationStep(Protocol):
         ...
 
 
+def _is_positive_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+
+
 def random_suggestion(context: GenerationContext, *, phase: Phase = "training") -> Suggestion:
     """A uniformly random action of the space (seeded by the seed and the trial)."""
     n = context.trial_index
@@ -158,6 +169,14 @@ class AcquisitionStep:
     the ROI and better. Without a model (no training answer yet) the step proposes a random
     action.
 
+    **Huge finite spaces.** More than ``block_size`` finite candidates are scored block by
+    block (:func:`~roial_torch.optim.maximize_discrete_blocks`): each block's actions are
+    computed from their indices, their posteriors and values are held for that block only,
+    and the best is kept across blocks (the information gain prunes a block by the best value
+    before it). ``max_candidates=None`` with ``subset_size="all"`` scores every action of any
+    finite space this way, e.g. all 10^6 of ``unit_grid(6, 10)`` in memory bounded by the
+    block size. Up to ``block_size`` candidates are scored in one pass, as before.
+
     The region of interest :math:`\mu + \lambda\sigma > b_1` (``lambda`` from the loop's
     settings) restricts the candidates of every acquisition whose spec uses it; when no
     candidate is inside, all candidates are scored with the acquisition built without the
@@ -169,9 +188,16 @@ class AcquisitionStep:
         num_trials: How many trials (``None``: the rest).
         options: Keyword arguments for an acquisition class.
         subset_size: ``"all"`` or ``M`` (default: the loop's setting).
-        max_candidates: Largest finite space scored whole under ``"all"``.
+        max_candidates: Largest finite space scored whole under ``"all"`` (a larger one gets
+            ``max_candidates`` random actions plus the tried ones); ``None``: every action
+            of any finite space (scored by blocks).
+        block_size: Most candidates scored in one pass (a positive integer); more are
+            scored block by block, which bounds the memory of a trial.
         polish_starts: Starting points of the continuous refinement on a box (0: none).
         polish_maxiter: L-BFGS-B iterations per start.
+
+    Raises:
+        ValueError: for a ``subset_size``, ``max_candidates`` or ``block_size`` out of range.
     """
 
     phase: Phase = "training"
@@ -183,7 +209,8 @@ class AcquisitionStep:
         num_trials: int | None = None,
         options: Mapping[str, Any] | None = None,
         subset_size: int | str | None = None,
-        max_candidates: int = DEFAULT_MAX_CANDIDATES,
+        max_candidates: int | None = DEFAULT_MAX_CANDIDATES,
+        block_size: int = DEFAULT_BLOCK_SIZE,
         polish_starts: int = 4,
         polish_maxiter: int = 50,
     ) -> None:
@@ -194,7 +221,12 @@ class AcquisitionStep:
         )):
             raise ValueError(f"subset_size must be None, 'all' or a positive integer, got {subset_size!r}.")
         self.subset_size = subset_size
-        self.max_candidates = int(max_candidates)
+        if max_candidates is not None and not _is_positive_int(max_candidates):
+            raise ValueError(f"max_candidates must be a positive integer or None, got {max_candidates!r}.")
+        if not _is_positive_int(block_size):
+            raise ValueError(f"block_size must be a positive integer, got {block_size!r}.")
+        self.max_candidates = max_candidates
+        self.block_size = block_size
         self.polish_starts = int(polish_starts)
         self.polish_maxiter = int(polish_maxiter)
 
@@ -218,11 +250,12 @@ class AcquisitionStep:
         )
         g = generator(context.seed, "candidates", n)
         if context.space.is_finite:
-            U, idx = finite_candidates(
-                history.unit_candidates, history.sampled_indices(), subset, g, max_candidates=self.max_candidates
+            size = context.space.size
+            idx = finite_candidate_indices(
+                size, history.sampled_indices(), subset, g, max_candidates=self.max_candidates
             )
-            reference = reference_points(history.unit_candidates, generator(context.seed, "reference", n))
-            return self._discrete(context, actx.replace(reference_points=reference), U, idx)
+            reference = history.unit_candidates_at(reference_indices(size, generator(context.seed, "reference", n)))
+            return self._discrete(context, actx.replace(reference_points=reference), idx)
         U = box_candidates(context.space.dim, subset, g, history.datapoint_tensor(), dtype=history.dtype)
         reference = reference_points(U, generator(context.seed, "reference", n))
         return self._box(context, actx.replace(reference_points=reference), U)
@@ -230,23 +263,39 @@ class AcquisitionStep:
     def _roi(self, context: GenerationContext) -> float | None:
         return context.settings.roi_lambda if self.spec.uses_roi else None
 
-    def _discrete(self, context: GenerationContext, actx: AcquisitionContext, U: Tensor, idx: Tensor) -> Suggestion:
-        model, lam = context.model, self._roi(context)
-        choice = maximize_discrete(self.spec.build(model, actx), U, model=model, roi_lambda=lam)
+    def _discrete(self, context: GenerationContext, actx: AcquisitionContext, idx: Tensor | None) -> Suggestion:
+        """The best of the finite candidates ``idx`` (indices into the space; ``None``: all)."""
+        model, lam, history = context.model, self._roi(context), context.history
+        num = context.space.size if idx is None else idx.numel()
+        if num <= self.block_size:  # one pass over the materialised candidates
+            U = history.unit_candidates if idx is None else history.unit_candidates_at(idx)
+
+            def choose(acq, roi):
+                return maximize_discrete(acq, U, model=model, roi_lambda=roi)
+        else:  # block by block: a block's actions from their indices
+
+            def points(rows: Tensor) -> Tensor:
+                return history.unit_candidates_at(rows if idx is None else idx[rows])
+
+            def choose(acq, roi):
+                return maximize_discrete_blocks(acq, points, num, block_size=self.block_size, model=model,
+                                                roi_lambda=roi)
+
+        choice = choose(self.spec.build(model, actx), lam)
         fallback = choice.index is None
         if fallback:  # no candidate inside the ROI: all candidates, reported
-            choice = maximize_discrete(self.spec.build(model, actx.replace(roi_lambda=None)), U, model=model)
+            choice = choose(self.spec.build(model, actx.replace(roi_lambda=None)), None)
             if choice.index is None:
-                raise RuntimeError(f"acquisition {self.spec.name!r} is -inf at every one of {U.shape[0]} candidates.")
-        i = int(idx[choice.index])
+                raise RuntimeError(f"acquisition {self.spec.name!r} is -inf at every one of {num} candidates.")
+        i = choice.index if idx is None else int(idx[choice.index])
         return Suggestion(
             trial_index=context.trial_index,
-            action=context.space.candidates()[i],
+            action=context.space.candidates_at([i])[0],
             kind="acquisition",
             acquisition=self.spec.name,
             acquisition_value=choice.value,
             roi_fallback=fallback,
-            num_candidates=U.shape[0] if fallback else choice.num_scored,
+            num_candidates=num if fallback else choice.num_scored,
             num_in_roi=None if lam is None else (0 if fallback else choice.num_in_roi),
             index=i,
         )
@@ -320,20 +369,23 @@ class ValidationStep:
         g = generator(context.seed, "validation", history.num_training_trials)
         space = context.space
         if space.is_finite:
-            U = history.unit_candidates
-            keep = torch.ones(U.shape[0], dtype=torch.bool)
+            keep = torch.ones(space.size, dtype=torch.bool)
             keep[history.sampled_indices()] = False
             pool = keep.nonzero().flatten()
+            # a block of actions at a time (a huge space is never listed whole)
+            blocks = [pool] if pool.numel() <= DEFAULT_BLOCK_SIZE else pool.split(DEFAULT_BLOCK_SIZE)
+            labels = torch.cat([context.predict_labels(history.unit_candidates_at(b)) for b in blocks]) \
+                if pool.numel() else torch.zeros(0, dtype=torch.long)
         else:
             U = torch.rand(self.pool_size, space.dim, generator=g, dtype=history.dtype)
             pool = torch.arange(U.shape[0])
-        labels = context.predict_labels(U[pool]) if pool.numel() else torch.zeros(0, dtype=torch.long)
+            labels = context.predict_labels(U[pool]) if pool.numel() else torch.zeros(0, dtype=torch.long)
         r = int(context.ordinal_likelihood.num_categories)
         start = context.training_trials if context.training_trials is not None else history.num_training_trials
         plan = [
             Suggestion(
                 trial_index=start + k,
-                action=space.candidates()[i] if space.is_finite else space.unnormalize(U[i]),
+                action=space.candidates_at([i])[0] if space.is_finite else space.unnormalize(U[i]),
                 phase="validation",
                 kind="validation",
                 index=i if space.is_finite else None,
@@ -424,15 +476,27 @@ def roial_strategy(
     training_trials: int | None = None,
     validation_trials: int = 10,
     subset_size: int | str | None = None,
+    max_candidates: int | None = DEFAULT_MAX_CANDIDATES,
+    block_size: int = DEFAULT_BLOCK_SIZE,
 ) -> GenerationStrategy:
     """The paper's order: ``initial_random`` random trials, the acquisition for the rest of the
     ``training_trials`` (all remaining when ``None``), then ``validation_trials`` validation trials.
 
+    ``subset_size``, ``max_candidates`` and ``block_size`` are those of the
+    :class:`AcquisitionStep`: ``roial_strategy(max_candidates=None)`` scores every action of
+    a finite space of any size (by blocks of ``block_size``).
+
+    Example:
+        >>> loop = ROIAL(unit_grid(6, 10), strategy=roial_strategy(max_candidates=None))  # all 10^6
+
     Raises:
-        ValueError: for ``training_trials < 1`` or fewer training trials than random ones.
+        ValueError: for ``training_trials < 1``, fewer training trials than random ones, or
+            candidate settings out of range.
     """
     initial_random = _check_count(initial_random, "initial_random", allow_none=False)
-    step = AcquisitionStep(acquisition, options=options, subset_size=subset_size)
+    step = AcquisitionStep(
+        acquisition, options=options, subset_size=subset_size, max_candidates=max_candidates, block_size=block_size
+    )
     if training_trials is None:
         return GenerationStrategy([RandomStep(initial_random), step])
     if isinstance(training_trials, bool) or not isinstance(training_trials, int) or training_trials < 1:

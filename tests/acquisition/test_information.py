@@ -220,3 +220,25 @@ def test_exact_argmax(link):
             mean[:n], cov[:n], *_args(), ordinal_link=link, preference_link=link
         )
         assert index == int(joint[:n].argmax()) and float(value) == pytest.approx(float(joint[:n].max()), abs=1e-12)
+
+
+@pytest.mark.parametrize("link", ["logit", "probit"])
+def test_exact_argmax_above_an_incumbent(link):
+    """With an incumbent: the best candidate whose value exceeds it, or None."""
+    mean, cov = _posteriors(600, seed=22, sd_range=(1e-4, 3.0))
+    kw = dict(ordinal_link=link, preference_link=link)
+    joint = ordinal_preference_information(mean, cov, *_args(), **kw)
+    top = float(joint.max())
+    for incumbent in (float(joint.min()) - 1.0, float(joint.median()), float(joint.topk(3).values[-1])):
+        index, value = argmax_ordinal_preference_information(mean, cov, *_args(), incumbent=incumbent, **kw)
+        assert index == int(joint.argmax()) and float(value) == pytest.approx(top, abs=1e-12)
+    for incumbent in (top + 1e-12, top + 1e-9, 10.0):  # (values of other batches differ by rounding)
+        index, value = argmax_ordinal_preference_information(mean, cov, *_args(), incumbent=incumbent, **kw)
+        assert index is None and float(value) == -math.inf
+    # split in two blocks, the second given the first's best: the argmax of the whole
+    first_i, first_v = argmax_ordinal_preference_information(mean[:250], cov[:250], *_args(), **kw)
+    second_i, second_v = argmax_ordinal_preference_information(
+        mean[250:], cov[250:], *_args(), incumbent=float(first_v), **kw
+    )
+    best = first_i if second_i is None else 250 + second_i
+    assert best == int(joint.argmax())

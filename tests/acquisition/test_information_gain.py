@@ -394,3 +394,18 @@ def test_maximize_equals_the_argmax_of_forward(n, seed):
         assert inside == int(torch.isfinite(values).sum())
     nothing = ROIInformationGain(model, None, roi_lambda=0.0, roi_threshold=100.0)
     assert nothing.discrete_argmax(X) == (None, -math.inf, 0)
+
+
+@pytest.mark.parametrize("previous", [True, False])
+def test_discrete_argmax_above_an_incumbent(previous):
+    model = _model_3d(30, 4)
+    g = torch.Generator().manual_seed(11)
+    X = torch.rand(2000, 3, generator=g, dtype=D)
+    acqf = ROIInformationGain(model, model.datapoints[-1:] if previous else None, roi_lambda=-0.45)
+    with torch.no_grad():
+        values = acqf(X.unsqueeze(-2))
+    inside = int(torch.isfinite(values).sum())
+    top = float(values.max())
+    assert acqf.discrete_argmax(X, incumbent=top - 1e-3)[0] == int(values.argmax())
+    assert acqf.discrete_argmax(X, incumbent=top + 1e-12) == (None, -math.inf, inside)
+    assert acqf.discrete_argmax(X, incumbent=-math.inf)[:2] == acqf.discrete_argmax(X)[:2]

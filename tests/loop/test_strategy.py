@@ -115,3 +115,81 @@ def test_refit_policy_schedule_and_learned_hyperparameters():
     assert model.covar_module.base_kernel.lengthscale.detach().reshape(-1).tolist() == pytest.approx([0.2, 0.2])
     assert model.preference_likelihood.noise.item() == pytest.approx(0.02)
     assert model.ordinal_likelihood.raw_threshold_gaps.requires_grad  # flags restored after the fit
+
+
+def test_scoring_by_blocks_makes_the_suggestions_of_one_pass():
+    """Every action of unit_grid(3, 20) by blocks of 1,000 (max_candidates=None) against the default
+    one pass over the listed grid, both loops given the same answers."""
+    space = unit_grid(3, 20)
+    user = SimulatedUser(GPPriorLandscape(3, lengthscale=0.15, seed=3), space=space, seed=3)
+    one = ROIAL(space, seed=3)
+    blocks = ROIAL(space, seed=3, strategy=roial_strategy(max_candidates=None, block_size=1000))
+    previous = None
+    for k in range(8):
+        a, b = one.suggest(), blocks.suggest()
+        assert (a.kind, a.num_candidates, a.num_in_roi, a.roi_fallback) == (
+            b.kind, b.num_candidates, b.num_in_roi, b.roi_fallback), k
+        if a.kind == "acquisition":
+            assert b.acquisition_value == pytest.approx(a.acquisition_value, abs=1e-12), k
+            if a.index != b.index:  # an exact tie, broken by rounding
+                with torch.no_grad():
+                    u = space.normalize(torch.stack([a.as_tensor(), b.as_tensor()]))
+                    mean, var = one.model.predict(u)
+                assert torch.allclose(mean[0], mean[1], atol=1e-12) and torch.allclose(var[0], var[1], atol=1e-12)
+        else:
+            assert a.action == b.action
+        assert b.index == space.index(b.as_tensor()) and b.action == tuple(space.candidates()[b.index].tolist())
+        label, pref = user.answer(a.as_tensor(), previous)
+        one.observe(a.action, ordinal=label, preference=pref)
+        blocks.observe(a.action, ordinal=label, preference=pref)
+        previous = a.as_tensor()
+
+
+def _listing_forbidden(monkeypatch):
+    """Fail if a grid is listed; record the sizes of the index blocks turned into actions."""
+    from roial_torch.spaces import GridSpace
+
+    sizes = []
+    at = GridSpace.candidates_at
+    monkeypatch.setattr(GridSpace, "candidates", lambda self: pytest.fail("the grid was listed"))
+    monkeypatch.setattr(GridSpace, "candidates_at", lambda self, index: sizes.append(len(index)) or at(self, index))
+    return sizes
+
+
+def test_every_action_of_a_grid_is_scored_without_listing_it(monkeypatch):
+    space = unit_grid(4, 12)  # 20,736 actions
+    sizes = _listing_forbidden(monkeypatch)
+    user = SimulatedUser(GPPriorLandscape(4, seed=5), thresholds=[-0.5, -0.1, 0.3, 0.7], seed=5)
+    loop = ROIAL(space, seed=5, strategy=roial_strategy(max_candidates=None, block_size=4096))
+    out = _run(loop, user, 5)
+    assert [s.kind for s in out] == ["random"] + ["acquisition"] * 4
+    assert all(s.num_candidates == (space.size if s.num_in_roi is None else s.num_in_roi) for s in out[1:])
+    assert all(0 < s.num_in_roi <= space.size for s in out[1:])
+    assert max(sizes) == 4096 and sum(s == 4096 for s in sizes) >= 4 * (space.size // 4096)
+
+
+def test_a_space_above_the_cap_is_sampled_and_validated_without_listing_it(monkeypatch):
+    space = unit_grid(2, 300)  # 90,000 actions: 50,000 random ones per trial, plus the tried ones
+    sizes = _listing_forbidden(monkeypatch)
+    user = SimulatedUser(GPPriorLandscape(2, seed=6), thresholds=[-0.5, -0.1, 0.3, 0.7], seed=6)
+    loop = ROIAL(space, seed=6, training_trials=3, validation_trials=4)
+    out = _run(loop, user, 3)
+    assert all(s.num_candidates <= 50_003 for s in out[1:]) and max(sizes) <= 50_003
+    plan = loop.suggest_validation()
+    assert len(plan) == 4 and max(sizes) <= 65_536
+    for s in plan:
+        assert s.index == space.index(s.as_tensor()) and s.index not in {t.index for t in out}
+        assert s.predicted_label == int(loop.predict_labels(s.as_tensor().unsqueeze(0))[0])
+
+
+def test_candidate_settings_are_validated():
+    for bad in (0, -3, 1.5, True, "all"):
+        with pytest.raises(ValueError, match="max_candidates must be a positive integer or None"):
+            AcquisitionStep(max_candidates=bad)
+    for bad in (0, None, 2.0, False):
+        with pytest.raises(ValueError, match="block_size must be a positive integer"):
+            AcquisitionStep(block_size=bad)
+    with pytest.raises(ValueError, match="block_size must be a positive integer"):
+        roial_strategy(block_size=0)
+    step = roial_strategy(max_candidates=None, block_size=10).steps[1]
+    assert step.max_candidates is None and step.block_size == 10
