@@ -145,6 +145,23 @@ def test_scoring_by_blocks_makes_the_suggestions_of_one_pass():
         previous = a.as_tensor()
 
 
+def test_a_random_subset_larger_than_a_block_is_scored_by_blocks_of_it():
+    space = unit_grid(2, 300)  # 90,000 actions, 5,000 random ones per trial
+    user = SimulatedUser(GPPriorLandscape(2, seed=8), thresholds=[-0.5, -0.1, 0.3, 0.7], seed=8)
+    one = ROIAL(space, seed=8, strategy=[RandomStep(1), AcquisitionStep(subset_size=5000)])
+    blocks = ROIAL(space, seed=8, strategy=[RandomStep(1), AcquisitionStep(subset_size=5000, block_size=700)])
+    previous = None
+    for k in range(5):
+        a, b = one.suggest(), blocks.suggest()
+        assert (a.num_candidates, a.num_in_roi) == (b.num_candidates, b.num_in_roi), k
+        assert a.index == b.index and (a.acquisition_value is None or
+                                       b.acquisition_value == pytest.approx(a.acquisition_value, abs=1e-12)), k
+        label, pref = user.answer(a.as_tensor(), previous)
+        one.observe(a.action, ordinal=label, preference=pref)
+        blocks.observe(a.action, ordinal=label, preference=pref)
+        previous = a.as_tensor()
+
+
 def _listing_forbidden(monkeypatch):
     """Fail if a grid is listed; record the sizes of the index blocks turned into actions."""
     from roial_torch.spaces import GridSpace
