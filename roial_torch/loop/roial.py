@@ -78,7 +78,7 @@ _RENAMED = {
     "refit_options": "refit=RefitPolicy(every=k, fit_options=...)",
     "refit_start_after": "refit=RefitPolicy(every=k, start_after=n)",
     "refit_learn": "refit=RefitPolicy(every=k, learn=...)",
-    "max_candidates": "strategy=roial_strategy(...) with AcquisitionStep(max_candidates=...)",
+    "max_candidates": "strategy=roial_strategy(max_candidates=...)",
 }
 
 
