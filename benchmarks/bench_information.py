@@ -72,7 +72,7 @@ def loop_model(n: int, seed: int = 0):
         pref = None if prev is None else ("better" if user.prefer(x, prev) else "worse")
         loop.observe(x, ordinal=user.label(x), preference=pref)
         prev = x
-    return loop.model, loop._unit_candidates, loop._previous_unit().unsqueeze(0)
+    return loop.model, space.normalize(space.candidates()), loop._history.previous_unit().unsqueeze(0)
 
 
 def timed(fn, repeats: int) -> tuple[float, float]:

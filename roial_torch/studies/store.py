@@ -681,7 +681,7 @@ class StudyStore:
             raise ValueError(f"{what} must be finite, got {x.tolist()}.")
         if space.is_finite:
             i = space.index(x)  # raises a ValueError naming the offending values
-            x = space.candidates()[i]  # store the canonical value, not a float-noise variant
+            x = space.candidates_at(torch.tensor([i]))[0]  # the canonical value, not a float-noise variant
         elif not space.contains(x):
             lo, hi = space.bounds
             raise ValueError(
