@@ -122,8 +122,8 @@ def test_scoring_by_blocks_makes_the_suggestions_of_one_pass():
     one pass over the listed grid, both loops given the same answers."""
     space = unit_grid(3, 20)
     user = SimulatedUser(GPPriorLandscape(3, lengthscale=0.15, seed=3), space=space, seed=3)
-    one = ROIAL(space, seed=3)
-    blocks = ROIAL(space, seed=3, strategy=roial_strategy(max_candidates=None, block_size=1000))
+    one = ROIAL(space, seed=3, acquisition="roial", subset_size="all")
+    blocks = ROIAL(space, seed=3, subset_size="all", strategy=roial_strategy(max_candidates=None, block_size=1000))
     previous = None
     for k in range(8):
         a, b = one.suggest(), blocks.suggest()
@@ -177,7 +177,7 @@ def test_every_action_of_a_grid_is_scored_without_listing_it(monkeypatch):
     space = unit_grid(4, 12)  # 20,736 actions
     sizes = _listing_forbidden(monkeypatch)
     user = SimulatedUser(GPPriorLandscape(4, seed=5), thresholds=[-0.5, -0.1, 0.3, 0.7], seed=5)
-    loop = ROIAL(space, seed=5, strategy=roial_strategy(max_candidates=None, block_size=4096))
+    loop = ROIAL(space, seed=5, subset_size="all", strategy=roial_strategy(max_candidates=None, block_size=4096))
     out = _run(loop, user, 5)
     assert [s.kind for s in out] == ["random"] + ["acquisition"] * 4
     assert all(s.num_candidates == (space.size if s.num_in_roi is None else s.num_in_roi) for s in out[1:])
