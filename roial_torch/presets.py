@@ -34,7 +34,10 @@ code, and ROI-integrated variance reduction
 (:class:`~roial_torch.acquisition.ROIIntegratedVarianceReduction`) on 500 random candidates
 per trial: on 30 held-out functions of the paper's 3-D benchmark it predicted the labels in
 the ROI better than the paper's ROI information gain, without more visits to the region of
-avoidance (the measurements, and what did not help, are in ``docs/learning.md``). ``PAPER_SIMULATION`` is the paper's 3-D simulation
+avoidance (the measurements, and what did not help, are in ``docs/learning.md``). That holds
+for its ``lambda = -0.45``: with ``lambda = +0.45`` or no ROI the same rule visited the region
+of avoidance far more often than the paper's, so with ``roi_lambda >= 0`` pass
+``acquisition="roial"`` (as the paper presets do). ``PAPER_SIMULATION`` is the paper's 3-D simulation
 exactly (``roial simulate`` uses it), ``PAPER_EXOSKELETON`` its exoskeleton study (the
 defaults of a study file, :class:`~roial_torch.studies.StudyConfig`).
 

@@ -91,7 +91,9 @@ class ROIAL:
             (:data:`~roial_torch.vocabulary.ACQUISITION_NAMES`), ``"module:attr"``, a BoTorch
             ``AcquisitionFunction`` class or a factory ``(model, context) -> acquisition``
             (:mod:`roial_torch.acquisition.factory`); ``None``: the preset's
-            (:attr:`Preset.acquisition <roial_torch.presets.Preset.acquisition>`). Not with
+            (:attr:`Preset.acquisition <roial_torch.presets.Preset.acquisition>`; for the
+            default preset ``"roi-variance"``, chosen for its ``roi_lambda = -0.45``: with
+            ``roi_lambda >= 0`` prefer ``"roial"``, see ``docs/learning.md``). Not with
             ``strategy``.
         acquisition_options: Keyword arguments for an acquisition class.
         strategy: A :class:`~roial_torch.loop.strategy.GenerationStrategy` (or its list of
