@@ -71,7 +71,7 @@ def wide_first_threshold(k: int) -> ROIAL:
         first_threshold_prior=NormalPrior(b[:1].clone(), torch.ones(1, dtype=torch.float64)),
     )
     return loop(k, ordinal_likelihood=lik,
-                refit=RefitPolicy(every=10, start_after=20, learn=("first_threshold", "threshold_gaps", "ordinal_noise")))
+                refit=refit(10, 20, learn=("first_threshold", "threshold_gaps", "ordinal_noise")))
 
 
 def refit(every: int, start_after: int = 0, learn=GC) -> RefitPolicy:

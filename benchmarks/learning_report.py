@@ -54,7 +54,8 @@ def report(table, *, reference: str, at, by=()) -> str:
             d_vis = s["roa_visits"] - b["roa_visits"]
             same = strategy == reference
             cells = [*(str(k) for k in key), _mean_se(s["label_error_roi"]),
-                     "" if same else _pm(d_roi), "" if same else f"{s['label_error_roi'].mean() / b['label_error_roi'].mean():.3f}",
+                     "" if same else _pm(d_roi),
+                     "" if same else f"{s['label_error_roi'].mean() / b['label_error_roi'].mean():.3f}",
                      _mean_se(s["label_error"]), "" if same else _pm(d_all),
                      _mean_se(s["roa_visits"], 1), "" if same else _pm(d_vis, 1), f"{s['roi_fraction'].mean():.2f}"]
             cells.insert(len(key), strategy)
@@ -89,7 +90,8 @@ def main() -> None:
     parser.add_argument("results", help="a sweep's results folder or results.parquet")
     parser.add_argument("--reference", default="paper", help="the reference strategy (default: paper)")
     parser.add_argument("--at", type=int, nargs="+", default=[80], help="checkpoints (default: 80)")
-    parser.add_argument("--by", nargs="*", default=[], help="setting columns to split by (e.g. roi_lambda ordinal_noise)")
+    parser.add_argument("--by", nargs="*", default=[],
+                        help="setting columns to split by (e.g. roi_lambda ordinal_noise)")
     parser.add_argument("--pair", action="append", default=[], metavar="BASE=OTHER",
                         help="instead of the table against --reference: OTHER minus BASE, paired (repeatable)")
     args = parser.parse_args()

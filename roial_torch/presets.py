@@ -55,7 +55,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from roial_torch.vocabulary import ACQUISITION_NAMES, HYPERPARAMETERS, LinkName, check_link
+from roial_torch.vocabulary import ACQUISITION_NAMES, LinkName, check_hyperparameters, check_link
 
 __all__ = ["DEFAULT", "PAPER_EXOSKELETON", "PAPER_SIMULATION", "PRESETS", "Preset", "get_preset"]
 
@@ -141,17 +141,15 @@ class Preset:
             raise ValueError(f"subset_size must be 'all' or a positive integer, got {M!r}.")
         acq = self.acquisition
         if not isinstance(acq, str) or not (acq in ACQUISITION_NAMES or ":" in acq):
-            raise ValueError(f"acquisition must be one of {list(ACQUISITION_NAMES)} or 'package.module:attr', got {acq!r}.")
+            raise ValueError(
+                f"acquisition must be one of {list(ACQUISITION_NAMES)} or 'package.module:attr', got {acq!r}."
+            )
         for name, low in (("refit_every", 1), ("refit_start_after", 0)):
             v = getattr(self, name)
             if not (v is None and name == "refit_every") and (isinstance(v, bool) or not isinstance(v, int) or v < low):
                 raise ValueError(f"{name} must be an integer >= {low}{' or None' if low else ''}, got {v!r}.")
         if self.refit_learn is not None:
-            learn = (self.refit_learn,) if isinstance(self.refit_learn, str) else tuple(self.refit_learn)
-            unknown = sorted(set(learn) - set(HYPERPARAMETERS))
-            if unknown:
-                raise ValueError(f"unknown hyperparameter(s) {unknown} in refit_learn; choose from {list(HYPERPARAMETERS)}.")
-            object.__setattr__(self, "refit_learn", learn)
+            object.__setattr__(self, "refit_learn", check_hyperparameters(self.refit_learn, "refit_learn"))
         if self.refit_every is None and (self.refit_start_after or self.refit_learn is not None):
             raise ValueError("refit_start_after and refit_learn need refit_every (how often to refit).")
         if self.categories is not None:

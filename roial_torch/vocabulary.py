@@ -55,6 +55,7 @@ __all__ = [
     "Trial",
     "check_category_names",
     "check_feedback",
+    "check_hyperparameters",
     "check_link",
     "parse_label",
     "parse_preference",
@@ -108,6 +109,16 @@ def check_link(link: Any) -> LinkName:
     if link not in LINKS:
         raise ValueError(f"link must be one of {LINKS}, got {link!r}.")
     return link
+
+
+def check_hyperparameters(names: str | Sequence[str], what: str = "learn") -> tuple[str, ...]:
+    """Hyperparameter names (one string or several) as a tuple, else a ``ValueError`` naming the
+    unknown ones and ``what`` they were given as, listing :data:`HYPERPARAMETERS`."""
+    names = (names,) if isinstance(names, str) else tuple(names)
+    unknown = sorted(set(names) - set(HYPERPARAMETERS))
+    if unknown:
+        raise ValueError(f"unknown hyperparameter(s) {unknown} in {what}; choose from {list(HYPERPARAMETERS)}.")
+    return names
 
 
 def check_feedback(feedback: str | Sequence[str]) -> tuple[FeedbackKind, ...]:

@@ -21,7 +21,7 @@ from typing import Any
 
 import torch
 
-from roial_torch.vocabulary import HYPERPARAMETERS
+from roial_torch.vocabulary import HYPERPARAMETERS, check_hyperparameters
 
 __all__ = ["HYPERPARAMETERS", "RefitPolicy", "plain"]
 
@@ -70,11 +70,7 @@ class RefitPolicy:
         if isinstance(self.start_after, bool) or not isinstance(self.start_after, int) or self.start_after < 0:
             raise ValueError(f"start_after must be a non-negative integer, got {self.start_after!r}.")
         if self.learn is not None:
-            learn = (self.learn,) if isinstance(self.learn, str) else tuple(self.learn)
-            unknown = sorted(set(learn) - set(HYPERPARAMETERS))
-            if unknown:
-                raise ValueError(f"unknown hyperparameter(s) {unknown} in learn; choose from {list(HYPERPARAMETERS)}.")
-            object.__setattr__(self, "learn", learn)
+            object.__setattr__(self, "learn", check_hyperparameters(self.learn))
         object.__setattr__(self, "fit_options", dict(self.fit_options))
 
     def due(self, num_training_trials: int) -> bool:

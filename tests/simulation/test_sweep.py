@@ -103,7 +103,8 @@ def test_sigkill_mid_sweep_then_resume_equals_uninterrupted(sweep_file, referenc
 
     import roial_torch
 
-    assert run["versions"]["roial_torch"] == roial_torch.__version__ and run["versions"]["botorch"] == botorch.__version__
+    versions = run["versions"]
+    assert versions["roial_torch"] == roial_torch.__version__ and versions["botorch"] == botorch.__version__
     assert run["cells_skipped"] == done - 1 and run["cells_run"] == 6 - done + 1
     assert not list(cells.glob(".tmp-*"))
     pd.testing.assert_frame_equal(comparable(resumed), comparable(reference))
@@ -222,7 +223,8 @@ def test_refit_table_reaches_the_loop_and_keys_stay_stable():
         },
     })
     learn, old = sweep.studies()
-    assert (learn.refit_every, learn.refit_start_after, learn.refit_learn) == (5, 10, ("ordinal_noise", "threshold_gaps"))
+    assert (learn.refit_every, learn.refit_start_after) == (5, 10)
+    assert learn.refit_learn == ("ordinal_noise", "threshold_gaps")
     assert (old.refit_every, old.refit_start_after, old.refit_learn) == (10, 0, None)
     bench = get_benchmark("paper-3d")
     policy = loop_for(learn, bench).refit_policy
