@@ -108,6 +108,7 @@ CONFIGS = {
     "refit c_o, gaps every 10": lambda k: loop(k, refit=refit(10)),
     "refit c_o, gaps every 10 from 30": lambda k: loop(k, refit=refit(10, 30)),
     "refit c_o, gaps every 5 from 30": lambda k: loop(k, refit=refit(5, 30)),
+    "refit gaps every 5 from 30": lambda k: loop(k, refit=refit(5, 30, learn=("threshold_gaps",))),
     "refit b_1, c_o, gaps (wide priors) every 10 from 20": wide_first_threshold,
     "equal-probability thresholds + refit c_o, gaps every 10 from 30": lambda k: loop(
         k, thresholds=EQUAL_PROBABILITY, refit=refit(10, 30)),
@@ -116,6 +117,7 @@ CONFIGS = {
     "ivr + refit c_o, gaps every 10 from 30": lambda k: loop(k, acquisition=IVR, refit=refit(10, 30)),
     "ivr + refit c_o, gaps every 5 from 20": lambda k: loop(k, acquisition=IVR, refit=refit(5, 20)),
     "ivr + refit c_o, gaps every 5 from 30": lambda k: loop(k, acquisition=IVR, refit=refit(5, 30)),
+    "ivr + refit gaps every 5 from 30": lambda k: loop(k, acquisition=IVR, refit=refit(5, 30, learn=("threshold_gaps",))),
     "ivr-all + refit c_o, gaps every 10 from 30": lambda k: loop(k, acquisition=IVR, subset_size="all",
                                                                  refit=refit(10, 30)),
     "ivr-all + refit c_o, gaps every 5 from 30": lambda k: loop(k, acquisition=IVR, subset_size="all",
