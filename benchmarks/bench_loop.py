@@ -31,9 +31,10 @@ from roial_torch.simulation import GPPriorLandscape, SimulatedUser
 from roial_torch.spaces import unit_grid
 
 
-def make_loop(space, seed: int, roi: bool = True, subset_size="all") -> ROIAL:
+def make_loop(space, seed: int, roi: bool = True, subset_size="all", acquisition="roial") -> ROIAL:
     return ROIAL(
         space,
+        acquisition=acquisition,
         thresholds=(-0.5, -0.1, 0.3, 0.7),
         ordinal_noise=0.1,
         preference_noise=0.02,
@@ -45,10 +46,11 @@ def make_loop(space, seed: int, roi: bool = True, subset_size="all") -> ROIAL:
     )
 
 
-def bench(n: int, repeats: int, seed: int = 0, roi: bool = True, subset_size="all") -> dict[str, float]:
+def bench(n: int, repeats: int, seed: int = 0, roi: bool = True, subset_size="all",
+          acquisition="roial") -> dict[str, float]:
     space = unit_grid(3, 20)
     user = SimulatedUser(GPPriorLandscape(3, lengthscale=0.15, seed=seed), seed=seed, space=space)
-    loop = make_loop(space, seed, roi, subset_size)
+    loop = make_loop(space, seed, roi, subset_size, acquisition)
     X = space.sample(n, generator=seed)
     prev = None
     for x in X:
@@ -87,20 +89,23 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--subset-size", type=int, default=None,
                     help="M random untried actions plus the tried ones per trial (default: all 8,000)")
+    ap.add_argument("--acquisition", default="roial",
+                    help="the loop's acquisition (default: 'roial', the paper's ROI information gain; "
+                         "'roi-variance' is the library's default)")
     ap.add_argument("--no-roi", action="store_true",
                     help="no region of interest: the information gain of all 8,000 actions every trial")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     subset = "all" if args.subset_size is None else args.subset_size
     print(f"torch {torch.__version__}, {args.threads} thread(s), {platform.processor() or platform.machine()}, "
-          f"{'no ROI' if args.no_roi else 'ROI lambda = -0.45'}, candidates: "
+          f"{'no ROI' if args.no_roi else 'ROI lambda = -0.45'}, acquisition {args.acquisition!r}, candidates: "
           f"{'all 8,000' if subset == 'all' else f'{subset} random + tried'}; "
           f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     print("| trials | observe + suggest, median (ms) | slowest (ms) | observe (ms) | suggest (ms) | "
           "actions scored |")
     print("|---:|---:|---:|---:|---:|---:|")
     for n in args.checkpoints:
-        r = bench(n, args.repeats, args.seed, roi=not args.no_roi, subset_size=subset)
+        r = bench(n, args.repeats, args.seed, roi=not args.no_roi, subset_size=subset, acquisition=args.acquisition)
         print(f"| {r['n']} | {1e3 * r['median']:.1f} | {1e3 * r['max']:.1f} | {1e3 * r['observe']:.1f} | "
               f"{1e3 * r['suggest']:.1f} | {r['candidates']} |", flush=True)
     print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
