@@ -101,7 +101,7 @@ def baseline_forward(module, acq, X):
 def baseline_maximize(module, acq, X):
     """``ROIInformationGain.maximize`` with the baseline's numerics (same posterior and ROI)."""
     mean, cov = acq.joint_posterior(X.unsqueeze(-2))
-    inside = (acq._roi_margin(mean[..., 0], cov[..., 0, 0]) > 0).nonzero().flatten()
+    inside = (acq.roi_margin(mean[..., 0], cov[..., 0, 0]) > 0).nonzero().flatten()
     args, kw = numerics_args(acq, mean[inside], cov[inside])
     best, value = module.argmax_ordinal_preference_information(*args, **kw)
     return int(inside[best]), float(value), int(inside.numel())
