@@ -25,8 +25,9 @@ keeps the top category the best ~19% of the range, and keeps the paper's decreas
 (``r = 3``: 0.33, 0.81; ``r = 4``: 0.33, 0.605, 0.81).
 
 **Reference points.** When ``reference_points`` is not given: the candidates of a finite
-``space``; otherwise 10,000 uniform points of ``[0, 1]^d`` (or of the ``space``'s box) drawn
-with a fixed seed (``d`` from ``utility.dim``).
+``space`` (evaluated a block of its index range at a time, never all at once, so a 10^6-action
+grid costs no more memory than one block); otherwise 10,000 uniform points of ``[0, 1]^d`` (or
+of the ``space``'s box) drawn with a fixed seed (``d`` from ``utility.dim``).
 
 Answers are drawn from the user's own ``torch.Generator`` seeded with ``seed``: the same seed
 and the same sequence of calls give the same answers.
@@ -47,6 +48,8 @@ __all__ = ["PAPER_THRESHOLD_FRACTIONS", "SimulatedUser", "default_threshold_frac
 
 #: The paper's threshold fractions for 5 categories.
 PAPER_THRESHOLD_FRACTIONS = (0.33, 0.53, 0.68, 0.81)
+#: Actions whose utility is evaluated at once when the range of the utility is measured.
+_RANGE_BLOCK = 65_536
 
 
 def default_threshold_fractions(num_categories: int) -> tuple[float, ...]:
@@ -133,9 +136,7 @@ class SimulatedUser:
         self.generator.manual_seed(seed)
 
         if thresholds is None:
-            R = self._reference_points(reference_points)
-            f = self.f(R)
-            self.range = (float(f.min()), float(f.max()))
+            self.range = self._utility_range(reference_points)
             lo, hi = self.range
             q = torch.tensor(default_threshold_fractions(num_categories), dtype=torch.float64)
             b = lo + q * (hi - lo)
@@ -147,6 +148,22 @@ class SimulatedUser:
         if not bool(torch.isfinite(b).all()) or not bool((b[1:] > b[:-1]).all()):
             raise ValueError(f"thresholds must be finite and strictly increasing, got {b.tolist()}.")
         self.thresholds = b
+
+    def _utility_range(self, reference_points: Tensor | None) -> tuple[float, float]:
+        """``(min, max)`` of the utility over the reference points, a block at a time (a finite
+        space's actions are made by blocks of its index range, never all at once)."""
+        if reference_points is None and self.space is not None and self.space.is_finite:
+            size = self.space.size
+            blocks = (self.space.candidates_at(range(a, min(a + _RANGE_BLOCK, size)))
+                      for a in range(0, size, _RANGE_BLOCK))
+        else:
+            R = self._reference_points(reference_points)
+            blocks = (R[a:a + _RANGE_BLOCK] for a in range(0, R.shape[0], _RANGE_BLOCK))
+        lo, hi = math.inf, -math.inf
+        for X in blocks:
+            f = self.f(X)
+            lo, hi = min(lo, float(f.min())), max(hi, float(f.max()))
+        return lo, hi
 
     def _reference_points(self, reference_points: Tensor | None) -> Tensor:
         if reference_points is not None:

@@ -167,3 +167,26 @@ def test_zero_noise_is_the_noiseless_limit():
     assert user.preference_probability(worse, better).item() == 0.0
     assert user.preference_probability(better, better).item() == 0.5  # a tie: a coin flip
     assert all(user.answer(better, worse)[1] == "better" for _ in range(20))
+
+
+def test_thresholds_of_a_big_grid_are_measured_a_block_at_a_time(monkeypatch):
+    """The utility's range over a finite space is the range over every action, computed by
+    blocks of the index range: the same thresholds as listing the space, and it is never listed."""
+    import roial_torch.simulation.users as users
+    from roial_torch.spaces import GridSpace, unit_grid
+
+    space = unit_grid(3, 20)
+    utility = GPPriorLandscape(3, lengthscale=0.15, seed=8)
+    listed = SimulatedUser(utility, reference_points=space.candidates(), space=space)
+    f = utility(space.normalize(space.candidates()))
+    lo, hi = float(f.min()), float(f.max())
+    assert listed.range == (lo, hi)
+    monkeypatch.setattr(users, "_RANGE_BLOCK", 1000)  # 8 blocks of 1,000 actions
+    sizes = []
+    at = GridSpace.candidates_at
+    monkeypatch.setattr(GridSpace, "candidates", lambda self: pytest.fail("the grid was listed"))
+    monkeypatch.setattr(GridSpace, "candidates_at", lambda self, index: sizes.append(len(index)) or at(self, index))
+    blocked = SimulatedUser(utility, space=space)
+    assert sizes == [1000] * 8
+    assert blocked.range == (lo, hi)
+    torch.testing.assert_close(blocked.thresholds, listed.thresholds, rtol=0, atol=0)
