@@ -22,16 +22,15 @@ from roial_torch.simulation.sweep import load_results
 UNIT = ["benchmark", "function", "seed"]
 
 
+def _mean_se(values, digits: int = 3, *, signed: bool = False) -> str:
+    """``"mean ± standard error"`` of ``values`` (with the sign for a difference)."""
+    v = np.asarray(values, dtype=float)
+    se = v.std(ddof=1) / np.sqrt(v.size) if v.size > 1 else float("nan")
+    return f"{v.mean():{'+' if signed else ''}.{digits}f} ± {se:.{digits}f}"
+
+
 def _pm(values, digits: int = 3) -> str:
-    v = np.asarray(values, dtype=float)
-    se = v.std(ddof=1) / np.sqrt(v.size) if v.size > 1 else float("nan")
-    return f"{v.mean():+.{digits}f} ± {se:.{digits}f}"
-
-
-def _mean_se(values, digits: int = 3) -> str:
-    v = np.asarray(values, dtype=float)
-    se = v.std(ddof=1) / np.sqrt(v.size) if v.size > 1 else float("nan")
-    return f"{v.mean():.{digits}f} ± {se:.{digits}f}"
+    return _mean_se(values, digits, signed=True)
 
 
 def report(table, *, reference: str, at, by=()) -> str:

@@ -55,7 +55,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from roial_torch.vocabulary import ACQUISITION_NAMES, LinkName, check_hyperparameters, check_link
+from roial_torch.vocabulary import ACQUISITION_NAMES, LinkName, check_link, check_refit
 
 __all__ = ["DEFAULT", "PAPER_EXOSKELETON", "PAPER_SIMULATION", "PRESETS", "Preset", "get_preset"]
 
@@ -144,13 +144,10 @@ class Preset:
             raise ValueError(
                 f"acquisition must be one of {list(ACQUISITION_NAMES)} or 'package.module:attr', got {acq!r}."
             )
-        for name, low in (("refit_every", 1), ("refit_start_after", 0)):
-            v = getattr(self, name)
-            if not (v is None and name == "refit_every") and (isinstance(v, bool) or not isinstance(v, int) or v < low):
-                raise ValueError(f"{name} must be an integer >= {low}{' or None' if low else ''}, got {v!r}.")
-        if self.refit_learn is not None:
-            object.__setattr__(self, "refit_learn", check_hyperparameters(self.refit_learn, "refit_learn"))
-        if self.refit_every is None and (self.refit_start_after or self.refit_learn is not None):
+        if self.refit_every is not None:
+            learn = check_refit(self.refit_every, self.refit_start_after, self.refit_learn, prefix="refit_")
+            object.__setattr__(self, "refit_learn", learn)
+        elif self.refit_start_after or self.refit_learn is not None:
             raise ValueError("refit_start_after and refit_learn need refit_every (how often to refit).")
         if self.categories is not None:
             cats = tuple((str(n), str(d)) for n, d in self.categories)

@@ -56,6 +56,7 @@ __all__ = [
     "check_category_names",
     "check_feedback",
     "check_hyperparameters",
+    "check_refit",
     "check_link",
     "parse_label",
     "parse_preference",
@@ -109,6 +110,17 @@ def check_link(link: Any) -> LinkName:
     if link not in LINKS:
         raise ValueError(f"link must be one of {LINKS}, got {link!r}.")
     return link
+
+
+def check_refit(every: Any, start_after: Any, learn: Any, *, prefix: str = "") -> tuple[str, ...] | None:
+    """Check a refit policy's ``every`` (an integer >= 1), ``start_after`` (an integer >= 0) and
+    ``learn`` (:func:`check_hyperparameters`, or ``None``); returns ``learn`` as a tuple. Errors
+    name the fields with ``prefix`` (``"refit_"`` for a preset's fields)."""
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise ValueError(f"{prefix}every must be a positive integer, got {every!r}.")
+    if isinstance(start_after, bool) or not isinstance(start_after, int) or start_after < 0:
+        raise ValueError(f"{prefix}start_after must be a non-negative integer, got {start_after!r}.")
+    return None if learn is None else check_hyperparameters(learn, f"{prefix}learn")
 
 
 def check_hyperparameters(names: str | Sequence[str], what: str = "learn") -> tuple[str, ...]:

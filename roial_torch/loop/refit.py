@@ -21,7 +21,7 @@ from typing import Any
 
 import torch
 
-from roial_torch.vocabulary import HYPERPARAMETERS, check_hyperparameters
+from roial_torch.vocabulary import HYPERPARAMETERS, check_refit
 
 __all__ = ["HYPERPARAMETERS", "RefitPolicy", "plain"]
 
@@ -65,12 +65,7 @@ class RefitPolicy:
     fit_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if isinstance(self.every, bool) or not isinstance(self.every, int) or self.every < 1:
-            raise ValueError(f"every must be a positive integer, got {self.every!r}.")
-        if isinstance(self.start_after, bool) or not isinstance(self.start_after, int) or self.start_after < 0:
-            raise ValueError(f"start_after must be a non-negative integer, got {self.start_after!r}.")
-        if self.learn is not None:
-            object.__setattr__(self, "learn", check_hyperparameters(self.learn))
+        object.__setattr__(self, "learn", check_refit(self.every, self.start_after, self.learn))
         object.__setattr__(self, "fit_options", dict(self.fit_options))
 
     def due(self, num_training_trials: int) -> bool:

@@ -44,6 +44,7 @@ from roial_torch.simulation.landscapes import GPPriorLandscape
 from roial_torch.simulation.metrics import evaluate_predictions, posterior_mean, random_pairs, to_model_scale
 from roial_torch.simulation.users import SimulatedUser
 from roial_torch.spaces import unit_grid
+from roial_torch.vocabulary import check_refit
 
 __all__ = [
     "COLUMNS",
@@ -160,14 +161,11 @@ class SimulatedStudy:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "options", _items(self.options))
-        if self.refit_learn is not None:
-            learn = (self.refit_learn,) if isinstance(self.refit_learn, str) else tuple(self.refit_learn)
-            object.__setattr__(self, "refit_learn", learn)
-        if self.refit_every is None and (self.refit_start_after or self.refit_learn is not None):
-            raise ValueError("refit_start_after and refit_learn need refit_every (how often to refit).")
         if self.refit_every is not None:
-            # the policy checks every, start_after and the names, with messages naming them
-            RefitPolicy(every=self.refit_every, start_after=self.refit_start_after, learn=self.refit_learn)
+            learn = check_refit(self.refit_every, self.refit_start_after, self.refit_learn, prefix="refit_")
+            object.__setattr__(self, "refit_learn", learn)
+        elif self.refit_start_after or self.refit_learn is not None:
+            raise ValueError("refit_start_after and refit_learn need refit_every (how often to refit).")
         object.__setattr__(self, "settings", _items(self.settings))
         cps = tuple(int(c) for c in self.checkpoints)
         object.__setattr__(self, "checkpoints", cps)
