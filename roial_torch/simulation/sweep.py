@@ -33,8 +33,8 @@ for the loop) and the grid axes. Unknown keys are errors naming the key and the 
 
 - ``cells/<key>.parquet``: one file per finished cell, named by the cell's digest
   (:attr:`~roial_torch.simulation.runner.SimulatedStudy.key`), written to a temporary file
-  and renamed into place (``os.replace`` is atomic), so a cell file is either complete or
-  absent; the cell's fields are in the file's metadata and checked when it is read back;
+  and renamed into place (:func:`~roial_torch.studies.files.write_atomically`), so a cell
+  file is either complete or absent; the cell's fields are in the file's metadata and checked when it is read back;
 - ``results.parquet`` (and ``results.csv`` on request): every cell of the sweep in the sweep's
   order, rebuilt from the cell files at the end of each run (atomically too);
 - ``runs.jsonl``: one line per run (cells run and skipped, trials, wall seconds, workers, and
@@ -63,7 +63,6 @@ import math
 import os
 import sys
 import time
-import uuid
 import warnings
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -72,6 +71,7 @@ from typing import Any
 
 from roial_torch.presets import Preset
 from roial_torch.simulation.runner import SimulatedStudy, comparable, run_study
+from roial_torch.studies.files import write_atomically
 
 __all__ = ["StrategySpec", "Sweep", "SweepError", "comparable", "load_results", "run_cell", "run_sweep"]
 
@@ -87,6 +87,8 @@ _PRESET_FIELDS = tuple(
 #: Metadata key of a cell file holding the cell's fields (JSON).
 CELL_METADATA_KEY = b"roial_simulated_study"
 RESULTS_FILE = "results.parquet"
+#: Prefix of the temporary files of cells and results being written (a killed run leaves them).
+_TEMP_PREFIX = ".tmp-"
 
 
 class SweepError(ValueError):
@@ -370,26 +372,13 @@ def _study_json(study: SimulatedStudy) -> str:
     return study.identity()
 
 
-def _write_atomically(path: Path, write) -> None:
-    """``write(tmp_path)`` then rename over ``path``: readers see the old file or the new one."""
-    tmp = path.with_name(f".tmp-{path.stem}-{os.getpid()}-{uuid.uuid4().hex[:8]}{path.suffix}")
-    try:
-        write(tmp)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def _write_cell(path: Path, study: SimulatedStudy, table: Any) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     t = pa.Table.from_pandas(table, preserve_index=False)
     t = t.replace_schema_metadata({**(t.schema.metadata or {}), CELL_METADATA_KEY: _study_json(study).encode()})
-    _write_atomically(path, lambda tmp: pq.write_table(t, tmp))
+    write_atomically(path, lambda fh: pq.write_table(t, fh), prefix=_TEMP_PREFIX)
 
 
 def _read_cell(path: Path, study: SimulatedStudy) -> Any | None:
@@ -546,7 +535,7 @@ def run_sweep(
     out = Path(out)
     cells_dir = out / "cells"
     cells_dir.mkdir(parents=True, exist_ok=True)
-    for stale in cells_dir.glob(".tmp-*"):  # a cell being written when a run was killed
+    for stale in cells_dir.glob(f"{_TEMP_PREFIX}*"):  # a cell being written when a run was killed
         stale.unlink()
     studies = sweep.studies()
     tables: dict[str, Any] = {}
@@ -581,9 +570,10 @@ def run_sweep(
         bar.close()
     wall = time.perf_counter() - start
     results = pd.concat([tables[s.key] for s in studies], ignore_index=True)
-    _write_atomically(out / RESULTS_FILE, lambda tmp: results.to_parquet(tmp, index=False))
+    write_atomically(out / RESULTS_FILE, lambda fh: results.to_parquet(fh, index=False), prefix=_TEMP_PREFIX)
     if csv:
-        _write_atomically(out / "results.csv", lambda tmp: results.to_csv(tmp, index=False))
+        write_atomically(out / "results.csv", lambda fh: results.to_csv(fh, index=False), text=True,
+                         prefix=_TEMP_PREFIX)
     record = {
         "sweep": sweep.source, "cells": len(studies), "cells_run": ran, "cells_skipped": len(studies) - len(pending),
         "trials_run": sum(s.trials for s in pending), "wall_seconds": round(wall, 3), "workers": workers,

@@ -1,56 +1,36 @@
-r"""The durable record of a study: one SQLite file per participant session.
+r"""The durable record of a study: :class:`StudyStore`, one SQLite file per participant session.
+
+The store is the API; its layers are modules of their own: :mod:`~roial_torch.studies.files`
+(the writer lock on the file's identity, files placed atomically),
+:mod:`~roial_torch.studies.errors` (what can go wrong, from SQLite's result codes),
+:mod:`~roial_torch.studies.schema` (the file format: markers, tables, the decoding of every row)
+and :mod:`~roial_torch.studies.export` (CSV and JSON).
 
 **Durability.** Every answer is committed (``synchronous=FULL``, write-ahead log) before
 :meth:`StudyStore.append_trial` returns, so a crash, a power cut or a killed process never
 loses an answer that was acknowledged. After each commit the log is copied into the database
 file (a passive checkpoint), so the file itself holds every answer even if its log is lost.
 
-**One writer, by the file's identity.** Opening a study writable takes an exclusive
-``fcntl.flock`` on the study file itself (opened without following symlinks), held until
-:meth:`StudyStore.close` and released by the kernel when the process dies, even by
-``SIGKILL``. The lock belongs to the file, not to the spelling of its path: a symlink, a
-renamed file or a deleted sidecar cannot let a second writer in (:class:`StudyLockedError`).
-A symlinked path is resolved once, so SQLite's log sits next to the real file. A file with
-several names (hard links) is refused, because SQLite keeps one log per name and each name
-would read differently. Before every write the store checks that its path still names the
-file it locked; a study renamed, replaced or deleted while open refuses to write
-(:class:`StudyWriteError`) instead of leaving answers in a log that no name will find.
-Read-only opens take no lock and can watch a running study. The lock needs a local file
-system (SQLite's own locking does too).
+**One writer.** A writable store holds an exclusive lock on the study file itself until
+:meth:`StudyStore.close` (:class:`~roial_torch.studies.files.DatabaseLock`: another writer is
+refused with :class:`StudyLockedError`, a file renamed or replaced while open refuses to be
+written with :class:`StudyWriteError`). Read-only opens take no lock and can watch a running
+study.
 
 **Nothing is changed before the file is known to be a study**: the SQLite header and its
-application id are read first, then the tables are verified by reading them, and only then is
-the journal switched to write-ahead logging. Every row is decoded when the study is opened,
-so a damaged table is reported at once, as one :class:`StudyFileError` naming the row,
-before anyone is asked anything. Files made here (the study during ``create``, exports) are
-built under exclusive temporary names (``O_EXCL``, ``O_NOFOLLOW``) and moved into place
-atomically; a failure removes them, and a creation killed midway is cleaned up by the next one.
+application id are read first, then the tables are verified by reading them
+(:func:`~roial_torch.studies.schema.verify`), and only then is the journal switched to
+write-ahead logging. Every row is decoded when the study is opened, so a damaged table is
+reported at once, as one :class:`StudyFileError` naming the row, before anyone is asked
+anything. A new study is built under an exclusive temporary name and linked into place
+atomically; a failure removes it, and a creation killed midway is cleaned up by the next one.
 
 **No torch.** Opening, reading and exporting a study only need the stored configuration as
 a dict (:class:`~roial_torch.studies.config.StudyOutline`), so ``roial status`` and
 ``roial export`` do not load the numerical stack. :attr:`StudyStore.config` (with its action
 space) is built on first use; writable stores build it when they open.
 
-Schema (``PRAGMA application_id = 0x524F4941`` ("ROIA"), ``PRAGMA user_version = 1``)::
-
-    meta(key TEXT PRIMARY KEY, value TEXT)      -- format = 'roial_torch.study',
-                                                -- schema_version = '1', created_at, library_version
-    config(id INTEGER PRIMARY KEY CHECK (id = 1), json TEXT)   -- StudyConfig.to_dict()
-    trials(idx INTEGER PRIMARY KEY,             -- 0, 1, 2, ... in order
-           phase TEXT,                          -- 'training' | 'validation'
-           action TEXT,                         -- JSON list, user units
-           label INTEGER NULL,                  -- 0..r-1, NULL: declined
-           preference TEXT NULL,                -- 'better' | 'worse' than the previous trial's
-                                                -- action, NULL: declined (always NULL at idx 0)
-           timestamp TEXT,                      -- UTC ISO 8601
-           suggestion TEXT NULL)                -- JSON metadata of the suggestion
-    suggestions(id INTEGER PRIMARY KEY, trial_index INTEGER, action TEXT,
-                metadata TEXT NULL, timestamp TEXT)   -- what the algorithm proposed
-    events(id INTEGER PRIMARY KEY, timestamp TEXT, kind TEXT, data TEXT NULL)
-                                                -- free-form log (sessions, model summaries,
-                                                -- warnings, amendments, notes)
-
-Anything that is not such a file (another SQLite database, a text file, a damaged or
+Anything that is not a study file (another SQLite database, a text file, a damaged or
 truncated study) raises :class:`StudyFileError` with a message saying so.
 
 Example:
@@ -62,87 +42,56 @@ Example:
 
 from __future__ import annotations
 
-import csv
-import errno
 import json
-import math
 import os
 import sqlite3
-import stat
-import tempfile
 from collections.abc import Callable, Mapping
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 from urllib.parse import quote
 
 from roial_torch.studies.config import StudyConfig, StudyConfigError, StudyOutline
-from roial_torch.vocabulary import PHASES, PREFERENCES, Suggestion, Trial, parse_label, parse_preference
-
-try:
-    import fcntl
-except ImportError:  # pragma: no cover - Windows: writable opens are refused (see _DatabaseLock)
-    fcntl = None
+from roial_torch.studies.errors import (
+    SQLITE_CANTOPEN,
+    SQLITE_FULL,
+    SQLITE_IOERR,
+    SQLITE_READONLY,
+    StudyFileError,
+    StudyLockedError,
+    StudyWriteError,
+    disk_full,
+    sqlite_code,
+    write_error,
+)
+from roial_torch.studies.export import write_csv, write_json
+from roial_torch.studies.files import (
+    SIBLINGS,
+    DatabaseLock,
+    exclusive_temp,
+    fsync_dir,
+    have_flock,
+    place,
+    remove_stale_creations,
+    resolve,
+    single_name,
+    unlink_with_siblings,
+)
+from roial_torch.studies.schema import (
+    FORMAT_MARKER,
+    SCHEMA,
+    SCHEMA_VERSION,
+    SUGGESTION_COLUMNS,
+    TRIAL_COLUMNS,
+    RowDecoder,
+    read_header,
+    verify,
+)
+from roial_torch.vocabulary import PHASES, Suggestion, Trial, parse_label, parse_preference
 
 __all__ = ["StudyFileError", "StudyLockedError", "StudyStore", "StudyWriteError"]
 
-FORMAT_MARKER = "roial_torch.study"
-SCHEMA_VERSION = 1
-APPLICATION_ID = 0x524F4941
-_SQLITE_MAGIC = b"SQLite format 3\x00"
 _UNSET: Any = object()
-_SIBLINGS = ("-wal", "-shm", "-journal")
-
-_SCHEMA = f"""
-CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE config (id INTEGER PRIMARY KEY CHECK (id = 1), json TEXT NOT NULL);
-CREATE TABLE trials (
-    idx INTEGER PRIMARY KEY CHECK (idx >= 0),
-    phase TEXT NOT NULL CHECK (phase IN ('training', 'validation')),
-    action TEXT NOT NULL,
-    label INTEGER CHECK (label IS NULL OR label >= 0),
-    preference TEXT CHECK (preference IS NULL OR preference IN ('better', 'worse')),
-    timestamp TEXT NOT NULL,
-    suggestion TEXT
-);
-CREATE TABLE suggestions (
-    id INTEGER PRIMARY KEY,
-    trial_index INTEGER NOT NULL,
-    action TEXT NOT NULL,
-    metadata TEXT,
-    timestamp TEXT NOT NULL
-);
-CREATE TABLE events (id INTEGER PRIMARY KEY, timestamp TEXT NOT NULL, kind TEXT NOT NULL, data TEXT);
-PRAGMA application_id = {APPLICATION_ID};
-PRAGMA user_version = {SCHEMA_VERSION};
-"""
-
-
-class StudyFileError(Exception):
-    """The file is not a usable study (not SQLite, foreign, damaged, newer schema, read-only)."""
-
-    def __init__(self, path: str | os.PathLike, problem: str) -> None:
-        self.path = os.fspath(path)
-        self.problem = problem
-        super().__init__(f"{self.path}: {problem}")
-
-
-class StudyLockedError(StudyFileError):
-    """Another process (or another store in this process) has the study open for writing."""
-
-
-class StudyWriteError(StudyFileError):
-    """A write to the study failed: nothing of it was recorded.
-
-    Attributes:
-        cause: ``"disk full"``, ``"read-only"``, ``"locked"``, ``"moved"`` or ``"error"``.
-        remedy: What to do about it, as a phrase (``"free some disk space"``).
-    """
-
-    def __init__(self, path: str | os.PathLike, problem: str, *, cause: str, remedy: str) -> None:
-        self.cause = cause
-        self.remedy = remedy
-        super().__init__(path, problem)
 
 
 def _now() -> str:
@@ -156,270 +105,9 @@ def _dumps(value: Any, what: str) -> str:
         raise ValueError(f"{what} must be JSON-serialisable with finite numbers: {e}") from None
 
 
-# SQLite's primary result codes (https://sqlite.org/rescode.html) that name a cause.
-_SQLITE_BUSY, _SQLITE_LOCKED, _SQLITE_READONLY, _SQLITE_IOERR = 5, 6, 8, 10
-_SQLITE_FULL, _SQLITE_CANTOPEN = 13, 14
-
-
-def _sqlite_code(err: sqlite3.Error) -> int:
-    return (getattr(err, "sqlite_errorcode", None) or 0) & 0xFF
-
-
-def _disk_full(path: str | os.PathLike) -> bool:
-    """Whether the file system of ``path`` has less than 64 KiB left (a few SQLite pages)."""
-    try:
-        st = os.statvfs(os.path.dirname(os.path.abspath(path)))
-    except OSError:
-        return False
-    return st.f_bavail * st.f_frsize < 65536
-
-
-def _write_error(path: str | os.PathLike, err: sqlite3.Error) -> StudyWriteError:
-    """The :class:`StudyWriteError` naming the real cause of a failed SQLite write.
-
-    SQLite says ``SQLITE_FULL`` when a write finds no room, but only ``SQLITE_IOERR`` when it
-    cannot grow its shared-memory index on a full disk: both are reported as a full disk.
-    """
-    code = _sqlite_code(err)
-    if code == _SQLITE_FULL or (code == _SQLITE_IOERR and _disk_full(path)):
-        return StudyWriteError(path, f"cannot write: the disk is full ({err})", cause="disk full",
-                               remedy="free some disk space")
-    if code in (_SQLITE_READONLY, _SQLITE_CANTOPEN):
-        return StudyWriteError(path, f"cannot write: the file or its folder is read-only ({err})", cause="read-only",
-                               remedy="make the study file and its folder writable")
-    if code in (_SQLITE_BUSY, _SQLITE_LOCKED):
-        return StudyWriteError(path, f"cannot write: another program holds the database locked ({err})",
-                               cause="locked", remedy="close the other program that has the study open")
-    return StudyWriteError(path, f"cannot write: {err}", cause="error",
-                           remedy="check the disk and the file (roial status)")
-
-
 def _uri(path: Path, mode: str, *extra: str) -> str:
     # A URI takes the path's bytes (%-encoded), so names that are not UTF-8 work too.
     return f"file:{quote(os.fsencode(path))}?" + "&".join((f"mode={mode}", *extra))
-
-
-def _resolve(path: str | os.PathLike) -> Path:
-    """The real path of ``path`` (symlinks resolved once, here, never again)."""
-    return Path(os.path.realpath(path))
-
-
-def _read_header(path: str | os.PathLike, fd: int | None = None) -> None:
-    """Refuse anything but a roial_torch study from its first 100 bytes, without SQLite."""
-    try:
-        if fd is None:
-            with open(path, "rb") as fh:
-                head = fh.read(100)
-        else:
-            head = os.pread(fd, 100, 0)
-    except OSError as e:
-        raise StudyFileError(path, f"cannot be read: {e.strerror}") from None
-    if not head.startswith(_SQLITE_MAGIC):
-        raise StudyFileError(path, "is not a roial_torch study file (not an SQLite database)")
-    if len(head) < 100:
-        raise StudyFileError(path, "is damaged: truncated SQLite header")
-    app = int.from_bytes(head[68:72], "big")
-    if app != APPLICATION_ID:
-        raise StudyFileError(
-            path, f"is an SQLite database but not a roial_torch study (application id {app:#x}, not {APPLICATION_ID:#x})"
-        )
-
-
-def _single_name(path: str | os.PathLike, st: os.stat_result) -> None:
-    if not stat.S_ISREG(st.st_mode):
-        raise StudyFileError(path, "is not a regular file")
-    if st.st_nlink > 1:
-        raise StudyFileError(
-            path,
-            f"has {st.st_nlink} names (hard links); SQLite keeps one write-ahead log per name, so each name would "
-            "read differently: remove the other names (copy the file with cp instead of ln) and open it again",
-        )
-
-
-def _lock_holder(st: os.stat_result) -> str:
-    """``"pid N"`` of the process holding a flock on the file (Linux ``/proc/locks``), else ``""``."""
-    want = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
-    try:
-        with open("/proc/locks", encoding="ascii", errors="replace") as fh:
-            lines = fh.read().splitlines()
-    except OSError:
-        return ""
-    for line in lines:
-        parts = line.split()
-        if "FLOCK" in parts and "->" not in parts and want in parts:
-            return f"pid {parts[parts.index(want) - 1]}"
-    return ""
-
-
-class _DatabaseLock:
-    """Exclusive ``flock`` on the study file itself, released by the kernel when the process dies.
-
-    The descriptor is opened read-write without following symlinks: it proves the file is
-    writable and pins the file's identity (device, inode), against which :meth:`check`
-    compares the path before every write.
-
-    One caution, from SQLite's documentation: closing any descriptor of a database drops the
-    process's POSIX locks on it, so :meth:`release` runs after the store's connection is
-    closed; a read-only store of the same study in the same process may lose its read lock
-    for that moment.
-    """
-
-    def __init__(self, path: Path, fd: int) -> None:
-        self.path, self.fd = path, fd
-        st = os.fstat(fd)
-        self.identity = (st.st_dev, st.st_ino)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            holder = _lock_holder(st)
-            who = f" ({holder})" if holder else ""
-            raise StudyLockedError(
-                path,
-                f"is already open for writing by another process or store{who}; close it there "
-                "first, or open it with writable=False to read it",
-            ) from None
-        except OSError as e:
-            os.close(fd)
-            raise StudyFileError(path, f"cannot be locked for writing: {e.strerror}") from None
-
-    @classmethod
-    def open(cls, path: Path, shown: str | os.PathLike) -> _DatabaseLock:
-        if fcntl is None:  # pragma: no cover - platforms without flock (Windows)
-            # Refuse rather than write without a lock: two writers could interleave trials.
-            raise StudyFileError(
-                shown,
-                "cannot be opened for writing on this platform: the exclusive writer lock needs "
-                "fcntl.flock (POSIX); open it with writable=False to read it",
-            )
-        try:
-            fd = os.open(path, os.O_RDWR | os.O_NOFOLLOW | os.O_CLOEXEC)
-        except FileNotFoundError:
-            raise FileNotFoundError(f"{shown}: no study file there.") from None
-        except OSError as e:
-            if e.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
-                raise StudyWriteError(
-                    shown, f"is read-only ({e.strerror}): answers cannot be recorded", cause="read-only",
-                    remedy="make the study file and its folder writable, or read it with roial status",
-                ) from None
-            if e.errno == errno.ELOOP:
-                raise StudyFileError(shown, "changed into a symlink while it was opened; open it again") from None
-            raise StudyFileError(shown, f"cannot be opened for writing: {e.strerror}") from None
-        return cls(path, fd)
-
-    def check(self, shown: str | os.PathLike) -> None:
-        """Refuse to write unless the path still names the locked file, under one name."""
-        moved = StudyWriteError(
-            shown, "cannot write: the study file was renamed, moved, replaced or deleted while it was open",
-            cause="moved", remedy="put the file back under this name (or open it under its new name)",
-        )
-        try:
-            st = os.lstat(self.path)
-        except FileNotFoundError:
-            raise moved from None
-        if (st.st_dev, st.st_ino) != self.identity:
-            raise moved
-        links = os.fstat(self.fd).st_nlink
-        if links != 1:
-            raise StudyWriteError(
-                shown, f"cannot write: the study file now has {links} names (hard links)", cause="moved",
-                remedy="remove the other names",
-            )
-
-    def release(self) -> None:
-        if self.fd is not None:
-            try:
-                fcntl.flock(self.fd, fcntl.LOCK_UN)
-            finally:
-                os.close(self.fd)
-                self.fd = None
-
-
-def _umask() -> int:
-    try:
-        with open("/proc/self/status", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError):
-        pass  # not Linux: the usual default below
-    return 0o022
-
-
-def _exclusive_temp(directory: Path, prefix: str) -> tuple[int, Path]:
-    """A new file ``directory/prefix<random>`` created with ``O_EXCL | O_NOFOLLOW``, mode 0666 & ~umask."""
-    fd, name = tempfile.mkstemp(prefix=prefix, dir=directory)  # O_EXCL | O_NOFOLLOW, mode 0600
-    try:
-        os.fchmod(fd, 0o666 & ~_umask())
-    except BaseException:
-        os.close(fd)
-        os.unlink(name)
-        raise
-    return fd, Path(name)
-
-
-def _place(tmp: Path, target: Path, *, overwrite: bool) -> None:
-    """Move a finished file into place atomically; without ``overwrite`` never replace anything."""
-    if overwrite:
-        os.replace(tmp, target)
-        return
-    try:
-        os.link(tmp, target)  # fails if target exists, even as a dangling symlink
-    except FileExistsError:
-        raise FileExistsError(f"{target}: a file already exists there; refusing to overwrite it.") from None
-    except OSError:  # file systems without hard links
-        if os.path.lexists(target):
-            raise FileExistsError(f"{target}: a file already exists there; refusing to overwrite it.") from None
-        os.replace(tmp, target)
-
-
-def _unlink_with_siblings(path: Path) -> None:
-    for p in (path, *(Path(f"{path}{s}") for s in _SIBLINGS)):
-        try:
-            os.unlink(p)
-        except FileNotFoundError:
-            pass
-
-
-def _remove_stale_creations(directory: Path, name: str) -> None:
-    """Remove what creations of ``name`` killed midway left behind (their creator's lock is gone)."""
-    prefix = f".{name}.creating-"
-    try:
-        entries = [e.name for e in os.scandir(directory)]
-    except OSError:
-        return  # the creation itself will report the folder's problem
-    for entry in entries:
-        if not entry.startswith(prefix) or entry.endswith(_SIBLINGS):
-            continue
-        path = directory / entry
-        try:
-            fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
-        except OSError:
-            continue
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            continue  # being created right now
-        finally:
-            os.close(fd)
-        _unlink_with_siblings(path)
-
-
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:  # pragma: no cover
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover - file systems that cannot sync a folder
-        pass
-    finally:
-        os.close(fd)
-
-
-def _is_finite_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 class StudyStore:
@@ -435,12 +123,13 @@ class StudyStore:
 
     def __init__(
         self, path: Path, real: Path, conn: sqlite3.Connection, config_data: Mapping[str, Any],
-        outline: StudyOutline, lock: _DatabaseLock | None,
+        outline: StudyOutline, lock: DatabaseLock | None,
     ) -> None:
         self.path = path
         self._real = real
         self._config_data = config_data
         self.outline = outline
+        self._rows = RowDecoder(path, outline)
         self._config: StudyConfig | None = None
         self._conn: sqlite3.Connection | None = conn
         self._lock = lock
@@ -463,15 +152,15 @@ class StudyStore:
         path = Path(path)
         if os.path.lexists(path):
             raise FileExistsError(f"{path}: a file already exists there; refusing to overwrite it.")
-        if fcntl is None:  # pragma: no cover
+        if not have_flock():  # pragma: no cover
             raise StudyFileError(path, "cannot be created on this platform: the writer lock needs fcntl.flock")
-        real = _resolve(path.parent) / path.name
-        _remove_stale_creations(real.parent, real.name)
-        fd, tmp = _exclusive_temp(real.parent, f".{real.name}.creating-")
+        real = resolve(path.parent) / path.name
+        remove_stale_creations(real.parent, real.name)
+        fd, tmp = exclusive_temp(real.parent, f".{real.name}.creating-")
         try:
-            lock = _DatabaseLock(tmp, fd)  # held by the new file from its first byte
+            lock = DatabaseLock(tmp, fd)  # held by the new file from its first byte
         except BaseException:
-            _unlink_with_siblings(tmp)
+            unlink_with_siblings(tmp)
             raise
         try:
             from roial_torch import __version__
@@ -479,7 +168,7 @@ class StudyStore:
             conn = sqlite3.connect(_uri(tmp, "rw"), uri=True, isolation_level=None)
             try:
                 conn.execute("PRAGMA synchronous = FULL")
-                conn.executescript(_SCHEMA)
+                conn.executescript(SCHEMA)
                 conn.execute("BEGIN IMMEDIATE")
                 conn.executemany(
                     "INSERT INTO meta (key, value) VALUES (?, ?)",
@@ -495,17 +184,17 @@ class StudyStore:
                 conn.execute("PRAGMA journal_mode = WAL")
             finally:
                 conn.close()
-            _place(tmp, real, overwrite=False)
+            place(tmp, real, overwrite=False)
             lock.path = real
         except sqlite3.Error as e:
             lock.release()
-            raise _write_error(path, e) from None
+            raise write_error(path, e) from None
         except BaseException:
             lock.release()
             raise
         finally:
-            _unlink_with_siblings(tmp)
-        _fsync_dir(real.parent)
+            unlink_with_siblings(tmp)
+        fsync_dir(real.parent)
         try:
             return cls._connect(path, real, lock)
         except BaseException:
@@ -527,28 +216,28 @@ class StudyStore:
             StudyLockedError: if ``writable`` and another writer holds the study.
         """
         path = Path(path)
-        real = _resolve(path)
+        real = resolve(path)
         try:
             st = os.lstat(real)
         except FileNotFoundError:
             raise FileNotFoundError(f"{path}: no study file there.") from None
         except OSError as e:
             raise StudyFileError(path, f"cannot be read: {e.strerror}") from None
-        _single_name(path, st)
-        _read_header(real)  # before anything else touches the file
+        single_name(path, st)
+        read_header(real)  # before anything else touches the file
         if not writable:
             return cls._connect(path, real, None)
-        lock = _DatabaseLock.open(real, path)
+        lock = DatabaseLock.open(real, path)
         try:
-            _read_header(real, lock.fd)  # the very file that is locked
-            _single_name(path, os.fstat(lock.fd))
+            read_header(real, lock.fd)  # the very file that is locked
+            single_name(path, os.fstat(lock.fd))
             return cls._connect(path, real, lock)
         except BaseException:
             lock.release()
             raise
 
     @classmethod
-    def _connect(cls, path: Path, real: Path, lock: _DatabaseLock | None) -> StudyStore:
+    def _connect(cls, path: Path, real: Path, lock: DatabaseLock | None) -> StudyStore:
         conn = None
         try:
             if lock is not None:
@@ -557,7 +246,7 @@ class StudyStore:
                 conn = _connect_read_only(path, real)
             conn.execute("PRAGMA busy_timeout = 5000")
             conn.execute("PRAGMA synchronous = FULL")
-            data, outline = _verify(path, conn)
+            data, outline = verify(path, conn)
             store = cls(path, real, conn, data, outline, lock)
             store._check_rows()
             if lock is not None:
@@ -567,10 +256,10 @@ class StudyStore:
         except sqlite3.Error as e:
             if conn is not None:
                 conn.close()
-            code = _sqlite_code(e)
-            if lock is not None and (code in (_SQLITE_READONLY, _SQLITE_CANTOPEN, _SQLITE_FULL)
-                                     or (code == _SQLITE_IOERR and _disk_full(real))):
-                raise _write_error(path, e) from None
+            code = sqlite_code(e)
+            if lock is not None and (code in (SQLITE_READONLY, SQLITE_CANTOPEN, SQLITE_FULL)
+                                     or (code == SQLITE_IOERR and disk_full(real))):
+                raise write_error(path, e) from None
             raise StudyFileError(path, f"cannot be read as a study file (damaged or not a study): {e}") from None
         except BaseException:
             if conn is not None:
@@ -657,7 +346,7 @@ class StudyStore:
                 except sqlite3.Error:
                     pass  # the connection is unusable either way; err says why
             if isinstance(err, sqlite3.Error):
-                raise _write_error(self.path, err) from None
+                raise write_error(self.path, err) from None
             raise
         try:
             c.execute("PRAGMA wal_checkpoint(PASSIVE)")
@@ -702,79 +391,18 @@ class StudyStore:
         return pref
 
     # -- decoding (every row is checked: a damaged one is one clear error) ----------------
-    def _damaged(self, what: str, problem: str) -> StudyFileError:
-        return StudyFileError(self.path, f"is damaged: {what} {problem}")
-
-    def _json(self, text: Any, what: str) -> Any:
-        if text is None:
-            return None
-        try:
-            return json.loads(text)
-        except (TypeError, ValueError):
-            raise self._damaged(what, f"is not valid JSON ({str(text)[:60]!r})") from None
-
-    def _decode_action(self, text: Any, what: str) -> tuple[float, ...]:
-        value = self._json(text, f"the action of {what}")
-        o = self.outline
-        if not isinstance(value, list) or len(value) != o.dim or not all(_is_finite_number(v) for v in value):
-            raise self._damaged(
-                f"the action of {what}",
-                f"is {str(text)[:80]}, not a list of {o.dim} finite numbers ({', '.join(o.parameter_names)})",
-            )
-        return tuple(float(v) for v in value)
-
-    def _decode_metadata(self, text: Any, what: str) -> dict[str, Any] | None:
-        value = self._json(text, what)
-        if value is not None and not isinstance(value, dict):
-            raise self._damaged(what, f"is {str(text)[:60]!r}, not a JSON object")
-        return value
-
-    def _row_to_trial(self, row: tuple) -> Trial:
-        idx, phase, action, label, preference, timestamp, suggestion = row
-        what = f"trial {idx}"
-        names = self.outline.category_names
-        if phase not in PHASES:
-            raise self._damaged(what, f"has phase {phase!r}, not one of {list(PHASES)}")
-        if label is not None and not (isinstance(label, int) and 0 <= label < len(names)):
-            raise self._damaged(what, f"has label {label!r}, not one of 0..{len(names) - 1} or empty")
-        if preference is not None and preference not in PREFERENCES:
-            raise self._damaged(what, f"has preference {preference!r}, not one of {list(PREFERENCES)} or empty")
-        return Trial(
-            index=idx,
-            phase=phase,
-            action=self._decode_action(action, what),
-            label=label,
-            preference=preference,
-            label_name=None if label is None else names[label],
-            timestamp=timestamp,
-            suggestion=self._decode_metadata(suggestion, f"the suggestion metadata of {what}"),
-        )
-
-    def _row_to_suggestion(self, row: tuple) -> Suggestion:
-        rowid, index, action, meta, timestamp = row
-        what = f"suggestion {rowid}"
-        if not isinstance(index, int) or index < 0:
-            raise self._damaged(what, f"is for trial {index!r}, not a trial number")
-        x = self._decode_action(action, what)
-        m = self._decode_metadata(meta, f"the metadata of {what}")
-        try:
-            return Suggestion.from_metadata(index, x, m, phase=self.outline.phase_of(index), timestamp=timestamp)
-        except (TypeError, ValueError) as e:
-            raise self._damaged(f"the metadata of {what}", f"cannot be read: {e}") from None
-
     def _check_rows(self) -> None:
         """Decode every row once, so that a damaged study is refused when it is opened."""
         n, lo, hi = self.conn.execute("SELECT COUNT(*), MIN(idx), MAX(idx) FROM trials").fetchone()
         if n and (lo != 0 or hi != n - 1):
             have = {r[0] for r in self.conn.execute("SELECT idx FROM trials")}
             missing = sorted(set(range(hi + 1)) - have)[:5]
-            raise self._damaged("the trials table", f"does not number its trials 0..{n - 1} (missing {missing})")
+            raise self._rows.damaged("the trials table", f"does not number its trials 0..{n - 1} (missing {missing})")
         self.trials()
         self.suggestions()
         self.events()
 
     # -- trials ------------------------------------------------------------------------
-    _TRIAL_COLUMNS = "SELECT idx, phase, action, label, preference, timestamp, suggestion FROM trials"
 
     def _read(self, sql: str, args: tuple = ()) -> list[tuple]:
         try:
@@ -792,17 +420,17 @@ class StudyStore:
         if phase is not None and phase not in PHASES:
             raise ValueError(f"phase must be one of {PHASES}, got {phase!r}.")
         if phase is None:
-            rows = self._read(self._TRIAL_COLUMNS + " ORDER BY idx")
+            rows = self._read(TRIAL_COLUMNS + " ORDER BY idx")
         else:
-            rows = self._read(self._TRIAL_COLUMNS + " WHERE phase = ? ORDER BY idx", (phase,))
-        return [self._row_to_trial(r) for r in rows]
+            rows = self._read(TRIAL_COLUMNS + " WHERE phase = ? ORDER BY idx", (phase,))
+        return [self._rows.trial(r) for r in rows]
 
     def trial(self, index: int) -> Trial:
         """Trial number ``index`` (from 0)."""
-        rows = self._read(self._TRIAL_COLUMNS + " WHERE idx = ?", (index,))
+        rows = self._read(TRIAL_COLUMNS + " WHERE idx = ?", (index,))
         if not rows:
             raise IndexError(f"no trial {index}: the study has {self.num_trials} trials.")
-        return self._row_to_trial(rows[0])
+        return self._rows.trial(rows[0])
 
     def actions(self):
         """Actions of all trials, ``n x d`` float64 tensor in user units."""
@@ -949,19 +577,17 @@ class StudyStore:
         try:
             self._check_action(suggestion.action, "its action")
         except ValueError as e:
-            raise self._damaged(f"the suggestion for trial {suggestion.trial_index}", f"cannot be shown: {e}") from None
-
-    _SUGGESTION_COLUMNS = "SELECT id, trial_index, action, metadata, timestamp FROM suggestions"
+            raise self._rows.damaged(f"the suggestion for trial {suggestion.trial_index}", f"cannot be shown: {e}") from None
 
     def suggestions(self) -> list[Suggestion]:
         """All recorded suggestions, oldest first."""
-        return [self._row_to_suggestion(r) for r in self._read(self._SUGGESTION_COLUMNS + " ORDER BY id")]
+        return [self._rows.suggestion(r) for r in self._read(SUGGESTION_COLUMNS + " ORDER BY id")]
 
     def pending_suggestion(self) -> Suggestion | None:
         """The latest suggestion for the next, not yet recorded, trial (or ``None``)."""
-        rows = self._read(self._SUGGESTION_COLUMNS + " WHERE trial_index = ? ORDER BY id DESC LIMIT 1",
+        rows = self._read(SUGGESTION_COLUMNS + " WHERE trial_index = ? ORDER BY id DESC LIMIT 1",
                           (self.num_trials,))
-        return self._row_to_suggestion(rows[0]) if rows else None
+        return self._rows.suggestion(rows[0]) if rows else None
 
     def log_event(self, kind: str, data: Any = None) -> None:
         """Durably record a free-form event (``kind``: a short non-empty string)."""
@@ -979,93 +605,37 @@ class StudyStore:
         if kind is not None:
             sql, args = sql + " WHERE kind = ?", (kind,)
         return [
-            {"id": i, "timestamp": ts, "kind": k, "data": self._json(d, f"the data of event {i}")}
+            {"id": i, "timestamp": ts, "kind": k, "data": self._rows.json(d, f"the data of event {i}")}
             for i, ts, k, d in self._read(sql + " ORDER BY id", args)
         ]
 
     # -- export ------------------------------------------------------------------------
-    def _export(self, path: str | os.PathLike, overwrite: bool, write: Callable[[IO[str]], None]) -> Path:
+    def _export_target(self, path: str | os.PathLike, overwrite: bool) -> Path:
         p = Path(path)
         study = self._real
-        protected = {study, *(Path(f"{study}{s}") for s in (*_SIBLINGS, ".lock"))}
-        if _resolve(p) in protected:
+        protected = {study, *(Path(f"{study}{s}") for s in (*SIBLINGS, ".lock"))}
+        if resolve(p) in protected:
             raise ValueError(f"{p}: refusing to export over the study file itself.")
         if os.path.lexists(p) and not overwrite:
             raise FileExistsError(f"{p}: a file already exists there; pass overwrite=True to replace it.")
-        fd, tmp = _exclusive_temp(_resolve(p.parent), f".{p.name}.")
-        try:
-            with os.fdopen(fd, "w", newline="", encoding="utf-8") as fh:
-                write(fh)
-                fh.flush()
-                os.fsync(fh.fileno())
-            _place(tmp, p, overwrite=overwrite)
-        finally:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
         return p
 
-    def _column_names(self) -> list[str]:
-        o = self.outline
-        return [f"{n} ({u})" if u else n for n, u in zip(o.parameter_names, o.units)]
-
     def export_csv(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
-        """Write the trials as CSV.
+        """Write the trials as CSV (:func:`~roial_torch.studies.export.write_csv` lists the columns).
 
-        Columns: ``index, phase, <parameter> (<units>)..., label, label_name, preference,
-        timestamp, suggestion`` (suggestion metadata as JSON). Declined answers are empty.
-        The file appears complete or not at all.
+        The file appears complete or not at all; the study file itself is never a target.
         """
-        trials = self.trials()
-
-        def write(fh: IO[str]) -> None:
-            w = csv.writer(fh)
-            w.writerow(["index", "phase", *self._column_names(), "label", "label_name", "preference", "timestamp",
-                        "suggestion"])
-            for t in trials:
-                w.writerow(
-                    [t.index, t.phase, *[repr(v) for v in t.action],
-                     "" if t.label is None else t.label, t.label_name or "", t.preference or "", t.timestamp,
-                     "" if t.suggestion is None else json.dumps(t.suggestion, sort_keys=True)]
-                )
-
-        return self._export(path, overwrite, write)
+        p = self._export_target(path, overwrite)
+        return write_csv(p, self.outline, self.trials(), overwrite=overwrite)
 
     def export_json(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
-        """Write the configuration and the trials as JSON.
+        """Write the configuration and the trials as JSON (the layout:
+        :func:`~roial_torch.studies.export.write_json`).
 
-        Layout: ``{"format", "config", "parameters": [{"name", "units"}], "categories",
-        "trials": [{"index", "phase", "action": {name: value}, "label", "label_name",
-        "preference", "timestamp", "suggestion"}]}``. The file appears complete or not at all.
+        The file appears complete or not at all; the study file itself is never a target.
         """
-        o = self.outline
-        doc = {
-            "format": "roial_torch.study-export",
-            "schema_version": SCHEMA_VERSION,
-            "config": self.config_dict,
-            "parameters": [{"name": n, "units": u} for n, u in zip(o.parameter_names, o.units)],
-            "categories": list(o.category_names),
-            "trials": [
-                {
-                    "index": t.index,
-                    "phase": t.phase,
-                    "action": dict(zip(o.parameter_names, t.action)),
-                    "label": t.label,
-                    "label_name": t.label_name,
-                    "preference": t.preference,
-                    "timestamp": t.timestamp,
-                    "suggestion": t.suggestion,
-                }
-                for t in self.trials()
-            ],
-        }
-
-        def write(fh: IO[str]) -> None:
-            json.dump(doc, fh, indent=2)
-            fh.write("\n")
-
-        return self._export(path, overwrite, write)
+        p = self._export_target(path, overwrite)
+        return write_json(p, self.outline, self.config_dict, self.trials(), overwrite=overwrite)
 
 
 def _connect_read_only(path: Path, real: Path) -> sqlite3.Connection:
@@ -1082,8 +652,8 @@ def _connect_read_only(path: Path, real: Path) -> sqlite3.Connection:
         return conn
     except sqlite3.OperationalError as e:
         conn.close()
-        code = _sqlite_code(e)
-        if code not in (_SQLITE_CANTOPEN, _SQLITE_READONLY, _SQLITE_IOERR):
+        code = sqlite_code(e)
+        if code not in (SQLITE_CANTOPEN, SQLITE_READONLY, SQLITE_IOERR):
             raise
         if os.path.lexists(f"{real}-wal"):
             raise StudyFileError(
@@ -1092,36 +662,3 @@ def _connect_read_only(path: Path, real: Path) -> sqlite3.Connection:
                 "writable; copy the study together with its -wal file to a writable folder and read it there",
             ) from None
     return sqlite3.connect(_uri(real, "ro", "immutable=1"), uri=True, isolation_level=None)
-
-
-def _verify(path: Path, conn: sqlite3.Connection) -> tuple[dict[str, Any], StudyOutline]:
-    tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-    if "meta" not in tables:
-        raise StudyFileError(path, "is an SQLite database but not a roial_torch study (no 'meta' table)")
-    meta = dict(conn.execute("SELECT key, value FROM meta").fetchall())
-    if meta.get("format") != FORMAT_MARKER:
-        raise StudyFileError(
-            path, f"is an SQLite database but not a roial_torch study (format marker {meta.get('format')!r})"
-        )
-    try:
-        version = int(meta.get("schema_version", ""))
-    except ValueError:
-        raise StudyFileError(path, f"has an invalid schema version {meta.get('schema_version')!r}") from None
-    if version > SCHEMA_VERSION:
-        raise StudyFileError(
-            path, f"was written with schema version {version}, newer than this library's {SCHEMA_VERSION}; upgrade roial_torch"
-        )
-    missing = {"config", "trials", "suggestions", "events"} - tables
-    if missing:
-        raise StudyFileError(path, f"is damaged: missing table(s) {sorted(missing)}")
-    problems = [r[0] for r in conn.execute("PRAGMA quick_check").fetchall()]
-    if problems != ["ok"]:
-        raise StudyFileError(path, f"is damaged (SQLite integrity check: {'; '.join(problems[:3])})")
-    row = conn.execute("SELECT json FROM config WHERE id = 1").fetchone()
-    if row is None:
-        raise StudyFileError(path, "is damaged: no stored configuration")
-    try:
-        data = json.loads(row[0])
-        return data, StudyOutline.from_dict(data)
-    except (ValueError, TypeError, StudyConfigError) as e:
-        raise StudyFileError(path, f"has an invalid stored configuration: {e}") from None

@@ -532,12 +532,12 @@ def test_10f_study_path_that_is_not_utf8(tmp_path):
 
 # ================================================== 11: temporary files and messages
 def test_11a_failed_export_leaves_no_temporary_file(study, monkeypatch, capsys):
-    import roial_torch.studies.store as store_module
+    import roial_torch.studies.export as export_module
 
     def broken_writer(*args, **kwargs):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(store_module.csv, "writer", broken_writer)
+    monkeypatch.setattr(export_module.csv, "writer", broken_writer)
     assert main(["export", str(study), "--csv", str(study.with_name("out.csv"))]) == 1
     assert "No space left on device" in _one_line_error(capsys.readouterr().err)
     assert sorted(p.name for p in study.parent.iterdir() if "out" in p.name) == []

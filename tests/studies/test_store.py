@@ -294,11 +294,11 @@ def test_newer_schema_and_bad_config_are_refused(tmp_path, config):
 
 
 def test_without_flock_writable_opens_are_refused_and_reads_work(tmp_path, config, monkeypatch):
-    import roial_torch.studies.store as store_module
+    import roial_torch.studies.files as files_module
 
     path = tmp_path / "s.db"
     StudyStore.create(path, config).close()
-    monkeypatch.setattr(store_module, "fcntl", None)
+    monkeypatch.setattr(files_module, "fcntl", None)
     with pytest.raises(StudyFileError, match="cannot be opened for writing on this platform"):
         StudyStore.open(path)
     with StudyStore.open(path, writable=False) as reader:

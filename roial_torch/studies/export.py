@@ -1,0 +1,93 @@
+r"""A study's trials as CSV or JSON, for analysis outside roial_torch.
+
+Both formats number the trials as the store does, from 0 (the ``index`` column). Each file is written by :func:`~roial_torch.studies.files.write_atomically`: it appears
+complete or not at all, and a symlink at the target is replaced, never written through.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+from roial_torch.studies.config import StudyOutline
+from roial_torch.studies.files import write_atomically
+from roial_torch.studies.schema import SCHEMA_VERSION
+from roial_torch.vocabulary import Trial
+
+__all__ = ["EXPORT_FORMAT", "write_csv", "write_json"]
+
+#: ``format`` of a JSON export.
+EXPORT_FORMAT = "roial_torch.study-export"
+
+
+def _column_names(outline: StudyOutline) -> list[str]:
+    return [f"{n} ({u})" if u else n for n, u in zip(outline.parameter_names, outline.units)]
+
+
+def write_csv(path: str | os.PathLike, outline: StudyOutline, trials: Sequence[Trial], *, overwrite: bool = False) -> Path:
+    """Write ``trials`` as CSV.
+
+    Columns: ``index, phase, <parameter> (<units>)..., label, label_name, preference,
+    timestamp, suggestion`` (suggestion metadata as JSON). Declined answers are empty.
+
+    Raises:
+        FileExistsError: without ``overwrite``, if a file is at ``path``.
+    """
+
+    def write(fh: IO[str]) -> None:
+        w = csv.writer(fh)
+        w.writerow(["index", "phase", *_column_names(outline), "label", "label_name", "preference", "timestamp",
+                    "suggestion"])
+        for t in trials:
+            w.writerow(
+                [t.index, t.phase, *[repr(v) for v in t.action],
+                 "" if t.label is None else t.label, t.label_name or "", t.preference or "", t.timestamp,
+                 "" if t.suggestion is None else json.dumps(t.suggestion, sort_keys=True)]
+            )
+
+    return write_atomically(path, write, overwrite=overwrite, text=True)
+
+
+def write_json(
+    path: str | os.PathLike, outline: StudyOutline, config: Mapping[str, Any], trials: Sequence[Trial], *,
+    overwrite: bool = False,
+) -> Path:
+    """Write the configuration and ``trials`` as JSON.
+
+    Layout: ``{"format", "schema_version", "config", "parameters": [{"name", "units"}],
+    "categories", "trials": [{"index", "phase", "action": {name: value}, "label",
+    "label_name", "preference", "timestamp", "suggestion"}]}``.
+
+    Raises:
+        FileExistsError: without ``overwrite``, if a file is at ``path``.
+    """
+    doc = {
+        "format": EXPORT_FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "config": dict(config),
+        "parameters": [{"name": n, "units": u} for n, u in zip(outline.parameter_names, outline.units)],
+        "categories": list(outline.category_names),
+        "trials": [
+            {
+                "index": t.index,
+                "phase": t.phase,
+                "action": dict(zip(outline.parameter_names, t.action)),
+                "label": t.label,
+                "label_name": t.label_name,
+                "preference": t.preference,
+                "timestamp": t.timestamp,
+                "suggestion": t.suggestion,
+            }
+            for t in trials
+        ],
+    }
+
+    def write(fh: IO[str]) -> None:
+        json.dump(doc, fh, indent=2)
+        fh.write("\n")
+
+    return write_atomically(path, write, overwrite=overwrite, text=True)
