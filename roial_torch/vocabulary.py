@@ -53,13 +53,18 @@ __all__ = [
     "Suggestion",
     "SuggestionKind",
     "Trial",
+    "TrialConflictError",
     "check_category_names",
     "check_feedback",
     "check_hyperparameters",
     "check_refit",
     "check_link",
+    "check_trial_index",
+    "check_trial_phase",
+    "check_trial_preference",
     "parse_label",
     "parse_preference",
+    "same_action",
 ]
 
 FeedbackKind = Literal["ordinal", "preference"]
@@ -412,3 +417,86 @@ class Trial:
         out = asdict(self)
         out["action"] = list(self.action)
         return out
+
+
+# ---------------------------------------------------------------------- trial rules
+# The rules every layer that records a trial applies (the loop, its history, the study store,
+# the session), written once here.
+
+
+class TrialConflictError(ValueError):
+    """An answer that does not belong to the trial it claims: the trial is not the pending
+    one, or it is already recorded with a different answer."""
+
+
+def same_action(a: Sequence[float], b: Sequence[float]) -> bool:
+    """Whether two actions (user units) are the same action: every value exactly equal.
+
+    Exact, without a tolerance, because it must agree with the model: the loop makes a
+    repeated action the same datapoint only when it is exactly the same (in a finite space
+    every action is first snapped to its candidate, so two answers for one candidate compare
+    equal; in a box, the same coordinates). A stored study keeps each action exactly (JSON
+    writes every float so that it reads back bit for bit), so a study replays to the same
+    decisions. A tolerance would only make the question ("is this the previous action?") and
+    the model disagree for actions closer than it.
+    """
+    return len(a) == len(b) and all(float(x) == float(y) for x, y in zip(a, b))
+
+
+def check_trial_index(trial_index: Any, pending: int) -> int:
+    """``trial_index`` if it names the pending trial (number ``pending``), as Ax's
+    ``complete_trial(index)`` checks that data belongs to its trial.
+
+    Raises:
+        TypeError: if ``trial_index`` is not an integer.
+        TrialConflictError: if it is not ``pending``.
+    """
+    if isinstance(trial_index, bool) or not isinstance(trial_index, int):
+        raise TypeError(f"trial_index must be an integer, got {trial_index!r}.")
+    if trial_index != pending:
+        state = "is already recorded" if 0 <= trial_index < pending else "has not been suggested yet"
+        raise TrialConflictError(
+            f"the answer is for trial {trial_index}, but the pending trial is {pending} (trial {trial_index} {state})."
+        )
+    return trial_index
+
+
+def check_trial_phase(phase: Any, trial_index: int, previous_phase: Phase | None) -> Phase:
+    """``phase`` if trial ``trial_index`` may have it after a trial of ``previous_phase``
+    (``None`` for the first trial): training trials come first, then validation trials.
+
+    Raises:
+        ValueError: naming the phase, or the trial that breaks the order.
+    """
+    if phase not in PHASES:
+        raise ValueError(f"phase must be one of {PHASES}, got {phase!r}.")
+    if phase == "training" and previous_phase == "validation":
+        raise ValueError(
+            f"trial {trial_index}: a training trial cannot follow a validation trial (trial {trial_index - 1})."
+        )
+    return phase
+
+
+def check_trial_preference(
+    preference: Preference | None,
+    trial_index: int,
+    action: Sequence[float],
+    previous_action: Sequence[float] | None,
+) -> Preference | None:
+    """``preference`` (parsed) if trial ``trial_index`` may have one: not on the first trial
+    (there is no previous action), nor when its ``action`` repeats ``previous_action``
+    (:func:`same_action`: a preference between an action and itself says nothing).
+
+    Raises:
+        ValueError: saying which of the two it is.
+    """
+    if preference is None:
+        return None
+    if trial_index == 0 or previous_action is None:
+        raise ValueError("the first trial has no previous action: no preference can be given (it must be None).")
+    if same_action(action, previous_action):
+        raise ValueError(
+            f"trial {trial_index} repeats the action of trial {trial_index - 1}: a preference between an action "
+            "and itself says nothing, so no preference can be given (it must be None)."
+        )
+    return preference

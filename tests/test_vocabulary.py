@@ -97,3 +97,39 @@ def test_suggestion_metadata_round_trip_and_old_metadata():
         Suggestion(0, [1.0], phase="test")
     t = Trial(0, "training", np.array([1.0, 2.0]), 2, None)
     assert t.action == (1.0, 2.0) and t.to_dict()["action"] == [1.0, 2.0]
+
+
+# ---------------------------------------------------------------------- trial rules
+def test_same_action_is_exact_equality():
+    from roial_torch.vocabulary import same_action
+
+    assert same_action((0.1, 2), [0.1, 2.0])
+    assert not same_action((0.1, 2.0), (0.1, 2.0 + 1e-15))  # different datapoints of the model
+    assert not same_action((0.1,), (0.1, 0.0))
+
+
+def test_trial_rules_name_what_is_refused():
+    from roial_torch.vocabulary import (
+        TrialConflictError,
+        check_trial_index,
+        check_trial_phase,
+        check_trial_preference,
+    )
+
+    assert check_trial_preference(None, 0, (1.0,), None) is None
+    with pytest.raises(ValueError, match="first trial has no previous action"):
+        check_trial_preference("better", 0, (1.0,), None)
+    with pytest.raises(ValueError, match="trial 3 repeats the action of trial 2"):
+        check_trial_preference("worse", 3, (1.0,), (1.0,))
+    assert check_trial_preference("worse", 3, (1.0,), (2.0,)) == "worse"
+    assert check_trial_phase("validation", 4, "training") == "validation"
+    with pytest.raises(ValueError, match="trial 5: a training trial cannot follow a validation trial"):
+        check_trial_phase("training", 5, "validation")
+    with pytest.raises(ValueError, match="phase must be one of"):
+        check_trial_phase("test", 0, None)
+    assert check_trial_index(2, 2) == 2
+    with pytest.raises(TrialConflictError, match=r"trial 1, but the pending trial is 2 \(trial 1 is already recorded\)"):
+        check_trial_index(1, 2)
+    with pytest.raises(TrialConflictError, match="trial 7 has not been suggested yet"):
+        check_trial_index(7, 2)
+    assert issubclass(TrialConflictError, ValueError)

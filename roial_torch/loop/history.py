@@ -6,10 +6,12 @@ turns one training answer into a :class:`FeedbackUpdate` *without changing anyth
 :meth:`TrialHistory.commit` records it once the model has accepted it, so a failed model
 update leaves the history as it was.
 
-Rules (the paper's Algorithm 1): a declined answer (``None``) adds nothing; a preference
-between two identical actions carries no information (its likelihood ``g(0)`` is constant)
-and is recorded but not added to the model; validation trials are recorded and never train
-the model.
+Rules (the paper's Algorithm 1): a declined answer (``None``) adds nothing; validation trials
+are recorded and never train the model. The rules of which answers a trial may have (no
+preference on the first trial nor between an action and itself, training before validation)
+are :mod:`roial_torch.vocabulary`'s trial rules, which the loop applies before it asks for an
+update; :meth:`TrialHistory.update_for` refuses a preference that would compare a datapoint
+with itself rather than drop it.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
 from roial_torch.models import OrdinalPreferenceGP, default_covar_module
 from roial_torch.presets import Preset
 from roial_torch.spaces import ActionSpace
-from roial_torch.vocabulary import Phase, Preference, Trial
+from roial_torch.vocabulary import Preference, Trial
 
 __all__ = ["FeedbackUpdate", "ModelSetup", "TrialHistory"]
 
@@ -216,8 +218,11 @@ class TrialHistory:
             pj = self.trials[-1].datapoint
             if pj is None:
                 raise ValueError("the previous trial is not a training trial; no preference can be recorded.")
-            if pj != j:  # identical actions: constant likelihood, nothing to add
-                comps.append([j, pj] if preference == "better" else [pj, j])
+            if pj == j:  # its likelihood g(0) is constant: it would say nothing
+                raise ValueError(
+                    f"trial {self.num_trials} has the datapoint of the previous trial: no preference can be given."
+                )
+            comps.append([j, pj] if preference == "better" else [pj, j])
         labelled = [] if label is None else [j]
         return FeedbackUpdate(j, new_point, labelled, [] if label is None else [label], comps)
 
@@ -229,8 +234,3 @@ class TrialHistory:
                 self._finite_index[idx] = update.datapoint
         self.trials.append(trial)
         return trial
-
-    def check_phase_order(self, phase: Phase) -> None:
-        """A training trial cannot follow a validation trial."""
-        if phase == "training" and any(t.phase == "validation" for t in self.trials):
-            raise ValueError("a training trial cannot follow a validation trial.")

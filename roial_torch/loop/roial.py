@@ -59,14 +59,18 @@ from roial_torch.presets import Preset, get_preset
 from roial_torch.spaces import ActionSpace
 from roial_torch.vocabulary import (
     FEEDBACK_KINDS,
-    PHASES,
     Phase,
     Suggestion,
     Trial,
+    TrialConflictError,
     check_category_names,
     check_feedback,
+    check_trial_index,
+    check_trial_phase,
+    check_trial_preference,
     parse_label,
     parse_preference,
+    same_action,
 )
 
 __all__ = ["ROIAL"]
@@ -174,6 +178,7 @@ class ROIAL:
         self._model = None
         self._history = TrialHistory(space)
         self._cache: dict = {}
+        self._suggested: Suggestion | None = None
         self.refits: list[dict[str, Any]] = []
 
     @classmethod
@@ -264,39 +269,81 @@ class ROIAL:
 
     # ------------------------------------------------------------------ ask
     def suggest(self) -> Suggestion:
-        """The action for the next trial (a pure function of the seed and the answers so far)."""
+        """The action for the next trial (a pure function of the seed and the answers so far).
+
+        Its ``trial_index`` is the pending trial's; ``ask_preference`` is ``False`` on the
+        first trial and when the action repeats the previous one
+        (:func:`~roial_torch.vocabulary.same_action`), where no preference can be given.
+        """
         n = self.num_trials
         step, _ = self.strategy.step_at(n)
         s = step.generate(self._context(n))
         prev = self.trials[-1].action if self.trials else None
-        return replace(s, trial_index=n, phase=step.phase, ask_preference=prev is not None and prev != s.action)
+        ask = prev is not None and not same_action(prev, s.action)
+        self._suggested = replace(s, trial_index=n, phase=step.phase, ask_preference=ask)
+        return self._suggested
 
     # ------------------------------------------------------------------ tell
-    def observe(self, action: Any, ordinal: Any = None, preference: Any = None, *, phase: Phase | None = None) -> Trial:
+    def observe(
+        self,
+        action: Any,
+        ordinal: Any = None,
+        preference: Any = None,
+        *,
+        phase: Phase | None = None,
+        trial_index: int | None = None,
+    ) -> Trial:
         r"""Record the answers for ``action`` (the trial after the last observed one).
 
         Args:
             action: ``d`` values in user units (in a finite space, one of its actions).
             ordinal: Label ``0..r-1`` or a category name; ``None`` if declined.
             preference: ``"better"`` / ``"worse"``: ``action`` compared with the previous
-                trial's action; ``None`` if declined (always for the first trial).
+                trial's action; ``None`` if declined. Always ``None`` on the first trial and
+                when ``action`` repeats the previous one (the suggestion's ``ask_preference``
+                is ``False`` then): a preference given there is refused.
             phase: ``"training"``/``"validation"``; default from the strategy.
+            trial_index: The trial the answer is for, as Ax's ``complete_trial(index)`` takes
+                it: the :attr:`Suggestion.trial_index <roial_torch.vocabulary.Suggestion.trial_index>`
+                of the suggestion answered. When given, the answer is refused unless it is the
+                pending trial and, if :meth:`suggest` proposed an action for it, ``action`` is
+                that action. ``None`` (the default): the pending trial, any action (replays
+                and answers for actions chosen outside the loop).
 
         Training answers update the model (warm-started), validation answers do not.
 
         Returns:
             The recorded :class:`~roial_torch.vocabulary.Trial`.
+
+        Raises:
+            TrialConflictError: if ``trial_index`` is not the pending trial, or ``action`` is
+                not the action suggested for it. Nothing is recorded.
+            ValueError: naming the invalid answer (nothing is recorded).
+
+        Example:
+            >>> s = loop.suggest()                                  # doctest: +SKIP
+            >>> loop.observe(s.action, ordinal=2, trial_index=s.trial_index)  # doctest: +SKIP
         """
         history, n = self._history, self.num_trials
+        if trial_index is not None:
+            check_trial_index(trial_index, n)
         x, u, idx = history.locate(action)
+        x_action = tuple(x.tolist())
+        suggested = self._suggested
+        if trial_index is not None and suggested is not None and suggested.trial_index == n:
+            if not same_action(x_action, suggested.action):
+                raise TrialConflictError(
+                    f"the answer for trial {n} is for the action ({self.space.format(x)}), but trial {n} was "
+                    f"suggested the action ({self.space.format(suggested.as_tensor())})."
+                )
         label = parse_label(ordinal, num_categories=self.num_categories, category_names=self.category_names)
-        pref = parse_preference(preference)
-        if pref is not None and n == 0:
-            raise ValueError("the first trial has no previous action: its preference must be None.")
-        phase = self.phase_of(n) if phase is None else phase
-        if phase not in PHASES:
-            raise ValueError(f"phase must be one of {PHASES}, got {phase!r}.")
-        history.check_phase_order(phase)
+        previous = self.trials[-1] if self.trials else None
+        pref = check_trial_preference(
+            parse_preference(preference), n, x_action, None if previous is None else previous.action
+        )
+        phase = check_trial_phase(
+            self.phase_of(n) if phase is None else phase, n, None if previous is None else previous.phase
+        )
         name = None if label is None or self.category_names is None else self.category_names[label]
         if phase == "validation":
             pred = None if self._model is None else int(predict_labels(self._model, u.unsqueeze(0))[0])

@@ -243,12 +243,18 @@ class SimulatedUser:
 
         Returns:
             ``(label, preference)``: a noisy ordinal label and ``"better"`` / ``"worse"``
-            (sampled) compared with ``previous``, or ``None`` without a previous action.
+            (sampled) compared with ``previous``; ``None`` without a previous action, and when
+            ``x`` is ``previous`` (an action cannot be compared with itself, and the loop
+            refuses such a preference). The preference is drawn in either case, so that the
+            answers of later trials do not depend on whether an action was repeated.
         """
         label = self.label(x)
         if previous is None:
             return label, None
-        return label, "better" if self.prefer(x, previous) else "worse"
+        better = self.prefer(x, previous)
+        if torch.equal(_float64(x).reshape(-1), _float64(previous).reshape(-1)):
+            return label, None
+        return label, "better" if better else "worse"
 
     def __repr__(self) -> str:
         return (

@@ -17,7 +17,7 @@ from roial_torch.studies.config import (
     parse_study_toml,
 )
 from roial_torch.studies.store import StudyFileError, StudyLockedError, StudyStore, StudyWriteError
-from roial_torch.vocabulary import Suggestion, Trial
+from roial_torch.vocabulary import Suggestion, Trial, TrialConflictError
 
 __all__ = [
     "EXAMPLE_STUDY_TOML",
@@ -31,6 +31,7 @@ __all__ = [
     "StudyWriteError",
     "Suggestion",
     "Trial",
+    "TrialConflictError",
     "load_study_file",
     "parse_study_toml",
 ]

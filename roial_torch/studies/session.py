@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import replace
 from typing import Any
@@ -44,12 +44,22 @@ from torch import Tensor
 from roial_torch.loop import ROIAL
 from roial_torch.studies.config import StudyConfig
 from roial_torch.studies.store import StudyFileError, StudyStore
-from roial_torch.vocabulary import Suggestion
+from roial_torch.vocabulary import (
+    Suggestion,
+    Trial,
+    TrialConflictError,
+    check_trial_index,
+    check_trial_preference,
+    parse_label,
+    parse_preference,
+    same_action,
+)
 
 __all__ = [
     "SUMMARY_MAX_ACTIONS",
     "StudyReplayError",
     "StudySession",
+    "TrialConflictError",
     "check_loop_settings",
     "loop_from_store",
     "model_summary",
@@ -106,13 +116,6 @@ def model_summary(loop: ROIAL, *, max_actions: int = SUMMARY_MAX_ACTIONS) -> dic
     if any(t.phase == "validation" for t in loop.trials):
         out["validation"] = loop.validation_report().format()
     return out
-
-
-def same_action(a: Sequence[float], b: Sequence[float]) -> bool:
-    """Whether two actions (in user units) are the same, to rounding (relative 1e-12)."""
-    return len(a) == len(b) and all(
-        abs(float(x) - float(y)) <= 1e-12 * max(1.0, abs(float(x))) for x, y in zip(a, b)
-    )
 
 
 class StudySession:
@@ -248,24 +251,49 @@ class StudySession:
         """The pending action in user units (see :meth:`next_trial`)."""
         return torch.tensor(self.next_trial().action, dtype=torch.float64)
 
-    def answer(self, label: int | str | None, preference: str | None = None) -> None:
+    def answer(
+        self, label: int | str | None, preference: str | None = None, *, trial_index: int | None = None
+    ) -> Trial:
         """Record the participant's answers to the pending trial, then update the model.
+
+        With ``trial_index`` the call is idempotent, as a client that may send an answer twice
+        (a retried request) needs: the answer for the pending trial is recorded; the same
+        answer again for a trial already recorded returns that trial and writes nothing; any
+        other answer for a recorded trial, or an index that is not yet pending, is refused
+        with :class:`~roial_torch.vocabulary.TrialConflictError`.
 
         Args:
             label: Ordinal label (number or category name), or ``None`` if declined.
-            preference: ``"better"`` / ``"worse"`` than the previous action, or ``None``.
+            preference: ``"better"`` / ``"worse"`` than the previous action, or ``None``
+                (always on the first trial, and when the action repeats the previous one:
+                the suggestion's ``ask_preference`` is ``False``).
+            trial_index: The trial answered (:attr:`Suggestion.trial_index
+                <roial_torch.vocabulary.Suggestion.trial_index>` of :meth:`next_trial`);
+                ``None``: the pending one.
+
+        Returns:
+            The recorded :class:`~roial_torch.vocabulary.Trial` (as the store holds it).
 
         Raises:
+            TrialConflictError: if ``trial_index`` is a later trial than the pending one, or a
+                recorded trial whose answer differs from this one (nothing is stored).
             ValueError: For an invalid answer (nothing is stored).
             StudyWriteError: If the answer cannot be written (its cause named; nothing is
                 stored, and the same trial can be answered again). The answer is the only
                 write: the model summary and warnings are logged by the next :meth:`flush`.
+
+        Example:
+            >>> trial = session.next_trial()                                  # doctest: +SKIP
+            >>> first = session.answer("good", trial_index=trial.trial_index)  # doctest: +SKIP
+            >>> session.answer("good", trial_index=trial.trial_index) == first  # a retry  # doctest: +SKIP
+            True
         """
+        if trial_index is not None:
+            recorded = self._recorded_answer(label, preference, trial_index)
+            if recorded is not None:
+                return recorded
         trial = self.next_trial()
-        if preference is not None and not trial.ask_preference:
-            raise ValueError(
-                "no preference can be given for this trial (it is the first, or repeats the previous action)."
-            )
+        check_trial_preference(parse_preference(preference), trial.trial_index, trial.action, self.previous_action)
         stored = self.store.append_trial(
             trial.action, label=label, preference=preference, phase=trial.phase, suggestion=trial,
             index=trial.trial_index,
@@ -274,3 +302,28 @@ class StudySession:
         self._summary_due = True
         with self._collect_warnings():
             self.loop.observe(stored.action, ordinal=stored.label, preference=stored.preference, phase=stored.phase)
+        return stored
+
+    def _recorded_answer(self, label: Any, preference: Any, trial_index: int) -> Trial | None:
+        """The recorded trial ``trial_index`` if it holds this very answer, ``None`` if it is
+        the pending trial; otherwise :class:`~roial_torch.vocabulary.TrialConflictError`."""
+        n = self.store.num_trials
+        if isinstance(trial_index, bool) or not isinstance(trial_index, int):
+            raise TypeError(f"trial_index must be an integer, got {trial_index!r}.")
+        if trial_index < 0 or trial_index >= n:
+            if trial_index == n and self.finished:
+                raise TrialConflictError(
+                    f"the answer is for trial {trial_index}, but all {self.config.total_trials} trials are recorded."
+                )
+            check_trial_index(trial_index, n)
+            return None
+        names = self.store.outline.category_names
+        y = parse_label(label, num_categories=len(names), category_names=names)
+        pref = parse_preference(preference)
+        trial = self.store.trial(trial_index)
+        if (trial.label, trial.preference) != (y, pref):
+            raise TrialConflictError(
+                f"trial {trial_index} is already recorded with label {trial.label!r} and preference "
+                f"{trial.preference!r}; this answer (label {y!r}, preference {pref!r}) differs."
+            )
+        return trial

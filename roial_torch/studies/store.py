@@ -87,7 +87,15 @@ from roial_torch.studies.schema import (
     read_header,
     verify,
 )
-from roial_torch.vocabulary import PHASES, Suggestion, Trial, parse_label, parse_preference
+from roial_torch.vocabulary import (
+    PHASES,
+    Suggestion,
+    Trial,
+    check_trial_phase,
+    check_trial_preference,
+    parse_label,
+    parse_preference,
+)
 
 __all__ = ["StudyFileError", "StudyLockedError", "StudyStore", "StudyWriteError"]
 
@@ -383,12 +391,9 @@ class StudyStore:
         names = self.outline.category_names
         return parse_label(label, num_categories=len(names), category_names=names)
 
-    @staticmethod
-    def _check_preference(preference: Any, index: int) -> str | None:
-        pref = parse_preference(preference)
-        if pref is not None and index == 0:
-            raise ValueError("the first trial has no previous action: its preference must be None.")
-        return pref
+    def _check_preference(self, preference: Any, index: int, action: tuple[float, ...]) -> str | None:
+        previous = None if index == 0 else self.trial(index - 1).action
+        return check_trial_preference(parse_preference(preference), index, action, previous)
 
     # -- decoding (every row is checked: a damaged one is one clear error) ----------------
     def _check_rows(self) -> None:
@@ -457,9 +462,12 @@ class StudyStore:
                 match a candidate (tolerance 1e-6 of each range) and the candidate is stored.
             label: Ordinal label ``0..r-1``, a category name, or ``None`` (declined).
             preference: ``"better"`` / ``"worse"``: this action compared with the previous
-                trial's; ``None`` when declined (and always for the first trial).
+                trial's; ``None`` when declined, and always for the first trial and for an
+                action that repeats the previous one
+                (:func:`~roial_torch.vocabulary.check_trial_preference`).
             phase: ``"training"`` or ``"validation"``; default from the trial count and
-                ``config.training_trials``. A training trial cannot follow a validation one.
+                ``config.training_trials``. A training trial cannot follow a validation one
+                (:func:`~roial_torch.vocabulary.check_trial_phase`).
             suggestion: The :class:`~roial_torch.vocabulary.Suggestion` that proposed the action
                 (its metadata is stored), or JSON-serialisable metadata.
             timestamp: UTC ISO time; default now.
@@ -482,13 +490,10 @@ class StudyStore:
             )
         x = self._check_action(action)
         y = self._check_label(label)
-        pref = self._check_preference(preference, n)
-        if phase is None:
-            phase = self.outline.phase_of(n)
-        if phase not in PHASES:
-            raise ValueError(f"phase must be 'training' or 'validation', got {phase!r}.")
-        if phase == "training" and n > 0 and self.trial(n - 1).phase == "validation":
-            raise ValueError(f"trial {n}: a training trial cannot follow a validation trial.")
+        pref = self._check_preference(preference, n, x)
+        phase = check_trial_phase(
+            self.outline.phase_of(n) if phase is None else phase, n, None if n == 0 else self.trial(n - 1).phase
+        )
         if isinstance(suggestion, Suggestion):
             suggestion = suggestion.to_metadata()
         if suggestion is not None and not isinstance(suggestion, Mapping):
@@ -524,7 +529,7 @@ class StudyStore:
             raise ValueError("amend_trial needs a non-empty reason.")
         old = self.trial(index)
         new_label = old.label if label is _UNSET else self._check_label(label)
-        new_pref = old.preference if preference is _UNSET else self._check_preference(preference, index)
+        new_pref = old.preference if preference is _UNSET else self._check_preference(preference, index, old.action)
         data = _dumps(
             {
                 "trial": index,

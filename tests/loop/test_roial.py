@@ -12,7 +12,7 @@ from roial_torch.loop import ROIAL, RefitPolicy
 from roial_torch.simulation import GPPriorLandscape, SimulatedUser
 from roial_torch.spaces import BoxSpace, FiniteSpace, GridSpace, Parameter, unit_grid
 from roial_torch.studies import StudyConfig, StudyStore
-from roial_torch.vocabulary import Suggestion
+from roial_torch.vocabulary import Suggestion, TrialConflictError
 
 PAPER = dict(  # the paper's simulation model and method, every action scored
     acquisition="roial",
@@ -165,7 +165,10 @@ def test_repeated_actions_reuse_the_datapoint():
     loop.observe(X[5], ordinal=2)
     loop.observe(X[7], ordinal=3, preference="better")
     loop.observe(X[5] + 1e-9, ordinal=1, preference="worse")  # same grid action
-    loop.observe(X[5], ordinal=2, preference="better")  # identical to previous: no comparison
+    with pytest.raises(ValueError, match="repeats the action of trial 2"):  # a preference against itself
+        loop.observe(X[5], ordinal=2, preference="better")
+    assert loop.num_trials == 3
+    loop.observe(X[5], ordinal=2)
     m = loop.model
     assert m.num_datapoints == 2
     assert m.ordinal_indices.tolist() == [0, 1, 0, 0]
@@ -174,6 +177,62 @@ def test_repeated_actions_reuse_the_datapoint():
     # a candidate equal to the previous action is still scored (ordinal term only)
     s = loop.suggest()
     assert s.acquisition_value is not None
+
+
+class _AlwaysTheCentre:
+    """An acquisition factory whose acquisition scores the centre of the cube highest, every trial."""
+
+    def __call__(self, model, context):
+        from botorch.acquisition import AcquisitionFunction
+
+        class Centre(AcquisitionFunction):
+            def forward(self, X):
+                return -(X[..., 0, :] - 0.5).pow(2).sum(-1)
+
+        return Centre(model)
+
+
+def test_a_preference_for_a_repeated_action_is_refused_not_dropped():
+    # An acquisition that proposes the same action three times in a row: every answer the loop
+    # keeps in its trials is in the model, and a preference it cannot use is refused by name.
+    space = unit_grid(2, 5)
+    loop = ROIAL(space, acquisition=_AlwaysTheCentre(), seed=0, subset_size="all")
+    loop.observe(space.candidates()[0], ordinal=1)
+    asked = []
+    for _ in range(3):
+        s = loop.suggest()
+        assert s.action == (0.5, 0.5)
+        asked.append(s.ask_preference)
+        if s.ask_preference:
+            loop.observe(s.action, ordinal=2, preference="better", trial_index=s.trial_index)
+        else:
+            with pytest.raises(ValueError, match=f"trial {s.trial_index} repeats the action"):
+                loop.observe(s.action, ordinal=2, preference="better", trial_index=s.trial_index)
+            loop.observe(s.action, ordinal=2, trial_index=s.trial_index)
+    assert asked == [True, False, False]
+    assert [t.preference for t in loop.trials] == [None, "better", None, None]
+    assert loop.model.comparisons.tolist() == [[1, 0]]  # one preference kept, one in the model
+    assert loop.model.ordinal_indices.tolist() == [0, 1, 1, 1]
+
+
+def test_observe_with_a_trial_index_checks_the_answer_belongs_to_the_pending_suggestion():
+    space = unit_grid(2, 6)
+    loop = ROIAL(space, seed=0, **PAPER)
+    s = loop.suggest()
+    with pytest.raises(TrialConflictError, match="the answer is for trial 1, but the pending trial is 0"):
+        loop.observe(s.action, ordinal=1, trial_index=1)
+    other = next(x for x in space.candidates().tolist() if tuple(x) != s.action)
+    with pytest.raises(TrialConflictError, match="trial 0 was suggested the action"):
+        loop.observe(other, ordinal=1, trial_index=0)
+    with pytest.raises(TypeError, match="trial_index must be an integer"):
+        loop.observe(s.action, ordinal=1, trial_index=True)
+    assert loop.num_trials == 0
+    t = loop.observe(s.action, ordinal=1, trial_index=s.trial_index)
+    assert t.index == 0
+    with pytest.raises(TrialConflictError, match="trial 0 is already recorded"):
+        loop.observe(s.action, ordinal=1, trial_index=0)
+    loop.observe(other, ordinal=2)  # without trial_index: any action, for the pending trial
+    assert loop.num_trials == 2
 
 
 def test_category_names_and_bad_answers():

@@ -190,3 +190,16 @@ def test_thresholds_of_a_big_grid_are_measured_a_block_at_a_time(monkeypatch):
     assert sizes == [1000] * 8
     assert blocked.range == (lo, hi)
     torch.testing.assert_close(blocked.thresholds, listed.thresholds, rtol=0, atol=0)
+
+
+def test_no_preference_between_an_action_and_itself_and_the_same_later_answers():
+    from roial_torch.simulation import GaussianBumpLandscape
+
+    def make():
+        return SimulatedUser(GaussianBumpLandscape([0.5]), num_categories=3, seed=4)
+
+    user, twin = make(), make()
+    x, y = torch.tensor([0.5], dtype=torch.float64), torch.tensor([0.0], dtype=torch.float64)
+    assert user.answer(x, x.clone())[1] is None  # the loop refuses a preference there
+    assert twin.answer(x, y)[1] in ("better", "worse")
+    assert [user.answer(y, x) for _ in range(20)] == [twin.answer(y, x) for _ in range(20)]

@@ -1,8 +1,10 @@
+from dataclasses import replace
+
 import pytest
 import torch
 
 from roial_torch.studies.session import StudySession, loop_from_store, same_action
-from roial_torch.studies import StudyStore, parse_study_toml
+from roial_torch.studies import StudyStore, TrialConflictError, parse_study_toml
 
 STUDY = """
 [study]
@@ -100,3 +102,49 @@ def test_a_whole_study_runs_to_the_end_through_validation(db):
         assert report.confusion.sum() == 2 == report.roi_confusion.sum()
         c = report.confusion
         assert report.roi_confusion[1, 1] == c[1:, 1:].sum() and report.roi_confusion[0, 0] == c[0, 0]
+
+
+def test_answer_by_trial_index_is_idempotent_and_refuses_a_conflicting_answer(db):
+    with StudyStore.open(db) as store:
+        session = StudySession(store)
+        first = session.next_trial()
+        with pytest.raises(TrialConflictError, match="the answer is for trial 1, but the pending trial is 0"):
+            session.answer("ok", trial_index=1)
+        t0 = session.answer("ok", trial_index=first.trial_index)
+        assert (t0.index, t0.label) == (0, 1) and store.num_trials == 1
+        events = len(store.events())
+        again = session.answer(" OK ", trial_index=0)  # a retried request: the recorded trial, no write
+        assert again == t0 and store.num_trials == 1 and len(store.events()) == events
+        assert session.loop.num_trials == 1
+        with pytest.raises(TrialConflictError, match="trial 0 is already recorded with label 1"):
+            session.answer("good", trial_index=0)
+        with pytest.raises(TypeError, match="trial_index must be an integer"):
+            session.answer("good", trial_index="0")
+        second = session.next_trial()
+        pref = "better" if second.ask_preference else None
+        t1 = session.answer("good", pref, trial_index=1)
+        assert (t1.index, t1.label, t1.preference) == (1, 2, pref)
+        assert session.answer(2, pref, trial_index=1) == t1
+        if pref is not None:
+            with pytest.raises(TrialConflictError, match="preference 'better'"):
+                session.answer(2, None, trial_index=1)
+        while not session.finished:
+            session.answer(0, trial_index=session.next_trial().trial_index)
+        with pytest.raises(TrialConflictError, match="all 6 trials are recorded"):
+            session.answer(0, trial_index=6)
+        assert session.answer(0, trial_index=5).index == 5
+
+
+def test_a_preference_for_a_repeated_action_is_refused_by_the_session(db):
+    with StudyStore.open(db) as store:
+        session = StudySession(store)
+        first = session.next_trial()
+        session.answer(1)
+        # a pending suggestion that repeats the previous action (as an acquisition may propose)
+        store.record_suggestion(replace(first, trial_index=1))
+        trial = session.next_trial()
+        assert trial.action == first.action and not trial.ask_preference
+        with pytest.raises(ValueError, match="trial 1 repeats the action of trial 0"):
+            session.answer(1, "better", trial_index=1)
+        assert store.num_trials == 1
+        assert session.answer(1, trial_index=1).preference is None

@@ -156,6 +156,21 @@ def test_append_validation(tmp_path, short_config):
         assert len(s.trials(phase="validation")) == 1
 
 
+def test_a_preference_for_a_repeated_action_is_refused_and_amending_one_in_too(tmp_path, config):
+    with StudyStore.create(tmp_path / "r.roial", config) as s:
+        s.append_trial(A0, label=1)
+        s.append_trial(A1, label=2, preference="better")
+        with pytest.raises(ValueError, match="trial 2 repeats the action of trial 1"):
+            s.append_trial(A1, label=2, preference="worse")
+        assert s.num_trials == 2
+        s.append_trial([a + 1e-12 for a in A1], label=2)  # the same grid action, snapped: no preference
+        with pytest.raises(ValueError, match="trial 2 repeats the action of trial 1"):
+            s.amend_trial(2, preference="better", reason="typo")
+        with pytest.raises(ValueError, match="first trial has no previous"):
+            s.amend_trial(0, preference="better", reason="typo")
+        assert s.amend_trial(1, preference="worse", reason="typo").preference == "worse"
+
+
 def test_amend_suggestions_and_events(tmp_path, config):
     with StudyStore.create(tmp_path / "a.roial", config) as s:
         s.append_trial(A0, label=1)
