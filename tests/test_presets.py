@@ -43,7 +43,7 @@ def test_settings_are_validated_by_name():
         ROIAL(unit_grid(1, 5), roi_lamda=0.1)
     with pytest.raises(TypeError, match="refit=RefitPolicy"):
         ROIAL(unit_grid(1, 5), refit_every=3)
-    with pytest.raises(TypeError, match="acquisition='random'"):
+    with pytest.raises(TypeError, match=r"unknown setting.*'method'"):
         ROIAL(unit_grid(1, 5), method="random")
     for bad, message in (
         (dict(lengthscales=float("inf")), "lengthscales must be finite"), (dict(utility_noise=0.0), "utility_noise"),

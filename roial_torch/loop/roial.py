@@ -75,15 +75,8 @@ from roial_torch.vocabulary import (
 
 __all__ = ["ROIAL"]
 
-#: Keywords that are not ROIAL arguments (former ones, and refit fields of a preset) and what to use.
-_RENAMED = {
-    "method": "acquisition='random' (or any acquisition)",
-    "refit_every": "refit=RefitPolicy(every=k)",
-    "refit_options": "refit=RefitPolicy(every=k, fit_options=...)",
-    "refit_start_after": "refit=RefitPolicy(every=k, start_after=n)",
-    "refit_learn": "refit=RefitPolicy(every=k, learn=...)",
-    "max_candidates": "strategy=roial_strategy(max_candidates=...)",
-}
+#: The preset's refit fields: ROIAL takes the policy as one argument, ``refit=``, instead.
+_REFIT_FIELDS = ("refit_every", "refit_start_after", "refit_learn")
 
 
 class ROIAL:
@@ -140,9 +133,12 @@ class ROIAL:
     ) -> None:
         if not isinstance(space, ActionSpace):
             raise TypeError(f"space must be an ActionSpace, got {type(space).__name__}.")
-        renamed = sorted(set(settings) & set(_RENAMED))
-        if renamed:
-            raise TypeError("; ".join(f"{k} is not an argument of ROIAL: use {_RENAMED[k]}" for k in renamed) + ".")
+        given = [k for k in _REFIT_FIELDS if k in settings]
+        if given:
+            raise TypeError(
+                f"{', '.join(given)}: ROIAL takes the refit policy as refit=RefitPolicy(every=k, start_after=n, "
+                "learn=...), or the preset's with refit='preset'."
+            )
         if settings.get("subset_size", "all") is None:
             settings["subset_size"] = "all"
         if category_names is not None:
@@ -258,7 +254,7 @@ class ROIAL:
         return torch.stack(rows) if rows else torch.zeros(0, self.space.dim, dtype=torch.float64)
 
     def _context(self, trial_index: int) -> GenerationContext:
-        step, first = self.strategy.step_at(trial_index)
+        _, first = self.strategy.step_at(trial_index)
         return GenerationContext(
             space=self.space, model=self._model, history=self._history, settings=self.settings,
             feedback=self.feedback, seed=self.seed, trial_index=trial_index, first_trial=first,
