@@ -1,6 +1,10 @@
 r"""A study's trials as CSV or JSON, for analysis outside roial_torch.
 
-Both formats number the trials as the store does, from 0 (the ``index`` column). Each file is written by :func:`~roial_torch.studies.files.write_atomically`: it appears
+Both formats give each trial its two numbers, named: ``index``, from 0, as the library numbers
+trials (:attr:`Trial.index <roial_torch.vocabulary.Trial.index>`,
+:attr:`Suggestion.trial_index <roial_torch.vocabulary.Suggestion.trial_index>`, the
+``trial_index`` of ``observe`` and ``answer``), and ``trial_number``, from 1, as ``roial run``
+and ``roial status`` show them to people ("Trial 3 of 40" is index 2). Each file is written by :func:`~roial_torch.studies.files.write_atomically`: it appears
 complete or not at all, and a symlink at the target is replaced, never written through.
 """
 
@@ -31,8 +35,9 @@ def _column_names(outline: StudyOutline) -> list[str]:
 def write_csv(path: str | os.PathLike, outline: StudyOutline, trials: Sequence[Trial], *, overwrite: bool = False) -> Path:
     """Write ``trials`` as CSV.
 
-    Columns: ``index, phase, <parameter> (<units>)..., label, label_name, preference,
-    timestamp, suggestion`` (suggestion metadata as JSON). Declined answers are empty.
+    Columns: ``index, trial_number, phase, <parameter> (<units>)..., label, label_name,
+    preference, timestamp, suggestion`` (``index`` from 0, ``trial_number`` from 1; suggestion
+    metadata as JSON). Declined answers are empty.
 
     Raises:
         FileExistsError: without ``overwrite``, if a file is at ``path``.
@@ -40,11 +45,11 @@ def write_csv(path: str | os.PathLike, outline: StudyOutline, trials: Sequence[T
 
     def write(fh: IO[str]) -> None:
         w = csv.writer(fh)
-        w.writerow(["index", "phase", *_column_names(outline), "label", "label_name", "preference", "timestamp",
+        w.writerow(["index", "trial_number", "phase", *_column_names(outline), "label", "label_name", "preference", "timestamp",
                     "suggestion"])
         for t in trials:
             w.writerow(
-                [t.index, t.phase, *[repr(v) for v in t.action],
+                [t.index, t.index + 1, t.phase, *[repr(v) for v in t.action],
                  "" if t.label is None else t.label, t.label_name or "", t.preference or "", t.timestamp,
                  "" if t.suggestion is None else json.dumps(t.suggestion, sort_keys=True)]
             )
@@ -59,7 +64,7 @@ def write_json(
     """Write the configuration and ``trials`` as JSON.
 
     Layout: ``{"format", "schema_version", "config", "parameters": [{"name", "units"}],
-    "categories", "trials": [{"index", "phase", "action": {name: value}, "label",
+    "categories", "trials": [{"index", "trial_number", "phase", "action": {name: value}, "label",
     "label_name", "preference", "timestamp", "suggestion"}]}``.
 
     Raises:
@@ -74,6 +79,7 @@ def write_json(
         "trials": [
             {
                 "index": t.index,
+                "trial_number": t.index + 1,
                 "phase": t.phase,
                 "action": dict(zip(outline.parameter_names, t.action)),
                 "label": t.label,

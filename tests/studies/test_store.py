@@ -203,13 +203,14 @@ def test_export_csv_and_json(tmp_path, config):
         with open(out, newline="") as fh:
             rows = list(csv.DictReader(fh))
         assert list(rows[0]) == [
-            "index", "phase", "step length (m)", "step duration (s)", "pelvis roll (deg)", "pelvis pitch (deg)",
+            "index", "trial_number", "phase", "step length (m)", "step duration (s)", "pelvis roll (deg)", "pelvis pitch (deg)",
             "label", "label_name", "preference", "timestamp", "suggestion",
         ]
         assert rows[0]["step length (m)"] == "0.12" and rows[1]["step duration (s)"] == "0.95"
         assert (rows[0]["label"], rows[0]["label_name"], rows[0]["preference"]) == ("2", "neutral", "")
         assert (rows[1]["label"], rows[1]["label_name"], rows[1]["preference"]) == ("", "", "better")
         assert json.loads(rows[1]["suggestion"]) == {"acq": 0.5}
+        assert [(r["index"], r["trial_number"]) for r in rows] == [("0", "1"), ("1", "2")]  # API, screen
         with pytest.raises(FileExistsError):
             s.export_csv(tmp_path / "trials.csv")
         with pytest.raises(ValueError, match="study file itself"):
@@ -221,6 +222,7 @@ def test_export_csv_and_json(tmp_path, config):
             "step length": 0.13, "step duration": 0.95, "pelvis roll": 7.5, "pelvis pitch": 12.5
         }
         assert doc["trials"][0]["label_name"] == "neutral" and doc["trials"][1]["label"] is None
+        assert [(t["index"], t["trial_number"]) for t in doc["trials"]] == [(0, 1), (1, 2)]
     assert StudyStore.open(p, writable=False).num_trials == 2
 
 
