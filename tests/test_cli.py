@@ -283,3 +283,40 @@ def test_bad_thread_setting_is_an_error_not_ignored(monkeypatch, capsys):
     monkeypatch.setenv("ROIAL_NUM_THREADS", "two")
     assert main(["simulate", "--trials", "2", "--quiet"]) == 2
     assert "ROIAL_NUM_THREADS must be a positive integer" in capsys.readouterr().err
+
+
+def _roial_entry_point() -> list[str]:
+    """The installed ``roial`` console script, which (unlike ``python -m``) does not put the working
+    folder on ``sys.path``; where it is not installed, an interpreter started the same way (``-P``)."""
+    script = os.path.join(os.path.dirname(sys.executable), "roial")
+    if os.path.exists(script):
+        return [script]
+    return [sys.executable, "-P", "-c", "import sys; from roial_torch.cli import main; sys.exit(main())"]
+
+
+def test_a_module_in_the_working_folder_is_found_by_simulate_and_by_a_study_file(tmp_path):
+    (tmp_path / "mymodule.py").write_text(textwrap.dedent('''\
+        from botorch.acquisition import PosteriorMean
+
+
+        class Rule(PosteriorMean):
+            """A research user's own rule: the action of highest posterior mean."""
+        '''))
+    env = {k: v for k, v in ENV.items() if k != "PYTHONUNBUFFERED"}
+    roial = _roial_entry_point()
+
+    def run(*args, **kw):
+        return subprocess.run([*roial, *args], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+                              **kw)
+
+    proc = run("simulate", "--acquisition", "mymodule:Rule", "--trials", "4", "--grid", "5", "--quiet", "--out", "sim")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "sim" / "summary.json").read_text())["acquisition"] == "mymodule:Rule"
+    (tmp_path / "study.toml").write_text(STUDY_TOML.replace('[acquisition]\n', '[acquisition]\nname = "mymodule:Rule"\n'))
+    proc = run("init", "study.toml")
+    assert proc.returncode == 0, proc.stderr
+    proc = run("run", "study.db", input="1\n2\nskip\nq\n")
+    assert proc.returncode == 0 and "Recorded trial 2" in proc.stdout, proc.stdout + proc.stderr
+    with StudyStore.open(tmp_path / "study.db", writable=False) as store:
+        assert store.trial(1).suggestion["acquisition"] == "mymodule:Rule"
+

@@ -90,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument(
         "--acquisition", default="roial", metavar="NAME",
         help="roial (default), information-gain, roi-uncertainty, random, or package.module:attr "
-        "(a BoTorch acquisition class or a factory)",
+        "(a BoTorch acquisition class or a factory; a module in the working folder is found)",
     )
     q.add_argument("--preset", default="paper-simulation", help="loop settings (default: %(default)s)")
     q.add_argument("--grid", type=int, default=None, help="values per axis (default: 30 in 2-D, 20 in 3-D)")
@@ -128,12 +128,29 @@ def _quiet_stdout() -> None:
         pass  # no real stdout (tests): nothing to silence
 
 
+def _import_from_working_folder() -> None:
+    """Let ``module:attr`` names (``--acquisition mymodule:Rule``, a study file's acquisition)
+    find modules in the working folder, as ``python -m roial_torch.cli`` finds them.
+
+    ``python -m`` puts the working folder first on ``sys.path``; the ``roial`` console script
+    puts its own folder there instead, so without this ``mymodule.py`` beside the study would
+    not be found. Sweep workers started as new processes inherit ``sys.path``.
+    """
+    try:
+        cwd = os.getcwd()
+    except OSError:  # the working folder was deleted: nothing to import from it
+        return
+    if cwd not in sys.path and "" not in sys.path:
+        sys.path.insert(0, cwd)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``roial`` console script; returns the exit code."""
     try:  # a path that is not UTF-8 is printed with escapes, never an exception
         sys.stdout.reconfigure(errors="backslashreplace")
     except (AttributeError, ValueError):
         pass  # a replaced stdout (tests) keeps its own setting
+    _import_from_working_folder()
     parser = build_parser()
     args = parser.parse_args(argv)
     # The loop's matrices are small (n x n with n the number of trials): one BLAS thread is
