@@ -320,3 +320,16 @@ def test_a_module_in_the_working_folder_is_found_by_simulate_and_by_a_study_file
     with StudyStore.open(tmp_path / "study.db", writable=False) as store:
         assert store.trial(1).suggestion["acquisition"] == "mymodule:Rule"
 
+
+def test_status_into_a_pipe_closed_before_the_first_write_exits_quietly(tmp_path):
+    db = _init(tmp_path)
+    read, write = os.pipe()
+    os.close(read)  # the reader is gone before anything is written
+    env = {k: v for k, v in ENV.items() if k != "PYTHONUNBUFFERED"}  # stdout buffered, as into a pipe
+    try:
+        proc = subprocess.run([*_roial_entry_point(), "status", str(db)], stdout=write, stderr=subprocess.PIPE,
+                              env=env, timeout=120)
+    finally:
+        os.close(write)
+    assert proc.returncode == 141 and proc.stderr == b"", proc.stderr  # 141: output closed (roial --help)
+

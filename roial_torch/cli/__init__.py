@@ -37,6 +37,7 @@ from roial_torch.cli.common import (
     EXIT_BROKEN_PIPE,
     EXIT_CODES,
     EXIT_INTERRUPTED,
+    EXIT_OK,
     EXIT_USAGE,
     CLIError,
     describe_library_error,
@@ -144,6 +145,23 @@ def _import_from_working_folder() -> None:
         sys.path.insert(0, cwd)
 
 
+def _flush_stdout(code: int) -> int:
+    """Flush standard output here, where a closed pipe can be handled: ``code``, or
+    :data:`~roial_torch.cli.common.EXIT_BROKEN_PIPE` if the reader is gone.
+
+    A buffered stdout (a pipe or a file) is otherwise flushed by the interpreter as it exits,
+    too late to catch: Python then prints "Exception ignored ... BrokenPipeError" and exits 120.
+    """
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _quiet_stdout()
+        return EXIT_BROKEN_PIPE
+    except (AttributeError, ValueError):
+        pass  # no stdout, or a closed one: nothing to flush
+    return code
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``roial`` console script; returns the exit code."""
     try:  # a path that is not UTF-8 is printed with escapes, never an exception
@@ -152,7 +170,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         pass  # a replaced stdout (tests) keeps its own setting
     _import_from_working_folder()
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit:  # --help printed, or a usage error reported on stderr
+        if _flush_stdout(EXIT_OK) == EXIT_BROKEN_PIPE:
+            return EXIT_BROKEN_PIPE
+        raise
     # The loop's matrices are small (n x n with n the number of trials): one BLAS thread is
     # fastest; on a loaded 2-core machine more threads made the default simulation 5x slower.
     threads = os.environ.get("ROIAL_NUM_THREADS", "1")
@@ -161,13 +184,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     os.environ["ROIAL_NUM_THREADS"] = threads.strip()
     try:
-        return int(args.func(args))
+        return _flush_stdout(int(args.func(args)))
     except CLIError as e:
         print(f"roial: error: {e}", file=sys.stderr)
-        return e.code
+        return _flush_stdout(e.code)
     except KeyboardInterrupt:
         print("\nroial: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _flush_stdout(EXIT_INTERRUPTED)
     except BrokenPipeError:
         _quiet_stdout()
         return EXIT_BROKEN_PIPE
@@ -176,4 +199,4 @@ def main(argv: Sequence[str] | None = None) -> int:
         if described is None:
             raise
         print(f"roial: error: {described[0]}", file=sys.stderr)
-        return described[1]
+        return _flush_stdout(described[1])
