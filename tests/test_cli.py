@@ -333,3 +333,19 @@ def test_status_into_a_pipe_closed_before_the_first_write_exits_quietly(tmp_path
         os.close(write)
     assert proc.returncode == 141 and proc.stderr == b"", proc.stderr  # 141: output closed (roial --help)
 
+
+def test_every_option_of_every_command_has_help():
+    import argparse
+
+    from roial_torch.cli import build_parser
+
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+    missing = [
+        f"{name} {action.option_strings or action.dest}"
+        for name, command in commands.items()
+        for action in command._actions
+        if not action.help
+    ]
+    assert sorted(commands) == ["export", "figures", "init", "run", "simulate", "status", "sweep"]
+    assert missing == []

@@ -63,31 +63,33 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     q = sub.add_parser("init", help="create a study database from a TOML study file")
-    q.add_argument("study", metavar="STUDY.toml")
+    q.add_argument("study", metavar="STUDY.toml", help="the study file (space, categories, model, trials)")
     q.add_argument("--db", metavar="PATH", help="database to create (default: STUDY.db next to the TOML file)")
     q.set_defaults(func=_command("study", "cmd_init"))
 
     q = sub.add_parser("run", help="run (or resume) the interactive trials of a study")
-    q.add_argument("study", metavar="STUDY.db")
+    q.add_argument("study", metavar="STUDY.db", help="the study database (made by roial init)")
     q.set_defaults(func=_command("study", "cmd_run"))
 
     q = sub.add_parser("status", help="show a study's progress, current model and logged warnings")
-    q.add_argument("study", metavar="STUDY.db")
+    q.add_argument("study", metavar="STUDY.db", help="the study database (read only; a running study can be watched)")
     q.add_argument("--model", action="store_true",
                    help="rebuild the model from the trials instead of showing the summary roial run recorded")
     q.set_defaults(func=_command("records", "cmd_status"))
 
     q = sub.add_parser("export", help="export a study's trials as CSV and/or JSON")
-    q.add_argument("study", metavar="STUDY.db")
-    q.add_argument("--csv", metavar="OUT.csv")
-    q.add_argument("--json", metavar="OUT.json")
+    q.add_argument("study", metavar="STUDY.db", help="the study database (read only)")
+    q.add_argument("--csv", metavar="OUT.csv",
+                   help="write the trials as CSV, one row per trial (index from 0, trial_number from 1)")
+    q.add_argument("--json", metavar="OUT.json", help="write the configuration and the trials as JSON")
     q.add_argument("--overwrite", action="store_true", help="replace existing output files")
     q.set_defaults(func=_command("records", "cmd_export"))
 
     q = sub.add_parser("simulate", help="run the whole loop against a simulated user (no files needed)")
-    q.add_argument("--dim", type=int, default=2)
-    q.add_argument("--trials", type=int, default=60)
-    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--dim", type=int, default=2, help="parameters of the simulated action space (default: %(default)s)")
+    q.add_argument("--trials", type=int, default=60, help="trials to run (default: %(default)s)")
+    q.add_argument("--seed", type=int, default=0,
+                   help="seed of the simulated user, its landscape and the loop (default: %(default)s)")
     q.add_argument(
         "--acquisition", default="roial", metavar="NAME",
         help="roial (default), information-gain, roi-uncertainty, random, or package.module:attr "
@@ -100,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=_command("simulate", "cmd_simulate"))
 
     q = sub.add_parser("sweep", help="run (or resume) a simulation sweep from a TOML sweep file")
-    q.add_argument("sweep", metavar="SWEEP.toml")
+    q.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file (benchmarks, strategies, settings, seeds)")
     q.add_argument("--out", metavar="DIR", help="results folder (default: SWEEP-results beside the file)")
     q.add_argument("--workers", type=int, default=None,
                    help="local worker processes (default: the number of CPUs; 1: in this process)")
