@@ -61,7 +61,7 @@ def bench(n: int, repeats: int, seed: int = 0, roi: bool = True, subset_size="al
     t_obs, t_sug, t_all = [], [], []
     for _ in range(repeats):
         x = s.action
-        y, p = user.label(x), ("better" if user.prefer(x, prev) else "worse")
+        y, p = user.answer(x, prev)  # no preference when the suggestion repeats the previous action
         t0 = time.perf_counter()
         loop.observe(x, ordinal=y, preference=p)
         t1 = time.perf_counter()

@@ -120,8 +120,8 @@ def run_one(args: argparse.Namespace) -> dict:
         t0 = time.perf_counter()
         if s is not None:  # the answer to the previous suggestion
             x = s.action
-            loop.observe(x, ordinal=user.label(x), preference=None if prev is None else
-                         ("better" if user.prefer(x, prev) else "worse"))
+            label, pref = user.answer(x, prev)  # no preference when the suggestion repeats the previous action
+            loop.observe(x, ordinal=label, preference=pref)
             prev = x
         s = loop.suggest()
         times.append(time.perf_counter() - t0)

@@ -125,7 +125,7 @@ def _record(session: StudySession, trial_number: int, label, preference, out: Te
     names = session.config.category_names
     while True:
         try:
-            session.answer(label, preference)  # committed before the next suggestion
+            session.answer(label, preference, trial_index=trial_number - 1)  # committed before the next suggestion
             return
         except StudyWriteError as e:
             out.write(f"  NOT RECORDED: {e}.\n  The answer to trial {trial_number} "
