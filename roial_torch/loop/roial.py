@@ -1,7 +1,9 @@
 r"""The ROIAL loop (Algorithm 1 of the paper) as an ask/tell orchestrator: :class:`ROIAL`.
 
 One trial is ``suggest()`` (which action to try next) followed by ``observe(action,
-ordinal=..., preference=...)`` (what the participant said). ``ROIAL`` only orchestrates:
+ordinal=..., preference=..., trial_index=...)`` (what the participant said, for which trial:
+with ``trial_index`` the answer is checked against the pending suggestion, as Ax's
+``complete_trial(index)``). ``ROIAL`` only orchestrates:
 
 - the **settings** are a :class:`~roial_torch.presets.Preset` (:data:`~roial_torch.presets.DEFAULT`
   unless ``preset=`` names another), with any setting overridden by keyword;
@@ -35,7 +37,7 @@ Example:
     >>> s = loop.suggest()
     >>> loop.observe(s.action, ordinal=2)
     >>> s = loop.suggest()
-    >>> loop.observe(s.action, ordinal=3, preference="better")
+    >>> loop.observe(s.action, ordinal=3, preference="better" if s.ask_preference else None, trial_index=s.trial_index)
     >>> from botorch.acquisition import UpperConfidenceBound
     >>> ucb = ROIAL(unit_grid(2, 20), acquisition=UpperConfidenceBound, acquisition_options={"beta": 4.0})
 """

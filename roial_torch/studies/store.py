@@ -395,7 +395,7 @@ class StudyStore:
         previous = None if index == 0 else self.trial(index - 1).action
         return check_trial_preference(parse_preference(preference), index, action, previous)
 
-    # -- decoding (every row is checked: a damaged one is one clear error) ----------------
+    # -- decoding (schema.RowDecoder checks every row: a damaged one is one clear error) --
     def _check_rows(self) -> None:
         """Decode every row once, so that a damaged study is refused when it is opened."""
         n, lo, hi = self.conn.execute("SELECT COUNT(*), MIN(idx), MAX(idx) FROM trials").fetchone()
@@ -408,7 +408,6 @@ class StudyStore:
         self.events()
 
     # -- trials ------------------------------------------------------------------------
-
     def _read(self, sql: str, args: tuple = ()) -> list[tuple]:
         try:
             return self.conn.execute(sql, args).fetchall()
