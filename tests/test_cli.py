@@ -312,7 +312,8 @@ def test_a_module_in_the_working_folder_is_found_by_simulate_and_by_a_study_file
     proc = run("simulate", "--acquisition", "mymodule:Rule", "--trials", "4", "--grid", "5", "--quiet", "--out", "sim")
     assert proc.returncode == 0, proc.stderr
     assert json.loads((tmp_path / "sim" / "summary.json").read_text())["acquisition"] == "mymodule:Rule"
-    (tmp_path / "study.toml").write_text(STUDY_TOML.replace('[acquisition]\n', '[acquisition]\nname = "mymodule:Rule"\n'))
+    study = STUDY_TOML.replace("[acquisition]\n", '[acquisition]\nname = "mymodule:Rule"\n')
+    (tmp_path / "study.toml").write_text(study)
     proc = run("init", "study.toml")
     assert proc.returncode == 0, proc.stderr
     proc = run("run", "study.db", input="1\n2\nskip\nq\n")

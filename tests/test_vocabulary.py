@@ -128,7 +128,7 @@ def test_trial_rules_name_what_is_refused():
     with pytest.raises(ValueError, match="phase must be one of"):
         check_trial_phase("test", 0, None)
     assert check_trial_index(2, 2) == 2
-    with pytest.raises(TrialConflictError, match=r"trial 1, but the pending trial is 2 \(trial 1 is already recorded\)"):
+    with pytest.raises(TrialConflictError, match=r"pending trial is 2 \(trial 1 is already recorded\)"):
         check_trial_index(1, 2)
     with pytest.raises(TrialConflictError, match="trial 7 has not been suggested yet"):
         check_trial_index(7, 2)

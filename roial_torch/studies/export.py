@@ -4,8 +4,9 @@ Both formats give each trial its two numbers, named: ``index``, from 0, as the l
 trials (:attr:`Trial.index <roial_torch.vocabulary.Trial.index>`,
 :attr:`Suggestion.trial_index <roial_torch.vocabulary.Suggestion.trial_index>`, the
 ``trial_index`` of ``observe`` and ``answer``), and ``trial_number``, from 1, as ``roial run``
-and ``roial status`` show them to people ("Trial 3 of 40" is index 2). Each file is written by :func:`~roial_torch.studies.files.write_atomically`: it appears
-complete or not at all, and a symlink at the target is replaced, never written through.
+and ``roial status`` show them to people ("Trial 3 of 40" is index 2). Each file is written
+by :func:`~roial_torch.studies.files.write_atomically`: it appears complete or not at all,
+and a symlink at the target is replaced, never written through.
 """
 
 from __future__ import annotations
@@ -32,7 +33,9 @@ def _column_names(outline: StudyOutline) -> list[str]:
     return [f"{n} ({u})" if u else n for n, u in zip(outline.parameter_names, outline.units)]
 
 
-def write_csv(path: str | os.PathLike, outline: StudyOutline, trials: Sequence[Trial], *, overwrite: bool = False) -> Path:
+def write_csv(
+    path: str | os.PathLike, outline: StudyOutline, trials: Sequence[Trial], *, overwrite: bool = False
+) -> Path:
     """Write ``trials`` as CSV.
 
     Columns: ``index, trial_number, phase, <parameter> (<units>)..., label, label_name,
@@ -45,8 +48,8 @@ def write_csv(path: str | os.PathLike, outline: StudyOutline, trials: Sequence[T
 
     def write(fh: IO[str]) -> None:
         w = csv.writer(fh)
-        w.writerow(["index", "trial_number", "phase", *_column_names(outline), "label", "label_name", "preference", "timestamp",
-                    "suggestion"])
+        w.writerow(["index", "trial_number", "phase", *_column_names(outline), "label", "label_name", "preference",
+                    "timestamp", "suggestion"])
         for t in trials:
             w.writerow(
                 [t.index, t.index + 1, t.phase, *[repr(v) for v in t.action],

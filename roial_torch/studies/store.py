@@ -581,7 +581,8 @@ class StudyStore:
         try:
             self._check_action(suggestion.action, "its action")
         except ValueError as e:
-            raise self._rows.damaged(f"the suggestion for trial {suggestion.trial_index}", f"cannot be shown: {e}") from None
+            what = f"the suggestion for trial {suggestion.trial_index}"
+            raise self._rows.damaged(what, f"cannot be shown: {e}") from None
 
     def suggestions(self) -> list[Suggestion]:
         """All recorded suggestions, oldest first."""

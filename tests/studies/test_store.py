@@ -203,7 +203,8 @@ def test_export_csv_and_json(tmp_path, config):
         with open(out, newline="") as fh:
             rows = list(csv.DictReader(fh))
         assert list(rows[0]) == [
-            "index", "trial_number", "phase", "step length (m)", "step duration (s)", "pelvis roll (deg)", "pelvis pitch (deg)",
+            "index", "trial_number", "phase",
+            "step length (m)", "step duration (s)", "pelvis roll (deg)", "pelvis pitch (deg)",
             "label", "label_name", "preference", "timestamp", "suggestion",
         ]
         assert rows[0]["step length (m)"] == "0.12" and rows[1]["step duration (s)"] == "0.95"
