@@ -453,8 +453,10 @@ def check_trial_index(trial_index: Any, pending: int) -> int:
     """
     if isinstance(trial_index, bool) or not isinstance(trial_index, int):
         raise TypeError(f"trial_index must be an integer, got {trial_index!r}.")
+    if trial_index < 0:
+        raise TrialConflictError(f"the answer is for trial {trial_index}, but trials are numbered from 0.")
     if trial_index != pending:
-        state = "is already recorded" if 0 <= trial_index < pending else "has not been suggested yet"
+        state = "is already recorded" if trial_index < pending else "has not been suggested yet"
         raise TrialConflictError(
             f"the answer is for trial {trial_index}, but the pending trial is {pending} (trial {trial_index} {state})."
         )

@@ -132,4 +132,6 @@ def test_trial_rules_name_what_is_refused():
         check_trial_index(1, 2)
     with pytest.raises(TrialConflictError, match="trial 7 has not been suggested yet"):
         check_trial_index(7, 2)
+    with pytest.raises(TrialConflictError, match="numbered from 0"):
+        check_trial_index(-1, 2)
     assert issubclass(TrialConflictError, ValueError)
