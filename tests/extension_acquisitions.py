@@ -8,14 +8,13 @@ from roial_torch.acquisition import ROIAcquisitionFunction, roi_batch_mode
 
 
 class ROIUpperConfidenceBound(ROIAcquisitionFunction):
-    """Upper confidence bound ``mu + sqrt(beta) sigma``, restricted to the region of interest."""
+    """Upper confidence bound ``mu + sqrt(beta) sigma`` (the loop restricts it to the region of interest)."""
 
-    def __init__(self, model, *, beta: float = 4.0, **roi):
-        super().__init__(model, **roi)
+    def __init__(self, model, *, beta: float = 4.0):
+        super().__init__(model)
         self.beta = beta
 
     @roi_batch_mode
     def forward(self, X):
         mean, variance = self.model.predict(X[..., 0, :])
-        ucb = mean + self.beta**0.5 * variance.clamp_min(0).sqrt()
-        return self.restrict_to_roi(lambda inside: ucb if inside is None else ucb[inside], self.roi_margin(mean, variance))
+        return mean + self.beta**0.5 * variance.clamp_min(0).sqrt()

@@ -1,9 +1,12 @@
 """Acquisition functions for ROIAL: the region of interest, information gain and baselines.
 
 To write your own, subclass :class:`ROIAcquisitionFunction` (its docstring has a complete
-ROI-restricted upper confidence bound) or use any BoTorch acquisition; the loop, study files
-and ``roial simulate`` accept it by class, factory or ``"module:attr"``
-(:mod:`roial_torch.acquisition.factory`).
+upper confidence bound) or use any BoTorch acquisition; the loop, study files and
+``roial simulate`` accept it by class, factory or ``"module:attr"``
+(:mod:`roial_torch.acquisition.factory`). The region of interest is one value,
+:class:`RegionOfInterest`, that the optimisers apply (:mod:`roial_torch.optim`); for BoTorch's
+optimisers, :class:`ROIRestrictedAcquisitionFunction` (discrete candidates) and
+:class:`ROIPenalizedAcquisitionFunction` (``optimize_acqf`` on a box) wrap any acquisition.
 """
 
 from roial_torch.acquisition.baselines import RandomSelection, ROIUncertaintySampling
@@ -22,6 +25,10 @@ from roial_torch.acquisition.variance import (
 )
 from roial_torch.acquisition.region_of_interest import (
     ROIAcquisitionFunction,
+    ROIPenalizedAcquisitionFunction,
+    ROIPenalty,
+    ROIRestrictedAcquisitionFunction,
+    RegionOfInterest,
     check_candidates,
     region_of_interest,
     roi_batch_mode,
@@ -36,8 +43,12 @@ __all__ = [
     "ROIExpectedLabelErrorReduction",
     "ROIIntegratedVarianceReduction",
     "ROIInformationGain",
+    "ROIPenalizedAcquisitionFunction",
+    "ROIPenalty",
+    "ROIRestrictedAcquisitionFunction",
     "ROIUncertaintySampling",
     "RandomSelection",
+    "RegionOfInterest",
     "check_candidates",
     "ordinal_information",
     "ordinal_preference_information",

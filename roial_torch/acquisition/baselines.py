@@ -1,4 +1,4 @@
-r"""Baseline acquisitions for ROIAL: uncertainty sampling within the ROI, and random selection."""
+r"""Baseline acquisitions for ROIAL: uncertainty sampling and random selection."""
 
 from __future__ import annotations
 
@@ -13,35 +13,24 @@ _M32 = 0xFFFFFFFF
 
 
 class ROIUncertaintySampling(ROIAcquisitionFunction):
-    r"""Posterior variance of the utility, restricted to the region of interest.
+    r"""Posterior variance of the utility, :math:`a(x) = \sigma^2(x)`.
 
-    .. math::
-        a(x) = \sigma^2(x) \quad \text{if } \mu(x) + \lambda\sigma(x) > b_1,
-        \qquad -\infty \text{ otherwise}
-
-    (``roi_lambda=None``: no restriction; ``roi_penalty="soft"``: the smooth log-penalty of
-    :class:`~roial_torch.acquisition.region_of_interest.ROIAcquisitionFunction` is added to
-    the variance, a score for ``optimize_acqf`` rather than a variance).
+    Uncertainty sampling; the loop and :func:`~roial_torch.optim.maximize_discrete` restrict
+    it to the region of interest (:class:`~roial_torch.acquisition.RegionOfInterest`), as they
+    do every acquisition.
 
     Args:
         model: An :class:`~roial_torch.models.OrdinalPreferenceGP`.
-        roi_lambda, roi_threshold, roi_penalty, roi_temperature: As for
-            :class:`~roial_torch.acquisition.ROIInformationGain`.
 
     Example:
-        >>> acqf = ROIUncertaintySampling(model, roi_lambda=-0.45)
+        >>> acqf = ROIRestrictedAcquisitionFunction(ROIUncertaintySampling(model), RegionOfInterest(-0.45))
         >>> x_next, _ = optimize_acqf_discrete(acqf, q=1, choices=grid)
     """
-
-    # __init__ is ROIAcquisitionFunction's: (model, *, roi_lambda, roi_threshold, ...)
 
     @roi_batch_mode
     def forward(self, X: Tensor) -> Tensor:
         r"""Posterior variance at ``batch_shape x 1 x d`` candidates, shape ``batch_shape``."""
-        posterior = self.model.posterior(X)
-        mean, variance = posterior.mean[..., 0, 0], posterior.variance[..., 0, 0]
-        margin = self.roi_margin(mean, variance)
-        return self.restrict_to_roi(lambda inside: variance if inside is None else variance[inside], margin)
+        return self.model.posterior(X).variance[..., 0, 0]
 
 
 def _mul32(h: Tensor, c: int) -> Tensor:
@@ -101,38 +90,21 @@ class RandomSelection(ROIAcquisitionFunction):
     candidate always gets the same value for a given ``seed`` (whatever the candidate set,
     its order or its batch shape), different seeds give independent values, and over a set
     of distinct candidates the values behave like i.i.d. uniforms, so the maximiser picked by
-    ``optimize_acqf_discrete`` is a uniform random candidate. The values carry no gradient;
-    use a discrete optimiser. With ``roi_lambda`` the choice is among the candidates
-    inside the ROI (``-inf`` outside; ``"soft"`` adds the log-penalty instead).
+    ``optimize_acqf_discrete`` is a uniform random candidate (of those inside the region of
+    interest, once it is restricted to one). The values carry no gradient; use a discrete
+    optimiser.
 
     Args:
-        model: Any single-output BoTorch model (only needed for a ROI and BoTorch's API).
+        model: Any single-output BoTorch model (only needed for BoTorch's API and a region).
         seed: The integer seed.
-        roi_lambda, roi_threshold, roi_penalty, roi_temperature: As for
-            :class:`~roial_torch.acquisition.ROIInformationGain`.
 
     Example:
         >>> acqf = RandomSelection(model, seed=7)
         >>> x_next, _ = optimize_acqf_discrete(acqf, q=1, choices=grid)
     """
 
-    def __init__(
-        self,
-        model: Model,
-        *,
-        seed: int,
-        roi_lambda: float | None = None,
-        roi_threshold: float | None = None,
-        roi_penalty: str = "hard",
-        roi_temperature: float | None = None,
-    ) -> None:
-        super().__init__(
-            model,
-            roi_lambda=roi_lambda,
-            roi_threshold=roi_threshold,
-            roi_penalty=roi_penalty,
-            roi_temperature=roi_temperature,
-        )
+    def __init__(self, model: Model, *, seed: int) -> None:
+        super().__init__(model)
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise TypeError(f"seed must be an int, got {type(seed).__name__}.")
         self.seed = seed
@@ -140,10 +112,4 @@ class RandomSelection(ROIAcquisitionFunction):
     @roi_batch_mode
     def forward(self, X: Tensor) -> Tensor:
         r"""Pseudo-uniform values in ``[0, 1)`` at ``batch_shape x 1 x d`` candidates."""
-        values = hash_uniform(X[..., 0, :], self.seed)
-        if self.roi_lambda is None:
-            return values
-        with torch.no_grad():
-            posterior = self.model.posterior(X)
-            margin = self.roi_margin(posterior.mean[..., 0, 0], posterior.variance[..., 0, 0])
-        return self.restrict_to_roi(lambda inside: values if inside is None else values[inside], margin)
+        return hash_uniform(X[..., 0, :], self.seed)

@@ -16,9 +16,7 @@ Everything that chooses the next action (:class:`~roial_torch.loop.ROIAL`, a stu
 - a **class**, any BoTorch ``AcquisitionFunction`` subclass with ``q = 1`` (e.g.
   ``botorch.acquisition.UpperConfidenceBound``), constructed anew every trial as
   ``cls(model, **options, **context_kwargs)`` where ``context_kwargs`` holds ``previous_X``,
-  ``roi_lambda``, ``roi_penalty``, ``feedback`` and ``reference_points`` for those of them its
-  ``__init__`` accepts
-  (``roi_penalty="soft"`` on a box, where the optimiser needs gradients);
+  ``roi``, ``feedback`` and ``reference_points`` for those of them its ``__init__`` accepts;
 - a ``functools.partial`` of such a class (its keywords are the options);
 - a **factory**, any other callable ``(model, context) -> AcquisitionFunction``, with the
   :class:`AcquisitionContext` of the trial;
@@ -27,8 +25,9 @@ Everything that chooses the next action (:class:`~roial_torch.loop.ROIAL`, a stu
 
 **The region of interest.** The loop restricts every acquisition to the ROI
 :math:`\mu + \lambda\sigma > b_1` unless the spec says otherwise (``"information-gain"`` and
-``"random"`` do): an acquisition that takes ``roi_lambda`` applies it itself, for any other the
-discrete maximiser filters the candidates (:func:`roial_torch.optim.maximize_discrete`).
+``"random"`` do): the optimisers filter the candidates by the context's
+:class:`~roial_torch.acquisition.RegionOfInterest` (:func:`roial_torch.optim.maximize_discrete`).
+An acquisition never applies it; one whose value depends on the region takes ``roi``.
 
 Example:
     >>> from botorch.acquisition import UpperConfidenceBound
@@ -52,6 +51,7 @@ from torch import Tensor
 
 from roial_torch.acquisition.baselines import RandomSelection, ROIUncertaintySampling
 from roial_torch.acquisition.information_gain import ROIInformationGain
+from roial_torch.acquisition.region_of_interest import RegionOfInterest
 from roial_torch.acquisition.variance import ROIExpectedLabelErrorReduction, ROIIntegratedVarianceReduction
 from roial_torch.vocabulary import ACQUISITION_NAMES, FEEDBACK_KINDS, FeedbackKind
 
@@ -66,9 +66,8 @@ class AcquisitionContext:
         trial_index: The trial the acquisition chooses for (from 0).
         previous_X: ``1 x d`` previous trial's action in the model's input space (the unit
             cube in the loop), or ``None`` (first trial).
-        roi_lambda: ``lambda`` of the region of interest, or ``None`` (no ROI).
-        roi_penalty: ``"hard"`` for discrete candidates, ``"soft"`` for a gradient-based
-            optimiser on a box.
+        roi: The region of interest the trial's candidates are restricted to, or ``None``
+            (no ROI); an acquisition whose value depends on the region gets it.
         feedback: The feedback the trial asks for.
         seed: A seed derived from the loop's seed and the trial (for randomised rules).
         num_trials: Trials answered so far (training and validation).
@@ -79,8 +78,7 @@ class AcquisitionContext:
 
     trial_index: int = 0
     previous_X: Tensor | None = None
-    roi_lambda: float | None = None
-    roi_penalty: str = "hard"
+    roi: RegionOfInterest | None = None
     feedback: tuple[FeedbackKind, ...] = FEEDBACK_KINDS
     seed: int = 0
     num_trials: int = 0
@@ -114,9 +112,9 @@ class AcquisitionSpec:
     options: Mapping[str, Any] = field(default_factory=dict)
 
     def build(self, model: Model, context: AcquisitionContext) -> AcquisitionFunction:
-        """The acquisition for one trial (``context.roi_lambda`` cleared when the ROI does not apply)."""
+        """The acquisition for one trial (``context.roi`` cleared when the ROI does not apply)."""
         if not self.uses_roi:
-            context = context.replace(roi_lambda=None)
+            context = context.replace(roi=None)
         acq = self.factory(model, context)
         if not isinstance(acq, AcquisitionFunction):
             raise TypeError(
@@ -126,14 +124,11 @@ class AcquisitionSpec:
 
 
 def _information_gain(model: Model, ctx: AcquisitionContext) -> ROIInformationGain:
-    return ROIInformationGain(
-        model, previous_X=ctx.previous_X, feedback=ctx.feedback, roi_lambda=ctx.roi_lambda,
-        roi_penalty=ctx.roi_penalty,
-    )
+    return ROIInformationGain(model, previous_X=ctx.previous_X, feedback=ctx.feedback)
 
 
 def _roi_uncertainty(model: Model, ctx: AcquisitionContext) -> ROIUncertaintySampling:
-    return ROIUncertaintySampling(model, roi_lambda=ctx.roi_lambda, roi_penalty=ctx.roi_penalty)
+    return ROIUncertaintySampling(model)
 
 
 def _random(model: Model, ctx: AcquisitionContext) -> RandomSelection:
@@ -143,10 +138,7 @@ def _random(model: Model, ctx: AcquisitionContext) -> RandomSelection:
 def _look_ahead(cls: type, **options: Any) -> AcquisitionFactory:
     def factory(model: Model, ctx: AcquisitionContext) -> AcquisitionFunction:
         reference = ctx.reference_points if ctx.reference_points is not None else model.datapoints
-        return cls(
-            model, reference, ctx.previous_X, feedback=ctx.feedback, roi_lambda=ctx.roi_lambda,
-            roi_penalty=ctx.roi_penalty, **options,
-        )
+        return cls(model, reference, ctx.previous_X, feedback=ctx.feedback, roi=ctx.roi, **options)
 
     return factory
 
@@ -184,7 +176,7 @@ def _accepted(cls: type, names: Sequence[str]) -> set[str]:
 
 
 def _class_factory(cls: type, options: Mapping[str, Any]) -> AcquisitionFactory:
-    accepted = _accepted(cls, ("previous_X", "roi_lambda", "roi_penalty", "feedback", "reference_points"))
+    accepted = _accepted(cls, ("previous_X", "roi", "feedback", "reference_points"))
     clash = sorted(set(options) & accepted)
     if clash:
         raise ValueError(
@@ -196,10 +188,8 @@ def _class_factory(cls: type, options: Mapping[str, Any]) -> AcquisitionFactory:
         kwargs = dict(options)
         if "previous_X" in accepted and ctx.previous_X is not None:
             kwargs["previous_X"] = ctx.previous_X
-        if "roi_lambda" in accepted:
-            kwargs["roi_lambda"] = ctx.roi_lambda
-            if "roi_penalty" in accepted and ctx.roi_lambda is not None:
-                kwargs["roi_penalty"] = ctx.roi_penalty
+        if "roi" in accepted:
+            kwargs["roi"] = ctx.roi
         if "feedback" in accepted:
             kwargs["feedback"] = ctx.feedback
         if "reference_points" in accepted and ctx.reference_points is not None:

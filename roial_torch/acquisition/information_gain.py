@@ -1,4 +1,4 @@
-r"""ROIAL's acquisition: the information gain of a query, restricted to the region of interest."""
+r"""ROIAL's acquisition: the information gain of a query (the optimisers restrict it to the region of interest)."""
 
 from __future__ import annotations
 
@@ -14,11 +14,12 @@ from roial_torch.acquisition.information import (
     ordinal_information,
     ordinal_preference_information,
 )
-from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction, roi_batch_mode
+from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction, RegionOfInterest, roi_batch_mode
 from roial_torch.vocabulary import FEEDBACK_KINDS, LINKS, check_feedback
 
+
 class ROIInformationGain(ROIAcquisitionFunction):
-    r"""Mutual information between the utility and the feedback on a query, within the ROI.
+    r"""Mutual information between the utility and the feedback on a query.
 
     For a candidate :math:`x`, the previous trial's action :math:`x_p` and outcomes
     :math:`y` (ordinal label of :math:`x`) and :math:`s` (preference between :math:`x` and
@@ -31,10 +32,12 @@ class ROIInformationGain(ROIAcquisitionFunction):
     numerics are :func:`~roial_torch.acquisition.information.ordinal_preference_information`
     and :func:`~roial_torch.acquisition.information.ordinal_information`; ``forward`` only
     builds that posterior (one ``model.posterior`` call over the ``q = 2`` joint
-    ``[x, x_p]``) and applies the region-of-interest rule of
-    :class:`~roial_torch.acquisition.region_of_interest.ROIAcquisitionFunction`
-    (``roi_lambda=None``: none; ``"hard"``: :math:`-\infty` outside; ``"soft"``: a smooth
-    log-penalty for ``optimize_acqf``).
+    ``[x, x_p]``). ROIAL maximises it over the candidates inside the region of interest: the
+    optimisers apply the region (:func:`~roial_torch.optim.maximize_discrete`, or the wrappers
+    :class:`~roial_torch.acquisition.ROIRestrictedAcquisitionFunction` for
+    ``optimize_acqf_discrete`` and :class:`~roial_torch.acquisition.ROIPenalizedAcquisitionFunction`
+    for ``optimize_acqf``), and :meth:`discrete_argmax` finds the maximiser inside a region
+    exactly and fast.
 
     **First trial.** Without ``previous_X`` there is no preference to ask for: only the
     ordinal term is computed and ``"preference"`` in ``feedback`` is dropped silently
@@ -48,17 +51,13 @@ class ROIInformationGain(ROIAcquisitionFunction):
         previous_X: ``1 x d`` (or ``d``) previous action, or ``None`` (first trial).
         feedback: The outcomes the user will be asked for, a subset of
             ``("ordinal", "preference")``.
-        roi_lambda: ROI parameter :math:`\lambda` or ``None`` (no restriction).
-        roi_threshold: Boundary replacing :math:`b_1`.
-        roi_penalty: ``"hard"`` (default, for discrete candidates) or ``"soft"``.
-        roi_temperature: Temperature of the soft penalty (default :math:`c_o`).
 
     Example:
-        >>> acqf = ROIInformationGain(model, previous_X=x_prev, roi_lambda=-0.45)
-        >>> candidates = grid.unsqueeze(-2)  # N x 1 x d
+        >>> acqf = ROIInformationGain(model, previous_X=x_prev)
         >>> with torch.no_grad():
-        ...     info = acqf(candidates)  # N, nats; -inf outside the ROI
-        >>> x_next, _ = optimize_acqf_discrete(acqf, q=1, choices=grid)
+        ...     info = acqf(grid.unsqueeze(-2))  # N x 1 x d in, N values in nats out
+        >>> choice = maximize_discrete(acqf, grid, roi=RegionOfInterest(-0.45))  # inside the ROI
+        >>> x_next = grid[choice.index]
     """
 
     def __init__(
@@ -67,18 +66,8 @@ class ROIInformationGain(ROIAcquisitionFunction):
         previous_X: Tensor | None = None,
         *,
         feedback: str | Sequence[str] = FEEDBACK_KINDS,
-        roi_lambda: float | None = None,
-        roi_threshold: float | None = None,
-        roi_penalty: str = "hard",
-        roi_temperature: float | None = None,
     ) -> None:
-        super().__init__(
-            model,
-            roi_lambda=roi_lambda,
-            roi_threshold=roi_threshold,
-            roi_penalty=roi_penalty,
-            roi_temperature=roi_temperature,
-        )
+        super().__init__(model)
         self.feedback = check_feedback(feedback)
         for which in ("ordinal_likelihood", "preference_likelihood"):
             link = getattr(getattr(model, which, None), "link", None)
@@ -162,29 +151,32 @@ class ROIInformationGain(ROIAcquisitionFunction):
         r"""Information gain at ``batch_shape x 1 x d`` candidates.
 
         Returns:
-            ``batch_shape`` values in nats (:math:`-\infty` outside a hard ROI).
+            ``batch_shape`` values in nats.
         """
         mean, cov = self.joint_posterior(X)
-        margin = self.roi_margin(mean[..., 0], cov[..., 0, 0])
-        return self.restrict_to_roi(
-            lambda inside: self.information(mean, cov) if inside is None else self.information(mean[inside], cov[inside]),
-            margin,
-        )
+        return self.information(mean, cov)
 
     def discrete_argmax(
-        self, X: Tensor, *, chunk_size: int = 8192, incumbent: float = -math.inf
+        self,
+        X: Tensor,
+        *,
+        roi: RegionOfInterest | None = None,
+        chunk_size: int = 8192,
+        incumbent: float = -math.inf,
     ) -> tuple[int | None, float, int]:
-        r"""The best of ``N`` discrete candidates under the hard ROI rule, exactly.
+        r"""The best of ``N`` discrete candidates inside a region of interest, exactly.
 
-        Returns what ``self(X.unsqueeze(-2))`` and its ``argmax`` would give (with
-        ``roi_penalty="hard"``), cheaper (the :class:`~roial_torch.optim.DiscreteArgmax`
-        protocol, which :func:`~roial_torch.optim.maximize_discrete` uses): the joint posterior is computed once for all
-        candidates (also giving the ROI), and with both feedbacks the interaction term is
-        evaluated only where it can matter (see
+        Returns what the ``argmax`` of ``self(X.unsqueeze(-2))`` over the candidates inside
+        ``roi`` would give, cheaper (the :class:`~roial_torch.optim.DiscreteArgmax` protocol,
+        which :func:`~roial_torch.optim.maximize_discrete` uses): the joint posterior is
+        computed once for all candidates (also giving the region's margin), and with both
+        feedbacks the interaction term is evaluated only where it can matter (see
         :func:`~roial_torch.acquisition.information.argmax_ordinal_preference_information`).
 
         Args:
             X: ``N x d`` candidates.
+            roi: The region the maximiser must lie in (``None``: all candidates); its penalty
+                does not matter, the region is a set here.
             chunk_size: Candidates per posterior pass (bounds memory).
             incumbent: A value to beat, the best of candidates scored before (a block of a
                 huge space after others, :func:`~roial_torch.optim.maximize_discrete_blocks`):
@@ -193,9 +185,9 @@ class ROIInformationGain(ROIAcquisitionFunction):
 
         Returns:
             ``(index, value, num_in_roi)``: the maximiser's row in ``X`` (``None`` when no
-            candidate is inside the ROI, or none exceeds the incumbent), its information
-            gain in nats (``-inf`` then), and the number of candidates inside the ROI (``N``
-            without an ROI).
+            candidate is inside the region, or none exceeds the incumbent), its information
+            gain in nats (``-inf`` then), and the number of candidates inside the region
+            (``N`` without one).
         """
         if X.dim() != 2 or X.shape[0] < 1:
             raise ValueError(f"X must be N x d with N >= 1, got shape {tuple(X.shape)}.")
@@ -203,8 +195,10 @@ class ROIInformationGain(ROIAcquisitionFunction):
             parts = [self.joint_posterior(c.unsqueeze(-2)) for c in X.split(chunk_size)]
             mean = torch.cat([p[0] for p in parts])
             cov = torch.cat([p[1] for p in parts])
-            margin = self.roi_margin(mean[..., 0], cov[..., 0, 0])
-            inside = torch.arange(X.shape[0], device=X.device) if margin is None else (margin > 0).nonzero().flatten()
+            if roi is None:
+                inside = torch.arange(X.shape[0], device=X.device)
+            else:
+                inside = (roi.margin(self.model, mean[..., 0], cov[..., 0, 0]) > 0).nonzero().flatten()
             if inside.numel() == 0:
                 return None, -math.inf, 0
             mean, cov = mean[inside], cov[inside]

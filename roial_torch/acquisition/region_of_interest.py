@@ -10,27 +10,64 @@ where :math:`\mu, \sigma^2` are the posterior mean and variance of the latent ut
 "region of avoidance"). A positive :math:`\lambda` is optimistic (uncertain actions are
 kept), a negative one conservative (the paper's simulations use :math:`\lambda = -0.45`,
 its exoskeleton study :math:`+0.45`).
+
+The region is one value, :class:`RegionOfInterest` (:math:`\lambda`, the boundary, hard or
+soft), and the optimisers apply it, as BoTorch hands a constraint to its optimiser rather
+than to the acquisition:
+
+- over **discrete candidates** the hard region filters them:
+  :func:`~roial_torch.optim.maximize_discrete` (which falls back to all candidates, and says
+  so, when none is inside) or, for BoTorch's ``optimize_acqf_discrete``, the wrapper
+  :class:`ROIRestrictedAcquisitionFunction` (:math:`-\infty` outside);
+- on a **box**, ``optimize_acqf`` needs gradients: :class:`ROIPenalizedAcquisitionFunction`
+  (a BoTorch ``PenalizedAcquisitionFunction``) adds the soft log-margin of a soft region and
+  refuses a hard one by name.
+
+An acquisition itself never applies the region; the few whose *value* depends on it (the
+ROI-integrated variance reduction integrates over the estimated region) take the
+:class:`RegionOfInterest` as one argument.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-import os
-import sys
+from dataclasses import dataclass, replace
 from typing import Any, Callable
 
 import torch
+from botorch.acquisition.acquisition import AcquisitionFunction
 from botorch.acquisition.analytic import AnalyticAcquisitionFunction
+from botorch.acquisition.penalized import PenalizedAcquisitionFunction
+from botorch.exceptions.errors import UnsupportedError
 from botorch.models.model import Model
 from botorch.utils.transforms import t_batch_mode_transform
 from torch import Tensor
 
 from roial_torch.likelihoods.links import logsigmoid
 
+__all__ = [
+    "ROI_CHUNK_SIZE",
+    "ROI_PENALTIES",
+    "ROIAcquisitionFunction",
+    "ROIPenalizedAcquisitionFunction",
+    "ROIPenalty",
+    "ROIRestrictedAcquisitionFunction",
+    "RegionOfInterest",
+    "check_candidates",
+    "check_roi_lambda",
+    "region_of_interest",
+    "roi_batch_mode",
+    "roi_margin",
+]
+
 #: Rows per call to ``model.predict`` in :func:`region_of_interest` (bounds the
 #: ``n_data x chunk`` cross-covariance held in memory at once).
 ROI_CHUNK_SIZE = 2**14
+
+#: How a region restricts an acquisition: ``"hard"`` (a set: outside is excluded) or
+#: ``"soft"`` (a smooth log-margin penalty, for gradient-based optimisers).
+ROI_PENALTIES = ("hard", "soft")
 
 
 def check_roi_lambda(roi_lambda, name: str = "roi_lambda") -> float:
@@ -50,16 +87,13 @@ def check_roi_lambda(roi_lambda, name: str = "roi_lambda") -> float:
     return value
 
 
-def roi_threshold(model: Model, threshold=None) -> Tensor:
-    r"""The ROI boundary: ``threshold`` if given, else the model's first threshold :math:`b_1`.
-
-    Returns a 0-dim tensor in the model's dtype and device.
-    """
-    if threshold is None:
-        return model.ordinal_likelihood.thresholds[0]
-    value = check_roi_lambda(threshold, name="threshold")
+def _boundary(model: Model, threshold: float | None) -> Tensor:
+    r"""``threshold`` (a finite float) or the model's first threshold :math:`b_1`, as a 0-dim
+    tensor in the model's dtype and device."""
     ref = model.ordinal_likelihood.thresholds
-    return torch.tensor(value, dtype=ref.dtype, device=ref.device)
+    if threshold is None:
+        return ref[0]
+    return torch.tensor(threshold, dtype=ref.dtype, device=ref.device)
 
 
 def roi_margin(mean: Tensor, variance: Tensor, roi_lambda: float, threshold: Tensor | float) -> Tensor:
@@ -81,6 +115,23 @@ def roi_margin(mean: Tensor, variance: Tensor, roi_lambda: float, threshold: Ten
     return mean + roi_lambda * variance.clamp_min(1e-12).sqrt() - threshold
 
 
+def _check_inputs(model: Model, X: Tensor) -> int:
+    """The model's input dimension ``d``, after refusing an ``X`` that cannot be ``... x d`` actions."""
+    if not torch.is_tensor(X):
+        raise TypeError(f"X must be a tensor, got {type(X).__name__}.")
+    if X.dim() < 2:
+        raise ValueError(
+            f"X must be n x d or batch_shape x q x d, got shape {tuple(X.shape)} "
+            "(for 1-d actions use X.unsqueeze(-1))."
+        )
+    d = model.datapoints.shape[-1]
+    if X.shape[-1] != d:
+        raise ValueError(f"X must have d = {d} columns (the model's input dimension), got {X.shape[-1]}.")
+    if not X.is_floating_point():
+        raise ValueError(f"X must be a floating-point tensor, got dtype {X.dtype}.")
+    return d
+
+
 def region_of_interest(model: Model, X: Tensor, roi_lambda: float, threshold: float | None = None) -> Tensor:
     r"""Boolean mask of the actions inside the region of interest.
 
@@ -91,10 +142,11 @@ def region_of_interest(model: Model, X: Tensor, roi_lambda: float, threshold: fl
     (computed with the model's fast ``predict``, in chunks of :data:`ROI_CHUNK_SIZE` rows, so
     no covariance is formed) and :math:`b_1` = ``model.ordinal_likelihood.thresholds[0]``
     unless ``threshold`` is given. The comparison is strict: an action exactly on the
-    boundary is outside.
+    boundary is outside. The same as ``RegionOfInterest(roi_lambda, threshold=threshold).mask(model, X)``.
 
     When no candidate is inside the ROI, ROIAL falls back to all candidates; that decision
-    belongs to the caller (``mask.any()`` tells).
+    belongs to the caller (``mask.any()`` tells; :func:`~roial_torch.optim.maximize_discrete`
+    makes it and reports it).
 
     Args:
         model: An :class:`~roial_torch.models.OrdinalPreferenceGP` (anything with
@@ -112,19 +164,8 @@ def region_of_interest(model: Model, X: Tensor, roi_lambda: float, threshold: fl
         >>> candidates = grid[mask] if mask.any() else grid
     """
     lam = check_roi_lambda(roi_lambda)
-    b1 = roi_threshold(model, threshold)
-    if not torch.is_tensor(X):
-        raise TypeError(f"X must be a tensor, got {type(X).__name__}.")
-    if X.dim() < 2:
-        raise ValueError(
-            f"X must be n x d or batch_shape x q x d, got shape {tuple(X.shape)} "
-            "(for 1-d actions use X.unsqueeze(-1))."
-        )
-    d = model.datapoints.shape[-1]
-    if X.shape[-1] != d:
-        raise ValueError(f"X must have d = {d} columns (the model's input dimension), got {X.shape[-1]}.")
-    if not X.is_floating_point():
-        raise ValueError(f"X must be a floating-point tensor, got dtype {X.dtype}.")
+    b1 = _boundary(model, None if threshold is None else check_roi_lambda(threshold, "threshold"))
+    d = _check_inputs(model, X)
     flat = X.reshape(-1, d)
     if flat.shape[0] == 0:
         return torch.zeros(X.shape[:-1], dtype=torch.bool, device=X.device)
@@ -136,7 +177,105 @@ def region_of_interest(model: Model, X: Tensor, roi_lambda: float, threshold: fl
     return torch.cat(masks).reshape(X.shape[:-1])
 
 
-ROI_PENALTIES = ("hard", "soft")
+@dataclass(frozen=True)
+class RegionOfInterest:
+    r"""The region of interest :math:`\{x : \mu(x) + \lambda\sigma(x) > b_1\}` of a model, as one value.
+
+    The optimisers apply it (the module docstring): the discrete maximisers filter their
+    candidates by :meth:`mask`, ``optimize_acqf_discrete`` takes an acquisition wrapped in
+    :class:`ROIRestrictedAcquisitionFunction`, ``optimize_acqf`` one wrapped in
+    :class:`ROIPenalizedAcquisitionFunction` (a soft region only). The value holds no model:
+    the boundary :math:`b_1` and the temperature :math:`c_o` are read from the model at every
+    use, so refits are followed.
+
+    **Hard and soft.** A hard region is a set: outside it the acquisition is excluded
+    (:math:`-\infty`). A soft one relaxes it for gradient-based optimisation: the acquisition
+    gets :math:`+ \log \sigma_{\mathrm{logistic}}(m(x) / \tau)` with the margin
+    :math:`m(x) = \mu(x) + \lambda\sigma(x) - b_1` (:meth:`log_penalty`): :math:`\approx 0`
+    well inside, :math:`-\log 2` on the boundary and :math:`\approx m(x)/\tau` (linear, with a
+    gradient pointing back into the region) far outside; as :math:`\tau \to 0` it tends to
+    the hard rule. The default temperature :math:`\tau` is the ordinal noise :math:`c_o`:
+    with the logistic link the penalty is then :math:`\log P(y \ne 0 \mid f = \mu +
+    \lambda\sigma)`, the log-probability that an action of utility :math:`\mu + \lambda\sigma`
+    is *not* rated in the lowest category. The discrete maximisers filter by the region
+    whatever its penalty.
+
+    Args:
+        roi_lambda: :math:`\lambda`, finite (positive: optimistic).
+        threshold: A boundary replacing the model's :math:`b_1` (``None``: the model's first
+            threshold, read at every use).
+        penalty: ``"hard"`` (default) or ``"soft"``.
+        temperature: :math:`\tau > 0` of the soft penalty (``None``: the model's :math:`c_o`).
+
+    Raises:
+        ValueError: for a non-finite ``roi_lambda`` or ``threshold``, an unknown ``penalty``
+            or a non-positive ``temperature``.
+
+    Example:
+        >>> roi = RegionOfInterest(-0.45)
+        >>> inside = roi.mask(model, grid)                             # N booleans
+        >>> choice = maximize_discrete(acqf, grid, roi=roi)            # filtered, fallback reported
+        >>> x, _ = optimize_acqf(ROIPenalizedAcquisitionFunction(acqf, roi.soft()), bounds=bounds,
+        ...                      q=1, num_restarts=4, raw_samples=256)
+    """
+
+    roi_lambda: float
+    threshold: float | None = None
+    penalty: str = "hard"
+    temperature: float | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "roi_lambda", check_roi_lambda(self.roi_lambda))
+        if self.threshold is not None:
+            object.__setattr__(self, "threshold", check_roi_lambda(self.threshold, "threshold"))
+        if self.penalty not in ROI_PENALTIES:
+            raise ValueError(f"penalty must be one of {ROI_PENALTIES}, got {self.penalty!r}.")
+        if self.temperature is not None:
+            tau = check_roi_lambda(self.temperature, "temperature")
+            if tau <= 0:
+                raise ValueError(f"temperature must be positive, got {tau}.")
+            object.__setattr__(self, "temperature", tau)
+
+    @property
+    def is_soft(self) -> bool:
+        """Whether the penalty is ``"soft"``."""
+        return self.penalty == "soft"
+
+    def soft(self, temperature: float | None = None) -> RegionOfInterest:
+        """The same region with the soft penalty (``temperature``: :math:`\\tau`, default this one's)."""
+        return replace(self, penalty="soft", temperature=self.temperature if temperature is None else temperature)
+
+    def hard(self) -> RegionOfInterest:
+        """The same region with the hard penalty."""
+        return replace(self, penalty="hard")
+
+    def boundary(self, model: Model) -> Tensor:
+        r"""The boundary: ``threshold``, or the model's first threshold :math:`b_1` (0-dim tensor)."""
+        return _boundary(model, self.threshold)
+
+    def margin(self, model: Model, mean: Tensor, variance: Tensor) -> Tensor:
+        r"""The margin :math:`\mu + \lambda\sigma - b_1` (:func:`roi_margin`) at marginal ``mean`` and
+        ``variance`` of any shape, positive inside."""
+        return roi_margin(mean, variance, self.roi_lambda, self.boundary(model))
+
+    def margin_at(self, model: Model, X: Tensor) -> Tensor:
+        r"""The margin at ``... x d`` actions, from ``model.predict`` (differentiable in ``X``
+        when ``X.requires_grad``); shape ``X.shape[:-1]``."""
+        d = _check_inputs(model, X)
+        mean, variance = model.predict(X.reshape(-1, d))
+        return self.margin(model, mean, variance).reshape(X.shape[:-1])
+
+    def mask(self, model: Model, X: Tensor) -> Tensor:
+        """Which of the ``... x d`` actions ``X`` are inside (:func:`region_of_interest`), shape ``X.shape[:-1]``."""
+        return region_of_interest(model, X, self.roi_lambda, self.threshold)
+
+    def log_penalty(self, model: Model, margin: Tensor) -> Tensor:
+        r"""The soft penalty :math:`\log \sigma_{\mathrm{logistic}}(m / \tau)` of margins ``m``
+        (:math:`\tau` = ``temperature`` or the model's :math:`c_o`, read now); at most 0."""
+        tau = self.temperature
+        if tau is None:
+            tau = model.ordinal_likelihood.noise.reshape(())
+        return logsigmoid(margin / tau)
 
 
 def check_candidates(X: Tensor) -> None:
@@ -169,7 +308,7 @@ def check_candidates(X: Tensor) -> None:
 
 
 def roi_batch_mode(forward: Callable[[Any, Tensor], Tensor]) -> Callable[[Any, Tensor], Tensor]:
-    """Decorator of ``forward`` for ``q = 1`` ROI acquisitions: :func:`check_candidates`, then
+    """Decorator of ``forward`` for ``q = 1`` acquisitions: :func:`check_candidates`, then
     BoTorch's ``t_batch_mode_transform(expected_q=1)`` (which also applies the model's input
     transforms), so a wrong input is a ``ValueError`` naming it, never a bare ``AssertionError``."""
     transformed = t_batch_mode_transform(expected_q=1)(forward)
@@ -182,154 +321,202 @@ def roi_batch_mode(forward: Callable[[Any, Tensor], Tensor]) -> Callable[[Any, T
     return wrapper
 
 
-#: BoTorch's modules that optimise an acquisition over a box (random-restart initialisation
-#: and the L-BFGS-B candidate generation), which a hard ROI cannot serve.
-_BOX_OPTIMISERS = ("botorch/optim/initializers.py", "botorch/generation/gen.py")
+def _t_batch(X: Tensor) -> Tensor:
+    """Checked ``q = 1`` candidates with a batch dimension (``1 x d`` becomes ``1 x 1 x d``, as in
+    BoTorch's ``t_batch_mode_transform``)."""
+    check_candidates(X)
+    return X.unsqueeze(0) if X.dim() == 2 else X
 
 
-def _called_by_box_optimiser() -> bool:
-    """Whether ``optimize_acqf``'s initialiser or candidate generator is the caller."""
-    frame = sys._getframe(2)
-    for _ in range(12):
-        if frame is None:
-            return False
-        name = frame.f_code.co_filename.replace(os.sep, "/")
-        if name.endswith(_BOX_OPTIMISERS):
-            return True
-        frame = frame.f_back
-    return False
+def _refuse_pending(owner: Any, X_pending: Tensor | None) -> None:
+    if X_pending is not None:
+        raise UnsupportedError(
+            f"{type(owner).__name__} chooses one action at a time (q = 1) and cannot account for "
+            "pending points (X_pending); optimise with q=1."
+        )
 
 
 class ROIAcquisitionFunction(AnalyticAcquisitionFunction):
-    r"""Base class of the analytic acquisition functions restricted to the ROI.
+    r"""Base class of ROIAL's analytic acquisitions, which choose one action at a time (``q = 1``).
 
-    **Extending it.** A subclass computes a score :math:`a(x)` in ``forward`` (decorated with
-    :func:`roi_batch_mode`) and hands it to :meth:`restrict_to_roi` together with the ROI
-    margin :meth:`roi_margin` :math:`m(x) = \mu(x) + \lambda\sigma(x) - b_1`. Its ``__init__``
-    takes ``roi_lambda``, ``roi_penalty`` (and the other ``roi_*`` keywords) and passes them on;
-    :class:`~roial_torch.loop.ROIAL` then supplies them (``roi_penalty="soft"`` on a box,
-    where ``optimize_acqf`` needs gradients). The ROI rule:
+    **Extending it.** A subclass computes its score :math:`a(x)` in ``forward``, decorated
+    with :func:`roi_batch_mode` (``batch_shape x 1 x d`` in, ``batch_shape`` out; malformed
+    inputs refused by name). It does not apply the region of interest: whoever optimises it
+    does (:class:`~roial_torch.loop.ROIAL` and :func:`~roial_torch.optim.maximize_discrete`
+    filter the candidates; for BoTorch's optimisers wrap it in
+    :class:`ROIRestrictedAcquisitionFunction` over discrete candidates or
+    :class:`ROIPenalizedAcquisitionFunction` on a box). An acquisition whose *value* depends
+    on the region (it integrates over it, say) takes ``roi`` (a :class:`RegionOfInterest` or
+    ``None``) in its ``__init__``, and the loop passes the region it uses.
 
-    - ``roi_lambda=None``: no restriction, the value is :math:`a(x)`.
-    - ``roi_penalty="hard"`` (default): :math:`a(x)` inside the ROI (:math:`m(x) > 0`) and
-      :math:`-\infty` outside, so ``optimize_acqf_discrete`` never picks an outside
-      candidate (unless every candidate is outside; check :func:`region_of_interest` first
-      and fall back to ``roi_lambda=None``, as ROIAL does). The score is computed only
-      for the candidates inside. Use it for discrete candidate sets; on a box it has no
-      gradient and ``optimize_acqf`` refuses it with an error naming ``roi_penalty="soft"``.
-    - ``roi_penalty="soft"``: :math:`a(x) + \log \sigma_{\mathrm{logistic}}(m(x) / \tau)`, a
-      smooth relaxation of the hard rule for gradient-based optimisation
-      (``optimize_acqf``): the penalty is :math:`\approx 0` well inside the ROI,
-      :math:`-\log 2` on its boundary and :math:`\approx m(x)/\tau` (linear, with a
-      gradient pointing back into the ROI) far outside; as :math:`\tau \to 0` it tends to
-      the hard rule. The default temperature :math:`\tau` is the ordinal noise
-      :math:`c_o` (read at every call): with the logistic link the penalty is then
-      :math:`\log P(y \ne 0 \mid f = \mu + \lambda\sigma)`, the log-probability that an
-      action of utility :math:`\mu + \lambda\sigma` is *not* rated in the lowest category.
-
-    These acquisitions choose one action at a time (``q = 1``): pending points
-    (``X_pending``, ``optimize_acqf(..., q > 1, sequential=True)``) are refused.
+    Pending points (``X_pending``, ``optimize_acqf(..., q > 1, sequential=True)``) are
+    refused.
 
     Args:
         model: An :class:`~roial_torch.models.OrdinalPreferenceGP` (any model with
-            ``posterior``, ``predict`` and an ``ordinal_likelihood`` for the ROI).
-        roi_lambda: ROI parameter :math:`\lambda` (finite), or ``None`` for no restriction.
-        roi_threshold: Boundary replacing :math:`b_1` (default: the model's first threshold,
-            read at every call).
-        roi_penalty: ``"hard"`` or ``"soft"``.
-        roi_temperature: :math:`\tau > 0` of the soft penalty (default :math:`c_o`).
+            ``posterior``; ``predict`` and an ``ordinal_likelihood`` for the ROI).
 
     Example:
-        An ROI-restricted upper confidence bound:
+        An upper confidence bound, then restricted to the ROI for BoTorch's discrete optimiser:
 
-        >>> class ROIUpperConfidenceBound(ROIAcquisitionFunction):
-        ...     def __init__(self, model, *, beta=2.0, **roi):
-        ...         super().__init__(model, **roi)
+        >>> class UCB(ROIAcquisitionFunction):
+        ...     def __init__(self, model, *, beta=2.0):
+        ...         super().__init__(model)
         ...         self.beta = beta
         ...
         ...     @roi_batch_mode
         ...     def forward(self, X):
         ...         mean, variance = self.model.predict(X[..., 0, :])
-        ...         ucb = mean + self.beta**0.5 * variance.sqrt()
-        ...         return self.restrict_to_roi(
-        ...             lambda inside: ucb if inside is None else ucb[inside],
-        ...             self.roi_margin(mean, variance),
-        ...         )
+        ...         return mean + self.beta**0.5 * variance.sqrt()
+        >>> acqf = ROIRestrictedAcquisitionFunction(UCB(model), RegionOfInterest(-0.45))
+        >>> x_next, _ = optimize_acqf_discrete(acqf, q=1, choices=grid)
     """
 
-    def __init__(
-        self,
-        model: Model,
-        *,
-        roi_lambda: float | None = None,
-        roi_threshold: float | None = None,
-        roi_penalty: str = "hard",
-        roi_temperature: float | None = None,
-    ) -> None:
+    def __init__(self, model: Model) -> None:
         super().__init__(model=model)
-        self.roi_lambda = None if roi_lambda is None else check_roi_lambda(roi_lambda)
-        self.roi_threshold = None if roi_threshold is None else check_roi_lambda(roi_threshold, "roi_threshold")
-        if roi_penalty not in ROI_PENALTIES:
-            raise ValueError(f"roi_penalty must be one of {ROI_PENALTIES}, got {roi_penalty!r}.")
-        self.roi_penalty = roi_penalty
-        if roi_temperature is not None:
-            roi_temperature = check_roi_lambda(roi_temperature, "roi_temperature")
-            if roi_temperature <= 0:
-                raise ValueError(f"roi_temperature must be positive, got {roi_temperature}.")
-        self.roi_temperature = roi_temperature
         self.X_pending = None
 
     def set_X_pending(self, X_pending: Tensor | None = None) -> None:
         """Pending points are not supported (one action at a time); ``None`` is accepted."""
-        if X_pending is not None:
-            from botorch.exceptions.errors import UnsupportedError
-
-            raise UnsupportedError(
-                f"{type(self).__name__} chooses one action at a time (q = 1) and cannot account for "
-                "pending points (X_pending); optimise with q=1."
-            )
+        _refuse_pending(self, X_pending)
         self.X_pending = None
 
-    def roi_margin(self, mean: Tensor, variance: Tensor) -> Tensor | None:
-        r"""The ROI margin :math:`\mu + \lambda\sigma - b_1` (:func:`roi_margin`) at marginal
-        ``mean`` / ``variance`` of any shape; ``None`` without an ROI (``roi_lambda=None``)."""
-        if self.roi_lambda is None:
-            return None
-        return roi_margin(mean, variance, self.roi_lambda, roi_threshold(self.model, self.roi_threshold))
 
-    def restrict_to_roi(self, score: Callable[[Tensor | None], Tensor], margin: Tensor | None) -> Tensor:
-        r"""Apply the ROI rule (the class docstring) to ``score``.
+def _check_roi(roi: Any) -> RegionOfInterest:
+    if not isinstance(roi, RegionOfInterest):
+        raise TypeError(f"roi must be a RegionOfInterest, got {type(roi).__name__}.")
+    return roi
 
-        Args:
-            score: Computes the unrestricted values; called with ``None`` (all candidates,
-                returns ``batch_shape``) or with a boolean ``batch_shape`` mask (returns the
-                values at the masked candidates only, ``k``), so that an expensive score is
-                computed only inside a hard ROI.
-            margin: ``batch_shape`` ROI margins from :meth:`roi_margin`, or ``None`` (no
-                restriction).
 
-        Returns:
-            ``batch_shape`` values.
+def _hard_on_a_box(name: str) -> str:
+    return (
+        f"{name} restricted to a hard region of interest is -inf outside it and has no gradient there: it "
+        "cannot be optimised over a box with optimize_acqf. For optimize_acqf use "
+        "ROIPenalizedAcquisitionFunction(acqf, roi.soft()) (a soft region, RegionOfInterest(..., "
+        "penalty='soft')); keep the hard region for discrete candidates (optimize_acqf_discrete with "
+        "ROIRestrictedAcquisitionFunction, or roial_torch.optim.maximize_discrete)."
+    )
 
-        Raises:
-            ValueError: for a hard ROI under gradient-based optimisation (``optimize_acqf``),
-                which needs ``roi_penalty="soft"``.
-        """
-        if margin is None:
-            return score(None)
-        if self.roi_penalty == "soft":
-            tau = self.roi_temperature
-            if tau is None:
-                tau = self.model.ordinal_likelihood.noise.reshape(())
-            return score(None) + logsigmoid(margin / tau)
-        inside = margin > 0
-        if _called_by_box_optimiser():
+
+class ROIRestrictedAcquisitionFunction(AcquisitionFunction):
+    r"""An acquisition restricted to a hard region of interest, for discrete candidates.
+
+    .. math::
+        a_{\mathcal{R}}(x) = a(x) \text{ if } \mu(x) + \lambda\sigma(x) > b_1, \qquad -\infty \text{ otherwise},
+
+    so BoTorch's ``optimize_acqf_discrete`` picks a candidate inside the region (unless none
+    is: then every value is :math:`-\infty`; check ``roi.mask(model, choices).any()`` first,
+    or use :func:`~roial_torch.optim.maximize_discrete`, which falls back to all candidates
+    and says so). The raw acquisition is evaluated at the candidates inside only. It has no
+    gradient: an input that requires one (``optimize_acqf`` on a box) is refused, naming
+    :class:`ROIPenalizedAcquisitionFunction`.
+
+    Args:
+        raw_acqf: Any ``q = 1`` acquisition.
+        roi: A hard :class:`RegionOfInterest`.
+        model: The model whose region it is (default: ``raw_acqf.model``).
+
+    Raises:
+        ValueError: for a soft region (it belongs to :class:`ROIPenalizedAcquisitionFunction`).
+
+    Example:
+        >>> acqf = ROIRestrictedAcquisitionFunction(UpperConfidenceBound(model, beta=4.0), RegionOfInterest(-0.45))
+        >>> x_next, value = optimize_acqf_discrete(acqf, q=1, choices=grid)
+    """
+
+    def __init__(self, raw_acqf: AcquisitionFunction, roi: RegionOfInterest, *, model: Model | None = None) -> None:
+        roi = _check_roi(roi)
+        if roi.is_soft:
             raise ValueError(
-                f"{type(self).__name__} with roi_penalty='hard' is -inf outside the region of interest and has "
-                "no gradient there: it cannot be optimised over a box with optimize_acqf. Use "
-                "roi_penalty='soft' for optimize_acqf, or the hard rule with optimize_acqf_discrete."
+                "ROIRestrictedAcquisitionFunction applies a hard region (-inf outside); a soft region is a "
+                "penalty for gradient-based optimisers: use ROIPenalizedAcquisitionFunction, or roi.hard()."
             )
-        out = torch.full(margin.shape, -math.inf, dtype=margin.dtype, device=margin.device)
+        super().__init__(model=raw_acqf.model if model is None else model)
+        self.raw_acqf = raw_acqf
+        self.roi = roi
+
+    def forward(self, X: Tensor) -> Tensor:
+        r"""Values at ``batch_shape x 1 x d`` candidates, :math:`-\infty` outside the region (``batch_shape``)."""
+        X = _t_batch(X)
+        if X.requires_grad:
+            raise ValueError(_hard_on_a_box(type(self.raw_acqf).__name__))
+        inside = self.roi.mask(self.model, X)[..., 0]
+        out = torch.full(inside.shape, -math.inf, dtype=X.dtype, device=X.device)
         if inside.any():
-            out = out.index_put((inside,), score(inside).to(out))
+            out[inside] = self.raw_acqf(X[inside]).to(out)
         return out
+
+    @property
+    def X_pending(self) -> Tensor | None:
+        return self.raw_acqf.X_pending
+
+    def set_X_pending(self, X_pending: Tensor | None = None) -> None:
+        """The raw acquisition's rule (ROIAL's acquisitions refuse pending points)."""
+        self.raw_acqf.set_X_pending(X_pending)
+
+
+class ROIPenalty(torch.nn.Module):
+    r"""The soft region's penalty :math:`-\log \sigma_{\mathrm{logistic}}(m(x) / \tau) \ge 0`
+    (:meth:`RegionOfInterest.log_penalty`), a ``penalty_func`` of BoTorch's
+    ``PenalizedAcquisitionFunction``.
+
+    Args:
+        model: The model whose region it is.
+        roi: A :class:`RegionOfInterest` (its temperature is used, whatever its penalty).
+    """
+
+    def __init__(self, model: Model, roi: RegionOfInterest) -> None:
+        super().__init__()
+        self.model = model
+        self.roi = _check_roi(roi)
+
+    def forward(self, X: Tensor) -> Tensor:
+        """Penalties at ``batch_shape x 1 x d`` inputs, shape ``batch_shape`` (differentiable)."""
+        X = _t_batch(X)
+        return -self.roi.log_penalty(self.model, self.roi.margin_at(self.model, X[..., 0, :]))
+
+
+class ROIPenalizedAcquisitionFunction(PenalizedAcquisitionFunction):
+    r"""An acquisition with the soft region-of-interest penalty, for ``optimize_acqf`` on a box.
+
+    .. math::
+        a_{\mathcal{R}}(x) = a(x) + \log \sigma_{\mathrm{logistic}}\big(m(x) / \tau\big),
+        \qquad m(x) = \mu(x) + \lambda\sigma(x) - b_1,
+
+    BoTorch's ``PenalizedAcquisitionFunction`` with :class:`ROIPenalty` and regularisation
+    parameter 1: smooth wherever :math:`a` is, about :math:`a(x)` well inside the region, a
+    gradient pointing back into it outside (:class:`RegionOfInterest` describes the penalty).
+    A hard region is refused: it has no gradient.
+
+    Args:
+        raw_acqf: A differentiable ``q = 1`` acquisition.
+        roi: A soft :class:`RegionOfInterest` (``roi.soft()``).
+        model: The model whose region it is (default: ``raw_acqf.model``).
+
+    Raises:
+        ValueError: for a hard region, naming the soft one and the discrete route.
+
+    Example:
+        >>> roi = RegionOfInterest(-0.45, penalty="soft")
+        >>> acqf = ROIPenalizedAcquisitionFunction(ROIInformationGain(model, x_prev), roi)
+        >>> x_next, _ = optimize_acqf(acqf, bounds=bounds, q=1, num_restarts=4, raw_samples=256)
+    """
+
+    def __init__(self, raw_acqf: AcquisitionFunction, roi: RegionOfInterest, *, model: Model | None = None) -> None:
+        roi = _check_roi(roi)
+        if not roi.is_soft:
+            raise ValueError(_hard_on_a_box(type(raw_acqf).__name__))
+        super().__init__(
+            raw_acqf=raw_acqf,
+            penalty_func=ROIPenalty(raw_acqf.model if model is None else model, roi),
+            regularization_parameter=1.0,
+        )
+        self.roi = roi
+
+    def forward(self, X: Tensor) -> Tensor:
+        r"""Penalised values at ``batch_shape x 1 x d`` inputs, shape ``batch_shape``."""
+        return super().forward(_t_batch(X))
+
+    def set_X_pending(self, X_pending: Tensor | None = None) -> None:
+        """The raw acquisition's rule (ROIAL's acquisitions refuse pending points)."""
+        self.raw_acqf.set_X_pending(X_pending)

@@ -40,7 +40,7 @@ from botorch.utils.probability.bvn import bvnu
 from botorch.utils.probability.utils import ndtr
 from torch import Tensor
 
-from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction, region_of_interest, roi_batch_mode
+from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction, RegionOfInterest, roi_batch_mode
 from roial_torch.vocabulary import FEEDBACK_KINDS, check_feedback
 
 __all__ = [
@@ -106,26 +106,21 @@ class _LookAhead(ROIAcquisitionFunction):
         previous_X: Tensor | None = None,
         *,
         feedback: str | Sequence[str] = FEEDBACK_KINDS,
-        reference_roi_lambda: float | None = None,
+        roi: RegionOfInterest | None = None,
         num_reference: int | None = None,
-        roi_lambda: float | None = None,
-        roi_threshold: float | None = None,
-        roi_penalty: str = "hard",
-        roi_temperature: float | None = None,
     ) -> None:
-        super().__init__(
-            model, roi_lambda=roi_lambda, roi_threshold=roi_threshold, roi_penalty=roi_penalty,
-            roi_temperature=roi_temperature,
-        )
+        super().__init__(model)
         self.feedback = check_feedback(feedback)
         R = torch.as_tensor(reference_points).to(model.datapoints)
         if R.dim() != 2 or R.shape[0] < 1 or R.shape[-1] != model.datapoints.shape[-1]:
             raise ValueError(f"reference_points must be m x d, got shape {tuple(R.shape)}.")
-        lam = roi_lambda if reference_roi_lambda is None else reference_roi_lambda
-        if lam is not None:
-            inside = region_of_interest(model, R, lam)
+        if roi is not None:
+            if not isinstance(roi, RegionOfInterest):
+                raise TypeError(f"roi must be a RegionOfInterest or None, got {type(roi).__name__}.")
+            inside = roi.mask(model, R)
             if inside.any():
                 R = R[inside]
+        self.roi = roi
         if num_reference is not None:
             R = R[: int(num_reference)]
         self.register_buffer("reference_points", R)
@@ -190,28 +185,37 @@ class _LookAhead(ROIAcquisitionFunction):
 
 class ROIIntegratedVarianceReduction(_LookAhead):
     r"""Mean posterior-variance reduction over the reference actions in the estimated ROI
-    (the module docstring), restricted to the ROI like every :class:`ROIAcquisitionFunction`.
+    (the module docstring).
+
+    The value depends on the region through the reference actions it averages over; the
+    candidates are restricted to the region by whoever optimises it (the loop passes the same
+    region to both).
 
     Args:
         model: An :class:`~roial_torch.models.OrdinalPreferenceGP`.
         reference_points: ``m x d`` actions whose variance counts (e.g. the candidates).
         previous_X: ``1 x d`` previous action (the preference term), or ``None``.
         feedback: Feedback of a trial.
-        reference_roi_lambda: ``lambda`` of the ROI the reference actions are restricted to
-            (default ``roi_lambda``; neither: all reference actions).
-        roi_lambda, roi_threshold, roi_penalty, roi_temperature: The candidates' ROI rule.
+        roi: The :class:`~roial_torch.acquisition.RegionOfInterest` the reference actions are
+            restricted to (all of them when none is inside it); ``None``: all reference actions.
+        num_reference: Keep only the first this many reference actions (after the region).
+
+    Example:
+        >>> roi = RegionOfInterest(-0.45)
+        >>> acqf = ROIIntegratedVarianceReduction(model, grid, x_prev, roi=roi)
+        >>> choice = maximize_discrete(acqf, grid, roi=roi)
     """
 
     @roi_batch_mode
     def forward(self, X: Tensor) -> Tensor:
-        delta, mean, var = self.variance_reduction(X[..., 0, :])
-        value = delta.mean(-1)
-        return self.restrict_to_roi(lambda inside: value if inside is None else value[inside], self.roi_margin(mean, var))
+        delta, _, _ = self.variance_reduction(X[..., 0, :])
+        return delta.mean(-1)
 
 
 class ROIExpectedLabelErrorReduction(_LookAhead):
     r"""Expected reduction of the absolute label error over the reference actions in the
     estimated ROI (the module docstring). Arguments as :class:`ROIIntegratedVarianceReduction`."""
+
 
     def _current_error(self) -> Tensor:
         b = self.model.ordinal_likelihood.thresholds
@@ -220,7 +224,7 @@ class ROIExpectedLabelErrorReduction(_LookAhead):
 
     @roi_batch_mode
     def forward(self, X: Tensor) -> Tensor:
-        delta, mean, var = self.variance_reduction(X[..., 0, :])
+        delta, _, _ = self.variance_reduction(X[..., 0, :])
         b = self.model.ordinal_likelihood.thresholds
         m = self.reference_mean.unsqueeze(-1) - b  # m x (r-1)
         sd = self.reference_variance.sqrt().unsqueeze(-1)
@@ -229,5 +233,4 @@ class ROIExpectedLabelErrorReduction(_LookAhead):
         a = -m / dsd
         c = (-m / sd).expand_as(a)
         after = ndtr(a) + ndtr(c) - 2 * bvnu(rho.expand_as(a), -a, -c)
-        value = (self._current_error() - after.sum(-1)).mean(-1)
-        return self.restrict_to_roi(lambda inside: value if inside is None else value[inside], self.roi_margin(mean, var))
+        return (self._current_error() - after.sum(-1)).mean(-1)

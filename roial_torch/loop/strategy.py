@@ -25,7 +25,6 @@ Example:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -34,7 +33,7 @@ import torch
 from torch import Tensor
 
 from roial_torch.acquisition.factory import AcquisitionContext, AcquisitionSpec, resolve_acquisition
-from roial_torch.acquisition.region_of_interest import region_of_interest
+from roial_torch.acquisition.region_of_interest import RegionOfInterest
 from roial_torch.loop.candidates import (
     DEFAULT_BLOCK_SIZE,
     DEFAULT_MAX_CANDIDATES,
@@ -46,7 +45,7 @@ from roial_torch.loop.candidates import (
 from roial_torch.loop.history import TrialHistory
 from roial_torch.loop.seeds import derived_seed, generator
 from roial_torch.loop.validation import predict_labels, validation_plan
-from roial_torch.optim import maximize_discrete, maximize_discrete_blocks, polish_on_box, score_candidates
+from roial_torch.optim import maximize_discrete, maximize_discrete_blocks, maximize_on_box
 from roial_torch.presets import Preset
 from roial_torch.spaces import ActionSpace
 from roial_torch.vocabulary import FeedbackKind, Phase, Suggestion
@@ -162,12 +161,14 @@ class RandomStep:
 class AcquisitionStep:
     r"""The maximiser of an acquisition over the trial's candidates, within the ROI.
 
-    Candidates (:mod:`roial_torch.loop.candidates`): the whole finite space, or ``M`` random
-    unsampled actions plus the sampled ones; on a box, ``M`` random points plus the sampled
-    ones, the best ``polish_starts`` of them refined by L-BFGS-B (``optimize_acqf``, with the
-    acquisition's soft ROI penalty where it has one) and the result kept only if it is inside
-    the ROI and better. Without a model (no training answer yet) the step proposes a random
-    action.
+    The step only chooses the candidates and the optimiser; the optimiser
+    (:mod:`roial_torch.optim`) applies the region of interest, reports the fallback and polishes
+    on a box. Candidates (:mod:`roial_torch.loop.candidates`): the whole finite space, or ``M``
+    random unsampled actions plus the sampled ones, maximised by
+    :func:`~roial_torch.optim.maximize_discrete`; on a box, ``M`` random points plus the
+    sampled ones, maximised by :func:`~roial_torch.optim.maximize_on_box` (the best
+    ``polish_starts`` of them refined by L-BFGS-B on the soft relaxation of the ROI). Without
+    a model (no training answer yet) the step proposes a random action.
 
     **Huge finite spaces.** More than ``block_size`` finite candidates are scored block by
     block (:func:`~roial_torch.optim.maximize_discrete_blocks`): each block's actions are
@@ -175,12 +176,14 @@ class AcquisitionStep:
     and the best is kept across blocks (the information gain prunes a block by the best value
     before it). ``max_candidates=None`` with ``subset_size="all"`` scores every action of any
     finite space this way, e.g. all 10^6 of ``unit_grid(6, 10)`` in memory bounded by the
-    block size. Up to ``block_size`` candidates are scored in one pass, as before.
+    block size. Up to ``block_size`` candidates are scored in one pass.
 
-    The region of interest :math:`\mu + \lambda\sigma > b_1` (``lambda`` from the loop's
-    settings) restricts the candidates of every acquisition whose spec uses it; when no
-    candidate is inside, all candidates are scored with the acquisition built without the
-    ROI, and the suggestion says so (``roi_fallback=True``).
+    The region of interest :math:`\mu + \lambda\sigma > b_1` (a
+    :class:`~roial_torch.acquisition.RegionOfInterest` with ``lambda`` from the loop's
+    settings) restricts the candidates of every acquisition whose spec uses it, and is passed
+    to an acquisition whose value depends on it; when no candidate is inside, all candidates
+    are scored with the acquisition built without the ROI, and the suggestion says so
+    (``roi_fallback=True``).
 
     Args:
         acquisition: Anything :func:`~roial_torch.acquisition.factory.resolve_acquisition`
@@ -243,7 +246,7 @@ class AcquisitionStep:
         actx = AcquisitionContext(
             trial_index=n,
             previous_X=None if prev is None else prev.unsqueeze(0),
-            roi_lambda=context.settings.roi_lambda,
+            roi=self._roi(context),
             feedback=context.feedback,
             seed=derived_seed(context.seed, "acquisition", n),
             num_trials=history.num_trials,
@@ -260,33 +263,27 @@ class AcquisitionStep:
         reference = reference_points(U, generator(context.seed, "reference", n))
         return self._box(context, actx.replace(reference_points=reference), U)
 
-    def _roi(self, context: GenerationContext) -> float | None:
-        return context.settings.roi_lambda if self.spec.uses_roi else None
+    def _roi(self, context: GenerationContext) -> RegionOfInterest | None:
+        lam = context.settings.roi_lambda
+        return RegionOfInterest(lam) if self.spec.uses_roi and lam is not None else None
 
     def _discrete(self, context: GenerationContext, actx: AcquisitionContext, idx: Tensor | None) -> Suggestion:
         """The best of the finite candidates ``idx`` (indices into the space; ``None``: all)."""
-        model, lam, history = context.model, self._roi(context), context.history
+        model, roi, history = context.model, actx.roi, context.history
         num = context.space.size if idx is None else idx.numel()
+        acquisition = self.spec.build(model, actx)
+        kw = dict(roi=roi, model=model, fallback_acquisition=lambda: self.spec.build(model, actx.replace(roi=None)))
         if num <= self.block_size:  # one pass over the materialised candidates
             U = history.unit_candidates if idx is None else history.unit_candidates_at(idx)
-
-            def choose(acq, roi):
-                return maximize_discrete(acq, U, model=model, roi_lambda=roi)
+            choice = maximize_discrete(acquisition, U, **kw)
         else:  # block by block: a block's actions from their indices
 
             def points(rows: Tensor) -> Tensor:
                 return history.unit_candidates_at(rows if idx is None else idx[rows])
 
-            def choose(acq, roi):
-                return maximize_discrete_blocks(acq, points, num, block_size=self.block_size, model=model,
-                                                roi_lambda=roi)
-
-        choice = choose(self.spec.build(model, actx), lam)
-        fallback = choice.index is None
-        if fallback:  # no candidate inside the ROI: all candidates, reported
-            choice = choose(self.spec.build(model, actx.replace(roi_lambda=None)), None)
-            if choice.index is None:
-                raise RuntimeError(f"acquisition {self.spec.name!r} is -inf at every one of {num} candidates.")
+            choice = maximize_discrete_blocks(acquisition, points, num, block_size=self.block_size, **kw)
+        if choice.index is None:
+            raise RuntimeError(f"acquisition {self.spec.name!r} is -inf at every one of {choice.num_scored} candidates.")
         i = choice.index if idx is None else int(idx[choice.index])
         return Suggestion(
             trial_index=context.trial_index,
@@ -294,48 +291,34 @@ class AcquisitionStep:
             kind="acquisition",
             acquisition=self.spec.name,
             acquisition_value=choice.value,
-            roi_fallback=fallback,
-            num_candidates=num if fallback else choice.num_scored,
-            num_in_roi=None if lam is None else (0 if fallback else choice.num_in_roi),
+            roi_fallback=choice.roi_fallback,
+            num_candidates=choice.num_scored,
+            num_in_roi=choice.num_in_roi,
             index=i,
         )
 
     def _box(self, context: GenerationContext, actx: AcquisitionContext, U: Tensor) -> Suggestion:
-        model, lam = context.model, self._roi(context)
-        num_in_roi, fallback, eligible = None, False, torch.arange(U.shape[0])
-        if lam is not None:
-            mask = region_of_interest(model, U, lam)
-            num_in_roi = int(mask.sum())
-            fallback = num_in_roi == 0
-            if not fallback:
-                eligible = mask.nonzero().flatten()
-        plain = self.spec.build(model, actx.replace(roi_lambda=None))
-        values = score_candidates(plain, U[eligible])
-        best = int(values.argmax())
-        u, value = U[eligible[best]], float(values[best])
-        notes: dict[str, Any] = {}
-        if self.polish_starts > 0 and self.spec.differentiable:
-            smooth = plain if fallback or lam is None else self.spec.build(model, actx.replace(roi_penalty="soft"))
-            starts = U[eligible][values.topk(min(self.polish_starts, values.numel())).indices]
-            bounds = torch.stack([torch.zeros(U.shape[-1]), torch.ones(U.shape[-1])]).to(U)
-            cand, error = polish_on_box(smooth, starts, bounds=bounds, maxiter=self.polish_maxiter)
-            if error is not None:
-                notes["polish_error"] = error
-            else:
-                val = float(score_candidates(plain, cand.unsqueeze(0))[0])
-                inside = fallback or lam is None or bool(region_of_interest(model, cand.unsqueeze(0), lam)[0])
-                if inside and math.isfinite(val) and val > value:
-                    u, value = cand, val
+        model = context.model
+        choice = maximize_on_box(
+            self.spec.build(model, actx.replace(roi=None)),
+            U,
+            bounds=torch.stack([torch.zeros(U.shape[-1]), torch.ones(U.shape[-1])]).to(U),
+            roi=actx.roi,
+            model=model,
+            polish_acquisition=lambda: self.spec.build(model, actx),
+            num_polish_starts=self.polish_starts if self.spec.differentiable else 0,
+            maxiter=self.polish_maxiter,
+        )
         return Suggestion(
             trial_index=context.trial_index,
-            action=context.space.unnormalize(u),
+            action=context.space.unnormalize(choice.x),
             kind="acquisition",
             acquisition=self.spec.name,
-            acquisition_value=value,
-            roi_fallback=fallback,
-            num_candidates=int(eligible.numel()),
-            num_in_roi=num_in_roi,
-            notes=notes,
+            acquisition_value=choice.value,
+            roi_fallback=choice.roi_fallback,
+            num_candidates=choice.num_scored,
+            num_in_roi=choice.num_in_roi,
+            notes={} if choice.polish_error is None else {"polish_error": choice.polish_error},
         )
 
 

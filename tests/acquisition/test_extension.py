@@ -1,7 +1,8 @@
 """A research user's acquisition drives everything: BoTorch's optimisers, the loop, a stored study and the CLI.
 
-The acquisition (``tests/extension_acquisitions.py``) is an ROI-restricted upper confidence
-bound written by subclassing the public base in 15 lines. Every choice is checked against an
+The acquisition (``tests/extension_acquisitions.py``) is an upper confidence bound written by
+subclassing the public base in a dozen lines; the region of interest is applied by the
+optimisers (the loop, or the wrappers for BoTorch's optimisers). Every choice is checked against an
 independent computation: the UCB and the ROI from ``model.predict`` by hand.
 """
 
@@ -20,7 +21,16 @@ import torch
 from botorch.acquisition import PosteriorMean, UpperConfidenceBound
 from botorch.optim import optimize_acqf, optimize_acqf_discrete
 
-from roial_torch.acquisition import AcquisitionContext, ROIInformationGain, region_of_interest, resolve_acquisition
+from roial_torch.acquisition import (
+    AcquisitionContext,
+    ROIInformationGain,
+    ROIIntegratedVarianceReduction,
+    ROIPenalizedAcquisitionFunction,
+    ROIRestrictedAcquisitionFunction,
+    RegionOfInterest,
+    region_of_interest,
+    resolve_acquisition,
+)
 from roial_torch.cli import main
 from roial_torch.loop import ROIAL, AcquisitionStep, GenerationStrategy, RandomStep
 from roial_torch.models import OrdinalPreferenceGP
@@ -60,16 +70,19 @@ def test_botorch_optimisers_discrete_and_box():
     grid = unit_grid(2, 25).candidates()
     ucb, inside = _ucb_by_hand(model, grid)
     assert inside.any() and not inside.all()
-    acq = ROIUpperConfidenceBound(model, roi_lambda=LAMBDA)
+    roi = RegionOfInterest(LAMBDA)
+    acq = ROIRestrictedAcquisitionFunction(ROIUpperConfidenceBound(model), roi)
     x, value = optimize_acqf_discrete(acq, q=1, choices=grid)
     best = int(torch.where(inside, ucb, torch.full_like(ucb, -math.inf)).argmax())
     torch.testing.assert_close(x[0], grid[best])
     assert float(value) == pytest.approx(float(ucb[best]), abs=1e-12)
     # A box: the hard rule is refused by name, the soft one is optimised inside the ROI.
     bounds = torch.tensor([[0.0, 0.0], [1.0, 1.0]], dtype=D)
-    with pytest.raises(ValueError, match="roi_penalty='soft'"):
-        optimize_acqf(acq, bounds=bounds, q=1, num_restarts=2, raw_samples=32)
-    soft = ROIUpperConfidenceBound(model, roi_lambda=LAMBDA, roi_penalty="soft")
+    with pytest.raises(ValueError, match=r"ROIPenalizedAcquisitionFunction\(acqf, roi.soft\(\)\)"):
+        ROIPenalizedAcquisitionFunction(ROIUpperConfidenceBound(model), roi)
+    with pytest.raises(ValueError, match="cannot be optimised over a box"):  # the discrete wrapper has no gradient
+        acq(grid[:3].unsqueeze(-2).requires_grad_(True))
+    soft = ROIPenalizedAcquisitionFunction(ROIUpperConfidenceBound(model), roi.soft())
     x_box, _ = optimize_acqf(soft, bounds=bounds, q=1, num_restarts=4, raw_samples=128)
     ucb_box, inside_box = _ucb_by_hand(model, x_box)
     assert bool(inside_box[0])
@@ -102,7 +115,7 @@ def test_the_loop_maximises_the_custom_acquisition_over_the_roi(form):
     elif form == "path":
         loop = ROIAL(space, acquisition=PATH, acquisition_options={"beta": 4.0}, **kw)
     elif form == "factory":
-        loop = ROIAL(space, acquisition=lambda m, ctx: ROIUpperConfidenceBound(m, roi_lambda=ctx.roi_lambda), **kw)
+        loop = ROIAL(space, acquisition=lambda m, ctx: ROIUpperConfidenceBound(m), **kw)
     else:
         steps = [RandomStep(1), AcquisitionStep(ROIUpperConfidenceBound, options={"beta": 4.0})]
         loop = ROIAL(space, strategy=GenerationStrategy(steps), **kw)
@@ -240,7 +253,7 @@ def test_resolve_acquisition_refuses_what_cannot_work():
     with pytest.raises(TypeError, match="not an instance"):
         resolve_acquisition(ROIUpperConfidenceBound(model))
     with pytest.raises(ValueError, match="set by the loop"):
-        resolve_acquisition(ROIUpperConfidenceBound, options={"roi_lambda": 0.0})
+        resolve_acquisition(ROIIntegratedVarianceReduction, options={"roi": RegionOfInterest(0.0)})
     with pytest.raises(ValueError, match="neither a built-in name"):
         resolve_acquisition("ucb")
     with pytest.raises(ValueError, match="cannot import module"):
@@ -254,10 +267,11 @@ def test_resolve_acquisition_refuses_what_cannot_work():
     spec = resolve_acquisition(lambda m, ctx: "not an acquisition")
     with pytest.raises(TypeError, match="not a BoTorch AcquisitionFunction"):
         spec.build(model, AcquisitionContext())
-    # the built-ins by name build the library's classes with the context's ROI
-    ctx = AcquisitionContext(previous_X=model.datapoints[:1], roi_lambda=LAMBDA)
-    acq = resolve_acquisition("roial").build(model, ctx)
-    assert isinstance(acq, ROIInformationGain) and acq.roi_lambda == LAMBDA
-    assert resolve_acquisition("information-gain").build(model, ctx).roi_lambda is None
+    # the built-ins by name build the library's classes; the context's ROI reaches the one whose value needs it
+    ctx = AcquisitionContext(previous_X=model.datapoints[:1], roi=RegionOfInterest(LAMBDA),
+                             reference_points=model.datapoints)
+    assert isinstance(resolve_acquisition("roial").build(model, ctx), ROIInformationGain)
+    assert resolve_acquisition("roi-variance").build(model, ctx).roi == RegionOfInterest(LAMBDA)
+    assert resolve_acquisition("roial").uses_roi and not resolve_acquisition("information-gain").uses_roi
     assert not resolve_acquisition("random").uses_roi and not resolve_acquisition("random").differentiable
     assert region_of_interest(model, model.datapoints, LAMBDA).dtype == torch.bool

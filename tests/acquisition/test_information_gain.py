@@ -9,7 +9,10 @@ from botorch.optim import optimize_acqf, optimize_acqf_discrete
 from roial_torch.acquisition import (
     RandomSelection,
     ROIInformationGain,
+    ROIPenalizedAcquisitionFunction,
+    ROIRestrictedAcquisitionFunction,
     ROIUncertaintySampling,
+    RegionOfInterest,
     ordinal_information,
     ordinal_preference_information,
     region_of_interest,
@@ -21,6 +24,15 @@ from roial_torch.models import OrdinalPreferenceGP
 D = torch.float64
 THRESHOLDS = (-0.5, -0.1, 0.3, 0.7)
 GRID = torch.linspace(0, 1, 101, dtype=D).unsqueeze(-1)
+
+
+def _restricted(acqf, roi, lam, **region):
+    """``acqf`` under the ROI rule ``roi`` (None, "hard" or "soft") of lambda ``lam``."""
+    if roi is None:
+        return acqf
+    if roi == "hard":
+        return ROIRestrictedAcquisitionFunction(acqf, RegionOfInterest(lam, **region))
+    return ROIPenalizedAcquisitionFunction(acqf, RegionOfInterest(lam, penalty="soft", **region))
 
 
 def _likelihoods(dtype=D):
@@ -122,7 +134,7 @@ def test_validation():
     with pytest.raises(ValueError, match="at least one"):
         ROIInformationGain(model, feedback=())
     with pytest.raises(ValueError, match="roi_lambda must be finite"):
-        ROIInformationGain(model, roi_lambda=math.inf)
+        RegionOfInterest(math.inf)
     assert ROIInformationGain(model, feedback="ordinal").feedback == ("ordinal",)
     assert ROIInformationGain(model, feedback=["preference", "ordinal"]).feedback == ("ordinal", "preference")
     acqf = ROIInformationGain(model)
@@ -138,7 +150,7 @@ def test_validation():
 
 def test_one_posterior_pass_per_forward(monkeypatch):
     model = _model_3d()
-    acqf = ROIInformationGain(model, torch.rand(1, 3, dtype=D), roi_lambda=0.45)
+    acqf = ROIInformationGain(model, torch.rand(1, 3, dtype=D))
     calls = []
     posterior, joint = model.posterior, model.predict_with_reference
     monkeypatch.setattr(model, "posterior", lambda X, **kw: calls.append(("posterior", tuple(X.shape))) or posterior(X, **kw))
@@ -166,11 +178,11 @@ def test_hard_roi_is_minus_inf_outside():
         for lam in (-0.45, 0.45):
             inside = region_of_interest(model, X, lam)[..., 0]
             assert inside.any() and not inside.all()
-            values = ROIInformationGain(model, x_prev, roi_lambda=lam)(X)
+            values = _restricted(ROIInformationGain(model, x_prev), "hard", lam)(X)
             assert (values[~inside] == -math.inf).all()
             assert torch.allclose(values[inside], free[inside], rtol=1e-9, atol=1e-12)
-        # Every candidate outside: all -inf (the caller falls back to roi_lambda=None).
-        none = ROIInformationGain(model, x_prev, roi_lambda=0.0, roi_threshold=100.0)(X)
+        # Every candidate outside: all -inf (the caller falls back to all candidates).
+        none = _restricted(ROIInformationGain(model, x_prev), "hard", 0.0, threshold=100.0)(X)
         assert (none == -math.inf).all()
 
 
@@ -180,7 +192,7 @@ def test_soft_roi_is_a_smooth_log_penalty():
     x_prev = torch.tensor([[0.025]], dtype=D)
     with torch.no_grad():
         free = ROIInformationGain(model, x_prev)(X)
-        soft = ROIInformationGain(model, x_prev, roi_lambda=-0.45, roi_penalty="soft")(X)
+        soft = _restricted(ROIInformationGain(model, x_prev), "soft", -0.45)(X)
         mean, var = model.predict(GRID)
     margin = mean + -0.45 * var.sqrt() - THRESHOLDS[0]
     assert torch.isfinite(soft).all()
@@ -192,33 +204,29 @@ def test_soft_roi_is_a_smooth_log_penalty():
 @pytest.mark.parametrize("roi", [None, "hard", "soft"])
 def test_t_batch_shapes_match_botorch(shape, roi):
     model = _model_3d()
-    kw = {} if roi is None else {"roi_lambda": 0.45, "roi_penalty": roi}
     X = torch.rand(*shape, dtype=D)
     with torch.no_grad():
-        values = ROIInformationGain(model, torch.rand(1, 3, dtype=D), **kw)(X)
+        values = _restricted(ROIInformationGain(model, torch.rand(1, 3, dtype=D)), roi, 0.45)(X)
         reference = PosteriorMean(model)(X)
         assert values.shape == reference.shape
         # Batched evaluation equals point-by-point evaluation.
-        flat = ROIInformationGain(model, torch.zeros(1, 3, dtype=D), **kw)
+        flat = _restricted(ROIInformationGain(model, torch.zeros(1, 3, dtype=D)), roi, 0.45)
         batched = flat(X)
         single = torch.stack([flat(x.reshape(1, 1, 3)) for x in X.reshape(-1, 3)]).reshape(batched.shape)
     assert torch.allclose(batched, single, rtol=1e-6, atol=1e-9, equal_nan=False) or torch.equal(batched, single)
 
 
-@pytest.mark.parametrize("roi", [None, "hard", "soft"])
+@pytest.mark.parametrize("roi", [None, "soft"])
 @pytest.mark.parametrize("previous", [False, True])
 def test_gradients_are_finite(roi, previous):
     model = _model_3d()
-    kw = {} if roi is None else {"roi_lambda": -0.45, "roi_penalty": roi}
     x_prev = model.datapoints[:1].clone() if previous else None
-    acqf = ROIInformationGain(model, x_prev, **kw)
+    acqf = _restricted(ROIInformationGain(model, x_prev), roi, -0.45)
     # Random points plus a datapoint (posterior variance ~ 0) and the previous action itself.
     X = torch.cat([torch.rand(6, 1, 3, dtype=D), model.datapoints[:2].unsqueeze(-2)]).requires_grad_()
     values = acqf(X)
     finite = torch.isfinite(values)
-    if roi != "hard":
-        assert finite.all()
-    assert finite.any()
+    assert finite.all()
     values[finite].sum().backward()
     assert X.grad is not None and torch.isfinite(X.grad).all()
     assert X.grad[finite.nonzero().flatten()].abs().sum() > 0
@@ -226,7 +234,7 @@ def test_gradients_are_finite(roi, previous):
 
 def test_float32():
     model = _roi_model(dtype=torch.float32)
-    acqf = ROIInformationGain(model, torch.tensor([[0.025]]), roi_lambda=-0.45)
+    acqf = _restricted(ROIInformationGain(model, torch.tensor([[0.025]])), "hard", -0.45)
     with torch.no_grad():
         v = acqf(GRID.float().unsqueeze(-2))
     assert v.dtype == torch.float32
@@ -249,7 +257,7 @@ def test_candidate_equal_to_the_previous_action():
 # ---------------------------------------------------------------- optimisation
 def test_symmetric_landscape_maximiser_is_far_from_the_data():
     model = _symmetric_model()
-    acqf = ROIInformationGain(model, roi_lambda=0.45)
+    acqf = _restricted(ROIInformationGain(model), "hard", 0.45)
     with torch.no_grad():
         values = acqf(GRID.unsqueeze(-2))
     # Ordinal information depends on (mean, variance) only, which are symmetric about 0.5.
@@ -260,9 +268,12 @@ def test_symmetric_landscape_maximiser_is_far_from_the_data():
     assert distance > 0.2
     # Continuous optimisation over the box finds the same maximal value (every action is
     # inside this ROI, so the unrestricted acquisition has the same values); the hard ROI
-    # itself is refused there, naming the soft penalty.
+    # itself is refused on the box's route, naming the soft region.
     bounds = torch.tensor([[0.0], [1.0]], dtype=D)
-    with pytest.raises(ValueError, match="roi_penalty='soft'"):
+    with pytest.raises(ValueError, match=r"penalty='soft'"):
+        optimize_acqf(ROIPenalizedAcquisitionFunction(ROIInformationGain(model), RegionOfInterest(0.45)),
+                      bounds=bounds, q=1, num_restarts=4, raw_samples=32)
+    with pytest.raises(ValueError, match="cannot be optimised over a box"):  # every raw sample inside here
         optimize_acqf(acqf, bounds=bounds, q=1, num_restarts=4, raw_samples=32)
     x_cont, v_cont = optimize_acqf(ROIInformationGain(model), bounds=bounds, q=1, num_restarts=4, raw_samples=32)
     assert v_cont.item() >= values.max().item() - 1e-3
@@ -279,14 +290,14 @@ def test_roi_excludes_the_unrestricted_maximiser():
     free = ROIInformationGain(model, x_prev)
     x_free, _ = optimize_acqf_discrete(free, q=1, choices=GRID)
     assert not region_of_interest(model, x_free, lam).item()
-    restricted = ROIInformationGain(model, x_prev, roi_lambda=lam)
+    restricted = _restricted(ROIInformationGain(model, x_prev), "hard", lam)
     x_roi, v_roi = optimize_acqf_discrete(restricted, q=1, choices=GRID)
     assert region_of_interest(model, x_roi, lam).item()
     with torch.no_grad():
         values = free(GRID.unsqueeze(-2))
     assert torch.isclose(v_roi.squeeze(), values[inside].max())
     # optimize_acqf on the smooth penalty lands inside the ROI, at least as good as the grid.
-    soft = ROIInformationGain(model, x_prev, roi_lambda=lam, roi_penalty="soft")
+    soft = _restricted(ROIInformationGain(model, x_prev), "soft", lam)
     bounds = torch.tensor([[0.0], [1.0]], dtype=D)
     x_cont, v_cont = optimize_acqf(soft, bounds=bounds, q=1, num_restarts=4, raw_samples=32)
     with torch.no_grad():
@@ -323,12 +334,12 @@ def test_uncertainty_sampling_is_variance_inside_the_roi():
     with torch.no_grad():
         mean, var = model.predict(GRID)
         assert torch.allclose(ROIUncertaintySampling(model)(X), var, atol=1e-10)
-        values = ROIUncertaintySampling(model, roi_lambda=-0.45)(X)
+        values = _restricted(ROIUncertaintySampling(model), "hard", -0.45)(X)
     inside = region_of_interest(model, GRID, -0.45)
     assert inside.any() and not inside.all()
     assert torch.allclose(values[inside], var[inside], atol=1e-10)
     assert (values[~inside] == -math.inf).all()
-    x_best, _ = optimize_acqf_discrete(ROIUncertaintySampling(model, roi_lambda=-0.45), q=1, choices=GRID)
+    x_best, _ = optimize_acqf_discrete(_restricted(ROIUncertaintySampling(model), "hard", -0.45), q=1, choices=GRID)
     assert torch.equal(x_best[0], GRID[inside][var[inside].argmax()])
 
 
@@ -361,7 +372,7 @@ def test_random_selection_is_reproducible_and_uniform():
 def test_random_selection_within_the_roi():
     model = _roi_model()
     X = GRID.unsqueeze(-2)
-    values = RandomSelection(model, seed=3, roi_lambda=-0.45)(X)
+    values = _restricted(RandomSelection(model, seed=3), "hard", -0.45)(X)
     inside = region_of_interest(model, GRID, -0.45)
     assert torch.equal(values[inside], RandomSelection(model, seed=3)(X)[inside])
     assert (values[~inside] == -math.inf).all()
@@ -385,15 +396,16 @@ def test_maximize_equals_the_argmax_of_forward(n, seed):
     X = torch.cat([torch.rand(3000, 3, generator=g, dtype=D), model.datapoints])
     settings = [(model.datapoints[-1:], -0.45), (torch.rand(1, 3, generator=g, dtype=D), None), (None, 0.45)]
     for prev, lam in settings:
-        acqf = ROIInformationGain(model, prev, roi_lambda=lam)
+        acqf = ROIInformationGain(model, prev)
+        roi = None if lam is None else RegionOfInterest(lam)
         with torch.no_grad():
-            values = acqf(X.unsqueeze(-2))
-        best, value, inside = acqf.discrete_argmax(X, chunk_size=1000)
+            values = _restricted(acqf, None if lam is None else "hard", lam)(X.unsqueeze(-2))
+        best, value, inside = acqf.discrete_argmax(X, roi=roi, chunk_size=1000)
         assert best == int(values.argmax())
         assert value == pytest.approx(float(values.max()), abs=1e-12)
         assert inside == int(torch.isfinite(values).sum())
-    nothing = ROIInformationGain(model, None, roi_lambda=0.0, roi_threshold=100.0)
-    assert nothing.discrete_argmax(X) == (None, -math.inf, 0)
+    nothing = RegionOfInterest(0.0, threshold=100.0)
+    assert ROIInformationGain(model, None).discrete_argmax(X, roi=nothing) == (None, -math.inf, 0)
 
 
 @pytest.mark.parametrize("previous", [True, False])
@@ -401,11 +413,12 @@ def test_discrete_argmax_above_an_incumbent(previous):
     model = _model_3d(30, 4)
     g = torch.Generator().manual_seed(11)
     X = torch.rand(2000, 3, generator=g, dtype=D)
-    acqf = ROIInformationGain(model, model.datapoints[-1:] if previous else None, roi_lambda=-0.45)
+    acqf = ROIInformationGain(model, model.datapoints[-1:] if previous else None)
+    roi = RegionOfInterest(-0.45)
     with torch.no_grad():
-        values = acqf(X.unsqueeze(-2))
+        values = _restricted(acqf, "hard", -0.45)(X.unsqueeze(-2))
     inside = int(torch.isfinite(values).sum())
     top = float(values.max())
-    assert acqf.discrete_argmax(X, incumbent=top - 1e-3)[0] == int(values.argmax())
-    assert acqf.discrete_argmax(X, incumbent=top + 1e-12) == (None, -math.inf, inside)
+    assert acqf.discrete_argmax(X, roi=roi, incumbent=top - 1e-3)[0] == int(values.argmax())
+    assert acqf.discrete_argmax(X, roi=roi, incumbent=top + 1e-12) == (None, -math.inf, inside)
     assert acqf.discrete_argmax(X, incumbent=-math.inf)[:2] == acqf.discrete_argmax(X)[:2]

@@ -6,7 +6,14 @@ import torch
 
 from roial_torch.acquisition import region_of_interest
 from roial_torch.acquisition import region_of_interest as roi_module_function
-from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction, roi_margin
+from roial_torch.acquisition.region_of_interest import (
+    ROIAcquisitionFunction,
+    ROIPenalizedAcquisitionFunction,
+    ROIPenalty,
+    ROIRestrictedAcquisitionFunction,
+    RegionOfInterest,
+    roi_margin,
+)
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
 from roial_torch.models import OrdinalPreferenceGP
 
@@ -154,42 +161,69 @@ def test_roi_margin_has_finite_gradient_at_zero_variance():
 
 class _Variance(ROIAcquisitionFunction):
     def forward(self, X):
-        mean, var = self.model.predict(X[..., 0, :])
-        return self.restrict_to_roi(lambda inside: var if inside is None else var[inside], self.roi_margin(mean, var))
+        return self.model.predict(X[..., 0, :])[1]
 
 
-def test_acquisition_base_validation():
-    model = _model()
-    with pytest.raises(ValueError, match="roi_penalty"):
-        _Variance(model, roi_lambda=0.0, roi_penalty="medium")
-    with pytest.raises(ValueError, match="roi_temperature must be positive"):
-        _Variance(model, roi_lambda=0.0, roi_temperature=0.0)
+def test_region_value_validation():
+    with pytest.raises(ValueError, match="penalty must be one of"):
+        RegionOfInterest(0.0, penalty="medium")
+    with pytest.raises(ValueError, match="temperature must be positive"):
+        RegionOfInterest(0.0, temperature=0.0)
     with pytest.raises(ValueError, match="roi_lambda must be finite"):
-        _Variance(model, roi_lambda=-math.inf)
+        RegionOfInterest(-math.inf)
+    with pytest.raises(ValueError, match="threshold must be finite"):
+        RegionOfInterest(0.0, threshold=math.nan)
+    roi = RegionOfInterest(torch.tensor(-0.45, dtype=D), threshold=torch.tensor(0.3, dtype=D))
+    assert roi == RegionOfInterest(-0.45, threshold=0.3) and isinstance(roi.roi_lambda, float)
+    assert roi.soft(0.5) == RegionOfInterest(-0.45, threshold=0.3, penalty="soft", temperature=0.5)
+    assert roi.soft().hard() == roi and not roi.is_soft and roi.soft().is_soft
     assert roi_module_function is region_of_interest
+    model = _model()
+    grid = torch.linspace(0, 1, 41, dtype=D).unsqueeze(-1)
+    assert torch.equal(roi.mask(model, grid), region_of_interest(model, grid, -0.45, threshold=0.3))
+    with pytest.raises(TypeError, match="roi must be a RegionOfInterest"):
+        ROIRestrictedAcquisitionFunction(_Variance(model), -0.45)
 
 
-def test_acquisition_base_restrict_hard_and_soft():
+def test_hard_restriction_and_soft_penalty_by_hand():
     model = _model()
     X = torch.linspace(0, 1, 41, dtype=D).reshape(41, 1, 1)
     mean, var = model.predict(X[..., 0, :])
     margin = mean + 0.45 * var.sqrt() - THRESHOLDS[0]
     inside = region_of_interest(model, X, 0.45)[..., 0]
     assert inside.any() and not inside.all()
-    hard = _Variance(model, roi_lambda=0.45)(X)
+    roi = RegionOfInterest(0.45)
+    hard = ROIRestrictedAcquisitionFunction(_Variance(model), roi)(X)
     assert torch.allclose(hard[inside], var[inside])
     assert (hard[~inside] == -math.inf).all()
     # Soft: variance + log sigmoid(margin / c_o), and + log sigmoid(margin / tau) for a given tau.
-    soft = _Variance(model, roi_lambda=0.45, roi_penalty="soft")(X)
+    soft = ROIPenalizedAcquisitionFunction(_Variance(model), roi.soft())(X)
     assert torch.allclose(soft, var + torch.nn.functional.logsigmoid(margin / 0.1), atol=1e-6)
-    soft2 = _Variance(model, roi_lambda=0.45, roi_penalty="soft", roi_temperature=0.5)(X)
+    soft2 = ROIPenalizedAcquisitionFunction(_Variance(model), roi.soft(0.5))(X)
     assert torch.allclose(soft2, var + torch.nn.functional.logsigmoid(margin / 0.5), atol=1e-6)
     # A small temperature approaches the hard rule.
-    sharp = _Variance(model, roi_lambda=0.45, roi_penalty="soft", roi_temperature=1e-6)(X)
+    sharp = ROIPenalizedAcquisitionFunction(_Variance(model), roi.soft(1e-6))(X)
     far = margin.abs() > 1e-3
     assert torch.allclose(sharp[inside & far], var[inside & far], atol=1e-6)
     assert (sharp[~inside & far] < -100).all()
-    # No ROI: the plain score; threshold override moves the boundary.
-    assert torch.allclose(_Variance(model)(X), var)
-    everything = _Variance(model, roi_lambda=0.0, roi_threshold=-100.0)(X)
+    # The penalty is BoTorch's: raw value minus ROIPenalty, which is -log sigmoid(margin / c_o) >= 0.
+    penalty = ROIPenalty(model, roi)(X)
+    assert torch.allclose(penalty, -torch.nn.functional.logsigmoid(margin / 0.1), atol=1e-6) and (penalty >= 0).all()
+    # A threshold override moves the boundary.
+    everything = ROIRestrictedAcquisitionFunction(_Variance(model), RegionOfInterest(0.0, threshold=-100.0))(X)
     assert torch.allclose(everything, var)
+
+
+def test_the_penalised_acquisition_has_gradients_and_the_restricted_one_refuses_them():
+    model = _model()
+    X = torch.tensor([[[0.3]], [[0.9]]], dtype=D, requires_grad=True)
+    soft = ROIPenalizedAcquisitionFunction(_Variance(model), RegionOfInterest(-0.45, penalty="soft"))
+    soft(X).sum().backward()
+    assert torch.isfinite(X.grad).all() and (X.grad != 0).all()
+    hard = ROIRestrictedAcquisitionFunction(_Variance(model), RegionOfInterest(-0.45))
+    with pytest.raises(ValueError, match=r"no gradient .* ROIPenalizedAcquisitionFunction"):
+        hard(X)
+    with pytest.raises(ValueError, match="penalty='soft'"):
+        ROIPenalizedAcquisitionFunction(_Variance(model), RegionOfInterest(-0.45))
+    with pytest.raises(ValueError, match="a soft region is a penalty"):
+        ROIRestrictedAcquisitionFunction(_Variance(model), RegionOfInterest(-0.45, penalty="soft"))

@@ -9,6 +9,12 @@ import torch
 from botorch.optim import optimize_acqf, optimize_acqf_discrete
 from botorch.utils.probability.utils import ndtr
 
+from roial_torch.acquisition import (
+    ROIPenalizedAcquisitionFunction,
+    ROIRestrictedAcquisitionFunction,
+    RegionOfInterest,
+    region_of_interest,
+)
 from roial_torch.acquisition.variance import (
     ROIExpectedLabelErrorReduction,
     ROIIntegratedVarianceReduction,
@@ -44,7 +50,7 @@ def test_variance_reduction_equals_dense_gaussian_conditioning(previous):
     model = _model()
     grid = unit_grid(2, 6).candidates()
     prev = model.datapoints[:1] if previous else None
-    acq = ROIIntegratedVarianceReduction(model, grid, prev, roi_lambda=None)
+    acq = ROIIntegratedVarianceReduction(model, grid, prev, roi=None)
     g = torch.Generator().manual_seed(1)
     X = torch.rand(3, 2, generator=g, dtype=D)
     with torch.no_grad():
@@ -89,7 +95,7 @@ def test_expected_label_error_after_the_look_ahead_against_monte_carlo():
     """sum_j P(sign(f - b_j) != sign(mu' - b_j)) with mu' ~ N(mu, Delta), f | mu' ~ N(mu', var - Delta)."""
     model = _model()
     grid = unit_grid(2, 5).candidates()
-    acq = ROIExpectedLabelErrorReduction(model, grid, roi_lambda=None)
+    acq = ROIExpectedLabelErrorReduction(model, grid, roi=None)
     x = torch.tensor([[0.5, 0.5]], dtype=D)
     with torch.no_grad():
         delta, _, _ = acq.variance_reduction(x)
@@ -111,12 +117,17 @@ def test_expected_label_error_after_the_look_ahead_against_monte_carlo():
 def test_botorch_optimisers(cls):
     model = _model()
     grid = unit_grid(2, 12).candidates()
-    hard = cls(model, grid, model.datapoints[:1], roi_lambda=-0.45, num_reference=64)
+    roi = RegionOfInterest(-0.45)
+    hard = ROIRestrictedAcquisitionFunction(cls(model, grid, model.datapoints[:1], roi=roi, num_reference=64), roi)
+    # the value integrates over the reference actions inside the region, the first 64 of them
+    inside = region_of_interest(model, grid, -0.45)
+    assert inside.any() and not inside.all()
+    assert torch.equal(hard.raw_acqf.reference_points, grid[inside][:64])
     x, v = optimize_acqf_discrete(hard, q=1, choices=grid)
     with torch.no_grad():
         values = hard(grid.unsqueeze(-2))
     assert float(v) == pytest.approx(float(values.max()), abs=1e-12) and bool(torch.isfinite(v))
-    soft = cls(model, grid, model.datapoints[:1], roi_lambda=-0.45, roi_penalty="soft", num_reference=64)
+    soft = ROIPenalizedAcquisitionFunction(cls(model, grid, model.datapoints[:1], roi=roi, num_reference=64), roi.soft())
     bounds = torch.tensor([[0.0, 0.0], [1.0, 1.0]], dtype=D)
     xb, vb = optimize_acqf(soft, bounds=bounds, q=1, num_restarts=2, raw_samples=32)
     assert bool(torch.isfinite(vb)) and bool(((xb >= 0) & (xb <= 1)).all())

@@ -70,7 +70,7 @@ def test_roial_acquisition_reproduces_the_previous_suggestions(case):
             if list(s.action) != r["action"]:
                 ties += 1
                 prev = space.normalize(loop.trials[-1].as_tensor()).unsqueeze(0)
-                acq = ROIInformationGain(loop.model, prev, roi_lambda=loop.roi_lambda)
+                acq = ROIInformationGain(loop.model, prev)
                 U = space.normalize(torch.tensor([r["action"]], dtype=torch.float64)).unsqueeze(-2)
                 with torch.no_grad():
                     value_of_recorded = float(acq(U)[0])
