@@ -9,7 +9,7 @@ setting), with the last trial's action as the previous action (both feedbacks). 
 ``n`` and each candidate set (500 random actions, all 8,000) it times
 
 - ``forward``: ``ROIInformationGain(model, x_prev)(X)``, every value;
-- ``maximize``: ``ROIInformationGain(model, x_prev, roi_lambda=-0.45).discrete_argmax(X)``, the
+- ``maximize``: ``ROIInformationGain(model, x_prev).discrete_argmax(X, roi=RegionOfInterest(-0.45))``, the
   exact discrete maximiser the loop uses;
 - the joint posterior alone (``joint_posterior``, the model's part of both),
 
@@ -35,7 +35,7 @@ import types
 import torch
 
 import roial_torch.acquisition.information as current
-from roial_torch.acquisition import ROIInformationGain
+from roial_torch.acquisition import RegionOfInterest, ROIInformationGain
 from roial_torch.loop import ROIAL
 from roial_torch.simulation import GPPriorLandscape, SimulatedUser
 from roial_torch.spaces import unit_grid
@@ -98,10 +98,10 @@ def baseline_forward(module, acq, X):
     return module.ordinal_preference_information(*args, **kw)
 
 
-def baseline_maximize(module, acq, X):
-    """``ROIInformationGain.maximize`` with the baseline's numerics (same posterior and ROI)."""
+def baseline_maximize(module, acq, X, roi):
+    """``ROIInformationGain.discrete_argmax`` with the baseline's numerics (same posterior and ROI)."""
     mean, cov = acq.joint_posterior(X.unsqueeze(-2))
-    inside = (acq.roi_margin(mean[..., 0], cov[..., 0, 0]) > 0).nonzero().flatten()
+    inside = (roi.margin(acq.model, mean[..., 0], cov[..., 0, 0]) > 0).nonzero().flatten()
     args, kw = numerics_args(acq, mean[inside], cov[inside])
     best, value = module.argmax_ordinal_preference_information(*args, **kw)
     return int(inside[best]), float(value), int(inside.numel())
@@ -115,15 +115,15 @@ def speed_table(baseline, trials, repeats) -> None:
     for n in trials:
         model, U, x_prev = loop_model(n)
         free = ROIInformationGain(model, x_prev)
-        roi = ROIInformationGain(model, x_prev, roi_lambda=-0.45)
+        roi = RegionOfInterest(-0.45)
         for X in (U[torch.randperm(U.shape[0], generator=g)[:500]], U):
             with torch.no_grad():
-                new_best = roi.discrete_argmax(X)
+                new_best = free.discrete_argmax(X, roi=roi)
                 post = timed(lambda a=free, X=X: a.joint_posterior(X.unsqueeze(-2)), repeats)
                 fb = timed(lambda a=free, X=X: baseline_forward(baseline, a, X), repeats)
                 fn = timed(lambda a=free, X=X: a(X.unsqueeze(-2)), repeats)
-                mb = timed(lambda a=roi, X=X: baseline_maximize(baseline, a, X), repeats)
-                mn = timed(lambda a=roi, X=X: a.discrete_argmax(X), repeats)
+                mb = timed(lambda a=free, X=X: baseline_maximize(baseline, a, X, roi), repeats)
+                mn = timed(lambda a=free, X=X: a.discrete_argmax(X, roi=roi), repeats)
             print(f"| {n} | {X.shape[0]} | {new_best[2]} | {post[0]:.1f} | {fb[0]:.1f} (min {fb[1]:.1f}) | "
                   f"{fn[0]:.1f} (min {fn[1]:.1f}) | {fb[0] / fn[0]:.1f}x | {mb[0]:.1f} (min {mb[1]:.1f}) | "
                   f"{mn[0]:.1f} (min {mn[1]:.1f}) | {mb[0] / mn[0]:.1f}x |")
