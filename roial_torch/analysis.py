@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from roial_torch.likelihoods.ordinal import noiseless_labels
 from roial_torch.spaces import ActionSpace, GridSpace
 
 __all__ = ["Importance", "permutation_importance", "posterior_samples", "sobol_indices"]
@@ -176,8 +177,7 @@ def posterior_samples(
 def _labels(f: Tensor, thresholds: Tensor | None) -> Tensor:
     if thresholds is None:
         raise ValueError("permutation importance needs the model's ordinal thresholds (an ordinal_likelihood).")
-    b = thresholds.detach().to(f)
-    return torch.bucketize(f.contiguous(), b.contiguous(), right=True)
+    return noiseless_labels(f, thresholds)
 
 
 def _actions(space: ActionSpace, max_actions: int, generator: torch.Generator) -> Tensor:

@@ -39,6 +39,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from roial_torch.likelihoods.ordinal import noiseless_labels
+from roial_torch.loop.validation import roi_block
 from roial_torch.spaces import ActionSpace
 
 __all__ = [
@@ -116,7 +118,7 @@ class PosteriorView:
         if self.predict_labels is not None:
             return self.predict_labels(X)
         mean, _ = self.predict(X)
-        return torch.bucketize(mean.contiguous(), self.thresholds.contiguous(), right=True)
+        return noiseless_labels(mean, self.thresholds)
 
 
 def posterior_view(source: Any, space: ActionSpace | None = None, *, normalize: bool = True) -> PosteriorView:
@@ -453,16 +455,6 @@ def _sampled_actions(source: Any, space: ActionSpace, normalize: bool) -> Tensor
 
 
 # ---------------------------------------------------------------------- confusion matrix
-def roi_block(confusion: Tensor | np.ndarray) -> np.ndarray:
-    r"""The 2 x 2 region-of-avoidance block of an ``r x r`` confusion matrix.
-
-    Rows and columns: lowest category (label 0, the region of avoidance) versus the rest;
-    ``block[0, 1]`` counts actions reported in the lowest category but predicted above it.
-    """
-    C = _numpy(confusion)
-    return np.array([[C[0, 0], C[0, 1:].sum()], [C[1:, 0].sum(), C[1:, 1:].sum()]])
-
-
 def plot_confusion_matrix(
     report_or_matrix: Any,
     *,

@@ -5,7 +5,7 @@ ones, and any :class:`Link` the built-in links.
 """
 
 from roial_torch.likelihoods.links import LINKS, Link
-from roial_torch.likelihoods.ordinal import OrdinalLikelihood
+from roial_torch.likelihoods.ordinal import OrdinalLikelihood, noiseless_labels
 from roial_torch.likelihoods.preference import PreferenceLikelihood
 from roial_torch.likelihoods.protocol import OrdinalLikelihoodLike, PreferenceLikelihoodLike
 
@@ -16,4 +16,5 @@ __all__ = [
     "OrdinalLikelihoodLike",
     "PreferenceLikelihood",
     "PreferenceLikelihoodLike",
+    "noiseless_labels",
 ]

@@ -24,6 +24,29 @@ from roial_torch.likelihoods.links import (
 )
 
 
+def noiseless_labels(f: Tensor, thresholds: Tensor) -> Tensor:
+    r"""The label of each utility without noise: :math:`y` such that :math:`b_y \le f < b_{y+1}`.
+
+    The limit :math:`c_o \to 0` of :class:`OrdinalLikelihood` (with :math:`b_0 = -\infty`,
+    :math:`b_r = +\infty`): the rule every part of the library uses to turn a utility (true,
+    a posterior mean, a posterior sample) into a category. A utility exactly on a threshold
+    :math:`b_j` gets label :math:`j`.
+
+    Args:
+        f: Utilities, any shape ``...``.
+        thresholds: The ``r - 1`` increasing thresholds (cast to ``f``'s dtype and device).
+
+    Returns:
+        Long labels in ``0 .. r - 1``, shape ``...``.
+
+    Example:
+        >>> noiseless_labels(torch.tensor([-1.0, -0.5, 0.2, 3.0]), torch.tensor([-0.5, 0.0, 0.5]))
+        tensor([0, 1, 2, 3])
+    """
+    b = torch.as_tensor(thresholds).detach().to(device=f.device, dtype=f.dtype)
+    return torch.bucketize(f.detach().contiguous(), b.reshape(-1).contiguous(), right=True)
+
+
 class OrdinalLikelihood(NoiseMixin, Likelihood):
     r"""Ordinal (graded) feedback on a latent utility.
 

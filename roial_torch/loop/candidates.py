@@ -14,8 +14,7 @@ block's actions computed from its indices (:meth:`~roial_torch.spaces.ActionSpac
 so scoring every action of a 10^6-action grid holds one block of points and posteriors at a
 time, never the grid. Random subsets of a space above :data:`DEFAULT_MAX_CANDIDATES` actions
 are drawn in ``O(M log M)`` (:func:`random_indices`) instead of a permutation of the whole
-space; up to that size the draws are those of earlier versions (a permutation), so the
-suggestions there are unchanged.
+space; up to that size they are a prefix of a random permutation of the untried actions.
 
 The random draws come from the generator the caller passes (the loop seeds it from the seed
 and the trial number), so the candidates of a trial are reproducible.
@@ -28,14 +27,14 @@ from torch import Tensor
 
 __all__ = [
     "BOX_CANDIDATES", "DEFAULT_BLOCK_SIZE", "DEFAULT_MAX_CANDIDATES", "REFERENCE_POINTS", "box_candidates",
-    "finite_candidate_indices", "finite_candidates", "random_indices", "reference_indices", "reference_points",
+    "finite_candidate_indices", "random_indices", "reference_indices", "reference_points",
 ]
 
 #: Largest finite space scored exhaustively when ``subset_size`` is ``"all"``.
 DEFAULT_MAX_CANDIDATES = 50_000
 #: Candidates scored per block; larger candidate sets are scored block by block (memory
 #: bound). Above :data:`DEFAULT_MAX_CANDIDATES`, so that every candidate set of the default
-#: policy is scored in one pass, as before blocks existed.
+#: policy is scored in one pass.
 DEFAULT_BLOCK_SIZE = 65_536
 #: Random points scored on a box under ``subset_size="all"``.
 BOX_CANDIDATES = 1024
@@ -48,7 +47,7 @@ def random_indices(size: int, num: int, generator: torch.Generator, *, exclude: 
 
     A uniformly random subset, in random order, of the indices not in ``exclude``. Up to
     :data:`DEFAULT_MAX_CANDIDATES` (or when ``num`` is a large part of the indices left) it
-    is a prefix of ``randperm`` of the indices left, the draw of earlier versions; above,
+    is a prefix of ``randperm`` of the indices left; above,
     the first ``num`` distinct values of a stream of uniform integers, ``O(num log num)``
     time and memory instead of ``O(size)`` (the set of the first ``num`` distinct values of
     i.i.d. uniform draws is a uniformly random ``num``-subset).
@@ -113,30 +112,6 @@ def finite_candidate_indices(
         M = max_candidates
     pick = random_indices(size, int(M), generator, exclude=sampled)
     return torch.cat([pick, sampled])
-
-
-def finite_candidates(
-    unit_candidates: Tensor,
-    sampled: Tensor,
-    subset_size: int | str,
-    generator: torch.Generator,
-    *,
-    max_candidates: int | None = DEFAULT_MAX_CANDIDATES,
-) -> tuple[Tensor, Tensor]:
-    """``(U, idx)``: unit-cube candidates ``m x d`` and their indices in the space (materialised).
-
-    Args:
-        unit_candidates: ``N x d`` the space's actions on the unit cube.
-        sampled: Sorted long indices of the actions already tried.
-        subset_size: ``"all"`` or ``M``.
-        generator: Source of the random subset.
-        max_candidates: See :func:`finite_candidate_indices`.
-    """
-    N = unit_candidates.shape[0]
-    idx = finite_candidate_indices(N, sampled, subset_size, generator, max_candidates=max_candidates)
-    if idx is None:
-        return unit_candidates, torch.arange(N)
-    return unit_candidates[idx], idx
 
 
 def reference_indices(size: int, generator: torch.Generator, *, num: int = REFERENCE_POINTS) -> Tensor:

@@ -30,11 +30,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor
 
-__all__ = ["LABEL_METHODS", "ValidationReport", "predict_labels", "validation_plan", "validation_report"]
+from roial_torch.likelihoods.ordinal import noiseless_labels
+
+__all__ = [
+    "LABEL_METHODS", "ValidationReport", "predict_labels", "roi_block", "validation_plan", "validation_report",
+]
 
 LABEL_METHODS = ("mean", "median", "predictive")
 
@@ -60,7 +65,7 @@ def predict_labels(model, U: Tensor, *, method: str = "mean", likelihood=None, p
             mean, var = model.predict(U)
     b = lik.thresholds.detach()
     if method == "mean":
-        return torch.bucketize(mean.contiguous(), b.contiguous(), right=True)
+        return noiseless_labels(mean, b)
     from gpytorch.distributions import MultivariateNormal
 
     with torch.no_grad():
@@ -106,6 +111,38 @@ def validation_plan(
     return [(chosen[k], int(lab_of[chosen[k]])) for k in order]
 
 
+def roi_block(confusion: Tensor | Any) -> Tensor:
+    r"""The 2 x 2 region-of-avoidance block of an ``r x r`` confusion matrix.
+
+    Rows and columns: the lowest category (label 0, the region of avoidance) versus the rest
+    (the region of interest), the block the paper outlines in its confusion matrices:
+    ``[[ROA & predicted ROA, ROA & predicted ROI], [ROI & predicted ROA, ROI & predicted ROI]]``
+    with rows the reported (or true) labels; ``block[0, 1]`` counts actions reported in the
+    lowest category but predicted above it.
+
+    Args:
+        confusion: ``r x r`` counts (``r >= 2``), a tensor or an array.
+
+    Returns:
+        A ``2 x 2`` tensor.
+
+    Raises:
+        ValueError: for a matrix that is not square with ``r >= 2``.
+
+    Example:
+        >>> roi_block(torch.tensor([[3, 1, 0], [1, 2, 1], [0, 1, 4]]))
+        tensor([[3, 1],
+                [1, 8]])
+    """
+    C = torch.as_tensor(confusion)
+    if C.dim() != 2 or C.shape[0] != C.shape[1] or C.shape[0] < 2:
+        raise ValueError(f"the confusion matrix must be r x r with r >= 2, got shape {tuple(C.shape)}.")
+    return torch.stack([
+        torch.stack([C[:1, :1].sum(), C[:1, 1:].sum()]),
+        torch.stack([C[1:, :1].sum(), C[1:, 1:].sum()]),
+    ])
+
+
 @dataclass(frozen=True)
 class ValidationReport:
     """Predicted versus reported labels over the labelled validation trials.
@@ -130,19 +167,9 @@ class ValidationReport:
 
     @property
     def roi_confusion(self) -> Tensor:
-        """``2 x 2`` counts of region of avoidance (label 0) vs interest (the rest).
-
-        ``[[reported ROA & predicted ROA, reported ROA & predicted ROI],
-        [reported ROI & predicted ROA, reported ROI & predicted ROI]]`` (the block the
-        paper outlines in its confusion matrices).
-        """
-        c = self.confusion
-        return torch.stack(
-            [
-                torch.stack([c[0, 0], c[0, 1:].sum()]),
-                torch.stack([c[1:, 0].sum(), c[1:, 1:].sum()]),
-            ]
-        )
+        """``2 x 2`` counts of region of avoidance (label 0) vs interest (the rest): :func:`roi_block`
+        of ``confusion``."""
+        return roi_block(self.confusion)
 
     def format(self) -> str:
         """A plain-text table (rows: reported, columns: predicted)."""

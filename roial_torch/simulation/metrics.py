@@ -19,7 +19,7 @@ metric                         definition (``y``: true label, ``\hat y``: predic
                                (sum over the true ROI), with ``f`` in the model's units
                                (:func:`to_model_scale`)
 :func:`confusion_matrix`       ``C[y, \hat y]`` counts; its ROI block is
-                               :func:`roial_torch.plotting.roi_block`
+                               :func:`roial_torch.loop.validation.roi_block`
 :func:`roi_accuracy`           fraction of actions whose ROA/ROI membership is predicted right
 :func:`cumulative_roa_visits`  visits to the true region of avoidance (``y = 0``) after each trial
 =============================  ==========================================================
@@ -43,7 +43,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from roial_torch.plotting import roi_block
+from roial_torch.likelihoods.ordinal import noiseless_labels
+from roial_torch.loop.validation import roi_block
 
 __all__ = [
     "confusion_matrix",
@@ -271,7 +272,7 @@ def evaluate_predictions(
         ``roi_accuracy`` and ``confusion`` (``r x r`` long tensor).
     """
     b = torch.as_tensor(thresholds, dtype=mean.dtype).reshape(-1)
-    predicted = torch.bucketize(mean.contiguous(), b.contiguous(), right=True)
+    predicted = noiseless_labels(mean, b)
     roi = true_labels > 0
     C = confusion_matrix(true_labels, predicted, b.numel() + 1)
     if model_utility is None:

@@ -43,6 +43,7 @@ import torch
 from torch import Tensor
 
 from roial_torch.likelihoods.links import cdf, validate_link
+from roial_torch.likelihoods.ordinal import noiseless_labels
 
 __all__ = ["PAPER_THRESHOLD_FRACTIONS", "SimulatedUser", "default_threshold_fractions"]
 
@@ -192,7 +193,7 @@ class SimulatedUser:
         return self._bucket(self.f(X))
 
     def _bucket(self, f: Tensor) -> Tensor:
-        return torch.bucketize(f.to(torch.float64), self.thresholds.to(f.device), right=True)
+        return noiseless_labels(f.to(torch.float64), self.thresholds)
 
     def in_region_of_avoidance(self, X: Tensor) -> Tensor:
         """Whether the true label is 0 (the region of avoidance), ``n`` bool."""

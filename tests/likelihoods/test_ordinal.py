@@ -6,7 +6,7 @@ from gpytorch.distributions import MultivariateNormal
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from roial_torch.likelihoods import OrdinalLikelihood
+from roial_torch.likelihoods import OrdinalLikelihood, noiseless_labels
 
 
 def _lik(thresholds=(-0.5, 0.0, 0.5), noise=0.1, link="logit"):
@@ -152,3 +152,18 @@ def test_float32_works():
     assert lp.dtype == torch.float32 and torch.isfinite(lp).all() and torch.isfinite(d).all()
     p = lik.log_probs(f).exp().sum(-1)
     torch.testing.assert_close(p, torch.ones(3), atol=1e-6, rtol=0)
+
+
+def test_noiseless_labels_are_the_zero_noise_limit_of_the_likelihood():
+    b = torch.tensor([-0.5, 0.0, 0.5], dtype=torch.float64)
+    f = torch.tensor([-3.0, -0.5, -0.2, 0.0, 0.49, 0.5, 7.0], dtype=torch.float64)
+    # b_y <= f < b_{y+1}: a utility on a threshold b_j gets label j
+    assert noiseless_labels(f, b).tolist() == [0, 1, 1, 2, 2, 3, 3]
+    # the most probable label as c_o -> 0 (away from the thresholds)
+    away = torch.tensor([-3.0, -0.2, 0.3, 7.0], dtype=torch.float64)
+    assert torch.equal(noiseless_labels(away, b), _lik(noise=1e-4).log_probs(away).argmax(-1))
+    # any shape; thresholds cast to the utilities' dtype; no autograd history
+    grid = torch.linspace(-1, 1, 12, requires_grad=True).reshape(3, 4)
+    labels = noiseless_labels(grid, b)
+    assert labels.shape == (3, 4) and labels.dtype == torch.long and not labels.requires_grad
+    assert torch.equal(labels.flatten(), (grid.detach().flatten().unsqueeze(-1) >= b.float()).sum(-1))

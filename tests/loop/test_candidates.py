@@ -1,5 +1,5 @@
-"""Candidate indices of a trial: the draws of earlier versions up to 50,000 actions, uniform
-distinct draws without a permutation of a huge space above."""
+"""Candidate indices of a trial: a prefix of a random permutation of the untried actions up to
+50,000 actions, uniform distinct draws without a permutation of a huge space above."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ from roial_torch.loop.candidates import (
     DEFAULT_BLOCK_SIZE,
     DEFAULT_MAX_CANDIDATES,
     finite_candidate_indices,
-    finite_candidates,
     random_indices,
     reference_indices,
     reference_points,
@@ -21,8 +20,8 @@ def _g(seed):
     return torch.Generator().manual_seed(seed)
 
 
-def _previous_subset(N, sampled, M, g):
-    """The subset draw of the versions before blocks (a permutation of the untried indices)."""
+def _permutation_subset(N, sampled, M, g):
+    """The subset draw by hand: a random permutation of the untried indices, then the tried ones."""
     free = torch.ones(N, dtype=torch.bool)
     free[sampled] = False
     free_idx = free.nonzero().flatten()
@@ -35,17 +34,15 @@ def test_the_default_block_holds_every_candidate_set_of_the_default_policy():
 
 
 @pytest.mark.parametrize("N", [30, 8000, DEFAULT_MAX_CANDIDATES])
-def test_draws_up_to_the_cap_are_those_of_earlier_versions(N):
+def test_draws_up_to_the_cap_are_a_permutation_of_the_untried_actions(N):
     sampled = torch.tensor([0, 3, 17, 29])
     for M in (1, 10, 500, N):
         new = finite_candidate_indices(N, sampled, M, _g(5))
-        assert torch.equal(new, _previous_subset(N, sampled, M, _g(5)))
+        assert torch.equal(new, _permutation_subset(N, sampled, M, _g(5)))
     assert finite_candidate_indices(N, sampled, "all", _g(5)) is None  # every action
     U = torch.rand(N, 2, generator=_g(1), dtype=torch.float64)
     ref = reference_points(U, _g(9))
     assert torch.equal(U[reference_indices(N, _g(9))], ref)
-    X, idx = finite_candidates(U, sampled, 10, _g(5))
-    assert torch.equal(idx, _previous_subset(N, sampled, 10, _g(5))) and torch.equal(X, U[idx])
 
 
 def test_all_is_capped_unless_max_candidates_is_none():

@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from roial_torch.loop import ROIAL
+from roial_torch.loop.validation import roi_block
 from roial_torch.models import OrdinalPreferenceGP
 from roial_torch.simulation import GaussianBumpLandscape, SimulatedUser
 from roial_torch.simulation.metrics import (
@@ -59,7 +60,10 @@ def test_confusion_matrix_roi_block_and_accuracy_by_hand():
     C = confusion_matrix(true, pred, 3)
     assert C.tolist() == [[3, 1, 0], [1, 1, 0], [1, 1, 2]]
     # ROI block [[3, 1], [2, 4]]: 7 of 10 actions are on the right side of b_1
+    assert roi_block(C).tolist() == [[3, 1], [2, 4]]
     assert roi_accuracy(C) == pytest.approx(0.7)
+    with pytest.raises(ValueError, match="r x r with r >= 2"):
+        roi_block(torch.ones(2, 3))
     with pytest.raises(ValueError, match="labels"):
         confusion_matrix(torch.tensor([3]), torch.tensor([0]), 3)
 
