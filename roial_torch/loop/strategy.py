@@ -45,7 +45,7 @@ from roial_torch.loop.candidates import (
 from roial_torch.loop.history import TrialHistory
 from roial_torch.loop.seeds import derived_seed, generator
 from roial_torch.loop.validation import predict_labels, validation_plan
-from roial_torch.optim import maximize_discrete, maximize_discrete_blocks, maximize_on_box
+from roial_torch.optim import BoxChoice, DiscreteChoice, maximize_discrete, maximize_discrete_blocks, maximize_on_box
 from roial_torch.presets import Preset
 from roial_torch.spaces import ActionSpace
 from roial_torch.vocabulary import FeedbackKind, Phase, Suggestion
@@ -285,17 +285,7 @@ class AcquisitionStep:
         if choice.index is None:
             raise RuntimeError(f"acquisition {self.spec.name!r} is -inf at every one of {choice.num_scored} candidates.")
         i = choice.index if idx is None else int(idx[choice.index])
-        return Suggestion(
-            trial_index=context.trial_index,
-            action=context.space.candidates_at([i])[0],
-            kind="acquisition",
-            acquisition=self.spec.name,
-            acquisition_value=choice.value,
-            roi_fallback=choice.roi_fallback,
-            num_candidates=choice.num_scored,
-            num_in_roi=choice.num_in_roi,
-            index=i,
-        )
+        return self._suggestion(context, choice, context.space.candidates_at([i])[0], index=i)
 
     def _box(self, context: GenerationContext, actx: AcquisitionContext, U: Tensor) -> Suggestion:
         model = context.model
@@ -309,16 +299,22 @@ class AcquisitionStep:
             num_polish_starts=self.polish_starts if self.spec.differentiable else 0,
             maxiter=self.polish_maxiter,
         )
+        notes = {} if choice.polish_error is None else {"polish_error": choice.polish_error}
+        return self._suggestion(context, choice, context.space.unnormalize(choice.x), notes=notes)
+
+    def _suggestion(self, context: GenerationContext, choice: DiscreteChoice | BoxChoice, action: Any,
+                    **extra: Any) -> Suggestion:
+        """The suggestion of the optimiser's ``choice`` (its value, ROI counts and fallback)."""
         return Suggestion(
             trial_index=context.trial_index,
-            action=context.space.unnormalize(choice.x),
+            action=action,
             kind="acquisition",
             acquisition=self.spec.name,
             acquisition_value=choice.value,
             roi_fallback=choice.roi_fallback,
             num_candidates=choice.num_scored,
             num_in_roi=choice.num_in_roi,
-            notes={} if choice.polish_error is None else {"polish_error": choice.polish_error},
+            **extra,
         )
 
 
