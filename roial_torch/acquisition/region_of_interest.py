@@ -407,9 +407,13 @@ class ROIRestrictedAcquisitionFunction(AcquisitionFunction):
     so BoTorch's ``optimize_acqf_discrete`` picks a candidate inside the region (unless none
     is: then every value is :math:`-\infty`; check ``roi.mask(model, choices).any()`` first,
     or use :func:`~roial_torch.optim.maximize_discrete`, which falls back to all candidates
-    and says so). The raw acquisition is evaluated at the candidates inside only. It has no
-    gradient: an input that requires one (``optimize_acqf`` on a box) is refused, naming
-    :class:`ROIPenalizedAcquisitionFunction`.
+    and says so). The raw acquisition is evaluated at the candidates inside only.
+
+    It is for discrete candidates only: it has no gradient, and an input that requires one (the
+    L-BFGS-B step of ``optimize_acqf``) is refused, naming :class:`ROIPenalizedAcquisitionFunction`,
+    the route for a box. (Before that step, BoTorch's random-restart initialiser fails on
+    :math:`-\infty` values with its own ``RuntimeError`` as soon as a raw sample falls outside
+    the region.)
 
     Args:
         raw_acqf: Any ``q = 1`` acquisition.
