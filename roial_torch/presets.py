@@ -24,9 +24,9 @@ acquisition              ``"roi-variance"``   ``"roial"``            ``"roial"``
 refit                    never                never                  never
 =======================  ===================  =====================  =====================
 
-The acquisition and the refit policy (``refit_every``, ``refit_start_after``, ``refit_learn``)
-are what :class:`~roial_torch.loop.ROIAL` uses when its ``acquisition`` and ``refit``
-arguments are left out; what was measured before choosing them is in ``docs/learning.md``.
+The acquisition and the refit policy (``refit``, a :class:`RefitPolicy`) are what
+:class:`~roial_torch.loop.ROIAL` uses when its ``acquisition`` and ``refit`` arguments are left
+out; what was measured before choosing them is in ``docs/learning.md``.
 
 ``DEFAULT`` is what :class:`~roial_torch.loop.ROIAL` uses unless told otherwise: the paper's
 simulation likelihood, a somewhat longer lengthscale and a smaller nugget than the paper's
@@ -44,20 +44,98 @@ defaults of a study file, :class:`~roial_torch.studies.StudyConfig`).
 Lengthscales: one number is a fraction of every parameter's range (a unit-cube
 lengthscale); a tuple gives one lengthscale per parameter in its own units.
 
+"No ROI" is ``roi_lambda = None`` (the paper's :math:`\lambda = \infty`; a study or sweep
+file spells it ``"none"``).
+
 This module has no dependency on torch.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from roial_torch.vocabulary import ACQUISITION_NAMES, LinkName, check_link, check_refit
+from roial_torch.checks import SettingError, check_integer, check_number, is_integer, is_number
+from roial_torch.vocabulary import ACQUISITION_NAMES, LinkName, check_hyperparameters, check_link
 
-__all__ = ["DEFAULT", "PAPER_EXOSKELETON", "PAPER_SIMULATION", "PRESETS", "Preset", "get_preset"]
+__all__ = ["DEFAULT", "PAPER_EXOSKELETON", "PAPER_SIMULATION", "PRESETS", "Preset", "RefitPolicy", "get_preset"]
+
+
+@dataclass(frozen=True)
+class RefitPolicy:
+    """When the loop refits the hyperparameters, and which: a plain value (no torch).
+
+    The loop (:class:`~roial_torch.loop.ROIAL`) refits after every ``every``-th training
+    trial from ``start_after`` on, by
+    :func:`fit_hyperparameters(model, learn=learn, **fit_options)
+    <roial_torch.mlls.fit_hyperparameters>`.
+
+    Args:
+        every: Refit after every ``every``-th training trial (counting from the first).
+        start_after: No refit before this many training trials.
+        learn: Names from :data:`~roial_torch.vocabulary.HYPERPARAMETERS` to fit; ``None``
+            keeps the model's own ``requires_grad`` flags (by default ``c_o``, the threshold
+            gaps, ``c_p`` and the lengthscales; see :mod:`roial_torch.mlls.fitting`).
+        fit_options: Other keyword arguments of :func:`~roial_torch.mlls.fit_hyperparameters`
+            (JSON-serialisable, e.g. ``{"max_attempts": 3}``).
+
+    Raises:
+        SettingError: naming the field (``every``, ``start_after``, ``learn``).
+
+    Example:
+        >>> loop = ROIAL(space, refit=RefitPolicy(every=10, learn=("ordinal_noise", "threshold_gaps")))
+    """
+
+    every: int
+    start_after: int = 0
+    learn: Sequence[str] | None = None
+    fit_options: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        check_integer(self.every, "every", minimum=1)
+        check_integer(self.start_after, "start_after", minimum=0)
+        if self.learn is not None:
+            if isinstance(self.learn, (str, bytes)) or not isinstance(self.learn, Sequence):
+                raise SettingError("learn", f"must be a list of hyperparameter names or None, got {self.learn!r}")
+            object.__setattr__(self, "learn", check_hyperparameters(self.learn, "learn"))
+        if not isinstance(self.fit_options, Mapping) or "learn" in self.fit_options:
+            raise SettingError("fit_options", f"must be a mapping of keyword arguments (not learn), got "
+                                              f"{self.fit_options!r}")
+        object.__setattr__(self, "fit_options", dict(self.fit_options))
+
+    def __hash__(self) -> int:
+        options = json.dumps(self.fit_options, sort_keys=True, default=repr)
+        return hash((self.every, self.start_after, self.learn, options))
+
+    def due(self, num_training_trials: int) -> bool:
+        """Whether a refit follows the ``num_training_trials``-th training trial."""
+        n = num_training_trials
+        return n >= max(1, self.start_after) and n % self.every == 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """The policy as a JSON-serialisable dict (:meth:`from_dict` reads it back)."""
+        return {
+            "every": self.every, "start_after": self.start_after,
+            "learn": None if self.learn is None else list(self.learn), "fit_options": dict(self.fit_options),
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> RefitPolicy:
+        """A policy from :meth:`to_dict` output (``fit_options`` and all but ``every`` optional).
+
+        Raises:
+            SettingError: naming an unknown key or a bad value.
+        """
+        if not isinstance(data, Mapping) or "every" not in data:
+            raise SettingError("refit", f"must be a table with every (and optionally start_after, learn), got {data!r}")
+        unknown = sorted(set(data) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise SettingError("refit", f"has unknown key(s) {unknown}; allowed: ['every', 'start_after', 'learn']")
+        return cls(**data)
 
 
 @dataclass(frozen=True)
@@ -86,11 +164,11 @@ class Preset:
         acquisition: The acquisition :class:`~roial_torch.loop.ROIAL` maximises unless told
             otherwise: a built-in name (:data:`~roial_torch.vocabulary.ACQUISITION_NAMES`) or
             ``"package.module:attr"``.
-        refit_every: The loop's default refit policy (:meth:`refit_policy`): refit every this
-            many training trials (``None``: never) ...
-        refit_start_after: ... from this many on ...
-        refit_learn: ... learning these hyperparameters
-            (:data:`~roial_torch.vocabulary.HYPERPARAMETERS`; ``None``: the model's own flags).
+        refit: The loop's default refit policy (:class:`RefitPolicy`, or a mapping of its
+            fields; ``None``: never refit).
+
+    Raises:
+        SettingError: a ``ValueError`` naming the setting and what it must be.
     """
 
     name: str
@@ -108,58 +186,53 @@ class Preset:
     validation_trials: int = 10
     description: str = ""
     acquisition: str = "roial"
-    refit_every: int | None = None
-    refit_start_after: int = 0
-    refit_learn: tuple[str, ...] | None = None
+    refit: RefitPolicy | None = None
 
     def __post_init__(self) -> None:
-        b = tuple(float(v) for v in self.thresholds)
+        def setf(name: str, value: Any) -> None:
+            object.__setattr__(self, name, value)
+
+        b = self.thresholds
+        if isinstance(b, (str, bytes)) or not isinstance(b, Sequence) or not all(is_number(v) for v in b):
+            raise SettingError("thresholds", f"must be a list of finite numbers, got {b!r}")
+        b = tuple(float(v) for v in b)
         if not b or not all(math.isfinite(v) for v in b) or any(b[j + 1] <= b[j] for j in range(len(b) - 1)):
-            raise ValueError(f"thresholds must be finite and strictly increasing, got {list(self.thresholds)}.")
-        object.__setattr__(self, "thresholds", b)
+            raise SettingError("thresholds", f"must be finite and strictly increasing, got {list(self.thresholds)}")
+        setf("thresholds", b)
         for name in ("ordinal_noise", "preference_noise", "outputscale", "utility_noise"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}.")
-            object.__setattr__(self, name, float(v))
+            setf(name, check_number(getattr(self, name), name, positive=True))
         check_link(self.link)
         ls = self.lengthscales
-        scalar = isinstance(ls, (int, float)) and not isinstance(ls, bool)
-        values = (ls,) if scalar else tuple(ls)
-        if not values or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0 for v in values
+        scalar = is_number(ls)
+        values = (ls,) if scalar else ls
+        if (
+            isinstance(values, (str, bytes)) or not isinstance(values, Sequence) or not values
+            or not all(is_number(v, finite=True) and v > 0 for v in values)
         ):
-            raise ValueError(f"lengthscales must be finite numbers > 0, got {ls!r}.")
-        object.__setattr__(self, "lengthscales", float(ls) if scalar else tuple(float(v) for v in values))
-        lam = self.roi_lambda
-        if lam is not None:
-            if isinstance(lam, bool) or not isinstance(lam, (int, float)) or not math.isfinite(lam):
-                raise ValueError(f"roi_lambda must be a finite number or None, got {lam!r}.")
-            object.__setattr__(self, "roi_lambda", float(lam))
+            raise SettingError("lengthscales", f"must be finite numbers > 0, got {ls!r}")
+        setf("lengthscales", float(ls) if scalar else tuple(float(v) for v in values))
+        setf("roi_lambda", check_number(self.roi_lambda, "roi_lambda", optional=True))
         M = self.subset_size
-        if not (M == "all" or (isinstance(M, int) and not isinstance(M, bool) and M >= 1)):
-            raise ValueError(f"subset_size must be 'all' or a positive integer, got {M!r}.")
+        if not (M == "all" or (is_integer(M) and M >= 1)):
+            raise SettingError("subset_size", f"must be 'all' or a positive integer, got {M!r}")
         acq = self.acquisition
         if not isinstance(acq, str) or not (acq in ACQUISITION_NAMES or ":" in acq):
-            raise ValueError(
-                f"acquisition must be one of {list(ACQUISITION_NAMES)} or 'package.module:attr', got {acq!r}."
+            raise SettingError(
+                "acquisition", f"must be one of {list(ACQUISITION_NAMES)} or 'package.module:attr', got {acq!r}"
             )
-        if self.refit_every is not None:
-            learn = check_refit(self.refit_every, self.refit_start_after, self.refit_learn, prefix="refit_")
-            object.__setattr__(self, "refit_learn", learn)
-        elif self.refit_start_after or self.refit_learn is not None:
-            raise ValueError("refit_start_after and refit_learn need refit_every (how often to refit).")
+        if isinstance(self.refit, Mapping):
+            setf("refit", RefitPolicy.from_dict(self.refit))
+        elif self.refit is not None and not isinstance(self.refit, RefitPolicy):
+            raise SettingError("refit", f"must be a RefitPolicy, its fields as a mapping, or None, got {self.refit!r}")
         if self.categories is not None:
             cats = tuple((str(n), str(d)) for n, d in self.categories)
             if len(cats) != len(b) + 1:
-                raise ValueError(f"{len(b)} thresholds need {len(b) + 1} categories, got {len(cats)}.")
-            object.__setattr__(self, "categories", cats)
-        t = self.training_trials
-        if t is not None and (isinstance(t, bool) or not isinstance(t, int) or t < 1):
-            raise ValueError(f"training_trials must be a positive integer or None, got {t!r}.")
-        v = self.validation_trials
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise ValueError(f"validation_trials must be a non-negative integer, got {v!r}.")
+                raise SettingError(
+                    "categories", f"must be one more than the thresholds ({len(b)} need {len(b) + 1}), got {len(cats)}"
+                )
+            setf("categories", cats)
+        check_integer(self.training_trials, "training_trials", minimum=1, optional=True)
+        check_integer(self.validation_trials, "validation_trials", minimum=0)
 
     @property
     def num_categories(self) -> int:
@@ -183,15 +256,6 @@ class Preset:
             raise TypeError(f"unknown setting(s) {unknown}; the settings are {sorted(names)}.")
         return dataclasses.replace(self, **changes)
 
-    def refit_policy(self) -> Any:
-        """The :class:`~roial_torch.loop.RefitPolicy` of :attr:`refit_every`,
-        :attr:`refit_start_after` and :attr:`refit_learn` (``None`` when ``refit_every`` is)."""
-        if self.refit_every is None:
-            return None
-        from roial_torch.loop.refit import RefitPolicy
-
-        return RefitPolicy(every=self.refit_every, start_after=self.refit_start_after, learn=self.refit_learn)
-
     def to_dict(self) -> dict[str, Any]:
         """The settings as a JSON-serialisable dict."""
         out = dataclasses.asdict(self)
@@ -200,8 +264,7 @@ class Preset:
             out["lengthscales"] = list(self.lengthscales)
         if self.categories is not None:
             out["categories"] = [list(c) for c in self.categories]
-        if self.refit_learn is not None:
-            out["refit_learn"] = list(self.refit_learn)
+        out["refit"] = None if self.refit is None else self.refit.to_dict()
         return out
 
 

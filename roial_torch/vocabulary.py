@@ -35,6 +35,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
 
+from roial_torch.checks import SettingError
+
 __all__ = [
     "ACQUISITION_NAMES",
     "DECLINE_WORDS",
@@ -56,7 +58,6 @@ __all__ = [
     "check_category_names",
     "check_feedback",
     "check_hyperparameters",
-    "check_refit",
     "check_link",
     "parse_label",
     "parse_preference",
@@ -89,7 +90,8 @@ ACQUISITION_NAMES: tuple[str, ...] = (
     "roial", "information-gain", "roi-uncertainty", "random", "roi-variance", "roi-label-error",
 )
 
-#: Hyperparameters a refit can learn (:class:`~roial_torch.loop.RefitPolicy` ``learn``).
+#: Hyperparameters a refit can learn (:class:`~roial_torch.presets.RefitPolicy` ``learn``,
+#: :func:`~roial_torch.mlls.fit_hyperparameters` ``learn``, and the keys of its values).
 HYPERPARAMETERS: tuple[str, ...] = (
     "ordinal_noise", "threshold_gaps", "first_threshold", "preference_noise", "lengthscales", "outputscale",
     "utility_noise",
@@ -106,21 +108,11 @@ def _normal(text: str) -> str:
 
 
 def check_link(link: Any) -> LinkName:
-    """``link`` if it names a built-in link, else a ``ValueError`` listing them."""
+    """``link`` if it names a built-in link, else a :class:`~roial_torch.checks.SettingError`
+    (a ``ValueError``) listing them."""
     if link not in LINKS:
-        raise ValueError(f"link must be one of {LINKS}, got {link!r}.")
+        raise SettingError("link", f"must be one of {LINKS}, got {link!r}")
     return link
-
-
-def check_refit(every: Any, start_after: Any, learn: Any, *, prefix: str = "") -> tuple[str, ...] | None:
-    """Check a refit policy's ``every`` (an integer >= 1), ``start_after`` (an integer >= 0) and
-    ``learn`` (:func:`check_hyperparameters`, or ``None``); returns ``learn`` as a tuple. Errors
-    name the fields with ``prefix`` (``"refit_"`` for a preset's fields)."""
-    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
-        raise ValueError(f"{prefix}every must be a positive integer, got {every!r}.")
-    if isinstance(start_after, bool) or not isinstance(start_after, int) or start_after < 0:
-        raise ValueError(f"{prefix}start_after must be a non-negative integer, got {start_after!r}.")
-    return None if learn is None else check_hyperparameters(learn, f"{prefix}learn")
 
 
 def check_hyperparameters(names: str | Sequence[str], what: str = "learn") -> tuple[str, ...]:

@@ -65,13 +65,18 @@ def test_settings_are_validated_by_name():
 def test_a_preset_carries_the_loops_acquisition_and_refit_policy():
     from roial_torch.loop import RefitPolicy
 
-    learning = PAPER_SIMULATION.replace(
-        name="learning", acquisition="roi-variance", refit_every=5, refit_start_after=30,
-        refit_learn=["ordinal_noise", "threshold_gaps"],
-    )
     policy = RefitPolicy(every=5, start_after=30, learn=("ordinal_noise", "threshold_gaps"))
-    assert learning.refit_policy() == policy and learning.refit_learn == ("ordinal_noise", "threshold_gaps")
-    assert learning.to_dict()["refit_learn"] == ["ordinal_noise", "threshold_gaps"]
+    learning = PAPER_SIMULATION.replace(name="learning", acquisition="roi-variance", refit=policy)
+    assert learning.refit == policy and learning.refit.learn == ("ordinal_noise", "threshold_gaps")
+    assert learning.to_dict()["refit"] == {
+        "every": 5, "start_after": 30, "learn": ["ordinal_noise", "threshold_gaps"], "fit_options": {},
+    }
+    # the fields as a mapping (a sweep or study file's table) give the same policy
+    as_table = PAPER_SIMULATION.replace(
+        name="learning", acquisition="roi-variance",
+        refit={"every": 5, "start_after": 30, "learn": ["ordinal_noise", "threshold_gaps"]},
+    )
+    assert as_table == learning and hash(as_table) == hash(learning)
     loop = ROIAL(unit_grid(2, 5), preset=learning)
     assert loop.refit_policy == policy
     assert [s.spec.name for s in loop.strategy.steps[1:]] == ["roi-variance"]
@@ -81,12 +86,13 @@ def test_a_preset_carries_the_loops_acquisition_and_refit_policy():
     assert ROIAL(unit_grid(2, 5), preset=learning, refit=other).refit_policy is other
     assert ROIAL(unit_grid(2, 5), preset=learning, acquisition="random").strategy.steps[1].spec.name == "random"
     for preset in (PAPER_SIMULATION, PAPER_EXOSKELETON):  # the paper's method, exactly
-        assert preset.acquisition == "roial" and preset.refit_policy() is None
+        assert preset.acquisition == "roial" and preset.refit is None
     for bad, message in (
-        (dict(acquisition="ucb"), "acquisition must be one of"), (dict(refit_every=0), "refit_every must be"),
-        (dict(refit_every=5, refit_start_after=-1), "refit_start_after must be"),
-        (dict(refit_every=5, refit_learn=("colour",)), r"unknown hyperparameter\(s\) \['colour'\]"),
-        (dict(refit_start_after=5), "need refit_every"),
+        (dict(acquisition="ucb"), "acquisition must be one of"), (dict(refit={"every": 0}), "every must be"),
+        (dict(refit={"every": 5, "start_after": -1}), "start_after must be"),
+        (dict(refit={"every": 5, "learn": ("colour",)}), r"unknown hyperparameter\(s\) \['colour'\]"),
+        (dict(refit={"start_after": 5}), "must be a table with every"),
+        (dict(refit=5), "refit must be a RefitPolicy"),
     ):
         with pytest.raises(ValueError, match=message):
             PAPER_SIMULATION.replace(**bad)
@@ -94,3 +100,17 @@ def test_a_preset_carries_the_loops_acquisition_and_refit_policy():
         ROIAL(unit_grid(1, 5), refit_learn=("ordinal_noise",))
     with pytest.raises(TypeError, match="'preset'"):
         ROIAL(unit_grid(1, 5), refit="never")
+
+
+def test_setting_errors_name_the_setting():
+    from roial_torch.checks import SettingError
+
+    for bad, setting in (
+        (dict(ordinal_noise=True), "ordinal_noise"), (dict(outputscale=float("inf")), "outputscale"),
+        (dict(subset_size=2.0), "subset_size"), (dict(training_trials=True), "training_trials"),
+        (dict(thresholds="ab"), "thresholds"), (dict(roi_lambda="none"), "roi_lambda"),
+    ):
+        with pytest.raises(SettingError) as err:
+            PAPER_SIMULATION.replace(**bad)
+        assert err.value.setting == setting and str(err.value).startswith(f"{setting} must be")
+    assert PAPER_SIMULATION.replace(roi_lambda=None).roi_lambda is None  # "no ROI" is None

@@ -10,7 +10,7 @@ ordinal=..., preference=...)`` (what the participant said). ``ROIAL`` only orche
   ``acquisition`` maximised over the region of interest, then the validation phase when
   ``training_trials`` is set); any BoTorch acquisition can drive it
   (:mod:`roial_torch.acquisition.factory`);
-- **when to refit** the hyperparameters is a :class:`~roial_torch.loop.refit.RefitPolicy`;
+- **when to refit** the hyperparameters is a :class:`~roial_torch.presets.RefitPolicy` (run by :mod:`roial_torch.loop.refit`);
 - the **answers** go to a :class:`~roial_torch.loop.history.TrialHistory` and update the
   model warm-started (``condition_on_feedback``); labels and preferences are parsed by the
   library's one parser (:mod:`roial_torch.vocabulary`).
@@ -52,7 +52,8 @@ from torch import Tensor
 
 from roial_torch.acquisition.region_of_interest import region_of_interest
 from roial_torch.loop.history import ModelSetup, TrialHistory
-from roial_torch.loop.refit import RefitPolicy, plain
+from roial_torch.loop.refit import RefitPolicy
+from roial_torch.loop.refit import refit as run_refit
 from roial_torch.loop.strategy import GenerationContext, GenerationStrategy, ValidationStep, roial_strategy
 from roial_torch.loop.validation import ValidationReport, predict_labels, validation_report
 from roial_torch.presets import Preset, get_preset
@@ -100,7 +101,7 @@ class ROIAL:
             steps) instead of the default :func:`~roial_torch.loop.strategy.roial_strategy`.
         refit: When and which hyperparameters to refit: a
             :class:`~roial_torch.loop.RefitPolicy`, ``None`` (never) or ``"preset"`` (the
-            default: the preset's :meth:`~roial_torch.presets.Preset.refit_policy`).
+            default: the preset's :attr:`~roial_torch.presets.Preset.refit`).
         preset: Settings by name or :class:`~roial_torch.presets.Preset` (default
             ``"roial"``, :data:`~roial_torch.presets.DEFAULT`).
         seed: Seed of every random choice (an integer).
@@ -148,7 +149,7 @@ class ROIAL:
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise TypeError(f"seed must be an integer, got {seed!r}.")
         if isinstance(refit, str) and refit == "preset":
-            refit = self.settings.refit_policy()
+            refit = self.settings.refit
         elif refit is not None and not isinstance(refit, RefitPolicy):
             raise TypeError(f"refit must be a RefitPolicy, None (never) or 'preset', got {refit!r}.")
         self.space, self.seed, self.refit_policy = space, seed, refit
@@ -314,7 +315,7 @@ class ROIAL:
         if self._model is None:
             raise RuntimeError("no data yet: nothing to refit.")
         policy = self.refit_policy if self.refit_policy is not None else RefitPolicy(every=1)
-        entry = {"after_trial": self.num_trials - 1, "values": plain(policy.refit(self._model))}
+        entry = {"after_trial": self.num_trials - 1, "values": run_refit(self._model, policy)}
         self.refits.append(entry)
         self._cache.clear()
         return entry
@@ -322,12 +323,14 @@ class ROIAL:
     def _scheduled_refit(self) -> None:
         """A scheduled refit must not stop a study: a failure is recorded in :attr:`refits`,
         warned about, and the loop goes on with the previous hyperparameters (a replay of the
-        same trials fails, and goes on, identically)."""
+        same trials fails, and goes on, identically). Only a fitting failure
+        (``ModelFittingError``, see :mod:`roial_torch.mlls.fitting`) is caught: any other
+        exception is a bug and propagates."""
         from botorch.exceptions.errors import ModelFittingError
 
         try:
             self.refit()
-        except (ModelFittingError, RuntimeError) as err:
+        except ModelFittingError as err:
             self.refits.append({"after_trial": self.num_trials - 1, "failed": str(err)})
             warnings.warn(
                 f"Hyperparameter refit after trial {self.num_trials} failed; keeping the previous "

@@ -22,22 +22,67 @@ threshold together changes only the prior), so ``b_1`` is fixed: it anchors the 
 scale, as AEPsych fixes its first cutpoint. Measured on the paper's 3-D benchmark (issue
 notes): learning gaps and ``c_o`` with ``b_1`` fixed lowered held-out label error, while
 freeing ``b_1`` let the thresholds drift against the zero prior mean.
+
+**Names.** Each learnable hyperparameter has one name
+(:data:`~roial_torch.vocabulary.HYPERPARAMETERS`), the same in ``learn=`` (of
+:func:`fit_hyperparameters` and of a :class:`~roial_torch.presets.RefitPolicy`), in a study
+or sweep file and as a key of the fitted values (which report the thresholds, not the gaps and
+``b_1``); :func:`hyperparameter_parameters` maps each to the model's raw parameter.
+
+**Failures.** A fit that fails raises BoTorch's ``ModelFittingError``, and only that: every
+attempt failed, a linear-algebra failure (a Cholesky factor that does not exist), or a fitted
+model that is unusable (a Laplace MAP that did not converge, a value that is not finite). The
+model keeps its starting values. Any other exception is a bug and propagates as it is.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import torch
 from botorch.exceptions.errors import ModelFittingError
 from botorch.fit import fit_gpytorch_mll
+from linear_operator.utils.errors import NotPSDError
 
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
+from roial_torch.vocabulary import HYPERPARAMETERS, check_hyperparameters
+
+__all__ = ["fit_hyperparameters", "hyperparameter_parameters", "hyperparameter_values"]
+
+#: Errors of a fit's linear algebra that mean "this fit failed", not "the code is wrong".
+_LINEAR_ALGEBRA_ERRORS = (torch.linalg.LinAlgError, NotPSDError)
+
+
+def hyperparameter_parameters(model: OrdinalPreferenceGP) -> dict[str, torch.nn.Parameter]:
+    """The raw parameter of each hyperparameter the model has, by its name in
+    :data:`~roial_torch.vocabulary.HYPERPARAMETERS` (a custom likelihood or kernel without
+    one is left out)."""
+    ordinal, preference, kernel = model.ordinal_likelihood, model.preference_likelihood, model.covar_module
+    base = getattr(kernel, "base_kernel", kernel)
+    where = {
+        "ordinal_noise": (ordinal, "raw_noise"),
+        "threshold_gaps": (ordinal, "raw_threshold_gaps"),
+        "first_threshold": (ordinal, "raw_first_threshold"),
+        "preference_noise": (preference, "raw_noise"),
+        "lengthscales": (base, "raw_lengthscale"),
+        "outputscale": (kernel, "raw_outputscale"),
+        "utility_noise": (model, "raw_utility_noise"),
+    }
+    out = {}
+    for name in HYPERPARAMETERS:
+        module, attr = where[name]
+        p = getattr(module, attr, None)
+        if isinstance(p, torch.nn.Parameter):
+            out[name] = p
+    return out
 
 
 def hyperparameter_values(model: OrdinalPreferenceGP) -> dict[str, Any]:
-    """The model's hyperparameters in plain units (floats and lists of floats)."""
+    """The model's hyperparameters in plain units (floats and lists of floats): ``ordinal_noise``,
+    ``thresholds``, ``preference_noise``, ``utility_noise``, and ``lengthscales`` (unit cube) and
+    ``outputscale`` when the kernel has them."""
     kernel = model.covar_module
     values: dict[str, Any] = {
         "ordinal_noise": model.ordinal_likelihood.noise.item(),
@@ -47,7 +92,7 @@ def hyperparameter_values(model: OrdinalPreferenceGP) -> dict[str, Any]:
     }
     base = getattr(kernel, "base_kernel", kernel)
     if getattr(base, "lengthscale", None) is not None:
-        values["lengthscale"] = base.lengthscale.detach().reshape(-1).tolist()
+        values["lengthscales"] = base.lengthscale.detach().reshape(-1).tolist()
     if hasattr(kernel, "outputscale"):
         values["outputscale"] = kernel.outputscale.detach().reshape(-1).tolist()[0]
     return values
@@ -56,6 +101,7 @@ def hyperparameter_values(model: OrdinalPreferenceGP) -> dict[str, Any]:
 def fit_hyperparameters(
     model: OrdinalPreferenceGP,
     *,
+    learn: str | Sequence[str] | None = None,
     max_attempts: int = 5,
     optimizer_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
@@ -68,6 +114,10 @@ def fit_hyperparameters(
 
     Args:
         model: The model to fit.
+        learn: The hyperparameters to fit (names from
+            :data:`~roial_torch.vocabulary.HYPERPARAMETERS`), the others held fixed: their
+            ``requires_grad`` flags are set for the fit and restored after it. ``None``: the
+            model's own flags (see the module docstring).
         max_attempts: Fit attempts before giving up (BoTorch's retry-from-prior).
         optimizer_kwargs: Passed to BoTorch's scipy fitting routine (e.g.
             ``{"options": {"maxiter": 200}}``).
@@ -78,13 +128,33 @@ def fit_hyperparameters(
         the priors) and ``"objective_before"`` / ``"objective_after"`` (with them).
 
     Raises:
-        ModelFittingError: If every attempt failed; the model keeps its starting values.
-        RuntimeError: If the fitted model's MAP did not converge or a value is not finite.
+        ModelFittingError: If the fit failed (every attempt failed, a linear-algebra failure,
+            or the fitted model's MAP did not converge or a value is not finite); the model
+            keeps its starting values.
+        ValueError: If ``learn`` names an unknown hyperparameter or one the model lacks.
 
     Example:
         >>> values = fit_hyperparameters(model)
         >>> values["ordinal_noise"], values["thresholds"]
     """
+    if learn is None:
+        return _fit(model, max_attempts, optimizer_kwargs)
+    names = check_hyperparameters(learn)
+    params = hyperparameter_parameters(model)
+    missing = [n for n in names if n not in params]
+    if missing:
+        raise ValueError(f"the model has no {missing[0]!r} hyperparameter to fit.")
+    flags = {name: p.requires_grad for name, p in params.items()}
+    try:
+        for name, p in params.items():
+            p.requires_grad_(name in names)
+        return _fit(model, max_attempts, optimizer_kwargs)
+    finally:
+        for name, p in params.items():
+            p.requires_grad_(flags[name])
+
+
+def _fit(model: OrdinalPreferenceGP, max_attempts: int, optimizer_kwargs: dict[str, Any] | None) -> dict[str, Any]:
     mll = LaplaceMarginalLogLikelihood(model)
     start = {k: v.detach().clone() for k, v in model.state_dict().items()}
     with torch.no_grad():
@@ -95,18 +165,23 @@ def fit_hyperparameters(
         kwargs["optimizer_kwargs"] = optimizer_kwargs
     try:
         fit_gpytorch_mll(mll, **kwargs)
+        state = model.laplace_state()
     except ModelFittingError as err:
         model.load_state_dict(start)
         raise ModelFittingError(
             f"Hyperparameter fit failed after {max_attempts} attempts; the model keeps its starting "
             f"values. Cause: {err}"
         ) from err
-    state = model.laplace_state()
+    except _LINEAR_ALGEBRA_ERRORS as err:
+        model.load_state_dict(start)
+        raise ModelFittingError(
+            f"Hyperparameter fit failed ({type(err).__name__}: {err}); the model keeps its starting values."
+        ) from err
     values = hyperparameter_values(model)
     flat = [values["ordinal_noise"], values["preference_noise"], values["utility_noise"], *values["thresholds"]]
     if not all(torch.isfinite(torch.tensor(flat))) or not state.result.converged:
         model.load_state_dict(start)
-        raise RuntimeError(
+        raise ModelFittingError(
             f"Hyperparameter fit produced an unusable model (values {values}, MAP converged: "
             f"{state.result.converged}); the model keeps its starting values."
         )

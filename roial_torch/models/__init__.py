@@ -1,6 +1,9 @@
-"""The Laplace-approximation GP over a latent utility and its Newton solver."""
+"""The Laplace-approximation GP over a latent utility, its Newton solver, and the modules it is built from."""
 
 from roial_torch.models.laplace import LaplaceConvergenceWarning
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP, default_covar_module
+from roial_torch.models.setup import FeedbackUpdate, ModelSetup
 
-__all__ = ["LaplaceConvergenceWarning", "OrdinalPreferenceGP", "default_covar_module"]
+__all__ = [
+    "FeedbackUpdate", "LaplaceConvergenceWarning", "ModelSetup", "OrdinalPreferenceGP", "default_covar_module",
+]

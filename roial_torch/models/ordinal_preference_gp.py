@@ -31,7 +31,6 @@ from roial_torch.likelihoods.protocol import (
     check_preference_likelihood,
     ordinal_labels,
 )
-from roial_torch.presets import DEFAULT
 from roial_torch.models.laplace import (
     Feedback,
     LaplaceState,
@@ -41,12 +40,15 @@ from roial_torch.models.laplace import (
     prior_factor,
 )
 
-#: The model's defaults are the library's (:data:`roial_torch.presets.DEFAULT`): the paper's
-#: 3-D simulation likelihood, 5 categories, b = cumsum([-0.5, 0.4, 0.4, 0.4]).
-DEFAULT_THRESHOLDS = DEFAULT.thresholds
-DEFAULT_ORDINAL_NOISE = DEFAULT.ordinal_noise
-DEFAULT_PREFERENCE_NOISE = DEFAULT.preference_noise
-DEFAULT_LENGTHSCALE = DEFAULT.lengthscales
+#: The model's defaults, written out as BoTorch writes its own: the paper's 3-D simulation
+#: likelihood, 5 categories, b = cumsum([-0.5, 0.4, 0.4, 0.4]). They equal the library's
+#: (:data:`roial_torch.presets.DEFAULT`; a test checks it).
+DEFAULT_THRESHOLDS = (-0.5, -0.1, 0.3, 0.7)
+DEFAULT_ORDINAL_NOISE = 0.1
+DEFAULT_PREFERENCE_NOISE = 0.02
+DEFAULT_LENGTHSCALE = 0.2
+DEFAULT_OUTPUTSCALE = 1.0
+DEFAULT_UTILITY_NOISE = 1e-4
 
 
 def default_covar_module(dim: int, *, dtype: torch.dtype = torch.float64) -> ScaleKernel:
@@ -70,7 +72,7 @@ def default_covar_module(dim: int, *, dtype: torch.dtype = torch.float64) -> Sca
         if_learnable("raw_outputscale", "_set_outputscale"),
     )
     base.lengthscale = torch.full((1, dim), DEFAULT_LENGTHSCALE, dtype=dtype)
-    kernel.outputscale = torch.tensor(1.0, dtype=dtype)
+    kernel.outputscale = torch.tensor(DEFAULT_OUTPUTSCALE, dtype=dtype)
     kernel.raw_outputscale.requires_grad_(False)
     return kernel
 
@@ -154,7 +156,7 @@ class OrdinalPreferenceGP(Model, GP):
         ordinal_likelihood: OrdinalLikelihoodLike | None = None,
         preference_likelihood: PreferenceLikelihoodLike | None = None,
         covar_module: Kernel | None = None,
-        utility_noise: float = 1e-4,
+        utility_noise: float = DEFAULT_UTILITY_NOISE,
         utility_noise_prior: Prior | None = None,
         utility_noise_constraint: Interval | None = None,
         learn_utility_noise: bool = False,
@@ -201,7 +203,6 @@ class OrdinalPreferenceGP(Model, GP):
         self.newton_tolerance = newton_tolerance
         self.max_newton_iterations = int(max_newton_iterations)
         self._set_data(datapoints, ordinal_indices, ordinal_labels, comparisons)
-        self._warm_f: Tensor | None = None
         self._state: LaplaceState | None = None
         self._state_key: tuple[Tensor, ...] | None = None
         self._parent: _Parent | None = None
@@ -362,9 +363,9 @@ class OrdinalPreferenceGP(Model, GP):
         return extend_cholesky(parent.state.L, K1[:, :n0], K11)
 
     def _warm_start(self, parent: _Parent | None) -> Tensor | None:
-        """The parent's MAP and its conditional mean at the new datapoints, else ``_warm_f``."""
+        """The parent's MAP and its conditional mean at the new datapoints (``None``: no parent, a cold start)."""
         if parent is None:
-            return self._warm_f
+            return None
         n0 = parent.transformed.shape[0]
         f_new = self.covar_module(self.transformed_datapoints[n0:], parent.transformed).to_dense() @ parent.state.alpha
         return torch.cat([parent.state.f, f_new])
@@ -688,13 +689,13 @@ class OrdinalPreferenceGP(Model, GP):
         tree are priors and constraints). Parameters, buffers, kernel, likelihoods and the
         input transform are copied.
         """
-        saved = self._state, self._state_key, self._parent, self._warm_f
-        self._state = self._state_key = self._parent = self._warm_f = None
+        saved = self._state, self._state_key, self._parent
+        self._state = self._state_key = self._parent = None
         try:
             memo = {id(m): m for m in self.modules() if isinstance(m, (Prior, Interval))}
             return copy.deepcopy(self, memo)
         finally:
-            self._state, self._state_key, self._parent, self._warm_f = saved
+            self._state, self._state_key, self._parent = saved
 
 
 class GaussianFantasyModel(Model):

@@ -40,6 +40,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from roial_torch.checks import is_integer
 from roial_torch.loop.seeds import derived_seed
 from roial_torch.presets import PAPER_SIMULATION, Preset
 from roial_torch.simulation.landscapes import GPPriorLandscape, Hartmann3Utility
@@ -86,7 +87,7 @@ class Benchmark:
         Raises:
             ValueError: for a negative index or one beyond :attr:`num_functions`.
         """
-        if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+        if not is_integer(index) or index < 0:
             raise ValueError(f"function index must be an integer >= 0, got {index!r}.")
         if self.num_functions is not None and index >= self.num_functions:
             raise ValueError(

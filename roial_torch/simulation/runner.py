@@ -36,7 +36,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from roial_torch.loop import ROIAL, AcquisitionStep, GenerationStrategy, RandomStep, RefitPolicy
+from roial_torch.checks import check_integer
+from roial_torch.loop import ROIAL, AcquisitionStep, GenerationStrategy, RandomStep
 from roial_torch.loop.seeds import derived_seed, generator
 from roial_torch.presets import Preset, get_preset
 from roial_torch.simulation.benchmarks import Benchmark, get_benchmark
@@ -44,12 +45,12 @@ from roial_torch.simulation.landscapes import GPPriorLandscape
 from roial_torch.simulation.metrics import evaluate_predictions, posterior_mean, random_pairs, to_model_scale
 from roial_torch.simulation.users import SimulatedUser
 from roial_torch.spaces import unit_grid
-from roial_torch.vocabulary import check_refit
 
 __all__ = [
     "COLUMNS",
     "DEFAULT_GRID",
     "FunctionTruth",
+    "SIMULATE_MAX_ACTIONS",
     "SimulatedStudy",
     "TIMING_COLUMNS",
     "TrialRecord",
@@ -64,8 +65,10 @@ __all__ = [
 
 #: Values per axis of the :func:`simulate` grid by dimension (8 beyond 3-D).
 DEFAULT_GRID = {1: 200, 2: 30, 3: 20}
-#: Largest grid :func:`simulate` builds (actions).
-MAX_ACTIONS = 2_000_000
+#: Largest grid :func:`simulate` builds (actions): a simulated user's space, held in memory and
+#: scored by a loop that lists it; larger than a study's :data:`roial_torch.studies.MAX_ACTIONS`,
+#: which bounds what a participant's study stores and summarises.
+SIMULATE_MAX_ACTIONS = 2_000_000
 
 #: Columns describing the study (constant within a study).
 STUDY_COLUMNS = (
@@ -104,8 +107,9 @@ def _items(mapping: Mapping[str, Any] | Sequence | None) -> tuple[tuple[str, Any
     return tuple(sorted((str(k), tuple(v) if isinstance(v, list) else v) for k, v in pairs))
 
 
-#: Fields of :class:`SimulatedStudy` left out of its :attr:`~SimulatedStudy.key` at these values.
-_KEYLESS_DEFAULTS = {"refit_start_after": 0, "refit_learn": None}
+#: Preset fields a study's identity lists by name when they differ from the benchmark's (the
+#: acquisition, the ROI, the subset size and the refit policy are listed on their own).
+_OWN_KEYS = ("name", "description", "acquisition", "roi_lambda", "subset_size", "refit")
 
 
 @dataclass(frozen=True)
@@ -117,13 +121,11 @@ class SimulatedStudy:
             (:mod:`roial_torch.simulation.benchmarks`).
         function: The function ``k``.
         strategy: A label for the strategy (a column of the table).
-        acquisition: The acquisition after the random trials: a built-in name or
-            ``"package.module:attr"``.
+        preset: The loop's settings (:class:`~roial_torch.presets.Preset`: its acquisition,
+            ROI, subset size, refit policy and model); ``None``: the benchmark's
+            (:meth:`resolved` fills it in, :meth:`with_settings` changes some).
         options: Keyword arguments of an acquisition class (a mapping, stored sorted).
         initial_random: Random trials first (the paper: 1).
-        roi_lambda: :math:`\lambda` of the ROI; ``inf`` for no ROI (the paper's
-            :math:`\lambda = \infty`); ``None``: the benchmark's setting.
-        subset_size: ``M`` or ``"all"``; ``None``: the benchmark's setting.
         ordinal_noise: The user's :math:`\tilde c_o` (0: noiseless labels); ``None``: the
             benchmark's.
         preference_noise: The user's :math:`\tilde c_p`; ``None``: the benchmark's.
@@ -131,59 +133,51 @@ class SimulatedStudy:
         trials: Trials to run.
         checkpoints: Trial counts at which the metrics are measured (0: before any trial).
         num_pairs: Random pairs for each preference error.
-        refit_every: Refit the hyperparameters every this many trials (``None``: never).
-        refit_start_after: No refit before this many trials
-            (:class:`~roial_torch.loop.RefitPolicy` ``start_after``).
-        refit_learn: The hyperparameters a refit learns (names from
-            :data:`~roial_torch.loop.refit.HYPERPARAMETERS`); ``None``: the model's defaults.
-        settings: Other :class:`~roial_torch.presets.Preset` fields for the loop (a mapping,
-            stored sorted), e.g. ``{"lengthscales": 0.2}``.
+
+    Example:
+        >>> study = SimulatedStudy(benchmark="paper-3d", function=2).with_settings(roi_lambda=None)
     """
 
     benchmark: str
     function: int = 0
     strategy: str = "roial"
-    acquisition: str = "roial"
+    preset: Preset | None = None
     options: Any = ()
     initial_random: int = 1
-    roi_lambda: float | None = None
-    subset_size: int | str | None = None
     ordinal_noise: float | None = None
     preference_noise: float | None = None
     seed: int = 0
     trials: int = 80
     checkpoints: Sequence[int] = (10, 20, 30, 40, 50, 60, 70, 80)
     num_pairs: int = 1000
-    refit_every: int | None = None
-    settings: Any = ()
-    refit_start_after: int = 0
-    refit_learn: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "options", _items(self.options))
-        if self.refit_every is not None:
-            learn = check_refit(self.refit_every, self.refit_start_after, self.refit_learn, prefix="refit_")
-            object.__setattr__(self, "refit_learn", learn)
-        elif self.refit_start_after or self.refit_learn is not None:
-            raise ValueError("refit_start_after and refit_learn need refit_every (how often to refit).")
-        object.__setattr__(self, "settings", _items(self.settings))
+        if self.preset is not None and not isinstance(self.preset, Preset):
+            raise TypeError(f"preset must be a Preset or None (the benchmark's), got {self.preset!r}.")
         cps = tuple(int(c) for c in self.checkpoints)
         object.__setattr__(self, "checkpoints", cps)
-        for name in ("function", "seed", "trials", "initial_random", "num_pairs"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "trials" else 0):
-                raise ValueError(f"{name} must be an integer >= {1 if name == 'trials' else 0}, got {v!r}.")
+        check_integer(self.trials, "trials", minimum=1)
+        for name in ("function", "seed", "initial_random", "num_pairs"):
+            check_integer(getattr(self, name), name, minimum=0)
         if not cps or any(c < 0 or c > self.trials for c in cps) or list(cps) != sorted(set(cps)):
             raise ValueError(f"checkpoints must be increasing trial counts in 0..{self.trials}, got {list(cps)}.")
-        if self.roi_lambda is not None:
-            lam = float(self.roi_lambda)
-            if math.isnan(lam) or lam == -math.inf:
-                raise ValueError(f"roi_lambda must be a number or inf (no ROI), got {self.roi_lambda!r}.")
-            object.__setattr__(self, "roi_lambda", lam)
         for name in ("ordinal_noise", "preference_noise"):
             v = getattr(self, name)
             if v is not None:
                 object.__setattr__(self, name, float(v))
+
+    def with_settings(self, **changes: Any) -> SimulatedStudy:
+        """A copy whose preset (the benchmark's when ``None``) has some settings changed, e.g.
+        ``roi_lambda=None`` (no ROI), ``subset_size="all"``, ``acquisition="random"``,
+        ``refit=RefitPolicy(every=10)``.
+
+        Raises:
+            TypeError: naming a setting that does not exist.
+            ValueError: for a value the setting cannot take.
+        """
+        base = self.preset if self.preset is not None else get_benchmark(self.benchmark).preset
+        return dataclasses.replace(self, preset=base.replace(**changes))
 
     @property
     def key(self) -> str:
@@ -191,25 +185,57 @@ class SimulatedStudy:
         return hashlib.sha256(self.identity().encode()).hexdigest()[:16]
 
     def identity(self) -> str:
-        """Every field as sorted JSON (fields added in later versions are left out at their
-        defaults, so the keys and cell files of older sweeps stay valid)."""
-        fields = dataclasses.asdict(self)
-        for name, default in _KEYLESS_DEFAULTS.items():
-            if fields[name] == default:
-                del fields[name]
+        """Every field as sorted JSON: the study's own fields, and the preset as the settings a
+        sweep gives (``acquisition``, ``roi_lambda`` with ``inf`` for no ROI, ``subset_size``,
+        ``refit_every``, ``refit_start_after`` and ``refit_learn`` when not at their defaults,
+        and ``settings``: the other fields that differ from the benchmark's preset). This is the
+        layout of the keys of older sweeps, so their cell files stay valid."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "preset"}
+        fields["checkpoints"] = list(self.checkpoints)
+        p = self.preset
+        if p is None:
+            fields.update(acquisition=None, roi_lambda=None, subset_size=None, refit_every=None, settings=[])
+        else:
+            base = get_benchmark(self.benchmark).preset
+            fields.update(
+                acquisition=p.acquisition, roi_lambda=math.inf if p.roi_lambda is None else p.roi_lambda,
+                subset_size=p.subset_size, refit_every=None if p.refit is None else p.refit.every,
+                settings=[
+                    (f.name, getattr(p, f.name)) for f in dataclasses.fields(p)
+                    if f.name not in _OWN_KEYS and getattr(p, f.name) != getattr(base, f.name)
+                ],
+            )
+            if p.refit is not None:
+                if p.refit.start_after:
+                    fields["refit_start_after"] = p.refit.start_after
+                if p.refit.learn is not None:
+                    fields["refit_learn"] = p.refit.learn
+                if p.refit.fit_options:
+                    fields["refit_fit_options"] = p.refit.fit_options
         return json.dumps(fields, sort_keys=True, default=repr)
 
     def resolved(self) -> SimulatedStudy:
-        """A copy with the benchmark's defaults filled in (``roi_lambda``, ``subset_size``, noises)."""
+        """A copy with the benchmark's defaults filled in (the preset, the user's noises)."""
         bench = get_benchmark(self.benchmark)
-        lam = bench.preset.roi_lambda
         return dataclasses.replace(
             self,
-            roi_lambda=self.roi_lambda if self.roi_lambda is not None else (math.inf if lam is None else lam),
-            subset_size=self.subset_size if self.subset_size is not None else bench.preset.subset_size,
+            preset=self.preset if self.preset is not None else bench.preset,
             ordinal_noise=self.ordinal_noise if self.ordinal_noise is not None else bench.ordinal_noise,
             preference_noise=self.preference_noise if self.preference_noise is not None else bench.preference_noise,
         )
+
+    def columns(self) -> dict[str, Any]:
+        """The values of :data:`STUDY_COLUMNS` of a resolved study (``roi_lambda``: ``inf`` for
+        no ROI, the paper's :math:`\\lambda = \\infty`; ``subset_size`` as text)."""
+        if self.preset is None:
+            raise ValueError("the study is not resolved (SimulatedStudy.resolved()).")
+        p = self.preset
+        return {
+            "benchmark": get_benchmark(self.benchmark).name, "function": self.function, "strategy": self.strategy,
+            "acquisition": p.acquisition, "roi_lambda": math.inf if p.roi_lambda is None else p.roi_lambda,
+            "subset_size": str(p.subset_size), "ordinal_noise": self.ordinal_noise,
+            "preference_noise": self.preference_noise, "seed": self.seed,
+        }
 
 
 @dataclass(frozen=True)
@@ -311,23 +337,16 @@ def run_trials(loop: ROIAL, user: SimulatedUser, trials: int, *, true_labels: Te
 
 
 def loop_for(study: SimulatedStudy, bench: Benchmark) -> ROIAL:
-    """The loop of a resolved study (its strategy, settings and seed) on the benchmark's space."""
-    lam = study.roi_lambda
+    """The loop of a resolved study (its strategy, preset and seed) on the benchmark's space."""
     strategy = GenerationStrategy([
         RandomStep(study.initial_random),
-        AcquisitionStep(study.acquisition, options=dict(study.options)),
+        AcquisitionStep(study.preset.acquisition, options=dict(study.options)),
     ])
-    refit = None if study.refit_every is None else RefitPolicy(
-        every=study.refit_every, start_after=study.refit_start_after, learn=study.refit_learn)
     return ROIAL(
         bench.space,
         strategy=strategy,
-        refit=refit,
-        preset=bench.preset,
+        preset=study.preset,
         seed=derived_seed(study.seed, "loop", bench.name, study.function),
-        roi_lambda=None if lam == math.inf else lam,
-        subset_size=study.subset_size,
-        **dict(study.settings),
     )
 
 
@@ -376,8 +395,7 @@ def run_study(study: SimulatedStudy | None = None, /, **fields: Any) -> Any:
     user = user_for(study, bench)
     loop = loop_for(study, bench)
     r = user.num_categories
-    ident = {name: getattr(study, name) for name in STUDY_COLUMNS}
-    ident["benchmark"], ident["subset_size"] = bench.name, str(study.subset_size)
+    ident = study.columns()
     rows: list[dict[str, Any]] = []
     counts = {"roa_visits": 0, "roi_fallbacks": 0}
     clock = {"elapsed": 0.0, "since": 0.0, "trials": 0}
@@ -451,17 +469,17 @@ def simulate(
 
     Raises:
         ValueError: for a non-positive ``dim``, ``trials`` or ``grid`` below 2, or a grid of
-            more than :data:`MAX_ACTIONS` actions.
+            more than :data:`SIMULATE_MAX_ACTIONS` actions.
     """
-    for name, value, low in (("dim", dim, 1), ("trials", trials, 1), ("num_test", num_test, 1)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}.")
+    for name, value in (("dim", dim), ("trials", trials), ("num_test", num_test)):
+        check_integer(value, name, minimum=1)
     if grid is None:
         grid = DEFAULT_GRID.get(dim, 8)
-    if isinstance(grid, bool) or not isinstance(grid, int) or grid < 2:
-        raise ValueError(f"grid must be an integer >= 2 (values per axis), got {grid!r}.")
-    if grid**dim > MAX_ACTIONS:
-        raise ValueError(f"a grid of {grid} values on {dim} axes has {grid**dim:.3g} actions, more than {MAX_ACTIONS:,}.")
+    check_integer(grid, "grid (values per axis)", minimum=2)
+    if grid**dim > SIMULATE_MAX_ACTIONS:
+        raise ValueError(
+            f"a grid of {grid} values on {dim} axes has {grid**dim:.3g} actions, more than {SIMULATE_MAX_ACTIONS:,}."
+        )
     settings = get_preset(preset)
     ls = settings.lengthscales
     space = unit_grid(dim, grid)

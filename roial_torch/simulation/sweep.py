@@ -24,10 +24,12 @@ strategies, and a grid of settings; every combination is a
     noise = [[0.1, 0.02], [0.3, 0.06]]   # the user's (c_o, c_p); c_o = 0: noiseless labels
 
 A strategy table takes ``acquisition``, ``options`` (a table of keyword arguments),
-``initial_random``, ``refit_every`` or ``refit`` (a :class:`~roial_torch.loop.RefitPolicy`
+``initial_random``, ``refit_every`` or ``refit`` (a :class:`~roial_torch.presets.RefitPolicy`
 as a table, e.g. ``refit = {every = 5, start_after = 30, learn = ["ordinal_noise",
 "threshold_gaps"]}``), ``settings`` (a table of :class:`~roial_torch.presets.Preset` fields
-for the loop) and the grid axes. Unknown keys are errors naming the key and the table.
+for the loop) and the grid axes. Unknown keys are errors naming the key and the table. A
+strategy is the benchmark's preset with these settings (:attr:`StrategySpec.preset`); each
+cell replaces its ``roi_lambda`` and ``subset_size`` by the cell's.
 
 **Results on disk** (:func:`run_sweep`, ``roial sweep SWEEP.toml``), in the output folder:
 
@@ -59,7 +61,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import sys
 import time
@@ -70,7 +71,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from roial_torch.presets import Preset
+from roial_torch.checks import SettingError, is_integer, is_number
+from roial_torch.presets import Preset, RefitPolicy
 from roial_torch.simulation.runner import SimulatedStudy, comparable, run_study
 
 __all__ = ["StrategySpec", "Sweep", "SweepError", "comparable", "load_results", "run_cell", "run_sweep"]
@@ -82,7 +84,7 @@ _REFIT_KEYS = ("every", "start_after", "learn")
 #: Preset fields a strategy's ``settings`` may set (the acquisition and the refit have keys of their own).
 _PRESET_FIELDS = tuple(
     f.name for f in dataclasses.fields(Preset)
-    if f.name not in ("name", "description", "acquisition", "refit_every", "refit_start_after", "refit_learn")
+    if f.name not in ("name", "description", "acquisition", "refit")
 )
 #: Metadata key of a cell file holding the cell's fields (JSON).
 CELL_METADATA_KEY = b"roial_simulated_study"
@@ -93,43 +95,34 @@ class SweepError(ValueError):
     """A sweep file that cannot be run; the message names the file, the table and the key."""
 
 
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
 @dataclass(frozen=True)
 class StrategySpec:
-    """One ``[strategies.NAME]`` table: an acquisition with its settings and grid axes.
+    """One ``[strategies.NAME]`` table: the loop's settings and the strategy's grid axes.
 
     Attributes:
         name: The strategy's label in the results.
-        acquisition: A built-in acquisition name or ``"package.module:attr"``.
+        preset: The loop's settings: the benchmark's preset with the strategy's acquisition,
+            refit policy and ``settings``.
         options: Keyword arguments of an acquisition class.
         initial_random: Random trials first.
-        refit_every: Refit the hyperparameters every this many trials (``None``: never).
-        refit_start_after: No refit before this many trials.
-        refit_learn: The hyperparameters a refit learns (``None``: the model's defaults).
-        settings: Preset fields for the loop.
-        roi_lambda: The lambdas (``inf``: no ROI; ``None``: the benchmark's).
-        subset_size: The subset sizes (``None``: the benchmark's).
+        roi_lambda: The lambdas of the cells (``None``: no ROI).
+        subset_size: The subset sizes of the cells.
         noise: The user's ``(c_o, c_p)`` pairs (``None``: the benchmark's).
     """
 
     name: str
-    acquisition: str = "roial"
+    preset: Preset
     options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     initial_random: int = 1
-    refit_every: int | None = None
-    refit_start_after: int = 0
-    refit_learn: tuple[str, ...] | None = None
-    settings: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-    roi_lambda: tuple[float | None, ...] = (None,)
-    subset_size: tuple[int | str | None, ...] = (None,)
+    roi_lambda: tuple[float | None, ...] = ()
+    subset_size: tuple[int | str, ...] = ()
     noise: tuple[tuple[float, float] | None, ...] = (None,)
+
+    def __post_init__(self) -> None:
+        if not self.roi_lambda:
+            object.__setattr__(self, "roi_lambda", (self.preset.roi_lambda,))
+        if not self.subset_size:
+            object.__setattr__(self, "subset_size", (self.preset.subset_size,))
 
 
 @dataclass(frozen=True)
@@ -199,7 +192,7 @@ class Sweep:
         except (ValueError, TypeError) as err:
             raise fail("benchmark", str(err)) from None
         trials = data.get("trials", 80)
-        if not _is_int(trials) or trials < 1:
+        if not is_integer(trials) or trials < 1:
             raise fail("trials", f"must be an integer >= 1, got {trials!r}")
         functions = _indices(data.get("functions", 1), "functions", fail)
         for k in functions:
@@ -210,7 +203,7 @@ class Sweep:
         seeds = _indices(data.get("seeds", 1), "seeds", fail)
         checkpoints = _checkpoints(data.get("checkpoints", 10), trials, fail)
         num_pairs = data.get("num_pairs", 1000)
-        if not _is_int(num_pairs) or num_pairs < 1:
+        if not is_integer(num_pairs) or num_pairs < 1:
             raise fail("num_pairs", f"must be an integer >= 1, got {num_pairs!r}")
         grid = data.get("grid", {})
         if not isinstance(grid, Mapping):
@@ -220,7 +213,7 @@ class Sweep:
         raw = data.get("strategies")
         if not isinstance(raw, Mapping) or not raw:
             raise fail("[strategies]", "give at least one strategy, e.g. [strategies.roial] acquisition = \"roial\"")
-        strategies = tuple(_strategy(n, t, axes, fail) for n, t in raw.items())
+        strategies = tuple(_strategy(n, t, axes, bench.preset, fail) for n, t in raw.items())
         return cls(
             benchmark=name, functions=functions, seeds=seeds, trials=trials, checkpoints=checkpoints,
             strategies=strategies, num_pairs=num_pairs, source=source,
@@ -238,13 +231,12 @@ class Sweep:
                             for noise in st.noise:
                                 s = SimulatedStudy(
                                     benchmark=self.benchmark, function=k, strategy=st.name,
-                                    acquisition=st.acquisition, options=st.options,
-                                    initial_random=st.initial_random, roi_lambda=lam, subset_size=M,
+                                    preset=st.preset.replace(roi_lambda=lam, subset_size=M), options=st.options,
+                                    initial_random=st.initial_random,
                                     ordinal_noise=None if noise is None else noise[0],
                                     preference_noise=None if noise is None else noise[1],
                                     seed=seed, trials=self.trials, checkpoints=self.checkpoints,
-                                    num_pairs=self.num_pairs, refit_every=st.refit_every, settings=st.settings,
-                                    refit_start_after=st.refit_start_after, refit_learn=st.refit_learn,
+                                    num_pairs=self.num_pairs,
                                 ).resolved()
                                 out.append(s)
         return out
@@ -257,11 +249,11 @@ def _check_keys(table: Mapping[str, Any], allowed: Sequence[str], where: str, fa
 
 
 def _indices(value: Any, name: str, fail) -> tuple[int, ...]:
-    if _is_int(value):
+    if is_integer(value):
         if value < 1:
             raise fail(name, f"a count must be >= 1, got {value}")
         return tuple(range(value))
-    if isinstance(value, list) and value and all(_is_int(v) and v >= 0 for v in value):
+    if isinstance(value, list) and value and all(is_integer(v) and v >= 0 for v in value):
         if len(set(value)) != len(value):
             raise fail(name, f"repeated entries in {value}")
         return tuple(value)
@@ -269,14 +261,14 @@ def _indices(value: Any, name: str, fail) -> tuple[int, ...]:
 
 
 def _checkpoints(value: Any, trials: int, fail) -> tuple[int, ...]:
-    if _is_int(value):
+    if is_integer(value):
         if value < 1:
             raise fail("checkpoints", f"an interval must be >= 1, got {value}")
         cps = list(range(0, trials + 1, value))
         if not cps or cps[-1] != trials:
             cps.append(trials)
         return tuple(cps)
-    if isinstance(value, list) and value and all(_is_int(v) for v in value):
+    if isinstance(value, list) and value and all(is_integer(v) for v in value):
         if sorted(set(value)) != value or value[0] < 0 or value[-1] > trials:
             raise fail("checkpoints", f"must be increasing trial counts in 0..{trials}, got {value}")
         return tuple(value)
@@ -290,18 +282,18 @@ def _axis(name: str, value: Any, where: str, fail) -> tuple:
     for v in value:
         if name == "roi_lambda":
             if isinstance(v, str) and v.lower() in ("none", "inf"):
-                out.append(math.inf)
-            elif _is_number(v) and math.isfinite(v):
+                out.append(None)
+            elif is_number(v, finite=True):
                 out.append(float(v))
             else:
                 raise fail(f"{where} roi_lambda", f"entries are numbers or \"none\" (no ROI), got {v!r}")
         elif name == "subset_size":
-            if v == "all" or (_is_int(v) and v >= 1):
+            if v == "all" or (is_integer(v) and v >= 1):
                 out.append(v)
             else:
                 raise fail(f"{where} subset_size", f"entries are integers >= 1 or \"all\", got {v!r}")
         else:  # noise
-            ok = isinstance(v, list) and len(v) == 2 and all(_is_number(c) and math.isfinite(c) and c >= 0 for c in v)
+            ok = isinstance(v, list) and len(v) == 2 and all(is_number(c, finite=True) and c >= 0 for c in v)
             if not ok:
                 raise fail(f"{where} noise", f"entries are [c_o, c_p] pairs of numbers >= 0, got {v!r}")
             out.append((float(v[0]), float(v[1])))
@@ -310,7 +302,7 @@ def _axis(name: str, value: Any, where: str, fail) -> tuple:
     return tuple(out)
 
 
-def _strategy(name: str, table: Any, axes: Mapping[str, tuple], fail) -> StrategySpec:
+def _strategy(name: str, table: Any, axes: Mapping[str, tuple], base: Preset, fail) -> StrategySpec:
     where = f"[strategies.{name}]"
     if not isinstance(table, Mapping):
         raise fail(where, "must be a table")
@@ -334,34 +326,38 @@ def _strategy(name: str, table: Any, axes: Mapping[str, tuple], fail) -> Strateg
     if set(settings) & set(_GRID_KEYS) - {"noise"}:
         raise fail(f"{where} settings", "give roi_lambda and subset_size as grid axes (roi_lambda = [...]), not settings")
     initial = table.get("initial_random", 1)
-    if not _is_int(initial) or initial < 0:
+    if not is_integer(initial) or initial < 0:
         raise fail(f"{where} initial_random", f"must be an integer >= 0, got {initial!r}")
-    refit = table.get("refit_every")
-    if refit is not None and (not _is_int(refit) or refit < 1):
-        raise fail(f"{where} refit_every", f"must be an integer >= 1, got {refit!r}")
-    start_after, learn = 0, None
-    if "refit" in table:
-        policy = table["refit"]
-        if refit is not None:
+    refit = None
+    if "refit_every" in table:
+        if "refit" in table:
             raise fail(where, "give refit_every or a refit table, not both")
+        try:
+            refit = RefitPolicy(every=table["refit_every"])
+        except SettingError as err:
+            raise fail(f"{where} refit_every", err.problem) from None
+    elif "refit" in table:
+        policy = table["refit"]
         if not isinstance(policy, Mapping) or "every" not in policy:
             raise fail(f"{where} refit", "must be a table with every (and optionally start_after, learn)")
         _check_keys(policy, _REFIT_KEYS, f"{where} refit", fail)
-        refit, start_after, learn = policy["every"], policy.get("start_after", 0), policy.get("learn")
+        learn = policy.get("learn")
         if learn is not None and (isinstance(learn, str) or not isinstance(learn, Sequence)):
             raise fail(f"{where} refit learn", f"must be a list of hyperparameter names, got {learn!r}")
         try:
-            from roial_torch.loop import RefitPolicy
-
-            RefitPolicy(every=refit, start_after=start_after, learn=learn)
+            refit = RefitPolicy.from_dict(policy)
         except ValueError as err:
             raise fail(f"{where} refit", str(err)) from None
-        learn = None if learn is None else tuple(learn)
+    try:
+        preset = base.replace(acquisition=acq, refit=refit, **settings)
+    except (ValueError, TypeError) as err:
+        raise fail(f"{where} settings", str(err)) from None
     own = {k: _axis(k, table[k], where, fail) for k in _GRID_KEYS if k in table}
-    merged = {k: own.get(k, axes.get(k, (None,))) for k in _GRID_KEYS}
+    merged = {k: own[k] if k in own else axes.get(k, ()) for k in _GRID_KEYS}
+    if not merged["noise"]:
+        merged["noise"] = (None,)
     return StrategySpec(
-        name=str(name), acquisition=acq, options=dict(table.get("options", {})), initial_random=initial,
-        refit_every=refit, refit_start_after=start_after, refit_learn=learn, settings=settings, **merged,
+        name=str(name), preset=preset, options=dict(table.get("options", {})), initial_random=initial, **merged,
     )
 
 
@@ -541,7 +537,7 @@ def run_sweep(
         sweep = Sweep.from_toml(sweep)
     if out is None:
         raise ValueError("give the output folder (out=...) for a Sweep object.")
-    if not _is_int(workers) or workers < 1:
+    if not is_integer(workers) or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}.")
     out = Path(out)
     cells_dir = out / "cells"

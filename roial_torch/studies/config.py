@@ -28,8 +28,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from roial_torch.checks import SettingError, is_integer, is_number
 from roial_torch.presets import PAPER_EXOSKELETON as _EXO
-from roial_torch.vocabulary import ACQUISITION_NAMES, LINKS, check_category_names
+from roial_torch.presets import Preset, RefitPolicy
+from roial_torch.vocabulary import ACQUISITION_NAMES, check_category_names
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -90,19 +92,11 @@ class StudyConfigError(ValueError):
         super().__init__(f"{': '.join(where)}: {problem}" if where else problem)
 
 
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _is_import_path(v: str) -> bool:
     module, sep, attr = v.partition(":")
     return bool(sep) and all(p.isidentifier() for p in module.split(".")) and all(
         p.isidentifier() for p in attr.split(".")
     )
-
-
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
 
 
 def _check_range(key: str, values: Sequence[float], fail) -> None:
@@ -112,7 +106,8 @@ def _check_range(key: str, values: Sequence[float], fail) -> None:
         fail(key, f"must be between {lo:g} and {hi:g}, got {bad[0]!r}")
 
 
-def _too_many_actions(count: int) -> str:
+def too_many_actions(count: int) -> str:
+    """The problem of a finite space of ``count`` actions, more than :data:`MAX_ACTIONS`."""
     return (
         f"has {count:,} actions, more than the limit of {MAX_ACTIONS:,} (roial_torch.studies.MAX_ACTIONS): "
         "use fewer values per parameter, or a \"box\" (continuous) space"
@@ -147,24 +142,24 @@ def _space_outline(d: Any) -> tuple[str, tuple[str, ...], tuple[str, ...], int |
             if not isinstance(name, str) or not isinstance(unit, str):
                 fail(key, f"name and units must be strings, got {name!r} and {unit!r}")
             lower, upper = p.get("lower"), p.get("upper")
-            if _is_number(lower) and _is_number(upper) and lower < upper:
+            if is_number(lower, finite=True) and is_number(upper, finite=True) and lower < upper:
                 width = upper - lower
                 if not math.isfinite(width):
                     fail(key, f"the range {lower!r}..{upper!r} is too wide: upper - lower overflows")
                 n, step = p.get("num_values"), p.get("step")
-                if kind == "grid" and _is_number(step) and step > 0:
+                if kind == "grid" and is_number(step, finite=True) and step > 0:
                     ratio = width / step
                     if not ratio < MAX_ACTIONS:
                         fail(f"{key}.step", f"gives {ratio:.3g} values, more than the limit of {MAX_ACTIONS:,}")
                     n = round(ratio) + 1
-                if kind == "grid" and _is_int(n):
+                if kind == "grid" and is_integer(n):
                     if n > MAX_ACTIONS:
                         fail(f"{key}.num_values", f"is {n:,}, more than the limit of {MAX_ACTIONS:,} actions")
                     count *= max(n, 1)
             names.append(name)
             units.append(unit)
         if kind == "grid" and count > MAX_ACTIONS:
-            fail("space", _too_many_actions(count))
+            fail("space", too_many_actions(count))
         return kind, tuple(names), tuple(units), count if kind == "grid" else None
     if kind == "finite":
         for key in ("names", "units", "points"):
@@ -176,10 +171,36 @@ def _space_outline(d: Any) -> tuple[str, tuple[str, ...], tuple[str, ...], int |
         if not all(isinstance(v, str) for v in (*names, *units)):
             fail("space", f"names and units must be lists of strings, got {names!r} and {units!r}")
         if len(points) > MAX_ACTIONS:
-            fail("space.points", _too_many_actions(len(points)))
+            fail("space.points", too_many_actions(len(points)))
         return kind, tuple(names), tuple(units), len(points)
     fail("space.type", f'must be "grid", "box" or "finite", got {kind!r}')
     raise AssertionError  # unreachable: fail raises
+
+
+def _categories(cats: Any, fail) -> tuple[tuple[str, str], ...]:
+    """A study's categories as ``(name, description)`` pairs (tables with ``name`` and
+    ``description`` are accepted too), at least 2, with names :func:`parse_label` tells apart."""
+    if isinstance(cats, (str, bytes)) or not isinstance(cats, Sequence):
+        fail("categories", f"must be a list of (name, description) pairs, got {cats!r}")
+    out = []
+    for i, c in enumerate(cats):
+        if isinstance(c, Mapping):
+            c = (c.get("name"), c.get("description", ""))
+        if isinstance(c, (str, bytes)) or not isinstance(c, Sequence) or len(c) != 2:
+            fail(f"categories[{i}]", f"must be a (name, description) pair, got {c!r}")
+        n, d = c
+        if not isinstance(n, str) or not n.strip():
+            fail(f"categories[{i}].name", f"must be a non-empty string, got {n!r}")
+        if not isinstance(d, str):
+            fail(f"categories[{i}].description", f"must be a string, got {d!r}")
+        out.append((n, d))
+    if len(out) < 2:
+        fail("categories", f"at least 2 categories are needed, got {len(out)}")
+    try:
+        check_category_names([n for n, _ in out])
+    except ValueError as e:
+        fail("categories", str(e).rstrip("."))
+    return tuple(out)
 
 
 class _Schedule:
@@ -254,7 +275,7 @@ class StudyOutline(_Schedule):
         for key, default, least in (("training_trials", _EXO.training_trials, 1),
                                     ("validation_trials", _EXO.validation_trials, 0)):
             v = study.get(key, default)
-            if not _is_int(v) or v < least:
+            if not is_integer(v) or v < least:
                 raise StudyConfigError(f"must be an integer >= {least}, got {v!r}", key=f"study.{key}")
             counts.append(v)
         kind, names, units, size = _space_outline(data.get("space"))
@@ -266,9 +287,26 @@ class StudyOutline(_Schedule):
         return cls(name, kind, names, units, size, tuple(c["name"] for c in cats), *counts)
 
 
-@dataclass(frozen=True)
+#: The settings of a study file's keys (the :class:`~roial_torch.presets.Preset` fields and
+#: the refit policy's), for naming the key of a setting's error.
+_KEYS = {
+    "thresholds": "model.thresholds", "ordinal_noise": "model.ordinal_noise",
+    "preference_noise": "model.preference_noise", "link": "model.link", "lengthscales": "model.lengthscales",
+    "outputscale": "model.outputscale", "utility_noise": "model.utility_noise", "every": "model.refit_every",
+    "roi_lambda": "acquisition.roi_lambda", "subset_size": "acquisition.subset_size",
+    "acquisition": "acquisition.name", "training_trials": "study.training_trials",
+    "validation_trials": "study.validation_trials", "categories": "categories",
+}
+
+
+@dataclass(frozen=True, init=False)
 class StudyConfig(_Schedule):
-    r"""Everything fixed about a study before it starts.
+    r"""Everything fixed about a study before it starts: a name, an action space, the loop's
+    settings (a :class:`~roial_torch.presets.Preset`) and a seed.
+
+    The settings are those of :data:`~roial_torch.presets.PAPER_EXOSKELETON` with the
+    study's own values; each is also an attribute of the configuration
+    (``config.roi_lambda`` is ``config.settings.roi_lambda``).
 
     Args:
         name: Study name.
@@ -291,141 +329,193 @@ class StudyConfig(_Schedule):
         acquisition: A built-in acquisition name or ``"package.module:attr"``.
         acquisition_options: Keyword arguments of an acquisition class (JSON-serialisable).
 
+    Attributes:
+        name: Study name.
+        space: The action space.
+        settings: The loop's settings (categories, model, ROI, candidates, schedule, refit).
+        seed: Seed of the study's random choices.
+        acquisition_options: Keyword arguments of an acquisition class.
+
     Raises:
         StudyConfigError: naming the key (TOML layout, e.g. ``"model.thresholds"``).
     """
 
     name: str
     space: ActionSpace
-    categories: tuple[tuple[str, str], ...]
-    lengthscales: tuple[float, ...]
-    outputscale: float = 1.0
-    utility_noise: float = _EXO.utility_noise
-    thresholds: tuple[float, ...] | None = None
-    ordinal_noise: float = _EXO.ordinal_noise
-    preference_noise: float = _EXO.preference_noise
-    link: str = _EXO.link
-    roi_lambda: float = _EXO.roi_lambda
-    subset_size: int | str = _EXO.subset_size
-    seed: int = 0
-    training_trials: int = _EXO.training_trials
-    validation_trials: int = _EXO.validation_trials
-    refit_every: int | None = None
-    acquisition: str = "roial"
-    acquisition_options: Mapping[str, Any] = field(default_factory=dict)
+    settings: Preset
+    seed: int
+    acquisition_options: Mapping[str, Any]
 
-    def __post_init__(self) -> None:
+    def __init__(
+        self,
+        name: str,
+        space: ActionSpace,
+        categories: Sequence[Any],
+        lengthscales: Sequence[float],
+        *,
+        outputscale: float = _EXO.outputscale,
+        utility_noise: float = _EXO.utility_noise,
+        thresholds: Sequence[float] | None = None,
+        ordinal_noise: float = _EXO.ordinal_noise,
+        preference_noise: float = _EXO.preference_noise,
+        link: str = _EXO.link,
+        roi_lambda: float = _EXO.roi_lambda,
+        subset_size: int | str = _EXO.subset_size,
+        seed: int = 0,
+        training_trials: int = _EXO.training_trials,
+        validation_trials: int = _EXO.validation_trials,
+        refit_every: int | None = None,
+        acquisition: str = _EXO.acquisition,
+        acquisition_options: Mapping[str, Any] | None = None,
+    ) -> None:
         def fail(key: str, problem: str) -> None:
             raise StudyConfigError(problem, key=key)
 
-        def setf(name: str, value: Any) -> None:
-            object.__setattr__(self, name, value)
-
-        if not isinstance(self.name, str) or not self.name.strip():
-            fail("study.name", f"must be a non-empty string, got {self.name!r}")
+        if not isinstance(name, str) or not name.strip():
+            fail("study.name", f"must be a non-empty string, got {name!r}")
         from roial_torch.spaces import ActionSpace
 
-        if not isinstance(self.space, ActionSpace):
-            fail("space", f"must be an action space, got {self.space!r}")
-        if self.space.is_finite and self.space.size > MAX_ACTIONS:
-            fail("space", _too_many_actions(self.space.size))
-        cats = self.categories
-        if isinstance(cats, (str, bytes)) or not isinstance(cats, Sequence):
-            fail("categories", f"must be a list of (name, description) pairs, got {cats!r}")
-        out = []
-        for i, c in enumerate(cats):
-            if isinstance(c, Mapping):
-                c = (c.get("name"), c.get("description", ""))
-            if isinstance(c, (str, bytes)) or not isinstance(c, Sequence) or len(c) != 2:
-                fail(f"categories[{i}]", f"must be a (name, description) pair, got {c!r}")
-            n, d = c
-            if not isinstance(n, str) or not n.strip():
-                fail(f"categories[{i}].name", f"must be a non-empty string, got {n!r}")
-            if not isinstance(d, str):
-                fail(f"categories[{i}].description", f"must be a string, got {d!r}")
-            out.append((n, d))
-        if len(out) < 2:
-            fail("categories", f"at least 2 categories are needed, got {len(out)}")
-        try:
-            check_category_names([n for n, _ in out])
-        except ValueError as e:
-            fail("categories", str(e).rstrip("."))
-        setf("categories", tuple(out))
-        r = len(out)
-
-        ls = self.lengthscales
-        if isinstance(ls, (str, bytes)) or not isinstance(ls, Sequence) or not all(_is_number(v) for v in ls):
-            fail("model.lengthscales", f"must be a list of numbers, got {ls!r}")
-        if len(ls) != self.space.dim:
+        if not isinstance(space, ActionSpace):
+            fail("space", f"must be an action space, got {space!r}")
+        if space.is_finite and space.size > MAX_ACTIONS:
+            fail("space", too_many_actions(space.size))
+        cats = _categories(categories, fail)
+        r = len(cats)
+        if isinstance(lengthscales, (str, bytes)) or not isinstance(lengthscales, Sequence):
+            fail("model.lengthscales", f"must be a list of numbers, got {lengthscales!r}")
+        if len(lengthscales) != space.dim:
             fail(
                 "model.lengthscales",
-                f"needs one lengthscale per parameter ({self.space.dim}: {', '.join(self.space.names)}), got {len(ls)}",
+                f"needs one lengthscale per parameter ({space.dim}: {', '.join(space.names)}), got {len(lengthscales)}",
             )
-        if not all(v > 0 for v in ls):
-            fail("model.lengthscales", f"must all be > 0, got {list(ls)}")
+        if thresholds is None:
+            thresholds = tuple(-0.5 + 0.5 * j for j in range(r - 1))
+        elif not isinstance(thresholds, (str, bytes)) and isinstance(thresholds, Sequence) and len(thresholds) != r - 1:
+            fail("model.thresholds", f"{r} categories need {r - 1} thresholds, got {len(thresholds)}")
+        if not is_number(roi_lambda, finite=True):  # a study always has an ROI
+            fail("acquisition.roi_lambda", f"must be a number, got {roi_lambda!r}")
+        if subset_size != "all" and is_integer(subset_size) and subset_size > MAX_ACTIONS:
+            fail("acquisition.subset_size", f"must be an integer 1..{MAX_ACTIONS:,} or \"all\", got {subset_size!r}")
+        if not is_integer(seed) or not 0 <= seed < 2**63:
+            fail("study.seed", f"must be an integer 0..2**63 - 1, got {seed!r}")
+        if not isinstance(acquisition, str) or not (acquisition in ACQUISITION_NAMES or _is_import_path(acquisition)):
+            fail("acquisition.name", f"must be one of {list(ACQUISITION_NAMES)} or 'package.module:attr', "
+                                     f"got {acquisition!r}")
+        opts = {} if acquisition_options is None else acquisition_options
+        if not isinstance(opts, Mapping) or not all(isinstance(k, str) for k in opts):
+            fail("acquisition.options", f"must be a table of keyword arguments, got {opts!r}")
+        if opts and acquisition in ACQUISITION_NAMES:
+            fail("acquisition.options", f"the built-in acquisition {acquisition!r} takes no options, got {sorted(opts)}")
+        try:
+            refit = None if refit_every is None else RefitPolicy(every=refit_every)
+            settings = _EXO.replace(
+                name="study", description=f"The settings of study {name!r}.", categories=cats,
+                lengthscales=tuple(lengthscales), outputscale=outputscale, utility_noise=utility_noise,
+                thresholds=thresholds, ordinal_noise=ordinal_noise, preference_noise=preference_noise, link=link,
+                roi_lambda=roi_lambda, subset_size=subset_size, training_trials=training_trials,
+                validation_trials=validation_trials, acquisition=acquisition, refit=refit,
+            )
+        except SettingError as err:
+            problem = err.problem
+            if err.setting == "every":
+                problem += " (omit it to never refit)"
+            fail(_KEYS[err.setting], problem)
+        for key in ("outputscale", "utility_noise", "ordinal_noise", "preference_noise", "thresholds", "roi_lambda"):
+            value = getattr(settings, key)
+            _check_range(_KEYS[key], value if isinstance(value, tuple) else (value,), fail)
         lo, hi = HYPERPARAMETER_RANGES["model.lengthscales"]
-        ranges = (self.space.bounds[1] - self.space.bounds[0]).tolist()
-        for name, v, width in zip(self.space.names, ls, ranges):
+        ranges = (space.bounds[1] - space.bounds[0]).tolist()
+        for param, v, width in zip(space.names, settings.lengthscales, ranges):
             if not lo <= v / width <= hi:
                 fail(
                     "model.lengthscales",
-                    f"the lengthscale of {name!r} ({v:g}) must be between {lo:g} and {hi:g} times its "
+                    f"the lengthscale of {param!r} ({v:g}) must be between {lo:g} and {hi:g} times its "
                     f"range ({width:g})",
                 )
-        setf("lengthscales", tuple(float(v) for v in ls))
-
-        for key, name in (
-            ("model.outputscale", "outputscale"),
-            ("model.utility_noise", "utility_noise"),
-            ("model.ordinal_noise", "ordinal_noise"),
-            ("model.preference_noise", "preference_noise"),
+        for field_name, value in (
+            ("name", name), ("space", space), ("settings", settings), ("seed", seed),
+            ("acquisition_options", dict(opts)),
         ):
-            v = getattr(self, name)
-            if not _is_number(v):
-                fail(key, f"must be a number, got {v!r}")
-            if v <= 0 or v != v or v == float("inf"):
-                fail(key, f"must be a finite number > 0, got {v!r}")
-            _check_range(key, [v], fail)
-            setf(name, float(v))
+            object.__setattr__(self, field_name, value)
 
-        b = self.thresholds
-        if b is None:
-            b = tuple(-0.5 + 0.5 * j for j in range(r - 1))
-        if isinstance(b, (str, bytes)) or not isinstance(b, Sequence) or not all(_is_number(v) for v in b):
-            fail("model.thresholds", f"must be a list of finite numbers, got {b!r}")
-        if len(b) != r - 1:
-            fail("model.thresholds", f"{r} categories need {r - 1} thresholds, got {len(b)}")
-        if any(b[j + 1] <= b[j] for j in range(len(b) - 1)):
-            fail("model.thresholds", f"must be strictly increasing, got {list(b)}")
-        _check_range("model.thresholds", b, fail)
-        setf("thresholds", tuple(float(v) for v in b))
+    @classmethod
+    def from_settings(
+        cls, name: str, space: ActionSpace, settings: Preset, *, seed: int = 0,
+        acquisition_options: Mapping[str, Any] | None = None,
+    ) -> StudyConfig:
+        """The configuration of a study with ``settings`` (which must have categories and one
+        lengthscale per parameter in user units, as a study file has them)."""
+        if settings.categories is None or not isinstance(settings.lengthscales, tuple):
+            raise StudyConfigError("the settings of a study need categories and one lengthscale per parameter")
+        s = settings
+        return cls(
+            name, space, s.categories, s.lengthscales, outputscale=s.outputscale, utility_noise=s.utility_noise,
+            thresholds=s.thresholds, ordinal_noise=s.ordinal_noise, preference_noise=s.preference_noise,
+            link=s.link, roi_lambda=s.roi_lambda, subset_size=s.subset_size, seed=seed,
+            training_trials=s.training_trials, validation_trials=s.validation_trials,
+            refit_every=None if s.refit is None else s.refit.every, acquisition=s.acquisition,
+            acquisition_options=acquisition_options,
+        )
 
-        if self.link not in LINKS:
-            fail("model.link", f"must be one of {list(LINKS)}, got {self.link!r}")
-        if not _is_number(self.roi_lambda):
-            fail("acquisition.roi_lambda", f"must be a number, got {self.roi_lambda!r}")
-        _check_range("acquisition.roi_lambda", [self.roi_lambda], fail)
-        setf("roi_lambda", float(self.roi_lambda))
-        M = self.subset_size
-        if not (M == "all" or (_is_int(M) and 1 <= M <= MAX_ACTIONS)):
-            fail("acquisition.subset_size", f"must be an integer 1..{MAX_ACTIONS:,} or \"all\", got {M!r}")
-        if not _is_int(self.seed) or not 0 <= self.seed < 2**63:
-            fail("study.seed", f"must be an integer 0..2**63 - 1, got {self.seed!r}")
-        if not _is_int(self.training_trials) or self.training_trials < 1:
-            fail("study.training_trials", f"must be a positive integer, got {self.training_trials!r}")
-        if not _is_int(self.validation_trials) or self.validation_trials < 0:
-            fail("study.validation_trials", f"must be a non-negative integer, got {self.validation_trials!r}")
-        if self.refit_every is not None and (not _is_int(self.refit_every) or self.refit_every < 1):
-            fail("model.refit_every", f"must be a positive integer (omit it to never refit), got {self.refit_every!r}")
-        a = self.acquisition
-        if not isinstance(a, str) or not (a in ACQUISITION_NAMES or _is_import_path(a)):
-            fail("acquisition.name", f"must be one of {list(ACQUISITION_NAMES)} or 'package.module:attr', got {a!r}")
-        opts = self.acquisition_options
-        if not isinstance(opts, Mapping) or not all(isinstance(k, str) for k in opts):
-            fail("acquisition.options", f"must be a table of keyword arguments, got {opts!r}")
-        if opts and a in ACQUISITION_NAMES:
-            fail("acquisition.options", f"the built-in acquisition {a!r} takes no options, got {sorted(opts)}")
-        setf("acquisition_options", dict(opts))
+    # -- the settings, by name -----------------------------------------------------------
+    @property
+    def categories(self) -> tuple[tuple[str, str], ...]:
+        """``(name, description)`` of each category, label 0 first."""
+        return self.settings.categories
+
+    @property
+    def lengthscales(self) -> tuple[float, ...]:
+        """One lengthscale per parameter, in its units."""
+        return self.settings.lengthscales
+
+    @property
+    def outputscale(self) -> float:
+        return self.settings.outputscale
+
+    @property
+    def utility_noise(self) -> float:
+        return self.settings.utility_noise
+
+    @property
+    def thresholds(self) -> tuple[float, ...]:
+        return self.settings.thresholds
+
+    @property
+    def ordinal_noise(self) -> float:
+        return self.settings.ordinal_noise
+
+    @property
+    def preference_noise(self) -> float:
+        return self.settings.preference_noise
+
+    @property
+    def link(self) -> str:
+        return self.settings.link
+
+    @property
+    def roi_lambda(self) -> float:
+        return self.settings.roi_lambda
+
+    @property
+    def subset_size(self) -> int | str:
+        return self.settings.subset_size
+
+    @property
+    def training_trials(self) -> int:
+        return self.settings.training_trials
+
+    @property
+    def validation_trials(self) -> int:
+        return self.settings.validation_trials
+
+    @property
+    def refit_every(self) -> int | None:
+        """How often the hyperparameters are refitted (``None``: never)."""
+        return None if self.settings.refit is None else self.settings.refit.every
+
+    @property
+    def acquisition(self) -> str:
+        return self.settings.acquisition
 
     # -- derived -----------------------------------------------------------------------
     @property
@@ -475,29 +565,12 @@ class StudyConfig(_Schedule):
 
     def loop_arguments(self) -> dict[str, Any]:
         """Keyword arguments of :class:`~roial_torch.loop.ROIAL` for this study
-        (:meth:`ROIAL.from_config <roial_torch.loop.ROIAL.from_config>`)."""
-        refit = None
-        if self.refit_every is not None:
-            from roial_torch.loop.refit import RefitPolicy
-
-            refit = RefitPolicy(every=self.refit_every)
+        (:meth:`ROIAL.from_config <roial_torch.loop.ROIAL.from_config>`): its settings as the
+        preset (category names and refit policy included), its seed and acquisition options."""
         return dict(
-            acquisition=self.acquisition,
+            preset=self.settings,
             acquisition_options=self.acquisition_options or None,
-            thresholds=self.thresholds,
-            ordinal_noise=self.ordinal_noise,
-            preference_noise=self.preference_noise,
-            link=self.link,
-            lengthscales=self.lengthscales,
-            outputscale=self.outputscale,
-            utility_noise=self.utility_noise,
-            roi_lambda=self.roi_lambda,
-            subset_size=self.subset_size,
             seed=self.seed,
-            refit=refit,
-            training_trials=self.training_trials,
-            validation_trials=self.validation_trials,
-            category_names=self.category_names,
         )
 
     @classmethod

@@ -181,7 +181,7 @@ def test_recovers_hyperparameters_from_a_start_wrong_by_a_factor_of_two():
     # apart. So: noises within 25 %, lengthscales within 15 %, thresholds within 0.3.
     assert values["ordinal_noise"] == pytest.approx(0.1, rel=0.25)
     assert values["preference_noise"] == pytest.approx(0.15, rel=0.25)
-    assert values["lengthscale"] == pytest.approx([0.2, 0.2], rel=0.15)
+    assert values["lengthscales"] == pytest.approx([0.2, 0.2], rel=0.15)
     torch.testing.assert_close(torch.tensor(values["thresholds"], dtype=D), true_b, atol=0.3, rtol=0)
     assert values["thresholds"][0] == true_b[0].item()
 
@@ -204,3 +204,67 @@ def test_extreme_starting_noise_fits_or_fails_clearly(noise):
     assert all(b > a for a, b in zip(values["thresholds"], values["thresholds"][1:]))
     assert model.laplace_state().result.converged
     assert values["objective_after"] >= values["objective_before"]
+
+
+def _small_model(seed=0):
+    g = torch.Generator().manual_seed(seed)
+    X = torch.rand(8, 2, generator=g, dtype=torch.float64)
+    return OrdinalPreferenceGP(
+        X, torch.arange(8), torch.tensor([0, 1, 2, 3, 4, 2, 1, 3]), torch.tensor([[0, 1], [2, 3]])
+    )
+
+
+def test_hyperparameter_names_map_to_the_models_raw_parameters():
+    from roial_torch.mlls import hyperparameter_parameters
+    from roial_torch.vocabulary import HYPERPARAMETERS
+
+    model = _small_model()
+    params = hyperparameter_parameters(model)
+    assert tuple(params) == HYPERPARAMETERS
+    assert params["lengthscales"] is model.covar_module.base_kernel.raw_lengthscale
+    assert params["ordinal_noise"] is model.ordinal_likelihood.raw_noise
+    assert params["utility_noise"] is model.raw_utility_noise
+    # the fitted values use the same names where they report a hyperparameter as it is
+    values = fit_hyperparameters(model, learn="ordinal_noise", optimizer_kwargs={"options": {"maxiter": 5}})
+    assert {"ordinal_noise", "preference_noise", "lengthscales", "outputscale", "utility_noise"} <= set(values)
+
+
+def test_learn_fits_only_the_named_hyperparameters_and_restores_the_flags():
+    model = _small_model()
+    flags = {n: p.requires_grad for n, p in model.named_parameters()}
+    gaps = model.ordinal_likelihood.threshold_gaps.detach().clone()
+    lengthscale = model.covar_module.base_kernel.lengthscale.detach().clone()
+    values = fit_hyperparameters(model, learn=("ordinal_noise",))
+    assert values["ordinal_noise"] != pytest.approx(0.1)
+    torch.testing.assert_close(model.ordinal_likelihood.threshold_gaps.detach(), gaps)
+    torch.testing.assert_close(model.covar_module.base_kernel.lengthscale.detach(), lengthscale)
+    assert {n: p.requires_grad for n, p in model.named_parameters()} == flags
+    with pytest.raises(ValueError, match=r"unknown hyperparameter\(s\) \['lengthscale'\]"):
+        fit_hyperparameters(model, learn=("lengthscale",))
+
+
+def test_a_fitting_failure_is_a_model_fitting_error_and_a_bug_is_not(monkeypatch):
+    """What the loop's scheduled refit may swallow is ModelFittingError and only that."""
+    from botorch.exceptions.errors import ModelFittingError
+
+    import roial_torch.mlls.fitting as fitting
+
+    model = _small_model()
+    start = {k: v.clone() for k, v in model.state_dict().items()}
+
+    def singular(mll, **kwargs):
+        mll.model.ordinal_likelihood.noise = torch.tensor(0.5, dtype=torch.float64)  # a change to undo
+        raise torch.linalg.LinAlgError("cholesky: the leading minor of order 3 is not positive-definite")
+
+    monkeypatch.setattr(fitting, "fit_gpytorch_mll", singular)
+    with pytest.raises(ModelFittingError, match="LinAlgError.*keeps its starting values"):
+        fit_hyperparameters(model)
+    for k, v in model.state_dict().items():
+        torch.testing.assert_close(v, start[k])
+
+    def bug(mll, **kwargs):
+        raise TypeError("unsupported operand type(s)")
+
+    monkeypatch.setattr(fitting, "fit_gpytorch_mll", bug)
+    with pytest.raises(TypeError, match="unsupported operand"):
+        fit_hyperparameters(model)

@@ -713,3 +713,25 @@ def test_condition_on_feedback_copies_hyperparameters_and_shares_priors_and_cons
     with torch.no_grad():
         new.covar_module.base_kernel.raw_lengthscale.add_(1.0)
     assert not torch.equal(new.covar_module.base_kernel.lengthscale, model.covar_module.base_kernel.lengthscale)
+
+
+def test_the_models_literal_defaults_are_the_librarys():
+    """The model writes its defaults out (as BoTorch does); they must equal presets.DEFAULT."""
+    import inspect
+
+    from roial_torch.models import ordinal_preference_gp as gp
+    from roial_torch.presets import DEFAULT
+
+    assert gp.DEFAULT_THRESHOLDS == DEFAULT.thresholds
+    assert (gp.DEFAULT_ORDINAL_NOISE, gp.DEFAULT_PREFERENCE_NOISE) == (DEFAULT.ordinal_noise, DEFAULT.preference_noise)
+    assert (gp.DEFAULT_LENGTHSCALE, gp.DEFAULT_OUTPUTSCALE) == (DEFAULT.lengthscales, DEFAULT.outputscale)
+    assert gp.DEFAULT_UTILITY_NOISE == DEFAULT.utility_noise
+    assert inspect.signature(gp.OrdinalPreferenceGP).parameters["utility_noise"].default == DEFAULT.utility_noise
+    model = gp.OrdinalPreferenceGP(torch.rand(3, 2, dtype=torch.float64), torch.tensor([0]), torch.tensor([1]))
+    assert model.ordinal_likelihood.thresholds.tolist() == pytest.approx(DEFAULT.thresholds)
+    assert model.ordinal_likelihood.noise.item() == pytest.approx(DEFAULT.ordinal_noise)
+    assert model.preference_likelihood.noise.item() == pytest.approx(DEFAULT.preference_noise)
+    assert model.utility_noise.item() == pytest.approx(DEFAULT.utility_noise)
+    kernel = model.covar_module
+    assert kernel.base_kernel.lengthscale.reshape(-1).tolist() == pytest.approx([DEFAULT.lengthscales] * 2)
+    assert kernel.outputscale.item() == pytest.approx(DEFAULT.outputscale)

@@ -60,7 +60,9 @@ def test_study_fields_are_checked_and_keyed():
     with pytest.raises(ValueError, match="checkpoints"):
         SimulatedStudy(benchmark=TINY, trials=5, checkpoints=(3, 6))
     with pytest.raises(ValueError, match="roi_lambda"):
-        SimulatedStudy(benchmark=TINY, roi_lambda=float("nan"))
+        SimulatedStudy(benchmark=TINY).with_settings(roi_lambda=float("nan"))
+    with pytest.raises(ValueError, match="trials must be a positive integer"):
+        SimulatedStudy(benchmark=TINY, trials=True)
     s = SimulatedStudy(benchmark=TINY, options={"b": 1, "a": [2, 3]})
     assert s.options == (("a", (2, 3)), ("b", 1))
     assert s.key == SimulatedStudy(benchmark=TINY, options={"a": [2, 3], "b": 1}).key
@@ -70,8 +72,8 @@ def test_study_fields_are_checked_and_keyed():
 
 
 def test_no_roi_and_noiseless_user():
-    table = run_study(benchmark=TINY, function=0, trials=6, checkpoints=(6,), roi_lambda=math.inf,
-                      ordinal_noise=0.0)
+    study = SimulatedStudy(benchmark=TINY, function=0, trials=6, checkpoints=(6,), ordinal_noise=0.0)
+    table = run_study(study.with_settings(roi_lambda=None))
     row = table.iloc[0]
     assert row["roi_lambda"] == math.inf and row["roi_fraction"] == 1.0 and row["ordinal_noise"] == 0.0
     assert row["roi_fallbacks"] == 0

@@ -56,10 +56,10 @@ def test_cells_in_sweep_order(sweep_file):
     sweep = Sweep.from_toml(sweep_file)
     cells = sweep.studies()
     assert sweep.checkpoints == (0, 3, 6)
-    got = [(c.function, c.seed, c.strategy, c.roi_lambda) for c in cells]
+    got = [(c.function, c.seed, c.strategy, c.preset.roi_lambda) for c in cells]
     assert got == [(k, 5, s, lam) for k in (0, 1)
-                   for s, lam in (("roial", -0.45), ("roial", math.inf), ("random", math.inf))]
-    assert all(c.subset_size == "all" and c.ordinal_noise == 0.1 for c in cells)  # the benchmark's defaults
+                   for s, lam in (("roial", -0.45), ("roial", None), ("random", None))]
+    assert all(c.preset.subset_size == "all" and c.ordinal_noise == 0.1 for c in cells)  # the benchmark's defaults
     assert len({c.key for c in cells}) == 6
 
 
@@ -201,10 +201,11 @@ def test_strategy_axes_settings_and_duplicates():
     cells = sweep.studies()
     fit = [c for c in cells if c.strategy == "fit"]
     plain = [c for c in cells if c.strategy == "plain"]
-    assert len(fit) == 4 and all(c.ordinal_noise == 0.0 and c.refit_every == 10 for c in fit)
-    assert fit[0].settings == (("lengthscales", 0.2),)
-    assert len(plain) == 2 and {c.subset_size for c in plain} == {5, "all"}
-    assert all(c.roi_lambda == math.inf for c in plain) and all(c.function == 4 for c in cells)
+    assert len(fit) == 4 and all(c.ordinal_noise == 0.0 and c.preset.refit.every == 10 for c in fit)
+    assert fit[0].preset.lengthscales == 0.2 and '"settings": [["lengthscales", 0.2]]' in fit[0].identity()
+    assert len(plain) == 2 and {c.preset.subset_size for c in plain} == {5, "all"}
+    assert all(c.preset.roi_lambda is None for c in plain) and all(c.function == 4 for c in cells)
+    assert all(c.columns()["roi_lambda"] == math.inf for c in plain)  # "no ROI" in the tables
     with pytest.raises(SweepError, match=r"\[strategies.plain\] roi_lambda: repeated entries"):
         Sweep.from_dict({"benchmark": "paper-3d", "strategies": {"plain": {"roi_lambda": ["none", "inf"]}}})
 
@@ -223,27 +224,23 @@ def test_refit_table_reaches_the_loop_and_keys_stay_stable():
         },
     })
     learn, old = sweep.studies()
-    assert (learn.refit_every, learn.refit_start_after) == (5, 10)
-    assert learn.refit_learn == ("ordinal_noise", "threshold_gaps")
-    assert (old.refit_every, old.refit_start_after, old.refit_learn) == (10, 0, None)
+    policy = RefitPolicy(every=5, start_after=10, learn=("ordinal_noise", "threshold_gaps"))
+    assert learn.preset.refit == policy and old.preset.refit == RefitPolicy(every=10)
     bench = get_benchmark("paper-3d")
-    policy = loop_for(learn, bench).refit_policy
-    assert policy == RefitPolicy(every=5, start_after=10, learn=("ordinal_noise", "threshold_gaps"))
+    assert loop_for(learn, bench).refit_policy == policy
     assert [n for n in range(1, 21) if policy.due(n)] == [10, 15, 20]
-    # keys recorded before refit_start_after / refit_learn existed: old sweeps' cell files stay valid
-    assert SimulatedStudy(benchmark="paper-3d", function=3, refit_every=10).key == "d872405d30ef6b52"
-    assert SimulatedStudy(benchmark="paper-3d").resolved().key == "f4beb720064ca822"
-    assert learn.key != dataclasses_replace(learn, refit_learn=None).key
-    with pytest.raises(ValueError, match="need refit_every"):
-        SimulatedStudy(benchmark="paper-3d", refit_start_after=5)
+    # keys as the sweeps recorded them before a study held a preset: old sweeps' cell files stay valid
+    base = SimulatedStudy(benchmark="paper-3d")
+    assert base.resolved().key == "f4beb720064ca822"
+    third = SimulatedStudy(benchmark="paper-3d", function=3)
+    assert third.with_settings(refit=RefitPolicy(every=10)).resolved().key == "6757c00a46e0f6ab"
+    assert third.with_settings(
+        refit=RefitPolicy(every=10, start_after=5, learn=("ordinal_noise",))
+    ).resolved().key == "1d56cf918427fcc2"
+    assert base.with_settings(roi_lambda=None, lengthscales=0.2).resolved().key == "b720535c2a7f3cd7"
+    assert learn.key != learn.with_settings(refit=RefitPolicy(every=5, start_after=10)).key
     with pytest.raises(ValueError, match=r"unknown hyperparameter\(s\) \['colour'\]"):
-        SimulatedStudy(benchmark="paper-3d", refit_every=5, refit_learn=("colour",))
-
-
-def dataclasses_replace(obj, **changes):
-    import dataclasses
-
-    return dataclasses.replace(obj, **changes)
+        base.with_settings(refit={"every": 5, "learn": ("colour",)})
 
 
 @pytest.mark.parametrize(

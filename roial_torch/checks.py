@@ -1,0 +1,96 @@
+r"""The checks of numbers that every setting goes through: one rule for "an integer", one for "a number".
+
+- An *integer* is a Python ``int`` that is not a ``bool`` (``True`` is an ``int`` to Python,
+  never a trial count here); ``2.0`` is not an integer.
+- A *number* is an ``int`` or a ``float`` that is not a ``bool``; a *finite* number is also
+  neither ``nan`` nor ``+-inf``.
+
+The predicates (:func:`is_integer`, :func:`is_number`) serve code that words its own message
+(a study file's key, a sweep file's table); the checkers (:func:`check_integer`,
+:func:`check_number`) return the value and raise a :class:`SettingError` that names the setting
+and what it must be.
+
+This module has no dependency on torch.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+__all__ = ["SettingError", "check_integer", "check_number", "is_integer", "is_number"]
+
+
+class SettingError(ValueError):
+    """A setting with a value it cannot take.
+
+    Attributes:
+        setting: The setting's name (e.g. ``"ordinal_noise"``, ``"refit.every"``).
+        problem: What is wrong, without the name (``"must be a positive integer, got 0"``).
+    """
+
+    def __init__(self, setting: str, problem: str) -> None:
+        self.setting = setting
+        self.problem = problem
+        super().__init__(f"{setting} {problem}.")
+
+
+def is_integer(value: Any) -> bool:
+    """Whether ``value`` is an ``int`` and not a ``bool``."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def is_number(value: Any, *, finite: bool = False) -> bool:
+    """Whether ``value`` is an ``int`` or ``float`` and not a ``bool`` (and finite, if asked)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    return not finite or math.isfinite(value)
+
+
+def _integer_phrase(minimum: int | None) -> str:
+    if minimum == 1:
+        return "a positive integer"
+    if minimum == 0:
+        return "a non-negative integer"
+    return "an integer" if minimum is None else f"an integer >= {minimum}"
+
+
+def check_integer(value: Any, name: str, *, minimum: int | None = None, optional: bool = False) -> int | None:
+    """``value`` if it is an integer (:func:`is_integer`) of at least ``minimum``.
+
+    Args:
+        value: The value to check.
+        name: The setting's name, for the message.
+        minimum: The least value allowed (``None``: any integer).
+        optional: Whether ``None`` is allowed (and returned).
+
+    Raises:
+        SettingError: ``"<name> must be a positive integer, got 0."`` (``minimum=1``; ``0``: a
+            non-negative integer; else an integer ``>= minimum``; ``or None`` when optional).
+    """
+    if value is None and optional:
+        return None
+    if not is_integer(value) or (minimum is not None and value < minimum):
+        raise SettingError(name, f"must be {_integer_phrase(minimum)}{' or None' if optional else ''}, got {value!r}")
+    return value
+
+
+def check_number(value: Any, name: str, *, positive: bool = False, optional: bool = False) -> float | None:
+    """``value`` as a ``float`` if it is a finite number (:func:`is_number`), ``> 0`` if asked.
+
+    Args:
+        value: The value to check.
+        name: The setting's name, for the message.
+        positive: Whether the number must be ``> 0``.
+        optional: Whether ``None`` is allowed (and returned).
+
+    Raises:
+        SettingError: ``"<name> must be a finite number > 0, got 0.0."`` (``"a finite number"``
+            when not ``positive``; ``or None`` when optional).
+    """
+    if value is None and optional:
+        return None
+    if not is_number(value, finite=True) or (positive and not value > 0):
+        what = "a finite number" + (" > 0" if positive else "") + (" or None" if optional else "")
+        raise SettingError(name, f"must be {what}, got {value!r}")
+    return float(value)

@@ -1,0 +1,60 @@
+"""The one rule for integers and numbers that every setting is checked by."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from roial_torch.checks import SettingError, check_integer, check_number, is_integer, is_number
+
+
+def test_what_is_an_integer_and_what_is_a_number():
+    assert is_integer(3) and is_integer(-1) and is_integer(0)
+    for value in (True, False, 2.0, "2", None, np.float64(2.0)):
+        assert not is_integer(value), value
+    assert is_number(2) and is_number(2.5) and is_number(math.inf) and is_number(math.nan)
+    assert not is_number(math.inf, finite=True) and not is_number(math.nan, finite=True)
+    for value in (True, "1.0", None, [1.0]):
+        assert not is_number(value), value
+
+
+@pytest.mark.parametrize(
+    "value, minimum, optional, message",
+    [
+        (0, 1, False, "n must be a positive integer, got 0."),
+        (True, 1, False, "n must be a positive integer, got True."),
+        (-1, 0, False, "n must be a non-negative integer, got -1."),
+        (1, 2, False, "n must be an integer >= 2, got 1."),
+        (1.5, None, False, "n must be an integer, got 1.5."),
+        (0, 1, True, "n must be a positive integer or None, got 0."),
+    ],
+)
+def test_check_integer_names_the_setting_and_the_rule(value, minimum, optional, message):
+    with pytest.raises(SettingError) as err:
+        check_integer(value, "n", minimum=minimum, optional=optional)
+    assert str(err.value) == message and err.value.setting == "n" and isinstance(err.value, ValueError)
+    assert err.value.problem == message[2:-1]
+
+
+def test_check_integer_and_check_number_return_the_value():
+    assert check_integer(5, "n", minimum=1) == 5 and check_integer(None, "n", optional=True) is None
+    assert check_number(2, "x") == 2.0 and isinstance(check_number(2, "x"), float)
+    assert check_number(None, "x", optional=True) is None
+    assert check_number(-1.5, "x") == -1.5
+
+
+@pytest.mark.parametrize(
+    "value, positive, optional, message",
+    [
+        (0.0, True, False, "x must be a finite number > 0, got 0.0."),
+        (math.inf, True, False, "x must be a finite number > 0, got inf."),
+        (math.nan, False, False, "x must be a finite number, got nan."),
+        (True, False, False, "x must be a finite number, got True."),
+        ("1", False, True, "x must be a finite number or None, got '1'."),
+    ],
+)
+def test_check_number_refuses_what_is_not_a_finite_number(value, positive, optional, message):
+    with pytest.raises(SettingError, match=f"^{message.replace('.', '[.]')}$"):
+        check_number(value, "x", positive=positive, optional=optional)
