@@ -7,15 +7,9 @@ import torch: the store reads a study through its stored configuration
 (:class:`StudyOutline`) and builds the :class:`StudyConfig` only when it is needed.
 """
 
-from roial_torch.studies.config import (
-    EXAMPLE_STUDY_TOML,
-    MAX_ACTIONS,
-    StudyConfig,
-    StudyConfigError,
-    StudyOutline,
-    load_study_file,
-    parse_study_toml,
-)
+from roial_torch.studies.config import StudyConfig
+from roial_torch.studies.outline import MAX_ACTIONS, StudyConfigError, StudyOutline
+from roial_torch.studies.study_file import EXAMPLE_STUDY_TOML, load_study_file, parse_study_toml
 from roial_torch.studies.store import StudyFileError, StudyLockedError, StudyStore, StudyWriteError
 from roial_torch.vocabulary import Suggestion, Trial
 

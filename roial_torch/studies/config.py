@@ -1,61 +1,44 @@
-r"""Study configuration (:class:`StudyConfig`) and the TOML study file (:func:`load_study_file`).
+r"""Study configuration: :class:`StudyConfig`, a study's name, space, settings and seed.
 
-A study file describes everything fixed before the first participant arrives: the action
-space, the answer categories read to the participant, the model hyperparameters and the
-schedule. Unknown keys are errors (a misspelt key must never be silently ignored), and every
-error is a :class:`StudyConfigError` naming the file, the key and the problem.
+A configuration is validated when it is built, and every error is a
+:class:`~roial_torch.studies.outline.StudyConfigError` naming the key of the study file at
+fault (``"model.thresholds"``). The settings are a :class:`~roial_torch.presets.Preset` (the
+defaults are those of :data:`~roial_torch.presets.PAPER_EXOSKELETON`), which checks what any
+settings must be; this module checks what a study adds: the categories a participant reads,
+one lengthscale per parameter in its units, the ranges of :data:`HYPERPARAMETER_RANGES`, a
+seed, and an acquisition with its options (any that
+:func:`~roial_torch.acquisition.factory.resolve_acquisition` accepts: a built-in name or
+``"package.module:attr"`` naming a BoTorch acquisition class or a factory).
 
-The format is that of :data:`EXAMPLE_STUDY_TOML` (the paper's exoskeleton study; every key
-shown, defaults noted). The defaults are those of the
-:data:`~roial_torch.presets.PAPER_EXOSKELETON` preset. The acquisition is any that
-:func:`~roial_torch.acquisition.factory.resolve_acquisition` accepts by name: a built-in
-(``"roial"``, ``"information-gain"``, ``"roi-uncertainty"``, ``"random"``) or
-``"package.module:attr"`` naming a BoTorch acquisition class (with ``[acquisition.options]``
-as its keyword arguments) or a factory.
-
-A ``finite`` space is given as ``names = [...]``, ``units = [...]`` and
-``points = [[...], ...]`` in the ``[space]`` table. :meth:`StudyConfig.to_dict` returns this
-same nested layout (``refit_every`` is ``None`` when omitted), so JSON and TOML share one
-validation path.
+:meth:`StudyConfig.to_dict` and :meth:`StudyConfig.from_dict` use the nested layout of the
+TOML study file (:mod:`roial_torch.studies.study_file`; ``refit_every`` is ``None`` when
+omitted), so JSON and TOML share one validation path.
 """
 
 from __future__ import annotations
 
-import math
 import os
-import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from roial_torch.checks import SettingError, is_integer, is_number
 from roial_torch.presets import PAPER_EXOSKELETON as _EXO
 from roial_torch.presets import Preset, RefitPolicy
+from roial_torch.studies.outline import (
+    MAX_ACTIONS,
+    StudyConfigError,
+    StudyOutline,
+    TrialSchedule,
+    space_outline,
+    too_many_actions,
+)
 from roial_torch.vocabulary import ACQUISITION_NAMES, check_category_names
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 if TYPE_CHECKING:
     from roial_torch.spaces import ActionSpace
 
-__all__ = [
-    "EXAMPLE_STUDY_TOML",
-    "HYPERPARAMETER_RANGES",
-    "MAX_ACTIONS",
-    "StudyConfig",
-    "StudyConfigError",
-    "StudyOutline",
-    "load_study_file",
-    "parse_study_toml",
-]
-
-#: The most actions a finite space (a grid or a list of points) may have. Every action is held
-#: in memory and scored for the model summary of ``roial status``; a larger space belongs in a
-#: ``box`` (continuous) space, whose candidates are drawn at random.
-MAX_ACTIONS = 1_000_000
+__all__ = ["HYPERPARAMETER_RANGES", "MAX_ACTIONS", "StudyConfig", "StudyConfigError", "StudyOutline"]
 
 #: Accepted ranges ``(low, high)`` of the model's numbers; far outside them the model's
 #: arithmetic overflows or underflows (``outputscale = 1e308`` makes every posterior infinite)
@@ -71,111 +54,17 @@ HYPERPARAMETER_RANGES: Mapping[str, tuple[float, float]] = {
     "acquisition.roi_lambda": (-1e6, 1e6),
 }
 
-class StudyConfigError(ValueError):
-    """An invalid study configuration.
-
-    Attributes:
-        key: Dotted key at fault (e.g. ``"model.thresholds"``), or ``None``.
-        problem: What is wrong.
-        path: File the configuration came from, or ``None``.
-    """
-
-    def __init__(self, problem: str, *, key: str | None = None, path: str | os.PathLike | None = None) -> None:
-        self.problem = problem
-        self.key = key
-        self.path = None if path is None else os.fspath(path)
-        where = []
-        if self.path is not None:
-            where.append(self.path)
-        if key is not None:
-            where.append(f"key '{key}'")
-        super().__init__(f"{': '.join(where)}: {problem}" if where else problem)
-
-
 def _is_import_path(v: str) -> bool:
     module, sep, attr = v.partition(":")
     return bool(sep) and all(p.isidentifier() for p in module.split(".")) and all(
         p.isidentifier() for p in attr.split(".")
     )
 
-
 def _check_range(key: str, values: Sequence[float], fail) -> None:
     lo, hi = HYPERPARAMETER_RANGES[key]
     bad = [v for v in values if not lo <= v <= hi]
     if bad:
         fail(key, f"must be between {lo:g} and {hi:g}, got {bad[0]!r}")
-
-
-def too_many_actions(count: int) -> str:
-    """The problem of a finite space of ``count`` actions, more than :data:`MAX_ACTIONS`."""
-    return (
-        f"has {count:,} actions, more than the limit of {MAX_ACTIONS:,} (roial_torch.studies.MAX_ACTIONS): "
-        "use fewer values per parameter, or a \"box\" (continuous) space"
-    )
-
-
-def _space_outline(d: Any) -> tuple[str, tuple[str, ...], tuple[str, ...], int | None]:
-    """``(type, names, units, number of actions)`` of a space description, checked without torch.
-
-    Catches what building the space would choke on before it is built: a string where a list
-    is required (``names = "ab"`` is not ``["a", "b"]``), a range too wide to subtract, and
-    more than :data:`MAX_ACTIONS` actions (a grid of ``10**12`` values must never be
-    allocated). The rest is checked by :func:`~roial_torch.spaces.space_from_dict`.
-    """
-
-    def fail(key: str, problem: str) -> None:
-        raise StudyConfigError(problem, key=key)
-
-    if not isinstance(d, Mapping):
-        fail("space", f"must be a table, got {d!r}")
-    kind = d.get("type")
-    if kind in ("grid", "box"):
-        params = d.get("parameters")
-        if not isinstance(params, list) or not params:
-            fail("space.parameters", f"must be a non-empty list of [[space.parameters]] tables, got {params!r}")
-        names, units, count = [], [], 1
-        for i, p in enumerate(params):
-            key = f"space.parameters[{i}]"
-            if not isinstance(p, Mapping):
-                fail(key, f"must be a table, got {p!r}")
-            name, unit = p.get("name"), p.get("units", "")
-            if not isinstance(name, str) or not isinstance(unit, str):
-                fail(key, f"name and units must be strings, got {name!r} and {unit!r}")
-            lower, upper = p.get("lower"), p.get("upper")
-            if is_number(lower, finite=True) and is_number(upper, finite=True) and lower < upper:
-                width = upper - lower
-                if not math.isfinite(width):
-                    fail(key, f"the range {lower!r}..{upper!r} is too wide: upper - lower overflows")
-                n, step = p.get("num_values"), p.get("step")
-                if kind == "grid" and is_number(step, finite=True) and step > 0:
-                    ratio = width / step
-                    if not ratio < MAX_ACTIONS:
-                        fail(f"{key}.step", f"gives {ratio:.3g} values, more than the limit of {MAX_ACTIONS:,}")
-                    n = round(ratio) + 1
-                if kind == "grid" and is_integer(n):
-                    if n > MAX_ACTIONS:
-                        fail(f"{key}.num_values", f"is {n:,}, more than the limit of {MAX_ACTIONS:,} actions")
-                    count *= max(n, 1)
-            names.append(name)
-            units.append(unit)
-        if kind == "grid" and count > MAX_ACTIONS:
-            fail("space", too_many_actions(count))
-        return kind, tuple(names), tuple(units), count if kind == "grid" else None
-    if kind == "finite":
-        for key in ("names", "units", "points"):
-            v = d.get(key, [])
-            if not isinstance(v, list):
-                fail(f"space.{key}", f"must be a list, got {v!r}")
-        names, points = d.get("names", []), d["points"] if "points" in d else []
-        units = d.get("units") or [""] * len(names)
-        if not all(isinstance(v, str) for v in (*names, *units)):
-            fail("space", f"names and units must be lists of strings, got {names!r} and {units!r}")
-        if len(points) > MAX_ACTIONS:
-            fail("space.points", too_many_actions(len(points)))
-        return kind, tuple(names), tuple(units), len(points)
-    fail("space.type", f'must be "grid", "box" or "finite", got {kind!r}')
-    raise AssertionError  # unreachable: fail raises
-
 
 def _categories(cats: Any, fail) -> tuple[tuple[str, str], ...]:
     """A study's categories as ``(name, description)`` pairs (tables with ``name`` and
@@ -202,91 +91,6 @@ def _categories(cats: Any, fail) -> tuple[tuple[str, str], ...]:
         fail("categories", str(e).rstrip("."))
     return tuple(out)
 
-
-class _Schedule:
-    """The trial schedule shared by :class:`StudyConfig` and :class:`StudyOutline`."""
-
-    training_trials: int
-    validation_trials: int
-
-    @property
-    def total_trials(self) -> int:
-        """``training_trials + validation_trials``."""
-        return self.training_trials + self.validation_trials
-
-    def phase_of(self, trial_index: int) -> str:
-        """``"training"`` for the first ``training_trials`` trials, then ``"validation"``."""
-        return "training" if trial_index < self.training_trials else "validation"
-
-
-@dataclass(frozen=True)
-class StudyOutline(_Schedule):
-    """What reading a study needs of its configuration, taken from the stored dict without torch.
-
-    ``roial status`` and ``roial export`` read a study through this (building the
-    :class:`StudyConfig`, whose action space is made of tensors, would import torch).
-
-    Attributes:
-        name: Study name.
-        space_type: ``"grid"``, ``"box"`` or ``"finite"``.
-        parameter_names: The ``d`` parameter names.
-        units: Their units (``""`` for none).
-        num_actions: Number of actions of a finite space, ``None`` for a box.
-        category_names: The ``r`` category names, label 0 first.
-        training_trials: Number of training trials.
-        validation_trials: Number of validation trials.
-    """
-
-    name: str
-    space_type: str
-    parameter_names: tuple[str, ...]
-    units: tuple[str, ...]
-    num_actions: int | None
-    category_names: tuple[str, ...]
-    training_trials: int
-    validation_trials: int
-
-    @property
-    def dim(self) -> int:
-        """Number of parameters ``d``."""
-        return len(self.parameter_names)
-
-    @property
-    def num_categories(self) -> int:
-        """Number of ordinal categories ``r``."""
-        return len(self.category_names)
-
-    @classmethod
-    def from_dict(cls, data: Any) -> StudyOutline:
-        """The outline of :meth:`StudyConfig.to_dict` output (a stored configuration).
-
-        Raises:
-            StudyConfigError: naming the key that is missing or of the wrong type.
-        """
-        if not isinstance(data, Mapping):
-            raise StudyConfigError(f"the configuration must be a table/dict, got {type(data).__name__}")
-        study = data.get("study")
-        if not isinstance(study, Mapping):
-            raise StudyConfigError(f"must be a table, got {study!r}", key="study")
-        name = study.get("name")
-        if not isinstance(name, str) or not name.strip():
-            raise StudyConfigError(f"must be a non-empty string, got {name!r}", key="study.name")
-        counts = []
-        for key, default, least in (("training_trials", _EXO.training_trials, 1),
-                                    ("validation_trials", _EXO.validation_trials, 0)):
-            v = study.get(key, default)
-            if not is_integer(v) or v < least:
-                raise StudyConfigError(f"must be an integer >= {least}, got {v!r}", key=f"study.{key}")
-            counts.append(v)
-        kind, names, units, size = _space_outline(data.get("space"))
-        cats = data.get("categories")
-        if not isinstance(cats, list) or not all(isinstance(c, Mapping) and isinstance(c.get("name"), str)
-                                                 for c in cats) or len(cats) < 2:
-            raise StudyConfigError(f"must be a list of at least 2 {{name, description}} tables, got {cats!r}",
-                                   key="categories")
-        return cls(name, kind, names, units, size, tuple(c["name"] for c in cats), *counts)
-
-
 #: The settings of a study file's keys (the :class:`~roial_torch.presets.Preset` fields and
 #: the refit policy's), for naming the key of a setting's error.
 _KEYS = {
@@ -300,7 +104,7 @@ _KEYS = {
 
 
 @dataclass(frozen=True, init=False)
-class StudyConfig(_Schedule):
+class StudyConfig(TrialSchedule):
     r"""Everything fixed about a study before it starts: a name, an action space, the loop's
     settings (a :class:`~roial_torch.presets.Preset`) and a seed.
 
@@ -629,7 +433,7 @@ class StudyConfig(_Schedule):
         if "type" not in space_d:
             raise StudyConfigError('is required ("grid", "box" or "finite")', key="space.type")
         if space_d["type"] in ("grid", "box", "finite"):
-            _space_outline(space_d)
+            space_outline(space_d)
         from roial_torch.spaces import space_from_dict
 
         try:
@@ -664,103 +468,3 @@ class StudyConfig(_Schedule):
         if "options" in acq:
             kwargs["acquisition_options"] = acq["options"]
         return cls(name=study["name"], space=space, categories=cats, lengthscales=model["lengthscales"], **kwargs)
-
-
-def parse_study_toml(text: str, *, path: str | os.PathLike | None = None) -> StudyConfig:
-    """Parse a study file's text (see the module docstring for the format)."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise StudyConfigError(f"not valid TOML: {e}", path=path) from None
-    return StudyConfig.from_dict(data, path=path if path is not None else "<study file>")
-
-
-def load_study_file(path: str | os.PathLike) -> StudyConfig:
-    """Read and validate a TOML study file.
-
-    Raises:
-        FileNotFoundError: if ``path`` does not exist.
-        StudyConfigError: naming the file, the key and the problem.
-    """
-    with open(path, "rb") as fh:
-        raw = fh.read()
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise StudyConfigError(f"not UTF-8 text ({e})", path=path) from None
-    return parse_study_toml(text, path=path)
-
-
-#: A complete study file: the paper's exoskeleton study, every key shown with its default.
-EXAMPLE_STUDY_TOML = """\
-[study]
-name = "exoskeleton gait preferences"   # required
-seed = 0                                 # default 0
-training_trials = 30                     # default 30
-validation_trials = 10                   # default 10
-
-[space]
-type = "grid"                            # "grid", "box" or "finite"
-
-[[space.parameters]]
-name = "step length"
-lower = 0.09
-upper = 0.18
-num_values = 10                          # or: step = 0.01 (grid); neither: continuous (box)
-units = "m"
-
-[[space.parameters]]
-name = "step duration"
-lower = 0.85
-upper = 1.15
-num_values = 7
-units = "s"
-
-[[space.parameters]]
-name = "pelvis roll"
-lower = 5.5
-upper = 9.5
-num_values = 5
-units = "deg"
-
-[[space.parameters]]
-name = "pelvis pitch"
-lower = 10.5
-upper = 14.5
-num_values = 5
-units = "deg"
-
-# Ordered from worst (label 0, the region of avoidance) to best; at least 2.
-[[categories]]
-name = "very bad"
-description = "You feel unsafe or uncomfortable, to the point that you never want to repeat this gait."
-
-[[categories]]
-name = "bad"
-description = "You dislike the gait but do not feel unsafe or uncomfortable."
-
-[[categories]]
-name = "neutral"
-description = "You neither dislike nor like the gait and would be willing to try it again."
-
-[[categories]]
-name = "good"
-description = "You like the gait and would be willing to walk with it for a long time."
-
-[model]
-lengthscales = [0.02, 0.08, 1.0, 1.2]   # required, one per parameter, in its units
-outputscale = 1.0                        # default 1.0
-utility_noise = 1e-5                     # default 1e-5 (white variance on the latent utility)
-thresholds = [-0.5, 0.0, 0.5]            # r - 1 increasing; default -0.5, 0.0, 0.5, ... (step 0.5)
-ordinal_noise = 0.1                      # c_o, default 0.1
-preference_noise = 0.015                 # c_p, default 0.015
-link = "logit"                           # "logit" (default) or "probit"
-refit_every = 5                          # refit hyperparameters every k trials; omit for never
-
-[acquisition]
-name = "roial"                           # a built-in name or "package.module:attr"; default "roial"
-roi_lambda = 0.45                        # ROI: mu + lambda sigma > b_1; default 0.45
-subset_size = 500                        # M random unsampled candidates, or "all"; default 500
-# [acquisition.options]                  # keyword arguments of an acquisition class, e.g.
-# beta = 4.0                             # for botorch.acquisition:UpperConfidenceBound
-"""

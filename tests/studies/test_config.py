@@ -5,7 +5,7 @@ import pytest
 
 from roial_torch.spaces import paper_gait_space
 from roial_torch.studies import EXAMPLE_STUDY_TOML, StudyConfig, StudyConfigError, load_study_file, parse_study_toml
-from roial_torch.studies.config import tomllib
+from roial_torch.studies.study_file import tomllib
 
 
 @pytest.fixture
