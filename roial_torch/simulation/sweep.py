@@ -51,22 +51,28 @@ uninterrupted one. A changed sweep file reuses the cells it still contains.
 (``workers > 1``, spawned, one torch thread each; they exit when the sweep process dies, even
 by SIGKILL), or on a Dask distributed cluster
 (``scheduler="tcp://HOST:PORT"``; the workers need ``roial_torch`` installed, and the
-benchmark's module for a user-defined one). Results come back to this process, which alone
-writes the files, so workers need no shared disk. A cell's table is a function of the cell
+benchmark's module for a user-defined one). One code path runs them all: the cells are
+submitted to a :class:`concurrent.futures.Executor` (:class:`InProcessExecutor`, a
+:class:`~concurrent.futures.ProcessPoolExecutor`, or the Dask client's
+``Client.get_executor()``) and written as they finish. Results come back to this process,
+which alone writes the files, so workers need no shared disk. A cell's table is a function of the cell
 (:mod:`~roial_torch.simulation.runner`), so all three give identical tables except for the
 timing columns.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import itertools
 import json
 import os
 import sys
 import time
 import uuid
 import warnings
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -75,7 +81,9 @@ from roial_torch.checks import SettingError, is_integer, is_number
 from roial_torch.presets import Preset, RefitPolicy
 from roial_torch.simulation.runner import SimulatedStudy, comparable, run_study
 
-__all__ = ["StrategySpec", "Sweep", "SweepError", "comparable", "load_results", "run_cell", "run_sweep"]
+__all__ = [
+    "InProcessExecutor", "StrategySpec", "Sweep", "SweepError", "comparable", "load_results", "run_cell", "run_sweep",
+]
 
 _TOP_KEYS = ("benchmark", "functions", "seeds", "trials", "checkpoints", "num_pairs", "strategies", "grid")
 _GRID_KEYS = ("roi_lambda", "subset_size", "noise")
@@ -408,7 +416,8 @@ def _read_cell(path: Path, study: SimulatedStudy) -> Any | None:
 
 # ---------------------------------------------------------------------- execution
 def _init_worker() -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if "torch" not in sys.modules:  # a fresh worker: its thread pools are not made yet
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 
     torch.set_num_threads(1)
@@ -436,45 +445,75 @@ def run_cell(study: SimulatedStudy) -> Any:
     return run_study(study)
 
 
-def _run_here(studies: Sequence[SimulatedStudy]) -> Iterator[tuple[SimulatedStudy, Any]]:
-    import torch
+class InProcessExecutor(Executor):
+    """A synchronous :class:`concurrent.futures.Executor`: :meth:`submit` runs the call at once,
+    in this process, and returns its finished future. The call runs with one torch thread, as
+    a worker's does; the process's thread count is restored after it."""
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        for s in studies:
-            yield s, run_study(s)
-    finally:
-        torch.set_num_threads(threads)
+    def __init__(self) -> None:
+        self._shutdown = False
 
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future:
+        if self._shutdown:
+            raise RuntimeError("cannot schedule new futures after shutdown")
+        import torch
 
-def _run_processes(studies: Sequence[SimulatedStudy], workers: int) -> Iterator[tuple[SimulatedStudy, Any]]:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch's thread pools
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_pool_worker,
-                               initargs=(os.getpid(),))
-    try:
-        futures = {pool.submit(run_cell, s): s for s in studies}
-        for fut in as_completed(futures):
-            yield futures[fut], fut.result()
-    finally:
-        # the results are in: do not wait for the workers' interpreters to shut down
-        pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _run_dask(studies: Sequence[SimulatedStudy], scheduler: str) -> Iterator[tuple[SimulatedStudy, Any]]:
-    from distributed import Client, as_completed
-
-    with Client(scheduler, set_as_default=False) as client:
-        futures = [client.submit(run_cell, s, key=f"roial-study-{s.key}", pure=False) for s in studies]
-        by_key = {f.key: s for f, s in zip(futures, studies)}
+        future: Future = Future()
+        threads = torch.get_num_threads()
         try:
-            for fut in as_completed(futures, loop=client.loop):
-                yield by_key[fut.key], fut.result()
+            future.set_result(fn(*args, **kwargs))
+        except Exception as err:  # the future holds it, as a worker's would
+            future.set_exception(err)
         finally:
-            client.cancel(futures)
+            torch.set_num_threads(threads)
+        return future
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        self._shutdown = True
+
+
+@contextlib.contextmanager
+def _executor(workers: int, scheduler: str | None, cells: int) -> Iterator[tuple[Executor, int]]:
+    """The executor of a run and how many cells it may hold at once: in this process (one at a
+    time, so each is written as it finishes), local worker processes, or a Dask cluster's
+    (``Client.get_executor``)."""
+    if scheduler is not None:
+        from distributed import Client
+
+        with Client(scheduler, set_as_default=False) as client:
+            yield client.get_executor(pure=False), cells
+    elif workers == 1:
+        yield InProcessExecutor(), 1
+    else:
+        import multiprocessing
+
+        workers = min(workers, cells)
+        ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch's thread pools
+        yield ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_pool_worker,
+                                  initargs=(os.getpid(),)), workers
+
+
+def _run_cells(
+    executor: Executor, studies: Sequence[SimulatedStudy], max_pending: int
+) -> Iterator[tuple[SimulatedStudy, Any]]:
+    """``(study, table)`` of each study as its cell finishes, from ``executor``, with at most
+    ``max_pending`` cells submitted and not yet returned. Leaving early (an error, an
+    interrupt) cancels the cells not started and does not wait for the running ones."""
+    todo = iter(studies)
+    pending: dict[Future, SimulatedStudy] = {}
+    try:
+        while True:
+            for s in itertools.islice(todo, max(max_pending - len(pending), 0)):
+                pending[executor.submit(run_cell, s)] = s
+            if not pending:
+                return
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                yield pending.pop(fut), fut.result()
+    finally:
+        for fut in pending:
+            fut.cancel()
+        executor.shutdown(wait=False)
 
 
 class _NoProgress:
@@ -557,22 +596,16 @@ def run_sweep(
     done_trials = total_trials - sum(s.trials for s in pending)
     bar = _progress(total_trials, done_trials, len(studies), len(tables), progress)
     start = time.perf_counter()
-    if not pending:
-        runner: Iterable = ()
-    elif scheduler is not None:
-        runner = _run_dask(pending, scheduler)
-    elif workers == 1:
-        runner = _run_here(pending)
-    else:
-        runner = _run_processes(pending, min(workers, len(pending)))
     ran = 0
     try:
-        for s, table in runner:
-            _write_cell(cells_dir / f"{s.key}.parquet", s, table)
-            tables[s.key] = table
-            ran += 1
-            bar.set_postfix_str(f"cells {len(tables)}/{len(studies)}", refresh=False)
-            bar.update(s.trials)
+        if pending:
+            with _executor(workers, scheduler, len(pending)) as (executor, max_pending):
+                for s, table in _run_cells(executor, pending, max_pending):
+                    _write_cell(cells_dir / f"{s.key}.parquet", s, table)
+                    tables[s.key] = table
+                    ran += 1
+                    bar.set_postfix_str(f"cells {len(tables)}/{len(studies)}", refresh=False)
+                    bar.update(s.trials)
     finally:
         bar.close()
     wall = time.perf_counter() - start

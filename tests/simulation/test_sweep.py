@@ -310,3 +310,49 @@ def test_workers_exit_when_the_sweep_process_is_killed(tmp_path, sig):
     for w in left:
         os.kill(w, signal.SIGKILL)
     assert not left, f"workers {left} outlived the sweep process"
+
+
+def test_in_process_executor_runs_at_submit_with_one_thread_and_restores_it():
+    import torch
+
+    from roial_torch.simulation.sweep import InProcessExecutor
+
+    before = torch.get_num_threads()
+    ex = InProcessExecutor()
+    fut = ex.submit(torch.get_num_threads)
+    assert fut.done() and fut.result() == 1 and torch.get_num_threads() == before
+    failed = ex.submit(int, "x")
+    assert failed.done() and isinstance(failed.exception(), ValueError)
+    ex.shutdown()
+    with pytest.raises(RuntimeError, match="after shutdown"):
+        ex.submit(int, "1")
+
+
+def test_cells_are_submitted_no_more_than_the_executor_may_hold(monkeypatch):
+    """One code path for every executor: at most ``max_pending`` cells in flight, each yielded
+    as it finishes; leaving early cancels what did not start and shuts the executor down."""
+    from concurrent.futures import Future
+
+    import roial_torch.simulation.sweep as sweep_module
+
+    class Recording(sweep_module.Executor):
+        def __init__(self):
+            self.submitted, self.futures, self.shut = [], [], False
+
+        def submit(self, fn, /, *args, **kwargs):
+            self.submitted.append(args[0])
+            fut = Future()
+            self.futures.append(fut)
+            if len(self.futures) % 2:  # every other one finishes at once, the others never
+                fut.set_result(f"table {args[0]}")
+            return fut
+
+        def shutdown(self, wait=True, *, cancel_futures=False):
+            self.shut = True
+
+    ex = Recording()
+    cells = sweep_module._run_cells(ex, ["a", "b", "c", "d", "e"], 2)
+    assert next(cells) == ("a", "table a") and ex.submitted == ["a", "b"]
+    assert next(cells) == ("c", "table c") and ex.submitted == ["a", "b", "c"]
+    cells.close()
+    assert ex.shut and ex.futures[1].cancelled() and not ex.futures[2].cancelled()
