@@ -84,22 +84,25 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=_command("records", "cmd_export"))
 
     q = sub.add_parser("simulate", help="run the whole loop against a simulated user (no files needed)")
-    q.add_argument("--dim", type=int, default=2)
-    q.add_argument("--trials", type=int, default=60)
-    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--dim", type=int, default=2, help="parameters of the simulated space (default: %(default)s)")
+    q.add_argument("--trials", type=int, default=60, help="trials to run (default: %(default)s)")
+    q.add_argument("--seed", type=int, default=0,
+                   help="seed of the landscape, the simulated user and the loop (default: %(default)s)")
     q.add_argument(
         "--acquisition", default="roial", metavar="NAME",
         help="roial (default), information-gain, roi-uncertainty, random, or package.module:attr "
         "(a BoTorch acquisition class or a factory)",
     )
-    q.add_argument("--preset", default="paper-simulation", help="loop settings (default: %(default)s)")
+    q.add_argument("--preset", default="paper-simulation",
+                   help="loop settings: roial (the library default), paper-simulation or paper-exoskeleton "
+                   "(default: %(default)s, the paper's 3-D simulation)")
     q.add_argument("--grid", type=int, default=None, help="values per axis (default: 30 in 2-D, 20 in 3-D)")
     q.add_argument("--out", metavar="DIR", default="roial-simulation", help="results folder (default: %(default)s)")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_command("simulate", "cmd_simulate"))
 
     q = sub.add_parser("sweep", help="run (or resume) a simulation sweep from a TOML sweep file")
-    q.add_argument("sweep", metavar="SWEEP.toml")
+    q.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file (see roial_torch.simulation.sweep)")
     q.add_argument("--out", metavar="DIR", help="results folder (default: SWEEP-results beside the file)")
     q.add_argument("--workers", type=int, default=None,
                    help="local worker processes (default: the number of CPUs; 1: in this process)")

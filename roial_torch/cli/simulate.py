@@ -17,8 +17,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     configure_torch()
     from roial_torch.simulation import simulate
 
-    print(f"Simulating {args.trials} trials of {args.acquisition} on a {args.dim}-D GP-prior landscape "
-          f"(seed {args.seed}, preset {args.preset}) ...", file=sys.stderr)
+    print(f"Simulating {args.trials} trials of acquisition {args.acquisition} with preset {args.preset} on a "
+          f"{args.dim}-D GP-prior landscape (seed {args.seed}) ...", file=sys.stderr)
     try:
         summary = simulate(
             dim=args.dim, trials=args.trials, seed=args.seed, acquisition=args.acquisition, grid=args.grid,
@@ -44,7 +44,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             fh.write("\n")
     except OSError as e:
         raise CLIError(f"{out_dir}: cannot write results: {e}", EXIT_FILE) from None
-    print(f"Acquisition: {summary['acquisition']}, {summary['trials']} trials on {summary['num_actions']} actions "
+    print(f"Preset: {summary['preset']} ({summary['preset_description']}); acquisition: {summary['acquisition']}")
+    print(f"{summary['trials']} trials on {summary['num_actions']} actions "
           f"({summary['dim']}-D grid, {summary['grid']} per axis), seed {summary['seed']}, "
           f"{summary['seconds']:.1f} s")
     print(f"Held-out ordinal label error mean|y_pred - y_true| over {summary['num_test_actions']} "

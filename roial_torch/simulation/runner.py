@@ -462,8 +462,9 @@ def simulate(
         progress: Show a progress bar (tqdm, on standard error).
 
     Returns:
-        ``method``/``acquisition``, ``dim``, ``grid``, ``num_actions``, ``trials``, ``seed``,
-        ``label_error``, ``num_test_actions``, ``visits_to_region_of_avoidance``,
+        ``acquisition`` (its name), ``preset`` and ``preset_description`` (the settings used:
+        ``roial simulate`` prints them, since its default is not the library's), ``dim``,
+        ``grid``, ``num_actions``, ``trials``, ``seed``, ``label_error``, ``num_test_actions``, ``visits_to_region_of_avoidance``,
         ``true_region_of_avoidance_fraction``, ``roi_fallbacks``, ``seconds`` and
         ``trial_log`` (one dict per trial).
 
@@ -502,6 +503,7 @@ def simulate(
     return {
         "acquisition": name,
         "preset": settings.name,
+        "preset_description": settings.description,
         "dim": dim,
         "grid": grid,
         "num_actions": space.size,
