@@ -44,8 +44,8 @@ defaults of a study file, :class:`~roial_torch.studies.StudyConfig`).
 Lengthscales: one number is a fraction of every parameter's range (a unit-cube
 lengthscale); a tuple gives one lengthscale per parameter in its own units.
 
-"No ROI" is ``roi_lambda = None`` (the paper's :math:`\lambda = \infty`; a study or sweep
-file spells it ``"none"``).
+"No ROI" is ``roi_lambda = None`` (the paper's :math:`\lambda = \infty`; a sweep file spells
+it ``"none"`` or ``"inf"``, a results table ``inf``).
 
 This module has no dependency on torch.
 """
@@ -140,7 +140,12 @@ class RefitPolicy:
 
 @dataclass(frozen=True)
 class Preset:
-    """Model, region-of-interest and candidate settings under one name.
+    """Model, region-of-interest, candidate and loop-policy settings under one name.
+
+    The one settings record: the loop (:class:`~roial_torch.loop.ROIAL`), a study's
+    configuration (:class:`~roial_torch.studies.StudyConfig`), a simulated study
+    (:class:`~roial_torch.simulation.SimulatedStudy`) and a sweep's strategies each hold one,
+    validated here once.
 
     Attributes:
         name: The preset's name (``"roial"``, ``"paper-simulation"``, ``"paper-exoskeleton"``).

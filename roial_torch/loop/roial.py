@@ -51,6 +51,7 @@ import torch
 from torch import Tensor
 
 from roial_torch.acquisition.region_of_interest import region_of_interest
+from roial_torch.checks import is_integer
 from roial_torch.loop.history import ModelSetup, TrialHistory
 from roial_torch.loop.refit import RefitPolicy
 from roial_torch.loop.refit import refit as run_refit
@@ -146,7 +147,7 @@ class ROIAL:
             names = check_category_names(category_names)
             settings["categories"] = tuple((n, "") for n in names)
         self.settings: Preset = get_preset(preset).replace(**settings)
-        if isinstance(seed, bool) or not isinstance(seed, int):
+        if not is_integer(seed):
             raise TypeError(f"seed must be an integer, got {seed!r}.")
         if isinstance(refit, str) and refit == "preset":
             refit = self.settings.refit

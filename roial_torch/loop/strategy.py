@@ -35,6 +35,7 @@ from torch import Tensor
 
 from roial_torch.acquisition.factory import AcquisitionContext, AcquisitionSpec, resolve_acquisition
 from roial_torch.acquisition.region_of_interest import region_of_interest
+from roial_torch.checks import check_integer, is_integer
 from roial_torch.loop.candidates import (
     DEFAULT_BLOCK_SIZE,
     DEFAULT_MAX_CANDIDATES,
@@ -119,7 +120,7 @@ class GenerationStep(Protocol):
 
 
 def _is_positive_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+    return is_integer(value) and value >= 1
 
 
 def random_suggestion(context: GenerationContext, *, phase: Phase = "training") -> Suggestion:
@@ -132,12 +133,7 @@ def random_suggestion(context: GenerationContext, *, phase: Phase = "training") 
 
 
 def _check_count(num_trials: Any, name: str, *, allow_none: bool) -> int | None:
-    if num_trials is None and allow_none:
-        return None
-    if isinstance(num_trials, bool) or not isinstance(num_trials, int) or num_trials < 0:
-        allowed = " or None" if allow_none else ""
-        raise ValueError(f"{name} must be a non-negative integer{allowed}, got {num_trials!r}.")
-    return num_trials
+    return check_integer(num_trials, name, minimum=0, optional=allow_none)
 
 
 class RandomStep:
@@ -499,8 +495,7 @@ def roial_strategy(
     )
     if training_trials is None:
         return GenerationStrategy([RandomStep(initial_random), step])
-    if isinstance(training_trials, bool) or not isinstance(training_trials, int) or training_trials < 1:
-        raise ValueError(f"training_trials must be a positive integer or None, got {training_trials!r}.")
+    check_integer(training_trials, "training_trials", minimum=1, optional=True)
     if training_trials < initial_random:
         raise ValueError(f"training_trials ({training_trials}) is smaller than initial_random ({initial_random}).")
     step.num_trials = training_trials - initial_random

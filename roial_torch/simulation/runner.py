@@ -464,9 +464,9 @@ def simulate(
     Returns:
         ``acquisition`` (its name), ``preset`` and ``preset_description`` (the settings used:
         ``roial simulate`` prints them, since its default is not the library's), ``dim``,
-        ``grid``, ``num_actions``, ``trials``, ``seed``, ``label_error``, ``num_test_actions``, ``visits_to_region_of_avoidance``,
-        ``true_region_of_avoidance_fraction``, ``roi_fallbacks``, ``seconds`` and
-        ``trial_log`` (one dict per trial).
+        ``grid``, ``num_actions``, ``trials``, ``seed``, ``label_error``, ``num_test_actions``,
+        ``visits_to_region_of_avoidance``, ``true_region_of_avoidance_fraction``,
+        ``roi_fallbacks``, ``seconds`` and ``trial_log`` (one dict per trial).
 
     Raises:
         ValueError: for a non-positive ``dim``, ``trials`` or ``grid`` below 2, or a grid of

@@ -55,9 +55,9 @@ benchmark's module for a user-defined one). One code path runs them all: the cel
 submitted to a :class:`concurrent.futures.Executor` (:class:`InProcessExecutor`, a
 :class:`~concurrent.futures.ProcessPoolExecutor`, or the Dask client's
 ``Client.get_executor()``) and written as they finish. Results come back to this process,
-which alone writes the files, so workers need no shared disk. A cell's table is a function of the cell
-(:mod:`~roial_torch.simulation.runner`), so all three give identical tables except for the
-timing columns.
+which alone writes the files, so workers need no shared disk. A cell's table is a function of
+the cell (:mod:`~roial_torch.simulation.runner`), so all three give identical tables except
+for the timing columns.
 """
 
 from __future__ import annotations
@@ -332,7 +332,8 @@ def _strategy(name: str, table: Any, axes: Mapping[str, tuple], base: Preset, fa
     if bad:
         raise fail(f"{where} settings", f"unknown setting(s) {bad}; allowed: {list(_PRESET_FIELDS)}")
     if set(settings) & set(_GRID_KEYS) - {"noise"}:
-        raise fail(f"{where} settings", "give roi_lambda and subset_size as grid axes (roi_lambda = [...]), not settings")
+        raise fail(f"{where} settings",
+                   "give roi_lambda and subset_size as grid axes (roi_lambda = [...]), not settings")
     initial = table.get("initial_random", 1)
     if not is_integer(initial) or initial < 0:
         raise fail(f"{where} initial_random", f"must be an integer >= 0, got {initial!r}")

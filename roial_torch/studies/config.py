@@ -209,7 +209,8 @@ class StudyConfig(TrialSchedule):
         if not isinstance(opts, Mapping) or not all(isinstance(k, str) for k in opts):
             fail("acquisition.options", f"must be a table of keyword arguments, got {opts!r}")
         if opts and acquisition in ACQUISITION_NAMES:
-            fail("acquisition.options", f"the built-in acquisition {acquisition!r} takes no options, got {sorted(opts)}")
+            fail("acquisition.options",
+                 f"the built-in acquisition {acquisition!r} takes no options, got {sorted(opts)}")
         try:
             refit = None if refit_every is None else RefitPolicy(every=refit_every)
             settings = _EXO.replace(
