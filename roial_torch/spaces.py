@@ -42,6 +42,8 @@ from botorch.utils.transforms import normalize as _bt_normalize
 from botorch.utils.transforms import unnormalize as _bt_unnormalize
 from torch import Tensor
 
+from roial_torch.checks import is_integer, is_number
+
 __all__ = [
     "ActionSpace",
     "BoxSpace",
@@ -61,7 +63,7 @@ _STEP_RTOL = 1e-6
 def _resolve_generator(generator: torch.Generator | int | None) -> torch.Generator | None:
     if generator is None or isinstance(generator, torch.Generator):
         return generator
-    if isinstance(generator, int) and not isinstance(generator, bool):
+    if is_integer(generator):
         g = torch.Generator()
         g.manual_seed(generator)
         return g
@@ -69,7 +71,7 @@ def _resolve_generator(generator: torch.Generator | int | None) -> torch.Generat
 
 
 def _finite_float(value: Any, what: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if not is_number(value):
         raise TypeError(f"{what} must be a number, got {value!r}.")
     value = float(value)
     if not math.isfinite(value):
@@ -134,7 +136,7 @@ class Parameter:
         if num_values is not None and step is not None:
             raise ValueError(f"Parameter {name!r}: give num_values or step, not both.")
         if num_values is not None:
-            if isinstance(num_values, bool) or not isinstance(num_values, int):
+            if not is_integer(num_values):
                 raise TypeError(f"Parameter {name!r}: num_values must be an int, got {num_values!r}.")
             if num_values < 2:
                 raise ValueError(f"Parameter {name!r}: num_values must be >= 2, got {num_values}.")
@@ -745,6 +747,6 @@ def unit_grid(dim: int, num_values: int) -> GridSpace:
 
     ``unit_grid(3, 20)`` is the paper's 3-D simulation grid (8,000 actions).
     """
-    if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
+    if not is_integer(dim) or dim < 1:
         raise ValueError(f"dim must be a positive int, got {dim!r}.")
     return GridSpace([Parameter(f"x{k + 1}", 0.0, 1.0, num_values=num_values) for k in range(dim)])

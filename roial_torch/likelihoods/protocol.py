@@ -60,6 +60,7 @@ from typing import Protocol, runtime_checkable
 import torch
 from torch import Tensor
 
+from roial_torch.checks import is_integer
 from roial_torch.likelihoods._validation import check_ordinal_labels
 from roial_torch.likelihoods.links import elementwise_derivatives
 
@@ -108,7 +109,7 @@ def check_ordinal_likelihood(likelihood) -> None:
     """Raise a ``TypeError`` naming what ``likelihood`` lacks of :class:`OrdinalLikelihoodLike`."""
     _check_module(likelihood, "ordinal_likelihood", "Ordinal")
     r = getattr(likelihood, "num_categories", None)
-    if isinstance(r, bool) or not isinstance(r, int) or r < 2:
+    if not is_integer(r) or r < 2:
         raise TypeError(
             "ordinal_likelihood must be an OrdinalLikelihood or follow OrdinalLikelihoodLike "
             f"(roial_torch.likelihoods.protocol): {type(likelihood).__name__} has no integer "

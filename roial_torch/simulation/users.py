@@ -42,6 +42,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from roial_torch.checks import is_integer
 from roial_torch.likelihoods.links import cdf, validate_link
 
 __all__ = ["PAPER_THRESHOLD_FRACTIONS", "SimulatedUser", "default_threshold_fractions"]
@@ -58,7 +59,7 @@ def default_threshold_fractions(num_categories: int) -> tuple[float, ...]:
     See the module docstring; ``default_threshold_fractions(5) == (0.33, 0.53, 0.68, 0.81)``.
     """
     r = num_categories
-    if isinstance(r, bool) or not isinstance(r, int) or r < 2:
+    if not is_integer(r) or r < 2:
         raise ValueError(f"num_categories must be an int >= 2, got {num_categories!r}.")
     if r == 2:
         return (PAPER_THRESHOLD_FRACTIONS[0],)
@@ -120,7 +121,7 @@ class SimulatedUser:
     ) -> None:
         if not callable(utility):
             raise TypeError(f"utility must be callable, got {utility!r}.")
-        if isinstance(num_categories, bool) or not isinstance(num_categories, int) or num_categories < 2:
+        if not is_integer(num_categories) or num_categories < 2:
             raise ValueError(f"num_categories must be an int >= 2, got {num_categories!r}.")
         for name, c in (("ordinal_noise", ordinal_noise), ("preference_noise", preference_noise)):
             if not float(c) >= 0 or not math.isfinite(float(c)):
