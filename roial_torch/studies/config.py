@@ -103,6 +103,11 @@ _KEYS = {
 }
 
 
+def _setting(name: str, doc: str) -> property:
+    """A read-only attribute of a :class:`StudyConfig` that is the setting ``name`` of its preset."""
+    return property(lambda self: getattr(self.settings, name), doc=doc)
+
+
 @dataclass(frozen=True, init=False)
 class StudyConfig(TrialSchedule):
     r"""Everything fixed about a study before it starts: a name, an action space, the loop's
@@ -263,55 +268,19 @@ class StudyConfig(TrialSchedule):
         )
 
     # -- the settings, by name -----------------------------------------------------------
-    @property
-    def categories(self) -> tuple[tuple[str, str], ...]:
-        """``(name, description)`` of each category, label 0 first."""
-        return self.settings.categories
-
-    @property
-    def lengthscales(self) -> tuple[float, ...]:
-        """One lengthscale per parameter, in its units."""
-        return self.settings.lengthscales
-
-    @property
-    def outputscale(self) -> float:
-        return self.settings.outputscale
-
-    @property
-    def utility_noise(self) -> float:
-        return self.settings.utility_noise
-
-    @property
-    def thresholds(self) -> tuple[float, ...]:
-        return self.settings.thresholds
-
-    @property
-    def ordinal_noise(self) -> float:
-        return self.settings.ordinal_noise
-
-    @property
-    def preference_noise(self) -> float:
-        return self.settings.preference_noise
-
-    @property
-    def link(self) -> str:
-        return self.settings.link
-
-    @property
-    def roi_lambda(self) -> float:
-        return self.settings.roi_lambda
-
-    @property
-    def subset_size(self) -> int | str:
-        return self.settings.subset_size
-
-    @property
-    def training_trials(self) -> int:
-        return self.settings.training_trials
-
-    @property
-    def validation_trials(self) -> int:
-        return self.settings.validation_trials
+    categories = _setting("categories", "``(name, description)`` of each category, label 0 first.")
+    lengthscales = _setting("lengthscales", "One lengthscale per parameter, in its units.")
+    outputscale = _setting("outputscale", "Kernel outputscale.")
+    utility_noise = _setting("utility_noise", "White variance on the prior of the latent utility.")
+    thresholds = _setting("thresholds", "The ``r - 1`` thresholds ``b_1 < ... < b_{r-1}``.")
+    ordinal_noise = _setting("ordinal_noise", "``c_o``.")
+    preference_noise = _setting("preference_noise", "``c_p``.")
+    link = _setting("link", "``\"logit\"`` or ``\"probit\"``.")
+    roi_lambda = _setting("roi_lambda", "``lambda`` of the ROI ``mu + lambda sigma > b_1``.")
+    subset_size = _setting("subset_size", "``M`` random unsampled candidates per trial, or ``\"all\"``.")
+    training_trials = _setting("training_trials", "Number of training trials.")
+    validation_trials = _setting("validation_trials", "Number of validation trials.")
+    acquisition = _setting("acquisition", "A built-in acquisition name or ``\"package.module:attr\"``.")
 
     @property
     def refit_every(self) -> int | None:
