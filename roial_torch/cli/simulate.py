@@ -44,10 +44,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             fh.write("\n")
     except OSError as e:
         raise CLIError(f"{out_dir}: cannot write results: {e}", EXIT_FILE) from None
-    print(f"Preset: {summary['preset']} ({summary['preset_description']}); acquisition: {summary['acquisition']}")
-    print(f"{summary['trials']} trials on {summary['num_actions']} actions "
+    print(f"Acquisition: {summary['acquisition']}, {summary['trials']} trials on {summary['num_actions']} actions "
           f"({summary['dim']}-D grid, {summary['grid']} per axis), seed {summary['seed']}, "
           f"{summary['seconds']:.1f} s")
+    print(f"Preset: {summary['preset']} ({summary['preset_description']})")
     print(f"Held-out ordinal label error mean|y_pred - y_true| over {summary['num_test_actions']} "
           f"random actions: {summary['label_error']:.3f}")
     print(f"Visits to the true region of avoidance: {summary['visits_to_region_of_avoidance']} of "

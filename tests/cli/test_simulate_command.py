@@ -16,7 +16,8 @@ def test_simulate_says_which_preset_and_acquisition_it_uses(tmp_path, capsys):
     assert main(["simulate", "--trials", "2", "--grid", "5", "--quiet", "--out", str(out)]) == 0
     cap = capsys.readouterr()
     assert "acquisition roial with preset paper-simulation" in cap.err
-    assert f"Preset: paper-simulation ({PAPER_SIMULATION.description}); acquisition: roial" in cap.out
+    assert "Acquisition: roial, 2 trials" in cap.out
+    assert f"Preset: paper-simulation ({PAPER_SIMULATION.description})" in cap.out
     summary = json.loads((out / "summary.json").read_text())
     assert (summary["preset"], summary["acquisition"]) == ("paper-simulation", "roial")
     assert summary["preset_description"] == PAPER_SIMULATION.description
