@@ -95,7 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="roial (default), information-gain, roi-uncertainty, random, or package.module:attr "
         "(a BoTorch acquisition class or a factory; a module in the working folder is found)",
     )
-    q.add_argument("--preset", default="paper-simulation", help="loop settings (default: %(default)s)")
+    q.add_argument("--preset", default="paper-simulation",
+                   help="loop settings: roial (the library default), paper-simulation or paper-exoskeleton "
+                   "(default: %(default)s, the paper's 3-D simulation)")
     q.add_argument("--grid", type=int, default=None, help="values per axis (default: 30 in 2-D, 20 in 3-D)")
     q.add_argument("--out", metavar="DIR", default="roial-simulation", help="results folder (default: %(default)s)")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -115,7 +117,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("results", metavar="RESULTS", help="a sweep's results folder, results.parquet or a .csv")
     q.add_argument("--out", metavar="DIR", help="figures folder (default: RESULTS/figures)")
     q.add_argument("--format", default="png", help="comma-separated: png, pdf, svg (default: %(default)s)")
-    q.add_argument("--at", metavar="TRIALS", help="checkpoints of the confusion matrices and summary (default: 80,last)")
+    q.add_argument("--at", metavar="TRIALS",
+                   help="checkpoints of the confusion matrices and summary (default: 80,last)")
     q.add_argument("--reference", metavar="CONDITION", help="reference condition of the paired differences")
     q.add_argument("--prefix", default="", help="prefix of the file names")
     q.set_defaults(func=_command("sweep", "cmd_figures"))

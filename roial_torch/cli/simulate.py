@@ -17,8 +17,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     configure_torch()
     from roial_torch.simulation import simulate
 
-    print(f"Simulating {args.trials} trials of {args.acquisition} on a {args.dim}-D GP-prior landscape "
-          f"(seed {args.seed}, preset {args.preset}) ...", file=sys.stderr)
+    print(f"Simulating {args.trials} trials of acquisition {args.acquisition} with preset {args.preset} on a "
+          f"{args.dim}-D GP-prior landscape (seed {args.seed}) ...", file=sys.stderr)
     try:
         summary = simulate(
             dim=args.dim, trials=args.trials, seed=args.seed, acquisition=args.acquisition, grid=args.grid,
@@ -47,6 +47,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     print(f"Acquisition: {summary['acquisition']}, {summary['trials']} trials on {summary['num_actions']} actions "
           f"({summary['dim']}-D grid, {summary['grid']} per axis), seed {summary['seed']}, "
           f"{summary['seconds']:.1f} s")
+    print(f"Preset: {summary['preset']} ({summary['preset_description']})")
     print(f"Held-out ordinal label error mean|y_pred - y_true| over {summary['num_test_actions']} "
           f"random actions: {summary['label_error']:.3f}")
     print(f"Visits to the true region of avoidance: {summary['visits_to_region_of_avoidance']} of "
