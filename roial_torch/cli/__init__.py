@@ -6,6 +6,7 @@ Subcommands::
     roial run STUDY.db                     interactive trials (stop with q / Ctrl-C / EOF, resume any time)
     roial status STUDY.db [--model]        progress, last trial, ROI size, predicted labels, warnings
     roial export STUDY.db --csv OUT.csv | --json OUT.json [--overwrite]
+    roial serve STUDY.db [--host 127.0.0.1] [--port 8765] [--token TOKEN]   HTTP API and live page
     roial simulate [--dim 2] [--trials 60] [--seed 0] [--acquisition NAME|module:attr] [--out DIR]
     roial sweep SWEEP.toml [--out DIR] [--workers N | --scheduler tcp://HOST:PORT] [--csv]
     roial figures RESULTS [--out DIR] [--format png,pdf] [--at 80,240] [--reference CONDITION]
@@ -41,6 +42,7 @@ from roial_torch.cli.common import (
     CLIError,
     describe_library_error,
 )
+from roial_torch.cli.serve import add_parser as add_serve_parser
 
 __all__ = ["build_parser", "main"]
 
@@ -82,6 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--json", metavar="OUT.json")
     q.add_argument("--overwrite", action="store_true", help="replace existing output files")
     q.set_defaults(func=_command("records", "cmd_export"))
+
+    add_serve_parser(sub)
 
     q = sub.add_parser("simulate", help="run the whole loop against a simulated user (no files needed)")
     q.add_argument("--dim", type=int, default=2)

@@ -1,0 +1,347 @@
+r"""The study behind ``roial serve``: the writable store and its session on a thread of their own.
+
+An SQLite connection belongs to the thread that opened it, and the session's loop is not
+thread-safe, so :class:`StudyService` keeps two single-thread executors:
+
+- the **writer** opens the study writable (it holds the writer lock for the server's life)
+  and runs every call that touches the :class:`~roial_torch.studies.session.StudySession`,
+  one at a time, in the order they arrive: the suggestion, the answers, the landscape. An
+  answer is committed by :meth:`StudySession.answer` before the model is updated, and once
+  it is acknowledged the next suggestion is computed and recorded (as ``roial run`` does);
+- the **reader** holds a read-only store of the same file for what only reads the records
+  (status, trials, CSV export), so these answer while the writer computes a suggestion.
+  Each read starts after every commit acknowledged before it (SQLite's write-ahead log).
+
+:func:`record_answer` is the answer contract of ``POST /api/trials``: the answer to the
+pending trial is recorded once; the same answer posted again is recognised and adds
+nothing; any other answer to a recorded trial, or an answer to a trial that is not the
+pending one, is a :class:`TrialConflictError`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import tempfile
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any, TypeVar
+
+from roial_torch.studies import StudyOutline, StudyStore, Suggestion, Trial
+from roial_torch.vocabulary import parse_label, parse_preference
+
+__all__ = [
+    "InvalidRequestError",
+    "StudyCompleteError",
+    "StudyService",
+    "TrialConflictError",
+    "describe_answer",
+    "record_answer",
+    "suggestion_json",
+    "trial_json",
+]
+
+log = logging.getLogger("roial_torch.server")
+T = TypeVar("T")
+
+
+class TrialConflictError(Exception):
+    """The answer conflicts with the study's records (HTTP 409): another answer is recorded for
+    that trial, or the trial is not the pending one."""
+
+
+class StudyCompleteError(TrialConflictError):
+    """Every trial of the study is recorded: there is nothing to suggest or answer."""
+
+
+class InvalidRequestError(ValueError):
+    """A request that names something the study does not have (HTTP 422).
+
+    Attributes:
+        field: The request field at fault (``"label"``, ``"x"`` ...).
+    """
+
+    def __init__(self, field: str, problem: str) -> None:
+        self.field = field
+        super().__init__(f"{field}: {problem}")
+
+
+def describe_answer(label: int | None, preference: str | None, names: tuple[str, ...]) -> str:
+    """``"label 2 (neutral), preference better"``, as ``roial run`` repeats an answer."""
+    shown = "declined" if label is None else f"{label} ({names[label]})"
+    return f"label {shown}, preference {preference or 'none'}"
+
+
+def trial_json(outline: StudyOutline, trial: Trial) -> dict[str, Any]:
+    """A trial as the API shows it: the layout of a trial in ``roial export --json``."""
+    return {
+        "index": trial.index,
+        "phase": trial.phase,
+        "action": dict(zip(outline.parameter_names, trial.action)),
+        "label": trial.label,
+        "label_name": trial.label_name,
+        "preference": trial.preference,
+        "timestamp": trial.timestamp,
+        "suggestion": None if trial.suggestion is None else dict(trial.suggestion),
+    }
+
+
+def suggestion_json(outline: StudyOutline, suggestion: Suggestion, previous: tuple[float, ...] | None,
+                    total_trials: int) -> dict[str, Any]:
+    """The pending suggestion as the API shows it (``action``: parameter name -> value in the
+    user's units, ``values``: the same numbers in the parameters' order)."""
+    names = outline.parameter_names
+    return {
+        "trial_index": suggestion.trial_index,
+        "total_trials": total_trials,
+        "action": dict(zip(names, suggestion.action)),
+        "values": list(suggestion.action),
+        "phase": suggestion.phase,
+        "ask_preference": suggestion.ask_preference,
+        "previous_action": None if previous is None else dict(zip(names, previous)),
+        "kind": suggestion.kind,
+        "acquisition": suggestion.acquisition,
+        "roi_fallback": suggestion.roi_fallback,
+        "resumed": suggestion.resumed,
+        "timestamp": suggestion.timestamp,
+    }
+
+
+def record_answer(session: Any, trial_index: int, label: Any, preference: Any) -> tuple[Trial, bool]:
+    """Record the answer to trial ``trial_index`` of a session exactly once.
+
+    Args:
+        session: A :class:`~roial_torch.studies.session.StudySession`.
+        trial_index: The trial answered (from 0), as the suggestion named it.
+        label: Label ``0..r-1``, a category name, or ``None`` (declined).
+        preference: ``"better"`` / ``"worse"`` (or ``"b"`` / ``"w"``), or ``None`` (declined).
+
+    Returns:
+        ``(trial, created)``: the recorded trial, and whether this call recorded it (``False``
+        when the same answer was already recorded for that trial).
+
+    Raises:
+        InvalidRequestError: naming ``label`` or ``preference`` when it is not an answer of
+            this study (nothing recorded).
+        TrialConflictError: when another answer is recorded for the trial, or the trial is
+            not the pending one (:class:`StudyCompleteError` once every trial is recorded).
+        StudyWriteError: when the answer cannot be written (nothing recorded).
+    """
+    store = session.store
+    names = store.outline.category_names
+    try:
+        y = parse_label(label, num_categories=len(names), category_names=names)
+    except ValueError as e:
+        raise InvalidRequestError("label", str(e)) from None
+    try:
+        p = parse_preference(preference)
+    except ValueError as e:
+        raise InvalidRequestError("preference", str(e)) from None
+    n, total = session.num_trials, session.config.total_trials
+    if trial_index < n:
+        recorded = store.trial(trial_index)
+        if (recorded.label, recorded.preference) == (y, p):
+            return recorded, False
+        was = describe_answer(recorded.label, recorded.preference, names)
+        raise TrialConflictError(f"trial {trial_index} is already recorded with {was}; this answer "
+                                 f"({describe_answer(y, p, names)}) differs and was not recorded")
+    if n >= total:
+        raise StudyCompleteError(f"the study is complete: all {total} trials are recorded (trials 0..{total - 1})")
+    if trial_index > n:
+        raise TrialConflictError(f"trial {trial_index} is not the pending trial: the pending trial is {n}")
+    pending = session.next_trial()
+    if p is not None and not pending.ask_preference:
+        raise InvalidRequestError(
+            "preference", f"no preference can be given for trial {n}: it is the first trial, or it repeats the "
+            "previous action (send null)"
+        )
+    session.answer(y, p)
+    return store.trial(n), True
+
+
+class StudyService:
+    """A study served over HTTP: the session on the writer thread, a read-only store on the reader.
+
+    Opening it takes the study's writer lock, replays the trials and proves that the study can
+    be written (:class:`~roial_torch.studies.session.StudySession`), so every error a study
+    can have is raised here, before the server listens.
+
+    Args:
+        path: The study file.
+
+    Raises:
+        FileNotFoundError, StudyFileError, StudyLockedError, StudyWriteError,
+        StudyReplayError: as :meth:`StudyStore.open` and :class:`StudySession` raise them.
+    """
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+        self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="roial-study-writer")
+        self._reader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="roial-study-reader")
+        self._session: Any = None
+        self._records: StudyStore | None = None
+        self._landscapes: dict[tuple, dict[str, Any]] = {}
+        #: Trials recorded (kept by the writer thread).
+        self.num_trials = 0
+        try:
+            self._writer.submit(self._open_session).result()
+            self._reader.submit(self._open_records).result()
+            self.about = self._writer.submit(self._describe).result()
+        except BaseException:
+            self.close()
+            raise
+
+    # -- on the writer thread ------------------------------------------------------------
+    def _open_session(self) -> None:
+        from roial_torch.studies.session import StudySession
+
+        store = StudyStore.open(self.path, writable=True)
+        try:
+            self._session = StudySession(store)
+        except BaseException:
+            store.close()
+            raise
+        self.num_trials = self._session.num_trials
+
+    def _describe(self) -> dict[str, Any]:
+        """What never changes: the study's name, parameters and categories."""
+        config = self._session.config
+        lower, upper = config.space.bounds.tolist()
+        return {
+            "name": config.name,
+            "parameters": [
+                {"name": n, "units": u, "lower": lo, "upper": hi}
+                for n, u, lo, hi in zip(config.space.names, config.space.units, lower, upper)
+            ],
+            "categories": [{"label": i, "name": n, "description": d} for i, (n, d) in enumerate(config.categories)],
+            "training_trials": config.training_trials,
+            "validation_trials": config.validation_trials,
+            "total_trials": config.total_trials,
+        }
+
+    def _suggestion(self) -> dict[str, Any]:
+        session = self._session
+        if session.finished:
+            total = session.config.total_trials
+            raise StudyCompleteError(f"the study is complete: all {total} trials are recorded")
+        suggestion = session.next_trial()
+        return suggestion_json(session.store.outline, suggestion, session.previous_action, session.config.total_trials)
+
+    def _answer(self, trial_index: int, label: Any, preference: Any) -> dict[str, Any]:
+        trial, created = record_answer(self._session, trial_index, label, preference)
+        if created:
+            self.num_trials = self._session.num_trials
+            self._landscapes.clear()
+            self._writer.submit(self._prepare_next)
+        return {"created": created, "trial": trial_json(self._session.store.outline, trial)}
+
+    def _prepare_next(self) -> None:
+        """Record the next suggestion once an answer is acknowledged (as ``roial run`` does);
+        a failure is logged here and raised again by the next request for the suggestion."""
+        if self._session.finished:
+            self._session.flush()
+            return
+        try:
+            self._session.next_trial()
+        except Exception as err:  # the next GET /api/suggestion repeats the call and reports it
+            log.warning("the next suggestion could not be prepared: %s", err)
+
+    def _landscape(self, x: str | None, y: str | None) -> dict[str, Any]:
+        from roial_torch.server.landscape import landscape
+
+        loop = self._session.loop
+        key = (loop.num_trials, x, y)
+        if key not in self._landscapes:
+            pending = self._session.store.pending_suggestion()
+            self._landscapes[key] = landscape(loop, x, y, pending=None if pending is None else pending.action)
+        return self._landscapes[key]
+
+    def _close_session(self) -> None:
+        session, self._session = self._session, None
+        if session is None:
+            return
+        try:
+            session.flush()
+        except Exception as err:  # every answer is recorded; only the log entry is missing
+            log.warning("the model summary was not logged: %s", err)
+        finally:
+            session.store.close()
+
+    # -- on the reader thread ------------------------------------------------------------
+    def _open_records(self) -> None:
+        self._records = StudyStore.open(self.path, writable=False)
+
+    def _status(self) -> dict[str, Any]:
+        store = self._records
+        trials = store.trials()
+        training = sum(t.phase == "training" for t in trials)
+        about = self.about
+        n, total = len(trials), about["total_trials"]
+        models = store.events("model")
+        summary = (models[-1]["data"] or None) if models else None
+        return {
+            "name": about["name"],
+            "num_trials": n,
+            "total_trials": total,
+            "phase": "complete" if n >= total else store.outline.phase_of(n),
+            "finished": n >= total,
+            "training": {"done": training, "total": about["training_trials"]},
+            "validation": {"done": n - training, "total": about["validation_trials"]},
+            "category_names": [c["name"] for c in about["categories"]],
+            "categories": about["categories"],
+            "parameters": about["parameters"],
+            "model": summary if summary is not None and summary.get("num_trials") == n else None,
+        }
+
+    def _trials(self) -> list[dict[str, Any]]:
+        outline = self._records.outline
+        return [trial_json(outline, t) for t in self._records.trials()]
+
+    def _export_csv(self) -> str:
+        with tempfile.TemporaryDirectory(prefix="roial-serve-") as d:
+            path = self._records.export_csv(Path(d) / "trials.csv")
+            return path.read_text(encoding="utf-8")
+
+    def _close_records(self) -> None:
+        records, self._records = self._records, None
+        if records is not None:
+            records.close()
+
+    # -- the interface of the HTTP layer -----------------------------------------------------
+    async def _run(self, executor: ThreadPoolExecutor, fn: Callable[..., T], *args: Any) -> T:
+        return await asyncio.wrap_future(executor.submit(fn, *args))
+
+    async def status(self) -> dict[str, Any]:
+        """Progress, phase, categories, parameters and the last recorded model summary."""
+        return await self._run(self._reader, self._status)
+
+    async def suggestion(self) -> dict[str, Any]:
+        """The pending suggestion (recorded before it is returned)."""
+        return await self._run(self._writer, self._suggestion)
+
+    async def answer(self, trial_index: int, label: Any, preference: Any) -> dict[str, Any]:
+        """:func:`record_answer`: ``{"created": bool, "trial": {...}}`` once it is committed."""
+        return await self._run(self._writer, self._answer, trial_index, label, preference)
+
+    async def trials(self) -> list[dict[str, Any]]:
+        """The recorded trials, in order."""
+        return await self._run(self._reader, self._trials)
+
+    async def export_csv(self) -> str:
+        """The trials as ``roial export --csv`` writes them."""
+        return await self._run(self._reader, self._export_csv)
+
+    async def landscape(self, x: str | None, y: str | None) -> dict[str, Any]:
+        """:func:`~roial_torch.server.landscape.landscape` of the current model."""
+        return await self._run(self._writer, self._landscape, x, y)
+
+    def close(self) -> None:
+        """Log the model summary, close both stores (releasing the writer lock) and the threads."""
+        for executor, fn in ((self._writer, self._close_session), (self._reader, self._close_records)):
+            try:
+                executor.submit(fn).result()
+            except RuntimeError:  # already shut down
+                pass
+            executor.shutdown(wait=True)

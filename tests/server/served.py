@@ -1,0 +1,26 @@
+"""What the server tests share: a study made like ``roial init`` makes it, and ``roial serve``
+as a subprocess on 127.0.0.1 and a free port (:class:`ServedStudy` of ``benchmarks/bench_server.py``)."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _load_bench():
+    spec = importlib.util.spec_from_file_location("bench_server", REPO / "benchmarks" / "bench_server.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+bench = _load_bench()
+ENV = dict(os.environ, ROIAL_NUM_THREADS="1", PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO), LC_ALL="C.UTF-8")
+
+
+def make_study(directory: Path, name: str = "s", training: int = 3, validation: int = 1) -> Path:
+    """A study of the README's example with ``training`` + ``validation`` trials."""
+    return bench.create_study(directory / f"{name}.db", bench.study_text(training, validation))

@@ -1,0 +1,363 @@
+"""The contract of ``roial serve`` (issue 19, items 1 and 2), against the command itself.
+
+One ``roial serve`` subprocess on 127.0.0.1 and a free port, with a token, serves a study of
+3 training + 1 validation trials. Tests that change the study do it in one scenario (a study
+from its first trial to its end, as a device would drive it); the others record nothing and
+check that. Expected values come from the study file through the library (the grid, the
+loop rebuilt from the stored trials), not from the server.
+"""
+
+from __future__ import annotations
+
+import http.client
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from roial_torch.studies import StudyStore
+from roial_torch.studies.session import loop_from_store
+
+from served import ENV, bench, make_study
+
+TOKEN = "a-token-of-the-tests-0123456789"
+API_ROUTES = [("GET", "/api/status"), ("GET", "/api/suggestion"), ("POST", "/api/trials"), ("GET", "/api/trials"),
+              ("GET", "/api/export.csv"), ("GET", "/api/landscape")]
+
+
+@pytest.fixture(scope="module")
+def served(workdir):
+    db = make_study(workdir, "api", training=3, validation=1)
+    with bench.ServedStudy(db, args=("--token", TOKEN)) as server:
+        yield server
+
+
+def api(server, path, method="GET", body=None, **kwargs):
+    return bench.call(server.url + path, method, body, token=TOKEN, **kwargs)
+
+
+def num_trials(server) -> int:
+    status, info = api(server, "/api/status")
+    assert status == 200, info
+    return info["num_trials"]
+
+
+def one_line_error(reply) -> str:
+    assert isinstance(reply, dict) and set(reply) == {"error"}, reply
+    message = reply["error"]
+    assert "\n" not in message and "Traceback" not in message, message
+    return message
+
+
+def post(server, trial_index, label, preference=None):
+    return api(server, "/api/trials", "POST", {"trial_index": trial_index, "label": label, "preference": preference})
+
+
+def test_status_names_the_study_its_schedule_and_categories(served):
+    status, info = api(served, "/api/status")
+    assert status == 200
+    assert info["name"] == "exoskeleton gait preferences"
+    assert (info["total_trials"], info["training"]["total"], info["validation"]["total"]) == (4, 3, 1)
+    assert info["category_names"] == ["very bad", "bad", "neutral", "good"]
+    assert [c["label"] for c in info["categories"]] == [0, 1, 2, 3]
+    assert [p["name"] for p in info["parameters"]] == ["step length", "step duration", "pelvis roll", "pelvis pitch"]
+    assert info["parameters"][0] == {"name": "step length", "units": "m", "lower": 0.09, "upper": 0.18}
+
+
+BAD_BODIES = [
+    ("label-out-of-range", b'{"trial_index": 0, "label": 7}', "label: label 7 is out of range"),
+    ("label-not-a-category", b'{"trial_index": 0, "label": "awful"}', "label: label 'awful' is not a category"),
+    ("label-a-float", b'{"trial_index": 0, "label": 1.5}', "label: must be an integer 0..r-1"),
+    ("label-a-bool", b'{"trial_index": 0, "label": true}', "label: must be an integer 0..r-1"),
+    ("label-a-list", b'{"trial_index": 0, "label": [1]}', "label: must be an integer 0..r-1"),
+    ("label-missing", b'{"trial_index": 0}', "label: is required"),
+    ("index-a-string", b'{"trial_index": "0", "label": 1}', "trial_index: Input should be a valid integer, got '0'"),
+    ("index-negative", b'{"trial_index": -1, "label": 1}', "trial_index: Input should be greater than or equal to 0"),
+    ("index-nan", b'{"trial_index": NaN, "label": 1}', "trial_index: Input should be a valid integer"),
+    ("index-missing", b'{"label": 1}', "trial_index: is required"),
+    ("preference-unknown", b'{"trial_index": 0, "label": 1, "preference": "maybe"}', "preference: Input should be"),
+    ("a-setting", b'{"trial_index": 0, "label": 1, "acquisition": "random"}',
+     "acquisition: is not a field of an answer"),
+    ("not-json", b'{"trial_index": 0,', "the body is not valid JSON"),
+    ("a-list", b"[0, 1]", "the body must be a JSON object with the fields trial_index, label, preference"),
+    ("a-string", b'"good"', "the body must be a JSON object"),
+    ("empty", b"", "the body must be a JSON object"),
+    ("nested-too-deeply", b"[" * 6000 + b"]" * 6000, "the body cannot be read as JSON"),
+    ("not-utf8", b'{"trial_index": 0, "label": "\xff\xfe"}', "the body"),
+]
+
+
+@pytest.mark.parametrize("case,raw,message", BAD_BODIES, ids=[c[0] for c in BAD_BODIES])
+def test_a_bad_body_is_422_naming_the_field_and_records_nothing(served, case, raw, message):
+    before = num_trials(served)
+    status, reply = api(served, "/api/trials", "POST", raw=raw, headers={"Content-Type": "application/json"})
+    assert status == 422, (status, reply)
+    assert message in one_line_error(reply)
+    assert num_trials(served) == before
+
+
+@pytest.mark.parametrize("content_type", [None, "text/plain", "application/x-www-form-urlencoded"])
+def test_a_body_that_is_not_sent_as_json_is_refused(served, content_type):
+    """A web page of another site can send these without asking the server first (CSRF)."""
+    before = num_trials(served)
+    headers = {} if content_type is None else {"Content-Type": content_type}
+    status, reply = api(served, "/api/trials", "POST", raw=b'{"trial_index": 0, "label": 1}', headers=headers)
+    assert status == 422
+    assert "Content-Type: application/json" in one_line_error(reply)
+    assert num_trials(served) == before
+
+
+def _best_predicted(loop):
+    X = loop.space.candidates()
+    mean, _ = loop.predict(X)
+    return tuple(X[int(mean.argmax())].tolist())
+
+
+def test_a_study_from_its_first_trial_to_its_end(served):
+    grid = {p["name"]: p for p in api(served, "/api/status")[1]["parameters"]}
+    with StudyStore.open(served.db, writable=False) as store:
+        space = store.config.space
+    assert num_trials(served) == 0
+
+    # the pending suggestion, recorded, the same when asked again
+    status, s0 = api(served, "/api/suggestion")
+    assert status == 200
+    assert api(served, "/api/suggestion")[1] == s0
+    assert (s0["trial_index"], s0["phase"], s0["ask_preference"], s0["previous_action"]) == (0, "training", False, None)
+    assert list(s0["action"]) == list(grid) and list(s0["action"].values()) == s0["values"]
+    assert space.contains(torch.tensor(s0["values"], dtype=torch.float64))
+    with StudyStore.open(served.db, writable=False) as store:
+        assert store.pending_suggestion().action == tuple(s0["values"])
+
+    # the answer: 200 once committed; the same answer again: 200, nothing added
+    status, reply = post(served, 0, "good", "better")
+    assert status == 422 and one_line_error(reply).startswith("preference: no preference can be given for trial 0")
+    status, reply = post(served, 0, "good")
+    assert status == 200 and reply["created"] is True
+    t0 = reply["trial"]
+    assert (t0["index"], t0["phase"], t0["label"], t0["label_name"], t0["preference"]) == (
+        0, "training", 3, "good", None)
+    assert t0["action"] == s0["action"]
+    for same in ("good", 3, "Good", "3"):
+        status, again = post(served, 0, same)
+        assert status == 200 and again == {"created": False, "trial": t0}
+    with StudyStore.open(served.db, writable=False) as store:
+        assert [(t.index, t.label, t.preference) for t in store.trials()] == [(0, 3, None)]
+
+    # another answer to a recorded trial, or to a trial that is not the pending one: 409
+    status, reply = post(served, 0, 1)
+    assert status == 409
+    assert one_line_error(reply) == ("trial 0 is already recorded with label 3 (good), preference none; this "
+                                     "answer (label 1 (bad), preference none) differs and was not recorded")
+    for index in (2, 5, 10**12):
+        status, reply = post(served, index, 1)
+        assert status == 409
+        assert one_line_error(reply) == f"trial {index} is not the pending trial: the pending trial is 1"
+    assert num_trials(served) == 1
+
+    status, s1 = api(served, "/api/suggestion")
+    assert (s1["trial_index"], s1["previous_action"]) == (1, s0["action"])
+    assert s1["ask_preference"] == (s1["values"] != s0["values"])
+    preference = "worse" if s1["ask_preference"] else None
+
+    # a study that cannot be written (renamed while served): 503, nothing recorded; then it can
+    moved = served.db.with_name("moved.db")
+    os.rename(served.db, moved)
+    try:
+        status, reply = post(served, 1, "bad", preference)
+        assert status == 503
+        message = one_line_error(reply)
+        assert "renamed, moved, replaced or deleted" in message and message.endswith("nothing was recorded")
+    finally:
+        os.rename(moved, served.db)
+    assert num_trials(served) == 1
+    status, reply = post(served, 1, "bad", preference)
+    assert status == 200 and reply["created"] and reply["trial"]["preference"] == preference
+
+    s2 = api(served, "/api/suggestion")[1]
+    assert post(served, 2, 0, "better" if s2["ask_preference"] else None)[0] == 200
+
+    # the landscape: the loop's posterior over the pair, the others at the best predicted action
+    status, land = api(served, "/api/landscape?x=pelvis%20roll&y=step%20length")
+    assert status == 200
+    pending = api(served, "/api/suggestion")[1]
+    with StudyStore.open(served.db, writable=False) as store:
+        loop = loop_from_store(store)
+    assert land["num_trials"] == 3 and land["x"]["name"] == "pelvis roll" and land["y"]["units"] == "m"
+    assert land["x"]["values"] == space.values("pelvis roll").tolist()
+    assert land["y"]["values"] == space.values("step length").tolist()
+    best = _best_predicted(loop)
+    assert tuple(land["fixed"].values()) == best
+    for r, yv in enumerate(land["y"]["values"]):
+        for c, xv in enumerate(land["x"]["values"]):
+            action = torch.tensor([[yv, best[1], xv, best[3]]], dtype=torch.float64)
+            mean, variance = loop.predict(action)
+            assert land["mean"][r][c] == pytest.approx(float(mean), abs=1e-9)
+            assert land["std"][r][c] == pytest.approx(float(variance.sqrt()), abs=1e-9)
+            assert land["roi"][r][c] == bool(loop.roi_mask(action)[0])
+    assert [(t["index"], t["x"], t["y"], t["label"]) for t in land["tried"]] == [
+        (t.index, t.action[2], t.action[0], t.label) for t in loop.trials]
+    assert land["pending"] == {"x": pending["values"][2], "y": pending["values"][0]}
+    assert land["thresholds"] == loop.thresholds.tolist()
+    for query, field in (("x=nope", "x: 'nope' is not a parameter"), ("x=pelvis%20roll&y=pelvis%20roll", "y: x and y")):
+        status, reply = api(served, f"/api/landscape?{query}")
+        assert status == 422 and one_line_error(reply).startswith(field)
+
+    # the validation phase, then the end of the study
+    assert pending["trial_index"] == 3 and pending["phase"] == "validation"
+    assert api(served, "/api/status")[1]["phase"] == "validation"
+    assert post(served, 3, "neutral", "better" if pending["ask_preference"] else None)[0] == 200
+    status, reply = api(served, "/api/suggestion")
+    assert status == 409 and one_line_error(reply) == "the study is complete: all 4 trials are recorded"
+    status, reply = post(served, 4, 1)
+    assert status == 409 and one_line_error(reply).startswith("the study is complete")
+    info = api(served, "/api/status")[1]
+    assert (info["num_trials"], info["phase"], info["finished"]) == (4, "complete", True)
+    assert (info["training"]["done"], info["validation"]["done"]) == (3, 1)
+
+    # the trials and the CSV, as roial export writes them
+    status, trials = api(served, "/api/trials")
+    assert [(t["index"], t["label"]) for t in trials] == [(0, 3), (1, 1), (2, 0), (3, 2)]
+    with StudyStore.open(served.db, writable=False) as store:
+        assert [t["action"] for t in trials] == [dict(zip(space.names, t.action)) for t in store.trials()]
+    status, text = api(served, "/api/export.csv")
+    out = served.db.with_name("export.csv")
+    proc = subprocess.run([sys.executable, "-m", "roial_torch.cli", "export", str(served.db), "--csv", str(out)],
+                          env=ENV, capture_output=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert status == 200 and text == out.read_text(encoding="utf-8")
+
+    # the model summary roial status shows, logged once the last answer is in
+    for _ in range(40):
+        model = api(served, "/api/status")[1]["model"]
+        if model is not None:
+            break
+        time.sleep(0.25)
+    assert model is not None and model["num_trials"] == 4 and "validation" in model
+
+
+@pytest.mark.parametrize("command", ["serve", "run"])
+def test_a_second_server_or_run_of_the_study_is_refused_with_the_store_message(served, command):
+    args = [sys.executable, "-m", "roial_torch.cli", command, str(served.db)]
+    args += ["--port", "0"] if command == "serve" else []
+    proc = subprocess.run(args, env=ENV, capture_output=True, timeout=180, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 3, proc
+    lines = proc.stderr.decode().strip().splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0] == (f"roial: error: {served.db}: is already open for writing by another process or store "
+                        f"(pid {served.proc.pid}); close it there first, or open it with writable=False to read it")
+
+
+# ---------------------------------------------------------------------- security (item 2)
+def test_every_api_route_needs_the_token(served):
+    before = num_trials(served)
+    for method, path in API_ROUTES:
+        body = {"trial_index": before, "label": 1} if method == "POST" else None
+        for token in (None, "a-wrong-token-of-the-same-size-0"):
+            status, reply = bench.call(served.url + path, method, body, token=token)
+            assert status == 401, (method, path, token, status)
+            assert "token" in one_line_error(reply)
+    assert num_trials(served) == before
+    http_reply = _raw(served, "GET", "/api/status")
+    assert http_reply.status == 401 and http_reply.getheader("WWW-Authenticate") == "Bearer"
+
+
+def _raw(server, method, path, body=None, headers=None, chunks=None):
+    host, port = server.url.removeprefix("http://").rsplit(":", 1)
+    conn = http.client.HTTPConnection(host, int(port), timeout=60)
+    conn.request(method, path, body=chunks if chunks is not None else body, headers=headers or {},
+                 encode_chunked=chunks is not None)
+    reply = conn.getresponse()
+    reply.payload = reply.read()
+    conn.close()
+    return reply
+
+
+def test_the_page_the_reference_and_the_schema_need_no_token_and_load_nothing_from_elsewhere(served):
+    from roial_torch.server.app import STATIC
+
+    for path in ("/", "/docs"):
+        reply = _raw(served, "GET", path)
+        assert reply.status == 200 and reply.getheader("Content-Type").startswith("text/html")
+        assert reply.getheader("Content-Security-Policy").startswith("default-src 'self'")
+    status, schema = bench.call(served.url + "/openapi.json")
+    assert status == 200
+    assert {(m.upper(), p) for p, ops in schema["paths"].items() for m in ops} == set(API_ROUTES)
+    files = sorted(p for p in STATIC.rglob("*") if p.is_file())
+    assert {p.name for p in files} >= {"index.html", "app.js", "style.css", "docs.html", "docs.js"}
+    for p in files:
+        text = p.read_text(encoding="utf-8")
+        assert "http:" not in text and "https:" not in text and "//cdn" not in text, p.name
+        status, served_text = bench.call(f"{served.url}/static/{p.name}")
+        assert status == 200 and served_text == text
+
+
+def test_a_body_over_the_size_limit_is_413_with_or_without_its_length(served):
+    from roial_torch.server.app import MAX_BODY_BYTES
+
+    before = num_trials(served)
+    big = b'{"trial_index": 0, "label": "' + b"x" * MAX_BODY_BYTES + b'"}'
+    headers = {"Content-Type": "application/json", "Authorization": f"Bearer {TOKEN}"}
+    for reply in (_raw(served, "POST", "/api/trials", body=big, headers=headers),
+                  _raw(served, "POST", "/api/trials", headers=headers, chunks=iter([big[:9000], big[9000:]]))):
+        assert reply.status == 413
+        assert one_line_error(json.loads(reply.payload)) == f"the request body is larger than {MAX_BODY_BYTES} bytes"
+    assert num_trials(served) == before
+
+
+def test_a_foreign_host_name_is_refused_on_loopback(served):
+    """A web page whose DNS name points at 127.0.0.1 (DNS rebinding) gets nothing."""
+    reply = _raw(served, "GET", "/api/status", headers={"Host": "attacker.example:8765",
+                                                         "Authorization": f"Bearer {TOKEN}"})
+    assert reply.status == 400 and "loopback" in json.loads(reply.payload)["error"]
+    for host in ("127.0.0.1", "localhost:1234", "[::1]:80"):
+        reply = _raw(served, "GET", "/api/status", headers={"Host": host, "Authorization": f"Bearer {TOKEN}"})
+        assert reply.status == 200, host
+
+
+def test_unknown_routes_and_methods_are_one_line_json(served):
+    status, reply = api(served, "/api/nope")
+    assert status == 404 and one_line_error(reply) == "no such route: GET /api/nope"
+    status, reply = api(served, "/api/trials", "DELETE")
+    assert status == 405 and one_line_error(reply).startswith("DELETE is not a method of /api/trials")
+
+
+def test_it_listens_on_loopback_only_by_default(served):
+    port = int(served.url.rsplit(":", 1)[1])
+    with open("/proc/net/tcp", encoding="ascii") as fh:
+        listening = [line.split()[1] for line in fh.readlines()[1:] if line.split()[3] == "0A"]
+    assert f"0100007F:{port:04X}" in listening  # 127.0.0.1, not 0.0.0.0 (00000000)
+
+
+def test_any_other_address_needs_a_token_given_or_generated():
+    from roial_torch.cli.common import CLIError
+    from roial_torch.cli.serve import MIN_TOKEN_LENGTH, resolve_token
+
+    assert resolve_token(None, loopback=True) == (None, False)
+    token, generated = resolve_token(None, loopback=False)
+    assert generated and len(token) == 32 and token.isascii()
+    assert resolve_token(None, loopback=False)[0] != token
+    assert resolve_token(TOKEN, loopback=False) == (TOKEN, False)
+    for bad in ("short", "x" * (MIN_TOKEN_LENGTH - 1), "with a space in it 0123456789", "é" * 20):
+        with pytest.raises(CLIError, match="--token must be at least 16 printable ASCII characters") as e:
+            resolve_token(bad, loopback=True)
+        assert e.value.code == 2
+
+
+def test_a_port_in_use_is_one_line(served):
+    from roial_torch.cli.common import CLIError
+    from roial_torch.cli.serve import listen
+
+    port = int(served.url.rsplit(":", 1)[1])
+    with pytest.raises(CLIError, match=f"cannot listen on 127.0.0.1:{port}: Address already in use"):
+        listen("127.0.0.1", port)
+
+
+def test_no_request_left_a_traceback_in_the_server_log(served):
+    assert served.proc.poll() is None
+    log = served.log.read_text(errors="replace")
+    assert "Traceback" not in log and "Internal Server Error" not in log, log[-3000:]
