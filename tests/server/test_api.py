@@ -264,6 +264,11 @@ def test_every_api_route_needs_the_token(served):
     assert num_trials(served) == before
     http_reply = _raw(served, "GET", "/api/status")
     assert http_reply.status == 401 and http_reply.getheader("WWW-Authenticate") == "Bearer"
+    from roial_torch.studies.client import StudyClient, StudyServerError
+
+    assert StudyClient(served.url, token=TOKEN).status()["name"] == "exoskeleton gait preferences"
+    with pytest.raises(StudyServerError, match="HTTP 401: this server needs its token"):
+        StudyClient(served.url).status()
 
 
 def _raw(server, method, path, body=None, headers=None, chunks=None):
