@@ -388,14 +388,14 @@ function drawLandscape() {
     ctx.fillText(land.y.name + (land.y.units ? ` (${land.y.units})` : ""), 0, 0);
     ctx.restore();
   }
-  $("color-low").textContent = fmt(lo);
-  $("color-high").textContent = fmt(hi);
+  $("color-low").textContent = String(Number(lo.toPrecision(3)));
+  $("color-high").textContent = String(Number(hi.toPrecision(3)));
   const others = Object.entries(land.fixed).filter(([n]) => n !== land.x.name && (!land.y || n !== land.y.name));
   $("landscape-note").textContent = `${quantity === "mean" ? "Posterior mean" : "Posterior standard deviation"} of ` +
     `the utility after ${land.num_trials} trials; outlined: the region of interest (dimmed outside). ` +
     (others.length ? "Other parameters at the best predicted action (star): " +
       others.map(([n, v]) => `${n} = ${fmt(v)}${units(n)}`).join(", ") + ". " : "Star: the best predicted action. ") +
-    "Dots: tried actions by label (squares: validation); ring: the pending suggestion.";
+    "Dots: tried actions by label (squares: validation)" + (land.pending ? "; ring: the pending suggestion." : ".");
   canvas.dataset.numTrials = String(land.num_trials);
   canvas.dataset.axes = land.x.name + "|" + (land.y ? land.y.name : "");
 }
