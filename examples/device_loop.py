@@ -28,6 +28,7 @@ Run it against a served study, with a simulated participant or answering at the 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 
@@ -38,7 +39,9 @@ ANSWER_TRIES = 10
 
 
 class SimulatedParticipant:
-    """A participant who likes actions near 60 % of every parameter's range (a smooth bowl)."""
+    """A participant who likes actions near 60 % of every parameter's range: the utility
+    ``exp(-mean((u - 0.6)^2) / 0.05)`` of the action ``u`` scaled to the unit cube, in (0, 1],
+    cut into as many equal bins as there are categories."""
 
     def __init__(self, parameters: list[dict], categories: list[dict]) -> None:
         self.parameters, self.num_categories = parameters, len(categories)
@@ -46,16 +49,16 @@ class SimulatedParticipant:
 
     def utility(self, values: list[float]) -> float:
         unit = [(v - p["lower"]) / (p["upper"] - p["lower"]) for v, p in zip(values, self.parameters)]
-        return -sum((u - 0.6) ** 2 for u in unit) / len(unit)
+        return math.exp(-sum((u - 0.6) ** 2 for u in unit) / len(unit) / 0.05)
 
     def answer(self, values: list[float], ask_preference: bool) -> tuple[int, str | None]:
         u = self.utility(values)
-        label = min(self.num_categories - 1, int((u + 0.36) / 0.36 * self.num_categories))
+        label = min(self.num_categories - 1, int(u * self.num_categories))
         preference = None
         if ask_preference and self.previous is not None and u != self.previous:
             preference = "better" if u > self.previous else "worse"
         self.previous = u
-        return max(0, label), preference
+        return label, preference
 
 
 def ask_operator(categories: list[dict], ask_preference: bool) -> tuple[int | str | None, str | None]:

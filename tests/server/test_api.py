@@ -10,6 +10,7 @@ loop rebuilt from the stored trials), not from the server.
 from __future__ import annotations
 
 import http.client
+import io
 import json
 import os
 import subprocess
@@ -19,6 +20,7 @@ import time
 import pytest
 import torch
 
+from roial_torch.cli import main
 from roial_torch.studies import StudyStore
 from roial_torch.studies.session import loop_from_store
 
@@ -241,15 +243,14 @@ def test_a_study_from_its_first_trial_to_its_end(served):
 
 
 @pytest.mark.parametrize("command", ["serve", "run"])
-def test_a_second_server_or_run_of_the_study_is_refused_with_the_store_message(served, command):
-    args = [sys.executable, "-m", "roial_torch.cli", command, str(served.db)]
-    args += ["--port", "0"] if command == "serve" else []
-    proc = subprocess.run(args, env=ENV, capture_output=True, timeout=180, stdin=subprocess.DEVNULL)
-    assert proc.returncode == 3, proc
-    lines = proc.stderr.decode().strip().splitlines()
-    assert len(lines) == 1, lines
-    assert lines[0] == (f"roial: error: {served.db}: is already open for writing by another process or store "
-                        f"(pid {served.proc.pid}); close it there first, or open it with writable=False to read it")
+def test_a_second_server_or_run_of_the_study_is_refused_with_the_store_message(served, command, capsys,
+                                                                                monkeypatch):
+    monkeypatch.setattr(sys, "stdin", io.StringIO(""))
+    args = [command, str(served.db)] + (["--port", "0"] if command == "serve" else [])
+    assert main(args) == 3
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines == [f"roial: error: {served.db}: is already open for writing by another process or store "
+                     f"(pid {served.proc.pid}); close it there first, or open it with writable=False to read it"]
 
 
 # ---------------------------------------------------------------------- security (item 2)

@@ -45,7 +45,8 @@ def open_page(browser, url: str, foreign: list[str], **context):
 
 
 def wait_for_trial(page, n: int, total: int) -> None:
-    page.wait_for_function(f"() => document.getElementById('trial-title').textContent.startsWith('Trial {n} of {total}')")
+    page.wait_for_function(
+        f"() => document.getElementById('trial-title').textContent.startsWith('Trial {n} of {total}')")
     page.wait_for_function(f"() => document.getElementById('landscape').dataset.numTrials === '{n - 1}'")
 
 
@@ -113,10 +114,10 @@ def test_the_page_answers_trials_and_shows_the_landscape_the_phases_and_the_end(
             assert page.get_attribute("#labels button[data-label='1']", "aria-pressed") == "true"
             page.keyboard.press("Escape")
             assert page.get_attribute("#labels button[data-label='1']", "aria-pressed") == "false"
-            page.select_option("#axis-x", "pelvis roll")
-            page.wait_for_function("() => document.getElementById('landscape').dataset.axes === 'pelvis roll|step duration'")
-            page.select_option("#axis-x", "step length")
-            page.wait_for_function("() => document.getElementById('landscape').dataset.axes === 'step length|step duration'")
+            for x in ("pelvis roll", "step length"):
+                page.select_option("#axis-x", x)
+                page.wait_for_function(
+                    f"() => document.getElementById('landscape').dataset.axes === '{x}|step duration'")
             page.screenshot(path=str(workdir / "page.png"), full_page=True)
             assert len(client.trials()) == 2
 
