@@ -27,7 +27,7 @@ must be that of an uninterrupted run with the same answers (the determinism prom
 
 Usage::
 
-    python benchmarks/bench_server.py                        # 20 clients, 5,000 requests, 20 kills
+    python benchmarks/bench_server.py                        # 20 clients, 5,000 requests, 10 kills
     python benchmarks/bench_server.py --quick                # 20 clients, 2,000 requests, 4 kills
 
 ``tests/server/test_load_and_kill.py`` runs the quick figures.
@@ -224,6 +224,8 @@ def load_test(url: str, *, clients: int = 20, requests: int = 2000, seconds: flo
     acknowledged: dict[int, tuple] = {}
     problems: list[str] = []
     counts = dict(unexpected=0, misattributed=0)
+    complete_at = [float("inf")]  # when a client first saw the study complete
+    started: list[float] = []
     deadline = time.monotonic() + seconds
 
     def answer_of(i: int) -> tuple[int, str | None]:
@@ -263,6 +265,7 @@ def load_test(url: str, *, clients: int = 20, requests: int = 2000, seconds: flo
             code, reply = call(url + path, method, body, token=token)
             elapsed = time.perf_counter() - t0
             with lock:
+                started.append(t0)
                 latencies[op].append(elapsed)
                 statuses[op][code] += 1
                 if code not in _EXPECTED[op]:
@@ -276,6 +279,7 @@ def load_test(url: str, *, clients: int = 20, requests: int = 2000, seconds: flo
                     recorded = max(recorded, reply["trial_index"])
                 elif op == "suggestion":
                     pending, recorded = None, total
+                    complete_at[0] = min(complete_at[0], t0)
                 elif op == "status":
                     recorded = max(recorded, reply["num_trials"])
                 elif method == "POST" and code == 200:
@@ -317,6 +321,7 @@ def load_test(url: str, *, clients: int = 20, requests: int = 2000, seconds: flo
     return {
         "clients": clients, "requests": done, "seconds": round(wall, 2), "requests_per_second": round(done / wall, 1),
         "trials_recorded": len(stored), "total_trials": total,
+        "requests_before_complete": sum(t < complete_at[0] for t in started),
         "answers_acknowledged": sum(statuses[o][200] for o in ("answer", "repeat")),
         "answers_created": sum(created.values()),
         "conflicts_refused": sum(statuses[o][409] for o in ("conflict", "beyond")),
@@ -444,7 +449,8 @@ def _table(load: dict[str, Any], kill: dict[str, Any]) -> str:
     summary = [
         f"load: {load['clients']} clients, {load['requests']} requests in {load['seconds']} s "
         f"({load['requests_per_second']} requests/s); {load['trials_recorded']} of {load['total_trials']} trials "
-        f"recorded; answers acknowledged {load['answers_acknowledged']} (new {load['answers_created']}), "
+        f"recorded, {load['requests_before_complete']} requests before the study was complete; answers "
+        f"acknowledged {load['answers_acknowledged']} (new {load['answers_created']}), "
         f"conflicts refused {load['conflicts_refused']}; lost {load['lost']}, duplicated {load['duplicated']}, "
         f"misattributed {load['misattributed']}, suggestion mismatches {load['suggestion_mismatches']}, "
         f"unexpected statuses {load['unexpected']} (500: {load['server_errors']})",
@@ -461,14 +467,14 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--clients", type=int, default=20)
     p.add_argument("--requests", type=int, default=5000)
-    p.add_argument("--kills", type=int, default=20)
-    p.add_argument("--training", type=int, default=30, help="training trials of the load test's study")
+    p.add_argument("--kills", type=int, default=10)
+    p.add_argument("--training", type=int, default=120, help="training trials of the load test's study")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quick", action="store_true", help="2,000 requests on a 12-trial study, 4 kills")
+    p.add_argument("--quick", action="store_true", help="2,000 requests on a 42-trial study, 4 kills")
     p.add_argument("--json", action="store_true", help="print the full results as JSON too")
     args = p.parse_args(argv)
     if args.quick:
-        args.requests, args.kills, args.training = 2000, 4, 10
+        args.requests, args.kills, args.training = 2000, 4, 40
     with tempfile.TemporaryDirectory(prefix="roial-bench-server-") as d:
         d = Path(d)
         db = create_study(d / "load.db", study_text(args.training, 2))

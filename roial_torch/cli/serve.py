@@ -121,7 +121,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
         from roial_torch.server.app import LOOPBACK_HOSTS, create_app
 
-        app = create_app(service, token=token, allowed_hosts=LOOPBACK_HOSTS if loopback else None)
+        # the names of a loopback server: the usual ones and the address it listens on (127.0.0.2, say)
+        hosts = (*LOOPBACK_HOSTS, url.removeprefix("http://").rsplit(":", 1)[0]) if loopback else None
+        app = create_app(service, token=token, allowed_hosts=hosts)
         about, done = service.about, service.num_trials
         print(f"Serving study {about['name']!r} ({done} of {about['total_trials']} trials recorded) from {args.study}")
         print(f"  page: {url}/" + (f"#token={token}" if token else ""))

@@ -7,13 +7,13 @@ traceback; the study's own errors carry the message ``roial`` prints for them.
 ======  ==========================================================================
 status  when
 ======  ==========================================================================
+400     a ``Host`` header that does not name this machine's loopback (a loopback server only)
 401     the server has a token and the request does not send it
          (``Authorization: Bearer TOKEN``)
-404     no such route
+404     no such route (405: no such method)
 409     an answer that conflicts with the records (another answer for a recorded trial,
          a trial that is not the pending one), or no suggestion: the study is complete
 413     a request body larger than :data:`MAX_BODY_BYTES`
-400     a ``Host`` header that does not name this machine's loopback (a loopback server only)
 422     a bad body or query, naming the field
 500     the study file is damaged, or an unexpected error (logged by the server)
 503     the study cannot be written (disk full, read-only, moved): nothing was recorded
