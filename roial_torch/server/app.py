@@ -67,7 +67,7 @@ _PAGE_HEADERS = {
     "Referrer-Policy": "no-referrer",
     "Cache-Control": "no-cache",
 }
-_ERRORS = {code: {"model": Error} for code in (401, 409, 422, 500, 503)}
+_ERRORS = {code: {"model": Error} for code in (401, 409, 422, 503)}
 _BODY_FIELDS = tuple(Answer.model_fields)
 
 
@@ -137,6 +137,10 @@ class RequestGuard:
         await self.app(scope, replay, send)
 
 
+class _Unauthorized(Exception):
+    """A request without the server's token (HTTP 401)."""
+
+
 _bearer = HTTPBearer(auto_error=False, description="The token printed by roial serve (needed when it has one).")
 
 
@@ -148,10 +152,6 @@ def require_token(request: Request, credentials: HTTPAuthorizationCredentials | 
     given = "" if credentials is None else credentials.credentials
     if not secrets.compare_digest(given.encode("utf-8"), expected.encode("utf-8")):
         raise _Unauthorized("missing or wrong token" if given else "this server needs its token")
-
-
-class _Unauthorized(Exception):
-    pass
 
 
 # ---------------------------------------------------------------------- errors

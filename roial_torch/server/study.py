@@ -171,6 +171,10 @@ class StudyService:
     Args:
         path: The study file.
 
+    Attributes:
+        about: What never changes (``name``, ``parameters``, ``categories``, the schedule).
+        num_trials: The trials recorded (kept by the writer thread).
+
     Raises:
         FileNotFoundError, StudyFileError, StudyLockedError, StudyWriteError,
         StudyReplayError: as :meth:`StudyStore.open` and :class:`StudySession` raise them.
@@ -183,7 +187,6 @@ class StudyService:
         self._session: Any = None
         self._records: StudyStore | None = None
         self._landscapes: dict[tuple, dict[str, Any]] = {}
-        #: Trials recorded (kept by the writer thread).
         self.num_trials = 0
         try:
             self._writer.submit(self._open_session).result()
@@ -252,10 +255,11 @@ class StudyService:
         from roial_torch.server.landscape import landscape
 
         loop = self._session.loop
-        key = (loop.num_trials, x, y)
+        pending = self._session.store.pending_suggestion()
+        action = None if pending is None else pending.action
+        key = (loop.num_trials, action, x, y)
         if key not in self._landscapes:
-            pending = self._session.store.pending_suggestion()
-            self._landscapes[key] = landscape(loop, x, y, pending=None if pending is None else pending.action)
+            self._landscapes[key] = landscape(loop, x, y, pending=action)
         return self._landscapes[key]
 
     def _close_session(self) -> None:
