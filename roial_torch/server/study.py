@@ -30,26 +30,20 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from roial_torch.studies import StudyOutline, StudyStore, Suggestion, Trial
-from roial_torch.vocabulary import parse_label, parse_preference
+from roial_torch.studies.export import trial_record
+from roial_torch.vocabulary import TrialConflictError, parse_label, parse_preference
 
 __all__ = [
     "InvalidRequestError",
     "StudyCompleteError",
     "StudyService",
     "TrialConflictError",
-    "describe_answer",
     "record_answer",
     "suggestion_json",
-    "trial_json",
 ]
 
 log = logging.getLogger("roial_torch.server")
 T = TypeVar("T")
-
-
-class TrialConflictError(Exception):
-    """The answer conflicts with the study's records (HTTP 409): another answer is recorded for
-    that trial, or the trial is not the pending one."""
 
 
 class StudyCompleteError(TrialConflictError):
@@ -66,26 +60,6 @@ class InvalidRequestError(ValueError):
     def __init__(self, field: str, problem: str) -> None:
         self.field = field
         super().__init__(f"{field}: {problem}")
-
-
-def describe_answer(label: int | None, preference: str | None, names: tuple[str, ...]) -> str:
-    """``"label 2 (neutral), preference better"``, as ``roial run`` repeats an answer."""
-    shown = "declined" if label is None else f"{label} ({names[label]})"
-    return f"label {shown}, preference {preference or 'none'}"
-
-
-def trial_json(outline: StudyOutline, trial: Trial) -> dict[str, Any]:
-    """A trial as the API shows it: the layout of a trial in ``roial export --json``."""
-    return {
-        "index": trial.index,
-        "phase": trial.phase,
-        "action": dict(zip(outline.parameter_names, trial.action)),
-        "label": trial.label,
-        "label_name": trial.label_name,
-        "preference": trial.preference,
-        "timestamp": trial.timestamp,
-        "suggestion": None if trial.suggestion is None else dict(trial.suggestion),
-    }
 
 
 def suggestion_json(outline: StudyOutline, suggestion: Suggestion, previous: tuple[float, ...] | None,
@@ -112,6 +86,10 @@ def suggestion_json(outline: StudyOutline, suggestion: Suggestion, previous: tup
 def record_answer(session: Any, trial_index: int, label: Any, preference: Any) -> tuple[Trial, bool]:
     """Record the answer to trial ``trial_index`` of a session exactly once.
 
+    The contract is the session's (:meth:`StudySession.answer
+    <roial_torch.studies.session.StudySession.answer>` with ``trial_index``); this only names
+    the request field at fault and says whether the call recorded the answer.
+
     Args:
         session: A :class:`~roial_torch.studies.session.StudySession`.
         trial_index: The trial answered (from 0), as the suggestion named it.
@@ -124,41 +102,30 @@ def record_answer(session: Any, trial_index: int, label: Any, preference: Any) -
 
     Raises:
         InvalidRequestError: naming ``label`` or ``preference`` when it is not an answer of
-            this study (nothing recorded).
+            this study or of this trial (nothing recorded).
         TrialConflictError: when another answer is recorded for the trial, or the trial is
             not the pending one (:class:`StudyCompleteError` once every trial is recorded).
         StudyWriteError: when the answer cannot be written (nothing recorded).
     """
-    store = session.store
-    names = store.outline.category_names
+    names = session.store.outline.category_names
     try:
-        y = parse_label(label, num_categories=len(names), category_names=names)
+        parse_label(label, num_categories=len(names), category_names=names)
     except ValueError as e:
         raise InvalidRequestError("label", str(e)) from None
     try:
-        p = parse_preference(preference)
+        parse_preference(preference)
     except ValueError as e:
         raise InvalidRequestError("preference", str(e)) from None
     n, total = session.num_trials, session.config.total_trials
-    if trial_index < n:
-        recorded = store.trial(trial_index)
-        if (recorded.label, recorded.preference) == (y, p):
-            return recorded, False
-        was = describe_answer(recorded.label, recorded.preference, names)
-        raise TrialConflictError(f"trial {trial_index} is already recorded with {was}; this answer "
-                                 f"({describe_answer(y, p, names)}) differs and was not recorded")
-    if n >= total:
+    if trial_index >= n and n >= total:
         raise StudyCompleteError(f"the study is complete: all {total} trials are recorded (trials 0..{total - 1})")
-    if trial_index > n:
-        raise TrialConflictError(f"trial {trial_index} is not the pending trial: the pending trial is {n}")
-    pending = session.next_trial()
-    if p is not None and not pending.ask_preference:
-        raise InvalidRequestError(
-            "preference", f"no preference can be given for trial {n}: it is the first trial, or it repeats the "
-            "previous action (send null)"
-        )
-    session.answer(y, p)
-    return store.trial(n), True
+    try:
+        trial = session.answer(label, preference, trial_index=trial_index)
+    except TrialConflictError:
+        raise
+    except ValueError as e:  # the label and preference parse: a preference this trial cannot have
+        raise InvalidRequestError("preference", str(e)) from None
+    return trial, session.num_trials > n
 
 
 class StudyService:
@@ -238,7 +205,7 @@ class StudyService:
             self.num_trials = self._session.num_trials
             self._landscapes.clear()
             self._writer.submit(self._prepare_next)
-        return {"created": created, "trial": trial_json(self._session.store.outline, trial)}
+        return {"created": created, "trial": trial_record(self._session.store.outline, trial)}
 
     def _prepare_next(self) -> None:
         """Record the next suggestion once an answer is acknowledged (as ``roial run`` does);
@@ -301,7 +268,7 @@ class StudyService:
 
     def _trials(self) -> list[dict[str, Any]]:
         outline = self._records.outline
-        return [trial_json(outline, t) for t in self._records.trials()]
+        return [trial_record(outline, t) for t in self._records.trials()]
 
     def _export_csv(self) -> str:
         with tempfile.TemporaryDirectory(prefix="roial-serve-") as d:

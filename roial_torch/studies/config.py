@@ -287,10 +287,6 @@ class StudyConfig(TrialSchedule):
         """How often the hyperparameters are refitted (``None``: never)."""
         return None if self.settings.refit is None else self.settings.refit.every
 
-    @property
-    def acquisition(self) -> str:
-        return self.settings.acquisition
-
     # -- derived -----------------------------------------------------------------------
     @property
     def num_categories(self) -> int:

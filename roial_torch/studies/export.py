@@ -23,7 +23,7 @@ from roial_torch.studies.files import write_atomically
 from roial_torch.studies.schema import SCHEMA_VERSION
 from roial_torch.vocabulary import Trial
 
-__all__ = ["EXPORT_FORMAT", "write_csv", "write_json"]
+__all__ = ["EXPORT_FORMAT", "trial_record", "write_csv", "write_json"]
 
 #: ``format`` of a JSON export.
 EXPORT_FORMAT = "roial_torch.study-export"
@@ -31,6 +31,23 @@ EXPORT_FORMAT = "roial_torch.study-export"
 
 def _column_names(outline: StudyOutline) -> list[str]:
     return [f"{n} ({u})" if u else n for n, u in zip(outline.parameter_names, outline.units)]
+
+
+def trial_record(outline: StudyOutline, trial: Trial) -> dict[str, Any]:
+    """One trial as the JSON export (and ``roial serve``'s ``/api/trials``) lays it out:
+    ``{"index", "trial_number", "phase", "action": {name: value}, "label", "label_name",
+    "preference", "timestamp", "suggestion"}``."""
+    return {
+        "index": trial.index,
+        "trial_number": trial.index + 1,
+        "phase": trial.phase,
+        "action": dict(zip(outline.parameter_names, trial.action)),
+        "label": trial.label,
+        "label_name": trial.label_name,
+        "preference": trial.preference,
+        "timestamp": trial.timestamp,
+        "suggestion": None if trial.suggestion is None else dict(trial.suggestion),
+    }
 
 
 def write_csv(
@@ -79,20 +96,7 @@ def write_json(
         "config": dict(config),
         "parameters": [{"name": n, "units": u} for n, u in zip(outline.parameter_names, outline.units)],
         "categories": list(outline.category_names),
-        "trials": [
-            {
-                "index": t.index,
-                "trial_number": t.index + 1,
-                "phase": t.phase,
-                "action": dict(zip(outline.parameter_names, t.action)),
-                "label": t.label,
-                "label_name": t.label_name,
-                "preference": t.preference,
-                "timestamp": t.timestamp,
-                "suggestion": t.suggestion,
-            }
-            for t in trials
-        ],
+        "trials": [trial_record(outline, t) for t in trials],
     }
 
     def write(fh: IO[str]) -> None:

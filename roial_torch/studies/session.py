@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import replace
 from typing import Any
@@ -116,6 +116,12 @@ def model_summary(loop: ROIAL, *, max_actions: int = SUMMARY_MAX_ACTIONS) -> dic
     if any(t.phase == "validation" for t in loop.trials):
         out["validation"] = loop.validation_report().format()
     return out
+
+
+def _describe_answer(label: int | None, preference: str | None, names: Sequence[str]) -> str:
+    """``"label 2 (neutral), preference better"``: an answer as a conflict names it."""
+    shown = "declined" if label is None else f"{label} ({names[label]})"
+    return f"label {shown}, preference {preference or 'none'}"
 
 
 class StudySession:
@@ -322,8 +328,8 @@ class StudySession:
         pref = parse_preference(preference)
         trial = self.store.trial(trial_index)
         if (trial.label, trial.preference) != (y, pref):
+            was, now = _describe_answer(trial.label, trial.preference, names), _describe_answer(y, pref, names)
             raise TrialConflictError(
-                f"trial {trial_index} is already recorded with label {trial.label!r} and preference "
-                f"{trial.preference!r}; this answer (label {y!r}, preference {pref!r}) differs."
+                f"trial {trial_index} is already recorded with {was}; this answer ({now}) differs and was not recorded."
             )
         return trial

@@ -137,7 +137,7 @@ def test_a_study_from_its_first_trial_to_its_end(served):
 
     # the answer: 200 once committed; the same answer again: 200, nothing added
     status, reply = post(served, 0, "good", "better")
-    assert status == 422 and one_line_error(reply).startswith("preference: no preference can be given for trial 0")
+    assert status == 422 and one_line_error(reply).startswith("preference: the first trial has no previous action")
     status, reply = post(served, 0, "good")
     assert status == 200 and reply["created"] is True
     t0 = reply["trial"]
@@ -154,11 +154,12 @@ def test_a_study_from_its_first_trial_to_its_end(served):
     status, reply = post(served, 0, 1)
     assert status == 409
     assert one_line_error(reply) == ("trial 0 is already recorded with label 3 (good), preference none; this "
-                                     "answer (label 1 (bad), preference none) differs and was not recorded")
+                                     "answer (label 1 (bad), preference none) differs and was not recorded.")
     for index in (2, 5, 10**12):
         status, reply = post(served, index, 1)
         assert status == 409
-        assert one_line_error(reply) == f"trial {index} is not the pending trial: the pending trial is 1"
+        assert one_line_error(reply) == (f"the answer is for trial {index}, but the pending trial is 1 (trial {index} "
+                                         "has not been suggested yet).")
     assert num_trials(served) == 1
 
     status, s1 = api(served, "/api/suggestion")

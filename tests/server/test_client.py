@@ -48,7 +48,7 @@ def test_the_client_and_the_example_device_loop_run_a_study(workdir):
             client.answer(1, 9)
         assert invalid.value.status == 422 and not isinstance(invalid.value, StudyConflictError)
         assert [t["index"] for t in client.trials()] == [0]
-        assert client.export_csv().splitlines()[0].startswith("index,phase,step length (m),step duration (s)")
+        assert client.export_csv().splitlines()[0].startswith("index,trial_number,phase,step length (m),step duration (s)")
         land = client.landscape("pelvis pitch", "step duration")
         assert (land["x"]["name"], land["y"]["name"], land["num_trials"]) == ("pelvis pitch", "step duration", 1)
 

@@ -30,7 +30,7 @@ import time
 import pytest
 
 from roial_torch.cli import main
-from roial_torch.studies import EXAMPLE_STUDY_TOML, StudyFileError, StudyLockedError, StudyStore, parse_study_toml
+from roial_torch.studies import EXAMPLE_STUDY_TOML, StudyFileError, StudyLockedError, StudyStore
 from roial_torch.studies.session import StudySession
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -574,7 +574,7 @@ def test_11c_init_killed_midway_is_cleaned_up_by_the_next(tmp_path, capsys):
 
 # ========================================== 12: warnings go to the log, not the prompt
 def test_12_model_warnings_are_logged_not_shown_to_the_participant(study):
-    driver = textwrap.dedent(f"""\
+    driver = textwrap.dedent("""\
         import sys, warnings
         from roial_torch.loop.roial import ROIAL
         from roial_torch.models import LaplaceConvergenceWarning

@@ -126,7 +126,7 @@ def test_answer_by_trial_index_is_idempotent_and_refuses_a_conflicting_answer(db
         assert (t1.index, t1.label, t1.preference) == (1, 2, pref)
         assert session.answer(2, pref, trial_index=1) == t1
         if pref is not None:
-            with pytest.raises(TrialConflictError, match="preference 'better'"):
+            with pytest.raises(TrialConflictError, match="preference better; this answer"):
                 session.answer(2, None, trial_index=1)
         while not session.finished:
             session.answer(0, trial_index=session.next_trial().trial_index)

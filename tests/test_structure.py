@@ -1,0 +1,182 @@
+"""The package's structure: layers, no import circle, nothing that reads the call stack.
+
+Every ``import`` of a ``roial_torch`` module is read from the source (module level, inside
+functions and under ``TYPE_CHECKING`` alike: a lazy import hides a circle from the
+interpreter, not from a reader), then two rules are checked:
+
+* **Layers.** A module imports only from its own layer or the layers below it, in this order
+  (docs/architecture.md draws it): settings and vocabulary; likelihoods and spaces; models;
+  mlls; acquisition; optimisers; the loop; studies, simulation, analysis and plotting; the
+  CLI and the server.
+* **No circle.** The graph of imports between files has no cycle (a package's
+  ``__init__`` counts as a file).
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "roial_torch"
+
+#: Each top-level part of the package and its layer (0 is the bottom).
+LAYERS: dict[str, int] = {
+    "": 0,  # roial_torch/__init__.py
+    "presets": 0,
+    "vocabulary": 0,
+    "checks": 0,
+    "likelihoods": 1,
+    "spaces": 1,
+    "models": 2,
+    "mlls": 3,
+    "acquisition": 4,
+    "optim": 5,
+    "loop": 6,
+    "studies": 7,
+    "simulation": 7,
+    "analysis": 7,
+    "plotting": 7,
+    "cli": 8,
+    "server": 8,
+}
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def modules() -> dict[str, Path]:
+    return {module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def resolve(name: str, known: dict[str, Path]) -> str | None:
+    """The longest prefix of a dotted name that is a module of the package."""
+    parts = name.split(".")
+    while parts:
+        candidate = ".".join(parts)
+        if candidate in known:
+            return candidate
+        parts.pop()
+    return None
+
+
+def imports_of(name: str, path: Path, known: dict[str, Path]) -> set[str]:
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        targets: list[str] = []
+        if isinstance(node, ast.Import):
+            targets = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - (node.level - 1)]
+                stem = ".".join(base + ([node.module] if node.module else []))
+            else:
+                stem = node.module or ""
+            # ``from a.b import c`` imports the module a.b.c when there is one, else names of a.b.
+            targets = [f"{stem}.{alias.name}" for alias in node.names] or [stem]
+        for target in targets:
+            if target.split(".")[0] != "roial_torch":
+                continue
+            resolved = resolve(target, known)
+            if resolved is not None and resolved != name:
+                found.add(resolved)
+    return found
+
+
+def layer(name: str) -> int:
+    parts = name.split(".")
+    top = parts[1] if len(parts) > 1 else ""
+    assert top in LAYERS, f"{name}: a new part of the package; give it a layer in tests/test_structure.py"
+    return LAYERS[top]
+
+
+def graph() -> dict[str, set[str]]:
+    known = modules()
+    return {name: imports_of(name, path, known) for name, path in known.items()}
+
+
+def test_the_reader_finds_imports_of_every_kind(tmp_path):
+    # The checker itself: absolute, relative, lazy and TYPE_CHECKING imports are all edges.
+    known = {"roial_torch.loop.roial": Path(), "roial_torch.models": Path(), "roial_torch.loop": Path(),
+             "roial_torch.loop.refit": Path(), "roial_torch.presets": Path()}
+    src = tmp_path / "roial.py"
+    src.write_text(
+        "from typing import TYPE_CHECKING\n"
+        "from .refit import RefitPolicy\n"
+        "import roial_torch.models\n"
+        "if TYPE_CHECKING:\n    from roial_torch.presets import Preset\n"
+        "def f():\n    from .. import loop\n",
+        encoding="utf-8",
+    )
+    # A file named roial.py standing for roial_torch.loop.roial.
+    found = imports_of("roial_torch.loop.roial", src, known)
+    assert found == {"roial_torch.loop.refit", "roial_torch.models", "roial_torch.presets", "roial_torch.loop"}
+
+
+def test_no_module_imports_from_a_higher_layer():
+    upward = sorted(
+        f"{a} (layer {layer(a)}) imports {b} (layer {layer(b)})"
+        for a, targets in graph().items()
+        for b in targets
+        if layer(b) > layer(a)
+    )
+    assert not upward, "imports from a higher layer:\n" + "\n".join(upward)
+
+
+def find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
+    """One cycle of the graph as a list of nodes, or ``None`` (iterative depth-first search)."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    for root in sorted(edges):
+        if state.get(root):
+            continue
+        path, stack = [root], [iter(sorted(edges[root]))]
+        state[root] = 1
+        while stack:
+            nxt = next(stack[-1], None)
+            if nxt is None:
+                state[path.pop()] = 2
+                stack.pop()
+            elif state.get(nxt) == 1:
+                return path[path.index(nxt):] + [nxt]
+            elif not state.get(nxt):
+                state[nxt] = 1
+                path.append(nxt)
+                stack.append(iter(sorted(edges.get(nxt, ()))))
+    return None
+
+
+def test_cycle_finder_finds_a_cycle_and_accepts_a_tree():
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert find_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None
+
+
+def test_no_import_circle():
+    cycle = find_cycle(graph())
+    assert cycle is None, "import circle: " + " -> ".join(cycle)
+
+
+CALL_STACK = re.compile(r"sys\._getframe|inspect\.(stack|currentframe|getouterframes|trace)\b|\.f_back\b|"
+                        r"traceback\.(extract_stack|walk_stack|format_stack|print_stack)")
+
+
+@pytest.mark.parametrize("path", sorted(PACKAGE.rglob("*.py")), ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_no_code_reads_the_call_stack(path):
+    hits = [f"{path.name}:{i}: {line.strip()}"
+            for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1) if CALL_STACK.search(line)]
+    assert not hits, "code that reads the call stack:\n" + "\n".join(hits)
+
+
+def test_call_stack_pattern_matches_what_it_must():
+    for line in ("frame = sys._getframe(1)", "for f in inspect.stack():", "f = f.f_back",
+                 "traceback.extract_stack()"):
+        assert CALL_STACK.search(line), line
+    assert not CALL_STACK.search("inspect.signature(fn)")
