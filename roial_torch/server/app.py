@@ -49,7 +49,9 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from roial_torch import __version__
 from roial_torch.cli.common import describe_library_error
 from roial_torch.server.schema import Answer, AnswerResult, Error, Status, SuggestionOut, TrialOut
-from roial_torch.server.study import InvalidRequestError, StudyService, TrialConflictError
+from roial_torch.server.errors import InvalidRequestError
+from roial_torch.server.study import StudyService
+from roial_torch.vocabulary import TrialConflictError
 from roial_torch.studies import StudyFileError, StudyWriteError
 
 __all__ = ["LOOPBACK_HOSTS", "MAX_BODY_BYTES", "STATIC", "create_app", "one_line"]

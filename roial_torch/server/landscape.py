@@ -21,7 +21,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from roial_torch.server.study import InvalidRequestError
+from roial_torch.server.errors import InvalidRequestError
 
 __all__ = ["MAX_AXIS_VALUES", "PREDICT_BLOCK", "axis_values", "best_predicted_action", "landscape"]
 

@@ -31,35 +31,17 @@ from typing import Any, TypeVar
 
 from roial_torch.studies import StudyOutline, StudyStore, Suggestion, Trial
 from roial_torch.studies.export import trial_record
+from roial_torch.server.errors import InvalidRequestError, StudyCompleteError
 from roial_torch.vocabulary import TrialConflictError, parse_label, parse_preference
 
 __all__ = [
-    "InvalidRequestError",
-    "StudyCompleteError",
     "StudyService",
-    "TrialConflictError",
     "record_answer",
     "suggestion_json",
 ]
 
 log = logging.getLogger("roial_torch.server")
 T = TypeVar("T")
-
-
-class StudyCompleteError(TrialConflictError):
-    """Every trial of the study is recorded: there is nothing to suggest or answer."""
-
-
-class InvalidRequestError(ValueError):
-    """A request that names something the study does not have (HTTP 422).
-
-    Attributes:
-        field: The request field at fault (``"label"``, ``"x"`` ...).
-    """
-
-    def __init__(self, field: str, problem: str) -> None:
-        self.field = field
-        super().__init__(f"{field}: {problem}")
 
 
 def suggestion_json(outline: StudyOutline, suggestion: Suggestion, previous: tuple[float, ...] | None,

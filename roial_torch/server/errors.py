@@ -1,0 +1,24 @@
+"""The errors of ``roial serve`` beside the library's own, each with its HTTP status in
+:mod:`roial_torch.server.app`: an invalid request value (422) and a complete study (409)."""
+
+from __future__ import annotations
+
+from roial_torch.vocabulary import TrialConflictError
+
+__all__ = ["InvalidRequestError", "StudyCompleteError"]
+
+
+class StudyCompleteError(TrialConflictError):
+    """Every trial of the study is recorded: there is nothing to suggest or answer."""
+
+
+class InvalidRequestError(ValueError):
+    """A request that names something the study does not have (HTTP 422).
+
+    Attributes:
+        field: The request field at fault (``"label"``, ``"x"`` ...).
+    """
+
+    def __init__(self, field: str, problem: str) -> None:
+        self.field = field
+        super().__init__(f"{field}: {problem}")
