@@ -12,6 +12,7 @@ import sys
 import textwrap
 
 import pexpect
+import pytest
 import torch
 
 from roial_torch.cli import main
@@ -348,5 +349,29 @@ def test_every_option_of_every_command_has_help():
         for action in command._actions
         if not action.help
     ]
-    assert sorted(commands) == ["export", "figures", "init", "run", "simulate", "status", "sweep"]
+    assert sorted(commands) == ["export", "figures", "init", "run", "serve", "simulate", "status", "sweep"]
     assert missing == []
+
+
+def test_ctrl_c_inside_a_command_import_is_held_until_the_import_is_done(tmp_path, monkeypatch):
+    # A KeyboardInterrupt inside an import leaves the package half-initialised (NumPy's then
+    # recursed without end, a RecursionError instead of exit 130): it is delivered after the import.
+    from roial_torch.cli import _import_holding_interrupts
+
+    (tmp_path / "interrupted_import.py").write_text(
+        "import os, signal\nos.kill(os.getpid(), signal.SIGINT)\nimport json\nDONE = True\n", encoding="utf-8"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "interrupted_import", raising=False)
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        _import_holding_interrupts("interrupted_import")
+    assert sys.modules["interrupted_import"].DONE  # the import ran to its end
+    assert signal.getsignal(signal.SIGINT) is before
+    # ignored interrupts stay ignored
+    monkeypatch.delitem(sys.modules, "interrupted_import")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        assert _import_holding_interrupts("interrupted_import").DONE
+    finally:
+        signal.signal(signal.SIGINT, before)

@@ -31,7 +31,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from roial_torch.cli.common import (
@@ -48,9 +50,30 @@ from roial_torch.cli.serve import add_parser as add_serve_parser
 __all__ = ["build_parser", "main"]
 
 
+def _import_holding_interrupts(name: str):
+    """Import ``name`` with Ctrl-C held until the import is done, then deliver it.
+
+    A ``KeyboardInterrupt`` that lands inside an import (torch, NumPy and SciPy take a second or
+    more to import) leaves a package half-initialised; the next import of it then recurses
+    without end and the command dies of a ``RecursionError`` with a traceback instead of
+    exiting 130. Signal handlers belong to the main thread: elsewhere the import is plain.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return importlib.import_module(name)
+    held: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        module = importlib.import_module(name)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if held:  # delivered again to the handler it was meant for (KeyboardInterrupt by default)
+            signal.raise_signal(signal.SIGINT)
+    return module
+
+
 def _command(module: str, name: str):
     def run(args: argparse.Namespace) -> int:
-        return getattr(importlib.import_module(f"roial_torch.cli.{module}"), name)(args)
+        return getattr(_import_holding_interrupts(f"roial_torch.cli.{module}"), name)(args)
 
     return run
 

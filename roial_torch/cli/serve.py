@@ -31,7 +31,7 @@ MIN_TOKEN_LENGTH = 16
 def add_parser(sub: Any) -> None:
     """Register ``roial serve`` with the subcommands' parser."""
     q = sub.add_parser("serve", help="serve a study over HTTP: a JSON API for the device's software and a live page")
-    q.add_argument("study", metavar="STUDY.db")
+    q.add_argument("study", metavar="STUDY.db", help="the study database (made by roial init); held for writing")
     q.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default: %(default)s; any other address needs a token)")
     q.add_argument("--port", type=int, default=8765, help="port (default: %(default)s; 0: any free port)")
