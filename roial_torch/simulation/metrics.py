@@ -158,9 +158,9 @@ def roi_accuracy(confusion: Tensor) -> float:
     ``(B[0, 0] + B[1, 1]) / B.sum()`` of the ROI block ``B`` of the confusion matrix
     (``nan`` for an empty matrix).
     """
-    B = roi_block(confusion)
-    n = B.sum()
-    return float((B[0, 0] + B[1, 1]) / n) if n else float("nan")
+    B = roi_block(confusion).tolist()
+    n = sum(map(sum, B))
+    return (B[0][0] + B[1][1]) / n if n else float("nan")  # a float64 quotient of the counts
 
 
 def to_model_scale(utility: Tensor, true_thresholds: Tensor, model_thresholds: Tensor) -> Tensor:

@@ -132,3 +132,11 @@ def test_posterior_mean_equals_predict():
                                 comparisons=[[2, 1], [3, 0], [4, 5]])
     U = torch.rand(300, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
     torch.testing.assert_close(posterior_mean(model, U), model.predict(U)[0])
+
+
+def test_roi_accuracy_is_the_float64_quotient_of_the_counts():
+    # 7,189 of 8,000 right: 0.898625 exactly in float64 (float32 would give 0.8986250162...)
+    C = torch.zeros(5, 5, dtype=torch.long)
+    C[0, 0], C[1, 1], C[0, 1], C[1, 0] = 189, 7000, 500, 311
+    assert roi_accuracy(C) == 7189 / 8000
+    assert roi_accuracy(C.numpy()) == 7189 / 8000
