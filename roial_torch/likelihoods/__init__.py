@@ -4,6 +4,7 @@ Any likelihood following :mod:`roial_torch.likelihoods.protocol` can replace the
 ones, and any :class:`Link` the built-in links.
 """
 
+from roial_torch.likelihoods.joint import OrdinalPreferenceLikelihood
 from roial_torch.likelihoods.links import LINKS, Link
 from roial_torch.likelihoods.ordinal import OrdinalLikelihood
 from roial_torch.likelihoods.preference import PreferenceLikelihood
@@ -14,6 +15,7 @@ __all__ = [
     "Link",
     "OrdinalLikelihood",
     "OrdinalLikelihoodLike",
+    "OrdinalPreferenceLikelihood",
     "PreferenceLikelihood",
     "PreferenceLikelihoodLike",
 ]

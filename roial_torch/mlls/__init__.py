@@ -1,6 +1,10 @@
 """The Laplace marginal log likelihood and hyperparameter fitting."""
 
+from roial_torch.mlls.diagnostics import HyperparameterWarning
 from roial_torch.mlls.fitting import fit_hyperparameters, hyperparameter_parameters, hyperparameter_values
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
 
-__all__ = ["LaplaceMarginalLogLikelihood", "fit_hyperparameters", "hyperparameter_parameters", "hyperparameter_values"]
+__all__ = [
+    "HyperparameterWarning", "LaplaceMarginalLogLikelihood", "fit_hyperparameters", "hyperparameter_parameters",
+    "hyperparameter_values",
+]

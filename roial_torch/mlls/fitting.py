@@ -29,6 +29,11 @@ freeing ``b_1`` let the thresholds drift against the zero prior mean.
 or sweep file and as a key of the fitted values (which report the thresholds, not the gaps and
 ``b_1``); :func:`hyperparameter_parameters` maps each to the model's raw parameter.
 
+**Warnings.** A fit that learns the outputscale and ``b_1`` together, or ends with a learned
+value outside its prior's 0.5 %-99.5 % quantiles, warns with a
+:class:`~roial_torch.mlls.diagnostics.HyperparameterWarning` naming the hyperparameter and
+the value (:mod:`roial_torch.mlls.diagnostics`).
+
 **Failures.** A fit that fails raises BoTorch's ``ModelFittingError``, and only that: every
 attempt failed, a linear-algebra failure (a Cholesky factor that does not exist), or a fitted
 model that is unusable (a Laplace MAP that did not converge, a value that is not finite). The
@@ -45,6 +50,7 @@ from botorch.exceptions.errors import ModelFittingError
 from botorch.fit import fit_gpytorch_mll
 from linear_operator.utils.errors import NotPSDError
 
+from roial_torch.mlls.diagnostics import check_identifiable, check_within_priors
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 from roial_torch.vocabulary import HYPERPARAMETERS, check_hyperparameters
@@ -155,6 +161,8 @@ def fit_hyperparameters(
 
 
 def _fit(model: OrdinalPreferenceGP, max_attempts: int, optimizer_kwargs: dict[str, Any] | None) -> dict[str, Any]:
+    learned = [name for name, p in hyperparameter_parameters(model).items() if p.requires_grad]
+    check_identifiable(learned)
     mll = LaplaceMarginalLogLikelihood(model)
     start = {k: v.detach().clone() for k, v in model.state_dict().items()}
     with torch.no_grad():
@@ -185,6 +193,7 @@ def _fit(model: OrdinalPreferenceGP, max_attempts: int, optimizer_kwargs: dict[s
             f"Hyperparameter fit produced an unusable model (values {values}, MAP converged: "
             f"{state.result.converged}); the model keeps its starting values."
         )
+    check_within_priors(model, learned)
     with torch.no_grad():
         evidence_after = mll.log_evidence().item()
         objective_after = evidence_after + mll.log_prior().item()

@@ -8,6 +8,7 @@ import torch
 from gpytorch.mlls import MarginalLogLikelihood
 from torch import Tensor
 
+from roial_torch.likelihoods.joint import OrdinalPreferenceLikelihood
 from roial_torch.models.laplace import cholesky, likelihood_curvature, log_likelihood
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 
@@ -40,19 +41,47 @@ class LaplaceMarginalLogLikelihood(MarginalLogLikelihood):
     ``-mll()``. The ``function_dist`` and ``target`` arguments of ``forward`` exist for
     GPyTorch compatibility and are ignored: the data live in the model.
 
+    Two call forms: ``LaplaceMarginalLogLikelihood(model)`` and GPyTorch's and BoTorch's
+    ``LaplaceMarginalLogLikelihood(model.likelihood, model)`` (as
+    ``PairwiseLaplaceMarginalLogLikelihood(likelihood, model)``). Either way
+    ``mll.likelihood`` is the model's joint likelihood
+    (:class:`~roial_torch.likelihoods.OrdinalPreferenceLikelihood`).
+
     Args:
+        likelihood: The model's joint likelihood ``model.likelihood`` (its ordinal and
+            preference likelihoods must be the model's own modules), or the model itself
+            when ``model`` is omitted.
         model: The model; its likelihoods are reached as ``model.ordinal_likelihood`` and
             ``model.preference_likelihood``.
 
+    Raises:
+        TypeError: If the model is not an ``OrdinalPreferenceGP``, or ``likelihood`` is not
+            the model's (e.g. another model's, or only its ordinal likelihood).
+
     Example:
-        >>> mll = LaplaceMarginalLogLikelihood(model)
+        >>> mll = LaplaceMarginalLogLikelihood(model.likelihood, model)  # or (model)
         >>> fit_gpytorch_mll(mll)  # learns c_o, the threshold gaps, c_p and lengthscales
     """
 
-    def __init__(self, model: OrdinalPreferenceGP) -> None:
+    def __init__(
+        self, likelihood: OrdinalPreferenceLikelihood | OrdinalPreferenceGP, model: OrdinalPreferenceGP | None = None
+    ) -> None:
+        if model is None:
+            likelihood, model = None, likelihood
         if not isinstance(model, OrdinalPreferenceGP):
             raise TypeError(f"model must be an OrdinalPreferenceGP, got {type(model).__name__}.")
-        super().__init__(model.ordinal_likelihood, model)
+        if likelihood is not None and not (
+            isinstance(likelihood, OrdinalPreferenceLikelihood)
+            and likelihood.ordinal is model.ordinal_likelihood
+            and likelihood.preference is model.preference_likelihood
+        ):
+            raise TypeError(
+                "likelihood must be the model's joint likelihood (model.likelihood, an OrdinalPreferenceLikelihood "
+                f"over model.ordinal_likelihood and model.preference_likelihood); got {type(likelihood).__name__} "
+                "that is not the model's. Pass LaplaceMarginalLogLikelihood(model.likelihood, model) or "
+                "LaplaceMarginalLogLikelihood(model)."
+            )
+        super().__init__(model.likelihood, model)
 
     def log_evidence(self) -> Tensor:
         r"""The Laplace log evidence :math:`\log Z` alone (no priors), differentiable."""

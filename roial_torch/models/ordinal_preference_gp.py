@@ -24,6 +24,7 @@ from torch import Tensor
 
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
 from roial_torch.likelihoods._validation import if_learnable
+from roial_torch.likelihoods.joint import OrdinalPreferenceLikelihood
 from roial_torch.likelihoods.protocol import (
     OrdinalLikelihoodLike,
     PreferenceLikelihoodLike,
@@ -254,6 +255,17 @@ class OrdinalPreferenceGP(Model, GP):
         return 1
 
     # ------------------------------------------------------------------ hyperparameters
+    @property
+    def likelihood(self) -> OrdinalPreferenceLikelihood:
+        """The joint likelihood of both kinds of feedback (an
+        :class:`~roial_torch.likelihoods.OrdinalPreferenceLikelihood` over
+        :attr:`ordinal_likelihood` and :attr:`preference_likelihood`).
+
+        A view made on each access, not a submodule: the hyperparameters keep their names
+        (``ordinal_likelihood.raw_noise``, ...) in ``state_dict`` and ``named_parameters``.
+        """
+        return OrdinalPreferenceLikelihood(self.ordinal_likelihood, self.preference_likelihood)
+
     @property
     def utility_noise(self) -> Tensor:
         r"""The nugget :math:`\sigma_u^2` on the prior at the datapoints (shape ``1``)."""
