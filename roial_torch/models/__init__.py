@@ -1,9 +1,11 @@
 """The Laplace-approximation GP over a latent utility, its Newton solver, and the modules it is built from."""
 
+from roial_torch.models.fully_bayesian import FullyBayesianOrdinalPreferenceGP, load_hyperparameter_samples
 from roial_torch.models.laplace import LaplaceConvergenceWarning
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP, default_covar_module
 from roial_torch.models.setup import FeedbackUpdate, ModelSetup
 
 __all__ = [
-    "FeedbackUpdate", "LaplaceConvergenceWarning", "ModelSetup", "OrdinalPreferenceGP", "default_covar_module",
+    "FeedbackUpdate", "FullyBayesianOrdinalPreferenceGP", "LaplaceConvergenceWarning", "ModelSetup",
+    "OrdinalPreferenceGP", "default_covar_module", "load_hyperparameter_samples",
 ]
