@@ -22,7 +22,9 @@ import torch
 
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 
-__all__ = ["HyperparameterWarning", "PRIOR_INTERVAL", "check_identifiable", "check_within_priors", "prior_of"]
+__all__ = [
+    "HyperparameterWarning", "PRIOR_INTERVAL", "check_identifiable", "check_within_priors", "prior_entry", "prior_of",
+]
 
 #: The prior quantiles outside which a fitted value is reported.
 PRIOR_INTERVAL = (0.005, 0.995)
@@ -32,10 +34,10 @@ class HyperparameterWarning(UserWarning):
     """A fit moved a hyperparameter far out in its prior, or learned a set the data cannot identify."""
 
 
-def prior_of(model: OrdinalPreferenceGP, name: str):
-    """``(prior, value)`` of a hyperparameter by its :data:`~roial_torch.vocabulary.HYPERPARAMETERS`
-    name, or ``None`` when the model's module has no such prior. ``value`` is what the prior is on
-    (the positive noise, the gaps, ``b_1``, the lengthscales, ...)."""
+def prior_entry(model: OrdinalPreferenceGP, name: str):
+    """``(module, prior, closure)`` of the prior registered on a hyperparameter by its
+    :data:`~roial_torch.vocabulary.HYPERPARAMETERS` name (``closure(module)`` is the value the
+    prior is on, differentiable), or ``None`` when the module has no such prior."""
     kernel = model.covar_module
     base = getattr(kernel, "base_kernel", kernel)
     where = {
@@ -49,9 +51,16 @@ def prior_of(model: OrdinalPreferenceGP, name: str):
     }
     module, prior_name = where[name]
     entry = getattr(module, "_priors", {}).get(prior_name)
+    return None if entry is None else (module, entry[0], entry[1])
+
+
+def prior_of(model: OrdinalPreferenceGP, name: str):
+    """``(prior, value)`` of a hyperparameter (the value detached, in the prior's units: the
+    positive noise, the gaps, ``b_1``, the lengthscales, ...), or ``None`` without a prior."""
+    entry = prior_entry(model, name)
     if entry is None:
         return None
-    prior, closure, _ = entry
+    module, prior, closure = entry
     return prior, closure(module).detach()
 
 

@@ -1,0 +1,393 @@
+r"""A posterior over the hyperparameters of an :class:`~roial_torch.models.OrdinalPreferenceGP`.
+
+The hyperparameters are taken in log space,
+:math:`\theta = (\log c_o, \log \mathrm{gaps}, \log c_p, \log \ell_1, \dots, \log \ell_d)`
+by default (:data:`DEFAULT_NAMES`), and their posterior density is
+
+.. math::
+    \log p(\theta \mid \mathcal D) = \log Z(\theta) + \sum_k \log p_k(e^{\theta_k}) + \sum_k \theta_k
+    + \mathrm{const},
+
+the exact Laplace evidence :math:`Z` (:class:`~roial_torch.mlls.LaplaceMarginalLogLikelihood`,
+with its exact gradient), the model's registered priors (``register_prior``, stated in the
+model's units: on :math:`c_o`, the gaps, :math:`c_p` and the lengthscales), and the Jacobian of
+:math:`e^\theta`. The first threshold :math:`b_1` and the outputscale are not sampled: scaling
+the utility, both noises and every threshold together, or shifting the utility and every
+threshold together, leaves the likelihood unchanged, so these two directions are fixed by a
+convention (:mod:`roial_torch.mlls.fitting`'s table: ``b_1`` anchors the location, the
+outputscale 1 the scale) and the sampled hyperparameters are in the model's units relative to
+them. The nugget is a numerical device, not sampled either.
+
+Three methods (:func:`sample_hyperparameters`), measured in ``benchmarks/bench_hyperposterior.py``
+against a long Metropolis chain on the same density:
+
+- ``"laplace"``: the MAP :math:`\hat\theta` (L-BFGS on the exact gradient, warm-started from the
+  model's values) and the Gaussian :math:`N(\hat\theta, H^{-1})` with :math:`H` the negated
+  Hessian by forward differences of the exact gradient (``D + 1`` gradients).
+- ``"importance"``: draws from that Gaussian (widened by ``proposal_scale``), weighted by the
+  exact density over the Gaussian's, Pareto-smoothed (PSIS, Vehtari et al. 2015-2024), then
+  resampled to ``num_samples``; the effective sample size and the Pareto :math:`\hat k`
+  (above 0.7: the weights are unreliable) are reported.
+- ``"metropolis"``: a random-walk Metropolis chain from the MAP with the Laplace covariance
+  as proposal (scaled by :math:`2.38^2 / D`), thinned to ``num_samples``: the reference.
+
+Example:
+    >>> samples = sample_hyperparameters(model, num_samples=8, generator=0)
+    >>> samples.values["ordinal_noise"].shape  # 8 x 1, in the model's units
+    >>> fb = load_hyperparameter_samples(model, samples)  # a FullyBayesianOrdinalPreferenceGP
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from scipy.optimize import minimize
+from torch import Tensor
+
+from roial_torch.mlls.diagnostics import prior_entry
+from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
+from roial_torch.models.fully_bayesian import positive_hyperparameter
+from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
+from roial_torch.vocabulary import check_hyperparameters
+
+__all__ = [
+    "DEFAULT_NAMES",
+    "HyperparameterSamples",
+    "LogHyperparameterPosterior",
+    "METHODS",
+    "pareto_smoothed_weights",
+    "sample_hyperparameters",
+]
+
+#: The hyperparameters sampled by default (the gauge fixes ``first_threshold`` and ``outputscale``).
+DEFAULT_NAMES: tuple[str, ...] = ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales")
+#: The inference methods of :func:`sample_hyperparameters`.
+METHODS: tuple[str, ...] = ("laplace", "importance", "metropolis")
+#: Hyperparameters that can be sampled: the positive ones, taken in log space.
+_SAMPLEABLE = ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales", "utility_noise")
+
+
+@dataclass(frozen=True)
+class HyperparameterSamples:
+    r"""``K`` joint samples of the hyperparameters, in the model's units.
+
+    Attributes:
+        values: Name -> ``K x size`` tensor (``ordinal_noise`` ``K x 1``, ``threshold_gaps``
+            ``K x (r - 2)``, ``preference_noise`` ``K x 1``, ``lengthscales`` ``K x d``).
+        method: The method that drew them.
+        mode: The log-space MAP :math:`\hat\theta` (``D``), the Laplace approximation's centre.
+        covariance: The Laplace covariance :math:`H^{-1}` (``D x D``) in log space.
+        diagnostics: Method-specific numbers: ``"ess"`` and ``"pareto_k"`` for importance
+            sampling, ``"acceptance"`` for Metropolis, ``"evaluations"`` for all.
+    """
+
+    values: dict[str, Tensor]
+    method: str
+    mode: Tensor
+    covariance: Tensor
+    diagnostics: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def num_samples(self) -> int:
+        return next(iter(self.values.values())).shape[0]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.values)
+
+    def sample(self, k: int) -> dict[str, Tensor]:
+        """The ``k``-th sample, name -> 1-d tensor."""
+        return {name: v[k] for name, v in self.values.items()}
+
+
+class LogHyperparameterPosterior:
+    r"""The log posterior density of log-hyperparameters, on a private copy of a model.
+
+    Args:
+        model: The model (not modified: a copy is evaluated).
+        names: The hyperparameters to vary (positive ones, in log space); the others stay at
+            the model's values.
+    """
+
+    def __init__(self, model: OrdinalPreferenceGP, names: Sequence[str] = DEFAULT_NAMES) -> None:
+        names = check_hyperparameters(names)
+        bad = [n for n in names if n not in _SAMPLEABLE]
+        if bad:
+            raise ValueError(
+                f"cannot sample {bad[0]!r}: only the positive hyperparameters {list(_SAMPLEABLE)} are sampled "
+                "(the first threshold and the outputscale are fixed by the gauge)."
+            )
+        self.model = model._copy()
+        self.names = names
+        self._slots = []
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        for name in names:
+            param, constraint = positive_hyperparameter(self.model, name)
+            param.requires_grad_(True)
+            self._slots.append((name, param, constraint))
+        self.sizes = [p.numel() for _, p, _ in self._slots]
+        self.mll = LaplaceMarginalLogLikelihood(self.model)
+        # only the sampled hyperparameters' priors: the others are constants of the density
+        self._priors = [found for found in (prior_entry(self.model, name) for name in names) if found is not None]
+        self.evaluations = 0
+
+    def _log_density(self, theta: Tensor) -> Tensor:
+        log_prior = sum(prior.log_prob(closure(module)).sum() for module, prior, closure in self._priors)
+        return self.mll.log_evidence() + log_prior + theta.sum()
+
+    @property
+    def dim(self) -> int:
+        return sum(self.sizes)
+
+    def current(self) -> Tensor:
+        """The model's log-hyperparameters :math:`\\theta` (``D``)."""
+        with torch.no_grad():
+            return torch.cat([c.transform(p).log().reshape(-1) for _, p, c in self._slots])
+
+    def split(self, theta: Tensor) -> dict[str, Tensor]:
+        """``theta`` (``... x D``) as name -> ``... x size`` values in the model's units."""
+        parts = torch.split(theta, self.sizes, dim=-1)
+        return {name: part.exp() for (name, _, _), part in zip(self._slots, parts)}
+
+    def _set(self, theta: Tensor) -> None:
+        with torch.no_grad():
+            for (_, p, c), part in zip(self._slots, torch.split(theta, self.sizes)):
+                p.copy_(c.inverse_transform(part.exp()).reshape(p.shape))
+
+    def log_prob(self, theta: Tensor) -> float:
+        """:math:`\\log p(\\theta \\mid \\mathcal D)` up to a constant (``-inf`` where the MAP solve fails)."""
+        self._set(theta)
+        self.evaluations += 1
+        try:
+            with torch.no_grad():
+                value = self._log_density(theta).item()
+        except (torch.linalg.LinAlgError, RuntimeError):
+            return -math.inf
+        return value if math.isfinite(value) else -math.inf
+
+    def log_prob_and_gradient(self, theta: Tensor) -> tuple[float, Tensor]:
+        """The log density and its exact gradient in :math:`\\theta` (chain rule through the constraints)."""
+        self._set(theta)
+        self.evaluations += 1
+        params = [p for _, p, _ in self._slots]
+        for p in params:
+            p.grad = None
+        value = self._log_density(theta)
+        grads = torch.autograd.grad(value, params)
+        out = []
+        for (_, p, c), g in zip(self._slots, grads):
+            raw = p.detach().clone().requires_grad_(True)
+            v = c.transform(raw)
+            (dv,) = torch.autograd.grad(v.sum(), raw)  # elementwise transform: its derivative
+            out.append((g * v.detach() / dv).reshape(-1))
+        return value.item(), torch.cat(out) + 1.0
+
+    def mode(self, start: Tensor | None = None, *, max_iterations: int = 200) -> Tensor:
+        """The MAP :math:`\\hat\\theta` by L-BFGS-B (scipy) on the exact gradient, from ``start``."""
+        x0 = (self.current() if start is None else start).detach().cpu().numpy()
+        dtype = self.model.dtype
+
+        def fun(x):
+            try:
+                value, grad = self.log_prob_and_gradient(torch.as_tensor(x, dtype=dtype))
+            except (torch.linalg.LinAlgError, RuntimeError):
+                return math.inf, np.zeros_like(x)
+            return -value, -grad.numpy()
+
+        # log-hyperparameters within +-12 of the start: far beyond any prior's support, and
+        # keeps a line search from solving the MAP at exp(+-700)
+        bounds = [(float(a) - 12.0, float(a) + 12.0) for a in x0]
+        result = minimize(fun, x0, jac=True, method="L-BFGS-B", bounds=bounds,
+                          options={"maxiter": max_iterations, "gtol": 1e-6})
+        return torch.as_tensor(result.x, dtype=dtype)
+
+    def negated_hessian(self, theta: Tensor, *, step: float = 1e-3, central: bool = False) -> Tensor:
+        """:math:`-\\nabla^2 \\log p` at ``theta`` by differences of the exact gradient (symmetrised).
+
+        Forward differences (``D + 1`` gradients, error ``O(step)``) by default, central ones
+        (``2 D`` gradients, error ``O(step^2)``) with ``central=True``. With ``step`` 1e-3 in
+        log space the two differ by about 1e-3 relative on the paper's 3-D benchmark, far
+        below the Gaussian approximation's own error (``benchmarks/bench_hyperposterior.py``).
+        """
+        D = theta.numel()
+        g0 = None if central else self.log_prob_and_gradient(theta)[1]
+        rows = []
+        for i in range(D):
+            e = torch.zeros_like(theta)
+            e[i] = step
+            _, gp = self.log_prob_and_gradient(theta + e)
+            if central:
+                _, gm = self.log_prob_and_gradient(theta - e)
+                rows.append(-(gp - gm) / (2 * step))
+            else:
+                rows.append(-(gp - g0) / step)
+        H = torch.stack(rows)
+        return 0.5 * (H + H.T)
+
+
+def _positive_definite_covariance(H: Tensor) -> Tensor:
+    """:math:`H^{-1}` with eigenvalues of ``H`` floored at 1e-6 of the largest (a flat direction stays wide)."""
+    evals, evecs = torch.linalg.eigh(H)
+    evals = evals.clamp_min(max(evals.max().item(), 1.0) * 1e-6)
+    return (evecs / evals) @ evecs.T
+
+
+def pareto_smoothed_weights(log_weights: Tensor) -> tuple[Tensor, float, float]:
+    r"""Pareto-smoothed importance weights (PSIS) and their diagnostics.
+
+    The largest :math:`M = \min(S/5, 3\sqrt S)` raw weights are replaced by the expected order
+    statistics of a generalised Pareto distribution fitted to them (the Zhang-Stephens
+    estimate, as in Vehtari, Simpson, Gelman, Yao and Gabry, "Pareto smoothed importance
+    sampling", JMLR 2024), truncated at the largest raw weight.
+
+    Args:
+        log_weights: ``S`` log importance weights (unnormalised).
+
+    Returns:
+        ``(weights, pareto_k, ess)``: ``S`` normalised smoothed weights, the shape estimate
+        :math:`\hat k` (reliable below 0.7) and the effective sample size
+        :math:`1 / \sum_s w_s^2`.
+    """
+    lw = log_weights - log_weights.max()
+    S = lw.numel()
+    M = math.ceil(min(S / 5, 3 * math.sqrt(S)))
+    k_hat = float("nan")
+    if M >= 5:
+        order = torch.argsort(lw)
+        tail_idx = order[-M:]
+        cutoff = lw[order[-M - 1]]
+        tail = lw[tail_idx].exp() - cutoff.exp()
+        k_hat, sigma = _gpd_fit(tail)
+        if math.isfinite(k_hat):
+            p = (torch.arange(1, M + 1, dtype=lw.dtype) - 0.5) / M
+            quantiles = cutoff.exp() + _gpd_quantile(p, k_hat, sigma)
+            smoothed = torch.minimum(quantiles, torch.ones((), dtype=lw.dtype)).log()
+            lw = lw.clone()
+            lw[tail_idx] = smoothed
+    w = (lw - torch.logsumexp(lw, 0)).exp()
+    return w, k_hat, float(1.0 / (w * w).sum())
+
+
+def _gpd_fit(x: Tensor) -> tuple[float, float]:
+    """Zhang-Stephens (2009) estimate of a generalised Pareto's ``(k, sigma)`` from sorted exceedances, with
+    the weakly informative prior of Vehtari et al. on ``k``."""
+    x = torch.sort(x).values.double()
+    n = x.numel()
+    if not bool(x[-1] > 0):
+        return float("nan"), float("nan")
+    m = 30 + int(math.sqrt(n))
+    prior = 3.0
+    j = torch.arange(1, m + 1, dtype=torch.float64)
+    quartile = x[int(n / 4 + 0.5) - 1].clamp_min(1e-300)
+    theta = 1 / x[-1] + (1 - torch.sqrt(m / (j - 0.5))) / (prior * quartile)
+    k = torch.log1p(-theta.unsqueeze(-1) * x).mean(-1)
+    log_lik = n * (torch.log(-theta / k) - k - 1)
+    weights = torch.softmax(log_lik, 0)
+    theta_hat = (theta * weights).sum()
+    k = torch.log1p(-theta_hat * x).mean()
+    sigma = -k / theta_hat
+    k = (k * n + 10 * 0.5) / (n + 10)  # the prior that shrinks k towards 0.5
+    return k.item(), sigma.item()
+
+
+def _gpd_quantile(p: Tensor, k: float, sigma: float) -> Tensor:
+    if abs(k) < 1e-12:
+        return -sigma * torch.log1p(-p)
+    return sigma * torch.expm1(-k * torch.log1p(-p)) / k
+
+
+def _generator(generator: int | torch.Generator | None) -> torch.Generator:
+    if isinstance(generator, torch.Generator):
+        return generator
+    g = torch.Generator()
+    g.manual_seed(0 if generator is None else int(generator))
+    return g
+
+
+def sample_hyperparameters(
+    model: OrdinalPreferenceGP,
+    num_samples: int = 8,
+    *,
+    method: str = "laplace",
+    names: Sequence[str] = DEFAULT_NAMES,
+    generator: int | torch.Generator | None = None,
+    start: Tensor | None = None,
+    num_proposals: int = 64,
+    proposal_scale: float = 1.2,
+    num_steps: int = 2000,
+    warmup_steps: int = 200,
+) -> HyperparameterSamples:
+    r"""``num_samples`` joint samples of the hyperparameters' posterior (module docstring).
+
+    Deterministic given ``generator`` (an int seed or a ``torch.Generator``). The model is not
+    modified.
+
+    Args:
+        model: The model whose data and priors define the posterior.
+        num_samples: ``K``.
+        method: ``"laplace"``, ``"importance"`` or ``"metropolis"`` (:data:`METHODS`).
+        names: The hyperparameters to sample (default :data:`DEFAULT_NAMES`; the others stay at
+            the model's values).
+        generator: Seed or generator of the draws.
+        start: Log-space start of the MAP search (default: the model's values; pass the last
+            refresh's ``mode`` to warm-start).
+        num_proposals: Importance sampling's proposal count.
+        proposal_scale: Importance sampling's proposal: the Laplace covariance times its square.
+        num_steps: Metropolis steps after ``warmup_steps``, thinned to ``num_samples``.
+        warmup_steps: Metropolis steps discarded.
+
+    Returns:
+        A :class:`HyperparameterSamples`.
+
+    Raises:
+        ValueError: For an unknown method, a name that cannot be sampled, or ``num_samples < 1``.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}.")
+    if isinstance(num_samples, bool) or not isinstance(num_samples, int) or num_samples < 1:
+        raise ValueError(f"num_samples must be an integer >= 1, got {num_samples!r}.")
+    g = _generator(generator)
+    post = LogHyperparameterPosterior(model, names)
+    mode = post.mode(start)
+    cov = _positive_definite_covariance(post.negated_hessian(mode))
+    chol = torch.linalg.cholesky(cov)
+    dtype = mode.dtype
+    D = mode.numel()
+    diagnostics: dict[str, float] = {}
+    if method == "laplace":
+        z = torch.randn(num_samples, D, generator=g, dtype=torch.float64).to(dtype)
+        theta = mode + z @ chol.T
+    elif method == "importance":
+        z = torch.randn(num_proposals, D, generator=g, dtype=torch.float64).to(dtype)
+        proposals = mode + proposal_scale * z @ chol.T
+        log_q = -0.5 * (z * z).sum(-1)  # up to a constant, the same for every proposal
+        log_p = torch.tensor([post.log_prob(t) for t in proposals], dtype=dtype)
+        w, k_hat, ess = pareto_smoothed_weights(log_p - log_q)
+        diagnostics.update(pareto_k=k_hat, ess=ess)
+        # systematic resampling: each proposal appears about K w_s times, deterministically given g
+        u = (torch.arange(num_samples, dtype=dtype) + torch.rand((), generator=g, dtype=torch.float64).to(dtype))
+        idx = torch.searchsorted(w.cumsum(0), u / num_samples).clamp_max(num_proposals - 1)
+        theta = proposals[idx]
+    else:
+        step = chol * (2.38 / math.sqrt(D))
+        current, current_lp = mode.clone(), post.log_prob(mode)
+        kept, accepted = [], 0
+        total = warmup_steps + num_steps
+        every = max(num_steps // num_samples, 1)
+        for i in range(total):
+            proposal = current + step @ torch.randn(D, generator=g, dtype=torch.float64).to(dtype)
+            lp = post.log_prob(proposal)
+            if math.log(torch.rand((), generator=g, dtype=torch.float64).item() + 1e-300) < lp - current_lp:
+                current, current_lp = proposal, lp
+                accepted += i >= warmup_steps
+            if i >= warmup_steps and (i - warmup_steps + 1) % every == 0 and len(kept) < num_samples:
+                kept.append(current.clone())
+        theta = torch.stack(kept)
+        diagnostics["acceptance"] = accepted / num_steps
+    diagnostics["evaluations"] = post.evaluations
+    return HyperparameterSamples(post.split(theta), method, mode, cov, diagnostics)

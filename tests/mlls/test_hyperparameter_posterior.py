@@ -1,0 +1,118 @@
+import math
+
+import pytest
+import torch
+
+from roial_torch.mlls.hyperparameter_posterior import (
+    DEFAULT_NAMES,
+    LogHyperparameterPosterior,
+    pareto_smoothed_weights,
+    sample_hyperparameters,
+)
+from roial_torch.models import OrdinalPreferenceGP, load_hyperparameter_samples
+
+D = torch.float64
+
+
+def _model(n=12, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    X = torch.rand(n, 2, generator=g, dtype=D)
+    f = torch.sin(4 * X[:, 0]) + X[:, 1]
+    labels = torch.bucketize(f, torch.tensor([-0.5, -0.1, 0.3, 0.7], dtype=D))
+    comps = torch.stack([torch.arange(1, n), torch.arange(n - 1)], -1)
+    comps = torch.where((f[1:] > f[:-1]).unsqueeze(-1), comps, comps.flip(-1))
+    return OrdinalPreferenceGP(X, torch.arange(n), labels, comps)
+
+
+def test_the_gradient_is_the_derivative_of_the_log_density():
+    post = LogHyperparameterPosterior(_model())
+    theta = post.current() + torch.linspace(-0.2, 0.2, post.dim, dtype=D)
+    value, grad = post.log_prob_and_gradient(theta)
+    assert value == pytest.approx(post.log_prob(theta), abs=1e-9)
+    h = 1e-5
+    for i in range(post.dim):
+        e = torch.zeros_like(theta)
+        e[i] = h
+        fd = (post.log_prob(theta + e) - post.log_prob(theta - e)) / (2 * h)
+        assert grad[i].item() == pytest.approx(fd, rel=1e-4, abs=1e-5)
+
+
+def test_the_density_is_the_evidence_plus_the_log_priors_plus_the_jacobian():
+    model = _model()
+    post = LogHyperparameterPosterior(model)
+    theta = post.current()
+    from roial_torch.mlls import LaplaceMarginalLogLikelihood
+
+    with torch.no_grad():
+        evidence = LaplaceMarginalLogLikelihood(model).log_evidence().item()
+    c_o, gaps = model.ordinal_likelihood.noise, model.ordinal_likelihood.threshold_gaps
+    c_p = model.preference_likelihood.noise
+    ls = model.covar_module.base_kernel.lengthscale.reshape(-1)
+    lognormal = torch.distributions.LogNormal
+    expected = (
+        evidence
+        + lognormal(math.log(0.1), 0.5).log_prob(c_o).sum()
+        + lognormal(torch.tensor([0.4, 0.4, 0.4], dtype=D).log(), 0.5).log_prob(gaps).sum()
+        + lognormal(math.log(0.02), 0.5).log_prob(c_p).sum()
+        + lognormal(math.log(0.2), 0.75).log_prob(ls).sum()
+        + theta.sum()
+    )
+    assert post.log_prob(theta) == pytest.approx(expected.item(), abs=1e-8)
+    assert post.dim == 1 + 3 + 1 + 2
+
+
+def test_laplace_samples_are_deterministic_leave_the_model_alone_and_centre_on_a_stationary_mode():
+    model = _model()
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    a = sample_hyperparameters(model, 16, generator=3)
+    b = sample_hyperparameters(model, 16, generator=3)
+    assert all(torch.equal(a.values[n], b.values[n]) for n in DEFAULT_NAMES)
+    assert all(torch.equal(v, model.state_dict()[k]) for k, v in before.items())
+    assert a.names == DEFAULT_NAMES and a.num_samples == 16
+    assert [a.values[n].shape[-1] for n in DEFAULT_NAMES] == [1, 3, 1, 2]
+    assert all((v > 0).all() for v in a.values.values())
+    _, grad = LogHyperparameterPosterior(model).log_prob_and_gradient(a.mode)
+    assert grad.abs().max().item() < 1e-3
+    # the samples' spread is the Laplace covariance's
+    many = sample_hyperparameters(model, 4000, generator=4, start=a.mode)
+    theta = torch.cat([v.log() for v in many.values.values()], -1)
+    torch.testing.assert_close(theta.T.cov(), a.covariance, rtol=0.15, atol=0.05 * a.covariance.diag().max().item())
+
+
+def test_importance_and_metropolis_samples_come_with_their_diagnostics():
+    model = _model(n=8)
+    imp = sample_hyperparameters(model, 8, method="importance", num_proposals=24, generator=0)
+    assert set(imp.diagnostics) == {"pareto_k", "ess", "evaluations"}
+    assert 1 <= imp.diagnostics["ess"] <= 24
+    mh = sample_hyperparameters(model, 5, method="metropolis", num_steps=30, warmup_steps=5, generator=0,
+                                start=imp.mode)
+    assert mh.num_samples == 5 and 0 < mh.diagnostics["acceptance"] <= 1
+    fb = load_hyperparameter_samples(model, imp)
+    assert fb.num_mcmc_samples == 8
+    assert fb.posterior(torch.rand(3, 1, 2, dtype=D)).mean.shape == (3, 8, 1, 1)
+
+
+def test_pareto_smoothing_flags_a_proposal_narrower_than_the_target():
+    g = torch.Generator().manual_seed(0)
+    normal = torch.distributions.Normal(0.0, 1.0)
+    for scale, reliable in ((1.5, True), (0.4, False)):
+        x = scale * torch.randn(4000, generator=g, dtype=D)
+        log_w = normal.log_prob(x) - torch.distributions.Normal(0.0, scale).log_prob(x)
+        w, k_hat, ess = pareto_smoothed_weights(log_w)
+        assert w.sum().item() == pytest.approx(1.0)
+        assert (k_hat < 0.7) == reliable
+        if reliable:
+            assert (w * x * x).sum().item() == pytest.approx(1.0, abs=0.1)
+            assert ess > 1000
+
+
+def test_bad_arguments_are_named():
+    model = _model(n=6)
+    with pytest.raises(ValueError, match="method must be one of"):
+        sample_hyperparameters(model, 4, method="nuts")
+    with pytest.raises(ValueError, match="num_samples"):
+        sample_hyperparameters(model, 0)
+    with pytest.raises(ValueError, match="fixed by the gauge"):
+        sample_hyperparameters(model, 4, names=["first_threshold"])
+    with pytest.raises(ValueError, match="unknown hyperparameter"):
+        sample_hyperparameters(model, 4, names=["noise"])
