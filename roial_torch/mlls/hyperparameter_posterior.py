@@ -45,12 +45,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from linear_operator.utils.errors import NotPSDError
 from scipy.optimize import minimize
 from torch import Tensor
 
 from roial_torch.mlls.diagnostics import prior_entry
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
 from roial_torch.models.fully_bayesian import positive_hyperparameter
+from roial_torch.models.laplace import log_likelihood
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 from roial_torch.vocabulary import check_hyperparameters
 
@@ -63,6 +65,8 @@ __all__ = [
     "sample_hyperparameters",
 ]
 
+#: Failures of the Laplace solve at an extreme trial point: the density is taken as 0 there.
+_LINEAR_ALGEBRA_ERRORS = (torch.linalg.LinAlgError, NotPSDError)
 #: The hyperparameters sampled by default (the gauge fixes ``first_threshold`` and ``outputscale``).
 DEFAULT_NAMES: tuple[str, ...] = ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales")
 #: The inference methods of :func:`sample_hyperparameters`.
@@ -160,13 +164,26 @@ class LogHyperparameterPosterior:
                 p.copy_(c.inverse_transform(part.exp()).reshape(p.shape))
 
     def log_prob(self, theta: Tensor) -> float:
-        """:math:`\\log p(\\theta \\mid \\mathcal D)` up to a constant (``-inf`` where the MAP solve fails)."""
+        """:math:`\\log p(\\theta \\mid \\mathcal D)` up to a constant (``-inf`` where the MAP solve fails).
+
+        The value alone, from the solved Laplace state: :math:`\\log p(\\mathcal D \\mid \\hat f)
+        - \\tfrac12 \\hat v^\\top \\hat v - \\sum_i \\log C_{ii}` with ``C`` the state's factor of ``H``
+        (the evidence's formula at the MAP, without its differentiable Newton step).
+        """
         self._set(theta)
         self.evaluations += 1
+        model = self.model
         try:
             with torch.no_grad():
-                value = self._log_density(theta).item()
-        except (torch.linalg.LinAlgError, RuntimeError):
+                state = model.laplace_state()
+                evidence = (
+                    log_likelihood(state.f, model.feedback, model.ordinal_likelihood, model.preference_likelihood)
+                    - 0.5 * state.v.dot(state.v)
+                    - torch.log(torch.diagonal(state.C)).sum()
+                )
+                log_prior = sum(prior.log_prob(closure(module)).sum() for module, prior, closure in self._priors)
+                value = (evidence + log_prior + theta.sum()).item()
+        except _LINEAR_ALGEBRA_ERRORS:
             return -math.inf
         return value if math.isfinite(value) else -math.inf
 
@@ -195,7 +212,7 @@ class LogHyperparameterPosterior:
         def fun(x):
             try:
                 value, grad = self.log_prob_and_gradient(torch.as_tensor(x, dtype=dtype))
-            except (torch.linalg.LinAlgError, RuntimeError):
+            except _LINEAR_ALGEBRA_ERRORS:
                 return math.inf, np.zeros_like(x)
             return -value, -grad.numpy()
 

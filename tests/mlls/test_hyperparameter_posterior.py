@@ -28,7 +28,8 @@ def test_the_gradient_is_the_derivative_of_the_log_density():
     post = LogHyperparameterPosterior(_model())
     theta = post.current() + torch.linspace(-0.2, 0.2, post.dim, dtype=D)
     value, grad = post.log_prob_and_gradient(theta)
-    assert value == pytest.approx(post.log_prob(theta), abs=1e-9)
+    # the value from the solved state equals the evidence's one-Newton-step value to the solver's tolerance
+    assert value == pytest.approx(post.log_prob(theta), abs=1e-7)
     h = 1e-5
     for i in range(post.dim):
         e = torch.zeros_like(theta)
