@@ -25,12 +25,14 @@ def _model(n=12, seed=0):
 
 
 def test_the_gradient_is_the_derivative_of_the_log_density():
-    post = LogHyperparameterPosterior(_model())
+    model = _model()
+    model.newton_tolerance = 1e-12  # finite differences of the value need a tightly solved MAP
+    post = LogHyperparameterPosterior(model)
     theta = post.current() + torch.linspace(-0.2, 0.2, post.dim, dtype=D)
     value, grad = post.log_prob_and_gradient(theta)
     # the value from the solved state equals the evidence's one-Newton-step value to the solver's tolerance
     assert value == pytest.approx(post.log_prob(theta), abs=1e-7)
-    h = 1e-5
+    h = 1e-4
     for i in range(post.dim):
         e = torch.zeros_like(theta)
         e[i] = h
