@@ -51,7 +51,7 @@ from torch import Tensor
 
 from roial_torch.mlls.diagnostics import prior_entry
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
-from roial_torch.models.fully_bayesian import positive_hyperparameter
+from roial_torch.models.fully_bayesian import POSITIVE_HYPERPARAMETERS, positive_hyperparameter
 from roial_torch.models.laplace import log_likelihood
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 from roial_torch.vocabulary import check_hyperparameters
@@ -71,8 +71,6 @@ _LINEAR_ALGEBRA_ERRORS = (torch.linalg.LinAlgError, NotPSDError)
 DEFAULT_NAMES: tuple[str, ...] = ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales")
 #: The inference methods of :func:`sample_hyperparameters`.
 METHODS: tuple[str, ...] = ("laplace", "importance", "metropolis")
-#: Hyperparameters that can be sampled: the positive ones, taken in log space.
-_SAMPLEABLE = ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales", "utility_noise")
 
 
 @dataclass(frozen=True)
@@ -119,11 +117,11 @@ class LogHyperparameterPosterior:
 
     def __init__(self, model: OrdinalPreferenceGP, names: Sequence[str] = DEFAULT_NAMES) -> None:
         names = check_hyperparameters(names)
-        bad = [n for n in names if n not in _SAMPLEABLE]
+        bad = [n for n in names if n not in POSITIVE_HYPERPARAMETERS]
         if bad:
             raise ValueError(
-                f"cannot sample {bad[0]!r}: only the positive hyperparameters {list(_SAMPLEABLE)} are sampled "
-                "(the first threshold and the outputscale are fixed by the gauge)."
+                f"cannot sample {bad[0]!r}: only the positive hyperparameters {list(POSITIVE_HYPERPARAMETERS)} are "
+                "sampled (the first threshold and the outputscale are fixed by the gauge)."
             )
         self.model = model._copy()
         self.names = names

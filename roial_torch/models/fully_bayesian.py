@@ -40,11 +40,18 @@ from torch import Tensor
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 
 __all__ = [
+    "POSITIVE_HYPERPARAMETERS",
     "FullyBayesianOrdinalPreferenceGP",
     "load_hyperparameter_samples",
     "positive_hyperparameter",
     "set_hyperparameters",
 ]
+
+
+#: The positive hyperparameters (sampled in log space; the others are fixed by the gauge).
+POSITIVE_HYPERPARAMETERS: tuple[str, ...] = (
+    "ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales", "utility_noise",
+)
 
 
 def positive_hyperparameter(model: OrdinalPreferenceGP, name: str) -> tuple[torch.nn.Parameter, Any]:
@@ -89,9 +96,7 @@ def set_hyperparameters(model: OrdinalPreferenceGP, values: Mapping[str, Tensor]
 
 
 def _sample_values(samples: Any) -> dict[str, Tensor]:
-    values = getattr(samples, "values", samples)
-    if callable(values):  # a plain dict: its .values method
-        values = samples
+    values = samples if isinstance(samples, Mapping) else samples.values  # a HyperparameterSamples
     values = {name: torch.as_tensor(v) for name, v in values.items()}
     sizes = {v.shape[0] for v in values.values()}
     if not values or len(sizes) != 1 or any(v.dim() != 2 for v in values.values()):
