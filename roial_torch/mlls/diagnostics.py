@@ -20,7 +20,7 @@ from collections.abc import Iterable
 
 import torch
 
-from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
+from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP, hyperparameter_sites
 
 __all__ = [
     "HyperparameterWarning", "PRIOR_INTERVAL", "check_identifiable", "check_within_priors", "prior_entry", "prior_of",
@@ -38,18 +38,8 @@ def prior_entry(model: OrdinalPreferenceGP, name: str):
     """``(module, prior, closure)`` of the prior registered on a hyperparameter by its
     :data:`~roial_torch.vocabulary.HYPERPARAMETERS` name (``closure(module)`` is the value the
     prior is on, differentiable), or ``None`` when the module has no such prior."""
-    kernel = model.covar_module
-    base = getattr(kernel, "base_kernel", kernel)
-    where = {
-        "ordinal_noise": (model.ordinal_likelihood, "noise_prior"),
-        "threshold_gaps": (model.ordinal_likelihood, "threshold_gaps_prior"),
-        "first_threshold": (model.ordinal_likelihood, "first_threshold_prior"),
-        "preference_noise": (model.preference_likelihood, "noise_prior"),
-        "lengthscales": (base, "lengthscale_prior"),
-        "outputscale": (kernel, "outputscale_prior"),
-        "utility_noise": (model, "utility_noise_prior"),
-    }
-    module, prior_name = where[name]
+    site = hyperparameter_sites(model)[name]
+    module, prior_name = site.module, site.prior
     entry = getattr(module, "_priors", {}).get(prior_name)
     return None if entry is None else (module, entry[0], entry[1])
 

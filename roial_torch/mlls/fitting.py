@@ -52,8 +52,8 @@ from linear_operator.utils.errors import NotPSDError
 
 from roial_torch.mlls.diagnostics import check_identifiable, check_within_priors
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
-from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
-from roial_torch.vocabulary import HYPERPARAMETERS, check_hyperparameters
+from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP, hyperparameter_sites
+from roial_torch.vocabulary import check_hyperparameters
 
 __all__ = ["fit_hyperparameters", "hyperparameter_parameters", "hyperparameter_values"]
 
@@ -65,21 +65,9 @@ def hyperparameter_parameters(model: OrdinalPreferenceGP) -> dict[str, torch.nn.
     """The raw parameter of each hyperparameter the model has, by its name in
     :data:`~roial_torch.vocabulary.HYPERPARAMETERS` (a custom likelihood or kernel without
     one is left out)."""
-    ordinal, preference, kernel = model.ordinal_likelihood, model.preference_likelihood, model.covar_module
-    base = getattr(kernel, "base_kernel", kernel)
-    where = {
-        "ordinal_noise": (ordinal, "raw_noise"),
-        "threshold_gaps": (ordinal, "raw_threshold_gaps"),
-        "first_threshold": (ordinal, "raw_first_threshold"),
-        "preference_noise": (preference, "raw_noise"),
-        "lengthscales": (base, "raw_lengthscale"),
-        "outputscale": (kernel, "raw_outputscale"),
-        "utility_noise": (model, "raw_utility_noise"),
-    }
     out = {}
-    for name in HYPERPARAMETERS:
-        module, attr = where[name]
-        p = getattr(module, attr, None)
+    for name, site in hyperparameter_sites(model).items():
+        p = getattr(site.module, site.raw, None)
         if isinstance(p, torch.nn.Parameter):
             out[name] = p
     return out

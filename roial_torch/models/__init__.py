@@ -2,10 +2,15 @@
 
 from roial_torch.models.fully_bayesian import FullyBayesianOrdinalPreferenceGP, load_hyperparameter_samples
 from roial_torch.models.laplace import LaplaceConvergenceWarning
-from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP, default_covar_module
+from roial_torch.models.ordinal_preference_gp import (
+    HyperparameterSite,
+    OrdinalPreferenceGP,
+    default_covar_module,
+    hyperparameter_sites,
+)
 from roial_torch.models.setup import FeedbackUpdate, ModelSetup
 
 __all__ = [
-    "FeedbackUpdate", "FullyBayesianOrdinalPreferenceGP", "LaplaceConvergenceWarning", "ModelSetup",
-    "OrdinalPreferenceGP", "default_covar_module", "load_hyperparameter_samples",
+    "FeedbackUpdate", "FullyBayesianOrdinalPreferenceGP", "HyperparameterSite", "LaplaceConvergenceWarning",
+    "ModelSetup", "OrdinalPreferenceGP", "default_covar_module", "hyperparameter_sites", "load_hyperparameter_samples",
 ]

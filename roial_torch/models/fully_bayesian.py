@@ -37,7 +37,7 @@ from linear_operator import to_linear_operator
 from linear_operator.operators import DiagLinearOperator
 from torch import Tensor
 
-from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
+from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP, hyperparameter_sites
 
 __all__ = [
     "POSITIVE_HYPERPARAMETERS",
@@ -62,21 +62,13 @@ def positive_hyperparameter(model: OrdinalPreferenceGP, name: str) -> tuple[torc
     Raises:
         ValueError: For another name, or a model whose module lacks that hyperparameter.
     """
-    kernel = model.covar_module
-    base = getattr(kernel, "base_kernel", kernel)
-    where = {
-        "ordinal_noise": (model.ordinal_likelihood, "raw_noise"),
-        "threshold_gaps": (model.ordinal_likelihood, "raw_threshold_gaps"),
-        "preference_noise": (model.preference_likelihood, "raw_noise"),
-        "lengthscales": (base, "raw_lengthscale"),
-        "utility_noise": (model, "raw_utility_noise"),
-    }
-    if name not in where:
+    if name not in POSITIVE_HYPERPARAMETERS:
         raise ValueError(
-            f"{name!r} is not a positive hyperparameter of the model; choose from {list(where)} (the first "
-            "threshold and the outputscale are fixed by the gauge)."
+            f"{name!r} is not a positive hyperparameter of the model; choose from {list(POSITIVE_HYPERPARAMETERS)} "
+            "(the first threshold and the outputscale are fixed by the gauge)."
         )
-    module, raw = where[name]
+    site = hyperparameter_sites(model)[name]
+    module, raw = site.module, site.raw
     param = getattr(module, raw, None)
     constraint = getattr(module, f"{raw}_constraint", None)
     if not isinstance(param, torch.nn.Parameter) or constraint is None:

@@ -52,6 +52,40 @@ DEFAULT_OUTPUTSCALE = 1.0
 DEFAULT_UTILITY_NOISE = 1e-4
 
 
+@dataclass(frozen=True)
+class HyperparameterSite:
+    """Where a hyperparameter lives in a model: its module, raw parameter and prior.
+
+    Attributes:
+        module: The module holding it (a likelihood, the kernel, its base kernel or the model).
+        raw: The name of the raw parameter (``module.<raw>``, constrained by
+            ``module.<raw>_constraint``).
+        prior: The name under which its prior is registered (``module._priors[<prior>]``).
+    """
+
+    module: torch.nn.Module
+    raw: str
+    prior: str
+
+
+def hyperparameter_sites(model: OrdinalPreferenceGP) -> dict[str, HyperparameterSite]:
+    """The one map from each hyperparameter's name (:data:`~roial_torch.vocabulary.HYPERPARAMETERS`)
+    to where it lives in ``model``, in that order; the fit, the priors' diagnostics and the
+    fully Bayesian model all read it. A site's module may lack the parameter (a custom
+    likelihood or kernel): the callers check."""
+    ordinal, preference, kernel = model.ordinal_likelihood, model.preference_likelihood, model.covar_module
+    base = getattr(kernel, "base_kernel", kernel)
+    return {
+        "ordinal_noise": HyperparameterSite(ordinal, "raw_noise", "noise_prior"),
+        "threshold_gaps": HyperparameterSite(ordinal, "raw_threshold_gaps", "threshold_gaps_prior"),
+        "first_threshold": HyperparameterSite(ordinal, "raw_first_threshold", "first_threshold_prior"),
+        "preference_noise": HyperparameterSite(preference, "raw_noise", "noise_prior"),
+        "lengthscales": HyperparameterSite(base, "raw_lengthscale", "lengthscale_prior"),
+        "outputscale": HyperparameterSite(kernel, "raw_outputscale", "outputscale_prior"),
+        "utility_noise": HyperparameterSite(model, "raw_utility_noise", "utility_noise_prior"),
+    }
+
+
 def default_covar_module(dim: int, *, dtype: torch.dtype = torch.float64) -> ScaleKernel:
     r"""Squared-exponential kernel with ARD lengthscales, outputscale fixed at 1.
 

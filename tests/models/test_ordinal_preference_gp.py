@@ -735,3 +735,18 @@ def test_the_models_literal_defaults_are_the_librarys():
     kernel = model.covar_module
     assert kernel.base_kernel.lengthscale.reshape(-1).tolist() == pytest.approx([DEFAULT.lengthscales] * 2)
     assert kernel.outputscale.item() == pytest.approx(DEFAULT.outputscale)
+
+
+def test_hyperparameter_sites_name_every_hyperparameter_its_raw_parameter_and_its_prior():
+    from roial_torch.models import hyperparameter_sites
+    from roial_torch.vocabulary import HYPERPARAMETERS
+
+    model = OrdinalPreferenceGP(torch.rand(4, 2, dtype=D), [0, 1], [0, 3], [[1, 0]])
+    sites = hyperparameter_sites(model)
+    assert tuple(sites) == HYPERPARAMETERS
+    for name, site in sites.items():
+        assert isinstance(getattr(site.module, site.raw), torch.nn.Parameter), name
+        assert site.prior in site.module._priors, name
+    # the same parameter objects as the model's own attributes
+    assert sites["ordinal_noise"].module.raw_noise is model.ordinal_likelihood.raw_noise
+    assert sites["lengthscales"].module.raw_lengthscale is model.covar_module.base_kernel.raw_lengthscale
