@@ -42,7 +42,7 @@ from typing import Any
 from fastapi import APIRouter, Depends, FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.security import HTTPBearer
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -84,16 +84,33 @@ def _error(status: int, message: str, headers: dict[str, str] | None = None) -> 
 
 # ---------------------------------------------------------------------- guards
 class RequestGuard:
-    """ASGI middleware: the ``Host`` check of a loopback server and the body size limit.
+    """ASGI middleware: the ``Host`` check of a loopback server, the token and the body size limit.
 
-    The body is read here, up to ``max_body_bytes`` (a larger one is refused with 413 before
-    the application sees any of it), and handed to the application whole.
+    In that order, before any of the body is read: a request to ``/api`` without the server's
+    token is refused with 401 whatever its body (compared in constant time). The body is then
+    read here, up to ``max_body_bytes`` (a larger one is refused with 413 before the
+    application sees any of it), and handed to the application whole.
     """
 
-    def __init__(self, app: Any, *, max_body_bytes: int, allowed_hosts: Sequence[str] | None) -> None:
+    def __init__(self, app: Any, *, max_body_bytes: int, allowed_hosts: Sequence[str] | None,
+                 token: str | None = None) -> None:
         self.app = app
         self.max_body_bytes = max_body_bytes
         self.allowed_hosts = None if allowed_hosts is None else {h.lower() for h in allowed_hosts}
+        self.token = token
+
+    def _token_refusal(self, scope: dict[str, Any]) -> JSONResponse | None:
+        """The 401 reply to an ``/api`` request without the token, or ``None``."""
+        if self.token is None or not (scope.get("path", "") + "/").startswith("/api/"):
+            return None
+        header = next((v.decode("latin-1") for k, v in scope.get("headers", ()) if k == b"authorization"), "")
+        scheme, _, given = header.strip().partition(" ")
+        given = given.strip() if scheme.lower() == "bearer" else ""
+        if secrets.compare_digest(given.encode("utf-8"), self.token.encode("utf-8")):
+            return None
+        problem = "missing or wrong token" if given else "this server needs its token"
+        return _error(401, f"{problem}: send the header 'Authorization: Bearer TOKEN' with the token roial serve "
+                      "printed", headers={"WWW-Authenticate": "Bearer"})
 
     def _host_allowed(self, scope: dict[str, Any]) -> bool:
         if self.allowed_hosts is None:
@@ -109,6 +126,10 @@ class RequestGuard:
         if not self._host_allowed(scope):
             await _error(400, "this server answers on its loopback address only (Host: 127.0.0.1 or localhost)")(
                 scope, receive, send)
+            return
+        refusal = self._token_refusal(scope)
+        if refusal is not None:
+            await refusal(scope, receive, send)
             return
         length = next((v for k, v in scope.get("headers", ()) if k == b"content-length"), None)
         too_large = _error(413, f"the request body is larger than {self.max_body_bytes} bytes")
@@ -139,21 +160,8 @@ class RequestGuard:
         await self.app(scope, replay, send)
 
 
-class _Unauthorized(Exception):
-    """A request without the server's token (HTTP 401)."""
-
-
+#: Declares the bearer token in the OpenAPI schema; :class:`RequestGuard` checks it.
 _bearer = HTTPBearer(auto_error=False, description="The token printed by roial serve (needed when it has one).")
-
-
-def require_token(request: Request, credentials: HTTPAuthorizationCredentials | None = Depends(_bearer)) -> None:
-    """The token check of every ``/api`` route (nothing to check when the server has none)."""
-    expected: str | None = request.app.state.token
-    if expected is None:
-        return
-    given = "" if credentials is None else credentials.credentials
-    if not secrets.compare_digest(given.encode("utf-8"), expected.encode("utf-8")):
-        raise _Unauthorized("missing or wrong token" if given else "this server needs its token")
 
 
 # ---------------------------------------------------------------------- errors
@@ -196,11 +204,6 @@ def _add_error_handlers(app: FastAPI) -> None:
     async def conflict(request: Request, err: TrialConflictError) -> JSONResponse:
         return _error(409, str(err))
 
-    @app.exception_handler(_Unauthorized)
-    async def unauthorized(request: Request, err: _Unauthorized) -> JSONResponse:
-        return _error(401, f"{err}: send the header 'Authorization: Bearer TOKEN' with the token roial serve printed",
-                      headers={"WWW-Authenticate": "Bearer"})
-
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, err: StarletteHTTPException) -> JSONResponse:
         status, headers = err.status_code, getattr(err, "headers", None)
@@ -230,7 +233,7 @@ def _add_error_handlers(app: FastAPI) -> None:
 
 # ---------------------------------------------------------------------- routes
 def _api(service: StudyService) -> APIRouter:
-    api = APIRouter(prefix="/api", dependencies=[Depends(require_token)], responses={401: _ERRORS[401]})
+    api = APIRouter(prefix="/api", dependencies=[Depends(_bearer)], responses={401: _ERRORS[401]})
 
     @api.get("/status", response_model=Status, summary="Progress, phase, categories and parameters")
     async def status() -> dict[str, Any]:
@@ -300,7 +303,6 @@ def create_app(service: StudyService, *, token: str | None = None, allowed_hosts
         docs_url=None, redoc_url=None, openapi_url="/openapi.json",
     )
     app.state.service = service
-    app.state.token = token
     _add_error_handlers(app)
     app.include_router(_api(service))
 
@@ -313,5 +315,5 @@ def create_app(service: StudyService, *, token: str | None = None, allowed_hosts
         return FileResponse(STATIC / "docs.html", headers=_PAGE_HEADERS)
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
-    app.add_middleware(RequestGuard, max_body_bytes=max_body_bytes, allowed_hosts=allowed_hosts)
+    app.add_middleware(RequestGuard, max_body_bytes=max_body_bytes, allowed_hosts=allowed_hosts, token=token)
     return app

@@ -266,6 +266,12 @@ def test_every_api_route_needs_the_token(served):
     assert num_trials(served) == before
     http_reply = _raw(served, "GET", "/api/status")
     assert http_reply.status == 401 and http_reply.getheader("WWW-Authenticate") == "Bearer"
+    # the token is checked before the body is read: a bad or huge body without it is a 401 too
+    for body in (b"{not json", b"\xff\xfe", b"x" * (2 * 16384)):
+        http_reply = _raw(served, "POST", "/api/trials", body=body, headers={"Content-Type": "application/json"})
+        assert http_reply.status == 401, (body[:10], http_reply.status)
+        assert "token" in json.loads(http_reply.payload)["error"]
+    assert num_trials(served) == before
     from roial_torch.studies.client import StudyClient, StudyServerError
 
     assert StudyClient(served.url, token=TOKEN).status()["name"] == "exoskeleton gait preferences"
