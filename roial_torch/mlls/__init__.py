@@ -3,8 +3,9 @@
 from roial_torch.mlls.diagnostics import HyperparameterWarning
 from roial_torch.mlls.fitting import fit_hyperparameters, hyperparameter_parameters, hyperparameter_values
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
+from roial_torch.mlls.noise import NoiseReport, noise_quantities, noise_report
 
 __all__ = [
-    "HyperparameterWarning", "LaplaceMarginalLogLikelihood", "fit_hyperparameters", "hyperparameter_parameters",
-    "hyperparameter_values",
+    "HyperparameterWarning", "LaplaceMarginalLogLikelihood", "NoiseReport", "fit_hyperparameters",
+    "hyperparameter_parameters", "hyperparameter_values", "noise_quantities", "noise_report",
 ]
