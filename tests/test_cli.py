@@ -375,3 +375,30 @@ def test_ctrl_c_inside_a_command_import_is_held_until_the_import_is_done(tmp_pat
         assert _import_holding_interrupts("interrupted_import").DONE
     finally:
         signal.signal(signal.SIGINT, before)
+
+
+def test_status_noise_reports_the_participants_noise_from_the_stored_trials(tmp_path, capsys):
+    db = _init(tmp_path)
+    assert main(["status", str(db), "--noise"]) == 0
+    assert "Noise: cannot be estimated: no trials yet" in capsys.readouterr().out
+    with StudyStore.open(db) as store:
+        X = store.config.space.candidates()
+        for i, (j, label) in enumerate([(0, 0), (17, 2), (9, 1), (29, 2)]):
+            store.append_trial(X[j].tolist(), label=label, preference=None if i == 0 else "better")
+    capsys.readouterr()
+    assert main(["status", str(db), "--noise"]) == 0
+    out = capsys.readouterr().out
+    assert "Model after trial #4 (rebuilt from the trials):" in out
+    assert "Noise from 4 labels and 3 comparisons (laplace posterior, 64 samples" in out
+    rows = {m.group(1): [float(m.group(k)) for k in (2, 3, 4)]
+            for m in re.finditer(r"^  (\S+)\s+(\S+) \[\s*(\S+),\s*(\S+)\]  MAP", out, re.M)}
+    assert list(rows) == ["c_o", "c_p", "gap_1", "gap_1/c_o", "c_p/c_o"]  # 3 categories: one gap
+    for median, lower, upper in rows.values():
+        assert 0 < lower < median < upper
+    # the same numbers as noise_report on the loop rebuilt in Python
+    from roial_torch.mlls import noise_report
+    from roial_torch.studies.session import loop_from_store
+
+    with StudyStore.open(db, writable=False) as store:
+        report = noise_report(loop_from_store(store))
+    assert rows["c_p/c_o"] == pytest.approx(list(report.quantities["c_p/c_o"]), rel=1e-3)

@@ -100,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("study", metavar="STUDY.db", help="the study database (read only; a running study can be watched)")
     q.add_argument("--model", action="store_true",
                    help="rebuild the model from the trials instead of showing the summary roial run recorded")
+    q.add_argument("--noise", action="store_true",
+                   help="rebuild the model from the trials and report the participant's label and preference noise "
+                        "(c_o, c_p, gaps/c_o, c_p/c_o) with 90%% posterior intervals")
     q.set_defaults(func=_command("records", "cmd_status"))
 
     q = sub.add_parser("export", help="export a study's trials as CSV and/or JSON")

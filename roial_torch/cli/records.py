@@ -4,8 +4,10 @@ Both open the study read-only, through its stored configuration
 (:class:`~roial_torch.studies.StudyOutline`), so they answer in a fraction of a second. The
 model part of ``status`` (region of interest, predicted labels, validation table) is the
 summary that ``roial run`` records after each answer; only when it is missing or older than
-the last trial (trials recorded from Python, a run killed right after an answer), or with
-``--model``, is the model rebuilt from the trials, which imports torch.
+the last trial (trials recorded from Python, a run killed right after an answer), with
+``--model``, or with ``--noise``, is the model rebuilt from the trials, which imports torch.
+``--noise`` adds the participant's noise (:func:`~roial_torch.mlls.noise_report`: ``c_o``,
+``c_p``, the gaps and the ratios ``gap/c_o``, ``c_p/c_o`` with 90% posterior intervals).
 """
 
 from __future__ import annotations
@@ -33,14 +35,33 @@ def _first_line(text: str, width: int = 160) -> str:
     return line if len(line) <= width else line[: width - 3] + "..."
 
 
-def _rebuilt_summary(store: StudyStore) -> tuple[dict[str, Any], list[warnings.WarningMessage]]:
+def _rebuilt_summary(store: StudyStore) -> tuple[Any, dict[str, Any], list[warnings.WarningMessage]]:
+    """The loop rebuilt from the trials, its model summary and the warnings raised meanwhile."""
     configure_torch()
     from roial_torch.studies.session import loop_from_store, model_summary
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        summary = model_summary(loop_from_store(store), max_actions=MAX_ACTIONS)
-    return summary, list(caught)
+        loop = loop_from_store(store)
+        summary = model_summary(loop, max_actions=MAX_ACTIONS)
+    return loop, summary, list(caught)
+
+
+def _print_noise(loop: Any) -> None:
+    from roial_torch.mlls.noise import noise_report
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            report = noise_report(loop)
+        except ValueError as err:
+            print(f"Noise: cannot be estimated: {err}")
+            return
+    for line in report.lines():
+        print(line)
+    if caught:
+        print(f"  {len(caught)} warning(s) while estimating it; first: "
+              f"{caught[0].category.__name__}: {_first_line(str(caught[0].message))}")
 
 
 def _print_model(outline: StudyOutline, summary: dict[str, Any]) -> None:
@@ -79,8 +100,9 @@ def cmd_status(args: argparse.Namespace) -> int:
         if trials:
             recorded = store.events("model")
             summary = (recorded[-1]["data"] or {}) if recorded else {}
-            if args.model or summary.get("num_trials") != len(trials):
-                summary, caught = _rebuilt_summary(store)
+            loop = None
+            if args.model or args.noise or summary.get("num_trials") != len(trials):
+                loop, summary, caught = _rebuilt_summary(store)
                 print(f"Model after trial #{len(trials)} (rebuilt from the trials):")
                 if caught:
                     print(f"  {len(caught)} warning(s) while rebuilding it; first: "
@@ -88,6 +110,10 @@ def cmd_status(args: argparse.Namespace) -> int:
             else:
                 print(f"Model after trial #{len(trials)} (as recorded by roial run):")
             _print_model(o, summary)
+            if args.noise:
+                _print_noise(loop)
+        elif args.noise:
+            print("Noise: cannot be estimated: no trials yet")
         logged = store.events("warning")
         if logged:
             w = logged[-1]["data"] or {}
