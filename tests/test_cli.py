@@ -402,3 +402,25 @@ def test_status_noise_reports_the_participants_noise_from_the_stored_trials(tmp_
     with StudyStore.open(db, writable=False) as store:
         report = noise_report(loop_from_store(store))
     assert rows["c_p/c_o"] == pytest.approx(list(report.quantities["c_p/c_o"]), rel=1e-3)
+
+
+def test_plain_status_stays_torch_free_and_noise_rebuilds_the_model(tmp_path, capsys):
+    db = _init(tmp_path)
+    with StudyStore.open(db) as store:
+        from roial_torch.studies.session import StudySession
+
+        session = StudySession(store)
+        for label in (2, 0, 1):
+            trial = session.next_trial()
+            session.answer(label, "better" if trial.ask_preference else None)
+        session.flush()  # logs the model summary of trial 3, as roial run does before it asks again
+    code = f"import sys; from roial_torch.cli import main; main(['status', {str(db)!r}]); print('torch' in sys.modules)"
+    proc = subprocess.run([sys.executable, "-c", code], env=ENV, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "Model after trial #3 (as recorded by roial run):" in proc.stdout and "Noise" not in proc.stdout
+    assert proc.stdout.strip().splitlines()[-1] == "False"  # torch was not imported
+    capsys.readouterr()
+    assert main(["status", str(db), "--noise"]) == 0
+    out = capsys.readouterr().out
+    assert "Model after trial #3 (rebuilt from the trials):" in out
+    assert "Noise from 3 labels and 2 comparisons" in out and re.search(r"^  c_p/c_o\s+\S+ \[", out, re.M)
