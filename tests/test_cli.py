@@ -363,18 +363,19 @@ def test_ctrl_c_inside_a_command_import_is_held_until_the_import_is_done(tmp_pat
     )
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.delitem(sys.modules, "interrupted_import", raising=False)
-    before = signal.getsignal(signal.SIGINT)
-    with pytest.raises(KeyboardInterrupt):
-        _import_holding_interrupts("interrupted_import")
-    assert sys.modules["interrupted_import"].DONE  # the import ran to its end
-    assert signal.getsignal(signal.SIGINT) is before
-    # ignored interrupts stay ignored
-    monkeypatch.delitem(sys.modules, "interrupted_import")
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    inherited = signal.getsignal(signal.SIGINT)  # SIG_IGN when the suite runs as a background job
     try:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        with pytest.raises(KeyboardInterrupt):
+            _import_holding_interrupts("interrupted_import")
+        assert sys.modules["interrupted_import"].DONE  # the import ran to its end
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        # ignored interrupts stay ignored
+        monkeypatch.delitem(sys.modules, "interrupted_import")
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         assert _import_holding_interrupts("interrupted_import").DONE
     finally:
-        signal.signal(signal.SIGINT, before)
+        signal.signal(signal.SIGINT, inherited)
 
 
 def test_status_noise_reports_the_participants_noise_from_the_stored_trials(tmp_path, capsys):
