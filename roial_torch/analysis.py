@@ -23,6 +23,20 @@ then the GP conditional, exactly by Matheron's rule), so that the spread of the 
 says how sure the data make them. The labels of a sampled function are its categories under
 the model's thresholds.
 
+**Hyperparameter uncertainty.** A :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP`
+(or a loop whose model is one) is analysed as the mixture it is: the ``S`` function samples are
+split evenly over its ``K`` members (each member's exact Matheron sample), and each sampled
+function's labels use *its* member's thresholds. With ``hyperparameters="posterior"`` (or an
+integer ``K``) the importance functions build that mixture themselves from a plain model or
+loop: ``K`` (default 8) Laplace samples of
+:func:`~roial_torch.mlls.hyperparameter_posterior.sample_hyperparameters` (c_o, the gaps, c_p
+and the ARD lengthscales; b_1 and the outputscale stay fixed by the gauge), so that a parameter
+the data show to be irrelevant gets a long lengthscale in the samples instead of the prior's
+roughness. The point value (``Importance.value``) is that of the mixture's mean function; for
+labels, the mixture's mean function under the members' mean thresholds (the members share the
+gauge, b_1 and the outputscale, so their thresholds are in one unit; with ``K = 1`` this is
+exactly the single model's rule).
+
 Example:
     >>> imp = permutation_importance(loop, num_samples=64)
     >>> dict(zip(imp.names, imp.value.tolist())), imp.samples.std(0)
@@ -38,12 +52,18 @@ import torch
 from torch import Tensor
 
 from roial_torch.likelihoods.ordinal import noiseless_labels
+from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters
+from roial_torch.models.fully_bayesian import FullyBayesianOrdinalPreferenceGP, load_hyperparameter_samples
+from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 from roial_torch.spaces import ActionSpace, GridSpace
 
-__all__ = ["Importance", "permutation_importance", "posterior_samples", "sobol_indices"]
+__all__ = ["Importance", "permutation_importance", "posterior_samples", "sobol_indices", "with_hyperparameters"]
 
 #: Largest joint set sampled by a dense Cholesky factorisation in :func:`posterior_samples`.
 MAX_DENSE_SAMPLES = 4096
+
+#: Hyperparameter samples drawn by ``hyperparameters="posterior"``.
+DEFAULT_HYPERPARAMETER_SAMPLES = 8
 
 
 @dataclass(frozen=True)
@@ -101,18 +121,78 @@ def _setup(source, space: ActionSpace | None):
         model, space = source.model, source.space if space is None else space
         if model is None:
             raise ValueError("the loop has no data yet: nothing to analyse.")
-        return model, space, lambda X: space.normalize(X).to(model.datapoints), model.ordinal_likelihood.thresholds
+        return model, space, lambda X: space.normalize(X).to(model.datapoints), _thresholds(model)
     if hasattr(source, "posterior"):
         if space is None:
             raise ValueError("a model needs the space whose actions to analyse (space=...).")
-        lik = getattr(source, "ordinal_likelihood", None)
-        thresholds = None if lik is None else lik.thresholds
         data = getattr(source, "datapoints", None)
         ref = data if data is not None else torch.zeros(1, dtype=torch.float64)
-        return source, space, lambda X: space.normalize(X).to(ref), thresholds
+        return source, space, lambda X: space.normalize(X).to(ref), _thresholds(source)
     raise TypeError(
         f"cannot analyse a {type(source).__name__}: give a ROIAL loop, a model with posterior, or a simulated user."
     )
+
+
+def _thresholds(model) -> Tensor | None:
+    """The model's ``r - 1`` thresholds, ``K x (r - 1)`` for a fully Bayesian model (one row per
+    member), or ``None`` without an ordinal likelihood."""
+    if isinstance(model, FullyBayesianOrdinalPreferenceGP):
+        return torch.stack([m.ordinal_likelihood.thresholds.detach() for m in model.models])
+    lik = getattr(model, "ordinal_likelihood", None)
+    return None if lik is None else lik.thresholds.detach()
+
+
+def _member_counts(num_members: int, num_samples: int) -> list[int]:
+    """``num_samples`` split evenly over ``num_members`` (the first ones take the remainder)."""
+    return [num_samples // num_members + (k < num_samples % num_members) for k in range(num_members)]
+
+
+def _sample_thresholds(thresholds: Tensor | None, num_samples: int) -> Tensor | None:
+    """Each sample's thresholds: ``S x (r - 1)`` rows of its member's (a fully Bayesian model's
+    ``K x (r - 1)``, in :func:`posterior_samples`' order), or the one ``r - 1`` row unchanged."""
+    if thresholds is None or thresholds.dim() == 1:
+        return thresholds
+    counts = torch.tensor(_member_counts(thresholds.shape[0], num_samples), device=thresholds.device)
+    return thresholds.repeat_interleave(counts, dim=0)
+
+
+def _point_thresholds(thresholds: Tensor | None) -> Tensor | None:
+    """The thresholds of the point value: the members' mean for a fully Bayesian model."""
+    if thresholds is None or thresholds.dim() == 1:
+        return thresholds
+    return thresholds.mean(0)
+
+
+def with_hyperparameters(model, hyperparameters: str | int = "fixed", *, seed: int = 0):
+    """The model whose posterior the analyses integrate (see the module docstring).
+
+    Args:
+        model: A model (a fully Bayesian one, or a simulated user's truth, is returned as it is).
+        hyperparameters: ``"fixed"`` (the model as it is), ``"posterior"`` (a
+            :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP` of
+            :data:`DEFAULT_HYPERPARAMETER_SAMPLES` Laplace samples of the hyperparameter
+            posterior), or an integer ``K >= 1`` (that many samples).
+        seed: Seed of the hyperparameter samples.
+
+    Raises:
+        ValueError: For another value of ``hyperparameters``, or ``"posterior"`` for a model
+            that is not an :class:`~roial_torch.models.OrdinalPreferenceGP`.
+    """
+    if isinstance(hyperparameters, bool) or not (
+        hyperparameters in ("fixed", "posterior") or (isinstance(hyperparameters, int) and hyperparameters >= 1)
+    ):
+        raise ValueError(
+            f"hyperparameters must be 'fixed', 'posterior' or an integer K >= 1, got {hyperparameters!r}."
+        )
+    if hyperparameters == "fixed" or isinstance(model, (FullyBayesianOrdinalPreferenceGP, _Truth)):
+        return model
+    if not isinstance(model, OrdinalPreferenceGP):
+        raise ValueError(
+            f"hyperparameters={hyperparameters!r} samples an OrdinalPreferenceGP's hyperparameter posterior; "
+            f"a {type(model).__name__} has none (use hyperparameters='fixed')."
+        )
+    K = DEFAULT_HYPERPARAMETER_SAMPLES if hyperparameters == "posterior" else int(hyperparameters)
+    return load_hyperparameter_samples(model, sample_hyperparameters(model, K, generator=int(seed)))
 
 
 def _mean(model, U: Tensor) -> Tensor:
@@ -134,13 +214,19 @@ def posterior_samples(
     :math:`\varepsilon \sim N(0, \sigma_u^2 I)`, and return
     :math:`f_0(X) + k(X, X_n) K^{-1} (f_n - f_0(X_n) - \varepsilon)`, whose mean and covariance
     are exactly the Laplace posterior's. The prior draw is a dense joint sample
-    (``N + n <=`` :data:`MAX_DENSE_SAMPLES`). Other BoTorch models: ``model.posterior(X).rsample``
-    (seeded from ``generator``).
+    (``N + n <=`` :data:`MAX_DENSE_SAMPLES`). For a
+    :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP` of ``K`` members, the samples
+    of the mixture: member ``k``'s exact samples, ``S // K`` each (the first ``S mod K``
+    members one more), in the members' order. Other BoTorch models:
+    ``model.posterior(X).rsample`` (seeded from ``generator``).
     """
     X = torch.as_tensor(X)
     S = int(num_samples)
     if isinstance(model, _Truth):  # no uncertainty: every sample is the truth
         return model.predict(X)[0].expand(S, -1).clone()
+    if isinstance(model, FullyBayesianOrdinalPreferenceGP):
+        counts = _member_counts(model.num_mcmc_samples, S)
+        return torch.cat([posterior_samples(m, X, c, generator=generator) for m, c in zip(model.models, counts)])
     if not hasattr(model, "laplace_state"):
         seed = int(torch.randint(0, 2**62, (1,), generator=generator)) if generator is not None else None
         with torch.no_grad(), torch.random.fork_rng():
@@ -175,9 +261,14 @@ def posterior_samples(
 
 
 def _labels(f: Tensor, thresholds: Tensor | None) -> Tensor:
+    """Noiseless labels of ``... x N`` utilities under ``r - 1`` thresholds, or of ``S x N``
+    sampled utilities under each sample's own ``S x (r - 1)`` thresholds."""
     if thresholds is None:
         raise ValueError("permutation importance needs the model's ordinal thresholds (an ordinal_likelihood).")
-    return noiseless_labels(f, thresholds)
+    if thresholds.dim() == 1:
+        return noiseless_labels(f, thresholds)
+    b = thresholds.to(f).unsqueeze(-2)  # S x 1 x (r - 1)
+    return (f.detach().unsqueeze(-1) >= b).sum(-1)  # the number of b_j <= f, as noiseless_labels
 
 
 def _actions(space: ActionSpace, max_actions: int, generator: torch.Generator) -> Tensor:
@@ -197,6 +288,7 @@ def permutation_importance(
     num_samples: int = 0,
     max_actions: int | None = None,
     thresholds: Tensor | None = None,
+    hyperparameters: str | int = "fixed",
     seed: int = 0,
 ) -> Importance:
     r"""Permutation importance of each parameter for the predicted labels (module docstring).
@@ -212,13 +304,20 @@ def permutation_importance(
         max_actions: Actions used (a seeded subset of a larger finite space; random points of a box).
             Default 1,024, or with ``num_samples`` the most that one joint posterior sample over
             the actions and their permutations allows (:data:`MAX_DENSE_SAMPLES` points in all).
-        thresholds: The label boundaries (default: the model's ordinal thresholds).
-        seed: Seed of the subset, the permutations and the samples.
+        thresholds: The label boundaries, the same for every sample (default: the model's
+            ordinal thresholds; each member's own for a fully Bayesian model).
+        hyperparameters: ``"fixed"``, ``"posterior"`` or an integer ``K``: whether the value
+            and the samples integrate the hyperparameter posterior (:func:`with_hyperparameters`;
+            a fully Bayesian model always does).
+        seed: Seed of the subset, the permutations and the samples (and of the hyperparameter samples).
 
     Returns:
         An :class:`Importance` (the mean absolute label change, in categories).
     """
     model, space, to_model, model_thresholds = _setup(source, space)
+    mixture = with_hyperparameters(model, hyperparameters, seed=seed)
+    if mixture is not model:
+        model, model_thresholds = mixture, _thresholds(mixture)
     thresholds = model_thresholds if thresholds is None else torch.as_tensor(thresholds, dtype=torch.float64)
     g = torch.Generator().manual_seed(int(seed))
     if max_actions is None:
@@ -238,18 +337,19 @@ def permutation_importance(
     allX = torch.cat([X, *Xp])  # N (1 + d P)
     U = to_model(allX)
 
-    def importance(f: Tensor) -> Tensor:  # f: ... x N(1 + dP) -> ... x d
-        y = _labels(f, thresholds)
+    def importance(f: Tensor, b: Tensor | None) -> Tensor:  # f: ... x N(1 + dP) -> ... x d
+        y = _labels(f, b)
         base = y[..., :N]
         rest = y[..., N:].reshape(*y.shape[:-1], d, num_permutations, N)
         return (rest - base.unsqueeze(-2).unsqueeze(-2)).abs().double().mean((-1, -2))
 
-    value = importance(_mean(model, U))
+    value = importance(_mean(model, U), _point_thresholds(thresholds))
     samples = torch.zeros(0, d, dtype=torch.float64)
     if num_samples > 0:
         # one joint sample over the actions and all their permutations (posterior_samples
         # refuses sets beyond MAX_DENSE_SAMPLES: lower max_actions or num_permutations)
-        samples = importance(posterior_samples(model, U, num_samples, generator=g))
+        f = posterior_samples(model, U, num_samples, generator=g)
+        samples = importance(f, _sample_thresholds(thresholds, num_samples))
     return Importance(tuple(space.names), value, samples)
 
 
@@ -267,12 +367,26 @@ def _grid_sobol(values: Tensor, shape: tuple[int, ...]) -> tuple[Tensor, Tensor]
     return torch.stack(first, -1), torch.stack(total, -1)
 
 
+def _design(space: ActionSpace, num_points: int, generator: torch.Generator) -> Tensor:
+    """``num_points`` independent uniform draws of every parameter: over a grid's axis values,
+    or over the bounding box of another space."""
+    if isinstance(space, GridSpace):
+        cols = []
+        for j in range(space.dim):
+            v = space.values(j).to(torch.float64)
+            cols.append(v[torch.randint(v.numel(), (num_points,), generator=generator)])
+        return torch.stack(cols, -1)
+    lo, hi = space.bounds.to(torch.float64)
+    return lo + (hi - lo) * torch.rand(num_points, space.dim, generator=generator, dtype=torch.float64)
+
+
 def sobol_indices(
     source,
     space: ActionSpace | None = None,
     *,
     num_samples: int = 0,
-    num_points: int = 4096,
+    num_points: int | None = None,
+    hyperparameters: str | int = "fixed",
     seed: int = 0,
 ) -> Importance:
     r"""First-order and total Sobol indices of the posterior utility (module docstring).
@@ -282,15 +396,27 @@ def sobol_indices(
             :class:`~roial_torch.simulation.SimulatedUser` (its true utility).
         space: The action space (default: the loop's or the user's).
         num_samples: Posterior function samples for the uncertainty (0: none).
-        num_points: Monte Carlo base points (``A`` and ``B`` of the Saltelli design) off a grid.
-        seed: Seed of the Monte Carlo design and the samples.
+        num_points: Monte Carlo base points (``A`` and ``B`` of the Saltelli design) off a grid,
+            or on a grid whose joint sample would exceed :data:`MAX_DENSE_SAMPLES` points.
+            Default 4,096, or with ``num_samples`` the most that one joint posterior sample
+            over the ``(2 + d)`` design sets allows (:data:`MAX_DENSE_SAMPLES` points in all).
+        hyperparameters: ``"fixed"``, ``"posterior"`` or an integer ``K``: whether the value
+            and the samples integrate the hyperparameter posterior (:func:`with_hyperparameters`;
+            a fully Bayesian model always does).
+        seed: Seed of the Monte Carlo design and the samples (and of the hyperparameter samples).
 
     Returns:
         An :class:`Importance` with ``value`` the first-order and ``total`` the total indices.
     """
     model, space, to_model, _ = _setup(source, space)
+    model = with_hyperparameters(model, hyperparameters, seed=seed)
     g = torch.Generator().manual_seed(int(seed))
-    if isinstance(space, GridSpace):
+    n = getattr(model, "num_datapoints", 0)
+    d = space.dim
+    joint_limit = MAX_DENSE_SAMPLES - n
+    if num_points is None:
+        num_points = 4096 if num_samples == 0 else max(1, joint_limit // (2 + d))
+    if isinstance(space, GridSpace) and (num_samples == 0 or space.candidates().shape[0] <= joint_limit):
         X = space.candidates().to(torch.float64)
         shape = tuple(space.values(j).numel() for j in range(space.dim))
         U = to_model(X)
@@ -299,11 +425,9 @@ def sobol_indices(
         if num_samples > 0:
             fs, ts = _grid_sobol(posterior_samples(model, U, num_samples, generator=g), shape)
         return Importance(tuple(space.names), first, fs, total, ts)
-    # Saltelli design on the bounding box: A, B and A with column j from B.
-    lo, hi = space.bounds.to(torch.float64)
-    d = space.dim
-    A = lo + (hi - lo) * torch.rand(num_points, d, generator=g, dtype=torch.float64)
-    B = lo + (hi - lo) * torch.rand(num_points, d, generator=g, dtype=torch.float64)
+    # Saltelli design: A, B and A with column j from B; independent uniforms over a grid's
+    # axis values, or over the bounding box of another space.
+    A, B = _design(space, num_points, g), _design(space, num_points, g)
     ABs = []
     for j in range(d):
         C = A.clone()

@@ -8,12 +8,20 @@ import pytest
 import torch
 from botorch.models.deterministic import GenericDeterministicModel
 
-from roial_torch.analysis import permutation_importance, posterior_samples, sobol_indices
+from roial_torch.analysis import (
+    DEFAULT_HYPERPARAMETER_SAMPLES,
+    permutation_importance,
+    posterior_samples,
+    sobol_indices,
+    with_hyperparameters,
+)
+from roial_torch.likelihoods.ordinal import noiseless_labels
 from roial_torch.loop import ROIAL, RefitPolicy
-from roial_torch.models import OrdinalPreferenceGP
+from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters
+from roial_torch.models import OrdinalPreferenceGP, load_hyperparameter_samples
 from roial_torch.simulation import SimulatedUser
 from roial_torch.simulation.landscapes import Landscape
-from roial_torch.spaces import BoxSpace, Parameter, unit_grid
+from roial_torch.spaces import BoxSpace, FiniteSpace, Parameter, unit_grid
 
 D = torch.float64
 
@@ -137,3 +145,118 @@ class FirstParameterOnly4(Landscape):
 
     def forward(self, X):
         return torch.sin(2 * math.pi * X[..., 0])
+
+
+def _small_model(seed=0, n=10, d=2):
+    g = torch.Generator().manual_seed(seed)
+    X = torch.rand(n, d, generator=g, dtype=D)
+    labels = torch.randint(0, 5, (n - 2,), generator=g)
+    return OrdinalPreferenceGP(X, ordinal_indices=torch.arange(n - 2), ordinal_labels=labels,
+                               comparisons=[[1, 0], [3, 2], [n - 1, n - 3]])
+
+
+def _members(model, **values):
+    """A fully Bayesian model of ``model`` with one member per row of the given hyperparameters."""
+    return load_hyperparameter_samples(model, {k: torch.as_tensor(v, dtype=D) for k, v in values.items()})
+
+
+def test_one_member_fully_bayesian_analyses_equal_the_single_models_exactly():
+    model = _small_model()
+    fb = _members(model, ordinal_noise=[[model.ordinal_likelihood.noise.item()]])
+    space = unit_grid(2, 6)
+    for kw in ({}, {"num_permutations": 2}):
+        a = permutation_importance(model, space, num_samples=6, seed=3, **kw)
+        b = permutation_importance(fb, space, num_samples=6, seed=3, **kw)
+        assert torch.equal(a.value, b.value) and torch.equal(a.samples, b.samples)
+    a, b = sobol_indices(model, space, num_samples=5, seed=1), sobol_indices(fb, space, num_samples=5, seed=1)
+    assert torch.equal(a.value, b.value) and torch.equal(a.total_samples, b.total_samples)
+
+
+def test_fully_bayesian_samples_have_the_mixtures_mean_and_covariance():
+    model = _small_model(1)
+    fb = _members(model, lengthscales=[[0.1, 0.3], [0.6, 0.2], [0.3, 1.5]], ordinal_noise=[[0.05], [0.1], [0.3]])
+    T = torch.rand(4, 2, generator=torch.Generator().manual_seed(5), dtype=D)
+    S = 30_000
+    f = posterior_samples(fb, T, S, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        means, variances = [], []
+        for m in fb.models:
+            p = m.posterior(T.unsqueeze(0)).distribution
+            means.append(p.mean[0])
+            variances.append(p.covariance_matrix[0])
+    mu = torch.stack(means).mean(0)
+    cov = sum(c + torch.outer(m, m) for c, m in zip(variances, means)) / len(means) - torch.outer(mu, mu)
+    # Monte Carlo tolerance: 5 standard errors, estimated from the samples themselves
+    se_mean = f.std(0) / S**0.5
+    assert bool(((f.mean(0) - mu).abs() <= 5 * se_mean).all())
+    c = f - f.mean(0)
+    prods = c.unsqueeze(-1) * c.unsqueeze(-2)
+    se_cov = prods.std(0) / S**0.5
+    assert bool(((prods.mean(0) - cov).abs() <= 5 * se_cov + 1e-12).all())
+    # the mixture differs from each member: the test could tell them apart
+    assert all(float((cov - v).abs().max()) > 10 * float(se_cov.max()) for v in variances)
+
+
+def test_each_sample_is_labelled_with_its_own_members_thresholds():
+    model = _small_model(2)
+    fb = _members(model, threshold_gaps=[[0.01, 0.01, 0.01], [0.3, 0.6, 0.9]])
+    space = unit_grid(2, 5)
+    S, P = 6, 2
+    imp = permutation_importance(fb, space, num_samples=S, num_permutations=P, seed=4)
+    # independent computation: the same design and draws, each member's labels by its thresholds
+    g = torch.Generator().manual_seed(4)
+    X = space.candidates().to(D)
+    N = X.shape[0]
+    perms = [[torch.randperm(N, generator=g) for _ in range(P)] for _ in range(2)]
+    blocks = [X]
+    for j in range(2):
+        for p in perms[j]:
+            Y = X.clone()
+            Y[:, j] = X[p, j]
+            blocks.append(Y)
+    f = posterior_samples(fb, space.normalize(torch.cat(blocks)).to(D), S, generator=g)
+    expected, wrong = [], []
+    for s in range(S):
+        for b, out in ((fb.models[s // 3].ordinal_likelihood.thresholds, expected),
+                       (fb.models[0].ordinal_likelihood.thresholds, wrong)):
+            y = noiseless_labels(f[s], b)
+            rest = y[N:].reshape(2, P, N)
+            out.append((rest - y[:N]).abs().double().mean((-1, -2)))
+    torch.testing.assert_close(imp.samples, torch.stack(expected), atol=0, rtol=0)
+    assert not torch.equal(imp.samples, torch.stack(wrong))
+    # the point value: the mixture's mean under the members' mean thresholds
+    with torch.no_grad():
+        mean = fb.predict(space.normalize(torch.cat(blocks)).to(D))[0]
+    b = torch.stack([m.ordinal_likelihood.thresholds for m in fb.models]).mean(0)
+    y = noiseless_labels(mean, b)
+    torch.testing.assert_close(imp.value, (y[N:].reshape(2, P, N) - y[:N]).abs().double().mean((-1, -2)))
+
+
+def test_hyperparameters_posterior_analyses_the_mixture_of_laplace_samples():
+    model = _small_model(3)
+    space = unit_grid(2, 5)
+    fb = load_hyperparameter_samples(model, sample_hyperparameters(model, 2, generator=7))
+    a = sobol_indices(model, space, num_samples=4, hyperparameters=2, seed=7)
+    b = sobol_indices(fb, space, num_samples=4, seed=7)
+    assert torch.equal(a.value, b.value) and torch.equal(a.samples, b.samples)
+    assert with_hyperparameters(model, "posterior").num_mcmc_samples == DEFAULT_HYPERPARAMETER_SAMPLES
+    assert with_hyperparameters(model, "fixed") is model and with_hyperparameters(fb, 3) is fb
+    with pytest.raises(ValueError, match="'fixed', 'posterior' or an integer"):
+        permutation_importance(model, space, hyperparameters="map")
+    with pytest.raises(ValueError, match="has none"):
+        sobol_indices(_deterministic(_additive), unit_grid(3, 3), hyperparameters="posterior")
+
+
+def test_sobol_samples_on_a_large_finite_space_fit_one_joint_sample():
+    g = torch.Generator().manual_seed(0)
+    space = FiniteSpace(torch.rand(5000, 3, generator=g, dtype=D), names=["a", "b", "c"])
+    model = _small_model(4, d=3)
+    sob = sobol_indices(model, space, num_samples=32, hyperparameters="fixed")
+    assert sob.samples.shape == sob.total_samples.shape == (32, 3)
+    assert bool(torch.isfinite(sob.samples).all() and torch.isfinite(sob.total_samples).all())
+    # a grid beyond one joint sample: the Monte Carlo design over its axis values
+    big = unit_grid(3, 17)
+    mc = sobol_indices(_deterministic(_additive), big, num_points=40_000, seed=1)
+    exact = sobol_indices(_deterministic(_additive), big)
+    assert sobol_indices(model, big, num_samples=4, hyperparameters="fixed").samples.shape == (4, 3)
+    torch.testing.assert_close(mc.total, exact.total, atol=0.03, rtol=0)
