@@ -32,7 +32,10 @@ loop: ``K`` (default 8) Laplace samples of
 :func:`~roial_torch.mlls.hyperparameter_posterior.sample_hyperparameters` (c_o, the gaps, c_p
 and the ARD lengthscales; b_1 and the outputscale stay fixed by the gauge), so that a parameter
 the data show to be irrelevant gets a long lengthscale in the samples instead of the prior's
-roughness. The point value (``Importance.value``) is that of the mixture's mean function; for
+roughness. This is the default: measured on simulated participants
+(docs/hyperparameter-posterior.md), it lifts the coverage of the 90% intervals from 0.22 to
+0.68, at about ten times the cost (about 12 s instead of 1.3 s a call on a 12^3 grid after 40
+trials). The point value (``Importance.value``) is that of the mixture's mean function; for
 labels, the mixture's mean function under the members' mean thresholds (the members share the
 gauge, b_1 and the outputscale, so their thresholds are in one unit; with ``K = 1`` this is
 exactly the single model's rule).
@@ -163,20 +166,21 @@ def _point_thresholds(thresholds: Tensor | None) -> Tensor | None:
     return thresholds.mean(0)
 
 
-def with_hyperparameters(model, hyperparameters: str | int = "fixed", *, seed: int = 0):
+def with_hyperparameters(model, hyperparameters: str | int = "posterior", *, seed: int = 0):
     """The model whose posterior the analyses integrate (see the module docstring).
 
     Args:
-        model: A model (a fully Bayesian one, or a simulated user's truth, is returned as it is).
-        hyperparameters: ``"fixed"`` (the model as it is), ``"posterior"`` (a
+        model: A model. Only an :class:`~roial_torch.models.OrdinalPreferenceGP` has a
+            hyperparameter posterior here; any other (a fully Bayesian model, a simulated
+            user's truth, another BoTorch model) is returned as it is.
+        hyperparameters: ``"posterior"`` (a
             :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP` of
             :data:`DEFAULT_HYPERPARAMETER_SAMPLES` Laplace samples of the hyperparameter
-            posterior), or an integer ``K >= 1`` (that many samples).
+            posterior), an integer ``K >= 1`` (that many samples) or ``"fixed"`` (the model as it is).
         seed: Seed of the hyperparameter samples.
 
     Raises:
-        ValueError: For another value of ``hyperparameters``, or ``"posterior"`` for a model
-            that is not an :class:`~roial_torch.models.OrdinalPreferenceGP`.
+        ValueError: For another value of ``hyperparameters``.
     """
     if isinstance(hyperparameters, bool) or not (
         hyperparameters in ("fixed", "posterior") or (isinstance(hyperparameters, int) and hyperparameters >= 1)
@@ -184,13 +188,8 @@ def with_hyperparameters(model, hyperparameters: str | int = "fixed", *, seed: i
         raise ValueError(
             f"hyperparameters must be 'fixed', 'posterior' or an integer K >= 1, got {hyperparameters!r}."
         )
-    if hyperparameters == "fixed" or isinstance(model, (FullyBayesianOrdinalPreferenceGP, _Truth)):
+    if hyperparameters == "fixed" or not isinstance(model, OrdinalPreferenceGP):
         return model
-    if not isinstance(model, OrdinalPreferenceGP):
-        raise ValueError(
-            f"hyperparameters={hyperparameters!r} samples an OrdinalPreferenceGP's hyperparameter posterior; "
-            f"a {type(model).__name__} has none (use hyperparameters='fixed')."
-        )
     K = DEFAULT_HYPERPARAMETER_SAMPLES if hyperparameters == "posterior" else int(hyperparameters)
     return load_hyperparameter_samples(model, sample_hyperparameters(model, K, generator=int(seed)))
 
@@ -288,7 +287,7 @@ def permutation_importance(
     num_samples: int = 0,
     max_actions: int | None = None,
     thresholds: Tensor | None = None,
-    hyperparameters: str | int = "fixed",
+    hyperparameters: str | int = "posterior",
     seed: int = 0,
 ) -> Importance:
     r"""Permutation importance of each parameter for the predicted labels (module docstring).
@@ -306,9 +305,12 @@ def permutation_importance(
             the actions and their permutations allows (:data:`MAX_DENSE_SAMPLES` points in all).
         thresholds: The label boundaries, the same for every sample (default: the model's
             ordinal thresholds; each member's own for a fully Bayesian model).
-        hyperparameters: ``"fixed"``, ``"posterior"`` or an integer ``K``: whether the value
-            and the samples integrate the hyperparameter posterior (:func:`with_hyperparameters`;
-            a fully Bayesian model always does).
+        hyperparameters: ``"posterior"`` (default), an integer ``K`` or ``"fixed"``: whether
+            the value and the samples integrate the hyperparameter posterior
+            (:func:`with_hyperparameters`; a fully Bayesian model always does). The default's
+            90% intervals contain the truth about three times as often as ``"fixed"``'s, at
+            about ten times the cost (docs/hyperparameter-posterior.md, "Calibration of the
+            importance intervals").
         seed: Seed of the subset, the permutations and the samples (and of the hyperparameter samples).
 
     Returns:
@@ -386,7 +388,7 @@ def sobol_indices(
     *,
     num_samples: int = 0,
     num_points: int | None = None,
-    hyperparameters: str | int = "fixed",
+    hyperparameters: str | int = "posterior",
     seed: int = 0,
 ) -> Importance:
     r"""First-order and total Sobol indices of the posterior utility (module docstring).
@@ -400,9 +402,12 @@ def sobol_indices(
             or on a grid whose joint sample would exceed :data:`MAX_DENSE_SAMPLES` points.
             Default 4,096, or with ``num_samples`` the most that one joint posterior sample
             over the ``(2 + d)`` design sets allows (:data:`MAX_DENSE_SAMPLES` points in all).
-        hyperparameters: ``"fixed"``, ``"posterior"`` or an integer ``K``: whether the value
-            and the samples integrate the hyperparameter posterior (:func:`with_hyperparameters`;
-            a fully Bayesian model always does).
+        hyperparameters: ``"posterior"`` (default), an integer ``K`` or ``"fixed"``: whether
+            the value and the samples integrate the hyperparameter posterior
+            (:func:`with_hyperparameters`; a fully Bayesian model always does). The default's
+            90% intervals contain the truth about three times as often as ``"fixed"``'s, at
+            about ten times the cost (docs/hyperparameter-posterior.md, "Calibration of the
+            importance intervals").
         seed: Seed of the Monte Carlo design and the samples (and of the hyperparameter samples).
 
     Returns:

@@ -165,10 +165,11 @@ def test_one_member_fully_bayesian_analyses_equal_the_single_models_exactly():
     fb = _members(model, ordinal_noise=[[model.ordinal_likelihood.noise.item()]])
     space = unit_grid(2, 6)
     for kw in ({}, {"num_permutations": 2}):
-        a = permutation_importance(model, space, num_samples=6, seed=3, **kw)
+        a = permutation_importance(model, space, num_samples=6, seed=3, hyperparameters="fixed", **kw)
         b = permutation_importance(fb, space, num_samples=6, seed=3, **kw)
         assert torch.equal(a.value, b.value) and torch.equal(a.samples, b.samples)
-    a, b = sobol_indices(model, space, num_samples=5, seed=1), sobol_indices(fb, space, num_samples=5, seed=1)
+    a = sobol_indices(model, space, num_samples=5, seed=1, hyperparameters="fixed")
+    b = sobol_indices(fb, space, num_samples=5, seed=1)
     assert torch.equal(a.value, b.value) and torch.equal(a.total_samples, b.total_samples)
 
 
@@ -243,8 +244,8 @@ def test_hyperparameters_posterior_analyses_the_mixture_of_laplace_samples():
     assert with_hyperparameters(model, "fixed") is model and with_hyperparameters(fb, 3) is fb
     with pytest.raises(ValueError, match="'fixed', 'posterior' or an integer"):
         permutation_importance(model, space, hyperparameters="map")
-    with pytest.raises(ValueError, match="has none"):
-        sobol_indices(_deterministic(_additive), unit_grid(3, 3), hyperparameters="posterior")
+    other = _deterministic(_additive)  # no hyperparameter posterior: analysed as it is
+    assert with_hyperparameters(other, "posterior") is other
 
 
 def test_sobol_samples_on_a_large_finite_space_fit_one_joint_sample():
