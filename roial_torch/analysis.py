@@ -166,6 +166,13 @@ def _point_thresholds(thresholds: Tensor | None) -> Tensor | None:
     return thresholds.mean(0)
 
 
+def _default_hyperparameters(hyperparameters: str | int | None, num_samples: int) -> str | int:
+    """``hyperparameters``, or for ``None`` the default: the posterior when samples are drawn."""
+    if hyperparameters is not None:
+        return hyperparameters
+    return "posterior" if num_samples > 0 else "fixed"
+
+
 def with_hyperparameters(model, hyperparameters: str | int = "posterior", *, seed: int = 0):
     """The model whose posterior the analyses integrate (see the module docstring).
 
@@ -287,7 +294,7 @@ def permutation_importance(
     num_samples: int = 0,
     max_actions: int | None = None,
     thresholds: Tensor | None = None,
-    hyperparameters: str | int = "posterior",
+    hyperparameters: str | int | None = None,
     seed: int = 0,
 ) -> Importance:
     r"""Permutation importance of each parameter for the predicted labels (module docstring).
@@ -305,19 +312,20 @@ def permutation_importance(
             the actions and their permutations allows (:data:`MAX_DENSE_SAMPLES` points in all).
         thresholds: The label boundaries, the same for every sample (default: the model's
             ordinal thresholds; each member's own for a fully Bayesian model).
-        hyperparameters: ``"posterior"`` (default), an integer ``K`` or ``"fixed"``: whether
-            the value and the samples integrate the hyperparameter posterior
-            (:func:`with_hyperparameters`; a fully Bayesian model always does). The default's
-            90% intervals contain the truth about three times as often as ``"fixed"``'s, at
-            about ten times the cost (docs/hyperparameter-posterior.md, "Calibration of the
-            importance intervals").
+        hyperparameters: ``"posterior"``, an integer ``K`` or ``"fixed"``: whether the value
+            and the samples integrate the hyperparameter posterior
+            (:func:`with_hyperparameters`; a fully Bayesian model always does). Default
+            (``None``): ``"posterior"`` when ``num_samples > 0``, whose 90% intervals contain
+            the truth about three times as often as ``"fixed"``'s at about ten times the cost
+            (docs/hyperparameter-posterior.md, "Calibration of the importance intervals");
+            ``"fixed"`` without samples, so that a point value costs what it did.
         seed: Seed of the subset, the permutations and the samples (and of the hyperparameter samples).
 
     Returns:
         An :class:`Importance` (the mean absolute label change, in categories).
     """
     model, space, to_model, model_thresholds = _setup(source, space)
-    mixture = with_hyperparameters(model, hyperparameters, seed=seed)
+    mixture = with_hyperparameters(model, _default_hyperparameters(hyperparameters, num_samples), seed=seed)
     if mixture is not model:
         model, model_thresholds = mixture, _thresholds(mixture)
     thresholds = model_thresholds if thresholds is None else torch.as_tensor(thresholds, dtype=torch.float64)
@@ -388,7 +396,7 @@ def sobol_indices(
     *,
     num_samples: int = 0,
     num_points: int | None = None,
-    hyperparameters: str | int = "posterior",
+    hyperparameters: str | int | None = None,
     seed: int = 0,
 ) -> Importance:
     r"""First-order and total Sobol indices of the posterior utility (module docstring).
@@ -402,19 +410,20 @@ def sobol_indices(
             or on a grid whose joint sample would exceed :data:`MAX_DENSE_SAMPLES` points.
             Default 4,096, or with ``num_samples`` the most that one joint posterior sample
             over the ``(2 + d)`` design sets allows (:data:`MAX_DENSE_SAMPLES` points in all).
-        hyperparameters: ``"posterior"`` (default), an integer ``K`` or ``"fixed"``: whether
-            the value and the samples integrate the hyperparameter posterior
-            (:func:`with_hyperparameters`; a fully Bayesian model always does). The default's
-            90% intervals contain the truth about three times as often as ``"fixed"``'s, at
-            about ten times the cost (docs/hyperparameter-posterior.md, "Calibration of the
-            importance intervals").
+        hyperparameters: ``"posterior"``, an integer ``K`` or ``"fixed"``: whether the value
+            and the samples integrate the hyperparameter posterior
+            (:func:`with_hyperparameters`; a fully Bayesian model always does). Default
+            (``None``): ``"posterior"`` when ``num_samples > 0``, whose 90% intervals contain
+            the truth about three times as often as ``"fixed"``'s at about ten times the cost
+            (docs/hyperparameter-posterior.md, "Calibration of the importance intervals");
+            ``"fixed"`` without samples, so that a point value costs what it did.
         seed: Seed of the Monte Carlo design and the samples (and of the hyperparameter samples).
 
     Returns:
         An :class:`Importance` with ``value`` the first-order and ``total`` the total indices.
     """
     model, space, to_model, _ = _setup(source, space)
-    model = with_hyperparameters(model, hyperparameters, seed=seed)
+    model = with_hyperparameters(model, _default_hyperparameters(hyperparameters, num_samples), seed=seed)
     g = torch.Generator().manual_seed(int(seed))
     n = getattr(model, "num_datapoints", 0)
     d = space.dim

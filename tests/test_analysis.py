@@ -261,3 +261,18 @@ def test_sobol_samples_on_a_large_finite_space_fit_one_joint_sample():
     exact = sobol_indices(_deterministic(_additive), big)
     assert sobol_indices(model, big, num_samples=4, hyperparameters="fixed").samples.shape == (4, 3)
     torch.testing.assert_close(mc.total, exact.total, atol=0.03, rtol=0)
+
+
+
+def test_the_default_integrates_the_hyperparameters_only_when_samples_are_drawn():
+    model = _small_model(3)
+    space = unit_grid(2, 5)
+    # no samples: the point value of the model as it is (no hyperparameter sampling)
+    for analyse in (permutation_importance, sobol_indices):
+        assert torch.equal(analyse(model, space, seed=2).value,
+                           analyse(model, space, seed=2, hyperparameters="fixed").value)
+    # samples: the mixture of the default number of hyperparameter samples
+    a = sobol_indices(model, space, num_samples=4, seed=7)
+    b = sobol_indices(model, space, num_samples=4, seed=7, hyperparameters="posterior")
+    c = sobol_indices(model, space, num_samples=4, seed=7, hyperparameters="fixed")
+    assert torch.equal(a.samples, b.samples) and not torch.equal(a.samples, c.samples)
