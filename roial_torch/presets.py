@@ -62,7 +62,20 @@ from typing import Any, Literal
 from roial_torch.checks import SettingError, check_integer, check_number, is_integer, is_number
 from roial_torch.vocabulary import ACQUISITION_NAMES, LinkName, check_hyperparameters, check_link
 
-__all__ = ["DEFAULT", "PAPER_EXOSKELETON", "PAPER_SIMULATION", "PRESETS", "Preset", "RefitPolicy", "get_preset"]
+__all__ = [
+    "DEFAULT",
+    "HYPERPARAMETER_MODES",
+    "HYPERPARAMETER_POLICIES",
+    "HyperparameterPolicy",
+    "PAPER_EXOSKELETON",
+    "PAPER_SIMULATION",
+    "PRESETS",
+    "Preset",
+    "QUERY_MODES",
+    "RefitPolicy",
+    "get_hyperparameter_policy",
+    "get_preset",
+]
 
 
 @dataclass(frozen=True)
@@ -138,6 +151,208 @@ class RefitPolicy:
         return cls(**data)
 
 
+#: How a :class:`HyperparameterPolicy` sets the hyperparameters of what the user sees.
+HYPERPARAMETER_MODES: tuple[str, ...] = ("fixed", "map", "posterior")
+#: Which model chooses the actions: the fixed one (the preset's values) or the learned one.
+QUERY_MODES: tuple[str, ...] = ("fixed", "learned")
+#: What a learned policy fits when ``learn`` is not given: the noises and the threshold gaps
+#: (the gauge fixes ``b_1`` and the outputscale; the lengthscales stay at the preset's values).
+DEFAULT_LEARNED: tuple[str, ...] = ("ordinal_noise", "threshold_gaps", "preference_noise")
+#: The hyperparameters a model marks learnable (``requires_grad``) when it is built
+#: (:mod:`roial_torch.mlls.fitting`).
+MODEL_LEARNABLE: tuple[str, ...] = ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales")
+_POSTERIOR_METHODS = ("laplace", "importance", "metropolis")
+
+
+@dataclass(frozen=True)
+class HyperparameterPolicy:
+    r"""Which hyperparameters the loop learns, how, how often, and for what: a plain value (no torch).
+
+    The loop (:class:`~roial_torch.loop.ROIAL`) keeps two models on the same answers:
+
+    - the **query model**, which chooses the actions: the preset's fixed hyperparameters
+      (``queries="fixed"``) or the learned ones (``queries="learned"``);
+    - the **prediction model**, which is what the user sees (``loop.model``, predicted labels
+      and their probabilities, the region of interest shown, validation, analyses, plots,
+      exports): the fixed model (``mode="fixed"``), the fixed model with a MAP fit of the
+      ``learn`` hyperparameters (``mode="map"``), or the equal-weight mixture of ``num_samples``
+      models, one per posterior sample of them (``mode="posterior"``, a
+      :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP`).
+
+    A learned value is refreshed after every ``every``-th training trial from ``start_after`` on,
+    from the data of the trials up to that point, started from the preset's values (so it is a
+    function of those trials alone, and a replay or a resumed study reproduces it). Between
+    refreshes the prediction model takes new answers with the values of the last refresh. A
+    refresh never runs inside :meth:`~roial_torch.loop.ROIAL.observe`: it runs when the
+    learned model is next needed (a suggestion that uses it, a prediction), so an answer is
+    recorded and acknowledged first.
+
+    Args:
+        mode: ``"fixed"``, ``"map"`` or ``"posterior"`` (:data:`HYPERPARAMETER_MODES`).
+        queries: ``"fixed"`` (default) or ``"learned"`` (:data:`QUERY_MODES`); ``"learned"``
+            needs ``mode="map"`` (the acquisitions take one model).
+        learn: Names from :data:`~roial_torch.vocabulary.HYPERPARAMETERS` to learn (for
+            ``"posterior"``, to sample); default :data:`DEFAULT_LEARNED`.
+        every: Refresh after every ``every``-th training trial.
+        start_after: No refresh before this many training trials (the fixed values until then).
+        num_samples: ``K``, posterior samples (``mode="posterior"``).
+        method: The posterior's inference, ``"laplace"``, ``"importance"`` or ``"metropolis"``
+            (:func:`~roial_torch.mlls.sample_hyperparameters`).
+        fit_options: Other keyword arguments of the MAP fit
+            (:func:`~roial_torch.mlls.fit_hyperparameters`, e.g. ``{"max_attempts": 3}``).
+
+    Raises:
+        SettingError: naming the field.
+
+    Example:
+        >>> ROIAL(space, hyperparameters="posterior")
+        >>> ROIAL(space, hyperparameters=HyperparameterPolicy(mode="map", every=10, learn=("ordinal_noise",)))
+    """
+
+    mode: str = "fixed"
+    queries: str = "fixed"
+    learn: Sequence[str] | None = None
+    every: int = 5
+    start_after: int = 10
+    num_samples: int = 8
+    method: str = "laplace"
+    fit_options: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.mode not in HYPERPARAMETER_MODES:
+            raise SettingError("hyperparameters mode", f"must be one of {list(HYPERPARAMETER_MODES)}, got {self.mode!r}")
+        if self.queries not in QUERY_MODES:
+            raise SettingError("hyperparameters queries", f"must be one of {list(QUERY_MODES)}, got {self.queries!r}")
+        if self.queries == "learned" and self.mode != "map":
+            raise SettingError(
+                "hyperparameters queries",
+                f"'learned' queries need mode 'map' (the acquisitions take one model), got mode {self.mode!r}",
+            )
+        check_integer(self.every, "hyperparameters every", minimum=1)
+        check_integer(self.start_after, "hyperparameters start_after", minimum=0)
+        check_integer(self.num_samples, "hyperparameters num_samples", minimum=1)
+        if self.method not in _POSTERIOR_METHODS:
+            raise SettingError("hyperparameters method", f"must be one of {list(_POSTERIOR_METHODS)}, got {self.method!r}")
+        if self.learn is not None:
+            if isinstance(self.learn, (str, bytes)) or not isinstance(self.learn, Sequence):
+                raise SettingError("hyperparameters learn", f"must be a list of hyperparameter names, got {self.learn!r}")
+            object.__setattr__(self, "learn", check_hyperparameters(self.learn, "hyperparameters learn"))
+        if not isinstance(self.fit_options, Mapping) or "learn" in self.fit_options:
+            raise SettingError("hyperparameters fit_options",
+                               f"must be a mapping of keyword arguments (not learn), got {self.fit_options!r}")
+        object.__setattr__(self, "fit_options", dict(self.fit_options))
+
+    def __hash__(self) -> int:
+        return hash(json.dumps(self.to_dict(), sort_keys=True, default=repr))
+
+    @property
+    def learns(self) -> bool:
+        """Whether any hyperparameter is learned (``mode`` is not ``"fixed"``)."""
+        return self.mode != "fixed"
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The hyperparameters learned (``learn``, or :data:`DEFAULT_LEARNED`)."""
+        return tuple(self.learn) if self.learn is not None else DEFAULT_LEARNED
+
+    def due(self, num_training_trials: int) -> bool:
+        """Whether a refresh follows the ``num_training_trials``-th training trial."""
+        n = num_training_trials
+        return self.learns and n >= max(1, self.start_after) and n % self.every == 0
+
+    def last_due(self, num_training_trials: int) -> int | None:
+        """The training-trial count of the last refresh at or before ``num_training_trials``
+        (``None``: none yet, the fixed values hold)."""
+        if not self.learns:
+            return None
+        n = num_training_trials - num_training_trials % self.every
+        return n if n >= max(1, self.start_after) else None
+
+    @property
+    def name(self) -> str:
+        """The policy's name when it is one of :data:`HYPERPARAMETER_POLICIES`, else ``"custom"``."""
+        for key, value in HYPERPARAMETER_POLICIES.items():
+            if value == self:
+                return key
+        return "custom"
+
+    def to_dict(self) -> dict[str, Any]:
+        """The policy as a JSON-serialisable dict (:meth:`from_dict` reads it back)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["learn"] = None if self.learn is None else list(self.learn)
+        out["fit_options"] = dict(self.fit_options)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> HyperparameterPolicy:
+        """A policy from :meth:`to_dict` output (every key optional).
+
+        Raises:
+            SettingError: naming an unknown key or a bad value.
+        """
+        if not isinstance(data, Mapping):
+            raise SettingError("hyperparameters", f"must be a policy name or a table of its fields, got {data!r}")
+        allowed = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(data) - set(allowed))
+        if unknown:
+            raise SettingError("hyperparameters", f"has unknown key(s) {unknown}; allowed: {allowed}")
+        return cls(**data)
+
+    @classmethod
+    def from_refit(cls, refit: RefitPolicy) -> HyperparameterPolicy:
+        """The policy that runs a :class:`RefitPolicy`: MAP fits that the queries use.
+
+        A refit policy's ``learn=None`` (the model's own ``requires_grad`` flags) becomes the
+        model's default learnable set, :data:`MODEL_LEARNABLE`.
+        """
+        return cls(mode="map", queries="learned", every=refit.every, start_after=refit.start_after,
+                   learn=MODEL_LEARNABLE if refit.learn is None else refit.learn, fit_options=refit.fit_options)
+
+
+#: The named policies (``ROIAL(space, hyperparameters=NAME)``): the fixed values; fixed queries
+#: with MAP-fitted predictions; fixed queries with posterior-mixture predictions. The measurements
+#: behind them are in ``docs/learning.md``.
+HYPERPARAMETER_POLICIES: Mapping[str, HyperparameterPolicy] = {
+    "fixed": HyperparameterPolicy(mode="fixed"),
+    "map": HyperparameterPolicy(mode="map"),
+    "posterior": HyperparameterPolicy(mode="posterior"),
+    "map-queries": HyperparameterPolicy(mode="map", queries="learned"),
+}
+
+
+def get_hyperparameter_policy(value: Any) -> HyperparameterPolicy:
+    """A :class:`HyperparameterPolicy` from a name (:data:`HYPERPARAMETER_POLICIES`), a
+    mapping of its fields, a :class:`RefitPolicy` (:meth:`HyperparameterPolicy.from_refit`) or
+    a policy; ``None`` is ``"fixed"``.
+
+    Raises:
+        SettingError: for an unknown name or a bad value, listing the names.
+    """
+    if value is None:
+        return HYPERPARAMETER_POLICIES["fixed"]
+    if isinstance(value, HyperparameterPolicy):
+        return value
+    if isinstance(value, RefitPolicy):
+        return HyperparameterPolicy.from_refit(value)
+    if isinstance(value, str):
+        if value not in HYPERPARAMETER_POLICIES:
+            raise SettingError(
+                "hyperparameters", f"must be one of {list(HYPERPARAMETER_POLICIES)} or a table of a policy's fields, "
+                                   f"got {value!r}"
+            )
+        return HYPERPARAMETER_POLICIES[value]
+    if isinstance(value, Mapping):
+        if "name" in value:
+            base = get_hyperparameter_policy(value["name"])
+            rest = {k: v for k, v in value.items() if k != "name"}
+            return HyperparameterPolicy.from_dict({**base.to_dict(), **rest})
+        return HyperparameterPolicy.from_dict(value)
+    raise SettingError(
+        "hyperparameters", f"must be a policy name ({list(HYPERPARAMETER_POLICIES)}), a table of a policy's fields "
+                           f"or a HyperparameterPolicy, got {value!r}"
+    )
+
+
 @dataclass(frozen=True)
 class Preset:
     """Model, region-of-interest, candidate and loop-policy settings under one name.
@@ -169,8 +384,12 @@ class Preset:
         acquisition: The acquisition :class:`~roial_torch.loop.ROIAL` maximises unless told
             otherwise: a built-in name (:data:`~roial_torch.vocabulary.ACQUISITION_NAMES`) or
             ``"package.module:attr"``.
-        refit: The loop's default refit policy (:class:`RefitPolicy`, or a mapping of its
-            fields; ``None``: never refit).
+        refit: A :class:`RefitPolicy` (or a mapping of its fields; ``None``: none), read as
+            :meth:`HyperparameterPolicy.from_refit`; kept so that older study and sweep files
+            keep their meaning. Not together with a learning ``hyperparameters``.
+        hyperparameters: The loop's :class:`HyperparameterPolicy`: a name from
+            :data:`HYPERPARAMETER_POLICIES` (``"fixed"``, ``"map"``, ``"posterior"``), a mapping of
+            its fields, or a policy (:func:`get_hyperparameter_policy`).
 
     Raises:
         SettingError: a ``ValueError`` naming the setting and what it must be.
@@ -192,6 +411,7 @@ class Preset:
     description: str = ""
     acquisition: str = "roial"
     refit: RefitPolicy | None = None
+    hyperparameters: HyperparameterPolicy | str = "fixed"
 
     def __post_init__(self) -> None:
         def setf(name: str, value: Any) -> None:
@@ -229,6 +449,14 @@ class Preset:
             setf("refit", RefitPolicy.from_dict(self.refit))
         elif self.refit is not None and not isinstance(self.refit, RefitPolicy):
             raise SettingError("refit", f"must be a RefitPolicy, its fields as a mapping, or None, got {self.refit!r}")
+        if isinstance(self.hyperparameters, RefitPolicy):
+            raise SettingError("hyperparameters", "takes a HyperparameterPolicy; a RefitPolicy goes to refit=")
+        setf("hyperparameters", get_hyperparameter_policy(self.hyperparameters))
+        if self.refit is not None and self.hyperparameters.learns:
+            raise SettingError(
+                "hyperparameters", f"give a refit policy or a learning hyperparameter policy, not both "
+                                   f"(refit={self.refit!r}, hyperparameters={self.hyperparameters.name!r})"
+            )
         if self.categories is not None:
             cats = tuple((str(n), str(d)) for n, d in self.categories)
             if len(cats) != len(b) + 1:
@@ -238,6 +466,12 @@ class Preset:
             setf("categories", cats)
         check_integer(self.training_trials, "training_trials", minimum=1, optional=True)
         check_integer(self.validation_trials, "validation_trials", minimum=0)
+
+    @property
+    def policy(self) -> HyperparameterPolicy:
+        """The hyperparameter policy in force: ``hyperparameters``, or the ``refit`` policy's
+        (:meth:`HyperparameterPolicy.from_refit`)."""
+        return HyperparameterPolicy.from_refit(self.refit) if self.refit is not None else self.hyperparameters
 
     @property
     def num_categories(self) -> int:
@@ -270,6 +504,8 @@ class Preset:
         if self.categories is not None:
             out["categories"] = [list(c) for c in self.categories]
         out["refit"] = None if self.refit is None else self.refit.to_dict()
+        name = self.hyperparameters.name
+        out["hyperparameters"] = name if name != "custom" else self.hyperparameters.to_dict()
         return out
 
 

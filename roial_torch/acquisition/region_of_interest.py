@@ -90,9 +90,9 @@ def check_roi_lambda(roi_lambda, name: str = "roi_lambda") -> float:
 def _boundary(model: Model, threshold: float | None) -> Tensor:
     r"""``threshold`` (a finite float) or the model's first threshold :math:`b_1`, as a 0-dim
     tensor in the model's dtype and device."""
-    ref = model.ordinal_likelihood.thresholds
+    ref = model.first_threshold if getattr(model, "_is_fully_bayesian", False) else model.ordinal_likelihood.thresholds[0]
     if threshold is None:
-        return ref[0]
+        return ref
     return torch.tensor(threshold, dtype=ref.dtype, device=ref.device)
 
 

@@ -12,7 +12,14 @@ with ``trial_index`` the answer is checked against the pending suggestion, as Ax
   ``acquisition`` maximised over the region of interest, then the validation phase when
   ``training_trials`` is set); any BoTorch acquisition can drive it
   (:mod:`roial_torch.acquisition.factory`);
-- **when to refit** the hyperparameters is a :class:`~roial_torch.presets.RefitPolicy` (run by :mod:`roial_torch.loop.refit`);
+- **what is learned of the participant** is a :class:`~roial_torch.presets.HyperparameterPolicy`
+  (``hyperparameters="fixed" | "map" | "posterior"`` or a policy value; run by
+  :mod:`roial_torch.loop.learning`): the loop keeps a *query model* that chooses the actions
+  (fixed hyperparameters unless the policy's ``queries="learned"``) and gives the user the
+  *prediction model* (:attr:`ROIAL.model`: learned hyperparameters, MAP or a posterior
+  mixture). Refreshes run when a learned model is next needed, never inside :meth:`ROIAL.observe`;
+  a :class:`~roial_torch.presets.RefitPolicy` (``refit=``) is the policy of MAP fits used by the
+  queries;
 - the **answers** go to a :class:`~roial_torch.loop.history.TrialHistory` and update the
   model warm-started (``condition_on_feedback``); labels and preferences are parsed by the
   library's one parser (:mod:`roial_torch.vocabulary`).
@@ -44,7 +51,6 @@ Example:
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
 from typing import Any, Literal
@@ -55,6 +61,7 @@ from torch import Tensor
 from roial_torch.acquisition.region_of_interest import region_of_interest
 from roial_torch.checks import is_integer
 from roial_torch.loop.history import ModelSetup, TrialHistory
+from roial_torch.loop.learning import HyperparameterLearner
 from roial_torch.loop.refit import RefitPolicy
 from roial_torch.loop.refit import refit as run_refit
 from roial_torch.loop.strategy import GenerationContext, GenerationStrategy, ValidationStep, roial_strategy
@@ -99,9 +106,10 @@ class ROIAL:
         acquisition_options: Keyword arguments for an acquisition class.
         strategy: A :class:`~roial_torch.loop.strategy.GenerationStrategy` (or its list of
             steps) instead of the default :func:`~roial_torch.loop.strategy.roial_strategy`.
-        refit: When and which hyperparameters to refit: a
-            :class:`~roial_torch.loop.RefitPolicy`, ``None`` (never) or ``"preset"`` (the
-            default: the preset's :attr:`~roial_torch.presets.Preset.refit`).
+        refit: A :class:`~roial_torch.loop.RefitPolicy` (MAP refits that the queries use, read
+            as :meth:`HyperparameterPolicy.from_refit <roial_torch.presets.HyperparameterPolicy.from_refit>`),
+            ``None`` (nothing learned, unless ``hyperparameters=`` says otherwise) or ``"preset"``
+            (the default: the preset's).
         preset: Settings by name or :class:`~roial_torch.presets.Preset` (default
             ``"roial"``, :data:`~roial_torch.presets.DEFAULT`).
         seed: Seed of every random choice (an integer).
@@ -115,7 +123,9 @@ class ROIAL:
             ``ordinal_noise``, ``preference_noise``, ``link``, ``lengthscales`` (one number: a
             fraction of every range; one per parameter: user units), ``outputscale``,
             ``utility_noise``, ``roi_lambda`` (``None``: no ROI), ``subset_size`` (``"all"``
-            or ``M``), ``training_trials``, ``validation_trials``.
+            or ``M``), ``training_trials``, ``validation_trials``, ``hyperparameters`` (a
+            :class:`~roial_torch.presets.HyperparameterPolicy` or its name: ``"fixed"``,
+            ``"map"``, ``"posterior"``; default the preset's).
     """
 
     def __init__(
@@ -148,14 +158,25 @@ class ROIAL:
         if category_names is not None:
             names = check_category_names(category_names)
             settings["categories"] = tuple((n, "") for n in names)
-        self.settings: Preset = get_preset(preset).replace(**settings)
+        base = get_preset(preset)
+        if isinstance(refit, RefitPolicy):
+            if settings.get("hyperparameters") not in (None, "fixed"):
+                raise TypeError("give refit= or hyperparameters=, not both (a RefitPolicy is a hyperparameter policy).")
+            settings.update(refit=refit, hyperparameters="fixed")
+        elif refit is None:
+            settings["refit"] = None
+            settings.setdefault("hyperparameters", "fixed")
+        elif not (isinstance(refit, str) and refit == "preset"):
+            raise TypeError(f"refit must be a RefitPolicy, None (never) or 'preset', got {refit!r}.")
+        elif "hyperparameters" in settings and base.refit is not None:
+            settings["refit"] = None  # the policy given replaces the preset's refit policy
+        self.settings: Preset = base.replace(**settings)
         if not is_integer(seed):
             raise TypeError(f"seed must be an integer, got {seed!r}.")
-        if isinstance(refit, str) and refit == "preset":
-            refit = self.settings.refit
-        elif refit is not None and not isinstance(refit, RefitPolicy):
-            raise TypeError(f"refit must be a RefitPolicy, None (never) or 'preset', got {refit!r}.")
-        self.space, self.seed, self.refit_policy = space, seed, refit
+        self.space, self.seed, self.refit_policy = space, seed, self.settings.refit
+        self.policy = self.settings.policy
+        self._learner = HyperparameterLearner(self.policy, seed)
+        self._manual_refits: list[dict[str, Any]] = []
         self.feedback = check_feedback(feedback)
         self._setup = ModelSetup.from_settings(
             self.settings, space, ordinal=ordinal_likelihood, preference=preference_likelihood, kernel=covar_module
@@ -179,7 +200,6 @@ class ROIAL:
         self._history = TrialHistory(space)
         self._cache: dict = {}
         self._suggested: Suggestion | None = None
-        self.refits: list[dict[str, Any]] = []
 
     @classmethod
     def from_config(cls, config: Any, **overrides: Any) -> ROIAL:
@@ -207,8 +227,42 @@ class ROIAL:
     # ------------------------------------------------------------------ state
     @property
     def model(self):
-        """The current :class:`~roial_torch.models.OrdinalPreferenceGP` (``None`` before any trial)."""
+        """The model the user sees (``None`` before any trial): the query model with the policy's
+        learned hyperparameters: an :class:`~roial_torch.models.OrdinalPreferenceGP` (``"fixed"``,
+        ``"map"``) or a :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP`
+        (``"posterior"``). Computes a due refresh first."""
+        return self._learner.prediction_model(self.query_model)
+
+    @property
+    def query_model(self):
+        """The :class:`~roial_torch.models.OrdinalPreferenceGP` that chooses the actions (the
+        preset's hyperparameters unless the policy's queries are learned)."""
+        if self._learner.refresh_query_model(self._model):
+            self._cache.clear()
         return self._model
+
+    @property
+    def refits(self) -> list[dict[str, Any]]:
+        """The refits of the query model (a :class:`~roial_torch.presets.RefitPolicy`'s, and
+        :meth:`refit`'s): ``after_trial`` (index of the last trial used) and ``values`` or
+        ``failed``. Computes a due one first."""
+        _ = self.query_model
+        entries = [
+            {"after_trial": e["trial_index"], **{k: e[k] for k in ("values", "failed") if k in e}}
+            for e in self._learner.refreshes if self.policy.queries == "learned"
+        ]
+        return sorted(entries + self._manual_refits, key=lambda e: e["after_trial"])
+
+    def hyperparameter_report(self) -> dict[str, Any]:
+        """The policy, its cost so far (``seconds`` of refreshes), and the hyperparameters in force
+        for the queries (``query``) and for what the user sees (``last``: the last refresh's
+        values; ``None`` while the fixed values hold). JSON-serialisable."""
+        from roial_torch.mlls.fitting import hyperparameter_values
+
+        model = self.query_model
+        out = self._learner.report()
+        out["query"] = None if model is None else hyperparameter_values(model)
+        return out
 
     @property
     def trials(self) -> list[Trial]:
@@ -247,9 +301,15 @@ class ROIAL:
 
     @property
     def thresholds(self) -> Tensor:
-        """The model's current thresholds (after any refit)."""
-        lik = self._model.ordinal_likelihood if self._model is not None else self._setup.ordinal_likelihood
-        return lik.thresholds.detach().clone()
+        """The thresholds of the model the user sees (after any refresh; for a posterior
+        mixture, the members' mean)."""
+        model = self.model
+        if model is None:
+            return self._setup.ordinal_likelihood.thresholds.detach().clone()
+        members = getattr(model, "models", None)
+        if members is not None:
+            return torch.stack([m.ordinal_likelihood.thresholds.detach() for m in members]).mean(0)
+        return model.ordinal_likelihood.thresholds.detach().clone()
 
     @property
     def sampled_actions(self) -> Tensor:
@@ -257,14 +317,16 @@ class ROIAL:
         rows = [t.as_tensor() for t in self.trials if t.phase == "training"]
         return torch.stack(rows) if rows else torch.zeros(0, self.space.dim, dtype=torch.float64)
 
-    def _context(self, trial_index: int) -> GenerationContext:
+    def _context(self, trial_index: int, *, predictions: bool = False) -> GenerationContext:
         _, first = self.strategy.step_at(trial_index)
+        model = self.query_model
         return GenerationContext(
-            space=self.space, model=self._model, history=self._history, settings=self.settings,
+            space=self.space, model=model, history=self._history, settings=self.settings,
             feedback=self.feedback, seed=self.seed, trial_index=trial_index, first_trial=first,
             training_trials=self.strategy.training_trials, ordinal_likelihood=self._setup.ordinal_likelihood
-            if self._model is None else self._model.ordinal_likelihood,
+            if model is None else model.ordinal_likelihood,
             prior_variance=self._setup.prior_variance, cache=self._cache,
+            prediction_model=self.model if predictions else None,
         )
 
     # ------------------------------------------------------------------ ask
@@ -277,7 +339,7 @@ class ROIAL:
         """
         n = self.num_trials
         step, _ = self.strategy.step_at(n)
-        s = step.generate(self._context(n))
+        s = step.generate(self._context(n, predictions=step.phase == "validation"))
         prev = self.trials[-1].action if self.trials else None
         ask = prev is not None and not same_action(prev, s.action)
         self._suggested = replace(s, trial_index=n, phase=step.phase, ask_preference=ask)
@@ -346,44 +408,29 @@ class ROIAL:
         )
         name = None if label is None or self.category_names is None else self.category_names[label]
         if phase == "validation":
-            pred = None if self._model is None else int(predict_labels(self._model, u.unsqueeze(0))[0])
+            model = self.model
+            pred = None if model is None else int(predict_labels(model, u.unsqueeze(0))[0])
             return history.commit(Trial(n, phase, x, label, pref, name, predicted_label=pred))
         update = history.update_for(u, idx, label, pref)
+        self.query_model  # a due refit of the queries' model uses the trials before this one
         self._model = self._setup.apply(self._model, update)
         trial = history.commit(Trial(n, phase, x, label, pref, name, datapoint=update.datapoint), update, idx)
         self._cache.clear()
-        if self.refit_policy is not None and self.refit_policy.due(self.num_training_trials):
-            self._scheduled_refit()
+        self._learner.note(self.num_training_trials, self._model, trial_index=n)
         return trial
 
     def refit(self) -> dict[str, Any]:
-        """Refit the hyperparameters now (with the refit policy's choices, if there is one)."""
-        if self._model is None:
+        """Refit the query model's hyperparameters now (the refit policy's choices, if there
+        is one; else every learnable hyperparameter); returns its :attr:`refits` entry."""
+        model = self.query_model
+        if model is None:
             raise RuntimeError("no data yet: nothing to refit.")
         policy = self.refit_policy if self.refit_policy is not None else RefitPolicy(every=1)
-        entry = {"after_trial": self.num_trials - 1, "values": run_refit(self._model, policy)}
-        self.refits.append(entry)
+        entry = {"after_trial": self.num_trials - 1, "values": run_refit(model, policy)}
+        self._manual_refits.append(entry)
+        self._learner.invalidate()
         self._cache.clear()
         return entry
-
-    def _scheduled_refit(self) -> None:
-        """A scheduled refit must not stop a study: a failure is recorded in :attr:`refits`,
-        warned about, and the loop goes on with the previous hyperparameters (a replay of the
-        same trials fails, and goes on, identically). Only a fitting failure
-        (``ModelFittingError``, see :mod:`roial_torch.mlls.fitting`) is caught: any other
-        exception is a bug and propagates."""
-        from botorch.exceptions.errors import ModelFittingError
-
-        try:
-            self.refit()
-        except ModelFittingError as err:
-            self.refits.append({"after_trial": self.num_trials - 1, "failed": str(err)})
-            warnings.warn(
-                f"Hyperparameter refit after trial {self.num_trials} failed; keeping the previous "
-                f"hyperparameters. {err}",
-                RuntimeWarning,
-                stacklevel=3,
-            )
 
     # ------------------------------------------------------------------ prediction
     def _unit(self, X: Any) -> Tensor:
@@ -392,22 +439,23 @@ class ROIAL:
     def predict(self, X: Any) -> tuple[Tensor, Tensor]:
         """Posterior mean and variance of the utility at ``n x d`` actions (user units)."""
         U = self._unit(X)
-        if self._model is None:
+        model = self.model
+        if model is None:
             mean = torch.zeros(U.shape[:-1], dtype=U.dtype)
             return mean, torch.full_like(mean, self._setup.prior_variance)
         with torch.no_grad():
-            return self._model.predict(U)
+            return model.predict(U)
 
     def predict_labels(self, X: Any, *, method: str = "mean") -> Tensor:
         """Predicted labels (long) of ``n x d`` actions in user units
         (:func:`~roial_torch.loop.validation.predict_labels`: ``"mean"``, the default, minimises
         the expected absolute error of the noiseless label; ``"median"``, ``"predictive"``)."""
         U = self._unit(X)
-        ctx = self._context(self.num_trials)
+        model = self.model
         flat = U.reshape(-1, self.space.dim)
         out = [
-            predict_labels(self._model, c, method=method, likelihood=ctx.ordinal_likelihood,
-                           prior_variance=ctx.prior_variance)
+            predict_labels(model, c, method=method, likelihood=self._setup.ordinal_likelihood,
+                           prior_variance=self._setup.prior_variance)
             for c in flat.split(8192)
         ]
         return torch.cat(out).reshape(U.shape[:-1])
@@ -420,16 +468,17 @@ class ROIAL:
             U = self._history.unit_candidates
         else:
             U = self._unit(X)
-        if self._model is None or self.roi_lambda is None:
+        model = self.model
+        if model is None or self.roi_lambda is None:
             return torch.ones(U.shape[:-1], dtype=torch.bool)
-        return region_of_interest(self._model, U, self.roi_lambda)
+        return region_of_interest(model, U, self.roi_lambda)
 
     # ------------------------------------------------------------------ validation
     def suggest_validation(self, num_actions: int | None = None) -> list[Suggestion]:
         """The validation plan of the current model (the strategy's validation step, else a
         :class:`~roial_torch.loop.strategy.ValidationStep` of ``validation_trials``)."""
         step = self.strategy.validation_step() or ValidationStep(self.settings.validation_trials)
-        return step.plan(self._context(self.num_trials), num_actions)
+        return step.plan(self._context(self.num_trials, predictions=True), num_actions)
 
     def validation_report(self) -> ValidationReport:
         """Confusion matrix of reported (rows) versus predicted (columns) validation labels."""

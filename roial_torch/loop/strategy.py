@@ -82,6 +82,10 @@ class GenerationContext:
         prior_variance: The prior variance of the utility (predictions without a model).
         cache: A dict the loop clears whenever its model changes, for a step's expensive
             model-dependent results (the validation plan).
+        prediction_model: The model the user sees (the loop's
+            :class:`~roial_torch.presets.HyperparameterPolicy`: learned hyperparameters, possibly a
+            :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP`); ``None``: ``model``.
+            The validation plan's predicted labels come from it.
     """
 
     space: ActionSpace
@@ -96,10 +100,12 @@ class GenerationContext:
     ordinal_likelihood: Any = None
     prior_variance: float = 1.0
     cache: dict = field(default_factory=dict)
+    prediction_model: Any = None
 
     def predict_labels(self, U: Tensor) -> Tensor:
-        """Predicted labels (``"mean"`` method) of unit-cube actions under the current model."""
-        return predict_labels(self.model, U, likelihood=self.ordinal_likelihood, prior_variance=self.prior_variance)
+        """Predicted labels (``"mean"`` method) of unit-cube actions under the model the user sees."""
+        model = self.model if self.prediction_model is None else self.prediction_model
+        return predict_labels(model, U, likelihood=self.ordinal_likelihood, prior_variance=self.prior_variance)
 
 
 class GenerationStep(Protocol):

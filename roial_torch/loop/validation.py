@@ -56,6 +56,8 @@ def predict_labels(model, U: Tensor, *, method: str = "mean", likelihood=None, p
     """
     if method not in LABEL_METHODS:
         raise ValueError(f"method must be one of {LABEL_METHODS}, got {method!r}.")
+    if getattr(model, "_is_fully_bayesian", False):
+        return _mixture_labels(model, U, method)
     lik = likelihood if model is None else model.ordinal_likelihood
     if model is None:
         mean = torch.zeros(U.shape[0], dtype=U.dtype)
@@ -74,6 +76,22 @@ def predict_labels(model, U: Tensor, *, method: str = "mean", likelihood=None, p
         below_half = probs.cumsum(-1) < 0.5
         return below_half.sum(-1).clamp_max(probs.shape[-1] - 1)
     return probs.argmax(-1)
+
+
+def _mixture_labels(model, U: Tensor, method: str) -> Tensor:
+    """:func:`predict_labels` of a :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP`:
+    ``"mean"`` is the median of the mixture's posterior of the noiseless label (for one member,
+    the category of the mean, as for a single model); ``"median"`` and ``"predictive"`` use the
+    mixture's predictive of a reported label."""
+    with torch.no_grad():
+        if method == "mean":
+            probs = model.noiseless_label_probabilities(U)
+        else:
+            probs = model.label_probabilities(U)
+    if method == "predictive":
+        return probs.argmax(-1)
+    below_half = probs.cumsum(-1) < 0.5
+    return below_half.sum(-1).clamp_max(probs.shape[-1] - 1)
 
 
 def validation_plan(

@@ -244,6 +244,41 @@ class FullyBayesianOrdinalPreferenceGP(Model):
         r"""``... x r``: the mixture's :math:`P(y \mid x, \mathcal D) = \tfrac1K \sum_k P_k(y \mid x, \mathcal D)`."""
         return self.member_label_probabilities(X).mean(0)
 
+    @property
+    def thresholds(self) -> Tensor:
+        """``K x (r - 1)``: each member's thresholds."""
+        return torch.stack([m.ordinal_likelihood.thresholds.detach() for m in self.models])
+
+    @property
+    def first_threshold(self) -> Tensor:
+        r"""The members' common first threshold :math:`b_1` (0-dim): the gauge fixes it, so the
+        region of interest :math:`\bar\mu + \lambda\bar\sigma > b_1` has one boundary.
+
+        Raises:
+            ValueError: if the members' first thresholds differ (a sampled ``b_1``).
+        """
+        b1 = self.thresholds[:, 0]
+        if not bool(torch.allclose(b1, b1[0].expand_as(b1), rtol=0, atol=1e-12)):
+            raise ValueError(
+                f"the members' first thresholds differ ({b1.tolist()}); the region of interest needs one b_1 "
+                "(the gauge fixes it: do not sample first_threshold)."
+            )
+        return self.models[0].ordinal_likelihood.thresholds[0]
+
+    def noiseless_label_probabilities(self, X: Tensor) -> Tensor:
+        r"""``... x r``: the mixture's posterior of the *noiseless* label :math:`\#\{j : b_j \le f(x)\}`,
+        :math:`P(y \ge j) = \tfrac1K \sum_k \Phi((\mu_k - b_{k,j}) / \sigma_k)`, each member with its
+        own thresholds."""
+        means, variances = self.predict_members(X)  # K x ...
+        b = self.thresholds.to(means)  # K x (r-1)
+        shape = (b.shape[0],) + (1,) * (means.dim() - 1) + (b.shape[-1],)
+        z = (means.unsqueeze(-1) - b.reshape(shape)) / variances.clamp_min(0).sqrt().unsqueeze(-1)
+        at_least = torch.special.ndtr(z).mean(0)  # ... x (r-1): P(y >= j), j = 1..r-1
+        ones = torch.ones_like(at_least[..., :1])
+        upper = torch.cat([ones, at_least], -1)
+        lower = torch.cat([at_least, torch.zeros_like(ones)], -1)
+        return (upper - lower).clamp_min(0)
+
     def condition_on_feedback(
         self,
         datapoints: Tensor | None = None,

@@ -29,8 +29,11 @@ def test_the_loop_passes_the_policy_to_fit_hyperparameters(monkeypatch):
     policy = RefitPolicy(every=2, learn=("ordinal_noise",), fit_options={"max_attempts": 2})
     loop = ROIAL(unit_grid(2, 6), seed=1, refit=policy)
     _answer(loop, 4)
-    assert calls == [{"learn": ("ordinal_noise",), "max_attempts": 2}] * 2
+    # the refit due after trial 2 ran at the next suggestion; the one due after trial 4 waits
+    # until the model is next needed (never inside observe)
+    assert calls == [{"learn": ("ordinal_noise",), "max_attempts": 2}]
     assert [e["after_trial"] for e in loop.refits] == [1, 3] and loop.refits[0]["values"] == {"ordinal_noise": 0.1}
+    assert calls == [{"learn": ("ordinal_noise",), "max_attempts": 2}] * 2
 
 
 @pytest.mark.parametrize("error", [TypeError("a bug"), AttributeError("a bug"), RuntimeError("a bug")])
@@ -42,5 +45,7 @@ def test_a_scheduled_refit_lets_errors_that_are_not_fit_failures_through(monkeyp
 
     monkeypatch.setattr(mlls, "fit_hyperparameters", broken)
     loop = ROIAL(unit_grid(2, 6), seed=1, refit=RefitPolicy(every=2))
+    _answer(loop, 2)  # the answers are recorded; the refit runs when the model is next needed
+    assert loop.num_trials == 2
     with pytest.raises(type(error), match="a bug"):
-        _answer(loop, 2)
+        loop.suggest()

@@ -1,0 +1,190 @@
+r"""How the loop runs a :class:`~roial_torch.presets.HyperparameterPolicy`: :class:`HyperparameterLearner`.
+
+The loop holds the **query model** (fixed hyperparameters, or learned ones with
+``queries="learned"``) and asks the learner for the **prediction model**, the model the user
+sees. A refresh is due after the training trials the policy names; it is *computed lazily*,
+when a learned model is next needed, never inside :meth:`~roial_torch.loop.ROIAL.observe`.
+
+Determinism: with ``queries="fixed"`` the refresh due after ``n`` training trials uses the query
+model as it was after trial ``n`` (kept by reference: models are not changed by new answers,
+:meth:`~roial_torch.models.OrdinalPreferenceGP.condition_on_feedback` returns a new one) and
+starts from the preset's values, and a posterior's draws use a generator seeded from
+``(seed, "hyperparameters", n)``. So a refresh depends on the first ``n`` answers alone: a
+replayed or resumed study reproduces it, whenever it is computed, and a refresh superseded
+before anyone asked for it (a later one is due) is never computed. With ``queries="learned"``
+the query model is refitted in place, warm-started from its previous fit, in trial order, as
+:class:`~roial_torch.presets.RefitPolicy` always did.
+
+A failed refresh (``ModelFittingError``, or a linear-algebra failure of the posterior) is
+recorded in :attr:`HyperparameterLearner.refreshes`, warned about, and the previous values
+stay in force.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from typing import Any
+
+import torch
+from linear_operator.utils.errors import NotPSDError
+
+from roial_torch.loop.seeds import generator as seeded_generator
+from roial_torch.presets import HyperparameterPolicy
+
+__all__ = ["HyperparameterLearner"]
+
+_FAILURES = (torch.linalg.LinAlgError, NotPSDError)
+
+
+def _raw_values(model: Any, names: tuple[str, ...]) -> dict[str, torch.Tensor]:
+    from roial_torch.mlls.fitting import hyperparameter_parameters
+
+    params = hyperparameter_parameters(model)
+    return {n: params[n].detach().clone() for n in names if n in params}
+
+
+def _with_raw_values(model: Any, raw: dict[str, torch.Tensor]) -> Any:
+    from roial_torch.mlls.fitting import hyperparameter_parameters
+
+    copy = model._copy()
+    params = hyperparameter_parameters(copy)
+    with torch.no_grad():
+        for name, value in raw.items():
+            params[name].copy_(value)
+    return copy.eval()
+
+
+class HyperparameterLearner:
+    """The learned hyperparameters of one loop, refreshed as its policy says.
+
+    Args:
+        policy: The policy.
+        seed: The loop's seed (the posterior's draws derive from it).
+
+    Attributes:
+        refreshes: One entry per computed refresh: ``after_trial`` (training trials it used),
+            ``mode``, ``seconds``, and ``values`` (the learned values in plain units; for a
+            posterior, their medians and 5 % / 95 % quantiles) or ``failed`` (the message).
+    """
+
+    def __init__(self, policy: HyperparameterPolicy, seed: int) -> None:
+        self.policy, self.seed = policy, seed
+        self.refreshes: list[dict[str, Any]] = []
+        self._due: tuple[int, Any, int] | None = None  # (training trials, query model then, trial index)
+        self._fit: tuple[int, Any] | None = None  # (training trials, raw values or samples)
+        self._cache: tuple[Any, Any] | None = None  # (query model, prediction model)
+
+    # ------------------------------------------------------------------ scheduling
+    def note(self, num_training_trials: int, query_model: Any, *, trial_index: int) -> None:
+        """Record a training trial (the query model after it, and the trial's index); a due
+        refresh is only marked."""
+        if self.policy.due(num_training_trials):
+            self._due = (num_training_trials, query_model, trial_index)
+
+    def invalidate(self) -> None:
+        """Forget the cached prediction model (the query model was changed in place)."""
+        self._cache = None
+
+    @property
+    def pending(self) -> bool:
+        """Whether a refresh is due and not yet computed."""
+        return self._due is not None
+
+    def refresh_query_model(self, model: Any) -> bool:
+        """With ``queries="learned"``: run a due refresh on the query model in place (trial
+        order, warm-started). Returns whether one ran."""
+        if self.policy.queries != "learned" or self._due is None:
+            return False
+        n, _, index = self._due
+        self._due = None
+        self._cache = None
+        self._run(n, index, lambda: self._fit_map(model, in_place=True))
+        return True
+
+    # ------------------------------------------------------------------ the prediction model
+    def prediction_model(self, query_model: Any) -> Any:
+        """The model the user sees for the current answers (the query model when nothing is
+        learned yet, or when the queries use the learned values)."""
+        if query_model is None or not self.policy.learns or self.policy.queries == "learned":
+            return query_model
+        if self._due is not None:
+            n, snapshot, index = self._due
+            self._due = None
+            self._cache = None
+            if self.policy.mode == "map":
+                self._run(n, index, lambda: self._fit_map(snapshot, in_place=False))
+            else:
+                self._run(n, index, lambda: self._sample(snapshot, n))
+        if self._fit is None:
+            return query_model
+        if self._cache is not None and self._cache[0] is query_model:
+            return self._cache[1]
+        _, fit = self._fit
+        if self.policy.mode == "map":
+            model = _with_raw_values(query_model, fit)
+        else:
+            from roial_torch.models.fully_bayesian import load_hyperparameter_samples
+
+            model = load_hyperparameter_samples(query_model, fit)
+        self._cache = (query_model, model)
+        return model
+
+    # ------------------------------------------------------------------ refreshes
+    def _run(self, n: int, trial_index: int, compute: Any) -> None:
+        from botorch.exceptions.errors import ModelFittingError
+
+        start = time.perf_counter()
+        entry: dict[str, Any] = {"after_trial": n, "trial_index": trial_index, "mode": self.policy.mode}
+        try:
+            fit, values = compute()
+        except (ModelFittingError, *_FAILURES) as err:
+            entry.update(failed=str(err), seconds=time.perf_counter() - start)
+            self.refreshes.append(entry)
+            warnings.warn(
+                f"Hyperparameter refit after trial {trial_index + 1} failed; keeping the previous "
+                f"hyperparameters. {err}",
+                RuntimeWarning, stacklevel=4,
+            )
+            return
+        entry.update(values=values, seconds=time.perf_counter() - start)
+        self.refreshes.append(entry)
+        self._fit = (n, fit)
+
+    def _fit_map(self, model: Any, *, in_place: bool) -> tuple[Any, dict[str, Any]]:
+        from roial_torch import mlls
+
+        target = model if in_place else model._copy()
+        values = mlls.fit_hyperparameters(target, learn=self.policy.names, **self.policy.fit_options)
+        return _raw_values(target, self.policy.names), values
+
+    def _sample(self, model: Any, n: int) -> tuple[Any, dict[str, Any]]:
+        from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters
+
+        samples = sample_hyperparameters(
+            model, self.policy.num_samples, method=self.policy.method, names=self.policy.names,
+            generator=seeded_generator(self.seed, "hyperparameters", n),
+        )
+        q = torch.tensor([0.05, 0.5, 0.95], dtype=torch.float64)
+        summary = {
+            name: {"median": torch.quantile(v.double(), 0.5, dim=0).tolist(),
+                   "interval": torch.quantile(v.double(), q[[0, 2]], dim=0).T.tolist()}
+            for name, v in samples.values.items()
+        }
+        return samples, summary
+
+    # ------------------------------------------------------------------ report
+    def report(self) -> dict[str, Any]:
+        """The policy, what its refreshes cost, and the last refresh (JSON-serialisable)."""
+        done = [r for r in self.refreshes if "failed" not in r]
+        return {
+            "policy": self.policy.name,
+            "mode": self.policy.mode,
+            "queries": self.policy.queries,
+            "learn": list(self.policy.names) if self.policy.learns else [],
+            "refreshes": len(self.refreshes),
+            "failed": len(self.refreshes) - len(done),
+            "seconds": sum(r["seconds"] for r in self.refreshes),
+            "pending": self.pending,
+            "last": done[-1] if done else None,
+        }
