@@ -29,8 +29,12 @@ class ROIUncertaintySampling(ROIAcquisitionFunction):
 
     @roi_batch_mode
     def forward(self, X: Tensor) -> Tensor:
-        r"""Posterior variance at ``batch_shape x 1 x d`` candidates, shape ``batch_shape``."""
-        return self.model.posterior(X).variance[..., 0, 0]
+        r"""Posterior variance at ``batch_shape x 1 x d`` candidates, shape ``batch_shape`` (of a
+        fully Bayesian model: the mixture's, by the law of total variance)."""
+        posterior = self.model.posterior(X)
+        if getattr(self.model, "_is_fully_bayesian", False):
+            return posterior.mixture_variance[..., 0, 0]
+        return posterior.variance[..., 0, 0]
 
 
 def _mul32(h: Tensor, c: int) -> Tensor:

@@ -319,6 +319,52 @@ def ordinal_preference_information(
     return out.reshape(terms.batch)
 
 
+def feedback_probabilities(
+    mean: Tensor,
+    covariance: Tensor,
+    thresholds: Tensor,
+    ordinal_noise: Tensor,
+    preference_noise: Tensor,
+    *,
+    ordinal_link: str = "logit",
+    preference_link: str = "logit",
+    feedback: Sequence[str] = ("ordinal", "preference"),
+) -> Tensor:
+    r"""The predictive probabilities of a query's outcomes, :math:`E_f P(s, y \mid f)`: ``... x n``.
+
+    Under the same approximations as :func:`ordinal_preference_information`'s interaction
+    (the 2-component probit mixture of the logistic; exact for probit links), so that the
+    entropies of these probabilities are consistent with each other (what a mixture's Jensen
+    gap needs, :func:`~roial_torch.acquisition.mixture.mixture_feedback_information`).
+
+    Args:
+        mean, covariance: ``... x 2`` and ``... x 2 x 2``: the posterior of
+            :math:`(f(x), f(x_p))` (with ``feedback=("ordinal",)`` only the first coordinate is used).
+        thresholds, ordinal_noise, preference_noise, ordinal_link, preference_link, feedback:
+            As :func:`ordinal_preference_information`.
+
+    Returns:
+        Outcome probabilities summing to 1 over the last dimension: ``r`` labels
+        (``("ordinal",)``), ``2`` preferences (``s = 1`` first; ``("preference",)``), or ``2 r``
+        joint outcomes (``(s = 1, y = 0..r-1)`` then ``(s = 0, y = 0..r-1)``).
+    """
+    use_ordinal, use_preference = _check_feedback(feedback)
+    terms = _Terms(mean, covariance, thresholds, ordinal_noise, preference_noise, ordinal_link, preference_link)
+    p_s, y_tail, joint_tail = _interaction_tails(
+        terms.m1, terms.v1, terms.md, terms.vd, terms.cov, terms.thresholds.view(-1, 1), terms.ordinal_noise,
+        terms.preference_noise, *terms.links,
+    )
+    p_y = _tail_to_probs(y_tail)  # r x C
+    if use_ordinal and use_preference:
+        p_s1y = _tail_to_probs(joint_tail, total=p_s)
+        out = torch.cat([p_s1y, p_y - p_s1y], dim=0)
+    elif use_ordinal:
+        out = p_y
+    else:
+        out = torch.stack([p_s, 1 - p_s])
+    return out.clamp_min(0).T.reshape(*terms.batch, -1)
+
+
 class _Terms:
     """Shared preprocessing of the bivariate posterior and the three information terms.
 

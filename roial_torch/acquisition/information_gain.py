@@ -69,8 +69,10 @@ class ROIInformationGain(ROIAcquisitionFunction):
     ) -> None:
         super().__init__(model)
         self.feedback = check_feedback(feedback)
-        for which in ("ordinal_likelihood", "preference_likelihood"):
-            link = getattr(getattr(model, which, None), "link", None)
+        members = list(model.models) if getattr(model, "_is_fully_bayesian", False) else [model]
+        self._mixture = len(members) > 1 or members[0] is not model
+        for which, member in ((w, m) for m in members for w in ("ordinal_likelihood", "preference_likelihood")):
+            link = getattr(getattr(member, which, None), "link", None)
             if link not in LINKS:
                 raise ValueError(
                     f"ROIInformationGain's closed-form numerics support the links {LINKS}; the model's {which} "
@@ -114,17 +116,33 @@ class ROIInformationGain(ROIAcquisitionFunction):
             ``(mean, covariance)`` of shapes ``batch_shape x k`` and ``batch_shape x k x k``,
             with ``k = 2`` when the preference term is active and ``k = 1`` otherwise.
         """
+        if self._mixture:
+            parts = [self._joint(m, X) for m in self.model.models]
+            return torch.stack([p[0] for p in parts]), torch.stack([p[1] for p in parts])
+        return self._joint(self.model, X)
+
+    def _joint(self, model: Model, X: Tensor) -> tuple[Tensor, Tensor]:
         if "preference" in self.active_feedback:
-            if hasattr(self.model, "predict_with_reference") and X.shape[-2] == 1:
+            if hasattr(model, "predict_with_reference") and X.shape[-2] == 1:
                 # one pass over the candidates instead of a q = 2 posterior per candidate
-                return self.model.predict_with_reference(X[..., 0, :], self.previous_X.to(X))
+                return model.predict_with_reference(X[..., 0, :], self.previous_X.to(X))
             prev = self.previous_X.to(X).expand(*X.shape[:-2], 1, X.shape[-1])
             X = torch.cat([X, prev], dim=-2)
-        posterior = self.model.posterior(X)
+        posterior = model.posterior(X)
         return posterior.mean.squeeze(-1), posterior.covariance_matrix
 
     def information(self, mean: Tensor, covariance: Tensor) -> Tensor:
-        r"""Mutual information (nats) from ``... x k`` means and ``... x k x k`` covariances."""
+        r"""Mutual information (nats) from ``... x k`` means and ``... x k x k`` covariances (for a
+        fully Bayesian model, ``K x ... x k`` and ``K x ... x k x k``: the members', combined by
+        :func:`~roial_torch.acquisition.mixture.mixture_feedback_information`)."""
+        if self._mixture:
+            from roial_torch.acquisition.mixture import mixture_feedback_information
+
+            if mean.shape[-1] == 1:  # the ordinal term alone: the second coordinate is not used
+                mean = torch.cat([mean, torch.zeros_like(mean)], -1)
+                v = covariance[..., 0, 0]
+                covariance = torch.diag_embed(torch.stack([v, torch.ones_like(v)], -1))
+            return mixture_feedback_information(mean, covariance, list(self.model.models), feedback=self.active_feedback)
         ordinal = self.model.ordinal_likelihood
         if "preference" not in self.active_feedback:
             return ordinal_information(
@@ -193,16 +211,20 @@ class ROIInformationGain(ROIAcquisitionFunction):
             raise ValueError(f"X must be N x d with N >= 1, got shape {tuple(X.shape)}.")
         with torch.no_grad():
             parts = [self.joint_posterior(c.unsqueeze(-2)) for c in X.split(chunk_size)]
-            mean = torch.cat([p[0] for p in parts])
-            cov = torch.cat([p[1] for p in parts])
+            dim = 1 if self._mixture else 0  # the members' dimension comes first
+            mean = torch.cat([p[0] for p in parts], dim)
+            cov = torch.cat([p[1] for p in parts], dim)
             if roi is None:
                 inside = torch.arange(X.shape[0], device=X.device)
             else:
-                inside = (roi.margin(self.model, mean[..., 0], cov[..., 0, 0]) > 0).nonzero().flatten()
+                m, v = mean[..., 0], cov[..., 0, 0]
+                if self._mixture:  # the mixture's mean and variance (law of total variance)
+                    m, v = m.mean(0), (v + m * m).mean(0) - m.mean(0) ** 2
+                inside = (roi.margin(self.model, m, v) > 0).nonzero().flatten()
             if inside.numel() == 0:
                 return None, -math.inf, 0
-            mean, cov = mean[inside], cov[inside]
-            if self.active_feedback == ("ordinal", "preference"):
+            mean, cov = (mean[:, inside], cov[:, inside]) if self._mixture else (mean[inside], cov[inside])
+            if self.active_feedback == ("ordinal", "preference") and not self._mixture:
                 ordinal, preference = self.model.ordinal_likelihood, self.model.preference_likelihood
                 best, value = argmax_ordinal_preference_information(
                     mean,

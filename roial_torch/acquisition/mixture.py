@@ -23,13 +23,19 @@ functions per component (below 5e-4 nats against Monte Carlo, their docstrings).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import Tensor
 
-from roial_torch.acquisition.information import ordinal_information
+from roial_torch.acquisition.information import (
+    feedback_probabilities,
+    ordinal_information,
+    ordinal_preference_information,
+)
 from roial_torch.likelihoods.links import expected_cdf, validate_link
 
-__all__ = ["mixture_ordinal_information", "ordinal_label_probabilities"]
+__all__ = ["mixture_feedback_information", "mixture_ordinal_information", "ordinal_label_probabilities"]
 
 
 def _entropy(p: Tensor) -> Tensor:
@@ -101,3 +107,41 @@ def mixture_ordinal_information(
         conditional.append(_entropy(p_k) - info_k)  # E_k H[P_k(y | f)]
     mixture = torch.stack(probs).mean(0)
     return (_entropy(mixture) - torch.stack(conditional).mean(0)).clamp_min(0)
+
+
+def mixture_feedback_information(
+    means: Tensor, covariances: Tensor, members: Sequence, *, feedback: Sequence[str] = ("ordinal", "preference")
+) -> Tensor:
+    r"""A query's information under an equal-weight mixture of models, in nats (module docstring).
+
+    .. math::
+        I = \tfrac1K \sum_k I_k + H\Big[\tfrac1K \sum_k P_k(o)\Big] - \tfrac1K \sum_k H[P_k(o)],
+
+    with :math:`I_k` member ``k``'s information of the outcomes ``o`` (the label, the
+    preference, or both: :func:`~roial_torch.acquisition.information.ordinal_preference_information`)
+    and :math:`P_k(o)` their predictive probabilities
+    (:func:`~roial_torch.acquisition.information.feedback_probabilities`): the same as
+    :math:`H[\bar P] - \tfrac1K\sum_k E_k H[P_k(o \mid f)]`, the information about the utility
+    and the hyperparameters together. The Jensen gap (the last two terms) is ``>= 0``.
+
+    Args:
+        means: ``K x ... x 2`` members' means of :math:`(f(x), f(x_p))`.
+        covariances: ``K x ... x 2 x 2``.
+        members: ``K`` objects with ``ordinal_likelihood`` and ``preference_likelihood`` (the
+            members of a :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP`).
+        feedback: The outcomes, as :func:`~roial_torch.acquisition.information.ordinal_preference_information`.
+
+    Returns:
+        ``...`` values, ``>= 0``.
+    """
+    infos, probs = [], []
+    for k, m in enumerate(members):
+        o, p = m.ordinal_likelihood, m.preference_likelihood
+        kw = dict(ordinal_link=o.link, preference_link=p.link, feedback=feedback)
+        args = (means[k], covariances[k], o.thresholds.detach(), o.noise.detach().reshape(()),
+                p.noise.detach().reshape(()))
+        infos.append(ordinal_preference_information(*args, **kw))
+        probs.append(feedback_probabilities(*args, **kw))
+    probs = torch.stack(probs)
+    gap = _entropy(probs.mean(0)) - _entropy(probs).mean(0)
+    return torch.stack(infos).mean(0) + gap.clamp_min(0)

@@ -274,7 +274,10 @@ class RegionOfInterest:
         (:math:`\tau` = ``temperature`` or the model's :math:`c_o`, read now); at most 0."""
         tau = self.temperature
         if tau is None:
-            tau = model.ordinal_likelihood.noise.reshape(())
+            if getattr(model, "_is_fully_bayesian", False):  # the members' mean c_o
+                tau = torch.stack([m.ordinal_likelihood.noise.reshape(()) for m in model.models]).mean()
+            else:
+                tau = model.ordinal_likelihood.noise.reshape(())
         return logsigmoid(margin / tau)
 
 

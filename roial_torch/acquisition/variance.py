@@ -111,6 +111,7 @@ class _LookAhead(ROIAcquisitionFunction):
     ) -> None:
         super().__init__(model)
         self.feedback = check_feedback(feedback)
+        self.members = None
         R = torch.as_tensor(reference_points).to(model.datapoints)
         if R.dim() != 2 or R.shape[0] < 1 or R.shape[-1] != model.datapoints.shape[-1]:
             raise ValueError(f"reference_points must be m x d, got shape {tuple(R.shape)}.")
@@ -123,6 +124,14 @@ class _LookAhead(ROIAcquisitionFunction):
         self.roi = roi
         if num_reference is not None:
             R = R[: int(num_reference)]
+        if getattr(model, "_is_fully_bayesian", False):
+            # a mixture: each member's look-ahead on the mixture's reference actions, averaged
+            # (the expected value over the hyperparameters, as BoTorch's ensemble acquisitions)
+            self.members = torch.nn.ModuleList(
+                type(self)(m, R, previous_X, feedback=self.feedback) for m in model.models
+            )
+            self.register_buffer("reference_points", R)
+            return
         self.register_buffer("reference_points", R)
         with torch.no_grad():
             mean_r, var_r = model.predict(R)
@@ -208,6 +217,8 @@ class ROIIntegratedVarianceReduction(_LookAhead):
 
     @roi_batch_mode
     def forward(self, X: Tensor) -> Tensor:
+        if self.members is not None:
+            return torch.stack([m(X) for m in self.members]).mean(0)
         delta, _, _ = self.variance_reduction(X[..., 0, :])
         return delta.mean(-1)
 
@@ -224,6 +235,8 @@ class ROIExpectedLabelErrorReduction(_LookAhead):
 
     @roi_batch_mode
     def forward(self, X: Tensor) -> Tensor:
+        if self.members is not None:
+            return torch.stack([m(X) for m in self.members]).mean(0)
         delta, _, _ = self.variance_reduction(X[..., 0, :])
         b = self.model.ordinal_likelihood.thresholds
         m = self.reference_mean.unsqueeze(-1) - b  # m x (r-1)

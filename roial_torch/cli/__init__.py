@@ -128,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--preset", default="paper-simulation",
                    help="loop settings: roial (the library default), paper-simulation or paper-exoskeleton "
                    "(default: %(default)s, the paper's 3-D simulation)")
+    q.add_argument("--hyperparameters", default=None, metavar="POLICY",
+                   help="what the loop learns of the participant: fixed, map, posterior (learned values for "
+                   "what you see, fixed queries) or map-queries (default: the preset's)")
     q.add_argument("--grid", type=int, default=None, help="values per axis (default: 30 in 2-D, 20 in 3-D)")
     q.add_argument("--out", metavar="DIR", default="roial-simulation", help="results folder (default: %(default)s)")
     q.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -22,7 +22,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     try:
         summary = simulate(
             dim=args.dim, trials=args.trials, seed=args.seed, acquisition=args.acquisition, grid=args.grid,
-            preset=args.preset, progress=not args.quiet,
+            preset=args.preset, hyperparameters=args.hyperparameters, progress=not args.quiet,
         )
     except (ValueError, TypeError) as e:
         raise CLIError(str(e), EXIT_USAGE) from None
@@ -48,6 +48,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
           f"({summary['dim']}-D grid, {summary['grid']} per axis), seed {summary['seed']}, "
           f"{summary['seconds']:.1f} s")
     print(f"Preset: {summary['preset']} ({summary['preset_description']})")
+    hp = summary["hyperparameters"]
+    if hp["mode"] != "fixed":
+        print(f"Hyperparameters: {hp['policy']} ({hp['mode']} of {', '.join(hp['learn'])}; queries {hp['queries']}), "
+              f"{hp['refreshes']} refresh(es), {hp['seconds']:.1f} s")
     print(f"Held-out ordinal label error mean|y_pred - y_true| over {summary['num_test_actions']} "
           f"random actions: {summary['label_error']:.3f}")
     print(f"Visits to the true region of avoidance: {summary['visits_to_region_of_avoidance']} of "

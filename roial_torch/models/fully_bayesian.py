@@ -192,6 +192,11 @@ class FullyBayesianOrdinalPreferenceGP(Model):
     def num_datapoints(self) -> int:
         return self.models[0].num_datapoints
 
+    @property
+    def utility(self) -> Tensor:
+        """``n``: the members' mean Laplace mode of the utility at the datapoints."""
+        return torch.stack([m.utility.detach() for m in self.models]).mean(0)
+
     def posterior(
         self,
         X: Tensor,

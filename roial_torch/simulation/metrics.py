@@ -233,6 +233,8 @@ def posterior_mean(model: Any, U: Tensor) -> Tensor:
     any other BoTorch model goes through ``posterior(U).mean``.
     """
     with torch.no_grad():
+        if getattr(model, "_is_fully_bayesian", False) and hasattr(model, "predict"):
+            return torch.cat([model.predict(chunk)[0] for chunk in U.split(8192)])
         if hasattr(model, "laplace_state") and hasattr(model, "transformed_datapoints"):
             state = model.laplace_state()
             X = model.transform_inputs(U.unsqueeze(0))[0]
@@ -252,6 +254,7 @@ def evaluate_predictions(
     pairs: Tensor,
     roi_pairs: Tensor,
     model_utility: Tensor | None = None,
+    predicted_labels: Tensor | None = None,
 ) -> dict[str, Any]:
     """Every checkpoint metric from predictions and truths at the same ``N`` actions.
 
@@ -265,6 +268,9 @@ def evaluate_predictions(
         model_utility: ``utility`` in the model's units for :func:`paper_error`
             (default: :func:`to_model_scale` needs the user's thresholds, so without it the
             two utility errors are ``nan``).
+        predicted_labels: ``N`` predicted labels when they are not the categories of ``mean``
+            under ``thresholds`` (a posterior mixture's,
+            :func:`~roial_torch.loop.validation.predict_labels`).
 
     Returns:
         ``label_error``, ``label_error_roi``, ``preference_error``, ``preference_error_roi``,
@@ -272,7 +278,7 @@ def evaluate_predictions(
         ``roi_accuracy`` and ``confusion`` (``r x r`` long tensor).
     """
     b = torch.as_tensor(thresholds, dtype=mean.dtype).reshape(-1)
-    predicted = noiseless_labels(mean, b)
+    predicted = noiseless_labels(mean, b) if predicted_labels is None else predicted_labels.reshape(-1)
     roi = true_labels > 0
     C = confusion_matrix(true_labels, predicted, b.numel() + 1)
     if model_utility is None:

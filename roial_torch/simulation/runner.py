@@ -404,9 +404,11 @@ def run_study(study: SimulatedStudy | None = None, /, **fields: Any) -> Any:
         model = loop.model
         mean = torch.zeros_like(truth.utility) if model is None else posterior_mean(model, truth.U)
         b = loop.thresholds
+        mixture = getattr(model, "_is_fully_bayesian", False)
         m = evaluate_predictions(
             mean, b, truth.utility, truth.labels, pairs=truth.pairs, roi_pairs=truth.roi_pairs,
             model_utility=to_model_scale(truth.utility, truth.thresholds, b),
+            predicted_labels=loop.predict_labels(truth.X) if mixture else None,
         )
         C = m.pop("confusion").reshape(-1).tolist()
         roi_fraction = float(loop.roi_mask(truth.X[truth.roi_sample]).double().mean())
@@ -440,6 +442,7 @@ def simulate(
     acquisition: Any = "roial",
     grid: int | None = None,
     preset: str | Preset = "paper-simulation",
+    hyperparameters: Any = None,
     num_test: int = 1000,
     progress: bool = False,
 ) -> dict[str, Any]:
@@ -458,6 +461,8 @@ def simulate(
         acquisition: Any acquisition :class:`~roial_torch.loop.ROIAL` accepts.
         grid: Values per axis (default :data:`DEFAULT_GRID`).
         preset: The loop's settings (default ``"paper-simulation"``).
+        hyperparameters: The loop's :class:`~roial_torch.presets.HyperparameterPolicy` or its
+            name (``"fixed"``, ``"map"``, ``"posterior"``); ``None``: the preset's.
         num_test: Held-out points for the label error.
         progress: Show a progress bar (tqdm, on standard error).
 
@@ -466,7 +471,9 @@ def simulate(
         ``roial simulate`` prints them, since its default is not the library's), ``dim``,
         ``grid``, ``num_actions``, ``trials``, ``seed``, ``label_error``, ``num_test_actions``,
         ``visits_to_region_of_avoidance``, ``true_region_of_avoidance_fraction``,
-        ``roi_fallbacks``, ``seconds`` and ``trial_log`` (one dict per trial).
+        ``roi_fallbacks``, ``seconds``, ``hyperparameters`` (the loop's
+        :meth:`~roial_torch.loop.ROIAL.hyperparameter_report`) and ``trial_log`` (one dict per
+        trial).
 
     Raises:
         ValueError: for a non-positive ``dim``, ``trials`` or ``grid`` below 2, or a grid of
@@ -482,6 +489,8 @@ def simulate(
             f"a grid of {grid} values on {dim} axes has {grid**dim:.3g} actions, more than {SIMULATE_MAX_ACTIONS:,}."
         )
     settings = get_preset(preset)
+    if hyperparameters is not None:
+        settings = settings.replace(refit=None, hyperparameters=hyperparameters)
     ls = settings.lengthscales
     space = unit_grid(dim, grid)
     landscape = GPPriorLandscape(dim, lengthscale=ls if isinstance(ls, float) else list(ls), seed=seed)
@@ -515,5 +524,6 @@ def simulate(
         "true_region_of_avoidance_fraction": float(user.in_region_of_avoidance(space.candidates()).double().mean()),
         "roi_fallbacks": sum(bool(r["roi_fallback"]) for r in rows),
         "seconds": elapsed,
+        "hyperparameters": loop.hyperparameter_report(),
         "trial_log": rows,
     }

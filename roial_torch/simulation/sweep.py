@@ -24,7 +24,9 @@ strategies, and a grid of settings; every combination is a
     noise = [[0.1, 0.02], [0.3, 0.06]]   # the user's (c_o, c_p); c_o = 0: noiseless labels
 
 A strategy table takes ``acquisition``, ``options`` (a table of keyword arguments),
-``initial_random``, ``refit_every`` or ``refit`` (a :class:`~roial_torch.presets.RefitPolicy`
+``initial_random``, ``hyperparameters`` (a :class:`~roial_torch.presets.HyperparameterPolicy`
+by name, ``hyperparameters = "posterior"``, or as a table, ``hyperparameters = {mode = "map",
+every = 10}``), ``refit_every`` or ``refit`` (a :class:`~roial_torch.presets.RefitPolicy`
 as a table, e.g. ``refit = {every = 5, start_after = 30, learn = ["ordinal_noise",
 "threshold_gaps"]}``), ``settings`` (a table of :class:`~roial_torch.presets.Preset` fields
 for the loop) and the grid axes. Unknown keys are errors naming the key and the table. A
@@ -77,7 +79,7 @@ from pathlib import Path
 from typing import Any
 
 from roial_torch.checks import SettingError, is_integer, is_number
-from roial_torch.presets import Preset, RefitPolicy
+from roial_torch.presets import Preset, RefitPolicy, get_hyperparameter_policy
 from roial_torch.simulation.runner import SimulatedStudy, comparable, run_study
 from roial_torch.studies.files import write_atomically
 
@@ -87,12 +89,14 @@ __all__ = [
 
 _TOP_KEYS = ("benchmark", "functions", "seeds", "trials", "checkpoints", "num_pairs", "strategies", "grid")
 _GRID_KEYS = ("roi_lambda", "subset_size", "noise")
-_STRATEGY_KEYS = ("acquisition", "options", "initial_random", "refit_every", "refit", "settings", *_GRID_KEYS)
+_STRATEGY_KEYS = (
+    "acquisition", "options", "initial_random", "refit_every", "refit", "hyperparameters", "settings", *_GRID_KEYS,
+)
 _REFIT_KEYS = ("every", "start_after", "learn")
 #: Preset fields a strategy's ``settings`` may set (the acquisition and the refit have keys of their own).
 _PRESET_FIELDS = tuple(
     f.name for f in dataclasses.fields(Preset)
-    if f.name not in ("name", "description", "acquisition", "refit")
+    if f.name not in ("name", "description", "acquisition", "refit", "hyperparameters")
 )
 #: Metadata key of a cell file holding the cell's fields (JSON).
 CELL_METADATA_KEY = b"roial_simulated_study"
@@ -359,6 +363,13 @@ def _strategy(name: str, table: Any, axes: Mapping[str, tuple], base: Preset, fa
             refit = RefitPolicy.from_dict(policy)
         except ValueError as err:
             raise fail(f"{where} refit", str(err)) from None
+    if "hyperparameters" in table:
+        if refit is not None:
+            raise fail(where, "give a refit policy or hyperparameters, not both")
+        try:
+            settings["hyperparameters"] = get_hyperparameter_policy(table["hyperparameters"])
+        except SettingError as err:
+            raise fail(f"{where} hyperparameters", err.problem) from None
     try:
         preset = base.replace(acquisition=acq, refit=refit, **settings)
     except (ValueError, TypeError) as err:
