@@ -43,8 +43,9 @@ SHARED = {
     "posterior-ls": {"mode": "posterior", "learn": ["ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales"]},
     "map-ls": {"mode": "map", "learn": ["ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales"]},
 }
-#: Loops of their own.
-OWN = ("map-queries", "paper-method")
+#: Loops of their own (``paper-method+map``: the paper's method with MAP-fitted predictions, on the
+#: paper-method loop's trials).
+OWN = ("map-queries", "paper-method", "paper-method+map")
 
 
 def _benchmark(condition: str):
@@ -82,9 +83,11 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
     def user():
         return bench.user(function, seed=seed, ordinal_noise=c_o, preference_noise=c_p, thresholds=truth.thresholds)
 
-    def error(model) -> float:
-        pred = predict_labels(model, truth.U)
-        return float((pred - truth.labels).abs().double().mean())
+    roi = truth.labels > 0
+
+    def errors(model) -> dict:
+        e = (predict_labels(model, truth.U) - truth.labels).abs().double()
+        return {"label_error": float(e.mean()), "label_error_roi": float(e[roi].mean())}
 
     def run(loop, learners=None):
         u, prev, roa, seconds = user(), None, 0, 0.0
@@ -110,24 +113,31 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
         for p, learner in learners.items():
             start = time.perf_counter()
             model = learner.prediction_model(loop.query_model)
-            err = error(model)
-            rows.append({"condition": condition, "function": function, "policy": p, "label_error": err, "roa": roa,
+            err = errors(model)
+            rows.append({"condition": condition, "function": function, "policy": p, **err, "roa": roa,
                          "loop_seconds": seconds, "refresh_seconds": sum(r["seconds"] for r in learner.refreshes),
                          "failed": sum("failed" in r for r in learner.refreshes),
                          "predict_seconds": time.perf_counter() - start})
-    for p in policies:
-        if p not in OWN:
-            continue
-        if p == "paper-method":
-            if condition != "paper":
-                continue
-            loop = ROIAL(bench.space, preset=PAPER_SIMULATION, seed=seed)
-        else:
-            loop = ROIAL(bench.space, preset=preset, hyperparameters="map-queries", seed=seed)
+    paper = [p for p in policies if p.startswith("paper-method")]
+    if paper and condition == "paper":
+        loop = ROIAL(bench.space, preset=PAPER_SIMULATION, seed=seed)
+        learners = {"paper-method+map": HyperparameterLearner(HyperparameterPolicy(mode="map"), seed)}
+        roa, seconds = run(loop, learners)
+        models = {"paper-method": (loop.model, 0.0),
+                  "paper-method+map": (learners["paper-method+map"].prediction_model(loop.query_model),
+                                       sum(r["seconds"] for r in learners["paper-method+map"].refreshes))}
+        for p in paper:
+            model, refresh = models[p]
+            rows.append({"condition": condition, "function": function, "policy": p, **errors(model),
+                         "roa": roa, "loop_seconds": seconds, "refresh_seconds": refresh, "failed": 0,
+                         "predict_seconds": 0.0})
+    if "map-queries" in policies:
+        loop = ROIAL(bench.space, preset=preset, hyperparameters="map-queries", seed=seed)
         roa, seconds = run(loop)
-        rows.append({"condition": condition, "function": function, "policy": p, "label_error": error(loop.model),
-                     "roa": roa, "loop_seconds": seconds, "refresh_seconds": loop.hyperparameter_report()["seconds"],
-                     "failed": loop.hyperparameter_report()["failed"], "predict_seconds": 0.0})
+        report = loop.hyperparameter_report()
+        rows.append({"condition": condition, "function": function, "policy": "map-queries",
+                     **errors(loop.model), "roa": roa, "loop_seconds": seconds,
+                     "refresh_seconds": report["seconds"], "failed": report["failed"], "predict_seconds": 0.0})
     return rows
 
 
@@ -143,9 +153,9 @@ def table(path: Path) -> str:
             by.setdefault(r["policy"], {})[r["function"]] = r
         base = by.get("map", {})
         out.append(f"\n### {condition}\n")
-        out.append("| policy | functions | label error | paired vs map (± se) | ROA visits | paired ROA vs fixed | "
-                   "refresh s / study | failed refreshes |")
-        out.append("|---|---|---|---|---|---|---|---|")
+        out.append("| policy | functions | label error | paired vs map (± se) | ROI label error | paired vs map | "
+                   "ROA visits | paired ROA vs fixed | refresh s / study | failed refreshes |")
+        out.append("|---|---|---|---|---|---|---|---|---|---|")
         for p in (*SHARED, *OWN):
             if p not in by:
                 continue
@@ -154,6 +164,9 @@ def table(path: Path) -> str:
             roa = [by[p][f]["roa"] for f in fs]
             common = [f for f in fs if f in base]
             d = [by[p][f]["label_error"] - base[f]["label_error"] for f in common]
+            roi_fs = [f for f in common if "label_error_roi" in by[p][f] and "label_error_roi" in base[f]]
+            d_roi = [by[p][f]["label_error_roi"] - base[f]["label_error_roi"] for f in roi_fs]
+            e_roi = [by[p][f]["label_error_roi"] for f in fs if "label_error_roi" in by[p][f]]
             fixed = by.get("fixed", {})
             droa = [by[p][f]["roa"] - fixed[f]["roa"] for f in fs if f in fixed]
 
@@ -164,8 +177,9 @@ def table(path: Path) -> str:
                 se = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1) / len(v))
                 return f"{m:+.3f} ± {se:.3f}"
 
+            roi_mean = f"{sum(e_roi) / len(e_roi):.3f} ({len(e_roi)})" if e_roi else "n/a"
             out.append(f"| {p} | {len(fs)} | {sum(e) / len(e):.3f} | {ms(d) if p != 'map' else '0'} | "
-                       f"{sum(roa) / len(roa):.2f} | {ms(droa) if p != 'fixed' else '0'} | "
+                       f"{roi_mean} | {ms(d_roi) if p != 'map' else '0'} | {sum(roa) / len(roa):.2f} | {ms(droa) if p != 'fixed' else '0'} | "
                        f"{sum(by[p][f]['refresh_seconds'] for f in fs) / len(fs):.1f} | "
                        f"{sum(by[p][f]['failed'] for f in fs)} |")
     return "\n".join(out)
@@ -194,7 +208,8 @@ def main() -> None:
         units = []
         for c in args.conditions.split(","):
             for f in range(args.first, args.first + args.functions):
-                todo = tuple(p for p in policies if (c, f, p) not in done and not (p == "paper-method" and c != "paper"))
+                todo = tuple(p for p in policies
+                             if (c, f, p) not in done and not (p.startswith("paper-method") and c != "paper"))
                 if todo:
                     units.append((c, f, args.trials, todo))
         with ProcessPoolExecutor(args.workers) as pool:

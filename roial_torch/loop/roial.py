@@ -342,8 +342,22 @@ class ROIAL:
         s = step.generate(self._context(n, predictions=step.phase == "validation"))
         prev = self.trials[-1].action if self.trials else None
         ask = prev is not None and not same_action(prev, s.action)
-        self._suggested = replace(s, trial_index=n, phase=step.phase, ask_preference=ask)
+        notes = {**s.notes, "hyperparameters": self._suggestion_note()}
+        self._suggested = replace(s, trial_index=n, phase=step.phase, ask_preference=ask, notes=notes)
         return self._suggested
+
+    def _suggestion_note(self) -> dict[str, Any]:
+        """What a suggestion says of the hyperparameters: the policy, the values that chose it
+        (``queries_from``: the training trials of the refit in force, ``None``: the preset's
+        values), and the refreshes' cost so far (``refresh_seconds``)."""
+        report = self._learner.report()
+        learned = self.policy.queries == "learned"
+        last = report["last"]
+        return {
+            "policy": report["policy"], "mode": report["mode"], "queries": report["queries"],
+            "queries_from": last["after_trial"] if learned and last is not None else None,
+            "refreshes": report["refreshes"], "refresh_seconds": round(report["seconds"], 3),
+        }
 
     # ------------------------------------------------------------------ tell
     def observe(
