@@ -83,6 +83,59 @@ def _axis_label(space: ActionSpace | None, k: int, default: str) -> str:
     return f"{name} ({units})" if units else name
 
 
+LEGEND_PLACES = ("best", "outside", None)
+
+
+def _legend(ax: Any, where: str | None) -> None:
+    """``"best"``: matplotlib's choice inside the axes; ``"outside"``: to the right of the
+    axes, clear of the data; ``None``: no legend."""
+    if where not in LEGEND_PLACES:
+        raise ValueError(f"legend must be 'best', 'outside' or None, got {where!r}.")
+    if where == "best":
+        ax.legend(loc="best", fontsize="small")
+    elif where == "outside":
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize="small")
+
+
+def _category_names(source: Any, r: int, names: Sequence[str] | None) -> list[str]:
+    """``names`` if given, else the source's ``category_names``, else ``"0" .. "r-1"``."""
+    if names is None:
+        names = getattr(source, "category_names", None)
+    names = [str(k) for k in range(r)] if names is None else [str(n) for n in names]
+    if len(names) != r:
+        raise ValueError(f"{r} categories, but {len(names)} category names.")
+    return names
+
+
+def _label_scale(r: int, cmap: Any, discrete: bool) -> tuple[Any, Any]:
+    """The colour map and norm of a label heatmap with ``r`` categories.
+
+    ``discrete``: one colour per category (``r`` colours of ``cmap``) and a
+    :class:`~matplotlib.colors.BoundaryNorm` with boundaries at ``-0.5, 0.5, ..., r - 0.5``,
+    so that each category is one band of the colour bar; otherwise the continuous map on
+    ``[0, r - 1]`` (for labels averaged over other parameters, which are fractional).
+    """
+    import matplotlib
+    from matplotlib.colors import BoundaryNorm, Normalize
+
+    base = matplotlib.colormaps[cmap or "viridis"] if not hasattr(cmap, "resampled") else cmap
+    if discrete:
+        return base.resampled(r), BoundaryNorm(np.arange(r + 1) - 0.5, r)
+    return base, Normalize(vmin=0, vmax=r - 1)
+
+
+def _label_colorbar(colorbar: Any, names: Sequence[str]) -> None:
+    """Ticks at the category values ``0 .. r-1`` (the band centres), labelled with the names."""
+    colorbar.set_ticks(range(len(names)), labels=list(names))
+    colorbar.minorticks_off()
+
+
+def _integral(Z: Any) -> bool:
+    z = _numpy(Z)
+    z = z[np.isfinite(z)]
+    return bool(z.size) and bool(np.all(z == np.round(z)))
+
+
 # ---------------------------------------------------------------------- what the plots read
 @dataclass(frozen=True)
 class PosteriorView:
@@ -173,6 +226,7 @@ def plot_posterior_1d(
     roi_lambda: float | None = None,
     true_utility: Callable[[Tensor], Tensor] | Tensor | None = None,
     true_threshold: float | None = None,
+    legend: str | None = "best",
     ax: Any = None,
 ) -> Any:
     r"""The posterior of a 1-D model as in the paper's Fig. 1.
@@ -192,6 +246,8 @@ def plot_posterior_1d(
             For a loop, default: the loop's own ``roi_lambda``.
         true_utility: Optional true utility: a callable on ``N x 1`` inputs or ``N`` values.
         true_threshold: Optional true :math:`b_1`, drawn as a solid grey line.
+        legend: ``"best"`` (inside the axes, where matplotlib finds room), ``"outside"`` (to
+            the right of the axes, clear of the data) or ``None``.
         ax: Axes to draw on (default: a new figure).
 
     Returns:
@@ -247,7 +303,7 @@ def plot_posterior_1d(
         pts.set_gid("datapoints")
     ax.set_xlabel(xlabel)
     ax.set_ylabel("utility")
-    ax.legend(loc="best", fontsize="small")
+    _legend(ax, legend)
     return ax
 
 
@@ -376,6 +432,8 @@ def plot_landscape_2d(
     vmin: float | None = None,
     vmax: float | None = None,
     cmap: str | None = None,
+    category_names: Sequence[str] | None = None,
+    discrete_labels: bool | None = None,
     ax: Any = None,
 ) -> Any:
     r"""Heatmap over two parameters of a finite space, averaged over the others.
@@ -397,8 +455,17 @@ def plot_landscape_2d(
             label; averaged, so fractional).
         normalize: For a bare model, whether it takes unit-cube inputs (as ROIAL's does).
         show_actions: Overlay the sampled actions (``"x"`` markers, gid ``"actions"``).
-        colorbar: Add a colorbar.
-        vmin, vmax, cmap: Colour scale (labels default to ``0 .. r-1``).
+        colorbar: Add a colorbar (``mesh.colorbar`` of the heatmap).
+        vmin, vmax, cmap: Colour scale. For ``quantity="label"`` with a known number of
+            categories ``r`` the scale is the categories' (``vmin`` and ``vmax`` unused).
+        category_names: For ``quantity="label"``: the colour bar's tick labels (default: the
+            source's ``category_names``, else ``0 .. r-1``).
+        discrete_labels: For ``quantity="label"``: ``True`` draws one colour per category
+            (a :class:`~matplotlib.colors.BoundaryNorm`, colour-bar ticks at the band
+            centres labelled with the names); ``False`` a continuous scale on
+            ``[0, r - 1]`` (labels averaged over other parameters are fractional), ticks
+            still at the categories. Default: discrete when every drawn value is a whole
+            category (a 2-D space, or one action per pair of values).
         ax: Axes to draw on.
 
     Returns:
@@ -411,20 +478,23 @@ def plot_landscape_2d(
             raise TypeError("space is required unless a ROIAL loop is given.")
     a, b, Z = landscape_values(model_or_loop, space, dims=dims, quantity=quantity, normalize=normalize)
     i, j = (int(d) for d in dims)
-    if quantity == "label":
-        r = _num_categories(model_or_loop)
-        if r is not None:
-            vmin = 0 if vmin is None else vmin
-            vmax = r - 1 if vmax is None else vmax
+    r = _num_categories(model_or_loop) if quantity == "label" else None
     ax = _new_axes(ax)
-    mesh = ax.pcolormesh(
-        _edges(_numpy(a)), _edges(_numpy(b)), _numpy(Z), shading="flat", vmin=vmin, vmax=vmax,
-        cmap=cmap or ("viridis" if quantity != "std" else "magma"),
-    )
+    if r is not None:  # the categories' scale: one colour band per category when discrete
+        discrete = _integral(Z) if discrete_labels is None else bool(discrete_labels)
+        colours, norm = _label_scale(r, cmap, discrete)
+        scale = dict(cmap=colours, norm=norm)
+    else:
+        discrete = False
+        scale = dict(vmin=vmin, vmax=vmax, cmap=cmap or ("viridis" if quantity != "std" else "magma"))
+    mesh = ax.pcolormesh(_edges(_numpy(a)), _edges(_numpy(b)), _numpy(Z), shading="flat", **scale)
     mesh.set_gid("heatmap")
     if colorbar:
         title = {"mean": "utility", "std": "posterior std", "label": "label"}[quantity]
-        ax.figure.colorbar(mesh, ax=ax, label=f"{title} (averaged)" if space.dim > 2 else title)
+        averaged = space.dim > 2 and not discrete
+        cbar = ax.figure.colorbar(mesh, ax=ax, label=f"{title} (averaged)" if averaged else title)
+        if r is not None:
+            _label_colorbar(cbar, _category_names(model_or_loop, r, category_names))
     if show_actions:
         actions = _sampled_actions(model_or_loop, space, normalize)
         if actions is not None and actions.shape[0]:
@@ -461,6 +531,7 @@ def plot_confusion_matrix(
     category_names: Sequence[str] | None = None,
     normalize: str | None = "column",
     annotate: bool = True,
+    title: str | None = None,
     ax: Any = None,
 ) -> Any:
     r"""Reported (rows) versus predicted (columns) validation labels, ROI block outlined.
@@ -474,6 +545,9 @@ def plot_confusion_matrix(
             label; ``"row"``: each row by its sum; ``None``: counts. Empty columns (rows)
             are ``nan`` and left blank.
         annotate: Write the value (and the count) in each cell.
+        title: The Axes title; the ROA-vs-ROI agreement goes on a second line under it (set
+            the title here rather than with ``ax.set_title`` afterwards, which replaces the
+            agreement).
         ax: Axes to draw on.
 
     Returns:
@@ -526,8 +600,11 @@ def plot_confusion_matrix(
     ax.set_ylabel("reported")
     B = roi_block(C)
     n = B.sum()
+    lines = [] if title is None else [title]
     if n:
-        ax.set_title(f"ROA vs ROI agreement {(B[0, 0] + B[1, 1]) / n:.2f} ({int(n)} trials)", fontsize="medium")
+        lines.append(f"ROA vs ROI agreement {(B[0, 0] + B[1, 1]) / n:.2f} ({int(n)} trials)")
+    if lines:
+        ax.set_title("\n".join(lines), fontsize="medium")
     return ax
 
 
@@ -541,6 +618,7 @@ def plot_learning_curves(
     std: bool = True,
     band: str = "std",
     count_label: str = "seeds",
+    legend: str | None = "best",
     ax: Any = None,
 ) -> Any:
     r"""Mean (line) and mean :math:`\pm` standard deviation (band) over seeds, per method.
@@ -557,6 +635,7 @@ def plot_learning_curves(
             (``ddof=1`` standard deviation over :math:`\sqrt{n}`, ``n`` the seeds counted at
             that point; no band where ``n < 2``).
         count_label: What the rows are, for the legend (``"ROIAL (5 seeds)"``).
+        legend: ``"best"``, ``"outside"`` (right of the axes, clear of the curves) or ``None``.
         ax: Axes to draw on.
 
     Returns:
@@ -598,7 +677,7 @@ def plot_learning_curves(
             patch.set_gid(f"{band}_{name}")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.legend(loc="best", fontsize="small")
+    _legend(ax, legend)
     return ax
 
 
@@ -658,19 +737,18 @@ def plot_pair_landscapes(
         raise ValueError(f"{len(rows)} rows but {len(titles)} titles.")
     grids = [[landscape_values(src, space, dims=p, quantity=quantity) for p in pairs] for src in rows]
     vmin = vmax = None
+    r = _num_categories(rows[0]) if quantity == "label" else None
+    discrete = r is not None and all(_integral(Z) for row in grids for (_, _, Z) in row)
     if share_scale:
         finite = np.concatenate([_numpy(Z).ravel() for row in grids for (_, _, Z) in row])
         finite = finite[np.isfinite(finite)]
         vmin, vmax = (float(finite.min()), float(finite.max())) if finite.size else (None, None)
-        if quantity == "label":
-            r = _num_categories(rows[0])
-            vmin, vmax = (0, r - 1) if r is not None else (vmin, vmax)
     fig, axes = _new_figure(fig, len(rows), len(pairs), (panel_size * len(pairs), panel_size * len(rows)))
     for i, src in enumerate(rows):
         for k, p in enumerate(pairs):
             ax = axes[i, k]
             plot_landscape_2d(src, space, dims=p, quantity=quantity, show_actions=show_actions,
-                              colorbar=not share_scale, vmin=vmin, vmax=vmax, ax=ax)
+                              colorbar=not share_scale, vmin=vmin, vmax=vmax, discrete_labels=discrete, ax=ax)
             ax.set_gid(f"pair_{p[0]}_{p[1]}")
         if titles is not None:
             axes[i, 0].annotate(titles[i], xy=(-0.45, 0.5), xycoords="axes fraction", rotation=90, va="center",
@@ -678,8 +756,11 @@ def plot_pair_landscapes(
     if share_scale and vmin is not None:
         mesh = next(c for c in axes[0, 0].collections if c.get_gid() == "heatmap")
         label = {"mean": "utility", "std": "posterior std", "label": "label"}[quantity]
-        fig.colorbar(mesh, ax=list(axes.ravel()), label=f"{label} (averaged over the other parameters)",
-                     shrink=0.9)
+        averaged = space.dim > 2 and not discrete
+        cbar = fig.colorbar(mesh, ax=list(axes.ravel()),
+                            label=f"{label} (averaged over the other parameters)" if averaged else label, shrink=0.9)
+        if r is not None:
+            _label_colorbar(cbar, _category_names(rows[0], r, None))
     return fig
 
 
@@ -707,11 +788,14 @@ def plot_posterior_strip(
         roi_lambda: The ROI's :math:`\lambda` (band :math:`\pm|\lambda|\sigma` and ROI strip).
         titles: Panel titles (default ``"after trial k"`` with ``k`` the number of datapoints).
         true_utility, true_threshold: Drawn in every panel (see :func:`plot_posterior_1d`).
-        fig: A Figure to draw into (cleared); default a new one.
+        fig: A Figure to draw into (cleared); default a new one (constrained layout).
         panel_size: Inches per panel.
 
     Returns:
-        The Figure (one Axes per model, shared y axis).
+        The Figure (one Axes per model, shared y axis) with one figure legend to the right of
+        the panels (``fig.legends[0]``), off the data; no Axes has a legend of its own. (The
+        legend sits outside the panels under constrained layout; ``fig.tight_layout()``
+        replaces that layout and the legend then overlaps the last panel.)
     """
     if not models:
         raise ValueError("models is empty.")
@@ -720,16 +804,15 @@ def plot_posterior_strip(
     for k, m in enumerate(models):
         view = posterior_view(m, space)
         plot_posterior_1d(view, X, roi_lambda=roi_lambda, true_utility=true_utility, true_threshold=true_threshold,
-                          ax=axes[k])
+                          legend=None, ax=axes[k])
         n = 0 if view.datapoints is None else view.datapoints.shape[0]
         axes[k].set_title(titles[k] if titles is not None else f"{n} datapoint{'s' if n != 1 else ''}")
         if k:
             axes[k].set_ylabel("")
-            legend = axes[k].get_legend()
-            if legend is not None:
-                legend.remove()
     lo = min(a.get_ylim()[0] for a in axes)
     hi = max(a.get_ylim()[1] for a in axes)
     for a in axes:
         a.set_ylim(lo, hi)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside right upper", fontsize="small")
     return fig

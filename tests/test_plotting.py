@@ -260,3 +260,96 @@ def test_posterior_strip_one_panel_per_snapshot_in_user_units():
         np.testing.assert_allclose(line.get_ydata(), mean.numpy(), atol=1e-12)
         assert len(by_gid(ax, "roi")) == 1
     assert len({a.get_ylim() for a in fig.axes}) == 1
+
+
+def two_d_loop():
+    space = GridSpace([Parameter("length", 0.1, 0.2, num_values=6, units="m"),
+                       Parameter("roll", 5.0, 9.0, num_values=5, units="deg")])
+    names = ("very bad", "bad", "ok", "good")
+    loop = ROIAL(space, thresholds=(-0.5, 0.0, 0.5), category_names=names, seed=0)
+    user = SimulatedUser(GPPriorLandscape(2, lengthscale=0.3, seed=4), num_categories=4, thresholds=(-0.5, 0.0, 0.5),
+                         space=space, seed=4)
+    prev = None
+    for _ in range(6):
+        x = loop.suggest().as_tensor()
+        loop.observe(x, ordinal=user.label(x), preference=None if prev is None else ("better" if user.prefer(x, prev) else "worse"))
+        prev = x
+    return space, loop, user, names
+
+
+def test_label_landscape_has_a_discrete_colorbar_with_the_category_names():
+    from matplotlib.colors import BoundaryNorm
+
+    space, loop, user, names = two_d_loop()
+    ax = plot_landscape_2d(loop, quantity="label")
+    (mesh,) = by_gid(ax, "heatmap")
+    # one colour per category, boundaries half-way between the categories
+    assert isinstance(mesh.norm, BoundaryNorm) and mesh.cmap.N == 4
+    np.testing.assert_allclose(mesh.norm.boundaries, [-0.5, 0.5, 1.5, 2.5, 3.5])
+    cbar = mesh.colorbar
+    np.testing.assert_allclose(cbar.get_ticks(), [0, 1, 2, 3])  # the band centres
+    assert [t.get_text() for t in cbar.ax.get_yticklabels()] == list(names)
+    assert cbar.ax.get_ylabel() == "label"
+    # each category is drawn in its own colour: the colour of a cell is the colour of its label
+    Z = np.asarray(mesh.get_array()).reshape(5, 6)
+    np.testing.assert_array_equal(Z, loop.predict_labels(space.candidates()).reshape(6, 5).T.numpy())
+    colours = mesh.cmap(mesh.norm(Z))
+    for k in range(4):
+        cells = colours[Z == k]
+        if len(cells):
+            np.testing.assert_allclose(cells, np.repeat([mesh.cmap(k)], len(cells), 0))
+    assert len({tuple(mesh.cmap(mesh.norm(k))) for k in range(4)}) == 4
+    # the truth (a SimulatedUser has no names): names given, the same scale
+    ax = plot_landscape_2d(user, space, quantity="label", category_names=names)
+    truth = by_gid(ax, "heatmap")[0]
+    assert truth.cmap.N == 4 and [t.get_text() for t in truth.colorbar.ax.get_yticklabels()] == list(names)
+    assert [t.get_text() for t in plot_landscape_2d(user, space, quantity="label").collections[0]
+            .colorbar.ax.get_yticklabels()] == ["0", "1", "2", "3"]
+    with pytest.raises(ValueError, match="4 categories, but 2"):
+        plot_landscape_2d(loop, quantity="label", category_names=("a", "b"))
+
+
+def test_averaged_labels_keep_a_continuous_scale_with_category_ticks():
+    from matplotlib.colors import BoundaryNorm
+
+    space, loop, user = grid_loop()  # 3-D: each panel averages labels over a third parameter
+    ax = plot_landscape_2d(loop, quantity="label")
+    (mesh,) = by_gid(ax, "heatmap")
+    assert not isinstance(mesh.norm, BoundaryNorm) and mesh.get_clim() == (0, 4)
+    assert [t.get_text() for t in mesh.colorbar.ax.get_yticklabels()] == ["0", "1", "2", "3", "4"]
+    assert mesh.colorbar.ax.get_ylabel() == "label (averaged)"
+    # a 2-D space's pair panel is not averaged: discrete, shared by the rows
+    space2, loop2, user2, names = two_d_loop()
+    fig = plot_pair_landscapes([loop2, user2], quantity="label")
+    meshes = [by_gid(a, "heatmap")[0] for a in fig.axes[:2]]
+    assert all(isinstance(m.norm, BoundaryNorm) and m.cmap.N == 4 for m in meshes)
+    assert [t.get_text() for t in meshes[0].colorbar.ax.get_yticklabels()] == list(names)
+
+
+def test_legends_off_the_data():
+    space = GridSpace([Parameter("speed", 1.0, 3.0, num_values=41, units="m/s")])
+    loop = ROIAL(space, roi_lambda=-0.45, seed=0)
+    snapshots = []
+    for k, (a, y) in enumerate(((1.2, 0), (2.0, 3), (2.8, 4))):
+        loop.observe([a], ordinal=y, preference=None if k == 0 else "better")
+        snapshots.append(loop.model)
+    fig = plot_posterior_strip(snapshots, space.candidates(), space=space, roi_lambda=-0.45)
+    assert all(a.get_legend() is None for a in fig.axes) and len(fig.legends) == 1
+    fig.canvas.draw()
+    legend_box = fig.legends[0].get_window_extent()
+    for a in fig.axes:  # the figure legend overlaps no panel
+        assert not legend_box.overlaps(a.get_window_extent())
+    assert "posterior mean" in [t.get_text() for t in fig.legends[0].get_texts()]
+    # axes-level: "outside" puts the legend right of the axes, None draws none
+    ax = plot_learning_curves({"a": np.ones((2, 3)), "b": np.zeros((2, 3))}, legend="outside")
+    ax.figure.canvas.draw()
+    assert ax.get_legend().get_window_extent().x0 >= ax.get_window_extent().x1
+    assert plot_posterior_1d(loop, space.candidates(), legend=None).get_legend() is None
+    with pytest.raises(ValueError, match="legend must be"):
+        plot_learning_curves({"a": np.ones(3)}, legend="inside")
+
+
+def test_confusion_matrix_title_keeps_the_agreement():
+    C = torch.tensor([[3, 1, 0], [1, 2, 1], [0, 1, 4]])
+    ax = plot_confusion_matrix(C, title="participant A")
+    assert ax.get_title() == "participant A\nROA vs ROI agreement 0.85 (13 trials)"  # (3 + 8) / 13
