@@ -272,7 +272,8 @@ def two_d_loop():
     prev = None
     for _ in range(6):
         x = loop.suggest().as_tensor()
-        loop.observe(x, ordinal=user.label(x), preference=None if prev is None else ("better" if user.prefer(x, prev) else "worse"))
+        preference = None if prev is None else ("better" if user.prefer(x, prev) else "worse")
+        loop.observe(x, ordinal=user.label(x), preference=preference)
         prev = x
     return space, loop, user, names
 
