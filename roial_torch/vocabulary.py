@@ -1,9 +1,10 @@
 r"""The words every part of roial_torch shares: allowed values, one parser, one suggestion, one trial.
 
 Each allowed-value set is declared here once (as a ``Literal`` type and a tuple) and imported
-everywhere else; the loop, the study store, the session and the command line parse labels and
-preferences with the same two functions, :func:`parse_label` and :func:`parse_preference`; and
-a proposed action is a :class:`Suggestion`, a tried one a :class:`Trial`, in every layer.
+everywhere else; an answer is parsed once, by :func:`parse_answer`, into an :class:`Answer`
+that the session, the study store and the loop take as it is (each parses raw input with
+:func:`parse_answer` itself); and a proposed action is a :class:`Suggestion`, a tried one a
+:class:`Trial`, in every layer.
 
 This module imports neither torch nor anything else heavy, so that the command line can read a
 study without loading the numerical stack.
@@ -35,7 +36,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
 
-from roial_torch.checks import SettingError
+from roial_torch.checks import SettingError, is_integer
 
 __all__ = [
     "ACQUISITION_NAMES",
@@ -48,6 +49,8 @@ __all__ = [
     "PREFERENCE_WORDS",
     "QUIT_WORDS",
     "SUGGESTION_KINDS",
+    "Answer",
+    "AnswerError",
     "FeedbackKind",
     "LinkName",
     "Phase",
@@ -60,9 +63,11 @@ __all__ = [
     "check_feedback",
     "check_hyperparameters",
     "check_link",
+    "check_trial_answer",
     "check_trial_index",
     "check_trial_phase",
     "check_trial_preference",
+    "parse_answer",
     "parse_label",
     "parse_preference",
     "same_action",
@@ -255,6 +260,115 @@ def parse_preference(value: Any) -> Preference | None:
             if key in words:
                 return pref
     raise ValueError(f"preference must be 'better', 'worse' (or 'b', 'w') or None (declined), got {value!r}.")
+
+
+class AnswerError(ValueError):
+    """An answer that cannot be parsed; the message is the parser's.
+
+    Attributes:
+        field: The part of the answer at fault, ``"label"`` or ``"preference"``.
+    """
+
+    def __init__(self, field: Literal["label", "preference"], message: str) -> None:
+        self.field = field
+        super().__init__(message)
+
+
+@dataclass(frozen=True)
+class Answer:
+    """A participant's answer to one trial, parsed: what the session, the study store and the
+    loop take as it is.
+
+    Made by :func:`parse_answer`; :func:`check_trial_answer` checks its preference for a trial
+    and marks it, so that a later check for the same trial (same index, action and previous
+    action) returns it unchanged. Equality compares the label and the preference only.
+
+    Attributes:
+        label: The label ``0..r-1``, or ``None`` (declined).
+        preference: ``"better"``, ``"worse"`` or ``None`` (declined).
+        num_categories: ``r``, the number of categories the label was parsed for.
+        checked_for: ``(trial_index, action, previous_action)`` of the trial whose rules
+            :func:`check_trial_answer` checked it against, or ``None`` (not set by the
+            constructor).
+
+    Raises:
+        ValueError: if ``label`` is not ``None`` or an integer ``0..r-1``, or ``preference``
+            not ``None`` or one of :data:`PREFERENCES` (build an answer from raw input with
+            :func:`parse_answer`).
+    """
+
+    label: int | None
+    preference: Preference | None
+    num_categories: int
+    checked_for: tuple[int, tuple[float, ...], tuple[float, ...] | None] | None = field(
+        default=None, init=False, compare=False, repr=False
+    )
+
+    def __post_init__(self) -> None:
+        r = self.num_categories
+        if not is_integer(r) or r < 2:
+            raise ValueError(f"an answer needs num_categories >= 2, got {r!r}.")
+        if self.label is not None and not (is_integer(self.label) and 0 <= self.label < r):
+            raise ValueError(f"an answer's label must be None or an integer 0..{r - 1}, got {self.label!r} "
+                             "(parse_answer reads names and other forms).")
+        if self.preference is not None and self.preference not in PREFERENCES:
+            raise ValueError(f"an answer's preference must be None or one of {PREFERENCES}, got {self.preference!r} "
+                             "(parse_answer reads other forms).")
+
+    def for_categories(self, num_categories: int) -> Answer:
+        """This answer, if it was parsed for ``num_categories`` categories.
+
+        Raises:
+            ValueError: naming both numbers of categories.
+        """
+        if self.num_categories != num_categories:
+            raise ValueError(
+                f"the answer was parsed for {self.num_categories} categories, but there are {num_categories}."
+            )
+        return self
+
+
+def parse_answer(
+    label: Any,
+    preference: Any = None,
+    *,
+    num_categories: int,
+    category_names: Sequence[str] | None = None,
+) -> Answer:
+    """The :class:`Answer` that ``label`` and ``preference`` denote: the one parser of an answer.
+
+    ``label`` is read by :func:`parse_label`, ``preference`` by :func:`parse_preference`. An
+    :class:`Answer` given as ``label`` (with no ``preference`` beside it) is returned as it
+    is, once its number of categories is checked.
+
+    Args:
+        label: An integer, a category name or its number as a string, ``None`` (declined), or
+            an :class:`Answer`.
+        preference: ``"better"`` / ``"worse"`` (or ``"b"`` / ``"w"``), or ``None`` (declined).
+        num_categories: ``r``.
+        category_names: The ``r`` category names, if the study has them.
+
+    Raises:
+        AnswerError: a ``ValueError`` with the parser's message, naming the ``field`` at fault.
+        ValueError: for an :class:`Answer` with a preference beside it, or parsed for another
+            number of categories.
+    """
+    if isinstance(label, Answer):
+        if preference is not None:
+            raise ValueError(
+                f"the answer already holds its preference ({label.preference!r}); got another beside it: "
+                f"{preference!r}."
+            )
+        return label.for_categories(num_categories)
+    try:
+        y = parse_label(label, num_categories=num_categories, category_names=category_names)
+    except ValueError as err:
+        raise AnswerError("label", str(err)) from None
+    try:
+        pref = parse_preference(preference)
+    except ValueError as err:
+        raise AnswerError("preference", str(err)) from None
+    return Answer(y, pref, int(num_categories))
 
 
 def _action_tuple(action: Any) -> tuple[float, ...]:
@@ -494,3 +608,31 @@ def check_trial_preference(
             "and itself says nothing, so no preference can be given (it must be None)."
         )
     return preference
+
+
+def check_trial_answer(
+    answer: Answer,
+    trial_index: int,
+    action: Sequence[float],
+    previous_action: Sequence[float] | None,
+) -> Answer:
+    """``answer``, its preference checked for trial ``trial_index`` by
+    :func:`check_trial_preference` and the answer marked as checked for that trial.
+
+    An answer already checked for the same trial (the same index, action and previous action)
+    is returned as it is, unchecked again.
+
+    Raises:
+        ValueError: the message of :func:`check_trial_preference`.
+    """
+    action = tuple(float(v) for v in action)
+    previous = None if previous_action is None else tuple(float(v) for v in previous_action)
+    done = answer.checked_for
+    if done is not None and done[0] == trial_index and same_action(done[1], action) and (
+        (done[2] is None) == (previous is None) and (previous is None or same_action(done[2], previous))
+    ):
+        return answer
+    check_trial_preference(answer.preference, trial_index, action, previous)
+    checked = Answer(answer.label, answer.preference, answer.num_categories)
+    object.__setattr__(checked, "checked_for", (trial_index, action, previous))
+    return checked

@@ -135,3 +135,27 @@ def test_trial_rules_name_what_is_refused():
     with pytest.raises(TrialConflictError, match="numbered from 0"):
         check_trial_index(-1, 2)
     assert issubclass(TrialConflictError, ValueError)
+
+
+def test_parse_answer_is_the_one_parser_and_names_the_field_at_fault():
+    from roial_torch.vocabulary import Answer, AnswerError, check_trial_answer, parse_answer
+
+    names = ("bad", "ok", "good")
+    a = parse_answer(" OK ", "B", num_categories=3, category_names=names)
+    assert a == Answer(1, "better", 3) and parse_answer(a, num_categories=3) is a
+    for label, preference, field in (("great", None, "label"), (3, None, "label"), (1, "maybe", "preference")):
+        with pytest.raises(AnswerError) as err:
+            parse_answer(label, preference, num_categories=3, category_names=names)
+        assert err.value.field == field
+    with pytest.raises(ValueError, match="parsed for 3 categories, but there are 4"):
+        parse_answer(a, num_categories=4)
+    with pytest.raises(ValueError, match="already holds its preference"):
+        parse_answer(a, "worse", num_categories=3)
+    for bad in (dict(label=3), dict(label=True), dict(label="ok"), dict(preference="b")):
+        with pytest.raises(ValueError, match="parse_answer"):
+            Answer(**{"label": None, "preference": None, "num_categories": 3, **bad})
+    checked = check_trial_answer(a, 1, (0.5,), (0.0,))
+    assert checked == a and checked.checked_for == (1, (0.5,), (0.0,))
+    assert check_trial_answer(checked, 1, (0.5,), (0.0,)) is checked
+    with pytest.raises(ValueError, match="repeats the action"):
+        check_trial_answer(checked, 1, (0.0,), (0.0,))  # another trial's context: checked again

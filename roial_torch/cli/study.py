@@ -27,7 +27,7 @@ from roial_torch.cli.common import (
 )
 from roial_torch.studies import StudyConfigError, StudyFileError, StudyStore, StudyWriteError, load_study_file
 from roial_torch.studies.session import StudyReplayError, StudySession, check_loop_settings
-from roial_torch.vocabulary import DECLINE_WORDS, QUIT_WORDS, parse_label, parse_preference
+from roial_torch.vocabulary import DECLINE_WORDS, QUIT_WORDS, Answer, parse_label, parse_preference
 
 __all__ = ["cmd_init", "cmd_run"]
 
@@ -125,7 +125,8 @@ def _record(session: StudySession, trial_number: int, label, preference, out: Te
     names = session.config.category_names
     while True:
         try:
-            session.answer(label, preference, trial_index=trial_number - 1)  # committed before the next suggestion
+            answer = Answer(label, preference, len(names))  # parsed at the prompts
+            session.answer(answer, trial_index=trial_number - 1)  # committed before the next suggestion
             return
         except StudyWriteError as e:
             out.write(f"  NOT RECORDED: {e}.\n  The answer to trial {trial_number} "

@@ -69,11 +69,10 @@ from roial_torch.vocabulary import (
     TrialConflictError,
     check_category_names,
     check_feedback,
+    check_trial_answer,
     check_trial_index,
     check_trial_phase,
-    check_trial_preference,
-    parse_label,
-    parse_preference,
+    parse_answer,
     same_action,
 )
 
@@ -297,7 +296,10 @@ class ROIAL:
 
         Args:
             action: ``d`` values in user units (in a finite space, one of its actions).
-            ordinal: Label ``0..r-1`` or a category name; ``None`` if declined.
+            ordinal: Label ``0..r-1`` or a category name; ``None`` if declined. Or the whole
+                answer, an :class:`~roial_torch.vocabulary.Answer` (then no ``preference``
+                beside it), taken as it is parsed (and, if it was checked for this trial by
+                :func:`~roial_torch.vocabulary.check_trial_answer`, as it is checked).
             preference: ``"better"`` / ``"worse"``: ``action`` compared with the previous
                 trial's action; ``None`` if declined. Always ``None`` on the first trial and
                 when ``action`` repeats the previous one (the suggestion's ``ask_preference``
@@ -336,11 +338,11 @@ class ROIAL:
                     f"the answer for trial {n} is for the action ({self.space.format(x)}), but trial {n} was "
                     f"suggested the action ({self.space.format(suggested.as_tensor())})."
                 )
-        label = parse_label(ordinal, num_categories=self.num_categories, category_names=self.category_names)
+        answer = parse_answer(ordinal, preference, num_categories=self.num_categories,
+                              category_names=self.category_names)
         previous = self.trials[-1] if self.trials else None
-        pref = check_trial_preference(
-            parse_preference(preference), n, x_action, None if previous is None else previous.action
-        )
+        answer = check_trial_answer(answer, n, x_action, None if previous is None else previous.action)
+        label, pref = answer.label, answer.preference
         phase = check_trial_phase(
             self.phase_of(n) if phase is None else phase, n, None if previous is None else previous.phase
         )

@@ -32,7 +32,7 @@ from typing import Any, TypeVar
 from roial_torch.studies import StudyOutline, StudyStore, Suggestion, Trial
 from roial_torch.studies.export import trial_record
 from roial_torch.server.errors import InvalidRequestError, StudyCompleteError
-from roial_torch.vocabulary import TrialConflictError, parse_label, parse_preference
+from roial_torch.vocabulary import AnswerError, TrialConflictError, parse_answer
 
 __all__ = [
     "StudyService",
@@ -91,18 +91,14 @@ def record_answer(session: Any, trial_index: int, label: Any, preference: Any) -
     """
     names = session.store.outline.category_names
     try:
-        parse_label(label, num_categories=len(names), category_names=names)
-    except ValueError as e:
-        raise InvalidRequestError("label", str(e)) from None
-    try:
-        parse_preference(preference)
-    except ValueError as e:
-        raise InvalidRequestError("preference", str(e)) from None
+        answer = parse_answer(label, preference, num_categories=len(names), category_names=names)
+    except AnswerError as e:
+        raise InvalidRequestError(e.field, str(e)) from None
     n, total = session.num_trials, session.config.total_trials
     if trial_index >= n and n >= total:
         raise StudyCompleteError(f"the study is complete: all {total} trials are recorded (trials 0..{total - 1})")
     try:
-        trial = session.answer(label, preference, trial_index=trial_index)
+        trial = session.answer(answer, trial_index=trial_index)
     except TrialConflictError:
         raise
     except ValueError as e:  # the label and preference parse: a preference this trial cannot have

@@ -45,13 +45,13 @@ from roial_torch.loop import ROIAL
 from roial_torch.studies.config import StudyConfig
 from roial_torch.studies.store import StudyFileError, StudyStore
 from roial_torch.vocabulary import (
+    Answer,
     Suggestion,
     Trial,
     TrialConflictError,
+    check_trial_answer,
     check_trial_index,
-    check_trial_preference,
-    parse_label,
-    parse_preference,
+    parse_answer,
     same_action,
 )
 
@@ -258,7 +258,7 @@ class StudySession:
         return torch.tensor(self.next_trial().action, dtype=torch.float64)
 
     def answer(
-        self, label: int | str | None, preference: str | None = None, *, trial_index: int | None = None
+        self, label: int | str | Answer | None, preference: str | None = None, *, trial_index: int | None = None
     ) -> Trial:
         """Record the participant's answers to the pending trial, then update the model.
 
@@ -268,8 +268,15 @@ class StudySession:
         other answer for a recorded trial, or an index that is not yet pending, is refused
         with :class:`~roial_torch.vocabulary.TrialConflictError`.
 
+        The answer is parsed once (:func:`~roial_torch.vocabulary.parse_answer`) and its
+        preference checked once for the trial
+        (:func:`~roial_torch.vocabulary.check_trial_answer`); the store and the loop take the
+        checked :class:`~roial_torch.vocabulary.Answer` as it is.
+
         Args:
-            label: Ordinal label (number or category name), or ``None`` if declined.
+            label: Ordinal label (number or category name), or ``None`` if declined; or the
+                whole answer, an :class:`~roial_torch.vocabulary.Answer` (then no
+                ``preference`` beside it).
             preference: ``"better"`` / ``"worse"`` than the previous action, or ``None``
                 (always on the first trial, and when the action repeats the previous one:
                 the suggestion's ``ask_preference`` is ``False``).
@@ -294,38 +301,44 @@ class StudySession:
             >>> session.answer("good", trial_index=trial.trial_index) == first  # a retry  # doctest: +SKIP
             True
         """
-        if trial_index is not None:
-            recorded = self._recorded_answer(label, preference, trial_index)
-            if recorded is not None:
-                return recorded
+        if trial_index is not None and self._is_recorded(trial_index):
+            return self._recorded_answer(self._parse(label, preference), trial_index)
         trial = self.next_trial()
-        check_trial_preference(parse_preference(preference), trial.trial_index, trial.action, self.previous_action)
+        answer = check_trial_answer(self._parse(label, preference), trial.trial_index, trial.action,
+                                    self.previous_action)
         stored = self.store.append_trial(
-            trial.action, label=label, preference=preference, phase=trial.phase, suggestion=trial,
-            index=trial.trial_index,
+            trial.action, label=answer, phase=trial.phase, suggestion=trial, index=trial.trial_index,
         )
         self._pending = None
         self._summary_due = True
         with self._collect_warnings():
-            self.loop.observe(stored.action, ordinal=stored.label, preference=stored.preference, phase=stored.phase)
+            self.loop.observe(stored.action, ordinal=answer, phase=stored.phase)
         return stored
 
-    def _recorded_answer(self, label: Any, preference: Any, trial_index: int) -> Trial | None:
-        """The recorded trial ``trial_index`` if it holds this very answer, ``None`` if it is
-        the pending trial; otherwise :class:`~roial_torch.vocabulary.TrialConflictError`."""
+    def _parse(self, label: Any, preference: Any) -> Answer:
+        names = self.store.outline.category_names
+        return parse_answer(label, preference, num_categories=len(names), category_names=names)
+
+    def _is_recorded(self, trial_index: Any) -> bool:
+        """Whether ``trial_index`` names a recorded trial (``False``: the pending one); otherwise
+        ``TypeError`` or :class:`~roial_torch.vocabulary.TrialConflictError`."""
         n = self.store.num_trials
         if isinstance(trial_index, bool) or not isinstance(trial_index, int):
             raise TypeError(f"trial_index must be an integer, got {trial_index!r}.")
-        if trial_index < 0 or trial_index >= n:
-            if trial_index == n and self.finished:
-                raise TrialConflictError(
-                    f"the answer is for trial {trial_index}, but all {self.config.total_trials} trials are recorded."
-                )
-            check_trial_index(trial_index, n)
-            return None
+        if 0 <= trial_index < n:
+            return True
+        if trial_index == n and self.finished:
+            raise TrialConflictError(
+                f"the answer is for trial {trial_index}, but all {self.config.total_trials} trials are recorded."
+            )
+        check_trial_index(trial_index, n)
+        return False
+
+    def _recorded_answer(self, answer: Answer, trial_index: int) -> Trial:
+        """The recorded trial ``trial_index`` if it holds this very answer, otherwise
+        :class:`~roial_torch.vocabulary.TrialConflictError`."""
         names = self.store.outline.category_names
-        y = parse_label(label, num_categories=len(names), category_names=names)
-        pref = parse_preference(preference)
+        y, pref = answer.label, answer.preference
         trial = self.store.trial(trial_index)
         if (trial.label, trial.preference) != (y, pref):
             was, now = _describe_answer(trial.label, trial.preference, names), _describe_answer(y, pref, names)

@@ -89,12 +89,12 @@ from roial_torch.studies.schema import (
 )
 from roial_torch.vocabulary import (
     PHASES,
+    Answer,
     Suggestion,
     Trial,
+    check_trial_answer,
     check_trial_phase,
-    check_trial_preference,
-    parse_label,
-    parse_preference,
+    parse_answer,
 )
 
 __all__ = ["StudyFileError", "StudyLockedError", "StudyStore", "StudyWriteError"]
@@ -387,13 +387,9 @@ class StudyStore:
             )
         return tuple(float(v) for v in x.tolist())
 
-    def _check_label(self, label: Any) -> int | None:
+    def _answer(self, label: Any, preference: Any) -> Answer:
         names = self.outline.category_names
-        return parse_label(label, num_categories=len(names), category_names=names)
-
-    def _check_preference(self, preference: Any, index: int, action: tuple[float, ...]) -> str | None:
-        previous = None if index == 0 else self.trial(index - 1).action
-        return check_trial_preference(parse_preference(preference), index, action, previous)
+        return parse_answer(label, preference, num_categories=len(names), category_names=names)
 
     # -- decoding (schema.RowDecoder checks every row: a damaged one is one clear error) --
     def _check_rows(self) -> None:
@@ -447,7 +443,7 @@ class StudyStore:
         self,
         action: Any,
         *,
-        label: int | str | None = None,
+        label: int | str | Answer | None = None,
         preference: str | None = None,
         phase: str | None = None,
         suggestion: Suggestion | Mapping[str, Any] | None = None,
@@ -459,11 +455,14 @@ class StudyStore:
         Args:
             action: The action tried, ``d`` values in user units. In a finite space it must
                 match a candidate (tolerance 1e-6 of each range) and the candidate is stored.
-            label: Ordinal label ``0..r-1``, a category name, or ``None`` (declined).
+            label: Ordinal label ``0..r-1``, a category name, or ``None`` (declined); or the
+                whole answer, an :class:`~roial_torch.vocabulary.Answer` (then no
+                ``preference`` beside it), taken as it is parsed.
             preference: ``"better"`` / ``"worse"``: this action compared with the previous
                 trial's; ``None`` when declined, and always for the first trial and for an
                 action that repeats the previous one
-                (:func:`~roial_torch.vocabulary.check_trial_preference`).
+                (:func:`~roial_torch.vocabulary.check_trial_answer`, which an answer already
+                checked for this trial skips).
             phase: ``"training"`` or ``"validation"``; default from the trial count and
                 ``config.training_trials``. A training trial cannot follow a validation one
                 (:func:`~roial_torch.vocabulary.check_trial_phase`).
@@ -488,10 +487,11 @@ class StudyStore:
                 cause="error", remedy="stop and resume the study",
             )
         x = self._check_action(action)
-        y = self._check_label(label)
-        pref = self._check_preference(preference, n, x)
+        previous = None if n == 0 else self.trial(n - 1)
+        answer = check_trial_answer(self._answer(label, preference), n, x, None if previous is None else previous.action)
+        y, pref = answer.label, answer.preference
         phase = check_trial_phase(
-            self.outline.phase_of(n) if phase is None else phase, n, None if n == 0 else self.trial(n - 1).phase
+            self.outline.phase_of(n) if phase is None else phase, n, None if previous is None else previous.phase
         )
         if isinstance(suggestion, Suggestion):
             suggestion = suggestion.to_metadata()
@@ -519,7 +519,8 @@ class StudyStore:
 
         Args:
             index: The trial to correct.
-            label: New label (int, category name or ``None``), if given.
+            label: New label (int, category name or ``None``), if given; or a whole new
+                :class:`~roial_torch.vocabulary.Answer` (then no ``preference`` beside it).
             preference: New preference (``"better"``, ``"worse"`` or ``None``), if given.
             reason: Why, stored with the amendment (required, non-empty).
         """
@@ -527,8 +528,17 @@ class StudyStore:
         if not isinstance(reason, str) or not reason.strip():
             raise ValueError("amend_trial needs a non-empty reason.")
         old = self.trial(index)
-        new_label = old.label if label is _UNSET else self._check_label(label)
-        new_pref = old.preference if preference is _UNSET else self._check_preference(preference, index, old.action)
+        if isinstance(label, Answer):
+            if preference is not _UNSET:
+                raise ValueError("amend_trial takes an Answer as label with no preference beside it.")
+            answer = self._answer(label, None)
+        else:
+            answer = self._answer(old.label if label is _UNSET else label,
+                                  old.preference if preference is _UNSET else preference)
+        if isinstance(label, Answer) or preference is not _UNSET:
+            previous = None if index == 0 else self.trial(index - 1).action
+            answer = check_trial_answer(answer, index, old.action, previous)
+        new_label, new_pref = answer.label, answer.preference
         data = _dumps(
             {
                 "trial": index,
