@@ -11,10 +11,11 @@ from roial_torch.studies.config import StudyConfig
 from roial_torch.studies.outline import MAX_ACTIONS, StudyConfigError, StudyOutline
 from roial_torch.studies.study_file import EXAMPLE_STUDY_TOML, load_study_file, parse_study_toml
 from roial_torch.studies.store import StudyFileError, StudyLockedError, StudyStore, StudyWriteError
-from roial_torch.vocabulary import Suggestion, Trial, TrialConflictError
+from roial_torch.vocabulary import Answer, Suggestion, Trial, TrialConflictError, parse_answer
 
 __all__ = [
     "EXAMPLE_STUDY_TOML",
+    "Answer",
     "MAX_ACTIONS",
     "StudyConfig",
     "StudyConfigError",
@@ -27,5 +28,6 @@ __all__ = [
     "Trial",
     "TrialConflictError",
     "load_study_file",
+    "parse_answer",
     "parse_study_toml",
 ]
