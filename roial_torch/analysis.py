@@ -54,6 +54,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from roial_torch.checks import is_integer
 from roial_torch.likelihoods.ordinal import noiseless_labels
 from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters
 from roial_torch.models.fully_bayesian import FullyBayesianOrdinalPreferenceGP, load_hyperparameter_samples
@@ -189,9 +190,7 @@ def with_hyperparameters(model, hyperparameters: str | int = "posterior", *, see
     Raises:
         ValueError: For another value of ``hyperparameters``.
     """
-    if isinstance(hyperparameters, bool) or not (
-        hyperparameters in ("fixed", "posterior") or (isinstance(hyperparameters, int) and hyperparameters >= 1)
-    ):
+    if not (is_integer(hyperparameters) and hyperparameters >= 1) and hyperparameters not in ("fixed", "posterior"):
         raise ValueError(
             f"hyperparameters must be 'fixed', 'posterior' or an integer K >= 1, got {hyperparameters!r}."
         )

@@ -8,7 +8,13 @@ r"""The checks of numbers that every setting goes through: one rule for "an inte
 The predicates (:func:`is_integer`, :func:`is_number`) serve code that words its own message
 (a study file's key, a sweep file's table); the checkers (:func:`check_integer`,
 :func:`check_number`) return the value and raise a :class:`SettingError` that names the setting
-and what it must be.
+and what it must be. The converters (:func:`as_integer`, :func:`as_number`) apply the same two
+rules to values that arrive as NumPy or torch scalars (a label read from an array, a region's
+``lambda`` as a tensor): the Python value, or ``None``.
+
+Every check of "an integer" or "a number" in the package goes through these functions
+(``tests/test_structure.py`` fails on an ``isinstance(x, int)`` or ``isinstance(x, bool)``
+written anywhere else).
 
 This module has no dependency on torch.
 """
@@ -16,9 +22,10 @@ This module has no dependency on torch.
 from __future__ import annotations
 
 import math
+import operator
 from typing import Any
 
-__all__ = ["SettingError", "check_integer", "check_number", "is_integer", "is_number"]
+__all__ = ["SettingError", "as_integer", "as_number", "check_integer", "check_number", "is_integer", "is_number"]
 
 
 class SettingError(ValueError):
@@ -45,6 +52,38 @@ def is_number(value: Any, *, finite: bool = False) -> bool:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return False
     return not finite or math.isfinite(value)
+
+
+def _scalar(value: Any) -> Any:
+    """The Python value of a NumPy or torch scalar (or one-element array), else ``value``;
+    ``None`` for an array of several elements."""
+    if hasattr(value, "dtype") and callable(getattr(value, "item", None)):
+        try:
+            return value.item()
+        except (ValueError, RuntimeError):  # NumPy, torch: more than one element
+            return None
+    return value
+
+
+def as_integer(value: Any) -> int | None:
+    """The ``int`` that ``value`` denotes if it is an integer: a Python ``int``, a NumPy integer,
+    a one-element integer array or tensor, or anything else with ``__index__``; ``None`` for a
+    ``bool`` (Python's, NumPy's or torch's), a floating-point number or anything else."""
+    value = _scalar(value)
+    if isinstance(value, bool):
+        return None
+    try:
+        return operator.index(value)
+    except TypeError:
+        return None
+
+
+def as_number(value: Any) -> float | None:
+    """The ``float`` that ``value`` denotes if it is a number (:func:`is_number`), given as a
+    Python value, a NumPy scalar or a one-element array or tensor; ``None`` for a ``bool``, a
+    string or anything else."""
+    value = _scalar(value)
+    return float(value) if is_number(value) else None
 
 
 def _integer_phrase(minimum: int | None) -> str:

@@ -45,6 +45,7 @@ from roial_torch.acquisition.region_of_interest import (
     RegionOfInterest,
     check_candidates,
 )
+from roial_torch.checks import check_integer
 
 __all__ = [
     "BoxChoice", "DiscreteArgmax", "DiscreteChoice", "maximize_discrete", "maximize_discrete_blocks",
@@ -260,9 +261,7 @@ def maximize_discrete(
 
 
 def _check_size(value: Any, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}.")
-    return value
+    return check_integer(value, name, minimum=1)
 
 
 def _over_blocks(

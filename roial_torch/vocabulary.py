@@ -13,8 +13,9 @@ study without loading the numerical stack.
 region of avoidance) or the category's name. One rule everywhere:
 
 - integers: a Python ``int``, a NumPy integer or a one-element integer tensor (anything with
-  ``__index__``); ``bool`` and floating-point numbers (``2.0``) are refused, so that a
-  mistyped ``2.5`` never becomes a label;
+  ``__index__``, read by :func:`~roial_torch.checks.as_integer`); a ``bool`` (a NumPy or torch
+  one too) and floating-point numbers (``2.0``) are refused, so that a mistyped ``2.5`` never
+  becomes a label;
 - strings: a category name, matched after stripping surrounding white space and ignoring case
   (so the names of one study must differ in more than case, which
   :func:`check_category_names` enforces), or the decimal digits of a label (``"2"``);
@@ -31,12 +32,11 @@ declined.
 from __future__ import annotations
 
 import math
-import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
 
-from roial_torch.checks import SettingError, is_integer
+from roial_torch.checks import SettingError, as_integer, is_integer
 
 __all__ = [
     "ACQUISITION_NAMES",
@@ -227,23 +227,12 @@ def parse_label(
             raise ValueError(f"label {value!r} {out_of_range}.")
         names = f"; categories: {list(category_names)}" if category_names else ""
         raise ValueError(f"label {value!r} is not a category{names}: answer {accepted}.")
-    if isinstance(value, bool) or isinstance(value, float) or _is_floating(value):
+    y = as_integer(value)
+    if y is None:
         raise ValueError(f"label must be {accepted}, got {value!r} (a {type(value).__name__}).")
-    try:
-        y = operator.index(value)
-    except TypeError:
-        raise ValueError(f"label must be {accepted}, got {value!r} (a {type(value).__name__}).") from None
     if not 0 <= y < r:
         raise ValueError(f"label {y} {out_of_range}.")
     return y
-
-
-def _is_floating(value: Any) -> bool:
-    # NumPy floats and floating tensors: they have a dtype whose kind is float.
-    dtype = getattr(value, "dtype", None)
-    if dtype is None:
-        return False
-    return bool(getattr(dtype, "is_floating_point", False)) or getattr(dtype, "kind", "") == "f"
 
 
 def parse_preference(value: Any) -> Preference | None:
@@ -557,7 +546,7 @@ def check_trial_index(trial_index: Any, pending: int) -> int:
         TypeError: if ``trial_index`` is not an integer.
         TrialConflictError: if it is not ``pending``.
     """
-    if isinstance(trial_index, bool) or not isinstance(trial_index, int):
+    if not is_integer(trial_index):
         raise TypeError(f"trial_index must be an integer, got {trial_index!r}.")
     if trial_index < 0:
         raise TrialConflictError(f"the answer is for trial {trial_index}, but trials are numbered from 0.")

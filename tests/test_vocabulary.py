@@ -159,3 +159,10 @@ def test_parse_answer_is_the_one_parser_and_names_the_field_at_fault():
     assert check_trial_answer(checked, 1, (0.5,), (0.0,)) is checked
     with pytest.raises(ValueError, match="repeats the action"):
         check_trial_answer(checked, 1, (0.0,), (0.0,))  # another trial's context: checked again
+
+
+def test_a_bool_is_no_label_whichever_library_made_it():
+    for value in (True, np.bool_(True), torch.tensor(True), torch.tensor([True])):
+        with pytest.raises(ValueError, match="label must be an integer 0..2"):
+            parse_label(value, num_categories=3)
+    assert parse_label(torch.tensor([2]), num_categories=3) == 2 and parse_label(np.int64(1), num_categories=3) == 1

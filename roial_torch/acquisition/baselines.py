@@ -8,6 +8,7 @@ from botorch.models.model import Model
 from torch import Tensor
 
 from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction, roi_batch_mode
+from roial_torch.checks import is_integer
 
 _M32 = 0xFFFFFFFF
 
@@ -105,7 +106,7 @@ class RandomSelection(ROIAcquisitionFunction):
 
     def __init__(self, model: Model, *, seed: int) -> None:
         super().__init__(model)
-        if isinstance(seed, bool) or not isinstance(seed, int):
+        if not is_integer(seed):
             raise TypeError(f"seed must be an int, got {type(seed).__name__}.")
         self.seed = seed
 

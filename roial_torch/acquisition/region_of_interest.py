@@ -44,6 +44,7 @@ from botorch.models.model import Model
 from botorch.utils.transforms import t_batch_mode_transform
 from torch import Tensor
 
+from roial_torch.checks import as_number
 from roial_torch.likelihoods.links import logsigmoid
 
 __all__ = [
@@ -71,17 +72,18 @@ ROI_PENALTIES = ("hard", "soft")
 
 
 def check_roi_lambda(roi_lambda, name: str = "roi_lambda") -> float:
-    """``roi_lambda`` as a finite Python float, or a ``ValueError`` naming the problem."""
-    if isinstance(roi_lambda, bool):
-        raise TypeError(f"{name} must be a real number, got a bool.")
-    if torch.is_tensor(roi_lambda):
-        if roi_lambda.numel() != 1:
-            raise ValueError(f"{name} must be a scalar, got a tensor of shape {tuple(roi_lambda.shape)}.")
-        roi_lambda = roi_lambda.item()
-    try:
-        value = float(roi_lambda)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a real number, got {type(roi_lambda).__name__}.") from None
+    """``roi_lambda`` as a finite Python float: a number (:func:`~roial_torch.checks.as_number`:
+    a Python or NumPy one, or a one-element tensor; never a ``bool`` or a string).
+
+    Raises:
+        TypeError: for anything that is not a number.
+        ValueError: for a tensor of several elements, or a number that is not finite.
+    """
+    if torch.is_tensor(roi_lambda) and roi_lambda.numel() != 1:
+        raise ValueError(f"{name} must be a scalar, got a tensor of shape {tuple(roi_lambda.shape)}.")
+    value = as_number(roi_lambda)
+    if value is None:
+        raise TypeError(f"{name} must be a real number, got {type(roi_lambda).__name__}.")
     if not math.isfinite(value):
         raise ValueError(f"{name} must be finite, got {value}.")
     return value

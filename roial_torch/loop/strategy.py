@@ -215,9 +215,7 @@ class AcquisitionStep:
     ) -> None:
         self.spec: AcquisitionSpec = resolve_acquisition(acquisition, options=options)
         self.num_trials = _check_count(num_trials, "num_trials", allow_none=True)
-        if not (subset_size is None or subset_size == "all" or (
-            isinstance(subset_size, int) and not isinstance(subset_size, bool) and subset_size >= 1
-        )):
+        if not (subset_size is None or subset_size == "all" or _is_positive_int(subset_size)):
             raise ValueError(f"subset_size must be None, 'all' or a positive integer, got {subset_size!r}.")
         self.subset_size = subset_size
         if max_candidates is not None and not _is_positive_int(max_candidates):

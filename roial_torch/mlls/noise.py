@@ -31,6 +31,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from roial_torch.checks import is_integer
 from roial_torch.mlls.fitting import hyperparameter_parameters
 from roial_torch.mlls.hyperparameter_posterior import (
     DEFAULT_NAMES,
@@ -181,7 +182,7 @@ def noise_report(
             its likelihoods have no learnable noise, or ``num_samples < 2``.
         TypeError: If ``model_or_loop`` is neither a model nor a loop.
     """
-    if isinstance(num_samples, bool) or not isinstance(num_samples, int) or num_samples < 2:
+    if not is_integer(num_samples) or num_samples < 2:
         raise ValueError(f"num_samples must be an integer >= 2 (the intervals are quantiles), got {num_samples!r}.")
     model = model_or_loop if isinstance(model_or_loop, OrdinalPreferenceGP) else getattr(model_or_loop, "model", ...)
     if model is None:

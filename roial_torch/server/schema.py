@@ -6,6 +6,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
 
+from roial_torch.checks import is_integer
+
 __all__ = [
     "Answer", "AnswerResult", "Category", "Error", "Parameter", "Progress", "Status", "SuggestionOut", "TrialOut",
 ]
@@ -30,7 +32,7 @@ class Answer(BaseModel):
     @classmethod
     def _label_type(cls, value: Any) -> Any:
         # before pydantic's own checks: one message naming what a label is, not one per type
-        if value is None or isinstance(value, str) or (isinstance(value, int) and not isinstance(value, bool)):
+        if value is None or isinstance(value, str) or is_integer(value):
             return value
         raise ValueError(f"must be an integer 0..r-1, a category name or null (declined), got {value!r}")
 

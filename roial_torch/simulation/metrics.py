@@ -43,6 +43,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from roial_torch.checks import is_integer
 from roial_torch.likelihoods.ordinal import noiseless_labels
 from roial_torch.loop.validation import roi_block
 
@@ -93,7 +94,7 @@ def random_pairs(indices: Tensor | int, num_pairs: int, generator: torch.Generat
     Returns:
         A long tensor; empty (``0 x 2``) when fewer than two indices are given.
     """
-    idx = torch.arange(indices) if isinstance(indices, int) else torch.as_tensor(indices, dtype=torch.long).reshape(-1)
+    idx = torch.arange(indices) if is_integer(indices) else torch.as_tensor(indices, dtype=torch.long).reshape(-1)
     n = idx.numel()
     if n < 2 or num_pairs < 1:
         return torch.zeros(0, 2, dtype=torch.long)

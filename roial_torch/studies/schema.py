@@ -33,11 +33,11 @@ Schema (``PRAGMA user_version = 1``)::
 from __future__ import annotations
 
 import json
-import math
 import os
 import sqlite3
 from typing import Any
 
+from roial_torch.checks import is_integer, is_number
 from roial_torch.studies.config import StudyConfigError, StudyOutline
 from roial_torch.studies.errors import StudyFileError
 from roial_torch.vocabulary import PHASES, PREFERENCES, Suggestion, Trial
@@ -164,10 +164,6 @@ def verify(path: str | os.PathLike, conn: sqlite3.Connection) -> tuple[dict[str,
         raise StudyFileError(path, f"has an invalid stored configuration: {e}") from None
 
 
-def _is_finite_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 class RowDecoder:
     """Decodes the rows of one study into :class:`~roial_torch.vocabulary.Trial` and
     :class:`~roial_torch.vocabulary.Suggestion` objects, checking every value.
@@ -197,7 +193,7 @@ class RowDecoder:
     def _action(self, text: Any, what: str) -> tuple[float, ...]:
         value = self.json(text, f"the action of {what}")
         o = self.outline
-        if not isinstance(value, list) or len(value) != o.dim or not all(_is_finite_number(v) for v in value):
+        if not isinstance(value, list) or len(value) != o.dim or not all(is_number(v, finite=True) for v in value):
             raise self.damaged(
                 f"the action of {what}",
                 f"is {str(text)[:80]}, not a list of {o.dim} finite numbers ({', '.join(o.parameter_names)})",
@@ -217,7 +213,7 @@ class RowDecoder:
         names = self.outline.category_names
         if phase not in PHASES:
             raise self.damaged(what, f"has phase {phase!r}, not one of {list(PHASES)}")
-        if label is not None and not (isinstance(label, int) and 0 <= label < len(names)):
+        if label is not None and not (is_integer(label) and 0 <= label < len(names)):
             raise self.damaged(what, f"has label {label!r}, not one of 0..{len(names) - 1} or empty")
         if preference is not None and preference not in PREFERENCES:
             raise self.damaged(what, f"has preference {preference!r}, not one of {list(PREFERENCES)} or empty")
@@ -236,7 +232,7 @@ class RowDecoder:
         """A row of :data:`SUGGESTION_COLUMNS` as a :class:`~roial_torch.vocabulary.Suggestion`."""
         rowid, index, action, meta, timestamp = row
         what = f"suggestion {rowid}"
-        if not isinstance(index, int) or index < 0:
+        if not is_integer(index) or index < 0:
             raise self.damaged(what, f"is for trial {index!r}, not a trial number")
         x = self._action(action, what)
         m = self._metadata(meta, f"the metadata of {what}")

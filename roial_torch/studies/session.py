@@ -41,6 +41,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from roial_torch.checks import is_integer
 from roial_torch.loop import ROIAL
 from roial_torch.studies.config import StudyConfig
 from roial_torch.studies.store import StudyFileError, StudyStore
@@ -323,7 +324,7 @@ class StudySession:
         """Whether ``trial_index`` names a recorded trial (``False``: the pending one); otherwise
         ``TypeError`` or :class:`~roial_torch.vocabulary.TrialConflictError`."""
         n = self.store.num_trials
-        if isinstance(trial_index, bool) or not isinstance(trial_index, int):
+        if not is_integer(trial_index):
             raise TypeError(f"trial_index must be an integer, got {trial_index!r}.")
         if 0 <= trial_index < n:
             return True
