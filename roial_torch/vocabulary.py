@@ -95,7 +95,9 @@ SuggestionKind = Literal["random", "acquisition", "validation"]
 #: How a suggestion was made.
 SUGGESTION_KINDS: tuple[SuggestionKind, ...] = ("random", "acquisition", "validation")
 
-#: Acquisitions known by name (see :mod:`roial_torch.acquisition.factory`).
+#: Acquisitions known by name, declared here once: :data:`roial_torch.acquisition.factory.BUILTIN`
+#: builds exactly these (its import fails otherwise), presets and study files check names
+#: against them without importing torch.
 ACQUISITION_NAMES: tuple[str, ...] = (
     "roial", "information-gain", "roi-uncertainty", "random", "roi-variance", "roi-label-error",
 )

@@ -143,15 +143,38 @@ def _look_ahead(cls: type, **options: Any) -> AcquisitionFactory:
     return factory
 
 
-#: The built-in acquisitions: name -> (factory, whether the ROI applies, differentiable).
-BUILTIN: Mapping[str, tuple[AcquisitionFactory, bool, bool]] = {
-    "roial": (_information_gain, True, True),
-    "information-gain": (_information_gain, False, True),
-    "roi-uncertainty": (_roi_uncertainty, True, True),
-    "random": (_random, False, False),
-    "roi-variance": (_look_ahead(ROIIntegratedVarianceReduction), True, True),
-    "roi-label-error": (_look_ahead(ROIExpectedLabelErrorReduction, num_reference=128), True, True),
-}
+def builtin_registry(
+    names: Sequence[str], entries: Mapping[str, tuple[AcquisitionFactory, bool, bool]]
+) -> dict[str, tuple[AcquisitionFactory, bool, bool]]:
+    """The built-in acquisitions: ``entries`` in the order of ``names``, which must name the
+    same acquisitions (the names are declared once, in
+    :data:`~roial_torch.vocabulary.ACQUISITION_NAMES`; this module only builds them).
+
+    Raises:
+        ValueError: naming the names without an entry and the entries without a name.
+    """
+    missing, extra = [n for n in names if n not in entries], [n for n in entries if n not in names]
+    if missing or extra:
+        raise ValueError(
+            f"the built-in acquisitions must be those of roial_torch.vocabulary.ACQUISITION_NAMES: "
+            f"{missing} have no factory, {extra} are not in ACQUISITION_NAMES."
+        )
+    return {n: entries[n] for n in names}
+
+
+#: The built-in acquisitions, in the order of :data:`~roial_torch.vocabulary.ACQUISITION_NAMES`:
+#: name -> (factory, whether the ROI applies, differentiable).
+BUILTIN: Mapping[str, tuple[AcquisitionFactory, bool, bool]] = builtin_registry(
+    ACQUISITION_NAMES,
+    {
+        "roial": (_information_gain, True, True),
+        "information-gain": (_information_gain, False, True),
+        "roi-uncertainty": (_roi_uncertainty, True, True),
+        "random": (_random, False, False),
+        "roi-variance": (_look_ahead(ROIIntegratedVarianceReduction), True, True),
+        "roi-label-error": (_look_ahead(ROIExpectedLabelErrorReduction, num_reference=128), True, True),
+    },
+)
 
 
 def _accepted(cls: type, names: Sequence[str]) -> set[str]:
