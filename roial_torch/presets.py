@@ -101,7 +101,11 @@ class RefitPolicy:
         if self.learn is not None:
             if isinstance(self.learn, (str, bytes)) or not isinstance(self.learn, Sequence):
                 raise SettingError("learn", f"must be a list of hyperparameter names or None, got {self.learn!r}")
-            object.__setattr__(self, "learn", check_hyperparameters(self.learn, "learn"))
+            try:
+                learn = check_hyperparameters(self.learn, "learn")
+            except ValueError as err:
+                raise SettingError("learn", f"must name hyperparameters: {str(err).rstrip('.')}") from None
+            object.__setattr__(self, "learn", learn)
         if not isinstance(self.fit_options, Mapping) or "learn" in self.fit_options:
             raise SettingError("fit_options", f"must be a mapping of keyword arguments (not learn), got "
                                               f"{self.fit_options!r}")
@@ -130,11 +134,13 @@ class RefitPolicy:
         Raises:
             SettingError: naming an unknown key or a bad value.
         """
+        names = [f.name for f in dataclasses.fields(cls)]
         if not isinstance(data, Mapping) or "every" not in data:
-            raise SettingError("refit", f"must be a table with every (and optionally start_after, learn), got {data!r}")
-        unknown = sorted(set(data) - {f.name for f in dataclasses.fields(cls)})
+            raise SettingError("refit", f"must be a table with every (and optionally {', '.join(names[1:])}), "
+                                        f"got {data!r}")
+        unknown = sorted(set(data) - set(names))
         if unknown:
-            raise SettingError("refit", f"has unknown key(s) {unknown}; allowed: ['every', 'start_after', 'learn']")
+            raise SettingError("refit", f"has unknown key(s) {unknown}; allowed: {names}")
         return cls(**data)
 
 

@@ -10,13 +10,22 @@ seed, and an acquisition with its options (any that
 :func:`~roial_torch.acquisition.factory.resolve_acquisition` accepts: a built-in name or
 ``"package.module:attr"`` naming a BoTorch acquisition class or a factory).
 
+The configuration is built from the :class:`~roial_torch.presets.Preset`'s own fields: every
+field but the preset's ``name`` and ``description`` is a setting of the study, a keyword of
+:class:`StudyConfig` and a key of the study file (:data:`SETTING_KEYS` says where; a field it
+does not list is a key of ``[model]`` under its own name), so a field added to the preset is a
+setting of every study without a change here.
+
 :meth:`StudyConfig.to_dict` and :meth:`StudyConfig.from_dict` use the nested layout of the
-TOML study file (:mod:`roial_torch.studies.study_file`; ``refit_every`` is ``None`` when
-omitted), so JSON and TOML share one validation path.
+TOML study file (:mod:`roial_torch.studies.study_file`), so JSON and TOML share one
+validation path. The refit policy is the table ``[model.refit]`` (``every``,
+``start_after``, ``learn``, ``fit_options``); ``model.refit_every = k`` is short for
+``[model.refit] every = k``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -38,7 +47,7 @@ from roial_torch.vocabulary import ACQUISITION_NAMES, check_category_names
 if TYPE_CHECKING:
     from roial_torch.spaces import ActionSpace
 
-__all__ = ["HYPERPARAMETER_RANGES", "MAX_ACTIONS", "StudyConfig", "StudyConfigError", "StudyOutline"]
+__all__ = ["HYPERPARAMETER_RANGES", "MAX_ACTIONS", "SETTING_KEYS", "StudyConfig", "StudyConfigError", "StudyOutline"]
 
 #: Accepted ranges ``(low, high)`` of the model's numbers; far outside them the model's
 #: arithmetic overflows or underflows (``outputscale = 1e308`` makes every posterior infinite)
@@ -91,21 +100,41 @@ def _categories(cats: Any, fail) -> tuple[tuple[str, str], ...]:
         fail("categories", str(e).rstrip("."))
     return tuple(out)
 
-#: The settings of a study file's keys (the :class:`~roial_torch.presets.Preset` fields and
-#: the refit policy's), for naming the key of a setting's error.
-_KEYS = {
+#: Where each setting (a :class:`~roial_torch.presets.Preset` field) lives in the study file;
+#: a field not listed here is the key of ``[model]`` with its own name.
+SETTING_KEYS: Mapping[str, str] = {
+    "categories": "categories",
     "thresholds": "model.thresholds", "ordinal_noise": "model.ordinal_noise",
     "preference_noise": "model.preference_noise", "link": "model.link", "lengthscales": "model.lengthscales",
-    "outputscale": "model.outputscale", "utility_noise": "model.utility_noise", "every": "model.refit_every",
+    "outputscale": "model.outputscale", "utility_noise": "model.utility_noise", "refit": "model.refit",
     "roi_lambda": "acquisition.roi_lambda", "subset_size": "acquisition.subset_size",
     "acquisition": "acquisition.name", "training_trials": "study.training_trials",
-    "validation_trials": "study.validation_trials", "categories": "categories",
+    "validation_trials": "study.validation_trials",
 }
 
+#: The preset's fields that are not settings of a study: a study has its own name.
+_NOT_SETTINGS = ("name", "description")
+#: The keys of each table of the study file that are not settings.
+_OWN_KEYS = {"study": {"name", "seed"}, "model": {"refit_every"}, "acquisition": {"options"}}
+_REFIT_FIELDS = tuple(f.name for f in dataclasses.fields(RefitPolicy))
 
-def _setting(name: str, doc: str) -> property:
+
+def _settings() -> tuple[str, ...]:
+    """The settings of a study: the :class:`~roial_torch.presets.Preset` fields, in its order."""
+    return tuple(f.name for f in dataclasses.fields(Preset) if f.name not in _NOT_SETTINGS)
+
+
+def _key(setting: str) -> str:
+    """The study file's key of a setting."""
+    return SETTING_KEYS.get(setting, f"model.{setting}")
+
+
+def _setting(name: str) -> property:
     """A read-only attribute of a :class:`StudyConfig` that is the setting ``name`` of its preset."""
-    return property(lambda self: getattr(self.settings, name), doc=doc)
+    return property(
+        lambda self: getattr(self.settings, name),
+        doc=f"The study's ``{name}`` (the :class:`~roial_torch.presets.Preset` field of :attr:`settings`).",
+    )
 
 
 @dataclass(frozen=True, init=False)
@@ -114,29 +143,26 @@ class StudyConfig(TrialSchedule):
     settings (a :class:`~roial_torch.presets.Preset`) and a seed.
 
     The settings are those of :data:`~roial_torch.presets.PAPER_EXOSKELETON` with the
-    study's own values; each is also an attribute of the configuration
-    (``config.roi_lambda`` is ``config.settings.roi_lambda``).
+    study's own values, given as keywords named as the preset's fields; each is also an
+    attribute of the configuration (``config.roi_lambda`` is ``config.settings.roi_lambda``).
 
     Args:
         name: Study name.
         space: The action space (:mod:`roial_torch.spaces`).
         categories: ``r >= 2`` pairs ``(name, description)`` ordered worst (label 0) to best.
         lengthscales: One lengthscale per parameter, in that parameter's units.
-        outputscale: Kernel outputscale.
-        utility_noise: White variance added to the prior covariance of the latent utility.
-        thresholds: ``r - 1`` strictly increasing thresholds ``b_1 < ... < b_{r-1}``
-            (default ``-0.5, 0.0, 0.5, ...``).
-        ordinal_noise: ``c_o > 0``.
-        preference_noise: ``c_p > 0``.
-        link: ``"logit"`` or ``"probit"``.
-        roi_lambda: ``lambda`` in the ROI rule ``mu + lambda sigma > b_1``.
-        subset_size: ``M`` random unsampled candidates per trial, or ``"all"``.
         seed: Seed of the study's random choices.
-        training_trials: Number of training trials.
-        validation_trials: Number of validation trials (``>= 0``).
-        refit_every: Refit hyperparameters every this many trials, or ``None`` for never.
-        acquisition: A built-in acquisition name or ``"package.module:attr"``.
         acquisition_options: Keyword arguments of an acquisition class (JSON-serialisable).
+        refit_every: Short for ``refit=RefitPolicy(every=refit_every)`` (not with ``refit``).
+        **settings: Any other :class:`~roial_torch.presets.Preset` field but ``name`` and
+            ``description``: ``thresholds`` (``r - 1`` of them, by default
+            ``-0.5, 0.0, 0.5, ...``), ``ordinal_noise``, ``preference_noise``, ``link``,
+            ``outputscale``, ``utility_noise``, ``roi_lambda`` (a number: a study always has
+            a region of interest), ``subset_size``, ``training_trials``,
+            ``validation_trials``, ``acquisition`` (a built-in name or
+            ``"package.module:attr"``), ``refit`` (a
+            :class:`~roial_torch.presets.RefitPolicy` or its fields as a mapping) and any
+            field the preset has besides.
 
     Attributes:
         name: Study name.
@@ -147,6 +173,7 @@ class StudyConfig(TrialSchedule):
 
     Raises:
         StudyConfigError: naming the key (TOML layout, e.g. ``"model.thresholds"``).
+        TypeError: for a keyword that is not a setting.
     """
 
     name: str
@@ -162,24 +189,19 @@ class StudyConfig(TrialSchedule):
         categories: Sequence[Any],
         lengthscales: Sequence[float],
         *,
-        outputscale: float = _EXO.outputscale,
-        utility_noise: float = _EXO.utility_noise,
-        thresholds: Sequence[float] | None = None,
-        ordinal_noise: float = _EXO.ordinal_noise,
-        preference_noise: float = _EXO.preference_noise,
-        link: str = _EXO.link,
-        roi_lambda: float = _EXO.roi_lambda,
-        subset_size: int | str = _EXO.subset_size,
         seed: int = 0,
-        training_trials: int = _EXO.training_trials,
-        validation_trials: int = _EXO.validation_trials,
-        refit_every: int | None = None,
-        acquisition: str = _EXO.acquisition,
         acquisition_options: Mapping[str, Any] | None = None,
+        refit_every: int | None = None,
+        **settings: Any,
     ) -> None:
         def fail(key: str, problem: str) -> None:
             raise StudyConfigError(problem, key=key)
 
+        unknown = sorted(set(settings) - set(_settings()))
+        if unknown:
+            raise TypeError(f"StudyConfig got unknown setting(s) {unknown}; the settings are {sorted(_settings())}.")
+        if refit_every is not None and settings.get("refit") is not None:
+            fail("model.refit_every", "give refit_every or a refit table, not both")
         if not isinstance(name, str) or not name.strip():
             fail("study.name", f"must be a non-empty string, got {name!r}")
         from roial_torch.spaces import ActionSpace
@@ -197,16 +219,20 @@ class StudyConfig(TrialSchedule):
                 "model.lengthscales",
                 f"needs one lengthscale per parameter ({space.dim}: {', '.join(space.names)}), got {len(lengthscales)}",
             )
+        thresholds = settings.get("thresholds")
         if thresholds is None:
-            thresholds = tuple(-0.5 + 0.5 * j for j in range(r - 1))
+            settings["thresholds"] = tuple(-0.5 + 0.5 * j for j in range(r - 1))
         elif not isinstance(thresholds, (str, bytes)) and isinstance(thresholds, Sequence) and len(thresholds) != r - 1:
             fail("model.thresholds", f"{r} categories need {r - 1} thresholds, got {len(thresholds)}")
+        roi_lambda = settings.get("roi_lambda", _EXO.roi_lambda)
         if not is_number(roi_lambda, finite=True):  # a study always has an ROI
             fail("acquisition.roi_lambda", f"must be a number, got {roi_lambda!r}")
+        subset_size = settings.get("subset_size", _EXO.subset_size)
         if subset_size != "all" and is_integer(subset_size) and subset_size > MAX_ACTIONS:
             fail("acquisition.subset_size", f"must be an integer 1..{MAX_ACTIONS:,} or \"all\", got {subset_size!r}")
         if not is_integer(seed) or not 0 <= seed < 2**63:
             fail("study.seed", f"must be an integer 0..2**63 - 1, got {seed!r}")
+        acquisition = settings.get("acquisition", _EXO.acquisition)
         if not isinstance(acquisition, str) or not (acquisition in ACQUISITION_NAMES or _is_import_path(acquisition)):
             fail("acquisition.name", f"must be one of {list(ACQUISITION_NAMES)} or 'package.module:attr', "
                                      f"got {acquisition!r}")
@@ -217,25 +243,20 @@ class StudyConfig(TrialSchedule):
             fail("acquisition.options",
                  f"the built-in acquisition {acquisition!r} takes no options, got {sorted(opts)}")
         try:
-            refit = None if refit_every is None else RefitPolicy(every=refit_every)
-            settings = _EXO.replace(
+            if refit_every is not None:
+                settings["refit"] = RefitPolicy(every=refit_every)
+            preset = _EXO.replace(
                 name="study", description=f"The settings of study {name!r}.", categories=cats,
-                lengthscales=tuple(lengthscales), outputscale=outputscale, utility_noise=utility_noise,
-                thresholds=thresholds, ordinal_noise=ordinal_noise, preference_noise=preference_noise, link=link,
-                roi_lambda=roi_lambda, subset_size=subset_size, training_trials=training_trials,
-                validation_trials=validation_trials, acquisition=acquisition, refit=refit,
+                lengthscales=tuple(lengthscales), **settings,
             )
         except SettingError as err:
-            problem = err.problem
-            if err.setting == "every":
-                problem += " (omit it to never refit)"
-            fail(_KEYS[err.setting], problem)
+            fail(*_setting_error(err, refit_every is not None))
         for key in ("outputscale", "utility_noise", "ordinal_noise", "preference_noise", "thresholds", "roi_lambda"):
-            value = getattr(settings, key)
-            _check_range(_KEYS[key], value if isinstance(value, tuple) else (value,), fail)
+            value = getattr(preset, key)
+            _check_range(_key(key), value if isinstance(value, tuple) else (value,), fail)
         lo, hi = HYPERPARAMETER_RANGES["model.lengthscales"]
         ranges = (space.bounds[1] - space.bounds[0]).tolist()
-        for param, v, width in zip(space.names, settings.lengthscales, ranges):
+        for param, v, width in zip(space.names, preset.lengthscales, ranges):
             if not lo <= v / width <= hi:
                 fail(
                     "model.lengthscales",
@@ -243,7 +264,7 @@ class StudyConfig(TrialSchedule):
                     f"range ({width:g})",
                 )
         for field_name, value in (
-            ("name", name), ("space", space), ("settings", settings), ("seed", seed),
+            ("name", name), ("space", space), ("settings", preset), ("seed", seed),
             ("acquisition_options", dict(opts)),
         ):
             object.__setattr__(self, field_name, value)
@@ -253,34 +274,14 @@ class StudyConfig(TrialSchedule):
         cls, name: str, space: ActionSpace, settings: Preset, *, seed: int = 0,
         acquisition_options: Mapping[str, Any] | None = None,
     ) -> StudyConfig:
-        """The configuration of a study with ``settings`` (which must have categories and one
-        lengthscale per parameter in user units, as a study file has them)."""
+        """The configuration of a study with every setting of ``settings`` (which must have
+        categories and one lengthscale per parameter in user units, as a study file has them);
+        only the preset's ``name`` and ``description`` are the study's own."""
         if settings.categories is None or not isinstance(settings.lengthscales, tuple):
             raise StudyConfigError("the settings of a study need categories and one lengthscale per parameter")
-        s = settings
-        return cls(
-            name, space, s.categories, s.lengthscales, outputscale=s.outputscale, utility_noise=s.utility_noise,
-            thresholds=s.thresholds, ordinal_noise=s.ordinal_noise, preference_noise=s.preference_noise,
-            link=s.link, roi_lambda=s.roi_lambda, subset_size=s.subset_size, seed=seed,
-            training_trials=s.training_trials, validation_trials=s.validation_trials,
-            refit_every=None if s.refit is None else s.refit.every, acquisition=s.acquisition,
-            acquisition_options=acquisition_options,
-        )
-
-    # -- the settings, by name -----------------------------------------------------------
-    categories = _setting("categories", "``(name, description)`` of each category, label 0 first.")
-    lengthscales = _setting("lengthscales", "One lengthscale per parameter, in its units.")
-    outputscale = _setting("outputscale", "Kernel outputscale.")
-    utility_noise = _setting("utility_noise", "White variance on the prior of the latent utility.")
-    thresholds = _setting("thresholds", "The ``r - 1`` thresholds ``b_1 < ... < b_{r-1}``.")
-    ordinal_noise = _setting("ordinal_noise", "``c_o``.")
-    preference_noise = _setting("preference_noise", "``c_p``.")
-    link = _setting("link", "``\"logit\"`` or ``\"probit\"``.")
-    roi_lambda = _setting("roi_lambda", "``lambda`` of the ROI ``mu + lambda sigma > b_1``.")
-    subset_size = _setting("subset_size", "``M`` random unsampled candidates per trial, or ``\"all\"``.")
-    training_trials = _setting("training_trials", "Number of training trials.")
-    validation_trials = _setting("validation_trials", "Number of validation trials.")
-    acquisition = _setting("acquisition", "A built-in acquisition name or ``\"package.module:attr\"``.")
+        rest = {f: getattr(settings, f) for f in _settings() if f not in ("categories", "lengthscales")}
+        return cls(name, space, settings.categories, settings.lengthscales, seed=seed,
+                   acquisition_options=acquisition_options, **rest)
 
     @property
     def refit_every(self) -> int | None:
@@ -305,33 +306,21 @@ class StudyConfig(TrialSchedule):
 
     # -- serialisation ---------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        """JSON-serialisable dict with the layout of the TOML file."""
-        return {
-            "study": {
-                "name": self.name,
-                "seed": self.seed,
-                "training_trials": self.training_trials,
-                "validation_trials": self.validation_trials,
-            },
+        """JSON-serialisable dict with the layout of the TOML file: every setting at its key
+        (:data:`SETTING_KEYS`), ``refit`` a table or ``None``."""
+        out: dict[str, Any] = {
+            "study": {"name": self.name, "seed": self.seed},
             "space": self.space.to_dict(),
             "categories": [{"name": n, "description": d} for n, d in self.categories],
-            "model": {
-                "lengthscales": list(self.lengthscales),
-                "outputscale": self.outputscale,
-                "utility_noise": self.utility_noise,
-                "thresholds": list(self.thresholds),
-                "ordinal_noise": self.ordinal_noise,
-                "preference_noise": self.preference_noise,
-                "link": self.link,
-                "refit_every": self.refit_every,
-            },
-            "acquisition": {
-                "name": self.acquisition,
-                "roi_lambda": self.roi_lambda,
-                "subset_size": self.subset_size,
-                "options": dict(self.acquisition_options),
-            },
+            "model": {},
+            "acquisition": {"options": dict(self.acquisition_options)},
         }
+        values = self.settings.to_dict()
+        for setting in _settings():
+            if setting != "categories":
+                table, key = _key(setting).split(".", 1)
+                out[table][key] = values[setting]
+        return out
 
     def loop_arguments(self) -> dict[str, Any]:
         """Keyword arguments of :class:`~roial_torch.loop.ROIAL` for this study
@@ -385,14 +374,16 @@ class StudyConfig(TrialSchedule):
         for k in ("study", "space", "categories", "model"):
             if k not in data:
                 raise StudyConfigError("is required", key=k)
-        study = table("study", {"name", "seed", "training_trials", "validation_trials"}, {"name"})
-        model = table(
-            "model",
-            {"lengthscales", "outputscale", "utility_noise", "thresholds", "ordinal_noise", "preference_noise",
-             "link", "refit_every"},
-            {"lengthscales"},
-        )
-        acq = table("acquisition", {"name", "roi_lambda", "subset_size", "options"})
+        keys = {t: set(own) for t, own in _OWN_KEYS.items()}
+        for setting in _settings():
+            if setting != "categories":
+                t, k = _key(setting).split(".", 1)
+                keys[t].add(k)
+        tables = {
+            "study": table("study", keys["study"], {"name"}),
+            "model": table("model", keys["model"], {"lengthscales"}),
+            "acquisition": table("acquisition", keys["acquisition"]),
+        }
         space_d = data["space"]
         if not isinstance(space_d, Mapping):
             raise StudyConfigError(f"must be a table, got {space_d!r}", key="space")
@@ -418,19 +409,30 @@ class StudyConfig(TrialSchedule):
                         )
                     if "name" not in c:
                         raise StudyConfigError("is required", key=f"categories[{i}].name")
+        study, model = tables["study"], tables["model"]
         kwargs: dict[str, Any] = {}
-        for k in ("seed", "training_trials", "validation_trials"):
-            if k in study:
-                kwargs[k] = study[k]
-        for k in ("outputscale", "utility_noise", "thresholds", "ordinal_noise", "preference_noise", "link",
-                  "refit_every"):
-            if k in model:
-                kwargs[k] = model[k]
-        for k in ("roi_lambda", "subset_size"):
-            if k in acq:
-                kwargs[k] = acq[k]
-        if "name" in acq:
-            kwargs["acquisition"] = acq["name"]
-        if "options" in acq:
-            kwargs["acquisition_options"] = acq["options"]
+        for setting in _settings():
+            if setting not in ("categories", "lengthscales"):
+                t, k = _key(setting).split(".", 1)
+                if k in tables[t]:
+                    kwargs[setting] = tables[t][k]
+        for keyword, t, k in (("seed", "study", "seed"), ("refit_every", "model", "refit_every"),
+                              ("acquisition_options", "acquisition", "options")):
+            if k in tables[t]:
+                kwargs[keyword] = tables[t][k]
         return cls(name=study["name"], space=space, categories=cats, lengthscales=model["lengthscales"], **kwargs)
+
+
+def _setting_error(err: SettingError, shorthand: bool) -> tuple[str, str]:
+    """The study file's key and the problem of a setting's error (``shorthand``: the refit
+    policy was given as ``model.refit_every``)."""
+    if err.setting in _REFIT_FIELDS:
+        if shorthand:
+            return "model.refit_every", err.problem + (" (omit it to never refit)" if err.setting == "every" else "")
+        return f"model.refit.{err.setting}", err.problem
+    return _key(err.setting), err.problem
+
+
+for _name in _settings():
+    setattr(StudyConfig, _name, _setting(_name))
+del _name

@@ -119,6 +119,11 @@ ordinal_noise = 0.1                      # c_o, default 0.1
 preference_noise = 0.015                 # c_p, default 0.015
 link = "logit"                           # "logit" (default) or "probit"
 refit_every = 5                          # refit hyperparameters every k trials; omit for never
+# or the whole refit policy as a table (instead of refit_every):
+# [model.refit]
+# every = 5
+# start_after = 10                       # no refit before 10 training trials
+# learn = ["ordinal_noise", "threshold_gaps"]
 
 [acquisition]
 name = "roial"                           # a built-in name or "package.module:attr"; default "roial"
