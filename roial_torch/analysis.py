@@ -317,7 +317,7 @@ def permutation_importance(
             (``None``): ``"posterior"`` when ``num_samples > 0``, whose 90% intervals contain
             the truth about three times as often as ``"fixed"``'s at about ten times the cost
             (docs/hyperparameter-posterior.md, "Calibration of the importance intervals");
-            ``"fixed"`` without samples, so that a point value costs what it did.
+            ``"fixed"`` without samples, so that a point value draws no hyperparameter samples.
         seed: Seed of the subset, the permutations and the samples (and of the hyperparameter samples).
 
     Returns:
@@ -415,7 +415,7 @@ def sobol_indices(
             (``None``): ``"posterior"`` when ``num_samples > 0``, whose 90% intervals contain
             the truth about three times as often as ``"fixed"``'s at about ten times the cost
             (docs/hyperparameter-posterior.md, "Calibration of the importance intervals");
-            ``"fixed"`` without samples, so that a point value costs what it did.
+            ``"fixed"`` without samples, so that a point value draws no hyperparameter samples.
         seed: Seed of the Monte Carlo design and the samples (and of the hyperparameter samples).
 
     Returns:

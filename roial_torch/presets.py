@@ -26,7 +26,7 @@ refit                    never                never                  never
 
 The acquisition and the refit policy (``refit``, a :class:`RefitPolicy`) are what
 :class:`~roial_torch.loop.ROIAL` uses when its ``acquisition`` and ``refit`` arguments are left
-out; what was measured before choosing them is in ``docs/learning.md``.
+out; the measurements that support them are in ``docs/learning.md``.
 
 ``DEFAULT`` is what :class:`~roial_torch.loop.ROIAL` uses unless told otherwise: the paper's
 simulation likelihood, a somewhat longer lengthscale and a smaller nugget than the paper's
@@ -295,7 +295,8 @@ PAPER_SIMULATION = Preset(
 )
 
 #: The library's defaults (see the module docstring): the paper's simulation settings with a
-#: longer lengthscale, a smaller nugget and every action of a finite space scored.
+#: longer lengthscale, a smaller nugget and ROI-integrated variance reduction, scoring 500
+#: random unsampled candidates per trial (``subset_size``) as the paper's presets do.
 DEFAULT = PAPER_SIMULATION.replace(
     name="roial",
     lengthscales=0.2,

@@ -453,8 +453,9 @@ class Suggestion:
     ) -> Suggestion:
         """Rebuild a stored suggestion; unknown or missing metadata keys are tolerated.
 
-        Metadata written by earlier versions lacks some keys (they take their defaults) and
-        may hold keys this version does not know (they are kept in ``notes``).
+        Missing metadata keys take their defaults, and keys that are not fields of a
+        :class:`Suggestion` are kept in ``notes`` (a study written by another version of
+        roial_torch may have either).
         """
         meta = dict(metadata or {})
         known = {f.name for f in fields(cls)}

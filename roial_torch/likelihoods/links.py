@@ -54,8 +54,8 @@ PROBIT_MIXTURE_SCALES = (0.32048106, 0.47352832, 0.69579707, 1.01909603)
 def logsigmoid(z: Tensor) -> Tensor:
     r""":math:`\log\sigma(z) = \min(z, 0) - \log(1 + e^{-|z|})`, exact in both tails.
 
-    (``torch.nn.functional.logsigmoid`` computes the same but is about 500x slower on
-    small CPU tensors in the torch builds measured here.)
+    (``torch.nn.functional.logsigmoid`` computes the same but can be far slower on small
+    CPU tensors: about 500x in a timing on a CPU build of torch; it depends on the build.)
     """
     return torch.clamp_max(z, 0.0) - torch.log1p(torch.exp(-z.abs()))
 

@@ -78,7 +78,8 @@ from roial_torch.vocabulary import (
 
 __all__ = ["ROIAL"]
 
-#: The preset's refit fields: ROIAL takes the policy as one argument, ``refit=``, instead.
+#: Keywords that name parts of a refit policy: ROIAL refuses them by name and takes the policy as
+#: one argument, ``refit=``.
 _REFIT_FIELDS = ("refit_every", "refit_start_after", "refit_learn")
 
 

@@ -189,7 +189,7 @@ class SimulatedStudy:
         sweep gives (``acquisition``, ``roi_lambda`` with ``inf`` for no ROI, ``subset_size``,
         ``refit_every``, ``refit_start_after`` and ``refit_learn`` when not at their defaults,
         and ``settings``: the other fields that differ from the benchmark's preset). This is the
-        layout of the keys of older sweeps, so their cell files stay valid."""
+        layout the cell files of every sweep are named by, so it does not change."""
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "preset"}
         fields["checkpoints"] = list(self.checkpoints)
         p = self.preset
