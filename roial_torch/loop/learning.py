@@ -83,7 +83,7 @@ class HyperparameterLearner:
             self._due = (num_training_trials, query_model, trial_index)
 
     def invalidate(self) -> None:
-        """Forget the cached prediction model (the query model was changed in place)."""
+        """Forget the cached prediction model (after an in-place change of the query model)."""
         self._cache = None
 
     @property
