@@ -1,4 +1,5 @@
-"""The package's structure: layers, no import circle, nothing that reads the call stack.
+"""The package's structure: layers, no import circle, no module looked up in ``sys.modules``,
+nothing that reads the call stack.
 
 Every ``import`` of a ``roial_torch`` module is read from the source (module level, inside
 functions and under ``TYPE_CHECKING`` alike: a lazy import hides a circle from the
@@ -7,9 +8,13 @@ interpreter, not from a reader), then two rules are checked:
 * **Layers.** A module imports only from its own layer or the layers below it, in this order
   (docs/architecture.md draws it): settings and vocabulary; likelihoods and spaces; models;
   mlls; acquisition; optimisers; the loop; studies, simulation, analysis and plotting; the
-  CLI and the server.
+  server; the CLI (``roial serve`` starts the server, so the server may not import the CLI).
 * **No circle.** The graph of imports between files has no cycle (a package's
   ``__init__`` counts as a file).
+
+A module taken from ``sys.modules`` (``sys.modules.get(name)``, ``sys.modules[name]``) is an
+import the two rules above cannot see, so none is allowed; asking whether a module is
+loaded (``"torch" in sys.modules``) is not a lookup and is allowed.
 """
 
 from __future__ import annotations
@@ -39,8 +44,8 @@ LAYERS: dict[str, int] = {
     "simulation": 7,
     "analysis": 7,
     "plotting": 7,
-    "cli": 8,
     "server": 8,
+    "cli": 9,
 }
 
 
@@ -122,14 +127,29 @@ def test_the_reader_finds_imports_of_every_kind(tmp_path):
     assert found == {"roial_torch.loop.refit", "roial_torch.models", "roial_torch.presets", "roial_torch.loop"}
 
 
-def test_no_module_imports_from_a_higher_layer():
-    upward = sorted(
+def upward_imports(edges: dict[str, set[str]]) -> list[str]:
+    return sorted(
         f"{a} (layer {layer(a)}) imports {b} (layer {layer(b)})"
-        for a, targets in graph().items()
+        for a, targets in edges.items()
         for b in targets
         if layer(b) > layer(a)
     )
+
+
+def test_no_module_imports_from_a_higher_layer():
+    upward = upward_imports(graph())
     assert not upward, "imports from a higher layer:\n" + "\n".join(upward)
+
+
+def test_the_layer_rule_catches_the_server_importing_the_cli(tmp_path):
+    # server/app.py once imported the CLI's error descriptions: that import is an upward one
+    known = {"roial_torch.server.app": Path(), "roial_torch.cli.common": Path(), "roial_torch.studies.errors": Path()}
+    src = tmp_path / "app.py"
+    src.write_text("from roial_torch.cli.common import describe_library_error\n"
+                   "from roial_torch.studies.errors import describe_study_error\n", encoding="utf-8")
+    edges = {"roial_torch.server.app": imports_of("roial_torch.server.app", src, known)}
+    assert upward_imports(edges) == [
+        "roial_torch.server.app (layer 8) imports roial_torch.cli.common (layer 9)"]
 
 
 def find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
@@ -162,6 +182,44 @@ def test_cycle_finder_finds_a_cycle_and_accepts_a_tree():
 def test_no_import_circle():
     cycle = find_cycle(graph())
     assert cycle is None, "import circle: " + " -> ".join(cycle)
+
+
+def module_lookups(source: str) -> list[int]:
+    """The lines of ``source`` that take a module out of ``sys.modules`` (any use of it but the
+    right side of ``in`` / ``not in``), or import ``modules`` from ``sys``."""
+    tree = ast.parse(source)
+    allowed: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Compare) and all(isinstance(op, (ast.In, ast.NotIn)) for op in node.ops):
+            allowed.update(id(c) for c in node.comparators)
+    lines = []
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and node.attr == "modules" and isinstance(node.value, ast.Name)
+                and node.value.id == "sys" and id(node) not in allowed):
+            lines.append(node.lineno)
+        elif isinstance(node, ast.ImportFrom) and node.module == "sys" and any(a.name == "modules" for a in node.names):
+            lines.append(node.lineno)
+    return sorted(lines)
+
+
+@pytest.mark.parametrize("path", sorted(PACKAGE.rglob("*.py")), ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_no_module_is_looked_up_in_sys_modules(path):
+    text = path.read_text(encoding="utf-8")
+    lines = text.splitlines()
+    hits = [f"{path.name}:{i}: {lines[i - 1].strip()}" for i in module_lookups(text)]
+    assert not hits, "a module taken from sys.modules (import it instead):\n" + "\n".join(hits)
+
+
+def test_the_sys_modules_rule_catches_a_lookup_and_allows_a_membership_test():
+    # cli/common.py once reached StudyReplayError this way
+    old = ('session = sys.modules.get("roial_torch.studies.session")  # loaded (with torch) if it raised\n'
+           "if session is not None and isinstance(err, session.StudyReplayError):\n    pass\n")
+    assert module_lookups("import sys\n" + old) == [2]
+    assert module_lookups("import sys\nm = sys.modules['torch']\n") == [2]
+    assert module_lookups("from sys import modules\n") == [1]
+    assert module_lookups("import sys\nloaded = dict(sys.modules)\n") == [2]
+    assert module_lookups("import sys\nif 'torch' not in sys.modules:\n    pass\n") == []
+    assert module_lookups("import sys\nheavy = [m for m in ('torch',) if m in sys.modules]\n") == []
 
 
 CALL_STACK = re.compile(r"sys\._getframe|inspect\.(stack|currentframe|getouterframes|trace)\b|\.f_back\b|"

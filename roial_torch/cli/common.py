@@ -18,8 +18,6 @@ Exit codes (also in ``roial --help``):
 from __future__ import annotations
 
 import os
-import sqlite3
-import sys
 
 from typing import TYPE_CHECKING
 
@@ -72,23 +70,21 @@ def configure_torch() -> None:
 
 
 def describe_library_error(err: BaseException, study: str) -> tuple[str, int] | None:
-    """The one-line message and exit code of a library error the command line expects, else ``None``."""
-    from roial_torch.studies import StudyConfigError, StudyFileError, StudyLockedError, StudyWriteError
+    """The one-line message (:func:`~roial_torch.studies.errors.describe_study_error`) and exit
+    code of a library error the command line expects, else ``None``."""
+    from roial_torch.studies.errors import (StudyConfigError, StudyLockedError, StudyWriteError,
+                                            describe_study_error)
 
+    message = describe_study_error(err, study)
+    if message is None:
+        return None
     if isinstance(err, StudyLockedError):
-        return str(err), EXIT_LOCKED
+        return message, EXIT_LOCKED
     if isinstance(err, StudyWriteError):
-        return f"{err}; {err.remedy}", EXIT_CANNOT_WRITE
-    if isinstance(err, StudyFileError):
-        return str(err), EXIT_FILE
+        return message, EXIT_CANNOT_WRITE
     if isinstance(err, StudyConfigError):
-        return str(err), EXIT_USAGE
-    if isinstance(err, sqlite3.DatabaseError):
-        return f"{study}: the study database is damaged or unreadable ({err})", EXIT_FILE
-    session = sys.modules.get("roial_torch.studies.session")  # loaded (with torch) if it raised
-    if session is not None and isinstance(err, session.StudyReplayError):
-        return str(err), EXIT_FILE
-    return None
+        return message, EXIT_USAGE
+    return message, EXIT_FILE
 
 
 def open_store(path: str, *, writable: bool) -> StudyStore:

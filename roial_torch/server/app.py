@@ -47,12 +47,11 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from roial_torch import __version__
-from roial_torch.cli.common import describe_library_error
 from roial_torch.server.schema import Answer, AnswerResult, Error, Status, SuggestionOut, TrialOut
 from roial_torch.server.errors import InvalidRequestError
 from roial_torch.server.study import StudyService
 from roial_torch.vocabulary import TrialConflictError
-from roial_torch.studies import StudyFileError, StudyWriteError
+from roial_torch.studies.errors import StudyFileError, StudyWriteError, describe_study_error
 
 __all__ = ["LOOPBACK_HOSTS", "MAX_BODY_BYTES", "STATIC", "create_app", "one_line"]
 
@@ -220,7 +219,7 @@ def _add_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StudyFileError)
     async def study_error(request: Request, err: StudyFileError) -> JSONResponse:
-        message, _ = describe_library_error(err, str(request.app.state.service.path))
+        message = describe_study_error(err, request.app.state.service.path)
         if isinstance(err, StudyWriteError):
             return _error(503, f"{message}; nothing was recorded")
         return _error(500, message)

@@ -1,15 +1,12 @@
 """The errors of ``roial serve`` beside the library's own, each with its HTTP status in
-:mod:`roial_torch.server.app`: an invalid request value (422) and a complete study (409)."""
+:mod:`roial_torch.server.app`: an invalid request value (422). A complete study is the
+session's :class:`~roial_torch.studies.errors.StudyCompleteError` (409), named here too."""
 
 from __future__ import annotations
 
-from roial_torch.vocabulary import TrialConflictError
+from roial_torch.studies.errors import StudyCompleteError
 
 __all__ = ["InvalidRequestError", "StudyCompleteError"]
-
-
-class StudyCompleteError(TrialConflictError):
-    """Every trial of the study is recorded: there is nothing to suggest or answer."""
 
 
 class InvalidRequestError(ValueError):

@@ -31,7 +31,7 @@ from typing import Any, TypeVar
 
 from roial_torch.studies import StudyOutline, StudyStore, Suggestion, Trial
 from roial_torch.studies.export import trial_record
-from roial_torch.server.errors import InvalidRequestError, StudyCompleteError
+from roial_torch.server.errors import InvalidRequestError
 from roial_torch.vocabulary import TrialConflictError, parse_label, parse_preference
 
 __all__ = [
@@ -86,7 +86,8 @@ def record_answer(session: Any, trial_index: int, label: Any, preference: Any) -
         InvalidRequestError: naming ``label`` or ``preference`` when it is not an answer of
             this study or of this trial (nothing recorded).
         TrialConflictError: when another answer is recorded for the trial, or the trial is
-            not the pending one (:class:`StudyCompleteError` once every trial is recorded).
+            not the pending one (the session's :class:`~roial_torch.studies.errors.StudyCompleteError`
+            once every trial is recorded).
         StudyWriteError: when the answer cannot be written (nothing recorded).
     """
     names = session.store.outline.category_names
@@ -98,9 +99,7 @@ def record_answer(session: Any, trial_index: int, label: Any, preference: Any) -
         parse_preference(preference)
     except ValueError as e:
         raise InvalidRequestError("preference", str(e)) from None
-    n, total = session.num_trials, session.config.total_trials
-    if trial_index >= n and n >= total:
-        raise StudyCompleteError(f"the study is complete: all {total} trials are recorded (trials 0..{total - 1})")
+    n = session.num_trials
     try:
         trial = session.answer(label, preference, trial_index=trial_index)
     except TrialConflictError:
@@ -175,10 +174,7 @@ class StudyService:
 
     def _suggestion(self) -> dict[str, Any]:
         session = self._session
-        if session.finished:
-            total = session.config.total_trials
-            raise StudyCompleteError(f"the study is complete: all {total} trials are recorded")
-        suggestion = session.next_trial()
+        suggestion = session.next_trial()  # StudyCompleteError once every trial is recorded
         return suggestion_json(session.store.outline, suggestion, session.previous_action, session.config.total_trials)
 
     def _answer(self, trial_index: int, label: Any, preference: Any) -> dict[str, Any]:

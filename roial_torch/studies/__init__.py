@@ -8,6 +8,7 @@ import torch: the store reads a study through its stored configuration
 """
 
 from roial_torch.studies.config import StudyConfig
+from roial_torch.studies.errors import StudyCompleteError, StudyReplayError
 from roial_torch.studies.outline import MAX_ACTIONS, StudyConfigError, StudyOutline
 from roial_torch.studies.study_file import EXAMPLE_STUDY_TOML, load_study_file, parse_study_toml
 from roial_torch.studies.store import StudyFileError, StudyLockedError, StudyStore, StudyWriteError
@@ -16,11 +17,13 @@ from roial_torch.vocabulary import Suggestion, Trial, TrialConflictError
 __all__ = [
     "EXAMPLE_STUDY_TOML",
     "MAX_ACTIONS",
+    "StudyCompleteError",
     "StudyConfig",
     "StudyConfigError",
     "StudyFileError",
     "StudyLockedError",
     "StudyOutline",
+    "StudyReplayError",
     "StudyStore",
     "StudyWriteError",
     "Suggestion",

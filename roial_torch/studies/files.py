@@ -129,6 +129,7 @@ class DatabaseLock:
                 path,
                 f"is already open for writing by another process or store{who}; close it there "
                 "first, or open it with writable=False to read it",
+                holder=holder or None,
             ) from None
         except OSError as e:
             os.close(fd)

@@ -43,6 +43,7 @@ from torch import Tensor
 
 from roial_torch.loop import ROIAL
 from roial_torch.studies.config import StudyConfig
+from roial_torch.studies.errors import StudyCompleteError, StudyReplayError
 from roial_torch.studies.store import StudyFileError, StudyStore
 from roial_torch.vocabulary import (
     Suggestion,
@@ -57,6 +58,7 @@ from roial_torch.vocabulary import (
 
 __all__ = [
     "SUMMARY_MAX_ACTIONS",
+    "StudyCompleteError",
     "StudyReplayError",
     "StudySession",
     "TrialConflictError",
@@ -68,10 +70,6 @@ __all__ = [
 
 #: Largest finite space whose every action the model summary scores after each answer.
 SUMMARY_MAX_ACTIONS = 200_000
-
-
-class StudyReplayError(ValueError):
-    """The trials stored in a study cannot be replayed into the loop."""
 
 
 def check_loop_settings(config: StudyConfig, where: str) -> ROIAL:
@@ -210,6 +208,11 @@ class StudySession:
         """Whether every training and validation trial of the study is recorded."""
         return self.store.num_trials >= self.config.total_trials
 
+    def _complete(self) -> StudyCompleteError:
+        """The error of a request for a trial past the last one (the server shows it as 409)."""
+        total = self.config.total_trials
+        return StudyCompleteError(f"the study is complete: all {total} trials are recorded (trials 0..{total - 1})")
+
     @property
     def previous_action(self) -> tuple[float, ...] | None:
         """The action of the last recorded trial (user units), or ``None``."""
@@ -221,12 +224,13 @@ class StudySession:
         store before it is returned (``resumed=True`` when an earlier session recorded it).
 
         Raises:
+            StudyCompleteError: if every trial is recorded (:attr:`finished`).
             StudyFileError: if the recorded pending suggestion is not an action of the space
                 (a damaged row): it is never shown.
             StudyWriteError: if the new suggestion cannot be recorded (nothing is shown).
         """
         if self.finished:
-            raise RuntimeError(f"{self.store.path}: all {self.config.total_trials} trials are recorded.")
+            raise self._complete()
         i = self.store.num_trials
         if self._pending is not None and self._pending.trial_index == i:
             return self._pending
@@ -281,6 +285,8 @@ class StudySession:
             The recorded :class:`~roial_torch.vocabulary.Trial` (as the store holds it).
 
         Raises:
+            StudyCompleteError: if every trial is recorded and ``trial_index`` is not one of
+                them (or is ``None``); a :class:`~roial_torch.vocabulary.TrialConflictError`.
             TrialConflictError: if ``trial_index`` is a later trial than the pending one, or a
                 recorded trial whose answer differs from this one (nothing is stored).
             ValueError: For an invalid answer (nothing is stored).
@@ -317,10 +323,8 @@ class StudySession:
         if isinstance(trial_index, bool) or not isinstance(trial_index, int):
             raise TypeError(f"trial_index must be an integer, got {trial_index!r}.")
         if trial_index < 0 or trial_index >= n:
-            if trial_index == n and self.finished:
-                raise TrialConflictError(
-                    f"the answer is for trial {trial_index}, but all {self.config.total_trials} trials are recorded."
-                )
+            if trial_index >= n and self.finished:
+                raise self._complete()
             check_trial_index(trial_index, n)
             return None
         names = self.store.outline.category_names

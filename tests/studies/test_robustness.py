@@ -182,6 +182,22 @@ def test_1e_two_runs_through_a_symlink_cannot_misattribute_an_answer(study, tmp_
     assert b"Label" not in proc.stdout and len(_trials(study)) == 3
 
 
+def test_1f_the_command_line_says_what_to_do_about_a_locked_study(study):
+    """A person at the command line is told to stop the other process or to read the study
+    with roial status; writable=False is advice for a Python caller, not for them."""
+    with StudyStore.open(study):
+        proc = _cli("run", str(study), input=b"")
+        status = _cli("status", str(study))
+    assert proc.returncode == 3
+    line = _one_line_error(proc.stderr.decode())
+    assert line == (f"roial: error: {study.resolve()}: another process holds the study open for writing "
+                    f"(pid {os.getpid()}); stop it (a roial run or roial serve of this study), or read the "
+                    "study meanwhile with roial status (read-only)")
+    assert "writable" not in line
+    assert status.returncode == 0, status.stderr  # the advice works while the lock is held
+    assert b"3 of" in status.stdout or b"3 trials" in status.stdout, status.stdout[:400]
+
+
 # ========================================== 2 and 3: check before asking; name the real cause
 EVERY = ("run", "status", "export")
 DAMAGED = [

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from roial_torch.studies.session import StudySession, loop_from_store, same_action
-from roial_torch.studies import StudyStore, TrialConflictError, parse_study_toml
+from roial_torch.studies import StudyCompleteError, StudyStore, TrialConflictError, parse_study_toml
 
 STUDY = """
 [study]
@@ -96,8 +96,13 @@ def test_a_whole_study_runs_to_the_end_through_validation(db):
             session.answer(trial.trial_index % 3, None)
         assert phases == ["training"] * 4 + ["validation"] * 2
         assert store.num_trials == 6
-        with pytest.raises(RuntimeError, match="all 6 trials"):
+        # the one decision that the study is complete: the same error for a suggestion and an answer
+        with pytest.raises(StudyCompleteError, match=r"^the study is complete: all 6 trials are recorded \(trials 0..5\)$"):
             session.next_trial()
+        for index in (6, 7, 10**9, None):
+            with pytest.raises(StudyCompleteError, match=r"^the study is complete: all 6 trials are recorded"):
+                session.answer(1, None, trial_index=index)
+        assert store.num_trials == 6
         report = session.loop.validation_report()
         assert report.confusion.sum() == 2 == report.roi_confusion.sum()
         c = report.confusion
