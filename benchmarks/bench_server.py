@@ -93,11 +93,13 @@ class ServedStudy:
         args: More arguments of ``roial serve`` (``--token``, ``--host``).
         log: A file that receives the server's standard error.
         startup_timeout: Seconds to wait for the server to print its address.
+        env: More environment variables of the server (``ROIAL_TOKEN``).
     """
 
     def __init__(self, db: Path, *, args: tuple[str, ...] = (), log: Path | None = None,
-                 startup_timeout: float = 120.0) -> None:
+                 startup_timeout: float = 120.0, env: dict[str, str] | None = None) -> None:
         self.db, self.args, self.startup_timeout = db, args, startup_timeout
+        self.env = dict(env or {})
         self.log = log if log is not None else db.with_suffix(".serve.log")
         self.proc: subprocess.Popen | None = None
         self.url = ""
@@ -106,6 +108,8 @@ class ServedStudy:
     def start(self) -> ServedStudy:
         env = dict(os.environ, ROIAL_NUM_THREADS="1", PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO),
                    NO_PROXY="127.0.0.1,localhost")
+        env.pop("ROIAL_TOKEN", None)  # the server's token is the one this object is given, or none
+        env.update(self.env)
         with open(self.log, "ab") as err:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "roial_torch.cli", "serve", str(self.db), "--port", "0", *self.args],

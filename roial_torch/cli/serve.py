@@ -3,9 +3,13 @@ r"""``roial serve``: serve a study to the device's software and the operator's p
 The server (:mod:`roial_torch.server`) holds the study's writer lock for its life, so a second
 ``roial serve`` or a ``roial run`` of the same study is refused with the store's message
 (exit 3). It listens on 127.0.0.1 unless ``--host`` says otherwise; any other address needs a
-token, given with ``--token`` or generated and printed at start, which every ``/api`` request
-must send (``Authorization: Bearer TOKEN``). Ctrl-C (or SIGTERM) stops it, exit 0: every
-acknowledged answer is already in the study file.
+token, which every ``/api`` request must send (``Authorization: Bearer TOKEN``). The token
+comes from (:func:`resolve_token`) the environment variable ``ROIAL_TOKEN``, or a file
+(``--token-file PATH``: read when it exists, else generated and written there, readable by its
+owner only, so it is the same after a restart), or ``--token`` (which every user of the
+machine can read in the process list), or is generated for the run. Each refused request is
+one line on standard error (:data:`roial_torch.server.app.request_log`). Ctrl-C (or SIGTERM)
+stops it, exit 0: every acknowledged answer is already in the study file.
 
 This module imports nothing heavy until the command runs (``roial --help`` stays fast).
 """
@@ -14,18 +18,24 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
+import logging
+import os
 import secrets
 import signal
 import socket
+import stat
 import sys
+from pathlib import Path
 from typing import Any
 
 from roial_torch.cli.common import EXIT_FILE, EXIT_OK, EXIT_USAGE, CLIError, configure_torch
 
-__all__ = ["MIN_TOKEN_LENGTH", "add_parser", "cmd_serve", "listen", "resolve_token"]
+__all__ = ["MIN_TOKEN_LENGTH", "TOKEN_ENV", "add_parser", "cmd_serve", "listen", "resolve_token"]
 
-#: The shortest token accepted with ``--token`` (a generated one has 32 characters).
+#: The shortest token accepted (a generated one has 32 characters).
 MIN_TOKEN_LENGTH = 16
+#: The environment variable that gives the token.
+TOKEN_ENV = "ROIAL_TOKEN"
 
 
 def add_parser(sub: Any) -> None:
@@ -35,28 +45,84 @@ def add_parser(sub: Any) -> None:
     q.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default: %(default)s; any other address needs a token)")
     q.add_argument("--port", type=int, default=8765, help="port (default: %(default)s; 0: any free port)")
-    q.add_argument("--token", help=f"token every /api request must send (at least {MIN_TOKEN_LENGTH} characters; "
-                                   "generated and printed when another address than loopback has none)")
+    q.add_argument("--token-file", metavar="PATH",
+                   help=f"file holding the token every /api request must send: read when it exists, else a token is "
+                        f"generated and written there (owner-only), so it stays the same across restarts; or set "
+                        f"the environment variable {TOKEN_ENV}")
+    q.add_argument("--token", help=f"the token itself (at least {MIN_TOKEN_LENGTH} characters); every user of the machine "
+                                   f"can read it in the process list (ps): prefer {TOKEN_ENV} or --token-file. "
+                                   "Without any, a server on another address than loopback generates one per run")
     q.set_defaults(func=cmd_serve)
 
 
-def resolve_token(token: str | None, *, loopback: bool) -> tuple[str | None, bool]:
-    """The token the server requires and whether it was generated here.
+def _checked(token: str, source: str) -> str:
+    if len(token) < MIN_TOKEN_LENGTH or not (token.isascii() and token.isprintable()) or " " in token:
+        raise CLIError(f"{source} must be at least {MIN_TOKEN_LENGTH} printable ASCII characters without spaces",
+                       EXIT_USAGE)
+    return token
 
-    A loopback server needs one only if it is given; any other needs one, generated
-    (``secrets.token_urlsafe``, 32 characters) when none is given.
+
+def _token_file(path: str) -> tuple[str, bool]:
+    """The token in the file at ``path`` (and ``False``), or a new one written there (and ``True``)."""
+    p = Path(path)
+    try:
+        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+    except FileExistsError:
+        pass
+    except OSError as e:
+        raise CLIError(f"--token-file {path}: cannot create it: {e.strerror or e}", EXIT_USAGE) from None
+    else:
+        token = secrets.token_urlsafe(24)
+        with os.fdopen(fd, "w", encoding="ascii") as fh:
+            fh.write(token + "\n")
+        return token, True
+    try:
+        st = os.stat(p)
+        text = p.read_text(encoding="ascii")
+    except (OSError, UnicodeError) as e:
+        raise CLIError(f"--token-file {path}: cannot read it: {getattr(e, 'strerror', None) or e}",
+                       EXIT_USAGE) from None
+    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise CLIError(f"--token-file {path}: other users can read it (mode {stat.S_IMODE(st.st_mode):o}); make it "
+                       f"readable by its owner only: chmod 600 {path}", EXIT_USAGE)
+    return _checked(text.strip(), f"the token in --token-file {path}"), False
+
+
+def resolve_token(token: str | None, *, loopback: bool, token_file: str | None = None,
+                  environ: dict[str, str] | None = None) -> tuple[str | None, str | None]:
+    """The token the server requires and where it came from.
+
+    From one of: ``token`` (``--token``), ``token_file`` (``--token-file``: the token in the
+    file, or a new one written there when there is no file), the environment variable
+    :data:`TOKEN_ENV`. With none, a loopback server needs no token and any other server
+    generates one (``secrets.token_urlsafe``, 32 characters) for this run.
+
+    Returns:
+        ``(token, source)``: ``source`` says where the token came from (``"--token"``,
+        ``"ROIAL_TOKEN"``, ``"--token-file PATH"``, ``"written to --token-file PATH"``,
+        ``"generated for this run"``), ``None`` with no token.
 
     Raises:
-        CLIError: for a given token that is too short or not printable ASCII without spaces.
+        CLIError: when more than one source gives a token, or a token is too short or not
+            printable ASCII without spaces, or the token file cannot be read or written, or
+            other users can read it.
     """
+    environ = os.environ if environ is None else environ
+    from_env = environ.get(TOKEN_ENV) or None
+    given = [name for name, value in (("--token", token), ("--token-file", token_file), (TOKEN_ENV, from_env))
+             if value is not None]
+    if len(given) > 1:
+        raise CLIError(f"give the token one way, not {' and '.join(given)}", EXIT_USAGE)
     if token is not None:
-        if len(token) < MIN_TOKEN_LENGTH or not (token.isascii() and token.isprintable()) or " " in token:
-            raise CLIError(f"--token must be at least {MIN_TOKEN_LENGTH} printable ASCII characters without spaces",
-                           EXIT_USAGE)
-        return token, False
+        return _checked(token, "--token"), "--token"
+    if from_env is not None:
+        return _checked(from_env, TOKEN_ENV), TOKEN_ENV
+    if token_file is not None:
+        value, written = _token_file(token_file)
+        return value, ("written to " if written else "") + f"--token-file {token_file}"
     if loopback:
-        return None, False
-    return secrets.token_urlsafe(24), True
+        return None, None
+    return secrets.token_urlsafe(24), "generated for this run"
 
 
 def listen(host: str, port: int) -> socket.socket:
@@ -93,6 +159,18 @@ def _url(sock: socket.socket) -> tuple[str, bool]:
     return f"http://{shown}:{port}", address.is_loopback
 
 
+def _log_refusals() -> None:
+    """Write the server's request log (one line per refused request) to standard error."""
+    from roial_torch.server.app import request_log
+
+    if not request_log.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(asctime)s roial serve: refused %(message)s"))
+        request_log.addHandler(handler)
+    request_log.setLevel(logging.INFO)
+    request_log.propagate = False
+
+
 class _Stopped(Exception):
     """SIGTERM: stop as Ctrl-C does."""
 
@@ -106,7 +184,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     sock = listen(args.host, args.port)
     try:
         url, loopback = _url(sock)
-        token, generated = resolve_token(args.token, loopback=loopback)
+        token, source = resolve_token(args.token, loopback=loopback, token_file=args.token_file)
         from roial_torch.server.study import StudyService
 
         try:
@@ -129,10 +207,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"  page: {url}/" + (f"#token={token}" if token else ""))
         print(f"  API:  {url}/api/status  (reference: {url}/docs)")
         if token:
-            how = "generated for this run; " if generated else ""
-            print(f"  token: {token} ({how}every /api request sends the header 'Authorization: Bearer {token}')")
+            how = source if source.startswith(("written", "generated")) else f"from {source}"
+            print(f"  token: {token} ({how}; every /api request sends the header 'Authorization: Bearer TOKEN')")
         print("Stop with Ctrl-C: every acknowledged answer is already in the study file.")
         sys.stdout.flush()
+        _log_refusals()
         server = uvicorn.Server(uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off"))
         previous = signal.signal(signal.SIGTERM, _stop)
         try:

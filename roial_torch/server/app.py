@@ -1,30 +1,23 @@
 r"""The FastAPI application of ``roial serve``: the JSON API, the live page and its guards.
 
 Routes only translate: a request in, one call of :class:`~roial_torch.server.study.StudyService`,
-JSON out. Every error is one line ``{"error": "..."}`` with the status below, never a
-traceback; the study's own errors carry the message ``roial`` prints for them.
-
-======  ==========================================================================
-status  when
-======  ==========================================================================
-400     a ``Host`` header that does not name this machine's loopback (a loopback server only)
-401     the server has a token and the request does not send it
-         (``Authorization: Bearer TOKEN``)
-404     no such route (405: no such method)
-409     an answer that conflicts with the records (another answer for a recorded trial,
-         a trial that is not the pending one), or no suggestion: the study is complete
-413     a request body larger than :data:`MAX_BODY_BYTES`
-422     a bad body or query, naming the field
-500     the study file is damaged, or an unexpected error (logged by the server)
-503     the study cannot be written (disk full, read-only, moved): nothing was recorded
-======  ==========================================================================
+JSON out. Every error is one line ``{"error": "..."}`` with a status of :data:`STATUS_TEXT`,
+never a traceback; the study's own errors carry the message ``roial`` prints for them
+(:func:`~roial_torch.studies.errors.describe_study_error`). A message quotes at most
+:data:`~roial_torch.server.errors.QUOTE_CHARS` characters of a value the request sent.
 
 **Guards.** A server on a loopback address answers only requests whose ``Host`` is a
 loopback name (``127.0.0.1``, ``localhost``, ``[::1]``), so that a web page in the operator's
 browser cannot reach it through a DNS name of its own (DNS rebinding); a body must be sent as
 ``application/json`` (FastAPI's strict content type: a cross-site form cannot post an answer);
-with a token, every ``/api`` request must send it, compared in constant time. Nothing a request
-sends can change a setting: the acquisition and the schedule come from the study file only.
+with a token, every ``/api`` request must send it, compared in constant time
+(:func:`hmac.compare_digest`). Nothing a request sends can change a setting: the acquisition
+and the schedule come from the study file only.
+
+**The request log.** Every refused request (a status of 400 or more) is one line of the
+logger ``roial_torch.server.requests`` (``roial serve`` writes it to standard error): the
+client, method, path (its first 80 characters), status and a short reason; never a body, a
+query or a header.
 
 **The page.** ``/`` serves ``static/index.html``, a client of the same API (plain HTML, CSS
 and JavaScript, no build step, nothing loaded from elsewhere: its Content-Security-Policy
@@ -34,7 +27,8 @@ allows this server only). ``/docs`` is an offline reference of the OpenAPI schem
 
 from __future__ import annotations
 
-import secrets
+import hmac
+import logging
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -47,13 +41,14 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from roial_torch import __version__
-from roial_torch.server.schema import Answer, AnswerResult, Error, Status, SuggestionOut, TrialOut
-from roial_torch.server.errors import InvalidRequestError
+from roial_torch.server.errors import QUOTE_CHARS, InvalidRequestError, StudyCompleteError, quote, shorten_quoted
+from roial_torch.server.schema import (Answer, AnswerResult, Error, Landscape, Status, SuggestionOut,
+                                       TrialOut)
 from roial_torch.server.study import StudyService
-from roial_torch.vocabulary import TrialConflictError
 from roial_torch.studies.errors import StudyFileError, StudyWriteError, describe_study_error
+from roial_torch.vocabulary import TrialConflictError
 
-__all__ = ["LOOPBACK_HOSTS", "MAX_BODY_BYTES", "STATIC", "create_app", "one_line"]
+__all__ = ["LOOPBACK_HOSTS", "MAX_BODY_BYTES", "STATIC", "STATUS_TEXT", "create_app", "one_line", "request_log"]
 
 #: Largest request body accepted (an answer is under 100 bytes).
 MAX_BODY_BYTES = 16 * 1024
@@ -61,6 +56,11 @@ MAX_BODY_BYTES = 16 * 1024
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]")
 #: The live page and the API reference: package data, shipped with the wheel.
 STATIC = Path(__file__).resolve().parent / "static"
+#: One line per refused request (see the module docstring).
+request_log = logging.getLogger("roial_torch.server.requests")
+#: The most characters of a path the request log shows.
+LOGGED_PATH_CHARS = 80
+_REASON = "roial.reason"  # the scope key where a handler leaves the short reason for the request log
 _PAGE_HEADERS = {
     "Content-Security-Policy": "default-src 'self'; img-src 'self' data:; base-uri 'none'; form-action 'none'; "
                                "frame-ancestors 'none'",
@@ -68,8 +68,31 @@ _PAGE_HEADERS = {
     "Referrer-Policy": "no-referrer",
     "Cache-Control": "no-cache",
 }
-_ERRORS = {code: {"model": Error} for code in (401, 409, 422, 503)}
 _BODY_FIELDS = tuple(Answer.model_fields)
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
+
+#: Every error status of the API and when it is sent (the OpenAPI schema lists them per route).
+STATUS_TEXT = {
+    400: "The Host header is not a loopback name (127.0.0.1, localhost, [::1]), on a server that listens on "
+         "a loopback address.",
+    401: "The server has a token and the request does not send it as Authorization: Bearer TOKEN.",
+    404: "No such route.",
+    405: "No such method for the route (the Allow header lists those it takes).",
+    409: "The answer conflicts with the records (another answer is recorded for the trial, or the trial is "
+         "not the pending one), or the study is complete: nothing is pending.",
+    413: f"The request body is larger than {MAX_BODY_BYTES} bytes (refused before it is read).",
+    422: "A bad body or query, naming the field; or a body not sent as Content-Type: application/json.",
+    500: "The study file is damaged (the message roial prints for it), or an unexpected error (the server's log "
+         "has the traceback).",
+    503: "The study cannot be written (disk full, read-only, renamed while served): nothing was recorded; send "
+         "it again once the cause is fixed.",
+}
+#: The statuses every /api route can return.
+_EVERY_ROUTE = (400, 401, 413, 500)
+
+
+def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    return {code: {"model": Error, "description": STATUS_TEXT[code]} for code in sorted({*_EVERY_ROUTE, *codes})}
 
 
 def one_line(message: str) -> str:
@@ -81,14 +104,23 @@ def _error(status: int, message: str, headers: dict[str, str] | None = None) -> 
     return JSONResponse({"error": one_line(message)}, status_code=status, headers=headers)
 
 
+def _refuse(request: Request, status: int, message: str, reason: str,
+            headers: dict[str, str] | None = None) -> JSONResponse:
+    """The one-line error reply, leaving ``reason`` for the request log."""
+    request.scope[_REASON] = reason
+    return _error(status, message, headers)
+
+
 # ---------------------------------------------------------------------- guards
 class RequestGuard:
-    """ASGI middleware: the ``Host`` check of a loopback server, the token and the body size limit.
+    """ASGI middleware: the ``Host`` check of a loopback server, the token, the body size limit
+    and the request log.
 
     In that order, before any of the body is read: a request to ``/api`` without the server's
     token is refused with 401 whatever its body (compared in constant time). The body is then
     read here, up to ``max_body_bytes`` (a larger one is refused with 413 before the
-    application sees any of it), and handed to the application whole.
+    application sees any of it), and handed to the application whole. Every reply with a
+    status of 400 or more, whoever sent it, is logged as one line of :data:`request_log`.
     """
 
     def __init__(self, app: Any, *, max_body_bytes: int, allowed_hosts: Sequence[str] | None,
@@ -105,11 +137,12 @@ class RequestGuard:
         header = next((v.decode("latin-1") for k, v in scope.get("headers", ()) if k == b"authorization"), "")
         scheme, _, given = header.strip().partition(" ")
         given = given.strip() if scheme.lower() == "bearer" else ""
-        if secrets.compare_digest(given.encode("utf-8"), self.token.encode("utf-8")):
+        if hmac.compare_digest(given.encode("utf-8"), self.token.encode("utf-8")):
             return None
+        scope[_REASON] = "wrong token" if given else "no token"
         problem = "missing or wrong token" if given else "this server needs its token"
-        return _error(401, f"{problem}: send the header 'Authorization: Bearer TOKEN' with the token roial serve "
-                      "printed", headers={"WWW-Authenticate": "Bearer"})
+        return _error(401, f"{problem}: send the header 'Authorization: Bearer TOKEN' with the server's token",
+                      headers={"WWW-Authenticate": "Bearer"})
 
     def _host_allowed(self, scope: dict[str, Any]) -> bool:
         if self.allowed_hosts is None:
@@ -118,11 +151,32 @@ class RequestGuard:
         name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
         return name.lower() in self.allowed_hosts
 
+    @staticmethod
+    def _log(scope: dict[str, Any], status: int) -> None:
+        client = scope.get("client")
+        who = f"{client[0]}:{client[1]}" if client else "-"
+        path = scope.get("path", "")
+        shown = ascii(path[:LOGGED_PATH_CHARS])[1:-1]
+        if len(path) > LOGGED_PATH_CHARS:
+            shown += f"... ({len(path)} characters)"
+        reason = scope.get(_REASON) or STATUS_TEXT.get(status, "error").split(" (")[0].rstrip(".")
+        request_log.warning("%s %s %s %d %s", who, ascii(scope.get("method", "-"))[1:-1], shown, status, reason)
+
     async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+
+        async def logged(message: dict[str, Any]) -> None:
+            if message["type"] == "http.response.start" and message["status"] >= 400:
+                self._log(scope, message["status"])
+            await send(message)
+
+        await self._guarded(scope, receive, logged)
+
+    async def _guarded(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
         if not self._host_allowed(scope):
+            scope[_REASON] = "Host is not a loopback name"
             await _error(400, "this server answers on its loopback address only (Host: 127.0.0.1 or localhost)")(
                 scope, receive, send)
             return
@@ -133,6 +187,7 @@ class RequestGuard:
         length = next((v for k, v in scope.get("headers", ()) if k == b"content-length"), None)
         too_large = _error(413, f"the request body is larger than {self.max_body_bytes} bytes")
         if length is not None and (not length.isdigit() or int(length) > self.max_body_bytes):
+            scope[_REASON] = f"body over {self.max_body_bytes} bytes"
             await too_large(scope, receive, send)
             return
         chunks, size, more = [], 0, True
@@ -143,6 +198,7 @@ class RequestGuard:
             chunk = message.get("body", b"")
             size += len(chunk)
             if size > self.max_body_bytes:
+                scope[_REASON] = f"body over {self.max_body_bytes} bytes"
                 await too_large(scope, receive, send)
                 return
             chunks.append(chunk)
@@ -160,125 +216,175 @@ class RequestGuard:
 
 
 #: Declares the bearer token in the OpenAPI schema; :class:`RequestGuard` checks it.
-_bearer = HTTPBearer(auto_error=False, description="The token printed by roial serve (needed when it has one).")
+_bearer = HTTPBearer(auto_error=False, description="The token roial serve was given (needed when it has one).")
 
 
 # ---------------------------------------------------------------------- errors
-def _validation_message(request: Request, err: RequestValidationError) -> str:
-    """One line naming the fields at fault (``label: must be ...; trial_index: ...``)."""
+def _validation_message(request: Request, err: RequestValidationError) -> tuple[str, str]:
+    """One line naming the fields at fault (``label: must be ...; trial_index: ...``), and the
+    short reason of the request log (the fields' names)."""
     problems: dict[str, str] = {}
     for e in err.errors():
         loc = [str(p) for p in e.get("loc", ()) if p not in ("body", "query")]
         kind = e.get("type", "")
         if kind == "json_invalid":
-            return f"the body is not valid JSON ({e.get('ctx', {}).get('error', 'decode error')})"
+            return f"the body is not valid JSON ({e.get('ctx', {}).get('error', 'decode error')})", "body not JSON"
         msg = str(e.get("msg", "invalid")).removeprefix("Value error, ")
         if not loc or kind == "model_attributes_type":
             content_type = request.headers.get("content-type", "")
             if "json" not in content_type:
                 return ("the body must be a JSON object sent with the header Content-Type: application/json "
-                        f"(got {content_type or 'no Content-Type'})")
-            return f"the body must be a JSON object with the fields {', '.join(_BODY_FIELDS)}"
+                        f"(got {quote(content_type) if content_type else 'no Content-Type'})"), "not application/json"
+            return f"the body must be a JSON object with the fields {', '.join(_BODY_FIELDS)}", "body not an object"
         field = loc[0]
         if kind == "extra_forbidden":
             msg = f"is not a field of an answer (the fields: {', '.join(_BODY_FIELDS)})"
+            field = quote(field) if len(field) > 40 else field
         elif kind == "missing":
             msg = "is required" + (" (null declines the label)" if field == "label" else "")
         elif "got" not in msg and "input" in e:
-            msg = f"{msg}, got {e['input']!r}"
+            msg = f"{msg}, got {quote(e['input'])}"
+        else:
+            msg = shorten_quoted(msg, (e.get("input"),))
         problems.setdefault(field, msg)
-    return "; ".join(f"{field}: {msg}" for field, msg in problems.items())
+    return "; ".join(f"{field}: {msg}" for field, msg in problems.items()), "invalid " + ", ".join(problems)
+
+
+def _unreadable_body(cause: BaseException | None) -> str:
+    """Why FastAPI could not read a JSON body at all (its 400), in words."""
+    if isinstance(cause, RecursionError):
+        return "the body cannot be read as JSON: it is nested too deeply"
+    if isinstance(cause, UnicodeDecodeError):
+        return "the body cannot be read as JSON: it is not UTF-8 text"
+    if isinstance(cause, ValueError) and "digits" in str(cause):
+        return ("the body cannot be read as JSON: a number in it has more than 4300 digits (a trial_index or a "
+                "label is a small integer)")
+    return f"the body cannot be read as JSON ({type(cause).__name__ if cause else 'unreadable'})"
+
+
+def _allowed_methods(app: FastAPI, scope: dict[str, Any]) -> list[str]:
+    """The methods some route of ``app`` takes at the path of ``scope`` (each method is tried
+    against every route, so routes of one path in different routers all count)."""
+    from starlette.routing import Match
+
+    return [method for method in _METHODS
+            if any(route.matches({**scope, "method": method})[0] == Match.FULL for route in app.router.routes)]
 
 
 def _add_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(RequestValidationError)
     async def invalid(request: Request, err: RequestValidationError) -> JSONResponse:
-        return _error(422, _validation_message(request, err))
+        message, reason = _validation_message(request, err)
+        return _refuse(request, 422, message, reason)
 
     @app.exception_handler(InvalidRequestError)
     async def invalid_value(request: Request, err: InvalidRequestError) -> JSONResponse:
-        return _error(422, str(err))
+        return _refuse(request, 422, str(err), f"invalid {err.field}")
 
     @app.exception_handler(TrialConflictError)
     async def conflict(request: Request, err: TrialConflictError) -> JSONResponse:
-        return _error(409, str(err))
+        reason = "the study is complete" if isinstance(err, StudyCompleteError) else "conflicts with the records"
+        return _refuse(request, 409, str(err), reason)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, err: StarletteHTTPException) -> JSONResponse:
-        status, headers = err.status_code, getattr(err, "headers", None)
+        status, headers = err.status_code, dict(getattr(err, "headers", None) or {})
         message = err.detail if isinstance(err.detail, str) else "error"
+        path = request.url.path
+        path = path if len(path) <= QUOTE_CHARS else f"{path[:QUOTE_CHARS]}… ({len(path)} characters)"
+        reason = message
         if status == 404:
-            message = f"no such route: {request.method} {request.url.path}"
+            message, reason = f"no such route: {request.method} {path}", "no such route"
         elif status == 405:
-            allowed = (headers or {}).get("Allow", "")
-            message = f"{request.method} is not a method of {request.url.path}"
-            message += f" (it takes {allowed})" if allowed else ""
-        elif status == 400 and request.method == "POST":  # FastAPI could not parse the body at all
-            status, message = 422, "the body cannot be read as JSON (nested too deeply, or not text)"
-        return _error(status, message, headers=headers)
+            allowed = _allowed_methods(request.app, request.scope)
+            headers["Allow"] = ", ".join(allowed)
+            message = f"{request.method} is not a method of {path}" + (f" (it takes {', '.join(allowed)})"
+                                                                        if allowed else "")
+            reason = "no such method"
+        elif status == 400 and err.__cause__ is not None:  # FastAPI could not read the body at all
+            status, message = 422, _unreadable_body(err.__cause__)
+            reason = "body not readable as JSON"
+        return _refuse(request, status, message, reason, headers=headers or None)
 
     @app.exception_handler(StudyFileError)
     async def study_error(request: Request, err: StudyFileError) -> JSONResponse:
         message = describe_study_error(err, request.app.state.service.path)
         if isinstance(err, StudyWriteError):
-            return _error(503, f"{message}; nothing was recorded")
-        return _error(500, message)
+            return _refuse(request, 503, f"{message}; nothing was recorded", f"cannot write ({err.cause})")
+        return _refuse(request, 500, message, "study file unusable")
 
     @app.exception_handler(Exception)
     async def failure(request: Request, err: Exception) -> JSONResponse:
         # Starlette raises it again after this response, so that uvicorn logs the traceback
-        return _error(500, f"internal error ({type(err).__name__}): the server's log has the details")
+        return _refuse(request, 500, f"internal error ({type(err).__name__}): the server's log has the details",
+                       f"internal error ({type(err).__name__})")
 
 
 # ---------------------------------------------------------------------- routes
 def _api(service: StudyService) -> APIRouter:
-    api = APIRouter(prefix="/api", dependencies=[Depends(_bearer)], responses={401: _ERRORS[401]})
+    api = APIRouter(prefix="/api", dependencies=[Depends(_bearer)])
 
-    @api.get("/status", response_model=Status, summary="Progress, phase, categories and parameters")
+    @api.get("/status", response_model=Status, responses=_responses(),
+             summary="Progress, phase, categories and parameters",
+             description="How many trials are recorded of how many, the phase (training, validation or "
+                         "complete), the categories and parameters of the study, and what roial status shows of "
+                         "the model after the last trial. Read from a read-only connection: it answers while a "
+                         "suggestion is being computed.")
     async def status() -> dict[str, Any]:
         return await service.status()
 
-    @api.get("/suggestion", response_model=SuggestionOut, responses={409: _ERRORS[409]},
-             summary="The pending suggestion (the same until it is answered)")
+    @api.get("/suggestion", response_model=SuggestionOut, responses=_responses(409, 503),
+             summary="The pending suggestion (the same until it is answered)",
+             description="The action to try next, recorded in the study before it is returned. Asking again "
+                         "gives the same suggestion, also after a restart. 409 once the study is complete; 503 "
+                         "when a new suggestion cannot be recorded.")
     async def suggestion() -> dict[str, Any]:
-        """The action to try next, recorded in the study before it is returned. Asking again
-        gives the same suggestion, also after a restart. 409 once the study is complete."""
         return await service.suggestion()
 
-    @api.post("/trials", response_model=AnswerResult, responses={409: _ERRORS[409], 422: _ERRORS[422],
-                                                                 503: _ERRORS[503]},
-              summary="Record the answers to the pending trial")
+    @api.post("/trials", response_model=AnswerResult, responses=_responses(409, 422, 503),
+              summary="Record the answers to the pending trial",
+              description="200 once the answer is committed to the study file (an acknowledged answer is never "
+                          "lost). The same answer posted again: 200 with created false, nothing added. Another "
+                          "answer to a recorded trial, or an answer to a trial that is not the pending one: 409 "
+                          "with the reason. A bad body: 422 naming the field. A study that cannot be written: "
+                          "503, nothing recorded (post it again once the cause is fixed).")
     async def answer(body: Answer) -> dict[str, Any]:
-        """200 once the answer is committed to the study file (an acknowledged answer is never
-        lost); the same answer posted again: 200 with ``created: false``, nothing added;
-        another answer to a recorded trial, or an answer to a trial that is not the pending
-        one: 409 with the reason; a bad body: 422 naming the field; a study that cannot be
-        written: 503, nothing recorded (post it again once the cause is fixed)."""
-        return await service.answer(body.trial_index, body.label, body.preference)
+        try:
+            return await service.answer(body.trial_index, body.label, body.preference)
+        except InvalidRequestError as err:  # a message quotes a short prefix of what was sent
+            raise InvalidRequestError(err.field, shorten_quoted(err.problem, (body.label, body.preference))) from None
 
-    @api.get("/trials", response_model=list[TrialOut], summary="The recorded trials, in order")
+    @api.get("/trials", response_model=list[TrialOut], responses=_responses(),
+             summary="The recorded trials, in order",
+             description="Every recorded trial in the layout of roial export --json: index (from 0), "
+                         "trial_number (from 1), phase, action, label, label_name, preference, timestamp and "
+                         "the metadata of the suggestion that proposed it.")
     async def trials() -> list[dict[str, Any]]:
         return await service.trials()
 
     @api.get("/export.csv", response_class=Response, summary="The trials as roial export --csv writes them",
-             responses={200: {"content": {"text/csv": {}}}})
+             description="The same bytes as the file roial export --csv writes (UTF-8, lines ended with CRLF).",
+             responses={200: {"content": {"text/csv": {}}, "description": "The CSV file."}, **_responses()})
     async def export_csv() -> Response:
         text = await service.export_csv()
         name = "".join(c if c.isalnum() or c in "-_" else "_" for c in service.path.stem) or "study"
-        return Response(text, media_type="text/csv; charset=utf-8",
+        return Response(text.encode("utf-8"), media_type="text/csv; charset=utf-8",
                         headers={"Content-Disposition": f'attachment; filename="{name}.csv"'})
 
-    @api.get("/landscape", responses={422: _ERRORS[422]},
-             summary="Posterior mean, standard deviation and ROI over two parameters")
+    @api.get("/landscape", response_model=Landscape, responses=_responses(422),
+             summary="Posterior mean, standard deviation and ROI on a slice through two parameters",
+             description="Over a grid of values of x and y, every other parameter at its value in the cut: the "
+                         "pending suggestion (at=pending, the default; the best predicted action once nothing is "
+                         "pending) or the best predicted action (at=best). Rows are y values, columns x values; "
+                         "null where the pair is not an action of the space. Tried actions, the pending one and "
+                         "the best predicted one say whether they lie on the slice (each other parameter within "
+                         "slice_tolerance of its range of the cut's value).")
     async def landscape(
         x: str | None = Query(None, description="Parameter of the horizontal axis (default: the first)."),
         y: str | None = Query(None, description="Parameter of the vertical axis (default: the second)."),
+        at: str | None = Query(None, description="Where the slice is cut: 'pending' (the default) or 'best'."),
     ) -> dict[str, Any]:
-        """Over a grid of values of ``x`` and ``y``, every other parameter at its value in the
-        best predicted action: ``mean``, ``std`` and ``roi`` (rows: ``y`` values, columns: ``x``
-        values; null where the pair is not an action of the space), the tried actions and the
-        pending one (:func:`roial_torch.server.landscape.landscape`)."""
-        return await service.landscape(x, y)
+        return await service.landscape(x, y, at)
 
     return api
 
@@ -298,7 +404,8 @@ def create_app(service: StudyService, *, token: str | None = None, allowed_hosts
         title=f"roial serve: {service.about['name']}",
         version=__version__,
         description="Ask/tell API of a stored ROIAL study. Every answer is committed to the study file before it "
-                    "is acknowledged; every error is one line {\"error\": \"...\"}.",
+                    "is acknowledged; every error is one line {\"error\": \"...\"}. Besides the statuses each "
+                    f"route lists, any path may answer 404 ({STATUS_TEXT[404]}) or 405 ({STATUS_TEXT[405]})",
         docs_url=None, redoc_url=None, openapi_url="/openapi.json",
     )
     app.state.service = service

@@ -7,12 +7,13 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
 
 __all__ = [
-    "Answer", "AnswerResult", "Category", "Error", "Parameter", "Progress", "Status", "SuggestionOut", "TrialOut",
+    "Answer", "AnswerResult", "Axis", "Category", "Error", "Landscape", "Parameter", "Progress", "SliceAction",
+    "Status", "SuggestionOut", "TriedAction", "TrialOut",
 ]
 
 
 class Answer(BaseModel):
-    """The participant's answers to one trial (``POST /api/trials``)."""
+    """The participant's answers to one trial (POST /api/trials)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -42,15 +43,17 @@ class Error(BaseModel):
 
 
 class TrialOut(BaseModel):
-    """A recorded trial (the layout of ``roial export --json``)."""
+    """A recorded trial (the layout of roial export --json)."""
 
-    index: int
+    index: int = Field(description="The trial, from 0 (the suggestion's trial_index).")
+    trial_number: int = Field(description="The trial, from 1, as roial run and roial status show it.")
     phase: Literal["training", "validation"]
     action: dict[str, float] = Field(description="Parameter name -> value, in the parameter's units.")
-    label: int | None
-    label_name: str | None
-    preference: Literal["better", "worse"] | None
-    timestamp: str
+    label: int | None = Field(description="Label 0..r-1 (0 is the worst category), or null (declined).")
+    label_name: str | None = Field(description="The label's category name, or null.")
+    preference: Literal["better", "worse"] | None = Field(
+        description="Compared with the previous trial's action, or null (declined or not asked).")
+    timestamp: str = Field(description="When the answer was recorded (UTC, ISO 8601).")
     suggestion: dict[str, Any] | None = Field(description="The metadata of the suggestion that proposed it.")
 
 
@@ -114,3 +117,52 @@ class Status(BaseModel):
         description="What roial status shows of the model after the last trial (ROI size, predicted labels, the "
         "validation table), once recorded; null until then.",
     )
+
+
+class Axis(BaseModel):
+    """One axis of the landscape: a parameter and the values of the grid along it."""
+
+    name: str
+    units: str
+    values: list[float] = Field(description="The parameter's values along the axis, in its units, ascending.")
+
+
+class SliceAction(BaseModel):
+    """An action drawn on the landscape: its x and y values, and whether it lies on the slice."""
+
+    x: float
+    y: float | None = Field(description="Null in a space of one parameter.")
+    on_slice: bool = Field(description="Whether each of its other parameters is within slice_tolerance of its "
+                                       "range of the cut's value (else the slice does not show its posterior).")
+
+
+class TriedAction(SliceAction):
+    """A recorded trial on the landscape."""
+
+    index: int = Field(description="The trial, from 0.")
+    phase: Literal["training", "validation"]
+    label: int | None = Field(description="Its label 0..r-1, or null (declined).")
+
+
+class Landscape(BaseModel):
+    """The loop's posterior on a slice through two parameters (GET /api/landscape)."""
+
+    x: Axis = Field(description="The horizontal axis (the columns of mean, std and roi).")
+    y: Axis | None = Field(description="The vertical axis (the rows); null in a space of one parameter.")
+    cut_at: Literal["pending", "best"] = Field(
+        description="The action whose values set every other parameter: the pending suggestion, or the best "
+                    "predicted action (the action of highest posterior mean).")
+    fixed: dict[str, float] = Field(description="That action: parameter name -> value (x and y included).")
+    slice_tolerance: float = Field(description="How far, as a fraction of its range, another parameter of an "
+                                               "action may be from the cut's value for the action to be on_slice.")
+    mean: list[list[float | None]] = Field(description="Posterior mean of the utility; rows: y values, columns: "
+                                                       "x values; null where the pair is not an action.")
+    std: list[list[float | None]] = Field(description="Posterior standard deviation, laid out as mean.")
+    roi: list[list[bool | None]] = Field(description="Whether each action is in the region of interest "
+                                                     "(mean + roi_lambda * std > the first threshold).")
+    thresholds: list[float] = Field(description="The model's thresholds b_1 < ... < b_{r-1} between the categories.")
+    roi_lambda: float | None = Field(description="The region of interest's lambda (null: no region of interest).")
+    num_trials: int = Field(description="Trials the model has observed.")
+    tried: list[TriedAction] = Field(description="Every recorded trial, in order.")
+    pending: SliceAction | None = Field(description="The pending suggestion (null when nothing is pending).")
+    best: SliceAction = Field(description="The best predicted action.")

@@ -23,14 +23,13 @@ from __future__ import annotations
 import asyncio
 import logging
 import os
-import tempfile
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, TypeVar
 
 from roial_torch.studies import StudyOutline, StudyStore, Suggestion, Trial
-from roial_torch.studies.export import trial_record
+from roial_torch.studies.export import csv_text, trial_record
 from roial_torch.server.errors import InvalidRequestError
 from roial_torch.vocabulary import TrialConflictError, parse_label, parse_preference
 
@@ -196,15 +195,15 @@ class StudyService:
         except Exception as err:  # the next GET /api/suggestion repeats the call and reports it
             log.warning("the next suggestion could not be prepared: %s", err)
 
-    def _landscape(self, x: str | None, y: str | None) -> dict[str, Any]:
+    def _landscape(self, x: str | None, y: str | None, at: str | None) -> dict[str, Any]:
         from roial_torch.server.landscape import landscape
 
         loop = self._session.loop
         pending = self._session.store.pending_suggestion()
         action = None if pending is None else pending.action
-        key = (loop.num_trials, action, x, y)
+        key = (loop.num_trials, action, x, y, at)
         if key not in self._landscapes:
-            self._landscapes[key] = landscape(loop, x, y, pending=action)
+            self._landscapes[key] = landscape(loop, x, y, pending=action, at=at)
         return self._landscapes[key]
 
     def _close_session(self) -> None:
@@ -249,9 +248,7 @@ class StudyService:
         return [trial_record(outline, t) for t in self._records.trials()]
 
     def _export_csv(self) -> str:
-        with tempfile.TemporaryDirectory(prefix="roial-serve-") as d:
-            path = self._records.export_csv(Path(d) / "trials.csv")
-            return path.read_text(encoding="utf-8")
+        return csv_text(self._records.outline, self._records.trials())
 
     def _close_records(self) -> None:
         records, self._records = self._records, None
@@ -282,9 +279,10 @@ class StudyService:
         """The trials as ``roial export --csv`` writes them."""
         return await self._run(self._reader, self._export_csv)
 
-    async def landscape(self, x: str | None, y: str | None) -> dict[str, Any]:
-        """:func:`~roial_torch.server.landscape.landscape` of the current model."""
-        return await self._run(self._writer, self._landscape, x, y)
+    async def landscape(self, x: str | None, y: str | None, at: str | None = None) -> dict[str, Any]:
+        """:func:`~roial_torch.server.landscape.landscape` of the current model, cut at the
+        pending suggestion (``at="pending"``, the default) or the best predicted action."""
+        return await self._run(self._writer, self._landscape, x, y, at)
 
     def close(self) -> None:
         """Log the model summary, close both stores (releasing the writer lock) and the threads."""

@@ -12,6 +12,7 @@ and a symlink at the target is replaced, never written through.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -23,10 +24,12 @@ from roial_torch.studies.files import write_atomically
 from roial_torch.studies.schema import SCHEMA_VERSION
 from roial_torch.vocabulary import Trial
 
-__all__ = ["EXPORT_FORMAT", "trial_record", "write_csv", "write_json"]
+__all__ = ["CSV_LINE_END", "EXPORT_FORMAT", "csv_text", "trial_record", "write_csv", "write_json"]
 
 #: ``format`` of a JSON export.
 EXPORT_FORMAT = "roial_torch.study-export"
+#: The end of every line of a CSV export (RFC 4180).
+CSV_LINE_END = "\r\n"
 
 
 def _column_names(outline: StudyOutline) -> list[str]:
@@ -50,31 +53,37 @@ def trial_record(outline: StudyOutline, trial: Trial) -> dict[str, Any]:
     }
 
 
-def write_csv(
-    path: str | os.PathLike, outline: StudyOutline, trials: Sequence[Trial], *, overwrite: bool = False
-) -> Path:
-    """Write ``trials`` as CSV.
+def csv_text(outline: StudyOutline, trials: Sequence[Trial]) -> str:
+    """The trials as CSV text, lines ended with CRLF (RFC 4180, Python's ``csv`` default).
 
     Columns: ``index, trial_number, phase, <parameter> (<units>)..., label, label_name,
     preference, timestamp, suggestion`` (``index`` from 0, ``trial_number`` from 1; suggestion
-    metadata as JSON). Declined answers are empty.
+    metadata as JSON). Declined answers are empty. ``roial export --csv`` writes exactly this
+    text and ``roial serve`` sends it as ``/api/export.csv``.
+    """
+    out = io.StringIO(newline="")
+    w = csv.writer(out, lineterminator=CSV_LINE_END)
+    w.writerow(["index", "trial_number", "phase", *_column_names(outline), "label", "label_name", "preference",
+                "timestamp", "suggestion"])
+    for t in trials:
+        w.writerow(
+            [t.index, t.index + 1, t.phase, *[repr(v) for v in t.action],
+             "" if t.label is None else t.label, t.label_name or "", t.preference or "", t.timestamp,
+             "" if t.suggestion is None else json.dumps(t.suggestion, sort_keys=True)]
+        )
+    return out.getvalue()
+
+
+def write_csv(
+    path: str | os.PathLike, outline: StudyOutline, trials: Sequence[Trial], *, overwrite: bool = False
+) -> Path:
+    """Write :func:`csv_text` of ``trials`` to ``path``, byte for byte (UTF-8).
 
     Raises:
         FileExistsError: without ``overwrite``, if a file is at ``path``.
     """
-
-    def write(fh: IO[str]) -> None:
-        w = csv.writer(fh)
-        w.writerow(["index", "trial_number", "phase", *_column_names(outline), "label", "label_name", "preference",
-                    "timestamp", "suggestion"])
-        for t in trials:
-            w.writerow(
-                [t.index, t.index + 1, t.phase, *[repr(v) for v in t.action],
-                 "" if t.label is None else t.label, t.label_name or "", t.preference or "", t.timestamp,
-                 "" if t.suggestion is None else json.dumps(t.suggestion, sort_keys=True)]
-            )
-
-    return write_atomically(path, write, overwrite=overwrite, text=True)
+    text = csv_text(outline, trials)
+    return write_atomically(path, lambda fh: fh.write(text.encode("utf-8")), overwrite=overwrite)
 
 
 def write_json(

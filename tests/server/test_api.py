@@ -13,6 +13,7 @@ import http.client
 import io
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -33,8 +34,9 @@ API_ROUTES = [("GET", "/api/status"), ("GET", "/api/suggestion"), ("POST", "/api
 
 @pytest.fixture(scope="module")
 def served(workdir):
+    """The study served with its token in the environment (ROIAL_TOKEN), not on the command line."""
     db = make_study(workdir, "api", training=3, validation=1)
-    with bench.ServedStudy(db, args=("--token", TOKEN)) as server:
+    with bench.ServedStudy(db, env={"ROIAL_TOKEN": TOKEN}) as server:
         yield server
 
 
@@ -88,8 +90,20 @@ BAD_BODIES = [
     ("a-list", b"[0, 1]", "the body must be a JSON object with the fields trial_index, label, preference"),
     ("a-string", b'"good"', "the body must be a JSON object"),
     ("empty", b"", "the body must be a JSON object"),
-    ("nested-too-deeply", b"[" * 6000 + b"]" * 6000, "the body cannot be read as JSON"),
+    ("nested-too-deeply", b"[" * 6000 + b"]" * 6000, "the body cannot be read as JSON: it is nested too deeply"),
     ("not-utf8", b'{"trial_index": 0, "label": "\xff\xfe"}', "the body"),
+    # a message quotes at most a short prefix of what was sent
+    ("label-10000-characters", b'{"trial_index": 0, "label": "' + b"x" * 10000 + b'"}',
+     "label: label '" + "x" * 40 + "'… (10000 characters) is not a category"),
+    ("label-1000-digits", b'{"trial_index": 0, "label": ' + b"9" * 1000 + b"}",
+     "label: label " + "9" * 40 + "… (1000 digits) is out of range"),
+    ("index-5000-digits", b'{"trial_index": ' + b"1" * 5000 + b', "label": 1}',
+     "the body cannot be read as JSON: a number in it has more than 4300 digits"),
+    ("index-a-long-string", b'{"trial_index": "' + b"7" * 3000 + b'", "label": 1}',
+     "trial_index: Input should be a valid integer, got '" + "7" * 40 + "'… (3000 characters)"),
+    ("preference-long", b'{"trial_index": 0, "label": 1, "preference": "' + b"p" * 5000 + b'"}',
+     "'… (5000 characters)"),
+    ("a-long-field", b'{"trial_index": 0, "label": 1, "' + b"f" * 5000 + b'": 1}', "… (5000 characters)"),
 ]
 
 
@@ -99,6 +113,7 @@ def test_a_bad_body_is_422_naming_the_field_and_records_nothing(served, case, ra
     status, reply = api(served, "/api/trials", "POST", raw=raw, headers={"Content-Type": "application/json"})
     assert status == 422, (status, reply)
     assert message in one_line_error(reply)
+    assert len(reply["error"]) < 300, reply["error"][:400]
     assert num_trials(served) == before
 
 
@@ -194,19 +209,34 @@ def test_a_study_from_its_first_trial_to_its_end(served):
     assert land["x"]["values"] == space.values("pelvis roll").tolist()
     assert land["y"]["values"] == space.values("step length").tolist()
     best = _best_predicted(loop)
-    assert tuple(land["fixed"].values()) == best
+    # the slice is cut at the pending suggestion (its other parameters set the slice's)
+    assert land["cut_at"] == "pending" and tuple(land["fixed"].values()) == tuple(pending["values"])
+    cut = pending["values"]
     for r, yv in enumerate(land["y"]["values"]):
         for c, xv in enumerate(land["x"]["values"]):
-            action = torch.tensor([[yv, best[1], xv, best[3]]], dtype=torch.float64)
+            action = torch.tensor([[yv, cut[1], xv, cut[3]]], dtype=torch.float64)
             mean, variance = loop.predict(action)
             assert land["mean"][r][c] == pytest.approx(float(mean), abs=1e-9)
             assert land["std"][r][c] == pytest.approx(float(variance.sqrt()), abs=1e-9)
             assert land["roi"][r][c] == bool(loop.roi_mask(action)[0])
-    assert [(t["index"], t["x"], t["y"], t["label"]) for t in land["tried"]] == [
-        (t.index, t.action[2], t.action[0], t.label) for t in loop.trials]
-    assert land["pending"] == {"x": pending["values"][2], "y": pending["values"][0]}
+    # a tried action is on the slice when its other parameters (step duration, pelvis pitch) are the cut's
+    # (within 1% of their range: exactly, on this grid)
+    on = lambda a, at: a[1] == at[1] and a[3] == at[3]  # noqa: E731
+    assert [(t["index"], t["x"], t["y"], t["label"], t["on_slice"]) for t in land["tried"]] == [
+        (t.index, t.action[2], t.action[0], t.label, on(t.action, cut)) for t in loop.trials]
+    assert land["pending"] == {"x": pending["values"][2], "y": pending["values"][0], "on_slice": True}
+    assert land["best"] == {"x": best[2], "y": best[0], "on_slice": on(best, cut)}
+    assert land["slice_tolerance"] == 0.01
     assert land["thresholds"] == loop.thresholds.tolist()
-    for query, field in (("x=nope", "x: 'nope' is not a parameter"), ("x=pelvis%20roll&y=pelvis%20roll", "y: x and y")):
+    status, at_best = api(served, "/api/landscape?x=pelvis%20roll&y=step%20length&at=best")
+    assert status == 200 and at_best["cut_at"] == "best" and tuple(at_best["fixed"].values()) == best
+    assert at_best["best"]["on_slice"] and at_best["pending"]["on_slice"] == on(tuple(cut), best)
+    action = torch.tensor([[at_best["y"]["values"][0], best[1], at_best["x"]["values"][0], best[3]]],
+                          dtype=torch.float64)
+    assert at_best["mean"][0][0] == pytest.approx(float(loop.predict(action)[0]), abs=1e-9)
+    for query, field in (("x=nope", "x: 'nope' is not a parameter"), ("x=pelvis%20roll&y=pelvis%20roll", "y: x and y"),
+                         ("at=middle", "at: must be 'pending' or 'best', got 'middle'"),
+                         ("x=" + "q" * 3000, "x: '" + "q" * 40 + "'… (3000 characters) is not a parameter")):
         status, reply = api(served, f"/api/landscape?{query}")
         assert status == 422 and one_line_error(reply).startswith(field)
 
@@ -214,25 +244,31 @@ def test_a_study_from_its_first_trial_to_its_end(served):
     assert pending["trial_index"] == 3 and pending["phase"] == "validation"
     assert api(served, "/api/status")[1]["phase"] == "validation"
     assert post(served, 3, "neutral", "better" if pending["ask_preference"] else None)[0] == 200
+    # one decision (the session's) that the study is complete, for a suggestion and for an answer
+    complete = "the study is complete: all 4 trials are recorded (trials 0..3)"
     status, reply = api(served, "/api/suggestion")
-    assert status == 409 and one_line_error(reply) == "the study is complete: all 4 trials are recorded"
-    status, reply = post(served, 4, 1)
-    assert status == 409 and one_line_error(reply).startswith("the study is complete")
+    assert status == 409 and one_line_error(reply) == complete
+    for index in (4, 9):
+        status, reply = post(served, index, 1)
+        assert status == 409 and one_line_error(reply) == complete
     info = api(served, "/api/status")[1]
     assert (info["num_trials"], info["phase"], info["finished"]) == (4, "complete", True)
     assert (info["training"]["done"], info["validation"]["done"]) == (3, 1)
 
-    # the trials and the CSV, as roial export writes them
+    # the trials in the layout of roial export --json; the CSV, the very bytes of roial export --csv
     status, trials = api(served, "/api/trials")
-    assert [(t["index"], t["label"]) for t in trials] == [(0, 3), (1, 1), (2, 0), (3, 2)]
+    assert [(t["index"], t["trial_number"], t["label"]) for t in trials] == [(0, 1, 3), (1, 2, 1), (2, 3, 0), (3, 4, 2)]
     with StudyStore.open(served.db, writable=False) as store:
         assert [t["action"] for t in trials] == [dict(zip(space.names, t.action)) for t in store.trials()]
-    status, text = api(served, "/api/export.csv")
-    out = served.db.with_name("export.csv")
-    proc = subprocess.run([sys.executable, "-m", "roial_torch.cli", "export", str(served.db), "--csv", str(out)],
-                          env=ENV, capture_output=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert status == 200 and text == out.read_text(encoding="utf-8")
+    out, out_json = served.db.with_name("export.csv"), served.db.with_name("export.json")
+    for flag, target in (("--csv", out), ("--json", out_json)):
+        proc = subprocess.run([sys.executable, "-m", "roial_torch.cli", "export", str(served.db), flag, str(target)],
+                              env=ENV, capture_output=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+    assert trials == json.loads(out_json.read_text(encoding="utf-8"))["trials"]
+    reply = _raw(served, "GET", "/api/export.csv", headers={"Authorization": f"Bearer {TOKEN}"})
+    assert reply.status == 200 and reply.payload == out.read_bytes()
+    assert reply.payload.count(b"\r\n") == 5 and b"\n" not in reply.payload.replace(b"\r\n", b"")
 
     # the model summary roial status shows, logged once the last answer is in
     for _ in range(40):
@@ -250,8 +286,9 @@ def test_a_second_server_or_run_of_the_study_is_refused_with_the_store_message(s
     args = [command, str(served.db)] + (["--port", "0"] if command == "serve" else [])
     assert main(args) == 3
     lines = capsys.readouterr().err.strip().splitlines()
-    assert lines == [f"roial: error: {served.db}: is already open for writing by another process or store "
-                     f"(pid {served.proc.pid}); close it there first, or open it with writable=False to read it"]
+    assert lines == [f"roial: error: {served.db}: another process holds the study open for writing "
+                     f"(pid {served.proc.pid}); stop it (a roial run or roial serve of this study), or read the "
+                     "study meanwhile with roial status (read-only)"]
 
 
 # ---------------------------------------------------------------------- security (item 2)
@@ -335,8 +372,12 @@ def test_a_foreign_host_name_is_refused_on_loopback(served):
 def test_unknown_routes_and_methods_are_one_line_json(served):
     status, reply = api(served, "/api/nope")
     assert status == 404 and one_line_error(reply) == "no such route: GET /api/nope"
-    status, reply = api(served, "/api/trials", "DELETE")
-    assert status == 405 and one_line_error(reply).startswith("DELETE is not a method of /api/trials")
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    for method, path, allow in (("DELETE", "/api/trials", "GET, POST"), ("PUT", "/api/status", "GET"),
+                                ("POST", "/api/suggestion", "GET"), ("DELETE", "/", "GET")):
+        reply = _raw(served, method, path, headers=auth)
+        assert reply.status == 405 and reply.getheader("Allow") == allow, (method, path, reply.getheader("Allow"))
+        assert one_line_error(json.loads(reply.payload)) == f"{method} is not a method of {path} (it takes {allow})"
 
 
 def test_it_listens_on_loopback_only_by_default(served):
@@ -350,15 +391,79 @@ def test_any_other_address_needs_a_token_given_or_generated():
     from roial_torch.cli.common import CLIError
     from roial_torch.cli.serve import MIN_TOKEN_LENGTH, resolve_token
 
-    assert resolve_token(None, loopback=True) == (None, False)
-    token, generated = resolve_token(None, loopback=False)
-    assert generated and len(token) == 32 and token.isascii()
-    assert resolve_token(None, loopback=False)[0] != token
-    assert resolve_token(TOKEN, loopback=False) == (TOKEN, False)
+    assert resolve_token(None, loopback=True, environ={}) == (None, None)
+    token, source = resolve_token(None, loopback=False, environ={})
+    assert source == "generated for this run" and len(token) == 32 and token.isascii()
+    assert resolve_token(None, loopback=False, environ={})[0] != token
+    assert resolve_token(TOKEN, loopback=False, environ={}) == (TOKEN, "--token")
+    assert resolve_token(None, loopback=True, environ={"ROIAL_TOKEN": TOKEN}) == (TOKEN, "ROIAL_TOKEN")
     for bad in ("short", "x" * (MIN_TOKEN_LENGTH - 1), "with a space in it 0123456789", "é" * 20):
         with pytest.raises(CLIError, match="--token must be at least 16 printable ASCII characters") as e:
-            resolve_token(bad, loopback=True)
+            resolve_token(bad, loopback=True, environ={})
         assert e.value.code == 2
+        with pytest.raises(CLIError, match="ROIAL_TOKEN must be at least 16 printable ASCII characters"):
+            resolve_token(None, loopback=True, environ={"ROIAL_TOKEN": bad})
+    with pytest.raises(CLIError, match="give the token one way, not --token and ROIAL_TOKEN"):
+        resolve_token(TOKEN, loopback=True, environ={"ROIAL_TOKEN": TOKEN})
+
+
+def test_a_token_file_is_written_once_then_read_and_must_be_the_owner_s_only(tmp_path):
+    from roial_torch.cli.common import CLIError
+    from roial_torch.cli.serve import resolve_token
+
+    path = tmp_path / "token"
+    token, source = resolve_token(None, loopback=True, token_file=str(path), environ={})
+    assert source == f"written to --token-file {path}" and len(token) == 32
+    assert path.read_text() == token + "\n" and (path.stat().st_mode & 0o777) == 0o600
+    assert resolve_token(None, loopback=False, token_file=str(path), environ={}) == (token, f"--token-file {path}")
+    path.chmod(0o644)
+    with pytest.raises(CLIError, match=f"other users can read it \\(mode 644\\); make it readable by its owner only: "
+                                       f"chmod 600 {path}"):
+        resolve_token(None, loopback=True, token_file=str(path), environ={})
+    path.chmod(0o600)
+    path.write_text("too short\n")
+    with pytest.raises(CLIError, match=f"the token in --token-file {path} must be at least 16"):
+        resolve_token(None, loopback=True, token_file=str(path), environ={})
+    with pytest.raises(CLIError, match="give the token one way, not --token-file and ROIAL_TOKEN"):
+        resolve_token(None, loopback=True, token_file=str(path), environ={"ROIAL_TOKEN": TOKEN})
+
+
+def test_the_token_is_compared_in_constant_time(monkeypatch):
+    from roial_torch.server import app as server_app
+
+    compared = []
+
+    def compare_digest(a, b):
+        compared.append((a, b))
+        return a == b
+
+    monkeypatch.setattr(server_app.hmac, "compare_digest", compare_digest)
+    guard = server_app.RequestGuard(None, max_body_bytes=100, allowed_hosts=None, token=TOKEN)
+    scope = {"type": "http", "path": "/api/status", "headers": [(b"authorization", f"Bearer {TOKEN}x".encode())]}
+    assert guard._token_refusal(scope).status_code == 401
+    scope["headers"] = [(b"authorization", f"Bearer {TOKEN}".encode())]
+    assert guard._token_refusal(scope) is None
+    assert compared == [(f"{TOKEN}x".encode(), TOKEN.encode()), (TOKEN.encode(), TOKEN.encode())]
+
+
+def test_the_token_file_keeps_the_token_across_a_restart_and_out_of_the_process_list(workdir):
+    db = make_study(workdir, "token-file", training=3, validation=1)
+    path = workdir / "serve.token"
+    seen, outputs = [], []
+    for _ in range(2):
+        with bench.ServedStudy(db, args=("--token-file", str(path))) as server:
+            token = path.read_text().strip()
+            seen.append(token)
+            assert bench.call(server.url + "/api/status", token=token)[0] == 200
+            assert bench.call(server.url + "/api/status")[0] == 401
+            with open(f"/proc/{server.proc.pid}/cmdline", "rb") as fh:
+                assert token.encode() not in fh.read()
+            with open(f"/proc/{server.proc.pid}/environ", "rb") as fh:
+                assert token.encode() not in fh.read()
+        outputs.append(server.output)
+    assert seen[0] == seen[1] and len(seen[0]) == 32
+    assert f"token: {seen[0]} (written to --token-file {path};" in outputs[0]
+    assert f"token: {seen[0]} (from --token-file {path};" in outputs[1]
 
 
 def test_a_port_in_use_is_one_line(served):
@@ -368,6 +473,76 @@ def test_a_port_in_use_is_one_line(served):
     port = int(served.url.rsplit(":", 1)[1])
     with pytest.raises(CLIError, match=f"cannot listen on 127.0.0.1:{port}: Address already in use"):
         listen("127.0.0.1", port)
+
+
+def test_every_refusal_is_one_line_of_the_request_log_without_bodies_or_tokens(served):
+    cases = [("GET", "/api/status", None, {}, 401, "no token"),
+             ("GET", "/api/status", None, {"Authorization": "Bearer wrong-token-0123456789"}, 401, "wrong token"),
+             ("GET", "/api/nothing-here", None, {"Authorization": f"Bearer {TOKEN}"}, 404, "no such route"),
+             ("DELETE", "/api/trials", None, {"Authorization": f"Bearer {TOKEN}"}, 405, "no such method"),
+             ("POST", "/api/trials", b'{"trial_index": 0, "label": "secret-label-text"}',
+              {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}, 422, "invalid label"),
+             ("POST", "/api/trials", b'{"trial_index": 0, "label": 1}' + b" " * 20000,
+              {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}, 413, "body over 16384 bytes"),
+             ("GET", "/api/status", None, {"Authorization": f"Bearer {TOKEN}", "Host": "evil.example"}, 400,
+              "Host is not a loopback name")]
+    if num_trials(served) < 4:
+        cases.append(("POST", "/api/trials", b'{"trial_index": 99, "label": 1}',
+                      {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}, 409,
+                      "conflicts with the records"))
+    for method, path, body, headers, status, reason in cases:
+        before = served.log.read_text(errors="replace").splitlines()
+        reply = _raw(served, method, path, body=body, headers=headers)
+        assert reply.status == status, (method, path, reply.status)
+        for _ in range(50):  # the line is written as the reply starts; give the pipe a moment
+            new = served.log.read_text(errors="replace").splitlines()[len(before):]
+            if new:
+                break
+            time.sleep(0.05)
+        assert len(new) == 1, new
+        assert " roial serve: refused 127.0.0.1:" in new[0], new[0]
+        assert new[0].endswith(f" {method} {path} {status} {reason}"), new[0]
+    log = served.log.read_text(errors="replace")
+    assert TOKEN not in log and "wrong-token" not in log and "secret-label-text" not in log and "evil" not in log
+
+
+def _strings(node):
+    if isinstance(node, dict):
+        for v in node.values():
+            yield from _strings(v)
+    elif isinstance(node, list):
+        for v in node:
+            yield from _strings(v)
+    elif isinstance(node, str):
+        yield node
+
+
+def test_the_reference_has_no_markup_every_status_and_the_landscape_fields(served):
+    status, schema = bench.call(served.url + "/openapi.json")
+    assert status == 200
+    markup = [t for t in _strings(schema) if re.search(r"``|:(func|class|meth|data|attr|mod):|\*\*|^\.\. \w+::", t, re.M)]
+    assert not markup, markup
+    expected = {("GET", "/api/status"): {200, 400, 401, 413, 500},
+                ("GET", "/api/suggestion"): {200, 400, 401, 409, 413, 500, 503},
+                ("POST", "/api/trials"): {200, 400, 401, 409, 413, 422, 500, 503},
+                ("GET", "/api/trials"): {200, 400, 401, 413, 500},
+                ("GET", "/api/export.csv"): {200, 400, 401, 413, 500},
+                ("GET", "/api/landscape"): {200, 400, 401, 413, 422, 500}}
+    for (method, path), codes in expected.items():
+        op = schema["paths"][path][method.lower()]
+        assert {int(c) for c in op["responses"]} == codes, (method, path, sorted(op["responses"]))
+        assert op["description"] and all(op["responses"][c]["description"] for c in op["responses"])
+        for code, response in op["responses"].items():
+            if code != "200":
+                assert response["content"]["application/json"]["schema"] == {"$ref": "#/components/schemas/Error"}
+    assert "404" in schema["info"]["description"] and "405" in schema["info"]["description"]
+    land = schema["paths"]["/api/landscape"]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
+    assert land == {"$ref": "#/components/schemas/Landscape"}
+    fields = schema["components"]["schemas"]["Landscape"]["properties"]
+    assert set(fields) == {"x", "y", "cut_at", "fixed", "slice_tolerance", "mean", "std", "roi", "thresholds",
+                           "roi_lambda", "num_trials", "tried", "pending", "best"}
+    assert all(f.get("description") for f in fields.values()), [n for n, f in fields.items() if not f.get("description")]
+    assert "trial_number" in schema["components"]["schemas"]["TrialOut"]["properties"]
 
 
 def test_no_request_left_a_traceback_in_the_server_log(served):
