@@ -1,16 +1,23 @@
-"""The live page in a real browser (issue 19, items 3 and 6): Debian's headless Chromium,
-driven by Playwright's Python package (no browser is downloaded).
+"""The live page in a real browser (issue 19, items 3 and 6; issue 23): Debian's headless
+Chromium, driven by Playwright's Python package (no browser is downloaded).
 
 The page answers two trials by clicking, and the suggestion and the drawn landscape change
-after each; on a tablet-sized touch screen the cards stack and a tap answers the third
+after each; the landscape is the slice cut at the pending suggestion (or, chosen, at the best
+predicted action), says so, draws the tried actions off the slice apart (hollow, faded), has a
+legend of the label colours, round ticks that reach no axis title, and hover text that
+follows the axes; on a tablet-sized touch screen the cards stack and a tap answers the third
 trial, which brings the validation phase; an answer posted by the device's software ends the
-study and the page, polling, says so. The browser may only reach the server: every other
-request is refused and counted. Screenshots are saved in the test's folder.
+study and the page, polling, says so and shows the validation table whole. The browser may
+only reach the server: every other request is refused and counted. Screenshots are saved in
+the test's folder.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+
+import json
+import re
 
 import pytest
 
@@ -73,6 +80,67 @@ def answer_by_clicking(page, client: StudyClient, label: int, preference: str, *
     return preference if asked else None
 
 
+def overlaps(a: dict, b: dict) -> bool:
+    return a["x0"] < b["x1"] and b["x0"] < a["x1"] and a["y0"] < b["y1"] and b["y0"] < a["y1"]
+
+
+def check_landscape(page, client: StudyClient) -> None:
+    """The drawn slice against /api/landscape: the cut and its rule, the marks on and off the
+    slice, the legend, the ticks."""
+    drawn = page.evaluate("(() => { const c = document.getElementById('landscape'); return {axes: c.dataset.axes, "
+                          "cut: c.dataset.cutAt, tried: c.dataset.tried, marks: JSON.parse(c.dataset.marks), "
+                          "layout: JSON.parse(c.dataset.layout)}; })()")
+    x, y = drawn["axes"].split("|")
+    cut = page.input_value("#cut")
+    land = client.landscape(x, y) if cut == "pending" else client._request(
+        "GET", "/api/landscape?" + __import__("urllib.parse").parse.urlencode({"x": x, "y": y, "at": "best"}))
+    assert drawn["cut"] == land["cut_at"]
+    on = sum(t["on_slice"] for t in land["tried"])
+    assert drawn["tried"] == f"{on} on, {len(land['tried']) - on} off"
+    # the rule, on the page: where the slice is cut, at which values, and what the marks mean
+    note = page.text_content("#slice-note")
+    assert ("the pending suggestion" if land["cut_at"] == "pending" else "the best predicted action") in note
+    units = {p["name"]: p["units"] for p in client.status()["parameters"]}
+    for name, value in land["fixed"].items():
+        if name not in (x, y):
+            assert f"{name} = {value:g} {units[name]}" in note, (name, note)
+    assert "within 1% of its range" in note and "off the slice" in note
+    # a filled mark is its label's colour at its centre; a mark off the slice is hollow
+    ratio = page.evaluate("window.devicePixelRatio")
+    for mark in drawn["marks"]:
+        pixel = page.evaluate(f"Array.from(document.getElementById('landscape').getContext('2d')"
+                              f".getImageData({round(mark['x'] * ratio)}, {round(mark['y'] * ratio)}, 1, 1).data)")
+        colour = page.evaluate(f"labelColor({json.dumps(mark['label'])}, {len(units)})")
+        label_rgb = [int(v) for v in re.findall(r"\d+", colour)]
+        if mark["on_slice"]:
+            assert max(abs(a - b) for a, b in zip(pixel[:3], label_rgb)) <= 3, (mark, pixel, colour)
+        else:
+            assert max(abs(a - b) for a, b in zip(pixel[:3], label_rgb)) > 20, (mark, pixel, colour)
+    # the legend: one colour per label (the dots' colours), declined, and every other mark
+    categories = client.status()["categories"]
+    legend = page.eval_on_selector_all("#legend .item", "items => items.map(i => [i.textContent, i.dataset.label || '', "
+                                       "i.firstChild.style ? i.firstChild.style.backgroundColor : ''])")
+    for c in categories:
+        assert [f"{c['label']} {c['name']}", str(c["label"]),
+                page.evaluate(f"labelColor({c['label']}, {len(categories)})")] in legend
+    texts = [t for t, _, _ in legend]
+    assert "declined" in texts and "validation trial" in texts and "pending suggestion" in texts
+    assert any(t.startswith("off the slice") for t in texts) and "\u2605 best predicted action" in texts
+    # round ticks (one number of decimals per axis, at most 3), none on another or on a title, all inside
+    layout = drawn["layout"]
+    view = layout["view"]
+    for axis in ("xTicks", "yTicks"):
+        texts = [t["text"] for t in layout[axis]]
+        assert len(texts) >= 2, (axis, texts)
+        assert all(re.fullmatch(r"-?\d+(\.\d{1,3})?", t) for t in texts), texts
+        assert len({len(t.partition(".")[2]) for t in texts}) == 1, texts
+    boxes = layout["xTicks"] + layout["yTicks"] + [layout["xTitle"], layout["yTitle"]]
+    for i, a in enumerate(boxes):
+        assert a["x0"] >= 0 and a["y0"] >= 0 and a["x1"] <= view["width"] and a["y1"] <= view["height"], a
+        for b in boxes[i + 1:]:
+            assert not overlaps(a, b), (a, b)
+
+
 def units_of(client: StudyClient) -> list[str]:
     return [p["units"] for p in client.status()["parameters"]]
 
@@ -114,10 +182,24 @@ def test_the_page_answers_trials_and_shows_the_landscape_the_phases_and_the_end(
             assert page.get_attribute("#labels button[data-label='1']", "aria-pressed") == "true"
             page.keyboard.press("Escape")
             assert page.get_attribute("#labels button[data-label='1']", "aria-pressed") == "false"
+            # the slice, cut at the pending suggestion; at the best predicted action when chosen
+            check_landscape(page, client)
+            page.select_option("#cut", "best")
+            page.wait_for_function("() => document.getElementById('landscape').dataset.cutAt === 'best'")
+            check_landscape(page, client)
+            page.select_option("#cut", "pending")
+            page.wait_for_function("() => document.getElementById('landscape').dataset.cutAt === 'pending'")
+            # the hover text names the axes drawn, also after switching them without moving the pointer
+            box = page.locator("#landscape").bounding_box()
+            page.mouse.move(box["x"] + box["width"] * 0.55, box["y"] + box["height"] * 0.45)
+            assert page.text_content("#landscape-hover").startswith("step length ")
             for x in ("pelvis roll", "step length"):
                 page.select_option("#axis-x", x)
                 page.wait_for_function(
                     f"() => document.getElementById('landscape').dataset.axes === '{x}|step duration'")
+                hover = page.text_content("#landscape-hover")
+                assert hover.startswith(f"{x} ") and ", step duration " in hover, hover
+                check_landscape(page, client)
             page.screenshot(path=str(workdir / "page.png"), full_page=True)
             assert len(client.trials()) == 2
 
@@ -125,6 +207,7 @@ def test_the_page_answers_trials_and_shows_the_landscape_the_phases_and_the_end(
             tablet = open_page(browser, server.url, foreign, viewport={"width": 820, "height": 1180},
                                has_touch=True, is_mobile=True, device_scale_factor=2)
             wait_for_trial(tablet, 3, 4)
+            check_landscape(tablet, client)
             card, land = (tablet.locator(f"#{i}").bounding_box() for i in ("trial-card", "landscape-card"))
             assert card["y"] + card["height"] <= land["y"] + 1, "the cards do not stack on a narrow screen"
             assert min(b["height"] for b in tablet.locator("#labels button").evaluate_all(
@@ -142,6 +225,13 @@ def test_the_page_answers_trials_and_shows_the_landscape_the_phases_and_the_end(
             assert page.text_content("#phase") == "complete"
             assert page.text_content("#banner").startswith("Study complete: all 4 trials are recorded")
             assert page.is_hidden("#answer") and page.is_visible("#export")
+            # the validation table, once logged, shown whole (nothing clipped), on both screens
+            for shown in (page, tablet):
+                shown.wait_for_function("() => !document.getElementById('validation').hidden")
+                text = shown.text_content("#validation")
+                assert "reported \\ predicted" in text and "accuracy" in text
+                assert shown.evaluate("(() => { const v = document.getElementById('validation'); "
+                                      "return v.scrollWidth <= v.clientWidth && v.scrollHeight <= v.clientHeight; })()")
             page.screenshot(path=str(workdir / "page-complete.png"), full_page=True)
         finally:
             browser.close()

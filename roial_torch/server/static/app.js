@@ -15,6 +15,8 @@ const state = {
   preference: undefined,  // "better", "worse", null (none) or undefined
   busy: false,
   shownTrials: -1,
+  geometry: null,     // the drawn landscape's layout, in CSS pixels (the hover text reads it)
+  pointer: null,      // the last pointer position over the landscape {x, y}, in CSS pixels
 };
 
 const $ = (id) => document.getElementById(id);
@@ -111,6 +113,7 @@ function renderTrial() {
   const s = state.status, g = state.suggestion;
   $("answer").hidden = s.finished;
   $("complete").hidden = !s.finished;
+  document.querySelector(".layout").classList.toggle("finished", s.finished);  // one column: the table fits
   const table = $("action");
   table.replaceChildren();
   if (s.finished) {
@@ -258,23 +261,53 @@ function fillAxes() {
 
 async function loadLandscape() {
   const x = $("axis-x").value, y = $("axis-y").value;
-  const query = new URLSearchParams({x});
+  const query = new URLSearchParams({x, at: $("cut").value});
   if (state.status.parameters.length > 1) query.set("y", y);
   state.landscape = await api("/api/landscape?" + query.toString());
   drawLandscape();
 }
 
-function geometry(canvas, land) {
+// Round tick values across [lo, hi]: steps of 1, 2, 2.5 or 5 times a power of ten, at most
+// maxTicks of them, each written with the same number of decimals.
+function niceTicks(lo, hi, maxTicks) {
+  if (!(hi > lo)) return [{value: lo, text: fmt(lo)}];
+  const raw = (hi - lo) / Math.max(1, maxTicks - 1);
+  const mag = Math.pow(10, Math.floor(Math.log10(raw)));
+  const step = [1, 2, 2.5, 5, 10].map((m) => m * mag).find((v) => v >= raw * (1 - 1e-9));
+  const decimals = Math.max(0, -Math.floor(Math.log10(step) + 1e-9)) + (Math.abs(step / mag - 2.5) < 1e-9 ? 1 : 0);
+  const first = Math.ceil(lo / step - 1e-9);
+  const ticks = [];
+  for (let k = first; k * step <= hi + step * 1e-9; k++) {
+    const value = k * step;
+    ticks.push({value, text: (Math.abs(value) < step * 1e-9 ? 0 : value).toFixed(decimals)});
+  }
+  return ticks;
+}
+
+const TICK_FONT = "12px system-ui, sans-serif";
+const TITLE_FONT = "13px system-ui, sans-serif";
+
+// Where everything of the landscape goes (CSS pixels): the margins come from the measured
+// width of the tick labels, so that no tick label reaches an axis title.
+function layout(ctx, view, land) {
   const nx = land.x.values.length, ny = land.y ? land.y.values.length : 1;
-  const left = 64, right = 12, top = 12, bottom = 52;
-  const cw = (canvas.width - left - right) / nx, ch = (canvas.height - top - bottom) / ny;
-  // the fractional cell index of a value (the values are evenly spaced in a grid or a box)
-  const index = (v, vals, n) => {
+  const pad = 6, titleBand = 16, gap = 6, right = 14, top = 12;
+  const span = (vals) => [vals[0], vals[vals.length - 1]];
+  ctx.font = TICK_FONT;
+  const plotH0 = view.height - top - 60;
+  const yTicks = land.y ? niceTicks(...span(land.y.values), Math.max(2, Math.floor(plotH0 / 34))) : [];
+  const tickW = Math.max(0, ...yTicks.map((t) => ctx.measureText(t.text).width));
+  const left = pad + (land.y ? titleBand + gap : 0) + tickW + gap;
+  const bottom = gap + 14 + gap + titleBand + pad;
+  const plotW = view.width - left - right, plotH = view.height - top - bottom;
+  const cw = plotW / nx, ch = plotH / ny;
+  const index = (v, vals, n) => {  // the fractional cell index of a value (evenly spaced values)
     const a = vals[0], b = vals[vals.length - 1];
     return n === 1 || b === a ? 0 : (v - a) / (b - a) * (n - 1);
   };
+  const xTicks = niceTicks(...span(land.x.values), Math.max(2, Math.floor(plotW / 70)));
   return {
-    nx, ny, left, top, cw, ch,
+    nx, ny, left, top, cw, ch, plotW, plotH, pad, titleBand, gap, xTicks, yTicks,
     cx: (v) => left + (index(v, land.x.values, nx) + 0.5) * cw,
     cy: (v) => (land.y ? top + (ny - 1 - index(v, land.y.values, ny) + 0.5) * ch : top + 0.5 * ch),
   };
@@ -292,7 +325,8 @@ function drawLandscape() {
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   ctx.scale(ratio, ratio);
   const view = {width: canvas.width / ratio, height: canvas.height / ratio};
-  const g = geometry(view, land);
+  const g = layout(ctx, view, land);
+  state.geometry = g;
   const quantity = $("quantity").value;
   const grid = land[quantity];
   const values = grid.flat().filter((v) => v !== null);
@@ -326,20 +360,38 @@ function drawLandscape() {
     }
   }
   ctx.stroke();
-  // the tried actions (coloured by label, squares for validation), the pending one, the best
+  // the tried actions: coloured by label, squares for validation; those off the slice faded
+  // and hollow (drawn first, under those on it), at their own x and y
   const r = state.status.categories.length;
-  for (const t of land.tried) {
+  const drawn = {on: 0, off: 0, marks: []};
+  const tried = [...land.tried].sort((a, b) => Number(a.on_slice) - Number(b.on_slice));
+  for (const t of tried) {
     const x = g.cx(t.x), y = g.cy(t.y === null ? 0 : t.y);
-    ctx.fillStyle = labelColor(t.label, r);
-    ctx.strokeStyle = "#fff";
-    ctx.lineWidth = 1.5;
+    drawn.marks.push({index: t.index, x, y, label: t.label, on_slice: t.on_slice});
+    ctx.save();
     ctx.beginPath();
     if (t.phase === "validation") ctx.rect(x - 6, y - 6, 12, 12);
     else ctx.arc(x, y, 6.5, 0, 2 * Math.PI);
-    ctx.fill();
-    ctx.stroke();
+    if (t.on_slice) {
+      ctx.fillStyle = labelColor(t.label, r);
+      ctx.strokeStyle = "#fff";
+      ctx.lineWidth = 1.5;
+      ctx.fill();
+      ctx.stroke();
+      drawn.on++;
+    } else {
+      ctx.globalAlpha = 0.45;
+      ctx.strokeStyle = labelColor(t.label, r);
+      ctx.lineWidth = 2.5;
+      ctx.setLineDash([3, 2]);
+      ctx.stroke();
+      drawn.off++;
+    }
+    ctx.restore();
   }
-  const star = (x, y) => {
+  const star = (x, y, faded) => {
+    ctx.save();
+    ctx.globalAlpha = faded ? 0.45 : 1;
     ctx.beginPath();
     for (let k = 0; k < 10; k++) {
       const a = -Math.PI / 2 + k * Math.PI / 5, rad = k % 2 ? 4 : 10;
@@ -351,62 +403,119 @@ function drawLandscape() {
     ctx.lineWidth = 1.5;
     ctx.fill();
     ctx.stroke();
+    ctx.restore();
   };
-  star(g.cx(land.fixed[land.x.name]), g.cy(land.y ? land.fixed[land.y.name] : 0));
+  star(g.cx(land.best.x), g.cy(land.best.y === null ? 0 : land.best.y), !land.best.on_slice);
   if (land.pending) {
     const x = g.cx(land.pending.x), y = g.cy(land.pending.y === null ? 0 : land.pending.y);
+    ctx.save();
+    ctx.globalAlpha = land.pending.on_slice ? 1 : 0.45;
     ctx.lineWidth = 3;
     ctx.strokeStyle = "#fff";
     ctx.beginPath(); ctx.arc(x, y, 11, 0, 2 * Math.PI); ctx.stroke();
     ctx.lineWidth = 1.5;
     ctx.strokeStyle = "#d0021b";
     ctx.beginPath(); ctx.arc(x, y, 11, 0, 2 * Math.PI); ctx.stroke();
+    ctx.restore();
   }
-  // axes
+  // axes: round ticks, titles clear of them (the boxes are kept for the browser test)
+  const boxes = {xTicks: [], yTicks: [], xTitle: null, yTitle: null, view};
+  const plotBottom = g.top + g.ny * g.ch;
   ctx.fillStyle = "#1d2733";
-  ctx.font = "12px system-ui, sans-serif";
+  ctx.font = TICK_FONT;
   ctx.textAlign = "center";
-  const every = (n) => Math.max(1, Math.ceil(n / 8));
-  land.x.values.forEach((v, c) => {
-    if (c % every(g.nx)) return;
-    ctx.fillText(fmt(v), g.left + (c + 0.5) * g.cw, g.top + g.ny * g.ch + 16);
-  });
-  ctx.font = "13px system-ui, sans-serif";
-  ctx.fillText(land.x.name + (land.x.units ? ` (${land.x.units})` : ""), g.left + g.nx * g.cw / 2, view.height - 12);
+  ctx.textBaseline = "top";
+  for (const t of g.xTicks) {
+    const x = g.cx(t.value), w = ctx.measureText(t.text).width, y = plotBottom + g.gap;
+    ctx.fillText(t.text, x, y);
+    ctx.fillRect(x - 0.5, plotBottom, 1, 4);
+    boxes.xTicks.push({text: t.text, x0: x - w / 2, x1: x + w / 2, y0: y, y1: y + 14});
+  }
+  ctx.font = TITLE_FONT;
+  ctx.textBaseline = "bottom";
+  const xTitle = land.x.name + (land.x.units ? ` (${land.x.units})` : "");
+  const xw = ctx.measureText(xTitle).width, xc = g.left + g.plotW / 2;
+  ctx.fillText(xTitle, xc, view.height - g.pad);
+  boxes.xTitle = {text: xTitle, x0: xc - xw / 2, x1: xc + xw / 2, y0: view.height - g.pad - g.titleBand,
+    y1: view.height - g.pad};
   if (land.y) {
-    ctx.font = "12px system-ui, sans-serif";
+    ctx.font = TICK_FONT;
     ctx.textAlign = "right";
-    land.y.values.forEach((v, rr) => {
-      if (rr % every(g.ny)) return;
-      ctx.fillText(fmt(v), g.left - 6, g.top + (g.ny - 1 - rr + 0.5) * g.ch + 4);
-    });
+    ctx.textBaseline = "middle";
+    for (const t of g.yTicks) {
+      const y = g.cy(t.value), w = ctx.measureText(t.text).width, x = g.left - g.gap;
+      ctx.fillText(t.text, x, y);
+      ctx.fillRect(g.left - 4, y - 0.5, 4, 1);
+      boxes.yTicks.push({text: t.text, x0: x - w, x1: x, y0: y - 7, y1: y + 7});
+    }
+    const yTitle = land.y.name + (land.y.units ? ` (${land.y.units})` : "");
+    ctx.font = TITLE_FONT;
+    const yw = ctx.measureText(yTitle).width, yc = g.top + g.plotH / 2;
     ctx.save();
-    ctx.translate(14, g.top + g.ny * g.ch / 2);
+    ctx.translate(g.pad, yc);
     ctx.rotate(-Math.PI / 2);
     ctx.textAlign = "center";
-    ctx.font = "13px system-ui, sans-serif";
-    ctx.fillText(land.y.name + (land.y.units ? ` (${land.y.units})` : ""), 0, 0);
+    ctx.textBaseline = "top";
+    ctx.fillText(yTitle, 0, 0);
     ctx.restore();
+    boxes.yTitle = {text: yTitle, x0: g.pad, x1: g.pad + g.titleBand, y0: yc - yw / 2, y1: yc + yw / 2};
   }
   $("color-low").textContent = String(Number(lo.toPrecision(3)));
   $("color-high").textContent = String(Number(hi.toPrecision(3)));
+  renderLegend(drawn);
   const others = Object.entries(land.fixed).filter(([n]) => n !== land.x.name && (!land.y || n !== land.y.name));
+  const cut = land.cut_at === "pending" ? "the pending suggestion" : "the best predicted action";
+  const tolerance = `${Math.round(land.slice_tolerance * 100)}%`;
+  $("slice-note").textContent = others.length
+    ? `The slice: every other parameter at its value in ${cut} (${others.map(([n, v]) => `${n} = ${fmt(v)}${units(n)}`)
+      .join(", ")}). Filled marks are tried actions on this slice: each of their other parameters is within ` +
+      `${tolerance} of its range of these values. Dashed, faded rings are tried actions off the slice, drawn at ` +
+      "their own x and y: the colours under them are not their posterior."
+    : "Every parameter is on the axes: every tried action is drawn.";
   $("landscape-note").textContent = `${quantity === "mean" ? "Posterior mean" : "Posterior standard deviation"} of ` +
-    `the utility after ${land.num_trials} trials; outlined: the region of interest (dimmed outside). ` +
-    (others.length ? "Other parameters at the best predicted action (star): " +
-      others.map(([n, v]) => `${n} = ${fmt(v)}${units(n)}`).join(", ") + ". " : "Star: the best predicted action. ") +
-    "Dots: tried actions by label (squares: validation)" + (land.pending ? "; ring: the pending suggestion." : ".");
+    `the utility after ${land.num_trials} trials; outlined: the region of interest (dimmed outside).`;
   canvas.dataset.numTrials = String(land.num_trials);
   canvas.dataset.axes = land.x.name + "|" + (land.y ? land.y.name : "");
+  canvas.dataset.cutAt = land.cut_at;
+  canvas.dataset.tried = `${drawn.on} on, ${drawn.off} off`;
+  canvas.dataset.marks = JSON.stringify(drawn.marks);
+  canvas.dataset.layout = JSON.stringify(boxes);
+  if (state.pointer) hoverAt(state.pointer.x, state.pointer.y);  // the hover text follows the new axes
 }
 
-function hover(event) {
-  const land = state.landscape, canvas = $("landscape");
-  if (!land) return;
-  const box = canvas.getBoundingClientRect();
-  const g = geometry({width: box.width, height: box.height}, land);
-  const c = Math.floor((event.clientX - box.left - g.left) / g.cw);
-  const r = g.ny - 1 - Math.floor((event.clientY - box.top - g.top) / g.ch);
+function renderLegend(drawn) {
+  // the marks of the landscape: a colour per label, then the shapes
+  const legend = $("legend");
+  legend.replaceChildren();
+  const item = (cls, color, text) => {
+    const span = document.createElement("span");
+    span.className = "item";
+    if (cls !== null) {
+      const sw = document.createElement("span");
+      sw.className = "swatch " + cls;
+      if (color) sw.style.background = color;
+      span.append(sw);
+    }
+    span.append(text);
+    legend.append(span);
+    return span;
+  };
+  const r = state.status.categories.length;
+  for (const c of state.status.categories) {
+    item("", labelColor(c.label, r), `${c.label} ${c.name}`).dataset.label = String(c.label);
+  }
+  item("", labelColor(null, r), "declined").dataset.label = "declined";
+  item("square", null, "validation trial");
+  item("faded", "#8894a0", `off the slice (${drawn.off})`);
+  item("ring", null, "pending suggestion");
+  item(null, null, "\u2605 best predicted action");
+}
+
+function hoverAt(px, py) {
+  const land = state.landscape, g = state.geometry;
+  if (!land || !g) return;
+  const c = Math.floor((px - g.left) / g.cw);
+  const r = g.ny - 1 - Math.floor((py - g.top) / g.ch);
   if (c < 0 || c >= g.nx || r < 0 || r >= g.ny || land.mean[r][c] === null) {
     $("landscape-hover").textContent = "";
     return;
@@ -415,6 +524,14 @@ function hover(event) {
     (land.y ? `, ${land.y.name} ${fmt(land.y.values[r])}${units(land.y.name)}` : "");
   $("landscape-hover").textContent = `${where}: mean ${fmt(land.mean[r][c])}, sd ${fmt(land.std[r][c])}, ` +
     (land.roi[r][c] ? "in" : "outside") + " the region of interest";
+}
+
+function hover(event) {
+  const box = $("landscape").getBoundingClientRect();
+  const view = state.geometry ? (state.landscape && $("landscape").width / (window.devicePixelRatio || 1)) : box.width;
+  const k = view && box.width ? view / box.width : 1;  // CSS pixels of the drawing per pixel on screen
+  state.pointer = {x: (event.clientX - box.left) * k, y: (event.clientY - box.top) * k};
+  hoverAt(state.pointer.x, state.pointer.y);
 }
 
 // ---------------------------------------------------------------- refresh and events
@@ -442,7 +559,8 @@ async function poll() {
   if (!state.busy && state.status) {
     try {
       const s = await api("/api/status");
-      if (s.num_trials !== state.shownTrials) await refresh();
+      // a new trial, or the model summary (the validation table) logged after the last answer
+      if (s.num_trials !== state.shownTrials || (s.model && !state.status.model)) await refresh();
     } catch (err) {
       showError("The server does not answer: " + err.message);
     }
@@ -483,6 +601,8 @@ for (const id of ["axis-x", "axis-y"]) {
   });
 }
 $("quantity").addEventListener("change", drawLandscape);
+$("cut").addEventListener("change", () => loadLandscape().catch((err) => showError(err.message)));
+$("landscape").addEventListener("pointerleave", () => { state.pointer = null; $("landscape-hover").textContent = ""; });
 $("landscape").addEventListener("pointermove", hover);
 $("landscape").addEventListener("pointerdown", hover);
 window.addEventListener("resize", drawLandscape);
