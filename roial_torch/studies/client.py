@@ -137,8 +137,10 @@ class StudyClient:
         """``GET /api/export.csv``: the trials as ``roial export --csv`` writes them."""
         return self._request("GET", "/api/export.csv", text=True)
 
-    def landscape(self, x: str | None = None, y: str | None = None) -> dict[str, Any]:
+    def landscape(self, x: str | None = None, y: str | None = None, at: str | None = None) -> dict[str, Any]:
         """``GET /api/landscape``: posterior mean, standard deviation and ROI over parameters
-        ``x`` and ``y`` (default: the first two), the others at the best predicted action."""
-        query = urllib.parse.urlencode({k: v for k, v in (("x", x), ("y", y)) if v is not None})
+        ``x`` and ``y`` (default: the first two), every other parameter at its value in the
+        pending suggestion (``at="pending"``, the default) or the best predicted action
+        (``at="best"``)."""
+        query = urllib.parse.urlencode({k: v for k, v in (("x", x), ("y", y), ("at", at)) if v is not None})
         return self._request("GET", "/api/landscape" + (f"?{query}" if query else ""))

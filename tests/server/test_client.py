@@ -51,6 +51,7 @@ def test_the_client_and_the_example_device_loop_run_a_study(workdir):
         assert client.export_csv().splitlines()[0].startswith("index,trial_number,phase,step length (m),step duration (s)")
         land = client.landscape("pelvis pitch", "step duration")
         assert (land["x"]["name"], land["y"]["name"], land["num_trials"]) == ("pelvis pitch", "step duration", 1)
+        assert client.landscape("pelvis pitch", "step duration", at="best")["cut_at"] == "best"
 
         proc = subprocess.run([sys.executable, str(REPO / "examples" / "device_loop.py"), "--url", server.url,
                                "--simulate", "--max-trials", "10"], env=ENV, capture_output=True, text=True,

@@ -92,8 +92,7 @@ def check_landscape(page, client: StudyClient) -> None:
                           "layout: JSON.parse(c.dataset.layout)}; })()")
     x, y = drawn["axes"].split("|")
     cut = page.input_value("#cut")
-    land = client.landscape(x, y) if cut == "pending" else client._request(
-        "GET", "/api/landscape?" + __import__("urllib.parse").parse.urlencode({"x": x, "y": y, "at": "best"}))
+    land = client.landscape(x, y, at=cut)
     assert drawn["cut"] == land["cut_at"]
     on = sum(t["on_slice"] for t in land["tried"])
     assert drawn["tried"] == f"{on} on, {len(land['tried']) - on} off"
