@@ -176,7 +176,7 @@ def test_run_killed_mid_trial_resumes_with_the_same_suggestion(tmp_path):
         timeout=60, input="1\n",
     )
     assert other.returncode not in (0, None)
-    assert "already open for writing" in other.stderr and "Traceback" not in other.stderr + other.stdout
+    assert "another process holds the study open for writing" in other.stderr and "Traceback" not in other.stderr + other.stdout
     # finish the study: two training trials, then two validation trials
     answers = ["0", "2", "1", "1"]
     for k, y in enumerate(answers):

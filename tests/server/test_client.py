@@ -57,7 +57,7 @@ def test_the_client_and_the_example_device_loop_run_a_study(workdir):
                                "--simulate", "--max-trials", "10"], env=ENV, capture_output=True, text=True,
                               timeout=300)
         assert proc.returncode == 0, proc.stderr
-        assert proc.stdout.strip().endswith("Stopped: the study is complete: all 4 trials are recorded")
+        assert proc.stdout.strip().endswith("Stopped: the study is complete: all 4 trials are recorded (trials 0..3)")
         with pytest.raises(StudyConflictError, match="the study is complete"):
             client.suggestion()
     with StudyStore.open(db, writable=False) as store:
