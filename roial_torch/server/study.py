@@ -23,15 +23,14 @@ from __future__ import annotations
 import asyncio
 import logging
 import os
-import tempfile
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, TypeVar
 
 from roial_torch.studies import StudyOutline, StudyStore, Suggestion, Trial
-from roial_torch.studies.export import trial_record
-from roial_torch.server.errors import InvalidRequestError, StudyCompleteError
+from roial_torch.studies.export import csv_text, trial_record
+from roial_torch.server.errors import InvalidRequestError
 from roial_torch.vocabulary import AnswerError, TrialConflictError, parse_answer
 
 __all__ = [
@@ -86,7 +85,8 @@ def record_answer(session: Any, trial_index: int, label: Any, preference: Any) -
         InvalidRequestError: naming ``label`` or ``preference`` when it is not an answer of
             this study or of this trial (nothing recorded).
         TrialConflictError: when another answer is recorded for the trial, or the trial is
-            not the pending one (:class:`StudyCompleteError` once every trial is recorded).
+            not the pending one (the session's :class:`~roial_torch.studies.errors.StudyCompleteError`
+            once every trial is recorded).
         StudyWriteError: when the answer cannot be written (nothing recorded).
     """
     names = session.store.outline.category_names
@@ -94,9 +94,7 @@ def record_answer(session: Any, trial_index: int, label: Any, preference: Any) -
         answer = parse_answer(label, preference, num_categories=len(names), category_names=names)
     except AnswerError as e:
         raise InvalidRequestError(e.field, str(e)) from None
-    n, total = session.num_trials, session.config.total_trials
-    if trial_index >= n and n >= total:
-        raise StudyCompleteError(f"the study is complete: all {total} trials are recorded (trials 0..{total - 1})")
+    n = session.num_trials
     try:
         trial = session.answer(answer, trial_index=trial_index)
     except TrialConflictError:
@@ -171,10 +169,7 @@ class StudyService:
 
     def _suggestion(self) -> dict[str, Any]:
         session = self._session
-        if session.finished:
-            total = session.config.total_trials
-            raise StudyCompleteError(f"the study is complete: all {total} trials are recorded")
-        suggestion = session.next_trial()
+        suggestion = session.next_trial()  # StudyCompleteError once every trial is recorded
         return suggestion_json(session.store.outline, suggestion, session.previous_action, session.config.total_trials)
 
     def _answer(self, trial_index: int, label: Any, preference: Any) -> dict[str, Any]:
@@ -196,15 +191,15 @@ class StudyService:
         except Exception as err:  # the next GET /api/suggestion repeats the call and reports it
             log.warning("the next suggestion could not be prepared: %s", err)
 
-    def _landscape(self, x: str | None, y: str | None) -> dict[str, Any]:
+    def _landscape(self, x: str | None, y: str | None, at: str | None) -> dict[str, Any]:
         from roial_torch.server.landscape import landscape
 
         loop = self._session.loop
         pending = self._session.store.pending_suggestion()
         action = None if pending is None else pending.action
-        key = (loop.num_trials, action, x, y)
+        key = (loop.num_trials, action, x, y, at)
         if key not in self._landscapes:
-            self._landscapes[key] = landscape(loop, x, y, pending=action)
+            self._landscapes[key] = landscape(loop, x, y, pending=action, at=at)
         return self._landscapes[key]
 
     def _close_session(self) -> None:
@@ -249,9 +244,7 @@ class StudyService:
         return [trial_record(outline, t) for t in self._records.trials()]
 
     def _export_csv(self) -> str:
-        with tempfile.TemporaryDirectory(prefix="roial-serve-") as d:
-            path = self._records.export_csv(Path(d) / "trials.csv")
-            return path.read_text(encoding="utf-8")
+        return csv_text(self._records.outline, self._records.trials())
 
     def _close_records(self) -> None:
         records, self._records = self._records, None
@@ -282,9 +275,10 @@ class StudyService:
         """The trials as ``roial export --csv`` writes them."""
         return await self._run(self._reader, self._export_csv)
 
-    async def landscape(self, x: str | None, y: str | None) -> dict[str, Any]:
-        """:func:`~roial_torch.server.landscape.landscape` of the current model."""
-        return await self._run(self._writer, self._landscape, x, y)
+    async def landscape(self, x: str | None, y: str | None, at: str | None = None) -> dict[str, Any]:
+        """:func:`~roial_torch.server.landscape.landscape` of the current model, cut at the
+        pending suggestion (``at="pending"``, the default) or the best predicted action."""
+        return await self._run(self._writer, self._landscape, x, y, at)
 
     def close(self) -> None:
         """Log the model summary, close both stores (releasing the writer lock) and the threads."""
