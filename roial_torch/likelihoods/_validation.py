@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+
 import torch
 from torch import Tensor
 
@@ -51,19 +54,34 @@ def check_ordinal_labels(labels, num_categories: int) -> Tensor:
     return labels
 
 
-def if_learnable(raw_name: str, setter: str):
+def hyperparameter_value(name: str) -> Callable[[torch.nn.Module], Tensor]:
+    """A prior's closure that reads ``module.<name>`` (a module-level callable, so it pickles).
+
+    ``register_prior`` stores its closures on the module; a lambda or a local function there
+    would make the module (and any model holding it) fail under ``pickle`` and ``torch.save``.
+    """
+    return functools.partial(_read_attribute, name)
+
+
+def _read_attribute(name: str, module: torch.nn.Module) -> Tensor:
+    return getattr(module, name)
+
+
+def _set_if_learnable(raw_name: str, setter: str, module: torch.nn.Module, value) -> None:
+    if getattr(module, raw_name).requires_grad:
+        getattr(module, setter)(value)
+
+
+def if_learnable(raw_name: str, setter: str) -> Callable[[torch.nn.Module, Tensor], None]:
     """A prior's setting closure that leaves a fixed hyperparameter alone.
 
     BoTorch's ``sample_all_priors`` (used by ``fit_gpytorch_mll`` to restart a failed fit)
     calls every prior's setting closure; a hyperparameter fixed with
-    ``requires_grad_(False)`` must keep its value.
+    ``requires_grad_(False)`` must keep its value. The closure calls ``module.<setter>(value)``
+    when ``module.<raw_name>.requires_grad``; it is a ``functools.partial`` of a module-level
+    function, so the module holding it pickles.
     """
-
-    def closure(module, value) -> None:
-        if getattr(module, raw_name).requires_grad:
-            getattr(module, setter)(value)
-
-    return closure
+    return functools.partial(_set_if_learnable, raw_name, setter)
 
 
 class NoiseMixin:

@@ -13,7 +13,7 @@ from torch import Tensor
 from torch.distributions import Categorical
 
 from roial_torch.likelihoods._validation import as_increasing_vector, as_positive_scalar, check_ordinal_labels
-from roial_torch.likelihoods._validation import NoiseMixin
+from roial_torch.likelihoods._validation import NoiseMixin, hyperparameter_value
 from roial_torch.likelihoods._validation import if_learnable as _if_learnable
 from roial_torch.likelihoods.links import (
     cdf_interval_derivatives,
@@ -117,14 +117,14 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
         gaps = b[1:] - b[:-1]
         if noise_prior is None:
             noise_prior = LogNormalPrior(c.log().reshape(1), torch.full((1,), 0.5, dtype=b.dtype))
-        self.register_prior("noise_prior", noise_prior, lambda m: m.noise, _if_learnable("raw_noise", "_set_noise"))
+        self.register_prior("noise_prior", noise_prior, hyperparameter_value("noise"), _if_learnable("raw_noise", "_set_noise"))
         if gaps.numel() > 0:
             if threshold_gaps_prior is None:
                 threshold_gaps_prior = LogNormalPrior(gaps.log(), torch.full_like(gaps, 0.5))
             self.register_prior(
                 "threshold_gaps_prior",
                 threshold_gaps_prior,
-                lambda m: m.threshold_gaps,
+                hyperparameter_value("threshold_gaps"),
                 _if_learnable("raw_threshold_gaps", "_set_threshold_gaps"),
             )
         if first_threshold_prior is None:
@@ -132,7 +132,7 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
         self.register_prior(
             "first_threshold_prior",
             first_threshold_prior,
-            lambda m: m.raw_first_threshold,
+            hyperparameter_value("raw_first_threshold"),
             _if_learnable("raw_first_threshold", "_set_first_threshold"),
         )
 

@@ -13,7 +13,7 @@ from gpytorch.priors import LogNormalPrior, Prior
 from torch import Tensor
 from torch.distributions import Bernoulli
 
-from roial_torch.likelihoods._validation import NoiseMixin, as_positive_scalar
+from roial_torch.likelihoods._validation import NoiseMixin, as_positive_scalar, hyperparameter_value
 from roial_torch.likelihoods._validation import if_learnable as _if_learnable
 from roial_torch.likelihoods.links import (
     cdf_interval_derivatives,
@@ -61,7 +61,7 @@ class PreferenceLikelihood(NoiseMixin, Likelihood):
         self.noise = c
         if noise_prior is None:
             noise_prior = LogNormalPrior(c.log().reshape(1), torch.full((1,), 0.5, dtype=c.dtype))
-        self.register_prior("noise_prior", noise_prior, lambda m: m.noise, _if_learnable("raw_noise", "_set_noise"))
+        self.register_prior("noise_prior", noise_prior, hyperparameter_value("noise"), _if_learnable("raw_noise", "_set_noise"))
 
 
     def log_likelihood(self, difference: Tensor) -> Tensor:

@@ -23,7 +23,7 @@ from linear_operator import to_linear_operator
 from torch import Tensor
 
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
-from roial_torch.likelihoods._validation import if_learnable
+from roial_torch.likelihoods._validation import hyperparameter_value, if_learnable
 from roial_torch.likelihoods.joint import OrdinalPreferenceLikelihood
 from roial_torch.likelihoods.protocol import (
     OrdinalLikelihoodLike,
@@ -103,7 +103,7 @@ def default_covar_module(dim: int, *, dtype: torch.dtype = torch.float64) -> Sca
     kernel.register_prior(
         "outputscale_prior",
         LogNormalPrior(0.0, 0.5),
-        lambda m: m.outputscale,
+        hyperparameter_value("outputscale"),
         if_learnable("raw_outputscale", "_set_outputscale"),
     )
     base.lengthscale = torch.full((1, dim), DEFAULT_LENGTHSCALE, dtype=dtype)
@@ -229,7 +229,7 @@ class OrdinalPreferenceGP(Model, GP):
         self.register_prior(
             "utility_noise_prior",
             utility_noise_prior,
-            lambda m: m.utility_noise,
+            hyperparameter_value("utility_noise"),
             if_learnable("raw_utility_noise", "_set_utility_noise"),
         )
         self.raw_utility_noise.requires_grad_(learn_utility_noise)
