@@ -7,8 +7,13 @@ r"""The checks of numbers that every setting goes through: one rule for "an inte
 
 The predicates (:func:`is_integer`, :func:`is_number`) serve code that words its own message
 (a study file's key, a sweep file's table); the checkers (:func:`check_integer`,
-:func:`check_number`) return the value and raise a :class:`SettingError` that names the setting
-and what it must be.
+:func:`check_number`, :func:`check_numbers`) return the value and raise a :class:`SettingError`
+that names the setting and what it must be.
+
+The number checkers read what numerical code hands over: a numpy scalar, a 0-d numpy array
+or a 0-d tensor counts as the number it holds (its ``.item()``), and a setting that takes
+several numbers (:func:`check_numbers`) takes them as a list, a tuple, a 1-d numpy array or a
+1-d tensor.
 
 This module has no dependency on torch.
 """
@@ -18,7 +23,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["SettingError", "check_integer", "check_number", "is_integer", "is_number"]
+__all__ = ["SettingError", "check_integer", "check_number", "check_numbers", "is_integer", "is_number"]
 
 
 class SettingError(ValueError):
@@ -86,11 +91,77 @@ def check_number(value: Any, name: str, *, positive: bool = False, optional: boo
 
     Raises:
         SettingError: ``"<name> must be a finite number > 0, got 0.0."`` (``"a finite number"``
-            when not ``positive``; ``or None`` when optional).
+            when not ``positive``; ``or None`` when optional). A numpy scalar or a 0-d array or
+            tensor is checked as the number it holds.
     """
     if value is None and optional:
         return None
+    value = _held_number(value)
     if not is_number(value, finite=True) or (positive and not value > 0):
         what = "a finite number" + (" > 0" if positive else "") + (" or None" if optional else "")
         raise SettingError(name, f"must be {what}, got {value!r}")
     return float(value)
+
+
+def _held_number(value: Any) -> Any:
+    """The Python number a numpy scalar, 0-d array or 0-d tensor holds; anything else unchanged."""
+    if getattr(value, "ndim", None) == 0 and callable(getattr(value, "item", None)):
+        return value.item()
+    return value
+
+
+def _items(value: Any) -> list[Any] | None:
+    """The elements of a list, tuple, 1-d numpy array or 1-d tensor; ``None`` for anything else."""
+    if isinstance(value, (list, tuple)):
+        return [_held_number(v) for v in value]
+    if getattr(value, "ndim", None) == 1 and callable(getattr(value, "tolist", None)):
+        return list(value.tolist())  # numpy arrays and tensors: Python numbers (bools stay bools)
+    return None
+
+
+def check_numbers(
+    value: Any,
+    name: str,
+    *,
+    positive: bool = False,
+    increasing: bool = False,
+    length: int | None = None,
+    scalar: bool = False,
+) -> tuple[float, ...] | float:
+    """``value`` as a tuple of finite floats: a setting that takes several numbers.
+
+    The numbers may come as a list, a tuple, a 1-d numpy array or a 1-d tensor, each element a
+    number (:func:`is_number`, or a numpy scalar or 0-d tensor holding one).
+
+    Args:
+        value: The value to check.
+        name: The setting's name, for the message.
+        positive: Whether every number must be ``> 0``.
+        increasing: Whether the numbers must be strictly increasing.
+        length: How many numbers there must be (``None``: at least one).
+        scalar: Whether a single number (also a 0-d array or tensor) is allowed; it is then
+            returned as a ``float``, not a tuple.
+
+    Returns:
+        The numbers as a tuple of floats (a float for a single number when ``scalar``).
+
+    Raises:
+        SettingError: ``"<name> must be finite numbers > 0 (a list, tuple, array or tensor), got
+            'a'."`` for what is not numbers; ``"... must be strictly increasing, got [...]"``,
+            ``"... must have 3 numbers, got 2"`` for the wrong order or count.
+    """
+    held = _held_number(value)
+    single = scalar and is_number(held)
+    items = [held] if single else _items(value)
+    what = "finite numbers" + (" > 0" if positive else "")
+    given = "one, or a list, tuple, array or tensor" if scalar else "a list, tuple, array or tensor"
+    if items is None or not items or not all(is_number(v, finite=True) and (not positive or v > 0) for v in items):
+        raise SettingError(name, f"must be {what} ({given}), got {value!r}")
+    numbers = tuple(float(v) for v in items)
+    if single:
+        return numbers[0]
+    if length is not None and len(numbers) != length:
+        raise SettingError(name, f"must have {length} number{'s' if length != 1 else ''}, got {len(numbers)}")
+    if increasing and any(numbers[j + 1] <= numbers[j] for j in range(len(numbers) - 1)):
+        raise SettingError(name, f"must be strictly increasing, got {list(numbers)}")
+    return numbers

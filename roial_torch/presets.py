@@ -54,12 +54,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from roial_torch.checks import SettingError, check_integer, check_number, is_integer, is_number
+from roial_torch.checks import SettingError, check_integer, check_number, check_numbers, is_integer
 from roial_torch.vocabulary import ACQUISITION_NAMES, LinkName, check_hyperparameters, check_link
 
 __all__ = ["DEFAULT", "PAPER_EXOSKELETON", "PAPER_SIMULATION", "PRESETS", "Preset", "RefitPolicy", "get_preset"]
@@ -197,25 +196,12 @@ class Preset:
         def setf(name: str, value: Any) -> None:
             object.__setattr__(self, name, value)
 
-        b = self.thresholds
-        if isinstance(b, (str, bytes)) or not isinstance(b, Sequence) or not all(is_number(v) for v in b):
-            raise SettingError("thresholds", f"must be a list of finite numbers, got {b!r}")
-        b = tuple(float(v) for v in b)
-        if not b or not all(math.isfinite(v) for v in b) or any(b[j + 1] <= b[j] for j in range(len(b) - 1)):
-            raise SettingError("thresholds", f"must be finite and strictly increasing, got {list(self.thresholds)}")
+        b = check_numbers(self.thresholds, "thresholds", increasing=True)
         setf("thresholds", b)
         for name in ("ordinal_noise", "preference_noise", "outputscale", "utility_noise"):
             setf(name, check_number(getattr(self, name), name, positive=True))
         check_link(self.link)
-        ls = self.lengthscales
-        scalar = is_number(ls)
-        values = (ls,) if scalar else ls
-        if (
-            isinstance(values, (str, bytes)) or not isinstance(values, Sequence) or not values
-            or not all(is_number(v, finite=True) and v > 0 for v in values)
-        ):
-            raise SettingError("lengthscales", f"must be finite numbers > 0, got {ls!r}")
-        setf("lengthscales", float(ls) if scalar else tuple(float(v) for v in values))
+        setf("lengthscales", check_numbers(self.lengthscales, "lengthscales", positive=True, scalar=True))
         setf("roi_lambda", check_number(self.roi_lambda, "roi_lambda", optional=True))
         M = self.subset_size
         if not (M == "all" or (is_integer(M) and M >= 1)):

@@ -114,3 +114,50 @@ def test_setting_errors_name_the_setting():
             PAPER_SIMULATION.replace(**bad)
         assert err.value.setting == setting and str(err.value).startswith(f"{setting} must be")
     assert PAPER_SIMULATION.replace(roi_lambda=None).roi_lambda is None  # "no ROI" is None
+
+
+def test_settings_of_several_numbers_take_lists_tuples_arrays_and_tensors():
+    import numpy as np
+    import torch
+
+    space = unit_grid(2, 5)
+    thresholds = np.cumsum([-0.5, 0.4, 0.4, 0.4])
+    reference = ROIAL(space, thresholds=tuple(thresholds.tolist()), lengthscales=(0.2, 0.3))
+    X = torch.rand(4, 2, dtype=torch.float64)
+    for b, ls in (
+        (thresholds, np.array([0.2, 0.3])), (torch.tensor(thresholds), torch.tensor([0.2, 0.3], dtype=torch.float64)),
+        (list(thresholds), [np.float64(0.2), np.float64(0.3)]),
+    ):
+        loop = ROIAL(space, thresholds=b, lengthscales=ls)
+        assert loop.settings == reference.settings
+        assert loop.settings.thresholds == tuple(thresholds.tolist())  # the numbers given, as floats
+        torch.testing.assert_close(loop._setup.ordinal_likelihood.thresholds, reference._setup.ordinal_likelihood.thresholds)
+        torch.testing.assert_close(
+            loop._setup.covar_module.base_kernel.lengthscale, reference._setup.covar_module.base_kernel.lengthscale
+        )
+    preset = PAPER_SIMULATION.replace(thresholds=np.array([-0.5, 0.0, 0.5]), lengthscales=np.float32(0.25))
+    assert preset.thresholds == (-0.5, 0.0, 0.5) and preset.lengthscales == 0.25
+    assert preset.replace(ordinal_noise=torch.tensor(0.2)).ordinal_noise == pytest.approx(0.2)
+    config = StudyConfig(
+        name="s", space=space, categories=[("a", ""), ("b", ""), ("c", "")],
+        lengthscales=np.array([0.2, 0.3]), thresholds=torch.tensor([-0.5, 0.5]),
+    )
+    assert config.settings.lengthscales == (0.2, 0.3) and config.settings.thresholds == (-0.5, 0.5)
+
+
+def test_several_numbers_that_are_not_numbers_are_refused_by_name():
+    import numpy as np
+
+    from roial_torch.checks import SettingError
+    from roial_torch.studies import StudyConfigError
+
+    with pytest.raises(SettingError, match=r"^thresholds must be finite numbers \(a list, tuple, array or tensor\), got array\(\[\[") as err:
+        ROIAL(unit_grid(2, 5), thresholds=np.zeros((2, 2)))
+    assert err.value.setting == "thresholds"
+    with pytest.raises(SettingError, match="^lengthscales must be finite numbers > 0"):
+        ROIAL(unit_grid(2, 5), lengthscales=np.array([0.2, -0.3]))
+    with pytest.raises(StudyConfigError, match="model.lengthscales"):
+        StudyConfig(name="s", space=unit_grid(2, 5), categories=[("a", ""), ("b", "")], lengthscales="ab")
+    with pytest.raises(StudyConfigError, match="model.thresholds.*strictly increasing"):
+        StudyConfig(name="s", space=unit_grid(2, 5), categories=[("a", ""), ("b", ""), ("c", "")],
+                    lengthscales=[0.2, 0.2], thresholds=np.array([0.5, -0.5]))

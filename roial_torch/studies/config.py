@@ -22,7 +22,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from roial_torch.checks import SettingError, is_integer, is_number
+from roial_torch.checks import SettingError, check_numbers, is_integer, is_number
 from roial_torch.presets import PAPER_EXOSKELETON as _EXO
 from roial_torch.presets import Preset, RefitPolicy
 from roial_torch.studies.outline import (
@@ -190,8 +190,12 @@ class StudyConfig(TrialSchedule):
             fail("space", too_many_actions(space.size))
         cats = _categories(categories, fail)
         r = len(cats)
-        if isinstance(lengthscales, (str, bytes)) or not isinstance(lengthscales, Sequence):
-            fail("model.lengthscales", f"must be a list of numbers, got {lengthscales!r}")
+        try:
+            lengthscales = check_numbers(lengthscales, "model.lengthscales", positive=True)
+            if thresholds is not None:
+                thresholds = check_numbers(thresholds, "model.thresholds", increasing=True)
+        except SettingError as err:
+            fail(err.setting, err.problem)
         if len(lengthscales) != space.dim:
             fail(
                 "model.lengthscales",
@@ -199,7 +203,7 @@ class StudyConfig(TrialSchedule):
             )
         if thresholds is None:
             thresholds = tuple(-0.5 + 0.5 * j for j in range(r - 1))
-        elif not isinstance(thresholds, (str, bytes)) and isinstance(thresholds, Sequence) and len(thresholds) != r - 1:
+        elif len(thresholds) != r - 1:
             fail("model.thresholds", f"{r} categories need {r - 1} thresholds, got {len(thresholds)}")
         if not is_number(roi_lambda, finite=True):  # a study always has an ROI
             fail("acquisition.roi_lambda", f"must be a number, got {roi_lambda!r}")
