@@ -167,6 +167,9 @@ class OrdinalPreferenceGP(Model, GP):
         learn_utility_noise: Whether the nugget is learnable (default ``False``).
         input_transform: Optional BoTorch input transform, applied to ``datapoints`` at
             construction (learning its bounds there) and to every ``X`` of ``posterior``.
+        outcome_transform: Must be ``None``: the labels and preferences are not outcomes a
+            BoTorch ``OutcomeTransform`` could standardize (the ordinal likelihood fixes the
+            utility's scale); any other value raises a ``TypeError`` saying so.
         newton_tolerance: Newton step tolerance (default 1e-9 in float64, 1e-3 in float32).
         max_newton_iterations: Newton iterations (factorisations of the Hessian; the cheap
             chord steps between them are not counted) before a ``LaplaceConvergenceWarning``.
@@ -198,7 +201,15 @@ class OrdinalPreferenceGP(Model, GP):
         input_transform: InputTransform | None = None,
         newton_tolerance: float | None = None,
         max_newton_iterations: int = 100,
+        outcome_transform: None = None,
     ) -> None:
+        if outcome_transform is not None:
+            raise TypeError(
+                "OrdinalPreferenceGP takes no outcome_transform: its observations are ordinal labels and pairwise "
+                "preferences, not real-valued outcomes, and the ordinal likelihood's thresholds and noise c_o fix the "
+                "utility's location and scale, so there is nothing to standardize. Set them through "
+                "ordinal_likelihood= (inputs are rescaled by input_transform=)."
+            )
         super().__init__()
         datapoints = _check_datapoints(datapoints)
         dtype, device = datapoints.dtype, datapoints.device
@@ -726,6 +737,37 @@ class OrdinalPreferenceGP(Model, GP):
         )
         new._parent = _Parent(state, self._state_key, self.transformed_datapoints, self.feedback)
         return new
+
+    def condition_on_observations(self, X: Tensor, Y: Tensor, **kwargs: Any) -> Model:
+        """Not supported: use :meth:`condition_on_feedback`.
+
+        BoTorch's ``condition_on_observations`` adds real-valued observations ``Y`` of the
+        outputs; this model's observations are ordinal labels and ``[winner, loser]``
+        preferences of one latent utility, which a ``Y`` tensor cannot hold.
+
+        Raises:
+            NotImplementedError: always, naming :meth:`condition_on_feedback` (and
+                :meth:`fantasize` for Gaussian pseudo-observations).
+        """
+        raise NotImplementedError(
+            "OrdinalPreferenceGP cannot condition on real-valued observations Y: its feedback is ordinal labels and "
+            "pairwise preferences of one latent utility. Use model.condition_on_feedback(datapoints, "
+            "ordinal_indices=..., ordinal_labels=..., comparisons=[[winner, loser], ...]) to add feedback, or "
+            "model.fantasize(X, sampler) for Gaussian pseudo-observations of the utility."
+        )
+
+    def subset_output(self, idcs: list[int]) -> Model:
+        """Not supported: the model has one output, the latent utility.
+
+        Raises:
+            NotImplementedError: always; the model itself is its only output (``num_outputs``
+                is 1), and feedback is added with :meth:`condition_on_feedback`.
+        """
+        raise NotImplementedError(
+            f"OrdinalPreferenceGP has one output, the latent utility (num_outputs = 1), so there is no output to "
+            f"subset (asked for {list(idcs)!r}): use the model itself. Its feedback is ordinal labels and "
+            "preferences, added with model.condition_on_feedback(...)."
+        )
 
     def _copy(self) -> OrdinalPreferenceGP:
         """A deep copy without the cached Laplace state, sharing priors and constraints.

@@ -750,3 +750,23 @@ def test_hyperparameter_sites_name_every_hyperparameter_its_raw_parameter_and_it
     # the same parameter objects as the model's own attributes
     assert sites["ordinal_noise"].module.raw_noise is model.ordinal_likelihood.raw_noise
     assert sites["lengthscales"].module.raw_lengthscale is model.covar_module.base_kernel.raw_lengthscale
+
+
+def test_botorch_conditioning_and_subsetting_point_to_what_works():
+    from botorch.models.transforms.outcome import Standardize
+
+    X = torch.rand(4, 2, dtype=torch.float64)
+    model = OrdinalPreferenceGP(X, [0, 1], [0, 3], [[2, 3]])
+    with pytest.raises(NotImplementedError, match=r"real-valued observations Y.*ordinal labels and pairwise preferences.*condition_on_feedback\("):
+        model.condition_on_observations(torch.rand(1, 2, dtype=torch.float64), torch.rand(1, 1, dtype=torch.float64))
+    with pytest.raises(NotImplementedError, match=r"one output.*num_outputs = 1.*\[0\].*condition_on_feedback"):
+        model.subset_output([0])
+    for transform in (Standardize(m=1), "standardize"):
+        with pytest.raises(TypeError, match="no outcome_transform.*ordinal labels.*fix the utility.s location and scale"):
+            OrdinalPreferenceGP(X, [0, 1], [0, 3], outcome_transform=transform)
+    # what the messages point to works, and None (BoTorch's "no transform") is accepted
+    plain = OrdinalPreferenceGP(X, [0, 1], [0, 3], [[2, 3]], outcome_transform=None)
+    new = plain.condition_on_feedback(torch.rand(1, 2, dtype=torch.float64), [4], [2])
+    refit = OrdinalPreferenceGP(torch.cat([X, new.datapoints[4:]]), [0, 1, 4], [0, 3, 2], [[2, 3]])
+    Xt = torch.rand(3, 2, dtype=torch.float64)
+    torch.testing.assert_close(new.predict(Xt)[0], refit.predict(Xt)[0], rtol=0, atol=1e-8)
