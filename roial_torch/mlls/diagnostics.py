@@ -10,7 +10,10 @@ Two checks, each a :class:`HyperparameterWarning` naming the hyperparameter and 
   noises, the nugget and *every* threshold by :math:`a > 0` leaves each likelihood unchanged,
   so with the outputscale and the first threshold ``b_1`` both learned, the scale is fixed by
   the priors alone (:mod:`roial_torch.mlls.fitting` holds them fixed by default for this
-  reason). Checked before the fit, from the set being learned.
+  reason). Checked before the fit, from the set being learned (:func:`check_gauge`): every
+  fit of a :class:`~roial_torch.mlls.LaplaceMarginalLogLikelihood` starts with
+  ``mll.train()``, which runs it, so ``fit_hyperparameters``, BoTorch's ``fit_gpytorch_mll``
+  and a hand-written optimiser loop warn alike.
 """
 
 from __future__ import annotations
@@ -23,7 +26,8 @@ import torch
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP, hyperparameter_sites
 
 __all__ = [
-    "HyperparameterWarning", "PRIOR_INTERVAL", "check_identifiable", "check_within_priors", "prior_entry", "prior_of",
+    "HyperparameterWarning", "PRIOR_INTERVAL", "check_gauge", "check_identifiable", "check_within_priors",
+    "learned_hyperparameters", "prior_entry", "prior_of",
 ]
 
 #: The prior quantiles outside which a fitted value is reported.
@@ -82,7 +86,24 @@ def check_within_priors(model: OrdinalPreferenceGP, names: Iterable[str]) -> lis
     return messages
 
 
-def check_identifiable(names: Iterable[str]) -> list[str]:
+def learned_hyperparameters(model: OrdinalPreferenceGP) -> list[str]:
+    """The names (:data:`~roial_torch.vocabulary.HYPERPARAMETERS`) of the hyperparameters ``model``
+    learns: those whose raw parameter has ``requires_grad``."""
+    learned = []
+    for name, site in hyperparameter_sites(model).items():
+        param = getattr(site.module, site.raw, None)
+        if isinstance(param, torch.nn.Parameter) and param.requires_grad:
+            learned.append(name)
+    return learned
+
+
+def check_gauge(model: OrdinalPreferenceGP, *, stacklevel: int = 4) -> list[str]:
+    """:func:`check_identifiable` on the hyperparameters ``model`` learns now (the one check
+    before a fit, run by ``LaplaceMarginalLogLikelihood.train()``)."""
+    return check_identifiable(learned_hyperparameters(model), stacklevel=stacklevel)
+
+
+def check_identifiable(names: Iterable[str], *, stacklevel: int = 4) -> list[str]:
     """Warn (:class:`HyperparameterWarning`) when the learned set leaves the utility's scale to the
     priors (outputscale and first threshold both learned), and return the messages."""
     names = set(names)
@@ -94,5 +115,5 @@ def check_identifiable(names: Iterable[str]) -> list[str]:
             "of them fixed (the default holds both)."
         )
     for message in messages:
-        warnings.warn(message, HyperparameterWarning, stacklevel=4)
+        warnings.warn(message, HyperparameterWarning, stacklevel=stacklevel)
     return messages

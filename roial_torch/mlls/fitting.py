@@ -50,7 +50,7 @@ from botorch.exceptions.errors import ModelFittingError
 from botorch.fit import fit_gpytorch_mll
 from linear_operator.utils.errors import NotPSDError
 
-from roial_torch.mlls.diagnostics import check_identifiable, check_within_priors
+from roial_torch.mlls.diagnostics import check_within_priors
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP, hyperparameter_sites
 from roial_torch.vocabulary import check_hyperparameters
@@ -150,8 +150,7 @@ def fit_hyperparameters(
 
 def _fit(model: OrdinalPreferenceGP, max_attempts: int, optimizer_kwargs: dict[str, Any] | None) -> dict[str, Any]:
     learned = [name for name, p in hyperparameter_parameters(model).items() if p.requires_grad]
-    check_identifiable(learned)
-    mll = LaplaceMarginalLogLikelihood(model)
+    mll = LaplaceMarginalLogLikelihood(model)  # fit_gpytorch_mll's mll.train() checks the gauge
     start = {k: v.detach().clone() for k, v in model.state_dict().items()}
     with torch.no_grad():
         evidence_before = mll.log_evidence().item()

@@ -9,6 +9,7 @@ from gpytorch.mlls import MarginalLogLikelihood
 from torch import Tensor
 
 from roial_torch.likelihoods.joint import OrdinalPreferenceLikelihood
+from roial_torch.mlls.diagnostics import check_gauge
 from roial_torch.models.laplace import cholesky, likelihood_curvature, log_likelihood
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 
@@ -82,6 +83,18 @@ class LaplaceMarginalLogLikelihood(MarginalLogLikelihood):
                 "LaplaceMarginalLogLikelihood(model)."
             )
         super().__init__(model.likelihood, model)
+
+    def train(self, mode: bool = True) -> LaplaceMarginalLogLikelihood:
+        """Training mode, as every fit starts (BoTorch's ``fit_gpytorch_mll`` calls it first).
+
+        Entering it warns with a :class:`~roial_torch.mlls.HyperparameterWarning` when the
+        model learns both the outputscale and ``b_1``, the two directions of the scale gauge
+        (:func:`~roial_torch.mlls.diagnostics.check_gauge`): the same check, in the same place,
+        for :func:`~roial_torch.mlls.fit_hyperparameters` and for ``fit_gpytorch_mll(mll)``.
+        """
+        if mode:
+            check_gauge(self.model, stacklevel=3)
+        return super().train(mode)
 
     def log_evidence(self) -> Tensor:
         r"""The Laplace log evidence :math:`\log Z` alone (no priors), differentiable."""

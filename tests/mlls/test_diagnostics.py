@@ -64,3 +64,51 @@ def test_learning_outputscale_and_first_threshold_together_warns_before_the_fit(
         fit_hyperparameters(
             model, learn=["outputscale", "first_threshold"], optimizer_kwargs={"options": {"maxiter": 3}}
         )
+
+
+def _free_both_gauge_directions(model):
+    model.covar_module.raw_outputscale.requires_grad_(True)
+    model.ordinal_likelihood.raw_first_threshold.requires_grad_(True)
+
+
+def test_botorchs_fit_of_the_mll_warns_as_fit_hyperparameters_does_when_the_gauge_is_free():
+    from botorch.fit import fit_gpytorch_mll
+
+    from roial_torch.mlls import LaplaceMarginalLogLikelihood
+
+    messages = {}
+    for route in ("fit_hyperparameters", "fit_gpytorch_mll"):
+        model = _study(ordinal_noise=0.1, n=20)
+        _free_both_gauge_directions(model)
+        with pytest.warns(HyperparameterWarning, match="'outputscale' and 'first_threshold'") as record:
+            if route == "fit_hyperparameters":
+                fit_hyperparameters(model, optimizer_kwargs={"options": {"maxiter": 3}})
+            else:
+                fit_gpytorch_mll(
+                    LaplaceMarginalLogLikelihood(model.likelihood, model), optimizer_kwargs={"options": {"maxiter": 3}}
+                )
+        gauge = [str(w.message) for w in record if "first_threshold" in str(w.message)]
+        assert len(gauge) == 1, gauge  # once per fit, not once per attempt
+        messages[route] = gauge[0]
+    assert messages["fit_hyperparameters"] == messages["fit_gpytorch_mll"]
+
+
+def test_the_mll_is_silent_about_the_gauge_when_one_direction_is_fixed():
+    from botorch.fit import fit_gpytorch_mll
+
+    from roial_torch.mlls import LaplaceMarginalLogLikelihood
+
+    for free in ("raw_outputscale", "raw_first_threshold", None):
+        model = _study(ordinal_noise=0.1, n=20)
+        if free == "raw_outputscale":
+            model.covar_module.raw_outputscale.requires_grad_(True)
+        elif free == "raw_first_threshold":
+            model.ordinal_likelihood.raw_first_threshold.requires_grad_(True)
+        mll = LaplaceMarginalLogLikelihood(model)
+        with warnings.catch_warnings(record=True) as record:
+            warnings.simplefilter("always")
+            fit_gpytorch_mll(mll, optimizer_kwargs={"options": {"maxiter": 3}})
+        assert not [w for w in record if "first_threshold" in str(w.message)], free
+    _free_both_gauge_directions(model)
+    with pytest.warns(HyperparameterWarning, match="only the priors fix the scale"):
+        LaplaceMarginalLogLikelihood(model).train()  # a hand-written optimiser loop starts here too
