@@ -35,14 +35,24 @@ the data show to be irrelevant gets a long lengthscale in the samples instead of
 roughness. This is the default: measured on simulated participants
 (docs/hyperparameter-posterior.md), it lifts the coverage of the 90% intervals from 0.22 to
 0.68, at about ten times the cost (about 12 s instead of 1.3 s a call on a 12^3 grid after 40
-trials). The point value (``Importance.value``) is that of the mixture's mean function; for
-labels, the mixture's mean function under the members' mean thresholds (the members share the
-gauge, b_1 and the outputscale, so their thresholds are in one unit; with ``K = 1`` this is
-exactly the single model's rule).
+trials). Each :class:`Importance` records whether it integrated the hyperparameter posterior
+and over how many hyperparameter samples (``hyperparameter_samples``).
+
+**The value and its interval.** With samples (``num_samples > 0``) the value
+(``Importance.value``, and ``total`` for Sobol) is the *posterior median* of the samples'
+importances, the summary of the quantity whose interval :meth:`Importance.interval` gives: a
+median lies inside every equal-tailed interval of the same samples. (The mean of the samples
+could sit outside a skewed interval.) The importance of the posterior *mean function* is a
+different quantity: a mean function is smoother than the functions the posterior draws, so its
+importances are often lower than any sample's. It is kept as ``Importance.of_posterior_mean``
+(``total_of_posterior_mean``); for labels, the mixture's mean function under the members' mean
+thresholds (the members share the gauge, b_1 and the outputscale, so their thresholds are in
+one unit; with ``K = 1`` this is exactly the single model's rule). Without samples the value is
+the importance of the posterior mean, the only one computed.
 
 Example:
     >>> imp = permutation_importance(loop, num_samples=64)
-    >>> dict(zip(imp.names, imp.value.tolist())), imp.samples.std(0)
+    >>> dict(zip(imp.names, imp.value.tolist())), imp.interval(0.9)  # posterior median, 90% interval
     >>> sobol = sobol_indices(loop, num_samples=64)
     >>> sobol.value, sobol.total
 """
@@ -58,7 +68,7 @@ from roial_torch.likelihoods.ordinal import noiseless_labels
 from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters
 from roial_torch.models.fully_bayesian import FullyBayesianOrdinalPreferenceGP, load_hyperparameter_samples
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
-from roial_torch.spaces import ActionSpace, GridSpace
+from roial_torch.spaces import ActionSpace, BoxSpace, GridSpace, Parameter
 
 __all__ = ["Importance", "permutation_importance", "posterior_samples", "sobol_indices", "with_hyperparameters"]
 
@@ -75,11 +85,19 @@ class Importance:
 
     Attributes:
         names: Parameter names.
-        value: ``d`` importances of the posterior mean (first-order Sobol indices for
-            :func:`sobol_indices`).
+        value: ``d`` importances (first-order Sobol indices for :func:`sobol_indices`): the
+            posterior median of ``samples`` when there are samples, else the importances of
+            the posterior mean (module docstring, "The value and its interval").
         samples: ``S x d`` importances of ``S`` posterior function samples (``0 x d`` without).
-        total: ``d`` total Sobol indices of the posterior mean (``None`` for permutation).
+        total: ``d`` total Sobol indices, summarised as ``value`` is (``None`` for permutation).
         total_samples: ``S x d`` total indices of the samples (``None`` for permutation).
+        of_posterior_mean: ``d`` importances of the posterior mean function (equal to
+            ``value`` without samples).
+        total_of_posterior_mean: ``d`` total indices of the posterior mean function (``None``
+            for permutation).
+        hyperparameter_samples: How many hyperparameter samples the analysis integrated over
+            (the members of the fully Bayesian model it analysed); ``0``: it used one fixed set
+            of hyperparameters (or a truth, which has none).
     """
 
     names: tuple[str, ...]
@@ -87,6 +105,19 @@ class Importance:
     samples: Tensor
     total: Tensor | None = None
     total_samples: Tensor | None = None
+    of_posterior_mean: Tensor | None = None
+    total_of_posterior_mean: Tensor | None = None
+    hyperparameter_samples: int = 0
+
+    @property
+    def integrates_hyperparameters(self) -> bool:
+        """Whether the analysis integrated the hyperparameter posterior (``hyperparameter_samples > 0``)."""
+        return self.hyperparameter_samples > 0
+
+    @property
+    def summary(self) -> str:
+        """What ``value`` is: ``"posterior median"`` (with samples) or ``"posterior mean function"``."""
+        return "posterior median" if self.samples.shape[0] > 0 else "posterior mean function"
 
     def ranking(self) -> list[str]:
         """Parameter names from the most to the least important (by ``value``)."""
@@ -118,7 +149,7 @@ def _setup(source, space: ActionSpace | None):
     if hasattr(source, "f") and hasattr(source, "true_label") and hasattr(source, "thresholds"):
         space = getattr(source, "space", None) if space is None else space
         if space is None:
-            raise ValueError("a simulated user needs the space whose actions to analyse (space=...).")
+            space = _unit_cube(source)
         return _Truth(source.f), space, lambda X: X.to(torch.float64), source.thresholds
     if hasattr(source, "model") and hasattr(source, "space"):  # a ROIAL loop
         model, space = source.model, source.space if space is None else space
@@ -134,6 +165,18 @@ def _setup(source, space: ActionSpace | None):
     raise TypeError(
         f"cannot analyse a {type(source).__name__}: give a ROIAL loop, a model with posterior, or a simulated user."
     )
+
+
+def _unit_cube(user) -> BoxSpace:
+    """The space a simulated user without one is queried in: ``[0, 1]^d`` of its utility's ``dim``
+    (parameters ``x1..xd``)."""
+    dim = getattr(getattr(user, "utility", None), "dim", None)
+    if not isinstance(dim, int) or isinstance(dim, bool) or dim < 1:
+        raise ValueError(
+            "a simulated user without a space, whose utility has no dim, needs the space whose actions to "
+            "analyse (space=...)."
+        )
+    return BoxSpace([Parameter(f"x{k + 1}", 0.0, 1.0) for k in range(dim)])
 
 
 def _thresholds(model) -> Tensor | None:
@@ -164,6 +207,16 @@ def _point_thresholds(thresholds: Tensor | None) -> Tensor | None:
     if thresholds is None or thresholds.dim() == 1:
         return thresholds
     return thresholds.mean(0)
+
+
+def _hyperparameter_samples(model) -> int:
+    """How many hyperparameter samples an analysed model integrates (0: one fixed set)."""
+    return model.num_mcmc_samples if isinstance(model, FullyBayesianOrdinalPreferenceGP) else 0
+
+
+def _median(samples: Tensor) -> Tensor:
+    """The posterior median of ``S x d`` sampled importances (``torch.quantile``'s, as the interval's)."""
+    return torch.quantile(samples, 0.5, dim=0)
 
 
 def _default_hyperparameters(hyperparameters: str | int | None, num_samples: int) -> str | int:
@@ -304,7 +357,8 @@ def permutation_importance(
             takes the space's unit-cube coordinates, as ROIAL's does), or a
             :class:`~roial_torch.simulation.SimulatedUser` (its true utility and thresholds: the
             importance to compare with).
-        space: The action space (default: the loop's or the user's).
+        space: The action space (default: the loop's, or the user's: its ``space``, or for a
+            user without one the unit cube ``[0, 1]^d`` of its utility, as a box).
         num_permutations: Random permutations averaged per parameter.
         num_samples: Posterior function samples for the uncertainty (0: none).
         max_actions: Actions used (a seeded subset of a larger finite space; random points of a box).
@@ -322,7 +376,8 @@ def permutation_importance(
         seed: Seed of the subset, the permutations and the samples (and of the hyperparameter samples).
 
     Returns:
-        An :class:`Importance` (the mean absolute label change, in categories).
+        An :class:`Importance` (the mean absolute label change, in categories): with samples its
+        ``value`` is their posterior median, and ``of_posterior_mean`` the posterior mean's.
     """
     model, space, to_model, model_thresholds = _setup(source, space)
     mixture = with_hyperparameters(model, _default_hyperparameters(hyperparameters, num_samples), seed=seed)
@@ -353,14 +408,18 @@ def permutation_importance(
         rest = y[..., N:].reshape(*y.shape[:-1], d, num_permutations, N)
         return (rest - base.unsqueeze(-2).unsqueeze(-2)).abs().double().mean((-1, -2))
 
-    value = importance(_mean(model, U), _point_thresholds(thresholds))
-    samples = torch.zeros(0, d, dtype=torch.float64)
+    of_mean = importance(_mean(model, U), _point_thresholds(thresholds))
+    value, samples = of_mean, torch.zeros(0, d, dtype=torch.float64)
     if num_samples > 0:
         # one joint sample over the actions and all their permutations (posterior_samples
         # refuses sets beyond MAX_DENSE_SAMPLES: lower max_actions or num_permutations)
         f = posterior_samples(model, U, num_samples, generator=g)
         samples = importance(f, _sample_thresholds(thresholds, num_samples))
-    return Importance(tuple(space.names), value, samples)
+        value = _median(samples)
+    return Importance(
+        tuple(space.names), value, samples, of_posterior_mean=of_mean,
+        hyperparameter_samples=_hyperparameter_samples(model),
+    )
 
 
 def _grid_sobol(values: Tensor, shape: tuple[int, ...]) -> tuple[Tensor, Tensor]:
@@ -404,7 +463,8 @@ def sobol_indices(
     Args:
         source: A :class:`~roial_torch.loop.ROIAL` loop, a model (with ``space``), or a
             :class:`~roial_torch.simulation.SimulatedUser` (its true utility).
-        space: The action space (default: the loop's or the user's).
+        space: The action space (default: the loop's, or the user's: its ``space``, or for a
+            user without one the unit cube ``[0, 1]^d`` of its utility, as a box).
         num_samples: Posterior function samples for the uncertainty (0: none).
         num_points: Monte Carlo base points (``A`` and ``B`` of the Saltelli design) off a grid,
             or on a grid whose joint sample would exceed :data:`MAX_DENSE_SAMPLES` points.
@@ -420,7 +480,9 @@ def sobol_indices(
         seed: Seed of the Monte Carlo design and the samples (and of the hyperparameter samples).
 
     Returns:
-        An :class:`Importance` with ``value`` the first-order and ``total`` the total indices.
+        An :class:`Importance` with ``value`` the first-order and ``total`` the total indices
+        (with samples their posterior medians; ``of_posterior_mean`` and
+        ``total_of_posterior_mean`` those of the posterior mean).
     """
     model, space, to_model, _ = _setup(source, space)
     model = with_hyperparameters(model, _default_hyperparameters(hyperparameters, num_samples), seed=seed)
@@ -438,7 +500,7 @@ def sobol_indices(
         fs = ts = torch.zeros(0, space.dim, dtype=torch.float64)
         if num_samples > 0:
             fs, ts = _grid_sobol(posterior_samples(model, U, num_samples, generator=g), shape)
-        return Importance(tuple(space.names), first, fs, total, ts)
+        return _sobol_importance(space, model, first, total, fs, ts)
     # Saltelli design: A, B and A with column j from B; independent uniforms over a grid's
     # axis values, or over the bounding box of another space.
     A, B = _design(space, num_points, g), _design(space, num_points, g)
@@ -461,4 +523,13 @@ def sobol_indices(
     fs = ts = torch.zeros(0, d, dtype=torch.float64)
     if num_samples > 0:
         fs, ts = indices(posterior_samples(model, U, num_samples, generator=g))
-    return Importance(tuple(space.names), first, fs, total, ts)
+    return _sobol_importance(space, model, first, total, fs, ts)
+
+
+def _sobol_importance(space: ActionSpace, model, first: Tensor, total: Tensor, fs: Tensor, ts: Tensor) -> Importance:
+    """The :class:`Importance` of Sobol indices: the samples' medians as the values when there are samples."""
+    sampled = fs.shape[0] > 0
+    return Importance(
+        tuple(space.names), _median(fs) if sampled else first, fs, _median(ts) if sampled else total, ts,
+        of_posterior_mean=first, total_of_posterior_mean=total, hyperparameter_samples=_hyperparameter_samples(model),
+    )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from botorch.models.deterministic import GenericDeterministicModel
@@ -230,7 +231,10 @@ def test_each_sample_is_labelled_with_its_own_members_thresholds():
         mean = fb.predict(space.normalize(torch.cat(blocks)).to(D))[0]
     b = torch.stack([m.ordinal_likelihood.thresholds for m in fb.models]).mean(0)
     y = noiseless_labels(mean, b)
-    torch.testing.assert_close(imp.value, (y[N:].reshape(2, P, N) - y[:N]).abs().double().mean((-1, -2)))
+    of_mean = (y[N:].reshape(2, P, N) - y[:N]).abs().double().mean((-1, -2))
+    torch.testing.assert_close(imp.of_posterior_mean, of_mean)
+    # the value: the samples' posterior median
+    torch.testing.assert_close(imp.value, torch.from_numpy(np.quantile(torch.stack(expected).numpy(), 0.5, axis=0)))
 
 
 def test_hyperparameters_posterior_analyses_the_mixture_of_laplace_samples():
@@ -276,3 +280,91 @@ def test_the_default_integrates_the_hyperparameters_only_when_samples_are_drawn(
     b = sobol_indices(model, space, num_samples=4, seed=7, hyperparameters="posterior")
     c = sobol_indices(model, space, num_samples=4, seed=7, hyperparameters="fixed")
     assert torch.equal(a.samples, b.samples) and not torch.equal(a.samples, c.samples)
+
+
+def _loop_after(space, user, trials, seed=0):
+    loop = ROIAL(space, seed=seed, acquisition="random", roi_lambda=None)
+    previous = None
+    for _ in range(trials):
+        x = loop.suggest().as_tensor()
+        label, pref = user.answer(x, previous)
+        loop.observe(x, ordinal=label, preference=pref)
+        previous = x
+    return loop
+
+
+def test_an_importances_value_lies_within_its_own_interval_and_the_mean_functions_is_kept_apart():
+    space = unit_grid(3, 6)
+    user = SimulatedUser(FirstParameterOnly3(), space=space, seed=1)
+    loop = _loop_after(space, user, 14)
+    outside = 0
+    for analyse, kw in ((permutation_importance, {"num_permutations": 2}), (sobol_indices, {})):
+        imp = analyse(loop, num_samples=24, hyperparameters=2, seed=5, **kw)
+        assert imp.summary == "posterior median"
+        for values, samples in ((imp.value, imp.samples), (imp.total, imp.total_samples)):
+            if values is None:
+                continue
+            median = torch.from_numpy(np.median(samples.numpy(), axis=0))  # an independent median
+            torch.testing.assert_close(values, median, rtol=0, atol=1e-12)
+            for level in (0.5, 0.9):
+                q = np.quantile(samples.numpy(), [(1 - level) / 2, (1 + level) / 2], axis=0)
+                assert bool(((values.numpy() >= q[0]) & (values.numpy() <= q[1])).all()), (analyse, level)
+        lo, hi = imp.interval(0.9)
+        assert bool(((imp.value >= lo) & (imp.value <= hi)).all())
+        outside += int(((imp.of_posterior_mean < lo) | (imp.of_posterior_mean > hi)).sum())
+        # the posterior mean's importance is what the same analysis gives without samples
+        point = analyse(loop, num_samples=0, hyperparameters=2, seed=5, **kw)
+        assert point.summary == "posterior mean function" and torch.equal(point.value, point.of_posterior_mean)
+        if analyse is sobol_indices:  # the same design on a grid: the same mean function's indices
+            torch.testing.assert_close(imp.of_posterior_mean, point.value, rtol=0, atol=1e-12)
+            torch.testing.assert_close(imp.total_of_posterior_mean, point.total, rtol=0, atol=1e-12)
+    assert outside > 0  # the case the value had: the mean function's importance outside the interval
+
+
+class FirstParameterOnly3(Landscape):
+    dim = 3
+
+    def forward(self, X):
+        return torch.sin(2 * math.pi * X[..., 0])
+
+
+def test_an_importance_records_whether_it_integrated_the_hyperparameter_posterior():
+    model = _small_model(3)
+    space = unit_grid(2, 5)
+    fb = _members(model, ordinal_noise=[[0.05], [0.1], [0.3]])
+    for analyse in (permutation_importance, sobol_indices):
+        cases = (
+            (dict(num_samples=3), DEFAULT_HYPERPARAMETER_SAMPLES),  # the default with samples
+            (dict(num_samples=3, hyperparameters=2), 2),
+            (dict(num_samples=3, hyperparameters="fixed"), 0),
+            (dict(), 0),  # the default without samples: the model as it is
+            (dict(hyperparameters="posterior"), DEFAULT_HYPERPARAMETER_SAMPLES),
+        )
+        for kw, K in cases:
+            imp = analyse(model, space, seed=1, **kw)
+            assert imp.hyperparameter_samples == K and imp.integrates_hyperparameters == (K > 0), (analyse, kw)
+        imp = analyse(fb, space, num_samples=3, seed=1)
+        assert imp.hyperparameter_samples == 3 and imp.integrates_hyperparameters
+        truth = analyse(SimulatedUser(FirstParameterOnly4(), space=unit_grid(4, 3), seed=0))
+        assert truth.hyperparameter_samples == 0 and not truth.integrates_hyperparameters
+
+
+def test_a_simulated_user_without_a_space_is_analysed_on_the_unit_cube_of_its_utility():
+    user = SimulatedUser(FirstParameterOnly3(), seed=0, reference_points=torch.rand(500, 3, dtype=D))
+    assert user.space is None
+    perm = permutation_importance(user, seed=2)
+    assert perm.names == ("x1", "x2", "x3")
+    cube = BoxSpace([Parameter(f"x{k}", 0.0, 1.0) for k in (1, 2, 3)])
+    assert torch.equal(perm.value, permutation_importance(user, cube, seed=2).value)
+    assert perm.value[0] > 0.5 and perm.value[1:].abs().max() == 0
+    sob = sobol_indices(user, num_points=20_000, seed=2)
+    # only x1 matters: S_1 = T_1 = 1, the others 0 (Monte Carlo error of the Saltelli/Jansen estimators)
+    torch.testing.assert_close(sob.total, torch.tensor([1.0, 0, 0], dtype=D), atol=0.05, rtol=0)
+    torch.testing.assert_close(sob.value, torch.tensor([1.0, 0, 0], dtype=D), atol=0.05, rtol=0)
+
+    class NoDim:
+        def __call__(self, X):
+            return X[..., 0]
+
+    with pytest.raises(ValueError, match="without a space, whose utility has no dim, needs the space"):
+        permutation_importance(SimulatedUser(NoDim(), thresholds=[0.2, 0.5], num_categories=3))
