@@ -425,3 +425,23 @@ def test_plain_status_stays_torch_free_and_noise_rebuilds_the_model(tmp_path, ca
     out = capsys.readouterr().out
     assert "Model after trial #3 (rebuilt from the trials):" in out
     assert "Noise from 3 labels and 2 comparisons" in out and re.search(r"^  c_p/c_o\s+\S+ \[", out, re.M)
+
+
+def test_status_noise_of_a_labels_only_study_says_c_p_is_its_prior_and_names_the_trials(tmp_path, capsys):
+    db = _init(tmp_path)
+    with StudyStore.open(db) as store:
+        X = store.config.space.candidates()
+        for j, label in [(0, 0), (17, 2), (9, 1), (29, 2), (5, 1)]:
+            store.append_trial(X[j].tolist(), label=label, preference=None)
+    capsys.readouterr()
+    assert main(["status", str(db), "--noise"]) == 0
+    out = capsys.readouterr().out
+    assert "Noise from 4 labels and 0 comparisons" in out  # the study has 4 training trials, then validation
+    assert "  trials used: 4 (#1-#4: the training trials with an answer; validation trials never train" in out
+    c_p = re.search(r"^  c_p\s+\S+ \[.*\]  MAP \S+  prior \[\S+, \S+\], width \S+  \(prior only: no comparisons\)$",
+                    out, re.M)
+    assert c_p, out
+    assert re.search(r"^  c_p/c_o .*\(c_p from its prior only: no comparisons\)$", out, re.M)
+    assert re.search(r"^  c_o .*  prior \[", out, re.M) and "(prior only" not in re.search(r"^  c_o .*$", out, re.M).group(0)
+    assert "a label differs from the noiseless one at a typical tried action with probability" in out
+    assert "units: c_o, c_p and the gaps are in the model's utility units" in out

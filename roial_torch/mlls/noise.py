@@ -17,6 +17,21 @@ the categories are used consistently) and :math:`c_p / c_o` (preference noise re
 noise) are unchanged by that scale, and are the quantities to compare between participants or
 with a truth stated in other units.
 
+**How much is the data's.** Beside each quantity the report gives its prior's 90% interval
+(Monte Carlo over the registered priors, :data:`PRIOR_DRAWS` draws) and the *narrowing*: the
+width of the posterior's 90% interval over the prior's, both measured in log space (the
+quantities are positive and their priors log-normal), so 1 means the data did not narrow it and
+0.25 that they narrowed it fourfold. A quantity the data cannot inform is flagged: ``c_p``
+without comparisons (and ``c_p/c_o`` then rests on ``c_p``'s prior), ``c_o`` and the gaps
+without labels; one whose interval is still :data:`WEAKLY_INFORMED` of the prior's or wider is
+flagged as hardly informed.
+
+**A number to read.** ``label_flip`` is the probability that a label differs from the
+noiseless one (the category the utility lies in), at a typical action: averaged over the tried
+actions, at the model's predicted (posterior mean) utility there, for each posterior sample of
+``c_o`` and the gaps (with the model's ``b_1``), then summarised as the median and 90% interval
+over the samples (:func:`label_flip_probability`).
+
 Example:
     >>> report = noise_report(loop)  # a ROIAL loop with answered trials, or its model
     >>> print(report)
@@ -25,12 +40,16 @@ Example:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 from torch import Tensor
 
+from roial_torch.likelihoods.links import log_cdf_interval
+from roial_torch.likelihoods.ordinal import noiseless_labels
+from roial_torch.mlls.diagnostics import prior_of
 from roial_torch.mlls.fitting import hyperparameter_parameters
 from roial_torch.mlls.hyperparameter_posterior import (
     DEFAULT_NAMES,
@@ -39,10 +58,54 @@ from roial_torch.mlls.hyperparameter_posterior import (
 )
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 
-__all__ = ["NoiseReport", "noise_quantities", "noise_report"]
+__all__ = ["NoiseReport", "label_flip_probability", "noise_quantities", "noise_report"]
 
 #: The quantiles of a report: the 90% interval's ends and the median.
 _LOWER, _UPPER = 0.05, 0.95
+#: Draws from the priors for their 90% intervals (the 5% quantile to about 0.4% of its value
+#: for a LogNormal(., 0.5) prior).
+PRIOR_DRAWS = 100_000
+#: A posterior interval at least this fraction of its prior's width (in log space) is flagged
+#: as hardly informed by the data.
+WEAKLY_INFORMED = 0.8
+#: What each reported quantity is learned from: labels, comparisons, or both.
+_LABELS, _COMPARISONS = "labels", "comparisons"
+
+
+def _learned_from(name: str) -> tuple[str, ...]:
+    if name == "c_p":
+        return (_COMPARISONS,)
+    if name == "c_p/c_o":
+        return (_COMPARISONS, _LABELS)
+    return (_LABELS,)  # c_o, the gaps and gap/c_o
+
+
+def label_flip_probability(f: Tensor, thresholds: Tensor, noise: Tensor | float, link: Any = "logit") -> Tensor:
+    r"""The probability that a label differs from the noiseless one at utilities ``f``.
+
+    With the noiseless label :math:`y_0` of :math:`f` (:math:`b_{y_0} \le f < b_{y_0+1}`,
+    :func:`~roial_torch.likelihoods.ordinal.noiseless_labels`), it is
+    :math:`1 - P(y_0 \mid f) = 1 - [g((b_{y_0+1} - f)/c_o) - g((b_{y_0} - f)/c_o)]`: the chance that
+    the latent noise carries the answer across a threshold.
+
+    Args:
+        f: Utilities, any shape ``...``.
+        thresholds: The ``r - 1`` increasing thresholds.
+        noise: The ordinal noise :math:`c_o > 0`.
+        link: The link :math:`g` (``"logit"``, ``"probit"`` or a :class:`~roial_torch.likelihoods.Link`).
+
+    Returns:
+        Probabilities of ``f``'s shape.
+    """
+    f = torch.as_tensor(f)
+    b = torch.as_tensor(thresholds).to(f).reshape(-1)
+    c = torch.as_tensor(noise).to(f).reshape(())
+    y0 = noiseless_labels(f, b)
+    inf = torch.full((1,), float("inf"), dtype=f.dtype, device=f.device)
+    edges = torch.cat([-inf, b, inf])
+    upper = torch.where(y0 == b.numel(), inf, (edges[(y0 + 1).clamp_max(b.numel())] - f) / c)
+    lower = torch.where(y0 == 0, -inf, (edges[y0] - f) / c)
+    return (1 - log_cdf_interval(upper, lower, link).exp()).clamp_min(0.0)
 
 
 def noise_quantities(values: dict[str, Tensor]) -> dict[str, Tensor]:
@@ -87,6 +150,19 @@ class NoiseReport:
             sampling: a Pareto :math:`\hat k` above 0.7 means the weights, and the intervals, are
             unreliable; ``"acceptance"`` for Metropolis; ``"evaluations"`` of the density).
         samples: The hyperparameter samples the report was built from.
+        prior_intervals: Name -> ``(5%, 95%)`` of the quantity under the model's priors
+            (``None`` where a prior is missing or cannot be sampled).
+        narrowing: Name -> the posterior 90% interval's width over the prior's, in log space
+            (1: the data did not narrow it; ``None`` without a prior interval).
+        flags: Name -> why a quantity is (mostly) its prior: ``"prior only: no comparisons"``
+            (``c_p`` of a labels-only study), ``"c_p from its prior only: no comparisons"``
+            (``c_p/c_o``), ``"prior only: no labels"``, or ``"hardly informed: ..."``. Quantities
+            the data inform are absent.
+        trials: The indices (from 0) of the trials whose answers the posterior rests on (the
+            training trials with a label or a preference), or ``None`` for a model given alone.
+        units: One sentence on the model's units (what fixes the scale and location).
+        label_flip: ``(median, 5%, 95%)`` of the probability that a label differs from the
+            noiseless one at a typical tried action (module docstring), or ``None``.
     """
 
     quantities: dict[str, tuple[float, float, float]]
@@ -97,10 +173,28 @@ class NoiseReport:
     num_samples: int
     diagnostics: dict[str, float] = field(default_factory=dict)
     samples: HyperparameterSamples | None = field(default=None, repr=False, compare=False)
+    prior_intervals: dict[str, tuple[float, float] | None] = field(default_factory=dict)
+    narrowing: dict[str, float | None] = field(default_factory=dict)
+    flags: dict[str, str] = field(default_factory=dict)
+    trials: tuple[int, ...] | None = None
+    units: str = ""
+    label_flip: tuple[float, float, float] | None = None
 
     @classmethod
-    def from_samples(cls, samples: HyperparameterSamples, *, num_labels: int, num_comparisons: int) -> NoiseReport:
-        """The report of given hyperparameter samples (at least 2, with both noises among them)."""
+    def from_samples(
+        cls,
+        samples: HyperparameterSamples,
+        *,
+        num_labels: int,
+        num_comparisons: int,
+        model: OrdinalPreferenceGP | None = None,
+        trials: tuple[int, ...] | None = None,
+    ) -> NoiseReport:
+        """The report of given hyperparameter samples (at least 2, with both noises among them).
+
+        With the ``model`` they were drawn for, the report also has the prior intervals, the
+        narrowing, the flags, the units and ``label_flip``; ``trials`` are the indices of the
+        trials behind the model's data, when known."""
         if samples.num_samples < 2:
             raise ValueError(f"a noise report needs at least 2 samples for its intervals, got {samples.num_samples}.")
         missing = [n for n in ("ordinal_noise", "preference_noise") if n not in samples.values]
@@ -115,38 +209,167 @@ class NoiseReport:
             name: part.exp().unsqueeze(0) for name, part in zip(samples.names, torch.split(samples.mode, sizes))
         }
         map_values = {name: v.item() for name, v in noise_quantities(at_mode).items()}
-        return cls(quantities, map_values, int(num_labels), int(num_comparisons), samples.method,
-                   samples.num_samples, dict(samples.diagnostics), samples)
+        priors = {} if model is None else _prior_intervals(model, list(quantities))
+        narrowing = {}
+        for name, (_, lo, hi) in quantities.items():
+            prior = priors.get(name)
+            narrowing[name] = None if prior is None else _log_width(lo, hi) / _log_width(*prior)
+        counts = {_LABELS: int(num_labels), _COMPARISONS: int(num_comparisons)}
+        flags = {}
+        for name in quantities:
+            missing = [kind for kind in _learned_from(name) if counts[kind] == 0]
+            if missing and len(_learned_from(name)) == 1:
+                flags[name] = f"prior only: no {missing[0]}"
+            elif missing:
+                which = "c_p" if missing[0] == _COMPARISONS else "c_o"
+                flags[name] = f"{which} from its prior only: no {missing[0]}"
+            elif narrowing[name] is not None and narrowing[name] >= WEAKLY_INFORMED:
+                flags[name] = f"hardly informed: its interval is {narrowing[name]:.2f} of the prior's width"
+        return cls(
+            quantities, map_values, int(num_labels), int(num_comparisons), samples.method, samples.num_samples,
+            dict(samples.diagnostics), samples, prior_intervals=priors, narrowing=narrowing, flags=flags,
+            trials=None if trials is None else tuple(int(t) for t in trials),
+            units="" if model is None else _units(model),
+            label_flip=None if model is None else _label_flip(model, samples),
+        )
 
     def rows(self) -> list[dict[str, Any]]:
-        """One dict per quantity: ``name``, ``median``, ``lower`` (5%), ``upper`` (95%), ``map``."""
-        return [
-            {"name": name, "median": m, "lower": lo, "upper": hi, "map": self.map_values[name]}
-            for name, (m, lo, hi) in self.quantities.items()
-        ]
+        """One dict per quantity: ``name``, ``median``, ``lower`` (5%), ``upper`` (95%), ``map``,
+        ``prior_lower`` and ``prior_upper`` (the prior's 90% interval, or ``None``), ``narrowing``
+        and ``flag`` (``None`` when the data inform it)."""
+        out = []
+        for name, (m, lo, hi) in self.quantities.items():
+            prior = self.prior_intervals.get(name)
+            out.append({
+                "name": name, "median": m, "lower": lo, "upper": hi, "map": self.map_values[name],
+                "prior_lower": None if prior is None else prior[0], "prior_upper": None if prior is None else prior[1],
+                "narrowing": self.narrowing.get(name), "flag": self.flags.get(name),
+            })
+        return out
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain numbers (JSON-serialisable): the rows, the counts, the method and its diagnostics."""
+        """Plain numbers (JSON-serialisable): the rows, the counts, the method and its diagnostics,
+        the trials, the units and ``label_flip``."""
         return {"rows": self.rows(), "num_labels": self.num_labels, "num_comparisons": self.num_comparisons,
-                "method": self.method, "num_samples": self.num_samples, "diagnostics": dict(self.diagnostics)}
+                "method": self.method, "num_samples": self.num_samples, "diagnostics": dict(self.diagnostics),
+                "trials": None if self.trials is None else list(self.trials), "units": self.units,
+                "label_flip": None if self.label_flip is None else list(self.label_flip)}
 
     def lines(self) -> list[str]:
         """The table of :meth:`__str__`, one string per line."""
         head = (f"Noise from {self.num_labels} labels and {self.num_comparisons} comparisons "
-                f"({self.method} posterior, {self.num_samples} samples; median [90% interval], MAP)")
+                f"({self.method} posterior, {self.num_samples} samples; median [90% interval], MAP, "
+                "the prior's 90% interval and the posterior's width over the prior's)")
         out = [head]
+        if self.trials is not None:
+            out.append(f"  trials used: {len(self.trials)} ({_trial_numbers(self.trials)}: the training trials with "
+                       "an answer; validation trials never train the model)")
         width = max(len(name) for name in self.quantities)
         for row in self.rows():
-            out.append(f"  {row['name']:<{width}}  {row['median']:9.4g} [{row['lower']:9.4g}, {row['upper']:9.4g}]"
-                       f"  MAP {row['map']:.4g}")
+            line = (f"  {row['name']:<{width}}  {row['median']:9.4g} [{row['lower']:9.4g}, {row['upper']:9.4g}]"
+                    f"  MAP {row['map']:.4g}")
+            if row["prior_lower"] is not None:
+                line += f"  prior [{row['prior_lower']:.4g}, {row['prior_upper']:.4g}], width {row['narrowing']:.2f}"
+            if row["flag"] is not None:
+                line += f"  ({row['flag']})"
+            out.append(line)
+        if self.label_flip is not None:
+            m, lo, hi = self.label_flip
+            out.append(f"  a label differs from the noiseless one at a typical tried action with probability "
+                       f"{m:.3g} [{lo:.3g}, {hi:.3g}]")
         shown = {k: v for k, v in self.diagnostics.items() if k != "evaluations"}
         if shown:
             out.append("  diagnostics: " + ", ".join(f"{k} {v:.3g}" for k, v in shown.items()))
-        out.append("  (c_o, c_p and gaps in the model's units; the ratios compare across participants)")
+        out.append(f"  units: {self.units}" if self.units else
+                   "  (c_o, c_p and gaps in the model's units; the ratios compare across participants)")
         return out
 
     def __str__(self) -> str:
         return "\n".join(self.lines())
+
+
+def _log_width(lower: float, upper: float) -> float:
+    return math.log(upper) - math.log(lower)
+
+
+def _prior_draws(model: OrdinalPreferenceGP, name: str, size: int) -> Tensor | None:
+    """``PRIOR_DRAWS x size`` draws of a hyperparameter's registered prior, or ``None``."""
+    found = prior_of(model, name)
+    if found is None:
+        return None
+    prior, _ = found
+    try:
+        draws = prior.sample(torch.Size([PRIOR_DRAWS])).reshape(PRIOR_DRAWS, -1)
+        if draws.shape[1] == 1 and size > 1:  # one prior for every entry
+            draws = prior.sample(torch.Size([PRIOR_DRAWS, size])).reshape(PRIOR_DRAWS, size)
+    except (NotImplementedError, RuntimeError):
+        return None
+    return draws if draws.shape[1] == size else None
+
+
+def _prior_intervals(model: OrdinalPreferenceGP, names: list[str]) -> dict[str, tuple[float, float] | None]:
+    """The 90% interval of each reported quantity under the priors (independent, as registered)."""
+    sizes = {"ordinal_noise": 1, "preference_noise": 1,
+             "threshold_gaps": max(getattr(model.ordinal_likelihood, "num_categories", 2) - 2, 0)}
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        values = {n: _prior_draws(model, n, k) for n, k in sizes.items() if k > 0}
+    out: dict[str, tuple[float, float] | None] = {name: None for name in names}
+    if values.get("ordinal_noise") is None or values.get("preference_noise") is None:
+        return out
+    if sizes["threshold_gaps"] > 0 and values.get("threshold_gaps") is None:
+        values.pop("threshold_gaps")
+    q = torch.tensor([_LOWER, _UPPER], dtype=torch.float64)
+    for name, v in noise_quantities({k: v.to(torch.float64) for k, v in values.items()}).items():
+        if name in out:
+            lo, hi = torch.quantile(v, q).tolist()
+            out[name] = (lo, hi)
+    return out
+
+
+def _units(model: OrdinalPreferenceGP) -> str:
+    b1 = model.ordinal_likelihood.thresholds.detach().reshape(-1)[0].item()
+    outputscale = getattr(model.covar_module, "outputscale", None)
+    scale = ("the kernel's own scale" if outputscale is None else
+             f"a prior standard deviation of {outputscale.detach().reshape(-1)[0].item() ** 0.5:.3g} for the utility")
+    return (f"c_o, c_p and the gaps are in the model's utility units, a convention fixed by {scale} and the first "
+            f"threshold at b_1 = {b1:.3g} (scaling or shifting the utility with the thresholds changes no "
+            "answer's probability); the ratios gap/c_o and c_p/c_o are free of it.")
+
+
+def _label_flip(model: OrdinalPreferenceGP, samples: HyperparameterSamples) -> tuple[float, float, float] | None:
+    """``(median, 5%, 95%)`` over the samples of the tried actions' mean label-flip probability."""
+    lik = model.ordinal_likelihood
+    if not hasattr(lik, "thresholds") or "ordinal_noise" not in samples.values:
+        return None
+    with torch.no_grad():
+        f = model.predict(model.datapoints)[0]
+    b1 = lik.thresholds.detach().reshape(-1)[:1].to(f)
+    c = samples.values["ordinal_noise"][:, 0].to(f)
+    gaps = samples.values.get("threshold_gaps")
+    per_sample = []
+    for k in range(samples.num_samples):
+        # the sample's thresholds (b_1 is the model's, fixed by the gauge); the model's own when
+        # the gaps were not sampled
+        b = lik.thresholds.detach().to(f) if gaps is None else torch.cat([b1, b1 + gaps[k].to(f).cumsum(0)])
+        per_sample.append(label_flip_probability(f, b, c[k], getattr(lik, "link", "logit")).mean())
+    q = torch.tensor([0.5, _LOWER, _UPPER], dtype=f.dtype)
+    return tuple(torch.quantile(torch.stack(per_sample), q).tolist())
+
+
+def _trial_numbers(trials: tuple[int, ...]) -> str:
+    """Trial indices (from 0) as numbers (from 1) in runs: ``"#1-#12, #14"``; ``"none"`` when empty."""
+    if not trials:
+        return "none"
+    runs, start, prev = [], trials[0], trials[0]
+    for t in (*trials[1:], None):
+        if t is not None and t == prev + 1:
+            prev = t
+            continue
+        runs.append(f"#{start + 1}" if start == prev else f"#{start + 1}-#{prev + 1}")
+        if t is not None:
+            start = prev = t
+    return ", ".join(runs)
 
 
 def noise_report(
@@ -198,4 +421,12 @@ def noise_report(
         raise ValueError(f"the model has no {missing[0]!r} hyperparameter (a custom likelihood without one).")
     names = [n for n in DEFAULT_NAMES if n in present]
     samples = sample_hyperparameters(model, num_samples, method=method, names=names, generator=generator)
-    return NoiseReport.from_samples(samples, num_labels=num_labels, num_comparisons=num_comparisons)
+    trials = None
+    if model_or_loop is not model:
+        trials = tuple(
+            t.index for t in getattr(model_or_loop, "trials", ())
+            if t.phase == "training" and (t.label is not None or t.preference is not None)
+        )
+    return NoiseReport.from_samples(
+        samples, num_labels=num_labels, num_comparisons=num_comparisons, model=model, trials=trials
+    )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 import torch
@@ -117,3 +118,115 @@ def test_bad_input_is_a_clear_error():
         NoiseReport.from_samples(sample_hyperparameters(model, 1), num_labels=6, num_comparisons=5)
     with pytest.raises(ValueError, match="method must be one of"):
         noise_report(model, method="nuts")
+
+
+def _monte_carlo_flips(f, thresholds, noise, link, draws, generator):
+    """The fraction of noisy labels that differ from the noiseless one: the latent noise drawn
+    (logistic by its inverse CDF, or normal) and the noisy utility bucketed."""
+    u = torch.rand(draws, *f.shape, generator=generator, dtype=D).clamp(1e-12, 1 - 1e-12)
+    eps = noise * (torch.log(u) - torch.log1p(-u)) if link == "logit" else noise * torch.randn(
+        draws, *f.shape, generator=generator, dtype=D)
+    noisy = torch.bucketize((f + eps).contiguous(), thresholds.contiguous(), right=True)
+    clean = torch.bucketize(f.contiguous(), thresholds.contiguous(), right=True)
+    return (noisy != clean).double().mean(0)
+
+
+@pytest.mark.parametrize("link", ["logit", "probit"])
+def test_the_label_flip_probability_matches_monte_carlo(link):
+    from roial_torch.mlls.noise import label_flip_probability
+
+    g = torch.Generator().manual_seed(0)
+    b = torch.tensor([-0.5, -0.1, 0.3, 0.7], dtype=D)
+    f = torch.tensor([-2.0, -0.5, -0.45, 0.0, 0.29, 0.5, 0.71, 3.0], dtype=D)  # tails, on and near thresholds
+    draws = 200_000
+    for noise in (0.05, 0.2):
+        p = label_flip_probability(f, b, noise, link)
+        mc = _monte_carlo_flips(f, b, noise, link, draws, g)
+        se = (p * (1 - p) / draws).sqrt()
+        assert bool(((p - mc).abs() <= 5 * se + 1e-12).all()), (noise, p, mc)
+    assert label_flip_probability(f[:1], b, 0.05, link).item() < 1e-6  # far below b_1: never flips
+    assert label_flip_probability(torch.tensor([-0.5], dtype=D), b, 0.05, link).item() > 0.49  # on b_1
+
+
+def test_the_reports_label_flip_is_that_of_the_samples_at_the_predicted_utilities():
+    model = _simulated_model(0, 30)
+    report = noise_report(model, num_samples=16, generator=3)
+    samples = report.samples
+    with torch.no_grad():
+        f = model.predict(model.datapoints)[0]
+    b1 = model.ordinal_likelihood.thresholds[0].item()
+    g = torch.Generator().manual_seed(1)
+    draws = 20_000
+    per_sample = []
+    for k in range(16):
+        b = torch.tensor([b1, *(b1 + samples.values["threshold_gaps"][k].cumsum(0)).tolist()], dtype=D)
+        per_sample.append(_monte_carlo_flips(f, b, samples.values["ordinal_noise"][k, 0].item(), "logit", draws, g).mean())
+    mc = torch.quantile(torch.stack(per_sample), torch.tensor([0.5, 0.05, 0.95], dtype=D))
+    # each sample's mean over 30 actions of 20,000 draws: standard error below 0.003
+    assert report.label_flip == pytest.approx(mc.tolist(), abs=0.01)
+    assert 0 < report.label_flip[1] < report.label_flip[0] < report.label_flip[2] < 1
+    assert "a label differs from the noiseless one at a typical tried action with probability" in str(report)
+
+
+def test_the_prior_intervals_are_the_default_log_normal_priors_and_the_narrowing_their_width_ratio():
+    model = _simulated_model(0, 150)
+    report = noise_report(model, num_samples=64)
+    z = 1.6448536269514722
+    c_o, c_p, gap = 0.1, 0.02, 0.4  # the default priors' centres, scale 0.5 each (in log space)
+    expected = {
+        "c_o": (c_o, 0.5), "c_p": (c_p, 0.5), "gap_2": (gap, 0.5),
+        "gap_2/c_o": (gap / c_o, 0.5 * 2**0.5), "c_p/c_o": (c_p / c_o, 0.5 * 2**0.5),  # independent log-normals
+    }
+    for name, (median, scale) in expected.items():
+        lo, hi = report.prior_intervals[name]
+        assert lo == pytest.approx(median * math.exp(-z * scale), rel=0.02), name
+        assert hi == pytest.approx(median * math.exp(z * scale), rel=0.02), name
+    for row in report.rows():
+        width = math.log(row["upper"] / row["lower"]) / math.log(row["prior_upper"] / row["prior_lower"])
+        assert row["narrowing"] == pytest.approx(width, rel=1e-12)
+    # 150 labels narrow c_o and the gap ratios: informed, not flagged
+    assert report.narrowing["c_o"] < 0.6 and "c_o" not in report.flags and "gap_1/c_o" not in report.flags
+    assert json.loads(json.dumps(report.to_dict()))["rows"] == report.rows()
+
+
+def test_a_labels_only_study_says_that_c_p_is_its_prior():
+    full = _simulated_model(2, 60)
+    model = OrdinalPreferenceGP(full.datapoints, full.ordinal_indices, full.ordinal_labels,
+                                covar_module=full.covar_module)
+    report = noise_report(model, num_samples=64)
+    assert report.num_comparisons == 0
+    assert report.flags["c_p"] == "prior only: no comparisons"
+    assert report.flags["c_p/c_o"] == "c_p from its prior only: no comparisons"
+    # c_p's posterior is its prior (nothing else involves it): the same interval, up to 64 samples' quantiles
+    assert 0.75 < report.narrowing["c_p"] < 1.3
+    assert report.quantities["c_p"][0] == pytest.approx(0.02, rel=0.25)
+    text = str(report)
+    assert "(prior only: no comparisons)" in text and "c_p from its prior only" in text
+    assert report.trials is None  # a model alone has no trial record
+    # the units: the gauge in words, with the model's own values
+    assert "b_1 = -0.5" in report.units and "standard deviation of 1 for the utility" in report.units
+    model.covar_module.outputscale = torch.tensor(4.0, dtype=D)
+    assert "standard deviation of 2 for the utility" in noise_report(model, num_samples=4).units
+
+
+def test_a_loops_report_lists_the_trials_it_rests_on():
+    space = unit_grid(2, 6)
+    user = SimulatedUser(GPPriorLandscape(2, lengthscale=0.3, seed=0), num_categories=5, seed=0,
+                         reference_points=space.candidates())
+    loop = ROIAL(space, seed=0, acquisition="random", roi_lambda=None, training_trials=7, validation_trials=2)
+    previous = None
+    for i in range(9):
+        suggestion = loop.suggest()
+        x = suggestion.as_tensor()
+        label, pref = user.answer(x, previous)
+        if i == 3:
+            label, pref = None, None  # declined: adds nothing
+        if suggestion.phase == "validation" or i == 0:
+            pref = None
+        loop.observe(x, ordinal=label, preference=pref)
+        previous = x
+    report = noise_report(loop, num_samples=8)
+    assert [t.phase for t in loop.trials].count("validation") == 2
+    assert report.trials == (0, 1, 2, 4, 5, 6)
+    assert "trials used: 6 (#1-#3, #5-#7: the training trials with an answer" in str(report)
+    assert report.to_dict()["trials"] == [0, 1, 2, 4, 5, 6]
