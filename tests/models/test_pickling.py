@@ -7,8 +7,7 @@ import torch
 from botorch.optim.utils import sample_all_priors
 from botorch.posteriors.fully_bayesian import MCMC_DIM
 
-from roial_torch.mlls import LaplaceMarginalLogLikelihood
-from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters
+from roial_torch.mlls import LaplaceMarginalLogLikelihood, sample_hyperparameters
 from roial_torch.models import OrdinalPreferenceGP, load_hyperparameter_samples
 from roial_torch.models.fully_bayesian import FullyBayesianOrdinalPreferenceGP
 
