@@ -185,6 +185,38 @@ def table(path: Path) -> str:
     return "\n".join(out)
 
 
+def summary(paths: list[Path], metric: str = "label_error_roi") -> str:
+    """One row per condition, one column per policy: mean ``metric`` and its paired difference
+    from ``"map"`` (± one standard error, over the functions both have)."""
+    rows = [json.loads(line) for path in paths if path.exists() for line in path.read_text().splitlines() if line]
+    rows = [r for r in rows if metric in r]
+    policies = [p for p in (*SHARED, *OWN) if any(r["policy"] == p for r in rows)]
+    out = [f"| condition | {' | '.join(policies)} |", "|---" * (len(policies) + 1) + "|"]
+    for condition in CONDITIONS:
+        by: dict = {}
+        for r in rows:
+            if r["condition"] == condition:
+                by.setdefault(r["policy"], {})[r["function"]] = r[metric]
+        if not by:
+            continue
+        cells = []
+        for p in policies:
+            if p not in by:
+                cells.append("")
+                continue
+            v = list(by[p].values())
+            cell = f"{sum(v) / len(v):.3f}"
+            if p != "map" and "map" in by:
+                d = [by[p][f] - by["map"][f] for f in by[p] if f in by["map"]]
+                if len(d) > 1:
+                    m = sum(d) / len(d)
+                    se = math.sqrt(sum((x - m) ** 2 for x in d) / (len(d) - 1) / len(d))
+                    cell += f" ({m:+.3f} ± {se:.3f}, n={len(d)})"
+            cells.append(cell)
+        out.append(f"| {condition} | {' | '.join(cells)} |")
+    return "\n".join(out)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--conditions", default=",".join(CONDITIONS))
@@ -195,8 +227,16 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=max(os.cpu_count() or 1, 1))
     parser.add_argument("--out", default="benchmarks/results/learning_policies.jsonl")
     parser.add_argument("--table", action="store_true", help="only print the table of --out")
+    parser.add_argument("--summary", nargs="*", metavar="JSONL",
+                        help="only print the summary over these result files (default: --out)")
     args = parser.parse_args()
     out = Path(args.out)
+    if args.summary is not None:
+        paths = [Path(p) for p in args.summary] or [out]
+        for metric in ("label_error_roi", "label_error", "roa"):
+            print(f"\n{metric}: mean over functions (paired difference from map ± se, n functions)\n")
+            print(summary(paths, metric))
+        return
     if not args.table:
         out.parent.mkdir(parents=True, exist_ok=True)
         done = set()

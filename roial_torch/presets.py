@@ -21,12 +21,14 @@ candidates ``M``         500                  500                    500
 trials                   open-ended           open-ended             30 training + 10
                                                                      validation
 acquisition              ``"roi-variance"``   ``"roial"``            ``"roial"``
+hyperparameters          ``"map"``            ``"fixed"``            ``"fixed"``
 refit                    never                never                  never
 =======================  ===================  =====================  =====================
 
-The acquisition and the refit policy (``refit``, a :class:`RefitPolicy`) are what
-:class:`~roial_torch.loop.ROIAL` uses when its ``acquisition`` and ``refit`` arguments are left
-out; the measurements that support them are in ``docs/learning.md``.
+The acquisition and the hyperparameter policy (``hyperparameters``, a
+:class:`HyperparameterPolicy`; ``refit``, a :class:`RefitPolicy`, is read as one) are what
+:class:`~roial_torch.loop.ROIAL` uses when its ``acquisition`` and ``hyperparameters`` arguments
+are left out; the measurements that support them are in ``docs/learning.md``.
 
 ``DEFAULT`` is what :class:`~roial_torch.loop.ROIAL` uses unless told otherwise: the paper's
 simulation likelihood, a somewhat longer lengthscale and a smaller nugget than the paper's
@@ -37,7 +39,14 @@ the ROI better than the paper's ROI information gain, without more visits to the
 avoidance (the measurements, and what did not help, are in ``docs/learning.md``). That holds
 for its ``lambda = -0.45``: with ``lambda = +0.45`` or no ROI the same rule visited the region
 of avoidance far more often than the paper's, so with ``roi_lambda >= 0`` pass
-``acquisition="roial"`` (as the paper presets do). ``PAPER_SIMULATION`` is the paper's 3-D simulation
+``acquisition="roial"`` (as the paper presets do). Its hyperparameter policy is ``"map"``: the
+actions are chosen with the fixed values above, and what the user sees (``loop.model``, predicted
+labels, the region shown, validation, analyses, plots) uses a MAP fit of ``c_o``, the threshold
+gaps and ``c_p`` on the answers, refreshed every 10 training trials from trial 10; on a grid of 8
+kinds of simulated users (the paper's noise, 3x noisier, 3x less noisy, noiseless labels,
+lengthscales half and twice the model's, an irrelevant parameter, ``lambda = +0.45``) it predicted
+the labels in the true ROI better than the fixed values in every one, with the same visits to the
+region of avoidance (``docs/learning.md``). ``PAPER_SIMULATION`` is the paper's 3-D simulation
 exactly (``roial simulate`` uses it), ``PAPER_EXOSKELETON`` its exoskeleton study (the
 defaults of a study file, :class:`~roial_torch.studies.StudyConfig`).
 
@@ -217,7 +226,7 @@ class HyperparameterPolicy:
     mode: str = "fixed"
     queries: str = "fixed"
     learn: Sequence[str] | None = None
-    every: int = 5
+    every: int = 10
     start_after: int = 10
     num_samples: int = 8
     method: str = "laplace"
@@ -476,7 +485,9 @@ class Preset:
         return None if self.categories is None else tuple(n for n, _ in self.categories)
 
     def replace(self, **changes: Any) -> Preset:
-        """A copy with some settings changed (validated like the original).
+        """A copy with some settings changed (validated like the original). A ``refit`` policy
+        given replaces the preset's ``hyperparameters`` policy, and the other way round (giving
+        a learning one of each is an error).
 
         Raises:
             TypeError: naming a setting that does not exist.
@@ -485,6 +496,12 @@ class Preset:
         unknown = sorted(set(changes) - names)
         if unknown:
             raise TypeError(f"unknown setting(s) {unknown}; the settings are {sorted(names)}.")
+        # one policy is in force: a refit policy given replaces the preset's hyperparameter
+        # policy, and a hyperparameter policy given replaces the preset's refit policy
+        if changes.get("refit") is not None and "hyperparameters" not in changes:
+            changes["hyperparameters"] = "fixed"
+        elif "hyperparameters" in changes and "refit" not in changes:
+            changes["refit"] = None
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
@@ -518,15 +535,17 @@ PAPER_SIMULATION = Preset(
 
 #: The library's defaults (see the module docstring): the paper's simulation settings with a
 #: longer lengthscale, a smaller nugget and ROI-integrated variance reduction, scoring 500
-#: random unsampled candidates per trial (``subset_size``) as the paper's presets do.
+#: random unsampled candidates per trial (``subset_size``) as the paper's presets do, with MAP-fitted
+#: predictions (``hyperparameters="map"``: the queries keep the fixed values).
 DEFAULT = PAPER_SIMULATION.replace(
     name="roial",
     lengthscales=0.2,
     utility_noise=1e-4,
     acquisition="roi-variance",
+    hyperparameters="map",
     description=(
         "roial_torch's defaults: the paper's simulation likelihood, ROI-integrated variance reduction on 500 "
-        "random candidates (docs/learning.md)."
+        "random candidates, predictions from a MAP fit of c_o, the gaps and c_p (docs/learning.md)."
     ),
 )
 

@@ -389,7 +389,8 @@ def noise_report(
 
     Args:
         model_or_loop: An :class:`~roial_torch.models.OrdinalPreferenceGP`, or a
-            :class:`~roial_torch.loop.ROIAL` loop with answered trials (its ``model``), e.g.
+            :class:`~roial_torch.loop.ROIAL` loop with answered trials (its ``query_model``:
+            the same data and priors as the model it shows, under any hyperparameter policy), e.g.
             :func:`~roial_torch.studies.session.loop_from_store` of a stored study.
         num_samples: Posterior samples (at least 2).
         method: The method of :func:`~roial_torch.mlls.hyperparameter_posterior.sample_hyperparameters`;
@@ -407,7 +408,12 @@ def noise_report(
     """
     if not is_integer(num_samples) or num_samples < 2:
         raise ValueError(f"num_samples must be an integer >= 2 (the intervals are quantiles), got {num_samples!r}.")
-    model = model_or_loop if isinstance(model_or_loop, OrdinalPreferenceGP) else getattr(model_or_loop, "model", ...)
+    model = model_or_loop
+    if not isinstance(model_or_loop, OrdinalPreferenceGP):
+        # a loop: the model that chose its actions (the posterior is the same whatever the values
+        # it holds; the model shown may be a mixture under hyperparameters="posterior")
+        name = "query_model" if hasattr(type(model_or_loop), "query_model") else "model"
+        model = getattr(model_or_loop, name, ...)
     if model is None:
         raise ValueError("the loop has no model yet: the noise can be reported once a trial is answered.")
     if not isinstance(model, OrdinalPreferenceGP):

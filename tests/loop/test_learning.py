@@ -41,8 +41,8 @@ def test_policy_names_schedule_and_errors():
     p = get_hyperparameter_policy("posterior")
     assert p.mode == "posterior" and p.queries == "fixed" and p.name == "posterior"
     assert p.names == ("ordinal_noise", "threshold_gaps", "preference_noise")
-    assert [n for n in range(1, 26) if p.due(n)] == [10, 15, 20, 25]
-    assert [p.last_due(n) for n in (9, 10, 14, 15)] == [None, 10, 10, 15]
+    assert [n for n in range(1, 46) if p.due(n)] == [10, 20, 30, 40]
+    assert [p.last_due(n) for n in (9, 10, 19, 20)] == [None, 10, 10, 20]
     assert not get_hyperparameter_policy("fixed").due(10) and get_hyperparameter_policy(None).name == "fixed"
     custom = get_hyperparameter_policy({"name": "map", "every": 3})
     assert custom.mode == "map" and custom.every == 3 and custom.name == "custom"
@@ -65,7 +65,9 @@ def test_a_refit_policy_is_a_hyperparameter_policy_and_presets_carry_one():
     assert (p.mode, p.queries, p.every, p.start_after, p.learn, dict(p.fit_options)) == (
         "map", "learned", 4, 8, ("ordinal_noise",), {"max_attempts": 2})
     assert [n for n in range(1, 20) if p.due(n)] == [n for n in range(1, 20) if refit.due(n)]
-    assert DEFAULT.replace(refit=refit).policy == p
+    assert DEFAULT.policy.name == "map"  # the default learns what the user sees
+    assert DEFAULT.replace(refit=refit).policy == p  # the refit policy given replaces it
+    assert DEFAULT.replace(refit=refit).replace(hyperparameters="posterior").refit is None
     with pytest.raises(SettingError, match="not both"):
         DEFAULT.replace(refit=refit, hyperparameters="map")
     preset = DEFAULT.replace(hyperparameters={"mode": "posterior", "num_samples": 4})
@@ -240,3 +242,13 @@ def test_one_member_reduces_to_the_single_model():
     one = load_hyperparameter_samples(single, {"ordinal_noise": single.ordinal_likelihood.noise.detach().reshape(1, 1)})
     U = SPACE.normalize(SPACE.candidates())
     assert torch.equal(predict_labels(one, U), predict_labels(single, U))
+
+
+def test_the_noise_report_of_a_learning_loop_is_that_of_its_answers(mixture_loop):
+    from roial_torch.mlls import noise_report
+
+    report = noise_report(mixture_loop, num_samples=16, generator=3)
+    direct = noise_report(mixture_loop.query_model, num_samples=16, generator=3)
+    assert type(mixture_loop.model).__name__ == "FullyBayesianOrdinalPreferenceGP"
+    assert report.quantities == direct.quantities and report.map_values == direct.map_values
+    assert (report.num_labels, report.num_comparisons) == (direct.num_labels, direct.num_comparisons) == (12, 11)

@@ -269,13 +269,16 @@ def test_replay_reproduces_the_model_and_the_next_suggestion(tmp_path):
         name="replay", space=space, categories=[(f"c{i}", "") for i in range(5)],
         lengthscales=(0.15, 0.15), thresholds=PAPER["thresholds"], ordinal_noise=0.1, preference_noise=0.02,
         utility_noise=0.01, roi_lambda=-0.45, subset_size="all", seed=5, training_trials=40,
+        hyperparameters=loop.settings.hyperparameters,  # the loop's policy (the default's: "map")
     )
+    assert loop.policy.name == "map" and loop.hyperparameter_report()["refreshes"] == 1
     with StudyStore.create(tmp_path / "s.db", config) as store:
         for t in loop.trials:
             store.append_trial(t.action, label=t.label, preference=t.preference)
         stored = store.trials()
     from_store = ROIAL.from_config(config).replay(stored)
     assert torch.equal(from_store.model.utility, loop.model.utility)
+    assert torch.equal(from_store.query_model.utility, loop.query_model.utility)
     assert from_store.suggest().action == loop.suggest().action
 
 
