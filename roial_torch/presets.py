@@ -197,9 +197,9 @@ class HyperparameterPolicy:
     from the data of the trials up to that point, started from the preset's values (so it is a
     function of those trials alone, and a replay or a resumed study reproduces it). Between
     refreshes the prediction model takes new answers with the values of the last refresh. A
-    refresh never runs inside :meth:`~roial_torch.loop.ROIAL.observe`: it runs when the
-    learned model is next needed (a suggestion that uses it, a prediction), so an answer is
-    recorded and acknowledged first.
+    refresh never runs in the :meth:`~roial_torch.loop.ROIAL.observe` of the answer that made it
+    due: it runs when the learned model is next needed (a suggestion that uses it, a
+    prediction), so an answer is recorded and acknowledged first.
 
     Args:
         mode: ``"fixed"``, ``"map"`` or ``"posterior"`` (:data:`HYPERPARAMETER_MODES`).

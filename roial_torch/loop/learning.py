@@ -3,7 +3,9 @@ r"""How the loop runs a :class:`~roial_torch.presets.HyperparameterPolicy`: :cla
 The loop holds the **query model** (fixed hyperparameters, or learned ones with
 ``queries="learned"``) and asks the learner for the **prediction model**, the model the user
 sees. A refresh is due after the training trials the policy names; it is *computed lazily*,
-when a learned model is next needed, never inside :meth:`~roial_torch.loop.ROIAL.observe`.
+when a learned model is next needed: never in the ``observe`` of the answer that made it due.
+(With ``queries="learned"`` a replay, which observes one stored answer after another without
+asking for suggestions, runs a due refit in the next ``observe``, before that answer's update.)
 
 Determinism: with ``queries="fixed"`` the refresh due after ``n`` training trials uses the query
 model as it was after trial ``n`` (kept by reference: models are not changed by new answers,
@@ -12,8 +14,8 @@ starts from the preset's values, and a posterior's draws use a generator seeded 
 ``(seed, "hyperparameters", n)``. So a refresh depends on the first ``n`` answers alone: a
 replayed or resumed study reproduces it, whenever it is computed, and a refresh superseded
 before anyone asked for it (a later one is due) is never computed. With ``queries="learned"``
-the query model is refitted in place, warm-started from its previous fit, in trial order, as
-:class:`~roial_torch.presets.RefitPolicy` always did.
+the query model is refitted in place, warm-started from its previous fit, in trial order (a
+:class:`~roial_torch.presets.RefitPolicy`'s semantics).
 
 A failed refresh (``ModelFittingError``, or a linear-algebra failure of the posterior) is
 recorded in :attr:`HyperparameterLearner.refreshes`, warned about, and the previous values
