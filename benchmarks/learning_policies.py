@@ -72,7 +72,7 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
     from roial_torch.loop.seeds import derived_seed
     from roial_torch.loop.validation import predict_labels
     from roial_torch.presets import DEFAULT, PAPER_SIMULATION, HyperparameterPolicy
-    from roial_torch.simulation.runner import function_truth
+    from roial_torch.simulation.runner import function_truth, run_trials
 
     bench = _benchmark(condition)
     truth = function_truth(bench, function, 10)
@@ -90,16 +90,10 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
         return {"label_error": float(e.mean()), "label_error_roi": float(e[roi].mean())}
 
     def run(loop, learners=None):
-        u, prev, roa, seconds = user(), None, 0, 0.0
-        for _ in range(trials):
-            start = time.perf_counter()
-            s = loop.suggest()
-            x = s.as_tensor()
-            label, pref = u.answer(x, prev)
-            loop.observe(x, ordinal=label, preference=pref)
-            seconds += time.perf_counter() - start
-            roa += int(truth.labels[s.index]) == 0
-            prev = x
+        roa, seconds = 0, 0.0
+        for record in run_trials(loop, user(), trials, true_labels=truth.labels):
+            seconds += record.seconds
+            roa += record.true_label == 0
             for learner in (learners or {}).values():
                 learner.note(loop.num_training_trials, loop.query_model, trial_index=loop.num_trials - 1)
         return roa, seconds

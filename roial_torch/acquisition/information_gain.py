@@ -218,8 +218,10 @@ class ROIInformationGain(ROIAcquisitionFunction):
                 inside = torch.arange(X.shape[0], device=X.device)
             else:
                 m, v = mean[..., 0], cov[..., 0, 0]
-                if self._mixture:  # the mixture's mean and variance (law of total variance)
-                    m, v = m.mean(0), (v + m * m).mean(0) - m.mean(0) ** 2
+                if self._mixture:  # the mixture's mean and variance
+                    from roial_torch.models.fully_bayesian import mixture_moments
+
+                    m, v = mixture_moments(m, v)
                 inside = (roi.margin(self.model, m, v) > 0).nonzero().flatten()
             if inside.numel() == 0:
                 return None, -math.inf, 0

@@ -306,9 +306,8 @@ class ROIAL:
         model = self.model
         if model is None:
             return self._setup.ordinal_likelihood.thresholds.detach().clone()
-        members = getattr(model, "models", None)
-        if members is not None:
-            return torch.stack([m.ordinal_likelihood.thresholds.detach() for m in members]).mean(0)
+        if getattr(model, "_is_fully_bayesian", False):
+            return model.thresholds.mean(0)
         return model.ordinal_likelihood.thresholds.detach().clone()
 
     @property

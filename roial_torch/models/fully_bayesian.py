@@ -43,6 +43,7 @@ __all__ = [
     "POSITIVE_HYPERPARAMETERS",
     "FullyBayesianOrdinalPreferenceGP",
     "load_hyperparameter_samples",
+    "mixture_moments",
     "positive_hyperparameter",
     "set_hyperparameters",
 ]
@@ -97,6 +98,14 @@ def _sample_values(samples: Any) -> dict[str, Tensor]:
             f"{ {n: tuple(v.shape) for n, v in values.items()} }."
         )
     return values
+
+
+def mixture_moments(means: Tensor, variances: Tensor) -> tuple[Tensor, Tensor]:
+    r"""Mean and variance of an equal-weight mixture from its members' (``K x ...`` each): the
+    law of total variance, :math:`\bar\mu = \tfrac1K\sum_k \mu_k`,
+    :math:`\bar\sigma^2 = \tfrac1K\sum_k (\sigma_k^2 + \mu_k^2) - \bar\mu^2`."""
+    mean = means.mean(0)
+    return mean, (variances + means * means).mean(0) - mean * mean
 
 
 def load_hyperparameter_samples(model: OrdinalPreferenceGP, samples: Any) -> FullyBayesianOrdinalPreferenceGP:
@@ -232,9 +241,7 @@ class FullyBayesianOrdinalPreferenceGP(Model):
 
     def predict(self, X: Tensor) -> tuple[Tensor, Tensor]:
         r"""The mixture's mean and variance (law of total variance) at ``... x d`` inputs, each ``...``."""
-        means, variances = self.predict_members(X)
-        mean = means.mean(0)
-        return mean, (variances + means * means).mean(0) - mean * mean
+        return mixture_moments(*self.predict_members(X))
 
     def member_label_probabilities(self, X: Tensor) -> Tensor:
         r"""``K x ... x r``: each member's :math:`P_k(y \mid x, \mathcal D)` with its own likelihood."""

@@ -16,6 +16,7 @@ from roial_torch.presets import (
     get_hyperparameter_policy,
 )
 from roial_torch.simulation import GPPriorLandscape, SimulatedUser
+from roial_torch.simulation.runner import run_trials
 from roial_torch.spaces import unit_grid
 
 SPACE = unit_grid(2, 8)
@@ -166,14 +167,8 @@ def test_the_learner_in_a_benchmark_matches_the_loop():
     fixed = ROIAL(SPACE, seed=6, hyperparameters="fixed")
     learner = HyperparameterLearner(policy, 6)
     user = SimulatedUser(GPPriorLandscape(2, seed=4), space=SPACE, seed=4)
-    prev = None
-    for _ in range(11):
-        s = fixed.suggest()
-        x = s.as_tensor()
-        label, pref = user.answer(x, prev)
-        fixed.observe(x, ordinal=label, preference=pref)
+    for _ in run_trials(fixed, user, 11):
         learner.note(fixed.num_training_trials, fixed.query_model, trial_index=fixed.num_trials - 1)
-        prev = x
     X = SPACE.normalize(SPACE.candidates())
     torch.testing.assert_close(learner.prediction_model(fixed.query_model).predict(X), loop.model.predict(X))
 

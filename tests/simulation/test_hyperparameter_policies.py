@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from roial_torch.presets import HyperparameterPolicy
-from roial_torch.simulation.runner import SimulatedStudy, function_truth, loop_for, run_study, user_for
+from roial_torch.simulation.runner import SimulatedStudy, function_truth, loop_for, run_study, run_trials, user_for
 from roial_torch.simulation.benchmarks import get_benchmark
 from roial_torch.simulation.sweep import Sweep
 
@@ -24,13 +24,8 @@ def test_a_posterior_studys_label_error_is_the_mixtures():
     bench = get_benchmark(resolved.benchmark)
     truth = function_truth(bench, resolved.function, resolved.num_pairs)
     loop, user = loop_for(resolved, bench), user_for(resolved, bench)
-    prev = None
-    for _ in range(12):
-        s = loop.suggest()
-        x = s.as_tensor()
-        label, pref = user.answer(x, prev)
-        loop.observe(x, ordinal=label, preference=pref)
-        prev = x
+    for _ in run_trials(loop, user, 12):
+        pass
     assert type(loop.model).__name__ == "FullyBayesianOrdinalPreferenceGP"
     want = (loop.predict_labels(truth.X) - truth.labels).abs().double().mean().item()
     assert table["label_error"].iloc[0] == pytest.approx(want)
