@@ -160,9 +160,17 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
         self.initialize(raw_threshold_gaps=self.raw_threshold_gaps_constraint.inverse_transform(value))
 
     @property
+    def batch_shape(self) -> torch.Size:
+        """The batch shape of the hyperparameters: empty, or ``K`` for a fully Bayesian model's
+        members (``noise`` ``K x 1``, ``thresholds`` ``K x (r - 1)``;
+        :func:`~roial_torch.models.fully_bayesian.load_hyperparameter_samples`)."""
+        return self.raw_noise.shape[:-1]
+
+    @property
     def thresholds(self) -> Tensor:
-        r"""The ``r - 1`` thresholds :math:`b_1 < \dots < b_{r-1}`."""
-        return torch.cat([self.raw_first_threshold, self.raw_first_threshold + self.threshold_gaps.cumsum(0)])
+        r"""The ``r - 1`` thresholds :math:`b_1 < \dots < b_{r-1}` (``batch_shape x (r - 1)``)."""
+        first = self.raw_first_threshold
+        return torch.cat([first, first + self.threshold_gaps.cumsum(-1)], -1)
 
     @thresholds.setter
     def thresholds(self, value) -> None:
@@ -181,21 +189,24 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
         r"""Standardised interval ``((b_{y+1} - f)/c_o, (b_y - f)/c_o)`` with infinite outer edges.
 
         The outer edges are set with ``torch.where`` *after* the division so that no
-        ``inf / c_o`` enters the graph (its gradient in ``c_o`` would be NaN).
+        ``inf / c_o`` enters the graph (its gradient in ``c_o`` would be NaN). With a batch
+        shape (:attr:`batch_shape`), ``f`` is ``... x batch_shape x n``: the member's
+        thresholds and noise apply along the batch dimensions, GPyTorch's convention.
         """
         b = self.thresholds.to(f)
         c = self.noise.to(f)
-        zero = b.new_zeros(1)
-        edges = torch.cat([zero, b, zero])  # r + 1 edges, outer ones placeholders
+        zero = b.new_zeros(*b.shape[:-1], 1)
+        edges = torch.cat([zero, b, zero], -1)  # r + 1 edges, outer ones placeholders
         r = self.num_categories
         if labels is None:  # every category: ... x r
             up_idx = torch.arange(1, r + 1, device=f.device)
             f = f.unsqueeze(-1)
+            edges, c = edges.unsqueeze(-2), c.unsqueeze(-1)
         else:
             up_idx = labels + 1
         lo_idx = up_idx - 1
-        upper = (edges[up_idx] - f) / c
-        lower = (edges[lo_idx] - f) / c
+        upper = (edges[..., up_idx] - f) / c
+        lower = (edges[..., lo_idx] - f) / c
         upper = torch.where(up_idx == r, torch.full_like(upper, float("inf")), upper)
         lower = torch.where(lo_idx == 0, torch.full_like(lower, float("-inf")), lower)
         return upper, lower
@@ -245,10 +256,11 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
         ``expected_cdf``.
         """
         m, v = function_dist.mean, function_dist.variance
-        inf = torch.full((1,), float("inf"), dtype=m.dtype, device=m.device)
-        b = torch.cat([-inf, self.thresholds.to(m), inf])
-        c = self.noise.to(m)
-        z_mean = (b - m.unsqueeze(-1)) / c
+        thresholds = self.thresholds.to(m)
+        inf = torch.full((*thresholds.shape[:-1], 1), float("inf"), dtype=m.dtype, device=m.device)
+        b = torch.cat([-inf, thresholds, inf], -1).unsqueeze(-2)  # batch_shape x 1 x (r + 1)
+        c = self.noise.to(m)  # batch_shape x 1, as the mean's batch_shape x q
+        z_mean = (b - m.unsqueeze(-1)) / c.unsqueeze(-1)
         cdfs = expected_cdf(z_mean, (v / (c * c)).unsqueeze(-1).expand_as(z_mean), self.link)
         probs = (cdfs[..., 1:] - cdfs[..., :-1]).clamp_min(0.0)
         return Categorical(probs=probs)

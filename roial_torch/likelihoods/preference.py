@@ -64,6 +64,12 @@ class PreferenceLikelihood(NoiseMixin, Likelihood):
         self.register_prior("noise_prior", noise_prior, hyperparameter_value("noise"), _if_learnable("raw_noise", "_set_noise"))
 
 
+    @property
+    def batch_shape(self) -> torch.Size:
+        """The batch shape of ``noise`` (``batch_shape x 1``): empty, or ``K`` for a fully
+        Bayesian model's members; differences are then ``... x batch_shape x m``."""
+        return self.raw_noise.shape[:-1]
+
     def log_likelihood(self, difference: Tensor) -> Tensor:
         r""":math:`\log g(\Delta / c_p)` for utility differences :math:`\Delta = f_w - f_l`."""
         return log_cdf(difference / self.noise.to(difference), self.link)
@@ -91,7 +97,7 @@ class PreferenceLikelihood(NoiseMixin, Likelihood):
                     "Without comparisons, function_samples must have a last dimension of size 2 "
                     f"(winner, loser); got shape {tuple(function_samples.shape)}."
                 )
-            return function_samples[..., 0] - function_samples[..., 1]
+            return function_samples[..., 0:1] - function_samples[..., 1:2]  # ... x 1, as the noise
         comparisons = torch.as_tensor(comparisons, device=function_samples.device).long()
         return function_samples[..., comparisons[:, 0]] - function_samples[..., comparisons[:, 1]]
 
@@ -111,8 +117,10 @@ class PreferenceLikelihood(NoiseMixin, Likelihood):
         diff = self._difference(function_samples, comparisons)
         log_p = self.log_likelihood(diff)
         if isinstance(self.link, Link):  # log g - log(1 - g): no symmetry assumed
-            return Bernoulli(logits=log_p - log1mexp(log_p))
-        return Bernoulli(logits=log_p - self.log_likelihood(-diff))
+            logits = log_p - log1mexp(log_p)
+        else:
+            logits = log_p - self.log_likelihood(-diff)
+        return Bernoulli(logits=logits[..., 0] if comparisons is None else logits)
 
     def marginal(
         self, function_dist: MultivariateNormal, comparisons: Tensor | None = None, *args: Any, **kwargs: Any
