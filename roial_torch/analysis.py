@@ -67,7 +67,7 @@ from torch import Tensor
 from roial_torch.checks import is_integer
 from roial_torch.likelihoods.ordinal import noiseless_labels
 from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters
-from roial_torch.models.fully_bayesian import FullyBayesianOrdinalPreferenceGP, load_hyperparameter_samples
+from roial_torch.models.fully_bayesian import load_hyperparameter_samples, members
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 from roial_torch.spaces import ActionSpace, BoxSpace, GridSpace, Parameter
 
@@ -181,12 +181,12 @@ def _unit_cube(user) -> BoxSpace:
 
 
 def _thresholds(model) -> Tensor | None:
-    """The model's ``r - 1`` thresholds, ``K x (r - 1)`` for a fully Bayesian model (one row per
-    member), or ``None`` without an ordinal likelihood."""
-    if isinstance(model, FullyBayesianOrdinalPreferenceGP):
-        return torch.stack([m.ordinal_likelihood.thresholds.detach() for m in model.models])
-    lik = getattr(model, "ordinal_likelihood", None)
-    return None if lik is None else lik.thresholds.detach()
+    """The model's ``r - 1`` thresholds, ``K x (r - 1)`` for a mixture of ``K > 1`` members (one
+    row per member), or ``None`` without an ordinal likelihood."""
+    if getattr(model, "ordinal_likelihood", None) is None:
+        return None
+    view = members(model)
+    return view.thresholds if view.is_mixture else view.thresholds[0]
 
 
 def _member_counts(num_members: int, num_samples: int) -> list[int]:
@@ -212,7 +212,7 @@ def _point_thresholds(thresholds: Tensor | None) -> Tensor | None:
 
 def _hyperparameter_samples(model) -> int:
     """How many hyperparameter samples an analysed model integrates (0: one fixed set)."""
-    return model.num_mcmc_samples if isinstance(model, FullyBayesianOrdinalPreferenceGP) else 0
+    return int(getattr(model, "num_mcmc_samples", 0))
 
 
 def _median(samples: Tensor) -> Tensor:
@@ -247,8 +247,8 @@ def with_hyperparameters(model, hyperparameters: str | int = "posterior", *, see
         raise ValueError(
             f"hyperparameters must be 'fixed', 'posterior' or an integer K >= 1, got {hyperparameters!r}."
         )
-    if hyperparameters == "fixed" or not isinstance(model, OrdinalPreferenceGP):
-        return model
+    if hyperparameters == "fixed" or not isinstance(model, OrdinalPreferenceGP) or model.batch_shape:
+        return model  # (a batch shape: the members of a fully Bayesian model, integrated already)
     K = DEFAULT_HYPERPARAMETER_SAMPLES if hyperparameters == "posterior" else int(hyperparameters)
     return load_hyperparameter_samples(model, sample_hyperparameters(model, K, generator=int(seed)))
 
@@ -282,9 +282,6 @@ def posterior_samples(
     S = int(num_samples)
     if isinstance(model, _Truth):  # no uncertainty: every sample is the truth
         return model.predict(X)[0].expand(S, -1).clone()
-    if isinstance(model, FullyBayesianOrdinalPreferenceGP):
-        counts = _member_counts(model.num_mcmc_samples, S)
-        return torch.cat([posterior_samples(m, X, c, generator=generator) for m, c in zip(model.models, counts)])
     if not hasattr(model, "laplace_state"):
         seed = int(torch.randint(0, 2**62, (1,), generator=generator)) if generator is not None else None
         with torch.no_grad(), torch.random.fork_rng():
@@ -302,20 +299,33 @@ def posterior_samples(
             "(subsample the actions)."
         )
     kw = dict(dtype=Xt.dtype, device=Xt.device)
+    view = members(model)
+    out = []
     with torch.no_grad():
         Z = torch.cat([Xt, Xn])
-        Kzz = model.covar_module(Z).to_dense()
-        nugget = model.utility_noise.reshape(()).to(**kw)
-        Kzz[N:, N:] += nugget * torch.eye(n, **kw)
-        Lz = torch.linalg.cholesky(Kzz + 1e-10 * Kzz.diagonal().mean() * torch.eye(N + n, **kw))
-        prior = torch.randn(S, N + n, generator=generator, **kw) @ Lz.T  # (f_0(X), f_0(X_n) + eps)
-        # f_n = f_hat + L C^-T z has covariance L H^-1 L^T = (K^-1 + W)^-1.
-        zn = torch.randn(S, n, generator=generator, **kw)
-        u = torch.linalg.solve_triangular(state.C.T, zn.T, upper=True)  # C^-T z
-        f_n = state.f.unsqueeze(0) + (state.L @ u).T
-        resid = (f_n - prior[:, N:]).T  # n x S
-        alpha = torch.cholesky_solve(resid, state.L)  # K^-1 resid
-        return prior[:, :N] + (model.covar_module(Xt, Xn).to_dense() @ alpha).T
+        Kzz_all = model.covar_module(Z).to_dense()  # [K] x (N + n) x (N + n)
+        Kxn_all = model.covar_module(Xt, Xn).to_dense()
+        nuggets = model.utility_noise.reshape(view.num).to(**kw)
+        f_all = state.f.reshape(view.num, n)
+        # member k's exact samples, S // K each (the first S mod K members one more), in order
+        for k, count in enumerate(_member_counts(view.num, S)):
+            if count == 0:
+                continue
+            Kzz = (Kzz_all[k] if Kzz_all.dim() == 3 else Kzz_all).clone()
+            Kzz[N:, N:] += nuggets[k] * torch.eye(n, **kw)
+            Lz = torch.linalg.cholesky(Kzz + 1e-10 * Kzz.diagonal().mean() * torch.eye(N + n, **kw))
+            prior = torch.randn(count, N + n, generator=generator, **kw) @ Lz.T  # (f_0(X), f_0(X_n) + eps)
+            # f_n = f_hat + L C^-T z has covariance L H^-1 L^T = (K^-1 + W)^-1.
+            zn = torch.randn(count, n, generator=generator, **kw)
+            C = state.C[k] if state.C.dim() == 3 else state.C
+            L = state.L[k] if state.L.dim() == 3 else state.L
+            u = torch.linalg.solve_triangular(C.T, zn.T, upper=True)  # C^-T z
+            f_n = f_all[k].unsqueeze(0) + (L @ u).T
+            resid = (f_n - prior[:, N:]).T  # n x S
+            alpha = torch.cholesky_solve(resid, L)  # K^-1 resid
+            Kxn = Kxn_all[k] if Kxn_all.dim() == 3 else Kxn_all
+            out.append(prior[:, :N] + (Kxn @ alpha).T)
+    return torch.cat(out)
 
 
 def _labels(f: Tensor, thresholds: Tensor | None) -> Tensor:

@@ -185,7 +185,9 @@ class HyperparameterPolicy:
     The loop (:class:`~roial_torch.loop.ROIAL`) keeps two models on the same answers:
 
     - the **query model**, which chooses the actions: the preset's fixed hyperparameters
-      (``queries="fixed"``) or the learned ones (``queries="learned"``);
+      (``queries="fixed"``) or the learned ones (``queries="learned"``: with ``mode="map"`` the
+      query model refitted in place, with ``mode="posterior"`` the prediction model itself, so
+      that the acquisitions choose the queries on the mixture);
     - the **prediction model**, which is what the user sees (``loop.model``, predicted labels
       and their probabilities, the region of interest shown, validation, analyses, plots,
       exports): the fixed model (``mode="fixed"``), the fixed model with a MAP fit of the
@@ -204,7 +206,7 @@ class HyperparameterPolicy:
     Args:
         mode: ``"fixed"``, ``"map"`` or ``"posterior"`` (:data:`HYPERPARAMETER_MODES`).
         queries: ``"fixed"`` (default) or ``"learned"`` (:data:`QUERY_MODES`); ``"learned"``
-            needs ``mode="map"`` (the acquisitions take one model).
+            needs a learning ``mode`` (``"map"`` or ``"posterior"``).
         learn: Names from :data:`~roial_torch.vocabulary.HYPERPARAMETERS` to learn (for
             ``"posterior"``, to sample); default :data:`DEFAULT_LEARNED`.
         every: Refresh after every ``every``-th training trial.
@@ -237,10 +239,10 @@ class HyperparameterPolicy:
             raise SettingError("hyperparameters mode", f"must be one of {list(HYPERPARAMETER_MODES)}, got {self.mode!r}")
         if self.queries not in QUERY_MODES:
             raise SettingError("hyperparameters queries", f"must be one of {list(QUERY_MODES)}, got {self.queries!r}")
-        if self.queries == "learned" and self.mode != "map":
+        if self.queries == "learned" and self.mode == "fixed":
             raise SettingError(
                 "hyperparameters queries",
-                f"'learned' queries need mode 'map' (the acquisitions take one model), got mode {self.mode!r}",
+                "'learned' queries need a learning mode ('map' or 'posterior'): mode 'fixed' learns nothing",
             )
         check_integer(self.every, "hyperparameters every", minimum=1)
         check_integer(self.start_after, "hyperparameters start_after", minimum=0)

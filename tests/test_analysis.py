@@ -161,6 +161,19 @@ def _members(model, **values):
     return load_hyperparameter_samples(model, {k: torch.as_tensor(v, dtype=D) for k, v in values.items()})
 
 
+def _singles(model, **values):
+    """The same members built alone, as single models (the independent reference)."""
+    from roial_torch.models.fully_bayesian import set_hyperparameters
+
+    K = len(next(iter(values.values())))
+    out = []
+    for k in range(K):
+        single = model._copy()
+        set_hyperparameters(single, {name: torch.as_tensor(v, dtype=D)[k] for name, v in values.items()})
+        out.append(single.eval())
+    return out
+
+
 def test_one_member_fully_bayesian_analyses_equal_the_single_models_exactly():
     model = _small_model()
     fb = _members(model, ordinal_noise=[[model.ordinal_likelihood.noise.item()]])
@@ -176,13 +189,14 @@ def test_one_member_fully_bayesian_analyses_equal_the_single_models_exactly():
 
 def test_fully_bayesian_samples_have_the_mixtures_mean_and_covariance():
     model = _small_model(1)
-    fb = _members(model, lengthscales=[[0.1, 0.3], [0.6, 0.2], [0.3, 1.5]], ordinal_noise=[[0.05], [0.1], [0.3]])
+    values = dict(lengthscales=[[0.1, 0.3], [0.6, 0.2], [0.3, 1.5]], ordinal_noise=[[0.05], [0.1], [0.3]])
+    fb = _members(model, **values)
     T = torch.rand(4, 2, generator=torch.Generator().manual_seed(5), dtype=D)
     S = 30_000
     f = posterior_samples(fb, T, S, generator=torch.Generator().manual_seed(2))
     with torch.no_grad():
         means, variances = [], []
-        for m in fb.models:
+        for m in _singles(model, **values):
             p = m.posterior(T.unsqueeze(0)).distribution
             means.append(p.mean[0])
             variances.append(p.covariance_matrix[0])
@@ -202,6 +216,7 @@ def test_fully_bayesian_samples_have_the_mixtures_mean_and_covariance():
 def test_each_sample_is_labelled_with_its_own_members_thresholds():
     model = _small_model(2)
     fb = _members(model, threshold_gaps=[[0.01, 0.01, 0.01], [0.3, 0.6, 0.9]])
+    singles = _singles(model, threshold_gaps=[[0.01, 0.01, 0.01], [0.3, 0.6, 0.9]])
     space = unit_grid(2, 5)
     S, P = 6, 2
     imp = permutation_importance(fb, space, num_samples=S, num_permutations=P, seed=4)
@@ -219,8 +234,8 @@ def test_each_sample_is_labelled_with_its_own_members_thresholds():
     f = posterior_samples(fb, space.normalize(torch.cat(blocks)).to(D), S, generator=g)
     expected, wrong = [], []
     for s in range(S):
-        for b, out in ((fb.models[s // 3].ordinal_likelihood.thresholds, expected),
-                       (fb.models[0].ordinal_likelihood.thresholds, wrong)):
+        for b, out in ((singles[s // 3].ordinal_likelihood.thresholds, expected),
+                       (singles[0].ordinal_likelihood.thresholds, wrong)):
             y = noiseless_labels(f[s], b)
             rest = y[N:].reshape(2, P, N)
             out.append((rest - y[:N]).abs().double().mean((-1, -2)))
@@ -229,7 +244,7 @@ def test_each_sample_is_labelled_with_its_own_members_thresholds():
     # the point value: the mixture's mean under the members' mean thresholds
     with torch.no_grad():
         mean = fb.predict(space.normalize(torch.cat(blocks)).to(D))[0]
-    b = torch.stack([m.ordinal_likelihood.thresholds for m in fb.models]).mean(0)
+    b = torch.stack([m.ordinal_likelihood.thresholds for m in singles]).mean(0)
     y = noiseless_labels(mean, b)
     of_mean = (y[N:].reshape(2, P, N) - y[:N]).abs().double().mean((-1, -2))
     torch.testing.assert_close(imp.of_posterior_mean, of_mean)

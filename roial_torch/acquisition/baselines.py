@@ -9,6 +9,7 @@ from torch import Tensor
 
 from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction, roi_batch_mode
 from roial_torch.checks import is_integer
+from roial_torch.models.fully_bayesian import predictive_moments
 
 _M32 = 0xFFFFFFFF
 
@@ -32,10 +33,7 @@ class ROIUncertaintySampling(ROIAcquisitionFunction):
     def forward(self, X: Tensor) -> Tensor:
         r"""Posterior variance at ``batch_shape x 1 x d`` candidates, shape ``batch_shape`` (of a
         fully Bayesian model: the mixture's, by the law of total variance)."""
-        posterior = self.model.posterior(X)
-        if getattr(self.model, "_is_fully_bayesian", False):
-            return posterior.mixture_variance[..., 0, 0]
-        return posterior.variance[..., 0, 0]
+        return predictive_moments(self.model, X)[1][..., 0]
 
 
 def _mul32(h: Tensor, c: int) -> Tensor:

@@ -14,7 +14,9 @@ from roial_torch.acquisition.information import (
     ordinal_information,
     ordinal_preference_information,
 )
+from roial_torch.acquisition.mixture import mixture_feedback_information
 from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction, RegionOfInterest, roi_batch_mode
+from roial_torch.models.fully_bayesian import members, mixture_moments
 from roial_torch.vocabulary import FEEDBACK_KINDS, LINKS, check_feedback
 
 
@@ -69,10 +71,11 @@ class ROIInformationGain(ROIAcquisitionFunction):
     ) -> None:
         super().__init__(model)
         self.feedback = check_feedback(feedback)
-        members = list(model.models) if getattr(model, "_is_fully_bayesian", False) else [model]
-        self._mixture = len(members) > 1 or members[0] is not model
-        for which, member in ((w, m) for m in members for w in ("ordinal_likelihood", "preference_likelihood")):
-            link = getattr(getattr(member, which, None), "link", None)
+        # a fully Bayesian model of K > 1 members: their joint posteriors, combined as a mixture
+        self._members = members(model)
+        self._mixture = self._members.is_mixture
+        for which in ("ordinal_likelihood", "preference_likelihood"):
+            link = getattr(getattr(model, which, None), "link", None)
             if link not in LINKS:
                 raise ValueError(
                     f"ROIInformationGain's closed-form numerics support the links {LINKS}; the model's {which} "
@@ -116,16 +119,18 @@ class ROIInformationGain(ROIAcquisitionFunction):
             ``(mean, covariance)`` of shapes ``batch_shape x k`` and ``batch_shape x k x k``,
             with ``k = 2`` when the preference term is active and ``k = 1`` otherwise.
         """
-        if self._mixture:
-            parts = [self._joint(m, X) for m in self.model.models]
-            return torch.stack([p[0] for p in parts]), torch.stack([p[1] for p in parts])
-        return self._joint(self.model, X)
-
-    def _joint(self, model: Model, X: Tensor) -> tuple[Tensor, Tensor]:
+        model = self.model
+        if hasattr(model, "predict_with_reference") and X.shape[-2] == 1:
+            # one pass over the candidates instead of a q = 2 posterior per candidate; the
+            # members' (K x ...), combined by information() for a mixture
+            view = self._members
+            if "preference" in self.active_feedback:
+                mean, cov = view.predict_with_reference(X[..., 0, :], self.previous_X.to(X))
+            else:
+                m, v = view.predict(X[..., 0, :])
+                mean, cov = m.unsqueeze(-1), v.unsqueeze(-1).unsqueeze(-1)
+            return (mean, cov) if self._mixture else (mean[0], cov[0])
         if "preference" in self.active_feedback:
-            if hasattr(model, "predict_with_reference") and X.shape[-2] == 1:
-                # one pass over the candidates instead of a q = 2 posterior per candidate
-                return model.predict_with_reference(X[..., 0, :], self.previous_X.to(X))
             prev = self.previous_X.to(X).expand(*X.shape[:-2], 1, X.shape[-1])
             X = torch.cat([X, prev], dim=-2)
         posterior = model.posterior(X)
@@ -136,31 +141,28 @@ class ROIInformationGain(ROIAcquisitionFunction):
         fully Bayesian model, ``K x ... x k`` and ``K x ... x k x k``: the members', combined by
         :func:`~roial_torch.acquisition.mixture.mixture_feedback_information`)."""
         if self._mixture:
-            from roial_torch.acquisition.mixture import mixture_feedback_information
-
             if mean.shape[-1] == 1:  # the ordinal term alone: the second coordinate is not used
                 mean = torch.cat([mean, torch.zeros_like(mean)], -1)
                 v = covariance[..., 0, 0]
                 covariance = torch.diag_embed(torch.stack([v, torch.ones_like(v)], -1))
-            return mixture_feedback_information(mean, covariance, list(self.model.models), feedback=self.active_feedback)
-        ordinal = self.model.ordinal_likelihood
+            return mixture_feedback_information(mean, covariance, self._members, feedback=self.active_feedback)
+        view = self._members
         if "preference" not in self.active_feedback:
             return ordinal_information(
                 mean[..., 0],
                 covariance[..., 0, 0],
-                ordinal.thresholds,
-                ordinal.noise.reshape(()),
-                link=ordinal.link,
+                view.thresholds[0],
+                view.ordinal_noise[0],
+                link=view.ordinal_link,
             )
-        preference = self.model.preference_likelihood
         return ordinal_preference_information(
             mean,
             covariance,
-            ordinal.thresholds,
-            ordinal.noise.reshape(()),
-            preference.noise.reshape(()),
-            ordinal_link=ordinal.link,
-            preference_link=preference.link,
+            view.thresholds[0],
+            view.ordinal_noise[0],
+            view.preference_noise[0],
+            ordinal_link=view.ordinal_link,
+            preference_link=view.preference_link,
             feedback=self.active_feedback,
         )
 
@@ -219,23 +221,21 @@ class ROIInformationGain(ROIAcquisitionFunction):
             else:
                 m, v = mean[..., 0], cov[..., 0, 0]
                 if self._mixture:  # the mixture's mean and variance
-                    from roial_torch.models.fully_bayesian import mixture_moments
-
                     m, v = mixture_moments(m, v)
                 inside = (roi.margin(self.model, m, v) > 0).nonzero().flatten()
             if inside.numel() == 0:
                 return None, -math.inf, 0
             mean, cov = (mean[:, inside], cov[:, inside]) if self._mixture else (mean[inside], cov[inside])
             if self.active_feedback == ("ordinal", "preference") and not self._mixture:
-                ordinal, preference = self.model.ordinal_likelihood, self.model.preference_likelihood
+                view = self._members
                 best, value = argmax_ordinal_preference_information(
                     mean,
                     cov,
-                    ordinal.thresholds,
-                    ordinal.noise.reshape(()),
-                    preference.noise.reshape(()),
-                    ordinal_link=ordinal.link,
-                    preference_link=preference.link,
+                    view.thresholds[0],
+                    view.ordinal_noise[0],
+                    view.preference_noise[0],
+                    ordinal_link=view.ordinal_link,
+                    preference_link=view.preference_link,
                     incumbent=incumbent,
                 )
             else:

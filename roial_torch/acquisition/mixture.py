@@ -24,6 +24,7 @@ functions per component (below 5e-4 nats against Monte Carlo, their docstrings).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -36,6 +37,19 @@ from roial_torch.acquisition.information import (
 from roial_torch.likelihoods.links import expected_cdf, validate_link
 
 __all__ = ["mixture_feedback_information", "mixture_ordinal_information", "ordinal_label_probabilities"]
+
+
+def _member_rows(members: Any) -> list[tuple[Tensor, Tensor, Tensor, tuple[Any, Any]]]:
+    """Each member's ``(thresholds, c_o, c_p, (ordinal link, preference link))``."""
+    if hasattr(members, "thresholds") and hasattr(members, "num"):  # a Members view
+        links = (members.ordinal_link, members.preference_link)
+        return [(members.thresholds[k], members.ordinal_noise[k], members.preference_noise[k], links)
+                for k in range(members.num)]
+    return [
+        (m.ordinal_likelihood.thresholds.detach(), m.ordinal_likelihood.noise.detach().reshape(()),
+         m.preference_likelihood.noise.detach().reshape(()), (m.ordinal_likelihood.link, m.preference_likelihood.link))
+        for m in members
+    ]
 
 
 def _entropy(p: Tensor) -> Tensor:
@@ -84,10 +98,9 @@ def mixture_ordinal_information(
         ``...``: :math:`H[\bar P(y)] - \tfrac1K \sum_k E_k H[P_k(y \mid f)]`, ``>= 0``.
 
     Example:
-        >>> means, variances = fb.predict_members(X)  # a FullyBayesianOrdinalPreferenceGP
-        >>> b = torch.stack([m.ordinal_likelihood.thresholds.detach() for m in fb.models])
-        >>> c = torch.stack([m.ordinal_likelihood.noise.detach().reshape(()) for m in fb.models])
-        >>> info = mixture_ordinal_information(means, variances, b, c)
+        >>> view = members(fb)  # a FullyBayesianOrdinalPreferenceGP's K members
+        >>> means, variances = view.predict(X)
+        >>> info = mixture_ordinal_information(means, variances, view.thresholds, view.ordinal_noise)
     """
     validate_link(link)
     K = mean.shape[0]
@@ -110,7 +123,7 @@ def mixture_ordinal_information(
 
 
 def mixture_feedback_information(
-    means: Tensor, covariances: Tensor, members: Sequence, *, feedback: Sequence[str] = ("ordinal", "preference")
+    means: Tensor, covariances: Tensor, members: Any, *, feedback: Sequence[str] = ("ordinal", "preference")
 ) -> Tensor:
     r"""A query's information under an equal-weight mixture of models, in nats (module docstring).
 
@@ -127,19 +140,20 @@ def mixture_feedback_information(
     Args:
         means: ``K x ... x 2`` members' means of :math:`(f(x), f(x_p))`.
         covariances: ``K x ... x 2 x 2``.
-        members: ``K`` objects with ``ordinal_likelihood`` and ``preference_likelihood`` (the
-            members of a :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP`).
+        members: The members' likelihood parameters: a
+            :class:`~roial_torch.models.fully_bayesian.Members` view (``members(fb)`` of a
+            :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP`), or ``K`` objects with
+            ``ordinal_likelihood`` and ``preference_likelihood``.
         feedback: The outcomes, as :func:`~roial_torch.acquisition.information.ordinal_preference_information`.
 
     Returns:
         ``...`` values, ``>= 0``.
     """
+    rows = _member_rows(members)
     infos, probs = [], []
-    for k, m in enumerate(members):
-        o, p = m.ordinal_likelihood, m.preference_likelihood
-        kw = dict(ordinal_link=o.link, preference_link=p.link, feedback=feedback)
-        args = (means[k], covariances[k], o.thresholds.detach(), o.noise.detach().reshape(()),
-                p.noise.detach().reshape(()))
+    for k, (b, c_o, c_p, links) in enumerate(rows):
+        kw = dict(ordinal_link=links[0], preference_link=links[1], feedback=feedback)
+        args = (means[k], covariances[k], b, c_o, c_p)
         infos.append(ordinal_preference_information(*args, **kw))
         probs.append(feedback_probabilities(*args, **kw))
     probs = torch.stack(probs)

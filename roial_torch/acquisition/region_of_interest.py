@@ -46,6 +46,7 @@ from torch import Tensor
 
 from roial_torch.checks import as_number
 from roial_torch.likelihoods.links import logsigmoid
+from roial_torch.models.fully_bayesian import members
 
 __all__ = [
     "ROI_CHUNK_SIZE",
@@ -92,7 +93,7 @@ def check_roi_lambda(roi_lambda, name: str = "roi_lambda") -> float:
 def _boundary(model: Model, threshold: float | None) -> Tensor:
     r"""``threshold`` (a finite float) or the model's first threshold :math:`b_1`, as a 0-dim
     tensor in the model's dtype and device."""
-    ref = model.first_threshold if getattr(model, "_is_fully_bayesian", False) else model.ordinal_likelihood.thresholds[0]
+    ref = members(model).first_threshold  # a mixture's members share b_1 (the gauge)
     if threshold is None:
         return ref
     return torch.tensor(threshold, dtype=ref.dtype, device=ref.device)
@@ -275,11 +276,9 @@ class RegionOfInterest:
         r"""The soft penalty :math:`\log \sigma_{\mathrm{logistic}}(m / \tau)` of margins ``m``
         (:math:`\tau` = ``temperature`` or the model's :math:`c_o`, read now); at most 0."""
         tau = self.temperature
-        if tau is None:
-            if getattr(model, "_is_fully_bayesian", False):  # the members' mean c_o
-                tau = torch.stack([m.ordinal_likelihood.noise.reshape(()) for m in model.models]).mean()
-            else:
-                tau = model.ordinal_likelihood.noise.reshape(())
+        if tau is None:  # the members' mean c_o (the model's own for one model)
+            view = members(model)
+            tau = view.model.ordinal_likelihood.noise.reshape(view.num).mean()
         return logsigmoid(margin / tau)
 
 

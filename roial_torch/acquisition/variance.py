@@ -27,6 +27,11 @@ without a previous action).
   :math:`\mu_r' - b_j` differ in sign, a bivariate normal orthant with correlation
   :math:`\sqrt{\Delta} / \sigma_r`: :math:`\Phi(a) + \Phi(c) - 2\Phi_2(a, c; \rho)` with
   :math:`a = -(\mu_r - b_j)/\sqrt{\Delta}`, :math:`c = -(\mu_r - b_j)/\sigma_r`.
+
+**A fully Bayesian model.** Both rules are expectations over the look-ahead, so under a
+mixture of ``K`` members (:func:`~roial_torch.models.fully_bayesian.members`) they are the
+members' values averaged, each member's look-ahead on the mixture's reference actions (the
+region is the mixture's): one computation with the members first, ``K = 1`` for one model.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ from botorch.utils.probability.utils import ndtr
 from torch import Tensor
 
 from roial_torch.acquisition.region_of_interest import ROIAcquisitionFunction, RegionOfInterest, roi_batch_mode
+from roial_torch.models.fully_bayesian import members
 from roial_torch.vocabulary import FEEDBACK_KINDS, check_feedback
 
 __all__ = [
@@ -73,27 +79,31 @@ def expected_ordinal_information(mean: Tensor, variance: Tensor, thresholds: Ten
     exactly :math:`\sum_{\text{edges}} \sigma'(\cdot)/c_o^2`; averaging over ``y`` the edges become
     every threshold). Shapes broadcast; returns ``mean``'s shape.
     """
-    c = noise.reshape(())
-    z = (thresholds - mean.unsqueeze(-1)) / c
+    c = _noise(noise)
+    z = (thresholds - mean.unsqueeze(-1)) / c.unsqueeze(-1)
     return _smoothed_density(z, (variance / c**2).unsqueeze(-1), link).sum(-1) / c**2
 
 
 def expected_preference_information(mean: Tensor, variance: Tensor, noise: Tensor, link: str) -> Tensor:
     r"""Posterior-expected Fisher information of one preference about :math:`\Delta = f(x) - f(x_p)`,
     :math:`E[g'(\Delta / c_p)] / c_p^2` for :math:`\Delta \sim N(\text{mean}, \text{variance})`."""
-    c = noise.reshape(())
+    c = _noise(noise)
     return _smoothed_density(mean / c, variance / c**2, link) / c**2
+
+
+def _noise(noise: Tensor) -> Tensor:
+    """One noise (a 0-dim tensor), or members' noises shaped to broadcast with ``K x ...`` means."""
+    c = torch.as_tensor(noise)
+    return c.reshape(()) if c.numel() == 1 else c
 
 
 def posterior_cross_covariance(model: Model, X: Tensor, R: Tensor) -> Tensor:
     r"""``N x m`` posterior covariances :math:`\mathrm{Cov}(f(x_i), f(r_k))` of a Laplace model
-    (:math:`k(X, R) - k(X, X_n) M k(X_n, R)`, the model's :math:`M = (K + W^{-1})^{-1}`)."""
-    X = model.transform_inputs(X)
-    R = model.transform_inputs(R)
-    kern = model.covar_module
-    Xn = model.transformed_datapoints
-    M = model.laplace_state().M
-    return kern(X, R).to_dense() - kern(Xn, X).to_dense().T @ (M @ kern(Xn, R).to_dense())
+    (:math:`k(X, R) - k(X, X_n) M k(X_n, R)`, the model's :math:`M = (K + W^{-1})^{-1}`); of a
+    fully Bayesian model, the members' (``K x N x m``, :meth:`~roial_torch.models.fully_bayesian.Members.cross_covariance`)."""
+    view = members(model)
+    cov = view.cross_covariance(X, R)
+    return cov if view.is_mixture else cov[0]
 
 
 class _LookAhead(ROIAcquisitionFunction):
@@ -111,7 +121,7 @@ class _LookAhead(ROIAcquisitionFunction):
     ) -> None:
         super().__init__(model)
         self.feedback = check_feedback(feedback)
-        self.members = None
+        self._members = members(model)
         R = torch.as_tensor(reference_points).to(model.datapoints)
         if R.dim() != 2 or R.shape[0] < 1 or R.shape[-1] != model.datapoints.shape[-1]:
             raise ValueError(f"reference_points must be m x d, got shape {tuple(R.shape)}.")
@@ -124,17 +134,10 @@ class _LookAhead(ROIAcquisitionFunction):
         self.roi = roi
         if num_reference is not None:
             R = R[: int(num_reference)]
-        if getattr(model, "_is_fully_bayesian", False):
-            # a mixture: each member's look-ahead on the mixture's reference actions, averaged
-            # (the expected value over the hyperparameters, as BoTorch's ensemble acquisitions)
-            self.members = torch.nn.ModuleList(
-                type(self)(m, R, previous_X, feedback=self.feedback) for m in model.models
-            )
-            self.register_buffer("reference_points", R)
-            return
+        view = self._members
         self.register_buffer("reference_points", R)
         with torch.no_grad():
-            mean_r, var_r = model.predict(R)
+            mean_r, var_r = view.predict(R)  # K x m: each member's, on the mixture's reference actions
         self.register_buffer("reference_mean", mean_r)
         self.register_buffer("reference_variance", var_r.clamp_min(1e-12))
         if previous_X is not None:
@@ -143,32 +146,34 @@ class _LookAhead(ROIAcquisitionFunction):
         prev_cov = None
         if previous_X is not None and "preference" in self.feedback:
             with torch.no_grad():
-                prev_cov = posterior_cross_covariance(model, previous_X, R)[0]
+                prev_cov = view.cross_covariance(previous_X, R)[:, 0]  # K x m
         self.register_buffer("previous_cross_covariance", prev_cov)
 
     def variance_reduction(self, X: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """``(Delta, mean, variance)``: ``batch x m`` reductions at the reference actions and the
-        posterior mean and variance of ``f(x)`` (``batch``), for ``batch x d`` candidates."""
-        model = self.model
-        ordinal, preference = model.ordinal_likelihood, model.preference_likelihood
+        """``(Delta, mean, variance)``: ``K x batch x m`` members' reductions at the reference
+        actions and their posterior means and variances of ``f(x)`` (``K x batch``), for
+        ``batch x d`` candidates (``K = 1`` for one model)."""
+        view = self._members
+        b = view.thresholds.unsqueeze(-2)  # K x 1 x (r-1)
+        c_o, c_p = view.ordinal_noise.unsqueeze(-1), view.preference_noise.unsqueeze(-1)  # K x 1
         flat = X.reshape(-1, X.shape[-1])
-        C = posterior_cross_covariance(model, flat, self.reference_points)  # B x m
+        C = view.cross_covariance(flat, self.reference_points)  # K x B x m
         use_pref = self.previous_cross_covariance is not None
         if use_pref:
-            mean2, cov2 = model.predict_with_reference(flat, self.previous_X)
+            mean2, cov2 = view.predict_with_reference(flat, self.previous_X)  # K x B x 2
             mean, var = mean2[..., 0], cov2[..., 0, 0]
         else:
-            mean, var = model.predict(flat)
+            mean, var = view.predict(flat)
         var = var.clamp_min(1e-12)
         info_o = expected_ordinal_information(
-            mean, var, ordinal.thresholds, ordinal.noise, ordinal.link
+            mean, var, b, c_o, view.ordinal_link
         ) if "ordinal" in self.feedback else torch.zeros_like(mean)
         if not use_pref:
             delta = C**2 * (info_o / (1 + info_o * var)).unsqueeze(-1)
         else:
             d_mean = mean2[..., 0] - mean2[..., 1]
             d_var = (cov2[..., 0, 0] + cov2[..., 1, 1] - 2 * cov2[..., 0, 1]).clamp_min(1e-12)
-            info_p = expected_preference_information(d_mean, d_var, preference.noise, preference.link)
+            info_p = expected_preference_information(d_mean, d_var, c_p, view.preference_link)
             # Information form: the pseudo-observations' precision matrix in (f(x), f(x_p)) is
             # J = A^T diag(info_o, info_p) A; the reduction is c^T (Sigma^-1 + J)^-1 Sigma^-1 ... computed
             # stably as c^T J (I + Sigma J)^-1 c with c = (Cov(f(x), r), Cov(f(x_p), r)).
@@ -186,10 +191,11 @@ class _LookAhead(ROIAcquisitionFunction):
             H00 = (J00 * G11 - J01 * G10) / det
             H01 = (-J00 * G01 + J01 * G00) / det
             H11 = (-J01 * G01 + J11 * G00) / det
-            c0, c1 = C, self.previous_cross_covariance.unsqueeze(0)
+            c0, c1 = C, self.previous_cross_covariance.unsqueeze(-2)
             delta = H00.unsqueeze(-1) * c0**2 + 2 * H01.unsqueeze(-1) * c0 * c1 + H11.unsqueeze(-1) * c1**2
-        delta = torch.minimum(delta.clamp_min(0.0), self.reference_variance)
-        return delta.reshape(*X.shape[:-1], -1), mean.reshape(X.shape[:-1]), var.reshape(X.shape[:-1])
+        delta = torch.minimum(delta.clamp_min(0.0), self.reference_variance.unsqueeze(-2))
+        K = view.num
+        return delta.reshape(K, *X.shape[:-1], -1), mean.reshape(K, *X.shape[:-1]), var.reshape(K, *X.shape[:-1])
 
 
 class ROIIntegratedVarianceReduction(_LookAhead):
@@ -217,10 +223,8 @@ class ROIIntegratedVarianceReduction(_LookAhead):
 
     @roi_batch_mode
     def forward(self, X: Tensor) -> Tensor:
-        if self.members is not None:
-            return torch.stack([m(X) for m in self.members]).mean(0)
         delta, _, _ = self.variance_reduction(X[..., 0, :])
-        return delta.mean(-1)
+        return delta.mean(-1).mean(0)  # over the reference actions, then the members
 
 
 class ROIExpectedLabelErrorReduction(_LookAhead):
@@ -229,21 +233,23 @@ class ROIExpectedLabelErrorReduction(_LookAhead):
 
 
     def _current_error(self) -> Tensor:
-        b = self.model.ordinal_likelihood.thresholds
+        """``K x m``: each member's expected label error at the reference actions now."""
+        b = self._members.thresholds.unsqueeze(-2)  # K x 1 x (r-1)
         z = (self.reference_mean.unsqueeze(-1) - b).abs() / self.reference_variance.sqrt().unsqueeze(-1)
         return ndtr(-z).sum(-1)
 
     @roi_batch_mode
     def forward(self, X: Tensor) -> Tensor:
-        if self.members is not None:
-            return torch.stack([m(X) for m in self.members]).mean(0)
-        delta, _, _ = self.variance_reduction(X[..., 0, :])
-        b = self.model.ordinal_likelihood.thresholds
-        m = self.reference_mean.unsqueeze(-1) - b  # m x (r-1)
-        sd = self.reference_variance.sqrt().unsqueeze(-1)
-        dsd = delta.clamp_min(1e-30).sqrt().unsqueeze(-1)  # batch x m x 1
+        delta, _, _ = self.variance_reduction(X[..., 0, :])  # K x batch x m
+        K = delta.shape[0]
+        batch = (1,) * (delta.dim() - 2)
+        b = self._members.thresholds.reshape(K, *batch, 1, -1)  # K x 1.. x 1 x (r-1)
+        m = self.reference_mean.reshape(K, *batch, -1).unsqueeze(-1) - b  # K x 1.. x m x (r-1)
+        sd = self.reference_variance.reshape(K, *batch, -1).sqrt().unsqueeze(-1)
+        dsd = delta.clamp_min(1e-30).sqrt().unsqueeze(-1)  # K x batch x m x 1
         rho = (dsd / sd).clamp(max=1.0 - 1e-9)
         a = -m / dsd
         c = (-m / sd).expand_as(a)
         after = ndtr(a) + ndtr(c) - 2 * bvnu(rho.expand_as(a), -a, -c)
-        return (self._current_error() - after.sum(-1)).mean(-1)
+        current = self._current_error().reshape(K, *batch, -1)
+        return (current - after.sum(-1)).mean(-1).mean(0)  # over the reference actions, then the members

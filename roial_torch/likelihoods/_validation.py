@@ -98,5 +98,11 @@ class NoiseMixin:
 
     def _set_noise(self, value) -> None:
         if not torch.is_tensor(value) or not value.requires_grad:
-            value = as_positive_scalar(value, "noise").to(self.raw_noise).reshape(1)
+            t = torch.as_tensor(value)
+            if t.numel() > 1 and t.numel() == self.raw_noise.numel():  # members' noises (a batch shape)
+                if not bool((torch.isfinite(t) & (t > 0)).all()):
+                    raise ValueError(f"noise must be finite positive numbers, got {t.tolist()}.")
+                value = t.to(self.raw_noise).reshape(self.raw_noise.shape)
+            else:
+                value = as_positive_scalar(value, "noise").to(self.raw_noise).reshape(1)
         self.initialize(raw_noise=self.raw_noise_constraint.inverse_transform(value))

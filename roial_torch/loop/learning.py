@@ -15,7 +15,13 @@ starts from the preset's values, and a posterior's draws use a generator seeded 
 replayed or resumed study reproduces it, whenever it is computed, and a refresh superseded
 before anyone asked for it (a later one is due) is never computed. With ``queries="learned"``
 the query model is refitted in place, warm-started from its previous fit, in trial order (a
-:class:`~roial_torch.presets.RefitPolicy`'s semantics).
+:class:`~roial_torch.presets.RefitPolicy`'s semantics) under ``mode="map"``; under
+``mode="posterior"`` the queries take the prediction model itself (:attr:`HyperparameterLearner.mixture_queries`:
+the acquisitions choose on the mixture), computed as for fixed queries.
+
+Between refreshes the prediction model follows new answers by
+:meth:`~roial_torch.models.OrdinalPreferenceGP.condition_on_feedback` of the last one
+(warm-started, every member of a mixture from its own MAP), not rebuilt from the query model.
 
 A failed refresh (``ModelFittingError``, or a linear-algebra failure of the posterior) is
 recorded in :attr:`HyperparameterLearner.refreshes`, warned about, and the previous values
@@ -57,6 +63,25 @@ def _with_raw_values(model: Any, raw: dict[str, torch.Tensor]) -> Any:
     return copy.eval()
 
 
+def _extended(model: Any, old: Any, new: Any) -> Any:
+    """``model`` (made for the query model ``old``) conditioned on what ``new`` has beyond ``old``'s
+    answers, or ``None`` when ``new`` does not extend them (then the model is rebuilt)."""
+    n0, n_o, m = old.num_datapoints, old.ordinal_indices.numel(), old.comparisons.shape[0]
+    extends = (
+        new.num_datapoints >= n0 and new.ordinal_indices.numel() >= n_o and new.comparisons.shape[0] >= m
+        and torch.equal(new.datapoints[:n0], old.datapoints)
+        and torch.equal(new.ordinal_indices[:n_o], old.ordinal_indices)
+        and torch.equal(new.ordinal_labels[:n_o], old.ordinal_labels)
+        and torch.equal(new.comparisons[:m], old.comparisons)
+    )
+    if not extends:
+        return None
+    return model.condition_on_feedback(
+        new.datapoints[n0:] if new.num_datapoints > n0 else None,
+        new.ordinal_indices[n_o:], new.ordinal_labels[n_o:], new.comparisons[m:],
+    ).eval()
+
+
 class HyperparameterLearner:
     """The learned hyperparameters of one loop, refreshed as its policy says.
 
@@ -93,10 +118,15 @@ class HyperparameterLearner:
         """Whether a refresh is due and not yet computed."""
         return self._due is not None
 
+    @property
+    def mixture_queries(self) -> bool:
+        """Whether the queries take the prediction model (``queries="learned"``, ``mode="posterior"``)."""
+        return self.policy.queries == "learned" and self.policy.mode == "posterior"
+
     def refresh_query_model(self, model: Any) -> bool:
-        """With ``queries="learned"``: run a due refresh on the query model in place (trial
-        order, warm-started). Returns whether one ran."""
-        if self.policy.queries != "learned" or self._due is None:
+        """With ``queries="learned"`` and ``mode="map"``: run a due refresh on the query model in
+        place (trial order, warm-started). Returns whether one ran."""
+        if self.policy.queries != "learned" or self.policy.mode != "map" or self._due is None:
             return False
         n, _, index = self._due
         self._due = None
@@ -107,8 +137,9 @@ class HyperparameterLearner:
     # ------------------------------------------------------------------ the prediction model
     def prediction_model(self, query_model: Any) -> Any:
         """The model the user sees for the current answers (the query model when nothing is
-        learned yet, or when the queries use the learned values)."""
-        if query_model is None or not self.policy.learns or self.policy.queries == "learned":
+        learned yet, or when the queries are refitted in place)."""
+        learned_in_place = self.policy.queries == "learned" and self.policy.mode == "map"
+        if query_model is None or not self.policy.learns or learned_in_place:
             return query_model
         if self._due is not None:
             n, snapshot, index = self._due
@@ -122,13 +153,15 @@ class HyperparameterLearner:
             return query_model
         if self._cache is not None and self._cache[0] is query_model:
             return self._cache[1]
-        _, fit = self._fit
-        if self.policy.mode == "map":
-            model = _with_raw_values(query_model, fit)
-        else:
-            from roial_torch.models.fully_bayesian import load_hyperparameter_samples
+        model = None if self._cache is None else _extended(self._cache[1], self._cache[0], query_model)
+        if model is None:
+            _, fit = self._fit
+            if self.policy.mode == "map":
+                model = _with_raw_values(query_model, fit)
+            else:
+                from roial_torch.models.fully_bayesian import load_hyperparameter_samples
 
-            model = load_hyperparameter_samples(query_model, fit)
+                model = load_hyperparameter_samples(query_model, fit)
         self._cache = (query_model, model)
         return model
 

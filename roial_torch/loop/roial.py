@@ -66,6 +66,7 @@ from roial_torch.loop.refit import RefitPolicy
 from roial_torch.loop.refit import refit as run_refit
 from roial_torch.loop.strategy import GenerationContext, GenerationStrategy, ValidationStep, roial_strategy
 from roial_torch.loop.validation import ValidationReport, predict_labels, validation_report
+from roial_torch.models.fully_bayesian import members
 from roial_torch.presets import Preset, get_preset
 from roial_torch.spaces import ActionSpace
 from roial_torch.vocabulary import (
@@ -231,22 +232,30 @@ class ROIAL:
         learned hyperparameters: an :class:`~roial_torch.models.OrdinalPreferenceGP` (``"fixed"``,
         ``"map"``) or a :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP`
         (``"posterior"``). Computes a due refresh first."""
-        return self._learner.prediction_model(self.query_model)
+        self._refresh_queries()
+        return self._learner.prediction_model(self._model)
 
     @property
     def query_model(self):
-        """The :class:`~roial_torch.models.OrdinalPreferenceGP` that chooses the actions (the
-        preset's hyperparameters unless the policy's queries are learned)."""
+        """The model that chooses the actions: the :class:`~roial_torch.models.OrdinalPreferenceGP`
+        with the preset's hyperparameters unless the policy's queries are learned (refitted in
+        place with ``mode="map"``; with ``mode="posterior"``, the mixture the user sees)."""
+        self._refresh_queries()
+        if self._learner.mixture_queries:
+            return self._learner.prediction_model(self._model)
+        return self._model
+
+    def _refresh_queries(self) -> None:
+        """Run a due in-place refit of the queries' model (``queries="learned"``, ``mode="map"``)."""
         if self._learner.refresh_query_model(self._model):
             self._cache.clear()
-        return self._model
 
     @property
     def refits(self) -> list[dict[str, Any]]:
         """The refits of the query model (a :class:`~roial_torch.presets.RefitPolicy`'s, and
         :meth:`refit`'s): ``after_trial`` (index of the last trial used) and ``values`` or
         ``failed``. Computes a due one first."""
-        _ = self.query_model
+        self._refresh_queries()
         entries = [
             {"after_trial": e["trial_index"], **{k: e[k] for k in ("values", "failed") if k in e}}
             for e in self._learner.refreshes if self.policy.queries == "learned"
@@ -306,9 +315,7 @@ class ROIAL:
         model = self.model
         if model is None:
             return self._setup.ordinal_likelihood.thresholds.detach().clone()
-        if getattr(model, "_is_fully_bayesian", False):
-            return model.thresholds.mean(0)
-        return model.ordinal_likelihood.thresholds.detach().clone()
+        return members(model).thresholds.mean(0)
 
     @property
     def sampled_actions(self) -> Tensor:
@@ -428,7 +435,7 @@ class ROIAL:
             pred = None if model is None else int(predict_labels(model, u.unsqueeze(0))[0])
             return history.commit(Trial(n, phase, x, label, pref, name, predicted_label=pred))
         update = history.update_for(u, idx, label, pref)
-        self.query_model  # a due refit of the queries' model uses the trials before this one
+        self._refresh_queries()  # a due refit of the queries' model uses the trials before this one
         self._model = self._setup.apply(self._model, update)
         trial = history.commit(Trial(n, phase, x, label, pref, name, datapoint=update.datapoint), update, idx)
         self._cache.clear()
@@ -438,7 +445,8 @@ class ROIAL:
     def refit(self) -> dict[str, Any]:
         """Refit the query model's hyperparameters now (the refit policy's choices, if there
         is one; else every learnable hyperparameter); returns its :attr:`refits` entry."""
-        model = self.query_model
+        self._refresh_queries()
+        model = self._model  # the single model (under mixture queries, the one the samples are drawn from)
         if model is None:
             raise RuntimeError("no data yet: nothing to refit.")
         policy = self.refit_policy if self.refit_policy is not None else RefitPolicy(every=1)

@@ -36,6 +36,7 @@ import torch
 from torch import Tensor
 
 from roial_torch.likelihoods.ordinal import noiseless_labels
+from roial_torch.models.fully_bayesian import members
 
 __all__ = [
     "LABEL_METHODS", "ValidationReport", "predict_labels", "roi_block", "validation_plan", "validation_report",
@@ -56,38 +57,27 @@ def predict_labels(model, U: Tensor, *, method: str = "mean", likelihood=None, p
     """
     if method not in LABEL_METHODS:
         raise ValueError(f"method must be one of {LABEL_METHODS}, got {method!r}.")
-    if getattr(model, "_is_fully_bayesian", False):
-        return _mixture_labels(model, U, method)
-    lik = likelihood if model is None else model.ordinal_likelihood
     if model is None:
         mean = torch.zeros(U.shape[0], dtype=U.dtype)
         var = torch.full_like(mean, float(prior_variance))
-    else:
-        with torch.no_grad():
-            mean, var = model.predict(U)
-    b = lik.thresholds.detach()
-    if method == "mean":
-        return noiseless_labels(mean, b)
-    from gpytorch.distributions import MultivariateNormal
-
-    with torch.no_grad():
-        probs = lik.marginal(MultivariateNormal(mean, torch.diag_embed(var.clamp_min(1e-12)))).probs
-    if method == "median":
-        below_half = probs.cumsum(-1) < 0.5
-        return below_half.sum(-1).clamp_max(probs.shape[-1] - 1)
-    return probs.argmax(-1)
-
-
-def _mixture_labels(model, U: Tensor, method: str) -> Tensor:
-    """:func:`predict_labels` of a :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP`:
-    ``"mean"`` is the median of the mixture's posterior of the noiseless label (for one member,
-    the category of the mean, as for a single model); ``"median"`` and ``"predictive"`` use the
-    mixture's predictive of a reported label."""
-    with torch.no_grad():
         if method == "mean":
-            probs = model.noiseless_label_probabilities(U)
-        else:
-            probs = model.label_probabilities(U)
+            return noiseless_labels(mean, likelihood.thresholds.detach())
+        from gpytorch.distributions import MultivariateNormal
+
+        with torch.no_grad():
+            probs = likelihood.marginal(MultivariateNormal(mean, torch.diag_embed(var.clamp_min(1e-12)))).probs
+        return _labels_of(probs, method)
+    view = members(model)
+    with torch.no_grad():
+        if method == "mean" and view.num == 1:  # one member: the category of its mean
+            return noiseless_labels(view.predict_mean(U)[0], view.thresholds[0])
+        if method == "mean":  # the median of the mixture's posterior of the noiseless label
+            return _labels_of(view.noiseless_label_probabilities(U), "median")
+        return _labels_of(view.label_probabilities(U).mean(0), method)  # the mixture's predictive
+
+
+def _labels_of(probs: Tensor, method: str) -> Tensor:
+    """The mode (``"predictive"``) or the median (otherwise) of ``... x r`` label probabilities."""
     if method == "predictive":
         return probs.argmax(-1)
     below_half = probs.cumsum(-1) < 0.5

@@ -76,7 +76,10 @@ def hyperparameter_parameters(model: OrdinalPreferenceGP) -> dict[str, torch.nn.
 def hyperparameter_values(model: OrdinalPreferenceGP) -> dict[str, Any]:
     """The model's hyperparameters in plain units (floats and lists of floats): ``ordinal_noise``,
     ``thresholds``, ``preference_noise``, ``utility_noise``, and ``lengthscales`` (unit cube) and
-    ``outputscale`` when the kernel has them."""
+    ``outputscale`` when the kernel has them. Of a fully Bayesian model, each value is the list of
+    the members' (one entry per member; a shared kernel's values once)."""
+    if model.batch_shape:
+        return _member_values(model)
     kernel = model.covar_module
     values: dict[str, Any] = {
         "ordinal_noise": model.ordinal_likelihood.noise.item(),
@@ -89,6 +92,25 @@ def hyperparameter_values(model: OrdinalPreferenceGP) -> dict[str, Any]:
         values["lengthscales"] = base.lengthscale.detach().reshape(-1).tolist()
     if hasattr(kernel, "outputscale"):
         values["outputscale"] = kernel.outputscale.detach().reshape(-1).tolist()[0]
+    return values
+
+
+def _member_values(model: Any) -> dict[str, Any]:
+    K = model.batch_shape.numel()
+    rows = lambda t: t.detach().reshape(K, -1)  # noqa: E731
+    kernel = model.covar_module
+    base = getattr(kernel, "base_kernel", kernel)
+    values: dict[str, Any] = {
+        "ordinal_noise": rows(model.ordinal_likelihood.noise)[:, 0].tolist(),
+        "thresholds": rows(model.ordinal_likelihood.thresholds).tolist(),
+        "preference_noise": rows(model.preference_likelihood.noise)[:, 0].tolist(),
+        "utility_noise": rows(model.utility_noise)[:, 0].tolist(),
+    }
+    if getattr(base, "lengthscale", None) is not None:
+        ls = base.lengthscale.detach()
+        values["lengthscales"] = ls.reshape(K, -1).tolist() if ls.dim() == 3 else ls.reshape(-1).tolist()
+    if hasattr(kernel, "outputscale"):
+        values["outputscale"] = kernel.outputscale.detach().reshape(-1).tolist()
     return values
 
 
@@ -131,6 +153,12 @@ def fit_hyperparameters(
         >>> values = fit_hyperparameters(model)
         >>> values["ordinal_noise"], values["thresholds"]
     """
+    if getattr(model, "_is_fully_bayesian", False):
+        raise TypeError(
+            f"fit_hyperparameters fits one model's hyperparameters by their MAP; a {type(model).__name__} holds "
+            "samples of their posterior (one member each). Fit the single model (fit_hyperparameters(model)), or "
+            "draw new samples from it (sample_hyperparameters(model, K)) and load them (load_hyperparameter_samples)."
+        )
     if learn is None:
         return _fit(model, max_attempts, optimizer_kwargs)
     names = check_hyperparameters(learn)

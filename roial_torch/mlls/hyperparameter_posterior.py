@@ -117,6 +117,11 @@ class LogHyperparameterPosterior:
     """
 
     def __init__(self, model: OrdinalPreferenceGP, names: Sequence[str] = DEFAULT_NAMES) -> None:
+        if getattr(model, "_is_fully_bayesian", False):
+            raise TypeError(
+                f"the hyperparameter posterior is of a single model's hyperparameters; a {type(model).__name__} "
+                "holds samples of it already. Pass the single OrdinalPreferenceGP the samples were drawn from."
+            )
         names = check_hyperparameters(names)
         bad = [n for n in names if n not in POSITIVE_HYPERPARAMETERS]
         if bad:

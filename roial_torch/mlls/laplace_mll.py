@@ -10,7 +10,7 @@ from torch import Tensor
 
 from roial_torch.likelihoods.joint import OrdinalPreferenceLikelihood
 from roial_torch.mlls.diagnostics import check_gauge
-from roial_torch.models.laplace import cholesky, likelihood_curvature, log_likelihood
+from roial_torch.models.laplace import cholesky, likelihood_curvature, log_likelihood, matvec, tmatvec
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 
 
@@ -41,6 +41,12 @@ class LaplaceMarginalLogLikelihood(MarginalLogLikelihood):
     :meth:`compute_custom_loss`), and so does a plain ``torch.optim`` loop on
     ``-mll()``. The ``function_dist`` and ``target`` arguments of ``forward`` exist for
     GPyTorch compatibility and are ignored: the data live in the model.
+
+    **Fully Bayesian models.** For a
+    :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP` of ``K`` members the value is
+    each member's evidence plus its log priors, shape ``K`` (the members' hyperparameters are
+    theirs; a shared one counts in every member), from one batched computation; the loss of
+    ``compute_custom_loss`` is their negated sum.
 
     Two call forms: ``LaplaceMarginalLogLikelihood(model)`` and GPyTorch's and BoTorch's
     ``LaplaceMarginalLogLikelihood(model.likelihood, model)`` (as
@@ -97,7 +103,7 @@ class LaplaceMarginalLogLikelihood(MarginalLogLikelihood):
         return super().train(mode)
 
     def log_evidence(self) -> Tensor:
-        r"""The Laplace log evidence :math:`\log Z` alone (no priors), differentiable."""
+        r"""The Laplace log evidence :math:`\log Z` alone (no priors), differentiable (``K`` for members)."""
         model = self.model
         state = model.laplace_state()
         data = model.feedback
@@ -106,35 +112,48 @@ class LaplaceMarginalLogLikelihood(MarginalLogLikelihood):
         L = cholesky(K)
         n = L.shape[-1]
         if n == 0:
-            return K.new_zeros(())
+            return K.new_zeros(model.batch_shape)
         v0 = state.v.detach()
-        _, g, _ = likelihood_curvature(L @ v0, data, ordinal, preference)
+        _, g, _ = likelihood_curvature(matvec(L, v0), data, ordinal, preference)
         # The state's factor of H at v0 (the same K, factorised without autograd); H may be
         # detached because it multiplies a zero gradient.
         C0 = state.C
-        grad = v0 - L.T @ g
+        grad = v0 - tmatvec(L, g)
         v1 = v0 - torch.cholesky_solve(grad.unsqueeze(-1), C0).squeeze(-1)
-        f1 = L @ v1
+        f1 = matvec(L, v1)
         _, _, curvature = likelihood_curvature(f1, data, ordinal, preference)
-        H = L.T @ curvature.matmul(L)  # W L from the per-datum parts, O(n^2)
+        H = L.transpose(-1, -2) @ curvature.matmul(L)  # W L from the per-datum parts, O(n^2)
         C = torch.linalg.cholesky(H + torch.eye(n, dtype=L.dtype, device=L.device))
-        log_det = 2 * torch.log(torch.diagonal(C)).sum()
-        return log_likelihood(f1, data, ordinal, preference) - 0.5 * v1.dot(v1) - 0.5 * log_det
+        log_det = 2 * torch.log(torch.diagonal(C, dim1=-2, dim2=-1)).sum(-1)
+        quad = v1.dot(v1) if v1.dim() == 1 else (v1 * v1).sum(-1)
+        return log_likelihood(f1, data, ordinal, preference) - 0.5 * quad - 0.5 * log_det
 
     def log_prior(self) -> Tensor:
-        r""":math:`\sum_k \log p(\theta_k)` over the model's registered priors."""
-        total = self.model.prior_covariance().new_zeros(())
+        r""":math:`\sum_k \log p(\theta_k)` over the model's registered priors (per member for a
+        fully Bayesian model: a prior of a batched module sums over each member's values)."""
+        batch = self.model.batch_shape
+        total = self.model.prior_covariance().new_zeros(batch)
         for _, module, prior, closure, _ in self.model.named_priors():
-            total = total + prior.log_prob(closure(module)).sum()
+            lp = prior.log_prob(closure(module))
+            if batch and _module_batch_shape(module) == batch:
+                total = total + lp.reshape(*batch, -1).sum(-1)
+            else:
+                total = total + lp.sum()
         return total
 
     def forward(self, function_dist: Any = None, target: Any = None, *args: Any, **kwargs: Any) -> Tensor:
-        """Laplace log evidence plus the log priors (a scalar tensor)."""
+        """Laplace log evidence plus the log priors (a scalar tensor; ``K`` for members)."""
         return self.log_evidence() + self.log_prior()
 
     def __call__(self, *args: Any, **kwargs: Any) -> Tensor:
         return self.forward(*args, **kwargs)
 
     def compute_custom_loss(self, **kwargs: Any) -> Tensor:
-        """BoTorch's loss-closure hook: ``-forward()``."""
-        return -self.forward()
+        """BoTorch's loss-closure hook: ``-forward()`` (summed over members)."""
+        return -self.forward().sum()
+
+
+def _module_batch_shape(module: torch.nn.Module) -> torch.Size:
+    """The batch shape of the module holding a prior: a kernel's, a likelihood's or the model's."""
+    shape = getattr(module, "batch_shape", None)
+    return torch.Size(shape) if shape is not None else torch.Size()

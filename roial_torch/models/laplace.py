@@ -1080,6 +1080,12 @@ class LaplaceState:
             M = self.W - D.transpose(-1, -2) @ D
             return 0.5 * (M + M.transpose(-1, -2))
 
+    @functools.cached_property
+    def mean_M(self) -> Tensor:
+        r"""``n x n``, the members' mean :math:`\bar M = \tfrac1K \sum_k M_k` (``M`` itself without
+        members): with a shared kernel the mixture's mean variance is :math:`k(x, x) - k_*^\top \bar M k_*`."""
+        return self.M.mean(0) if self.v.dim() > 1 else self.M
+
 
 def cholesky(K: Tensor) -> Tensor:
     """Cholesky factor with GPyTorch's jitter retries (clear error if it still fails)."""

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 from botorch.models.model import Model
 from botorch.models.transforms.input import InputTransform
+from botorch.posteriors.fully_bayesian import GaussianMixturePosterior
 from botorch.posteriors.gpytorch import GPyTorchPosterior
 from botorch.sampling.base import MCSampler
 from botorch.acquisition.objective import PosteriorTransform
@@ -38,6 +39,7 @@ from roial_torch.models.laplace import (
     bordered_metric,
     extend_cholesky,
     laplace_state,
+    matvec,
     prior_factor,
 )
 
@@ -313,7 +315,7 @@ class OrdinalPreferenceGP(Model, GP):
 
     @property
     def utility_noise(self) -> Tensor:
-        r"""The nugget :math:`\sigma_u^2` on the prior at the datapoints (shape ``1``)."""
+        r"""The nugget :math:`\sigma_u^2` on the prior at the datapoints (shape ``batch_shape x 1``)."""
         return self.raw_utility_noise_constraint.transform(self.raw_utility_noise)
 
     @utility_noise.setter
@@ -321,14 +323,20 @@ class OrdinalPreferenceGP(Model, GP):
         self._set_utility_noise(value)
 
     def _set_utility_noise(self, value) -> None:
-        value = torch.as_tensor(value).to(self.raw_utility_noise).reshape(1)
+        value = torch.as_tensor(value).to(self.raw_utility_noise)
+        value = value.reshape(self.raw_utility_noise.shape) if value.numel() > 1 else value.reshape(1)
         self.initialize(raw_utility_noise=self.raw_utility_noise_constraint.inverse_transform(value))
 
     def prior_covariance(self) -> Tensor:
-        r"""``n x n`` prior covariance at the datapoints, :math:`k(X, X) + \sigma_u^2 I` (differentiable)."""
+        r"""``batch_shape x n x n`` prior covariance at the datapoints, :math:`k(X, X) + \sigma_u^2 I`
+        (differentiable)."""
         X = self.transformed_datapoints
         K = self.covar_module(X).to_dense()
-        return K + self.utility_noise * torch.eye(X.shape[0], dtype=X.dtype, device=X.device)
+        return K + self.utility_noise.unsqueeze(-1) * torch.eye(X.shape[0], dtype=X.dtype, device=X.device)
+
+    def _prior_factor(self) -> tuple[Tensor, bool]:
+        """``(L, exact)`` of the prior covariance (:func:`~roial_torch.models.laplace.prior_factor`), no autograd."""
+        return prior_factor(self.prior_covariance())
 
     # ------------------------------------------------------------------ the Laplace state
     def _key(self) -> tuple[Tensor, ...]:
@@ -362,21 +370,28 @@ class OrdinalPreferenceGP(Model, GP):
             exact_factor = True
             if parent is not None and self._extends(parent):
                 L = self._extended_prior_factor(parent)
+            batch = self.batch_shape
             if L is not None:
                 k = self.num_datapoints - parent.state.v.shape[-1]
-                v0 = torch.cat([parent.state.v, parent.state.v.new_zeros(k)])  # the GP conditional mean
+                v = parent.state.v
+                v0 = torch.cat([v, v.new_zeros(*v.shape[:-1], k)], -1)  # the GP conditional mean
                 metric = bordered_metric(parent.state.C, parent.feedback.ordinal_indices.numel(),
                                          parent.feedback.comparisons.shape[0])
             else:
-                L, exact_factor = prior_factor(self.prior_covariance())
+                L, exact_factor = self._prior_factor()
                 # Warm start from the last MAP unless that solve failed (e.g. at an extreme
                 # trial point of a hyperparameter optimizer); then start afresh.
-                previous = self._state if self._state is not None and self._state.result.converged else None
+                previous = self._state if self._state is not None and self._state.result.all_converged else None
                 f0 = previous.f if previous is not None else self._warm_start(parent)
                 if f0 is None:
-                    v0 = torch.zeros(self.num_datapoints, dtype=L.dtype, device=L.device)
+                    v0 = torch.zeros(*batch, self.num_datapoints, dtype=L.dtype, device=L.device)
                 else:
-                    v0 = torch.linalg.solve_triangular(L, f0.to(L).unsqueeze(-1), upper=False).squeeze(-1)
+                    f0 = f0.to(L).expand(*batch, self.num_datapoints)
+                    if L.dim() == 2 and f0.dim() == 2:  # a shared factor, members' starts
+                        v0 = torch.linalg.solve_triangular(L, f0.T, upper=False).T
+                    else:
+                        v0 = torch.linalg.solve_triangular(L, f0.unsqueeze(-1), upper=False).squeeze(-1)
+            v0 = v0.expand(*batch, self.num_datapoints)
         self._state = laplace_state(
             L,
             self.feedback,
@@ -394,7 +409,9 @@ class OrdinalPreferenceGP(Model, GP):
     def _extends(self, parent: _Parent) -> bool:
         """Whether this model is ``parent``'s with datapoints and feedback appended, same hyperparameters."""
         state, old = parent.state, parent.feedback
-        if not (state.result.converged and state.exact_prior_factor and parent.transformed.shape[0] > 0):
+        if not (state.result.all_converged and state.exact_prior_factor and parent.transformed.shape[0] > 0):
+            return False
+        if state.v.shape[:-1] != self.batch_shape:  # another model's state (a single model's for members)
             return False
         params = list(self.parameters())
         if len(params) != len(parent.key) or not all(torch.equal(p.detach(), k) for p, k in zip(params, parent.key)):
@@ -416,20 +433,27 @@ class OrdinalPreferenceGP(Model, GP):
             return parent.state.L
         X1 = self.transformed_datapoints[n0:]
         K1 = self.covar_module(X1, self.transformed_datapoints).to_dense()  # the new rows of K, one kernel call
-        K11 = K1[:, n0:] + self.utility_noise * torch.eye(X1.shape[0], dtype=K1.dtype, device=K1.device)
-        return extend_cholesky(parent.state.L, K1[:, :n0], K11)
+        eye = torch.eye(X1.shape[0], dtype=K1.dtype, device=K1.device)
+        K11 = K1[..., n0:] + self.utility_noise.unsqueeze(-1) * eye
+        if parent.state.L.dim() == 2 and K11.dim() == 3 and bool((K11 == K11[:1]).all()):
+            K11 = K11[0]  # members that share their prior keep one factor
+        return extend_cholesky(parent.state.L, K1[..., :n0], K11)
 
     def _warm_start(self, parent: _Parent | None) -> Tensor | None:
         """The parent's MAP and its conditional mean at the new datapoints (``None``: no parent, a cold start)."""
         if parent is None:
             return None
         n0 = parent.transformed.shape[0]
-        f_new = self.covar_module(self.transformed_datapoints[n0:], parent.transformed).to_dense() @ parent.state.alpha
-        return torch.cat([parent.state.f, f_new])
+        K10 = self.covar_module(self.transformed_datapoints[n0:], parent.transformed).to_dense()
+        f_new = matvec(K10, parent.state.alpha) if K10.dim() == 3 or parent.state.alpha.dim() == 1 else \
+            parent.state.alpha @ K10.T
+        f_old = parent.state.f
+        batch = f_new.shape[:-1] if f_new.dim() > f_old.dim() else f_old.shape[:-1]
+        return torch.cat([f_old.expand(*batch, -1), f_new.expand(*batch, -1)], -1)
 
     @property
     def utility(self) -> Tensor:
-        """``n`` MAP utilities at the datapoints, in the order given."""
+        """``batch_shape x n`` MAP utilities at the datapoints, in the order given."""
         return self.laplace_state().f
 
     # ------------------------------------------------------------------ prediction
@@ -506,28 +530,58 @@ class OrdinalPreferenceGP(Model, GP):
         return MultivariateNormal(mean, to_linear_operator(cov))
 
     def _predict(self, X: Tensor, full_cov: bool) -> tuple[Tensor, Tensor]:
+        """Mean and variance (or covariance) at transformed ``batch x q x d`` inputs: ``batch x q``
+        (``batch x q x q``); with members, ``batch x K x q`` (``batch x K x q x q``), the sample
+        dimension at BoTorch's ``MCMC_DIM`` of the posterior."""
         if X.dim() < 2:
             raise ValueError(f"X must be at least 2-d (batch x q x d), got shape {tuple(X.shape)}.")
         d = self.transformed_datapoints.shape[-1]
         if X.shape[-1] != d:
             raise ValueError(f"X must have {d} columns (the datapoints' dimension), got {X.shape[-1]}.")
-        state = self.laplace_state()
         batch, q = X.shape[:-2], X.shape[-2]
-        Xtr = self.transformed_datapoints
+        members = self.batch_shape
         flat = X.reshape(-1, d)
-        Ks = self.covar_module(Xtr, flat).to_dense()  # n x (B q)
-        mean = (Ks.T @ state.alpha).reshape(*batch, q)
+        if not full_cov:
+            mean, var = self._marginals(flat)
+            if not members:
+                return mean.reshape(*batch, q), var.reshape(*batch, q)
+            K = members[0]
+            return mean.reshape(K, *batch, q).movedim(0, -2), var.reshape(K, *batch, q).movedim(0, -2)
+        state = self.laplace_state()
+        Xtr = self.transformed_datapoints
+        Ks = self.covar_module(Xtr, flat).to_dense()  # [K] x n x (B q)
+        mean = _weights_times(Ks, state.alpha)
         MK = state.M @ Ks
-        if full_cov:
+        B, n = math.prod(batch), Xtr.shape[0]
+        if not members:
             Kss = self.covar_module(X).to_dense()  # batch x q x q
-            B = math.prod(batch)
             Kb = Ks.reshape(-1, B, q).permute(1, 0, 2)
             MKb = MK.reshape(-1, B, q).permute(1, 0, 2)
             cov = Kss - (Kb.transpose(-1, -2) @ MKb).reshape(*batch, q, q)
-            return mean, 0.5 * (cov + cov.transpose(-1, -2))
+            return mean.reshape(*batch, q), 0.5 * (cov + cov.transpose(-1, -2))
+        K = members[0]
+        Kss = self.covar_module(X.unsqueeze(-3)).to_dense()  # batch x [K or 1] x q x q
+        if Ks.dim() == 2:  # the members share the kernel
+            Kb = Ks.reshape(n, B, q).permute(1, 0, 2).unsqueeze(1)  # B x 1 x n x q
+        else:
+            Kb = Ks.reshape(K, n, B, q).permute(2, 0, 1, 3)  # B x K x n x q
+        MKb = MK.reshape(K, n, B, q).permute(2, 0, 1, 3)
+        cov = Kss - (Kb.transpose(-1, -2) @ MKb).reshape(*batch, K, q, q)
+        mean = mean.reshape(K, B, q).permute(1, 0, 2).reshape(*batch, K, q)
+        return mean, 0.5 * (cov + cov.transpose(-1, -2))
+
+    def _marginals(self, flat: Tensor) -> tuple[Tensor, Tensor]:
+        r"""Mean and variance at ``N x d`` transformed inputs: ``[K] x N`` each (members first).
+
+        ``O(n^2 N)`` per member: :math:`\mu = k_*^\top \alpha`, :math:`\sigma^2 = k(x, x) - k_*^\top M k_*`.
+        """
+        state = self.laplace_state()
+        Ks = self.covar_module(self.transformed_datapoints, flat).to_dense()  # [K] x n x N
+        mean = _weights_times(Ks, state.alpha)
+        MK = state.M @ Ks
         kss = self.covar_module(flat, diag=True)
-        var = (kss - (Ks * MK).sum(0)).clamp_min(0.0)
-        return mean, var.reshape(*batch, q)
+        var = (kss - (Ks * MK).sum(-2)).clamp_min(0.0)
+        return mean, var
 
     def posterior(
         self,
@@ -554,7 +608,10 @@ class OrdinalPreferenceGP(Model, GP):
             ValueError: If ``X`` does not have the model's dtype or dimension.
         """
         if output_indices is not None and list(output_indices) != [0]:
-            raise ValueError(f"OrdinalPreferenceGP has a single output; got output_indices={output_indices}.")
+            raise ValueError(
+                f"{type(self).__name__} has a single output, the latent utility (output 0); got "
+                f"output_indices={output_indices}. Pass output_indices=None or [0]."
+            )
         self._check_dtype(X)
         self.eval()
         X = self.transform_inputs(X)
@@ -620,17 +677,20 @@ class OrdinalPreferenceGP(Model, GP):
                     f"fantasize needs observation_noise: the default is derived from the ordinal noise c_o, "
                     f"which {type(self.ordinal_likelihood).__name__} does not have."
                 )
-            c = self.ordinal_likelihood.noise.detach().reshape(())
+            c = self.ordinal_likelihood.noise.detach()
             observation_noise = (2 * c) ** 2 if getattr(self.ordinal_likelihood, "link", None) == "logit" else c**2
-        noise = torch.as_tensor(observation_noise, dtype=X.dtype, device=X.device).reshape(())
-        if not torch.isfinite(noise) or noise <= 0:
-            raise ValueError(f"observation_noise must be a finite positive variance, got {noise.item()}.")
+        noise = torch.as_tensor(observation_noise, dtype=X.dtype, device=X.device)
+        # one variance, or one per member (a fully Bayesian model's members' c_o)
+        noise = noise.reshape(()) if noise.numel() == 1 else noise.reshape(self.batch_shape)
+        if not bool((torch.isfinite(noise) & (noise > 0)).all()):
+            raise ValueError(f"observation_noise must be a finite positive variance, got {noise.tolist()}.")
         with torch.no_grad():
             f_post = self.posterior(X).distribution
             q = X.shape[-2]
-            noisy = f_post.covariance_matrix + noise * torch.eye(q, dtype=X.dtype, device=X.device)
+            eye = torch.eye(q, dtype=X.dtype, device=X.device)
+            noisy = f_post.covariance_matrix + noise[..., None, None] * eye
             y_post = GPyTorchPosterior(MultivariateNormal(f_post.mean, to_linear_operator(noisy)))
-            y = sampler(y_post).squeeze(-1)  # sample_shape x batch x q draws of f(X) + noise
+            y = sampler(y_post).squeeze(-1)  # sample_shape x batch x [K] x q draws of f(X) + noise
         return GaussianFantasyModel(self, X, y, noise)
 
     def predict_with_reference(self, X: Tensor, reference: Tensor) -> tuple[Tensor, Tensor]:
@@ -649,7 +709,8 @@ class OrdinalPreferenceGP(Model, GP):
 
         Returns:
             ``(mean, covariance)`` of shapes ``... x 2`` and ``... x 2 x 2``, the first
-            coordinate for ``x`` and the second for the reference.
+            coordinate for ``x`` and the second for the reference (with members, a leading
+            ``K``: ``K x ... x 2`` and ``K x ... x 2 x 2``).
 
         Raises:
             ValueError: If ``X`` does not have the model's dtype or dimension (``reference``
@@ -667,20 +728,21 @@ class OrdinalPreferenceGP(Model, GP):
         state = self.laplace_state()
         Xtr = self.transformed_datapoints
         kern = self.covar_module
-        Ks = kern(Xtr, flat).to_dense()  # n x N
-        kr = kern(Xtr, ref).to_dense()  # n x 1
+        Ks = kern(Xtr, flat).to_dense()  # [K] x n x N
+        kr = kern(Xtr, ref).to_dense()  # [K] x n x 1
         MKs = state.M @ Ks
         Mkr = state.M @ kr
-        mean_x = Ks.T @ state.alpha
-        mean_r = (kr.T @ state.alpha).reshape(())
-        var_x = (kern(flat, diag=True) - (Ks * MKs).sum(0)).clamp_min(0.0)
-        var_r = (kern(ref, diag=True).reshape(()) - (kr * Mkr).sum()).clamp_min(0.0)
-        cross = kern(flat, ref).to_dense().reshape(-1) - (Ks * Mkr).sum(0)
+        mean_x = _weights_times(Ks, state.alpha)  # [K] x N
+        mean_r = _weights_times(kr, state.alpha)  # [K] x 1
+        var_x = (kern(flat, diag=True) - (Ks * MKs).sum(-2)).clamp_min(0.0)
+        var_r = (kern(ref, diag=True) - (kr * Mkr).sum(-2)).clamp_min(0.0)  # [K] x 1
+        cross = kern(flat, ref).to_dense()[..., 0] - (Ks * Mkr).sum(-2)
+        mean_x, var_x, cross = (t.expand(*self.batch_shape, t.shape[-1]) for t in (mean_x, var_x, cross))
         mean = torch.stack([mean_x, mean_r.expand_as(mean_x)], dim=-1)
         row0 = torch.stack([var_x, cross], dim=-1)
         row1 = torch.stack([cross, var_r.expand_as(var_x)], dim=-1)
         cov = torch.stack([row0, row1], dim=-2)
-        return mean.reshape(*batch, 2), cov.reshape(*batch, 2, 2)
+        return mean.reshape(*self.batch_shape, *batch, 2), cov.reshape(*self.batch_shape, *batch, 2, 2)
 
     # BoTorch's eval()/train() hooks swap ``train_inputs`` for transformed ones; this model
     # keeps ``transformed_datapoints`` separately, so the hooks have nothing to do.
@@ -750,7 +812,7 @@ class OrdinalPreferenceGP(Model, GP):
                 :meth:`fantasize` for Gaussian pseudo-observations).
         """
         raise NotImplementedError(
-            "OrdinalPreferenceGP cannot condition on real-valued observations Y: its feedback is ordinal labels and "
+            f"{type(self).__name__} cannot condition on real-valued observations Y: its feedback is ordinal labels and "
             "pairwise preferences of one latent utility. Use model.condition_on_feedback(datapoints, "
             "ordinal_indices=..., ordinal_labels=..., comparisons=[[winner, loser], ...]) to add feedback, or "
             "model.fantasize(X, sampler) for Gaussian pseudo-observations of the utility."
@@ -764,7 +826,7 @@ class OrdinalPreferenceGP(Model, GP):
                 is 1), and feedback is added with :meth:`condition_on_feedback`.
         """
         raise NotImplementedError(
-            f"OrdinalPreferenceGP has one output, the latent utility (num_outputs = 1), so there is no output to "
+            f"{type(self).__name__} has one output, the latent utility (num_outputs = 1), so there is no output to "
             f"subset (asked for {list(idcs)!r}): use the model itself. Its feedback is ordinal labels and "
             "preferences, added with model.condition_on_feedback(...)."
         )
@@ -797,7 +859,9 @@ class GaussianFantasyModel(Model):
         \Sigma_* = S_{**} - S_{*o} (S_{oo} + \sigma^2 I)^{-1} S_{o*}.
 
     Made by :meth:`OrdinalPreferenceGP.fantasize`; its batch shape is that of ``y`` without
-    the last (``q``) dimension.
+    the last (``q``) dimension. The fantasy model of a fully Bayesian model is one too: each
+    member conditioned on its own draws, and ``posterior`` a ``GaussianMixturePosterior`` with
+    the members at ``MCMC_DIM``.
     """
 
     def __init__(self, model: OrdinalPreferenceGP, X: Tensor, y: Tensor, noise: Tensor) -> None:
@@ -806,6 +870,7 @@ class GaussianFantasyModel(Model):
         self._X = X
         self._y = y
         self._noise = noise
+        self._is_fully_bayesian = self._is_ensemble = bool(getattr(model, "_is_fully_bayesian", False))
 
     @property
     def num_outputs(self) -> int:
@@ -821,7 +886,7 @@ class GaussianFantasyModel(Model):
         Z = torch.cat([self._X.expand(*batch, *self._X.shape[-2:]), X.expand(*batch, *X.shape[-2:])], dim=-2)
         joint = self._model.posterior(Z).distribution
         m, S = joint.mean, joint.covariance_matrix
-        S_oo = S[..., :q, :q] + self._noise * torch.eye(q, dtype=S.dtype, device=S.device)
+        S_oo = S[..., :q, :q] + self._noise[..., None, None] * torch.eye(q, dtype=S.dtype, device=S.device)
         S_so = S[..., q:, :q]
         chol = torch.linalg.cholesky(S_oo)
         A = torch.cholesky_solve(S_so.transpose(-1, -2), chol)  # S_oo^-1 S_os
@@ -829,10 +894,20 @@ class GaussianFantasyModel(Model):
         resid = self._y - m[..., :q]  # sample x batch x q
         mean = m[..., q:] + (A.transpose(-1, -2) @ resid.unsqueeze(-1)).squeeze(-1)
         cov = 0.5 * (cov + cov.transpose(-1, -2))
-        post = GPyTorchPosterior(MultivariateNormal(mean, to_linear_operator(cov.expand(*mean.shape, mean.shape[-1]))))
+        mvn = MultivariateNormal(mean, to_linear_operator(cov.expand(*mean.shape, mean.shape[-1])))
+        post = GaussianMixturePosterior(mvn) if self._is_fully_bayesian else GPyTorchPosterior(mvn)
         if posterior_transform is not None:
             return posterior_transform(post)
         return post
+
+
+def _weights_times(Ks: Tensor, alpha: Tensor) -> Tensor:
+    r""":math:`k_*^\top \alpha` for cross-covariances ``[K] x n x N`` and weights ``[K] x n``: ``[K] x N``."""
+    if alpha.dim() == 1:
+        return Ks.transpose(-1, -2) @ alpha
+    if Ks.dim() == 2:
+        return alpha @ Ks  # shared kernel: one product for every member
+    return (alpha.unsqueeze(-2) @ Ks).squeeze(-2)
 
 
 def _accepts_X(transform) -> bool:

@@ -45,7 +45,8 @@ from torch import Tensor
 
 from roial_torch.checks import is_integer
 from roial_torch.likelihoods.ordinal import noiseless_labels
-from roial_torch.loop.validation import roi_block
+from roial_torch.loop.validation import predict_labels, roi_block
+from roial_torch.models.fully_bayesian import members
 
 __all__ = [
     "confusion_matrix",
@@ -231,18 +232,13 @@ def posterior_mean(model: Any, U: Tensor) -> Tensor:
     For an :class:`~roial_torch.models.OrdinalPreferenceGP` this is
     :math:`k(X^*, X)\,\alpha` from its cached Laplace state (``O(n m)``; ``predict`` also
     computes variances, ``O(n^2 m)``, about 3x the time at 240 datapoints and 8,000 actions);
-    any other BoTorch model goes through ``posterior(U).mean``.
+    of a fully Bayesian model, the members' mean of theirs (the mixture's mean); any other
+    BoTorch model goes through ``posterior(U).mean``.
     """
     with torch.no_grad():
-        if getattr(model, "_is_fully_bayesian", False) and hasattr(model, "predict"):
-            return torch.cat([model.predict(chunk)[0] for chunk in U.split(8192)])
         if hasattr(model, "laplace_state") and hasattr(model, "transformed_datapoints"):
-            state = model.laplace_state()
-            X = model.transform_inputs(U.unsqueeze(0))[0]
-            out = []
-            for chunk in X.split(8192):
-                out.append(model.covar_module(model.transformed_datapoints, chunk).to_dense().T @ state.alpha)
-            return torch.cat(out)
+            view = members(model)
+            return torch.cat([view.predict_mean(chunk).mean(0) for chunk in U.split(8192)])
         return model.posterior(U.unsqueeze(-2)).mean.reshape(-1)
 
 
@@ -326,9 +322,11 @@ def evaluate(
         model = source.model
         U = source.space.normalize(X).to(torch.float64)
         mean = torch.zeros(X.shape[0], dtype=torch.float64) if model is None else posterior_mean(model, U)
+        predicted = None if model is None else source.predict_labels(X)
     else:
-        thresholds = source.ordinal_likelihood.thresholds.detach()
+        thresholds = members(source).thresholds.mean(0)
         mean = posterior_mean(source, X)
+        predicted = predict_labels(source, X) if hasattr(source, "laplace_state") else None
     g = generator if generator is not None else torch.Generator().manual_seed(0)
     utility = user.f(X).to(torch.float64)
     true = user.true_label(X)
@@ -337,4 +335,5 @@ def evaluate(
         pairs=random_pairs(X.shape[0], num_pairs, g),
         roi_pairs=random_pairs((true > 0).nonzero().flatten(), num_pairs, g),
         model_utility=to_model_scale(utility, user.thresholds, thresholds),
+        predicted_labels=predicted,
     )

@@ -404,11 +404,10 @@ def run_study(study: SimulatedStudy | None = None, /, **fields: Any) -> Any:
         model = loop.model
         mean = torch.zeros_like(truth.utility) if model is None else posterior_mean(model, truth.U)
         b = loop.thresholds
-        mixture = getattr(model, "_is_fully_bayesian", False)
         m = evaluate_predictions(
             mean, b, truth.utility, truth.labels, pairs=truth.pairs, roi_pairs=truth.roi_pairs,
             model_utility=to_model_scale(truth.utility, truth.thresholds, b),
-            predicted_labels=loop.predict_labels(truth.X) if mixture else None,
+            predicted_labels=None if model is None else loop.predict_labels(truth.X),
         )
         C = m.pop("confusion").reshape(-1).tolist()
         roi_fraction = float(loop.roi_mask(truth.X[truth.roi_sample]).double().mean())

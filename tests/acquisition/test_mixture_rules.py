@@ -20,7 +20,7 @@ from roial_torch.acquisition.information import feedback_probabilities
 from roial_torch.acquisition.mixture import mixture_feedback_information
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
 from roial_torch.models import OrdinalPreferenceGP
-from roial_torch.models.fully_bayesian import load_hyperparameter_samples
+from roial_torch.models.fully_bayesian import load_hyperparameter_samples, members, set_hyperparameters
 
 D = torch.float64
 
@@ -96,7 +96,7 @@ def test_one_ordinal_only_and_one_preference_only():
 
 # ---------------------------------------------------------------------- on a model
 @pytest.fixture(scope="module")
-def fb():
+def built():
     g = torch.Generator().manual_seed(3)
     X = torch.rand(14, 2, generator=g, dtype=D)
     f = torch.sin(4 * X[:, 0]) + X[:, 1] - 0.3
@@ -112,24 +112,39 @@ def fb():
         "threshold_gaps": torch.tensor([[0.4, 0.4, 0.4], [0.6, 0.3, 0.5], [0.3, 0.5, 0.3]], dtype=D),
         "preference_noise": torch.tensor([[0.02], [0.1], [0.05]], dtype=D),
     }
-    return load_hyperparameter_samples(model, samples)
+    singles = []  # the members built alone, as single models: the independent reference
+    for k in range(3):
+        single = model._copy()
+        set_hyperparameters(single, {name: v[k] for name, v in samples.items()})
+        singles.append(single.eval())
+    return load_hyperparameter_samples(model, samples), singles
+
+
+@pytest.fixture(scope="module")
+def fb(built):
+    return built[0]
+
+
+@pytest.fixture(scope="module")
+def singles(built):
+    return built[1]
 
 
 GRID = torch.stack(torch.meshgrid(torch.linspace(0, 1, 9, dtype=D), torch.linspace(0, 1, 9, dtype=D),
                                   indexing="ij"), -1).reshape(-1, 2)
 
 
-def test_information_gain_of_a_mixture_model(fb):
+def test_information_gain_of_a_mixture_model(fb, singles):
     prev = GRID[40:41]
     acqf = ROIInformationGain(fb, prev)
     with torch.no_grad():
         values = acqf(GRID.unsqueeze(-2))
-        parts = [m.predict_with_reference(GRID, prev) for m in fb.models]
+        parts = [m.predict_with_reference(GRID, prev) for m in singles]
     want = mixture_feedback_information(torch.stack([p[0] for p in parts]), torch.stack([p[1] for p in parts]),
-                                        list(fb.models))
-    torch.testing.assert_close(values, want)
-    members = torch.stack([ROIInformationGain(m, prev)(GRID.unsqueeze(-2)).detach() for m in fb.models])
-    assert (values - members.mean(0) >= -1e-9).all() and (values - members.mean(0)).max() > 1e-3
+                                        singles)
+    torch.testing.assert_close(values, want, rtol=0, atol=1e-8)
+    each = torch.stack([ROIInformationGain(m, prev)(GRID.unsqueeze(-2)).detach() for m in singles])
+    assert (values - each.mean(0) >= -1e-9).all() and (values - each.mean(0)).max() > 1e-3
     roi = RegionOfInterest(-0.45)
     inside = roi.mask(fb, GRID)
     index, value, num = acqf.discrete_argmax(GRID, roi=roi)
@@ -142,12 +157,12 @@ def test_information_gain_of_a_mixture_model(fb):
     from roial_torch.acquisition.mixture import mixture_ordinal_information
 
     b = fb.thresholds
-    c = torch.stack([m.ordinal_likelihood.noise.detach().reshape(()) for m in fb.models])
+    c = members(fb).ordinal_noise
     torch.testing.assert_close(first(GRID.unsqueeze(-2)).detach(), mixture_ordinal_information(means, variances, b, c),
                                rtol=0, atol=2e-3)  # the 2- and 4-component mixtures of the logistic differ a little
 
 
-def test_look_aheads_average_their_members_over_the_mixtures_region(fb):
+def test_look_aheads_average_their_members_over_the_mixtures_region(fb, singles):
     roi = RegionOfInterest(-0.45)
     prev = GRID[40:41]
     inside = roi.mask(fb, GRID)
@@ -155,8 +170,8 @@ def test_look_aheads_average_their_members_over_the_mixtures_region(fb):
         acqf = cls(fb, GRID, prev, roi=roi)
         with torch.no_grad():
             values = acqf(GRID.unsqueeze(-2))
-            want = torch.stack([cls(m, GRID[inside], prev)(GRID.unsqueeze(-2)) for m in fb.models]).mean(0)
-        torch.testing.assert_close(values, want)
+            want = torch.stack([cls(m, GRID[inside], prev)(GRID.unsqueeze(-2)) for m in singles]).mean(0)
+        torch.testing.assert_close(values, want, rtol=1e-7, atol=1e-10)
         assert values.max() > 0
 
 

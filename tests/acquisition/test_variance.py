@@ -54,7 +54,7 @@ def test_variance_reduction_equals_dense_gaussian_conditioning(previous):
     g = torch.Generator().manual_seed(1)
     X = torch.rand(3, 2, generator=g, dtype=D)
     with torch.no_grad():
-        delta, mean, var = acq.variance_reduction(X)
+        delta, mean, var = (t[0] for t in acq.variance_reduction(X))  # the one member's
         o, p = model.ordinal_likelihood, model.preference_likelihood
         for i in range(3):
             pts = torch.cat([X[i : i + 1], model.datapoints[:1], grid])
@@ -98,10 +98,10 @@ def test_expected_label_error_after_the_look_ahead_against_monte_carlo():
     acq = ROIExpectedLabelErrorReduction(model, grid, roi=None)
     x = torch.tensor([[0.5, 0.5]], dtype=D)
     with torch.no_grad():
-        delta, _, _ = acq.variance_reduction(x)
+        delta = acq.variance_reduction(x)[0][0]  # the one member's
         value = acq(x.unsqueeze(-2))[0]
     b = model.ordinal_likelihood.thresholds.detach()
-    mu, var, dl = acq.reference_mean, acq.reference_variance, delta[0]
+    mu, var, dl = acq.reference_mean[0], acq.reference_variance[0], delta[0]
     g = torch.Generator().manual_seed(2)
     S = 200_000
     mu_new = mu + dl.sqrt() * torch.randn(S, mu.numel(), generator=g, dtype=D)

@@ -50,8 +50,9 @@ def test_policy_names_schedule_and_errors():
     assert HyperparameterPolicy.from_dict(custom.to_dict()) == custom
     with pytest.raises(SettingError, match="hyperparameters mode"):
         HyperparameterPolicy(mode="maximum")
-    with pytest.raises(SettingError, match="'learned' queries need mode 'map'"):
-        HyperparameterPolicy(mode="posterior", queries="learned")
+    with pytest.raises(SettingError, match="'learned' queries need a learning mode"):
+        HyperparameterPolicy(mode="fixed", queries="learned")
+    assert HyperparameterPolicy(mode="posterior", queries="learned").queries == "learned"
     with pytest.raises(SettingError, match="unknown key"):
         get_hyperparameter_policy({"mode": "map", "evry": 3})
     with pytest.raises(SettingError, match="must be one of"):
@@ -220,12 +221,9 @@ def test_the_mixtures_region_of_interest_and_reported_label_probabilities(mixtur
     assert torch.equal(mixture_loop.roi_mask(X), want) and 0 < int(want.sum()) < want.numel()
     # a reported label's probability: each member's likelihood (its c_o, its thresholds), averaged
     k, f = _monte_carlo(model, U[::7], draws=20000, seed=1)
-    per_member = []
-    for j, m in enumerate(model.models):
-        lik = m.ordinal_likelihood
-        per_member.append(lik(f).probs)  # draws x m x r under member j's likelihood
-    stacked = torch.stack(per_member)  # K x draws x m x r
-    mc = stacked[k, torch.arange(k.numel())].mean(0)
+    # the batched likelihood on draws x 1 x m: every draw under every member's likelihood (draws x K x m x r)
+    stacked = model.ordinal_likelihood(f.unsqueeze(-2)).probs
+    mc = stacked[torch.arange(k.numel()), k].mean(0)
     torch.testing.assert_close(model.label_probabilities(U[::7]), mc, rtol=0, atol=0.01)
 
 
@@ -247,3 +245,36 @@ def test_the_noise_report_of_a_learning_loop_is_that_of_its_answers(mixture_loop
     assert type(mixture_loop.model).__name__ == "FullyBayesianOrdinalPreferenceGP"
     assert report.quantities == direct.quantities and report.map_values == direct.map_values
     assert (report.num_labels, report.num_comparisons) == (direct.num_labels, direct.num_comparisons) == (12, 11)
+
+
+# ---------------------------------------------------------------------- queries on the mixture
+def test_learned_queries_under_a_posterior_are_chosen_on_the_mixture():
+    """issue 29: with ``queries="learned"`` and ``mode="posterior"`` the acquisitions (a built-in one,
+    a user's factory, BoTorch's UCB) take the mixture the user sees."""
+    from botorch.acquisition import UpperConfidenceBound
+    from botorch.utils.transforms import is_fully_bayesian
+
+    policy = HyperparameterPolicy(mode="posterior", queries="learned", every=5, start_after=5, num_samples=3)
+    seen = []
+
+    def factory(model, context):  # a user's acquisition: BoTorch's UCB, which averages over the members
+        seen.append(model)
+        return UpperConfidenceBound(model, beta=4.0)
+
+    loop = _run(ROIAL(SPACE, seed=11, hyperparameters=policy, acquisition=factory), 9)
+    assert not is_fully_bayesian(seen[0]) and is_fully_bayesian(seen[-1]) and seen[-1].num_mcmc_samples == 3
+    # from the first refresh on (after trial 5), the queries' model is the model the user sees
+    assert loop.query_model is loop.model and is_fully_bayesian(loop.model)
+    assert seen[-1].num_datapoints == loop.model.num_datapoints - 1  # the last query saw trials 0..7
+    fixed = _run(ROIAL(SPACE, seed=11, hyperparameters="posterior", acquisition=factory), 9)
+    assert [t.action for t in loop.trials[:5]] == [t.action for t in fixed.trials[:5]]  # before the first refresh
+    assert [t.action for t in loop.trials] != [t.action for t in fixed.trials]
+    # a replay of the answers reproduces the next query
+    again = ROIAL(SPACE, seed=11, hyperparameters=policy, acquisition=factory).replay(loop.trials)
+    assert again.suggest().action == loop.suggest().action
+    report = loop.hyperparameter_report()
+    assert report["queries"] == "learned" and len(report["query"]["ordinal_noise"]) == 3  # the members'
+    # the built-in default (ROI variance reduction) and the paper's rule run on the mixture too
+    for name in ("roi-variance", "roial"):
+        other = _run(ROIAL(SPACE, seed=12, hyperparameters=policy, acquisition=name), 7)
+        assert is_fully_bayesian(other.query_model) and other.suggest().acquisition_value is not None
