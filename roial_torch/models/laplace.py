@@ -642,7 +642,7 @@ def newton_solve(
     v0: Tensor,
     *,
     tolerance: float | None = None,
-    max_iterations: int = 100,
+    max_iterations: int | None = None,
     initial_metric: Callable[[Tensor, Curvature], _Metric] | None = None,
 ) -> NewtonResult:
     r"""Minimise :math:`\psi(v) = \frac12 v^\top v - \log p(\mathcal D \mid L v)` by Newton's method.
@@ -677,7 +677,8 @@ def newton_solve(
         v0: ``[K] x n`` starting point (whitened).
         tolerance: Step tolerance; default :func:`default_tolerance` of the dtype.
         max_iterations: Factorisations of ``H`` (Newton iterations) per member before giving
-            up; chord steps in between are limited to ``20 * max_iterations`` in all.
+            up; chord steps in between are limited to ``20 * max_iterations`` in all. Default
+            :func:`default_max_iterations` of the feedback.
         initial_metric: Optional ``(L, curvature at v0) -> metric`` for the first step
             (:func:`bordered_metric`: the exact Hessian at a warm start without an
             ``O(n^3)`` factorisation).
@@ -757,8 +758,23 @@ def _where_members(mask: Tensor, a: Curvature, b: Curvature) -> Curvature:
     )
 
 
+def default_max_iterations(data: Feedback) -> int:
+    """The default limit of Newton iterations: ``max(100, 2 (n_o + m))`` for ``n_o`` labels and ``m`` comparisons.
+
+    Ordinary problems take 5-20 iterations. Where the noises are tiny against the distances to
+    the thresholds (sampled hyperparameters far in their posterior's tails), the log-likelihood is
+    piecewise linear to rounding, and Newton's method finds the observations that end on a
+    threshold (the active set of the limiting quadratic programme) about one per iteration: up to
+    about one iteration per observation, measured at 40-170 iterations for 80 labels and 79
+    comparisons (docs/hyperparameter-posterior.md, "The Laplace solve in the tails"). The limit
+    is a safeguard against what does not converge at all, not a budget a solvable problem meets.
+    """
+    return max(100, 2 * (int(data.ordinal_indices.numel()) + int(data.comparisons.shape[0])))
+
+
 def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric, *, batched) -> NewtonResult:
     tol = default_tolerance(L.dtype) if tolerance is None else tolerance
+    max_iterations = default_max_iterations(data) if max_iterations is None else int(max_iterations)
     K, n = v0.shape
     device = v0.device
     v = v0.clone()
@@ -1134,7 +1150,7 @@ def laplace_state(
     v0: Tensor,
     *,
     tolerance: float | None = None,
-    max_iterations: int = 100,
+    max_iterations: int | None = None,
     initial_metric: Callable[[Tensor, Curvature], _Metric] | None = None,
     exact_prior_factor: bool = True,
 ) -> LaplaceState:

@@ -174,7 +174,9 @@ class OrdinalPreferenceGP(Model, GP):
             utility's scale); any other value raises a ``TypeError`` saying so.
         newton_tolerance: Newton step tolerance (default 1e-9 in float64, 1e-3 in float32).
         max_newton_iterations: Newton iterations (factorisations of the Hessian; the cheap
-            chord steps between them are not counted) before a ``LaplaceConvergenceWarning``.
+            chord steps between them are not counted) before a ``LaplaceConvergenceWarning``;
+            default :func:`~roial_torch.models.laplace.default_max_iterations` of the feedback,
+            ``max(100, 2 (n_o + m))``.
 
     Example:
         >>> X = torch.rand(6, 2, dtype=torch.float64)
@@ -202,7 +204,7 @@ class OrdinalPreferenceGP(Model, GP):
         learn_utility_noise: bool = False,
         input_transform: InputTransform | None = None,
         newton_tolerance: float | None = None,
-        max_newton_iterations: int = 100,
+        max_newton_iterations: int | None = None,
         outcome_transform: None = None,
     ) -> None:
         if outcome_transform is not None:
@@ -249,7 +251,7 @@ class OrdinalPreferenceGP(Model, GP):
         if input_transform is not None:
             self.input_transform = input_transform.to(datapoints)
         self.newton_tolerance = newton_tolerance
-        self.max_newton_iterations = int(max_newton_iterations)
+        self.max_newton_iterations = None if max_newton_iterations is None else int(max_newton_iterations)
         self._set_data(datapoints, ordinal_indices, ordinal_labels, comparisons)
         self._state: LaplaceState | None = None
         self._state_key: tuple[Tensor, ...] | None = None
