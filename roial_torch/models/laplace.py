@@ -163,6 +163,9 @@ def likelihood_derivatives(
 
 def _broadcast(*shapes: torch.Size) -> torch.Size:
     """The broadcast of batch shapes (``torch.broadcast_shapes`` without its slow first import)."""
+    first = shapes[0]
+    if all(shape == first for shape in shapes):
+        return torch.Size(first)
     out: list[int] = []
     for shape in shapes:
         for i, size in enumerate(reversed(shape)):
@@ -179,14 +182,19 @@ def _batch(*parts: Tensor) -> torch.Size:
     return _broadcast(*(p.shape[:-1] for p in parts))
 
 
+def _expand(x: Tensor, *shape: int) -> Tensor:
+    """``x.expand(*shape)``, or ``x`` itself when it has that shape already (the common case)."""
+    return x if x.shape == shape else x.expand(*shape)
+
+
 def assemble_gradient(f: Tensor, idx: Tensor, d_o: Tensor, comparisons: Tensor, d_p: Tensor) -> Tensor:
     """``[K] x n`` gradient from per-label parts ``d_o`` and per-comparison parts ``d_p`` (winner +, loser -)."""
     batch = _batch(f, d_o, d_p)
     g = f.new_zeros(*batch, f.shape[-1])
     if idx.numel():
-        g = g.index_add(-1, idx, d_o.expand(*batch, -1))
+        g = g.index_add(-1, idx, _expand(d_o, *batch, d_o.shape[-1]))
     if comparisons.numel():
-        d_p = d_p.expand(*batch, -1)
+        d_p = _expand(d_p, *batch, d_p.shape[-1])
         g = g.index_add(-1, comparisons[:, 0], d_p).index_add(-1, comparisons[:, 1], -d_p)
     return g
 
@@ -247,10 +255,11 @@ class Curvature:
         out = X.new_zeros(*batch, *X.shape[-2:])
         if self.ordinal_indices.numel():
             part = self.ordinal.unsqueeze(-1) * X[..., self.ordinal_indices, :]
-            out = out.index_add(-2, self.ordinal_indices, part.expand(*batch, -1, -1))
+            out = out.index_add(-2, self.ordinal_indices, _expand(part, *batch, *part.shape[-2:]))
         if self.comparisons.numel():
             win, los = self.comparisons[:, 0], self.comparisons[:, 1]
-            t = (self.preference.unsqueeze(-1) * (X[..., win, :] - X[..., los, :])).expand(*batch, -1, -1)
+            t = self.preference.unsqueeze(-1) * (X[..., win, :] - X[..., los, :])
+            t = _expand(t, *batch, *t.shape[-2:])
             out = out.index_add(-2, win, t).index_add(-2, los, -t)
         return out
 
@@ -623,10 +632,16 @@ CHORD_CONTRACTION = 0.25
 #: Below this many datapoints a factorisation costs about what a chord step does (both are
 #: dominated by per-operation overhead), so every step is a Newton step, which needs fewer.
 CHORD_MIN_DATAPOINTS = 128
-#: The line search's curvature condition: a step length ``t`` is taken when
+#: The line search's curvature condition once it searches: a step length ``t`` is taken when
 #: :math:`|\phi'(t)| \le` this times :math:`|\phi'(0)|` (the strong Wolfe condition), so
-#: each step ends near the minimiser along its direction.
-LINE_SEARCH_CURVATURE = 1e-2
+#: a step that had to be searched for ends near the minimiser along its direction (where the
+#: full step overshoots, the minimiser is where an observation reaches its threshold, and an
+#: approximate one leaves the next Newton step to correct it: measured 40 against 300-900
+#: iterations at 0.1 on the hard problems of tests/models/test_laplace.py).
+LINE_SEARCH_CURVATURE = 0.01
+#: The curvature condition of the full step, tried first: the usual Wolfe constant of Newton's
+#: method, so that a full step with sufficient decrease is taken at once (one evaluation).
+FULL_STEP_CURVATURE = 0.9
 #: The Armijo constant of the sufficient decrease required where :math:`\phi'(t) > 0`.
 LINE_SEARCH_DECREASE = 1e-4
 #: Evaluations of :math:`\phi` and its derivatives per line search, once a decrease is found,
@@ -688,18 +703,22 @@ def newton_solve(
         :class:`LaplaceConvergenceWarning`; it is never silent.
     """
     with torch.no_grad():
-        if v0.dim() == 1:
-            res = _newton_solve(L, data, ordinal, preference, v0.unsqueeze(0), tolerance, max_iterations,
-                                initial_metric, batched=False)
+        if v0.dim() == 1:  # one problem: the same iteration on unbatched tensors (one member)
+            res = _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric,
+                                batched=False)
             factored = bool(res.factored[0])
             return NewtonResult(
-                v=res.v[0], converged=bool(res.converged[0]), iterations=int(res.iterations[0]),
-                objective=float(res.objective[0]), C=res.C[0] if factored else None,
-                curvature=res.curvature.select(0) if factored else None,
-                factorizations=int(res.factorizations[0]),
+                v=res.v, converged=bool(res.converged[0]), iterations=int(res.iterations[0]),
+                objective=float(res.objective), C=res.C if factored else None,
+                curvature=res.curvature if factored else None, factorizations=int(res.factorizations[0]),
             )
         return _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric,
                              batched=True)
+
+
+def _rows(t: Tensor, batched: bool) -> list:
+    """The members' values of ``t`` as a Python list (one entry without members)."""
+    return t.tolist() if batched else [t.item()]
 
 
 class _Members:
@@ -710,11 +729,12 @@ class _Members:
     Python, so that one member costs what an unbatched solve did.
     """
 
-    def __init__(self, num: int, n: int, like: Tensor) -> None:
-        self.num = num
+    def __init__(self, num: int, n: int, like: Tensor, batched: bool = True) -> None:
+        self.num, self.batched = num, batched
         self.kind = [0] * num
         self.exact = [False] * num
-        self.C = torch.eye(n, dtype=like.dtype, device=like.device).expand(num, n, n).clone()
+        eye = torch.eye(n, dtype=like.dtype, device=like.device)
+        self.C = eye.expand(num, n, n).clone() if batched else eye
         self.curvature: Curvature | None = None
         self.bordered: _BorderedMetric | None = None
 
@@ -729,7 +749,7 @@ class _Members:
             keep = torch.zeros(self.num, dtype=torch.bool, device=self.C.device)
             keep[idx] = True
             self.curvature = curvature if self.curvature is None else _where_members(keep, curvature, self.curvature)
-        for k, e in zip(members, exact.tolist()):
+        for k, e in zip(members, _rows(exact, self.batched)):
             self.kind[k], self.exact[k] = 1, e
 
     def solve(self, r: Tensor) -> Tensor:
@@ -775,15 +795,16 @@ def default_max_iterations(data: Feedback) -> int:
 def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric, *, batched) -> NewtonResult:
     tol = default_tolerance(L.dtype) if tolerance is None else tolerance
     max_iterations = default_max_iterations(data) if max_iterations is None else int(max_iterations)
-    K, n = v0.shape
+    K, n = (v0.shape[0], v0.shape[-1]) if batched else (1, v0.shape[-1])
     device = v0.device
     v = v0.clone()
     if n == 0:
+        batch = (K,) if batched else ()
         return NewtonResult(
             v=v, converged=torch.ones(K, dtype=torch.bool, device=device),
-            iterations=torch.zeros(K, dtype=torch.long, device=device), objective=v.new_zeros(K),
-            C=v.new_zeros(K, 0, 0),
-            curvature=Curvature(0, data.ordinal_indices, v.new_zeros(K, 0), data.comparisons, v.new_zeros(K, 0)),
+            iterations=torch.zeros(K, dtype=torch.long, device=device), objective=v.new_zeros(batch),
+            C=v.new_zeros(*batch, 0, 0),
+            curvature=Curvature(0, data.ordinal_indices, v.new_zeros(*batch, 0), data.comparisons, v.new_zeros(*batch, 0)),
             factorizations=torch.zeros(K, dtype=torch.long, device=device),
             factored=torch.ones(K, dtype=torch.bool, device=device),
         )
@@ -791,13 +812,12 @@ def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, i
     eps = torch.finfo(L.dtype).eps
     f = matvec(L, v)
     log_lik, g, w = lik(f)
-    psi = 0.5 * (v * v).sum(-1) - log_lik
-    metric = _Members(K, n, v)
+    metric = _Members(K, n, v, batched)
     fresh = [False] * K  # the metric was built at the current v
     if initial_metric is not None:
         metric.bordered = initial_metric(L, lik.curvature(w))
         metric.kind = [2] * K
-        metric.exact = torch.as_tensor(metric.bordered.exact).expand(K).tolist()
+        metric.exact = _rows(torch.as_tensor(metric.bordered.exact).reshape(-1).expand(K), True)
         fresh = [True] * K
     factorizations, steps = [0] * K, [0] * K
     last_size, last_newton, step_size = [math.inf] * K, [math.inf] * K, [math.inf] * K
@@ -825,7 +845,7 @@ def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, i
         if not any(active):
             break
         step = -metric.solve(grad)
-        sizes = step.abs().amax(-1).tolist()
+        sizes = _rows(step.abs().amax(-1), batched)
         go = []
         for k in range(K):
             if not active[k]:
@@ -856,7 +876,7 @@ def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, i
             go.append(k)
         if not go:
             continue
-        search = _line_search(lik, L, v, f, g, w, psi, step, grad, go, eps)
+        search = _line_search(lik, L, v, f, g, w, log_lik, step, grad, go, eps, sizes, batched)
         for k in go:
             newton = fresh[k] and metric.exact[k] and metric.kind[k] == 1
             if search.t[k] == 0.0:  # no decrease representable along a descent direction
@@ -872,14 +892,14 @@ def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, i
             last_size[k], fresh[k] = step_size[k], False
             if n < CHORD_MIN_DATAPOINTS:
                 metric.kind[k] = 0
-        t = torch.tensor(search.t, dtype=v.dtype, device=device)
-        v = v + t[:, None] * step
-        f, g, w, psi = search.f, search.g, search.w, search.psi
+        v = v + (search.t[0] if K == 1 else torch.tensor(search.t, dtype=v.dtype, device=device)[:, None]) * step
+        f, g, w, log_lik = search.f, search.g, search.w, search.log_lik
     dev = dict(device=device)
     failed = [not c for c in converged]
     if any(failed):
         _warn(factorizations, step_size, tol, failed, batched)
     curvature = metric.curvature if metric.curvature is not None else lik.curvature(w)
+    psi = 0.5 * (v * v).sum(-1) - log_lik
     return NewtonResult(
         v=v, converged=torch.tensor(converged, **dev), iterations=torch.tensor(steps, **dev), objective=psi,
         C=metric.C, curvature=curvature, factorizations=torch.tensor(factorizations, **dev),
@@ -897,38 +917,42 @@ class _Search:
     f: Tensor
     g: Tensor
     w: tuple[Tensor, Tensor]
-    psi: Tensor
+    log_lik: Tensor
 
 
 _DEBUG = None  # a list collects (evaluations, unfinished, brackets) per line search (tests of the solver)
 
 
-def _line_search(lik, L, v, f, g, w, psi, step, grad, members, eps) -> _Search:
+def _line_search(lik, L, v, f, g, w, log_lik, step, grad, members, eps, sizes, batched=True) -> _Search:
     r"""Per member, a step length ``t`` along ``step`` near the minimiser of :math:`\phi(t) = \psi(v + t\Delta)`.
 
-    Accepted: :math:`|\phi'(t)| \le \eta |\phi'(0)|` (:data:`LINE_SEARCH_CURVATURE`) with
+    Accepted: :math:`|\phi'(t)| \le \eta |\phi'(0)|` (:data:`FULL_STEP_CURVATURE` for the full
+    step, tried first; :data:`LINE_SEARCH_CURVATURE` for the trials after it) with
     :math:`\phi'(t) \le 0` (so :math:`\phi` decreased all the way, by convexity), or with the
     Armijo decrease (:data:`LINE_SEARCH_DECREASE`), or with :math:`\phi(t)` within rounding of
-    :math:`\phi(0)` (the objective cannot tell; the caller then polishes). The full step is
-    tried first. The search keeps a bracket ``[lo, hi]`` with :math:`\phi'(lo) < 0 \le \phi'(hi)`
-    (:func:`_next_trial`). Each trial costs ``O(n_o + m)`` (:math:`L\Delta` is formed once) and
-    is made for every member at once (a member not searching stays at ``t = 0``). When the
-    bracket closes to rounding, or after :data:`LINE_SEARCH_EVALUATIONS` trials with a
-    decrease found, the search settles for ``lo``; without one it contracts (at least
-    eightfold a trial) down to the shortest step that changes ``v`` representably, and then
-    reports ``t = 0`` (no decrease representable).
+    :math:`\phi(0)` (the objective cannot tell; the caller then polishes). The search keeps a
+    bracket ``[lo, hi]`` with :math:`\phi'(lo) < 0 \le \phi'(hi)` (:func:`_next_trial`). Each
+    trial costs ``O(n_o + m)``: :math:`L\Delta` is formed once, and
+    :math:`\phi(t) = \tfrac12 (v^\top v + 2t\, v^\top\Delta + t^2 \Delta^\top\Delta) - \log p(f + tL\Delta)`,
+    :math:`\phi'(t) = v^\top\Delta + t\,\Delta^\top\Delta - g^\top L\Delta` (and
+    :math:`\phi''(t)`, only when the search goes on); it is made for every member at once (a
+    member not searching stays at ``t = 0``). When the bracket closes to rounding, or after
+    :data:`LINE_SEARCH_EVALUATIONS` trials with a decrease found, the search settles for ``lo``;
+    without one it contracts (at least eightfold a trial) down to the shortest step that changes
+    ``v`` representably, and then reports ``t = 0`` (no decrease representable).
     """
-    K = v.shape[0]
+    K = v.shape[0] if batched else 1
     df = matvec(L, step)
-    dd = (step * step).sum(-1)
-    slopes = (grad * step).sum(-1).tolist()  # phi'(0) < 0: the metric is positive definite
-    psi0 = psi.tolist()
-    # the shortest step that changes v representably, per member
-    shortest = (eps * (1.0 + v.abs().amax(-1)) / step.abs().amax(-1).clamp_min(torch.finfo(v.dtype).tiny)).tolist()
+    stats = torch.stack([
+        (v * v).sum(-1), (v * step).sum(-1), (step * step).sum(-1), (grad * step).sum(-1), log_lik,
+    ]).tolist()
+    vv, vd, dd, slopes, ll0 = stats if batched else ([x] for x in stats)
+    psi0 = [0.5 * a - b for a, b in zip(vv, ll0)]
+    shortest = None  # the shortest step that changes v representably, per member (when needed)
     t = [0.0] * K
     pending = []
     for k in members:
-        if slopes[k] < 0:
+        if slopes[k] < 0:  # phi'(0) < 0: the metric is positive definite (else no descent is representable)
             t[k] = 1.0
             pending.append(k)
     lo, hi = [0.0] * K, [math.inf] * K
@@ -941,60 +965,72 @@ def _line_search(lik, L, v, f, g, w, psi, step, grad, members, eps) -> _Search:
     trials = 0
     while pending:
         trials += 1
-        tt = torch.tensor(t, dtype=v.dtype, device=v.device)
-        ft = f + tt[:, None] * df
+        if K == 1:
+            ft = f + t[0] * df
+        else:
+            ft = f + torch.tensor(t, dtype=v.dtype, device=v.device)[:, None] * df
         ll, gt, wt = lik(ft)
-        vt = v + tt[:, None] * step
-        psi_t = 0.5 * (vt * vt).sum(-1) - ll
-        d1 = (vt * step).sum(-1) - (gt * df).sum(-1)
-        d2 = dd + lik.curvature(wt).quad(df)
-        evaluations.append((ft, gt, wt, psi_t))
+        LL, GD = torch.stack([ll, (gt * df).sum(-1)]).tolist()
+        if not batched:
+            LL, GD = [LL], [GD]
+        evaluations.append((ft, ll, gt, wt))
         here = len(evaluations) - 1
-        P, D1, D2 = psi_t.tolist(), d1.tolist(), d2.tolist()
+        eta = FULL_STEP_CURVATURE if trials == 1 else LINE_SEARCH_CURVATURE
         still = []
         for k in pending:
-            p, d, s0 = P[k], D1[k], slopes[k]
+            tk, s0 = t[k], slopes[k]
+            p = 0.5 * (vv[k] + 2 * tk * vd[k] + tk * tk * dd[k]) - LL[k]
+            d = vd[k] + tk * dd[k] - GD[k]
             scale = 64 * eps * max(1.0, abs(psi0[k]))
             finite = math.isfinite(p) and math.isfinite(d)
-            armijo = p <= psi0[k] + LINE_SEARCH_DECREASE * t[k] * s0
+            armijo = p <= psi0[k] + LINE_SEARCH_DECREASE * tk * s0
             unclear = abs(p - psi0[k]) <= scale
-            if finite and abs(d) <= -LINE_SEARCH_CURVATURE * s0 and (d <= 0 or armijo or unclear):
-                chosen[k], taken_t[k], rounding[k] = here, t[k], unclear
+            if finite and abs(d) <= -eta * s0 and (d <= 0 or armijo or unclear):
+                chosen[k], taken_t[k], rounding[k] = here, tk, unclear
                 continue
             if finite and d < 0 and p <= psi0[k] + scale:
-                lo[k], d_lo[k], at_lo[k] = t[k], d, here
+                lo[k], d_lo[k], at_lo[k] = tk, d, here
             else:
-                hi[k], d_hi[k] = t[k], d if finite else math.inf
+                hi[k], d_hi[k] = tk, d if finite else math.inf
             if hi[k] - lo[k] <= 4 * eps * hi[k] < math.inf:  # closed to rounding: settle for lo
                 chosen[k], taken_t[k] = at_lo[k], lo[k]
                 continue
-            # the bracket must halve at least every other trial, else the next trial is its middle
-            bisect = hi[k] - lo[k] > 0.5 * width[k]
-            width[k] = hi[k] - lo[k]
-            t[k] = _next_trial(t[k], d if finite else math.nan, D2[k], lo[k], hi[k], d_lo[k], d_hi[k], bisect)
-            # without a decrease yet, search down to the shortest representable step; with one,
-            # at most LINE_SEARCH_EVALUATIONS trials before settling for it
-            if (lo[k] > 0 and trials >= LINE_SEARCH_EVALUATIONS) or (lo[k] == 0 and t[k] < shortest[k]):
-                chosen[k], taken_t[k] = at_lo[k], lo[k]
-                continue
-            still.append(k)
-        pending = still
+            still.append((k, d if finite else math.nan))
+        pending = []
+        if still:
+            quad = lik.curvature(wt).quad(df)  # phi''(t) = dd + (L Delta)^T W (L Delta)
+            quad = _rows(quad.expand(K) if batched else quad, batched)
+            D2 = [a + b for a, b in zip(dd, quad)]
+            for k, d in still:
+                # the bracket must halve at least every other trial, else the next trial is its middle
+                bisect = hi[k] - lo[k] > 0.5 * width[k]
+                width[k] = hi[k] - lo[k]
+                t[k] = _next_trial(t[k], d, D2[k], lo[k], hi[k], d_lo[k], d_hi[k], bisect)
+                # without a decrease yet, search down to the shortest representable step; with one,
+                # at most LINE_SEARCH_EVALUATIONS trials before settling for it
+                if lo[k] == 0 and shortest is None:
+                    vmax = _rows(v.abs().amax(-1), batched)
+                    shortest = [eps * (1.0 + a) / max(b, torch.finfo(v.dtype).tiny) for a, b in zip(vmax, sizes)]
+                if (lo[k] > 0 and trials >= LINE_SEARCH_EVALUATIONS) or (lo[k] == 0 and t[k] < shortest[k]):
+                    chosen[k], taken_t[k] = at_lo[k], lo[k]
+                    continue
+                pending.append(k)
     if _DEBUG is not None:
         _DEBUG.append((len(evaluations), [(lo[k], hi[k], taken_t[k]) for k in members]))
-    start = (f, g, w, psi)
+    start = (f, log_lik, g, w)
     picks = {chosen[k] for k in members}
     if len(picks) == 1 and (picks != {-1} or len(members) == K):
         # every searching member took the same trial; the others were at t = 0 in all of them
-        ft, gt, wt, psi_t = evaluations[picks.pop()] if picks != {-1} else start
+        ft, ll, gt, wt = evaluations[picks.pop()] if picks != {-1} else start
     else:
         rows = [chosen[k] if k in members else -1 for k in range(K)]
         source = [evaluations[i] if i >= 0 else start for i in rows]
         ft = torch.stack([s[0][k] for k, s in enumerate(source)])
-        gt = torch.stack([s[1][k] for k, s in enumerate(source)])
-        wt = tuple(torch.stack([s[2][j][k] for k, s in enumerate(source)]) if w[j].numel() else w[j] for j in range(2))
-        psi_t = torch.stack([s[3][k] for k, s in enumerate(source)])
+        ll = torch.stack([s[1][k] for k, s in enumerate(source)])
+        gt = torch.stack([s[2][k] for k, s in enumerate(source)])
+        wt = tuple(torch.stack([s[3][j][k] for k, s in enumerate(source)]) if w[j].numel() else w[j] for j in range(2))
     out_t = [taken_t[k] if k in members else 0.0 for k in range(K)]
-    return _Search(out_t, rounding, ft, gt, wt, psi_t)
+    return _Search(out_t, rounding, ft, gt, wt, ll)
 
 
 def _next_trial(
