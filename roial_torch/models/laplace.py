@@ -958,7 +958,7 @@ def _line_search(lik, L, v, f, g, w, log_lik, step, grad, members, eps, sizes, b
     lo, hi = [0.0] * K, [math.inf] * K
     d_lo, d_hi = list(slopes), [math.inf] * K
     at_lo = [-1] * K  # the evaluation at lo (-1: the start)
-    width = [math.inf] * K  # the bracket's width before the last trial
+    widths = [[math.inf, math.inf] for _ in range(K)]  # the bracket's widths one and two trials ago
     chosen = [-1] * K  # the evaluation taken (-1: the start, t = 0)
     taken_t, rounding = [0.0] * K, [False] * K
     evaluations = []
@@ -1002,9 +1002,9 @@ def _line_search(lik, L, v, f, g, w, log_lik, step, grad, members, eps, sizes, b
             quad = _rows(quad.expand(K) if batched else quad, batched)
             D2 = [a + b for a, b in zip(dd, quad)]
             for k, d in still:
-                # the bracket must halve at least every other trial, else the next trial is its middle
-                bisect = hi[k] - lo[k] > 0.5 * width[k]
-                width[k] = hi[k] - lo[k]
+                # the bracket must halve at least every second trial, else the next trial is its middle
+                bisect = hi[k] - lo[k] > 0.5 * widths[k][1]
+                widths[k] = [hi[k] - lo[k], widths[k][0]]
                 t[k] = _next_trial(t[k], d, D2[k], lo[k], hi[k], d_lo[k], d_hi[k], bisect)
                 # without a decrease yet, search down to the shortest representable step; with one,
                 # at most LINE_SEARCH_EVALUATIONS trials before settling for it
@@ -1041,23 +1041,24 @@ def _next_trial(
     Beyond the bracket (``hi`` unknown) the trial grows by the Newton extrapolation of
     :math:`\phi'`, at least doubling and at most sixteenfold; inside it, the Newton step in
     ``t`` when it falls in the bracket, else the secant of :math:`\phi'` over the bracket, else
-    its middle (geometric when the ends are far apart), which is also taken when ``bisect`` (the
-    last trial did not halve the bracket: Newton and secant steps can creep along one end of a
-    kink). While ``lo`` is 0 a trial is at most ``hi / 8``, so that an overshoot by orders of
-    magnitude is found in a few trials.
+    its middle, which is also taken when ``bisect`` (the last trial did not halve the bracket:
+    Newton and secant steps can creep along one end of a kink). The middle is geometric while
+    ``lo`` is 0 (``hi / 8``) or far below ``hi``, so that an overshoot by orders of magnitude is
+    found in a few trials; while ``lo`` is 0 a trial is at most ``hi / 2``.
     """
     newton = t - d1 / d2 if math.isfinite(d1) and d2 > 0 else math.nan
     if math.isinf(hi):
         return min(max(newton if math.isfinite(newton) else 0.0, 2 * t), 16 * t)
-    middle = math.sqrt(lo * hi) if lo > 0 and hi > 8 * lo else 0.5 * (lo + hi)
+    # the middle: geometric while lo is 0 or far below hi (an overshoot by orders of magnitude)
+    middle = hi / 8 if lo == 0 else math.sqrt(lo * hi) if hi > 8 * lo else 0.5 * (lo + hi)
     if bisect:
-        trial = middle
-    elif lo < newton < hi:
+        return middle
+    if lo < newton < hi:
         trial = newton
     else:
         secant = lo - d_lo * (hi - lo) / (d_hi - d_lo) if math.isfinite(d_hi) and d_hi > d_lo else math.nan
         trial = secant if lo < secant < hi else middle
-    return trial if lo > 0 else min(trial, hi / 8)
+    return trial if lo > 0 else min(trial, hi / 2)
 
 
 def _warn(iterations: list[int], step_size: list[float], tol: float, failed: list[bool], batched: bool) -> None:
