@@ -88,7 +88,7 @@ def measure(reps: int) -> dict[str, float]:
         out["one: update"] = _time(lambda: base.condition_on_feedback(*new).laplace_state(), reps)
         for name, samples in (("shared", noises), ("sampled", sampled)):
             fb = load_hyperparameter_samples(base, samples)
-            fb.laplace_state()
+            _solve(fb)
             out[f"{name}: mixture predict"] = _time(lambda: fb.predict(grid), reps)
             if hasattr(fb, "predict_members"):
                 out[f"{name}: members predict"] = _time(lambda: fb.predict_members(grid), reps)
