@@ -25,6 +25,11 @@ region of avoidance) or the category's name. One rule everywhere:
 one), or their first letters ``"b"`` / ``"w"``, stripped and case-insensitive; ``None`` when
 declined.
 
+**Trials** are numbered two ways, each named where it is shown: ``trial_index`` from 0 (the
+API, the study file, :class:`Suggestion` and :class:`Trial`) and the trial number from 1 (what
+people read: ``roial run``, the live page). A message names a trial by both,
+:func:`trial_name`: ``trial_index 1 (trial 2)``.
+
 **Actions** are tuples of floats in the space's user units (JSON's lists, without torch);
 :meth:`Suggestion.as_tensor` and :meth:`Trial.as_tensor` give the ``d`` float64 tensor.
 """
@@ -32,6 +37,7 @@ declined.
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
@@ -48,6 +54,7 @@ __all__ = [
     "PREFERENCES",
     "PREFERENCE_WORDS",
     "QUIT_WORDS",
+    "QUOTED_DIGITS",
     "SUGGESTION_KINDS",
     "Answer",
     "AnswerError",
@@ -71,6 +78,7 @@ __all__ = [
     "parse_label",
     "parse_preference",
     "same_action",
+    "trial_name",
 ]
 
 FeedbackKind = Literal["ordinal", "preference"]
@@ -541,22 +549,42 @@ def same_action(a: Sequence[float], b: Sequence[float]) -> bool:
     return len(a) == len(b) and all(float(x) == float(y) for x, y in zip(a, b))
 
 
+#: The most digits of a trial index a message shows (as the server quotes 40 characters at most).
+QUOTED_DIGITS = 40
+
+
+def trial_name(trial_index: int) -> str:
+    """How a message names a trial: ``"trial_index 1 (trial 2)"``, its index from 0 (as the API
+    and the study file number it) and its number from 1 (as people count). An index of more than
+    :data:`QUOTED_DIGITS` digits shows its first ones and its number of digits
+    (``"trial_index 1111… (4001 digits)"``), so a message stays short whatever was sent."""
+    index = operator.index(trial_index)
+    try:
+        text = str(index)
+    except ValueError:  # more digits than Python converts to text (sys.get_int_max_str_digits)
+        return "a trial_index of more than 4300 digits"
+    if len(text) > QUOTED_DIGITS:
+        return f"trial_index {text[:QUOTED_DIGITS]}… ({len(text)} digits)"
+    return f"trial_index {text}" + (f" (trial {index + 1})" if index >= 0 else "")
+
+
 def check_trial_index(trial_index: Any, pending: int) -> int:
-    """``trial_index`` if it names the pending trial (number ``pending``), as Ax's
+    """``trial_index`` if it names the pending trial (index ``pending``), as Ax's
     ``complete_trial(index)`` checks that data belongs to its trial.
 
     Raises:
         TypeError: if ``trial_index`` is not an integer.
-        TrialConflictError: if it is not ``pending``.
+        TrialConflictError: if it is not ``pending`` (the message names both by
+            :func:`trial_name`).
     """
     if not is_integer(trial_index):
         raise TypeError(f"trial_index must be an integer, got {trial_index!r}.")
     if trial_index < 0:
-        raise TrialConflictError(f"the answer is for trial {trial_index}, but trials are numbered from 0.")
+        raise TrialConflictError(f"the answer is for {trial_name(trial_index)}, but trials are numbered from 0.")
     if trial_index != pending:
         state = "is already recorded" if trial_index < pending else "has not been suggested yet"
         raise TrialConflictError(
-            f"the answer is for trial {trial_index}, but the pending trial is {pending} (trial {trial_index} {state})."
+            f"the answer is for {trial_name(trial_index)}, which {state}; the pending trial is {trial_name(pending)}."
         )
     return trial_index
 
@@ -596,7 +624,7 @@ def check_trial_preference(
         raise ValueError("the first trial has no previous action: no preference can be given (it must be None).")
     if same_action(action, previous_action):
         raise ValueError(
-            f"trial {trial_index} repeats the action of trial {trial_index - 1}: a preference between an action "
+            f"{trial_name(trial_index)} repeats the action of the previous trial: a preference between an action "
             "and itself says nothing, so no preference can be given (it must be None)."
         )
     return preference

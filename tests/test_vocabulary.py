@@ -119,7 +119,7 @@ def test_trial_rules_name_what_is_refused():
     assert check_trial_preference(None, 0, (1.0,), None) is None
     with pytest.raises(ValueError, match="first trial has no previous action"):
         check_trial_preference("better", 0, (1.0,), None)
-    with pytest.raises(ValueError, match="trial 3 repeats the action of trial 2"):
+    with pytest.raises(ValueError, match=r"trial_index 3 \(trial 4\) repeats the action of the previous trial"):
         check_trial_preference("worse", 3, (1.0,), (1.0,))
     assert check_trial_preference("worse", 3, (1.0,), (2.0,)) == "worse"
     assert check_trial_phase("validation", 4, "training") == "validation"
@@ -128,9 +128,9 @@ def test_trial_rules_name_what_is_refused():
     with pytest.raises(ValueError, match="phase must be one of"):
         check_trial_phase("test", 0, None)
     assert check_trial_index(2, 2) == 2
-    with pytest.raises(TrialConflictError, match=r"pending trial is 2 \(trial 1 is already recorded\)"):
+    with pytest.raises(TrialConflictError, match=r"^the answer is for trial_index 1 \(trial 2\), which is already recorded; the pending trial is trial_index 2 \(trial 3\)\.$"):
         check_trial_index(1, 2)
-    with pytest.raises(TrialConflictError, match="trial 7 has not been suggested yet"):
+    with pytest.raises(TrialConflictError, match=r"trial_index 7 \(trial 8\), which has not been suggested yet"):
         check_trial_index(7, 2)
     with pytest.raises(TrialConflictError, match="numbered from 0"):
         check_trial_index(-1, 2)

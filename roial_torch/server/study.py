@@ -100,7 +100,8 @@ def record_answer(session: Any, trial_index: int, label: Any, preference: Any) -
     except TrialConflictError:
         raise
     except ValueError as e:  # the label and preference parse: a preference this trial cannot have
-        raise InvalidRequestError("preference", str(e)) from None
+        # the library's words are Python's ("it must be None"); JSON's value is null
+        raise InvalidRequestError("preference", str(e).replace("None", "null")) from None
     return trial, session.num_trials > n
 
 

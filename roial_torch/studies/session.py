@@ -55,6 +55,7 @@ from roial_torch.vocabulary import (
     check_trial_index,
     parse_answer,
     same_action,
+    trial_name,
 )
 
 __all__ = [
@@ -212,7 +213,9 @@ class StudySession:
     def _complete(self) -> StudyCompleteError:
         """The error of a request for a trial past the last one (the server shows it as 409)."""
         total = self.config.total_trials
-        return StudyCompleteError(f"the study is complete: all {total} trials are recorded (trials 0..{total - 1})")
+        return StudyCompleteError(
+            f"the study is complete: all {total} trials are recorded (trial_index 0..{total - 1}, trials 1..{total})"
+        )
 
     @property
     def previous_action(self) -> tuple[float, ...] | None:
@@ -348,6 +351,7 @@ class StudySession:
         if (trial.label, trial.preference) != (y, pref):
             was, now = _describe_answer(trial.label, trial.preference, names), _describe_answer(y, pref, names)
             raise TrialConflictError(
-                f"trial {trial_index} is already recorded with {was}; this answer ({now}) differs and was not recorded."
+                f"{trial_name(trial_index)} is already recorded with {was}; this answer ({now}) differs and was not "
+                "recorded."
             )
         return trial

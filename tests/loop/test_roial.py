@@ -165,7 +165,7 @@ def test_repeated_actions_reuse_the_datapoint():
     loop.observe(X[5], ordinal=2)
     loop.observe(X[7], ordinal=3, preference="better")
     loop.observe(X[5] + 1e-9, ordinal=1, preference="worse")  # same grid action
-    with pytest.raises(ValueError, match="repeats the action of trial 2"):  # a preference against itself
+    with pytest.raises(ValueError, match="repeats the action of the previous trial"):  # a preference against itself
         loop.observe(X[5], ordinal=2, preference="better")
     assert loop.num_trials == 3
     loop.observe(X[5], ordinal=2)
@@ -206,7 +206,8 @@ def test_a_preference_for_a_repeated_action_is_refused_not_dropped():
         if s.ask_preference:
             loop.observe(s.action, ordinal=2, preference="better", trial_index=s.trial_index)
         else:
-            with pytest.raises(ValueError, match=f"trial {s.trial_index} repeats the action"):
+            repeats = f"trial_index {s.trial_index} \\(trial {s.trial_index + 1}\\) repeats the action"
+            with pytest.raises(ValueError, match=repeats):
                 loop.observe(s.action, ordinal=2, preference="better", trial_index=s.trial_index)
             loop.observe(s.action, ordinal=2, trial_index=s.trial_index)
     assert asked == [True, False, False]
@@ -219,7 +220,7 @@ def test_observe_with_a_trial_index_checks_the_answer_belongs_to_the_pending_sug
     space = unit_grid(2, 6)
     loop = ROIAL(space, seed=0, **PAPER)
     s = loop.suggest()
-    with pytest.raises(TrialConflictError, match="the answer is for trial 1, but the pending trial is 0"):
+    with pytest.raises(TrialConflictError, match=r"the answer is for trial_index 1 \(trial 2\), which has not been suggested yet; the pending trial is trial_index 0"):
         loop.observe(s.action, ordinal=1, trial_index=1)
     other = next(x for x in space.candidates().tolist() if tuple(x) != s.action)
     with pytest.raises(TrialConflictError, match="trial 0 was suggested the action"):
@@ -229,7 +230,7 @@ def test_observe_with_a_trial_index_checks_the_answer_belongs_to_the_pending_sug
     assert loop.num_trials == 0
     t = loop.observe(s.action, ordinal=1, trial_index=s.trial_index)
     assert t.index == 0
-    with pytest.raises(TrialConflictError, match="trial 0 is already recorded"):
+    with pytest.raises(TrialConflictError, match=r"trial_index 0 \(trial 1\), which is already recorded"):
         loop.observe(s.action, ordinal=1, trial_index=0)
     loop.observe(other, ordinal=2)  # without trial_index: any action, for the pending trial
     assert loop.num_trials == 2

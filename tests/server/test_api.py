@@ -153,6 +153,7 @@ def test_a_study_from_its_first_trial_to_its_end(served):
     # the answer: 200 once committed; the same answer again: 200, nothing added
     status, reply = post(served, 0, "good", "better")
     assert status == 422 and one_line_error(reply).startswith("preference: the first trial has no previous action")
+    assert "null" in reply["error"] and "None" not in reply["error"]  # JSON's word, not Python's
     status, reply = post(served, 0, "good")
     assert status == 200 and reply["created"] is True
     t0 = reply["trial"]
@@ -166,15 +167,21 @@ def test_a_study_from_its_first_trial_to_its_end(served):
         assert [(t.index, t.label, t.preference) for t in store.trials()] == [(0, 3, None)]
 
     # another answer to a recorded trial, or to a trial that is not the pending one: 409
+    # (each trial named by its trial_index from 0 and its number from 1, as the page shows it)
     status, reply = post(served, 0, 1)
     assert status == 409
-    assert one_line_error(reply) == ("trial 0 is already recorded with label 3 (good), preference none; this "
-                                     "answer (label 1 (bad), preference none) differs and was not recorded.")
+    assert one_line_error(reply) == ("trial_index 0 (trial 1) is already recorded with label 3 (good), preference "
+                                     "none; this answer (label 1 (bad), preference none) differs and was not recorded.")
     for index in (2, 5, 10**12):
         status, reply = post(served, index, 1)
         assert status == 409
-        assert one_line_error(reply) == (f"the answer is for trial {index}, but the pending trial is 1 (trial {index} "
-                                         "has not been suggested yet).")
+        assert one_line_error(reply) == (f"the answer is for trial_index {index} (trial {index + 1}), which has not "
+                                         "been suggested yet; the pending trial is trial_index 1 (trial 2).")
+    # a huge index is quoted as a 422 quotes a value: its first 40 digits and its length
+    status, reply = post(served, int("7" * 4001), 1)
+    assert status == 409 and one_line_error(reply) == (
+        f"the answer is for trial_index {'7' * 40}… (4001 digits), which has not been suggested yet; the pending "
+        "trial is trial_index 1 (trial 2).")
     assert num_trials(served) == 1
 
     status, s1 = api(served, "/api/suggestion")
@@ -245,7 +252,7 @@ def test_a_study_from_its_first_trial_to_its_end(served):
     assert api(served, "/api/status")[1]["phase"] == "validation"
     assert post(served, 3, "neutral", "better" if pending["ask_preference"] else None)[0] == 200
     # one decision (the session's) that the study is complete, for a suggestion and for an answer
-    complete = "the study is complete: all 4 trials are recorded (trials 0..3)"
+    complete = "the study is complete: all 4 trials are recorded (trial_index 0..3, trials 1..4)"
     status, reply = api(served, "/api/suggestion")
     assert status == 409 and one_line_error(reply) == complete
     for index in (4, 9):

@@ -41,7 +41,7 @@ def test_the_client_and_the_example_device_loop_run_a_study(workdir):
         reply = client.answer(0, "bad")
         assert reply["created"] and reply["trial"]["label"] == 1
         assert client.answer(0, 1) == {"created": False, "trial": reply["trial"]}
-        with pytest.raises(StudyConflictError, match="trial 0 is already recorded with label 1") as conflict:
+        with pytest.raises(StudyConflictError, match=r"trial_index 0 \(trial 1\) is already recorded with label 1") as conflict:
             client.answer(0, 2)
         assert conflict.value.status == 409
         with pytest.raises(StudyServerError, match="label: label 9 is out of range") as invalid:
@@ -57,7 +57,7 @@ def test_the_client_and_the_example_device_loop_run_a_study(workdir):
                                "--simulate", "--max-trials", "10"], env=ENV, capture_output=True, text=True,
                               timeout=300)
         assert proc.returncode == 0, proc.stderr
-        assert proc.stdout.strip().endswith("Stopped: the study is complete: all 4 trials are recorded (trials 0..3)")
+        assert proc.stdout.strip().endswith("Stopped: the study is complete: all 4 trials are recorded (trial_index 0..3, trials 1..4)")
         with pytest.raises(StudyConflictError, match="the study is complete"):
             client.suggestion()
     with StudyStore.open(db, writable=False) as store:

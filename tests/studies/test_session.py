@@ -97,7 +97,7 @@ def test_a_whole_study_runs_to_the_end_through_validation(db):
         assert phases == ["training"] * 4 + ["validation"] * 2
         assert store.num_trials == 6
         # the one decision that the study is complete: the same error for a suggestion and an answer
-        with pytest.raises(StudyCompleteError, match=r"^the study is complete: all 6 trials are recorded \(trials 0..5\)$"):
+        with pytest.raises(StudyCompleteError, match=r"^the study is complete: all 6 trials are recorded \(trial_index 0..5, trials 1..6\)$"):
             session.next_trial()
         for index in (6, 7, 10**9, None):
             with pytest.raises(StudyCompleteError, match=r"^the study is complete: all 6 trials are recorded"):
@@ -113,7 +113,7 @@ def test_answer_by_trial_index_is_idempotent_and_refuses_a_conflicting_answer(db
     with StudyStore.open(db) as store:
         session = StudySession(store)
         first = session.next_trial()
-        with pytest.raises(TrialConflictError, match="the answer is for trial 1, but the pending trial is 0"):
+        with pytest.raises(TrialConflictError, match=r"the answer is for trial_index 1 \(trial 2\), which has not been suggested yet; the pending trial is trial_index 0"):
             session.answer("ok", trial_index=1)
         t0 = session.answer("ok", trial_index=first.trial_index)
         assert (t0.index, t0.label) == (0, 1) and store.num_trials == 1
@@ -121,7 +121,7 @@ def test_answer_by_trial_index_is_idempotent_and_refuses_a_conflicting_answer(db
         again = session.answer(" OK ", trial_index=0)  # a retried request: the recorded trial, no write
         assert again == t0 and store.num_trials == 1 and len(store.events()) == events
         assert session.loop.num_trials == 1
-        with pytest.raises(TrialConflictError, match="trial 0 is already recorded with label 1"):
+        with pytest.raises(TrialConflictError, match=r"trial_index 0 \(trial 1\) is already recorded with label 1"):
             session.answer("good", trial_index=0)
         with pytest.raises(TypeError, match="trial_index must be an integer"):
             session.answer("good", trial_index="0")
@@ -149,7 +149,7 @@ def test_a_preference_for_a_repeated_action_is_refused_by_the_session(db):
         store.record_suggestion(replace(first, trial_index=1))
         trial = session.next_trial()
         assert trial.action == first.action and not trial.ask_preference
-        with pytest.raises(ValueError, match="trial 1 repeats the action of trial 0"):
+        with pytest.raises(ValueError, match=r"trial_index 1 \(trial 2\) repeats the action of the previous trial"):
             session.answer(1, "better", trial_index=1)
         assert store.num_trials == 1
         assert session.answer(1, trial_index=1).preference is None

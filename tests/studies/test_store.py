@@ -160,11 +160,11 @@ def test_a_preference_for_a_repeated_action_is_refused_and_amending_one_in_too(t
     with StudyStore.create(tmp_path / "r.roial", config) as s:
         s.append_trial(A0, label=1)
         s.append_trial(A1, label=2, preference="better")
-        with pytest.raises(ValueError, match="trial 2 repeats the action of trial 1"):
+        with pytest.raises(ValueError, match=r"trial_index 2 \(trial 3\) repeats the action of the previous trial"):
             s.append_trial(A1, label=2, preference="worse")
         assert s.num_trials == 2
         s.append_trial([a + 1e-12 for a in A1], label=2)  # the same grid action, snapped: no preference
-        with pytest.raises(ValueError, match="trial 2 repeats the action of trial 1"):
+        with pytest.raises(ValueError, match=r"trial_index 2 \(trial 3\) repeats the action of the previous trial"):
             s.amend_trial(2, preference="better", reason="typo")
         with pytest.raises(ValueError, match="first trial has no previous"):
             s.amend_trial(0, preference="better", reason="typo")
