@@ -7,9 +7,14 @@ token, which every ``/api`` request must send (``Authorization: Bearer TOKEN``).
 comes from (:func:`resolve_token`) the environment variable ``ROIAL_TOKEN``, or a file
 (``--token-file PATH``: read when it exists, else generated and written there, readable by its
 owner only, so it is the same after a restart), or ``--token`` (which every user of the
-machine can read in the process list), or is generated for the run. Each refused request is
-one line on standard error (:data:`roial_torch.server.app.request_log`). Ctrl-C (or SIGTERM)
-stops it, exit 0: every acknowledged answer is already in the study file.
+machine can read in the process list), or is generated for the run.
+
+A token the user gave (``ROIAL_TOKEN``, a ``--token-file`` that exists, ``--token``) is never
+printed, nor one generated into a ``--token-file`` (its path is printed); a token generated for
+the run is printed once, in the page's address ``http://HOST:PORT/#token=...``
+(:func:`start_lines`). Every request is one line on standard error
+(:mod:`roial_torch.server.log`). Ctrl-C (or SIGTERM) stops it, exit 0: every acknowledged
+answer is already in the study file.
 
 This module imports nothing heavy until the command runs (``roial --help`` stays fast).
 """
@@ -18,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
-import logging
 import os
 import secrets
 import signal
@@ -30,12 +34,15 @@ from typing import Any
 
 from roial_torch.cli.common import EXIT_FILE, EXIT_OK, EXIT_USAGE, CLIError, configure_torch
 
-__all__ = ["MIN_TOKEN_LENGTH", "TOKEN_ENV", "add_parser", "cmd_serve", "listen", "resolve_token"]
+__all__ = ["GENERATED", "MIN_TOKEN_LENGTH", "TOKEN_ENV", "add_parser", "cmd_serve", "listen", "resolve_token",
+           "start_lines"]
 
 #: The shortest token accepted (a generated one has 32 characters).
 MIN_TOKEN_LENGTH = 16
 #: The environment variable that gives the token.
 TOKEN_ENV = "ROIAL_TOKEN"
+#: The source :func:`resolve_token` names for a token generated for this run (printed once).
+GENERATED = "generated for this run"
 
 
 def add_parser(sub: Any) -> None:
@@ -47,11 +54,13 @@ def add_parser(sub: Any) -> None:
     q.add_argument("--port", type=int, default=8765, help="port (default: %(default)s; 0: any free port)")
     q.add_argument("--token-file", metavar="PATH",
                    help=f"file holding the token every /api request must send: read when it exists, else a token is "
-                        f"generated and written there (owner-only), so it stays the same across restarts; or set "
-                        f"the environment variable {TOKEN_ENV}")
+                        f"generated and written there (mode 600), so it stays the same across restarts; or set "
+                        f"the environment variable {TOKEN_ENV}. A token you give is never printed (open the page "
+                        f"as http://HOST:PORT/#token=TOKEN); one written to PATH neither: its path is printed")
     q.add_argument("--token", help=f"the token itself (at least {MIN_TOKEN_LENGTH} characters); every user of the machine "
                                    f"can read it in the process list (ps): prefer {TOKEN_ENV} or --token-file. "
-                                   "Without any, a server on another address than loopback generates one per run")
+                                   "Without any, a server on another address than loopback generates one per run and "
+                                   "prints it once, in the page's address (#token=...)")
     q.set_defaults(func=cmd_serve)
 
 
@@ -122,7 +131,7 @@ def resolve_token(token: str | None, *, loopback: bool, token_file: str | None =
         return value, ("written to " if written else "") + f"--token-file {token_file}"
     if loopback:
         return None, None
-    return secrets.token_urlsafe(24), "generated for this run"
+    return secrets.token_urlsafe(24), GENERATED
 
 
 def listen(host: str, port: int) -> socket.socket:
@@ -159,16 +168,34 @@ def _url(sock: socket.socket) -> tuple[str, bool]:
     return f"http://{shown}:{port}", address.is_loopback
 
 
-def _log_refusals() -> None:
-    """Write the server's request log (one line per refused request) to standard error."""
-    from roial_torch.server.app import request_log
+def start_lines(url: str, token: str | None, source: str | None) -> list[str]:
+    """What ``roial serve`` prints about its addresses and its token once it listens.
 
-    if not request_log.handlers:
-        handler = logging.StreamHandler(sys.stderr)
-        handler.setFormatter(logging.Formatter("%(asctime)s roial serve: refused %(message)s"))
-        request_log.addHandler(handler)
-    request_log.setLevel(logging.INFO)
-    request_log.propagate = False
+    The token is printed only when it was generated for this run (``source`` is
+    :data:`GENERATED`), and then once: in the page's address. A token the user gave, or one
+    written to a ``--token-file``, is never printed; the lines say where it is.
+
+    Args:
+        url: The server's base URL (``http://HOST:PORT``).
+        token: The token every ``/api`` request must send, or ``None``.
+        source: Where the token came from (as :func:`resolve_token` returns it).
+    """
+    shown = token if source == GENERATED else None
+    lines = [f"  page: {url}/" + (f"#token={shown}" if shown else ""),
+             f"  API:  {url}/api/status  (reference: {url}/docs)"]
+    if token:
+        header = "every /api request sends the header 'Authorization: Bearer TOKEN'"
+        if shown:
+            where = "generated for this run, shown once: in the page's address above"
+        elif source.startswith("written to --token-file "):
+            where = f"generated and written to {source.removeprefix('written to --token-file ')} (mode 600), not shown"
+        else:
+            where = f"from {source}, not shown"
+        lines.append(f"  token: {where}; {header}")
+        if not shown:
+            lines.append(f"  open the page as {url}/#token=TOKEN with that token (or add #token=TOKEN to the "
+                         "address of an open page)")
+    return lines
 
 
 class _Stopped(Exception):
@@ -198,21 +225,19 @@ def cmd_serve(args: argparse.Namespace) -> int:
         import uvicorn
 
         from roial_torch.server.app import LOOPBACK_HOSTS, create_app
+        from roial_torch.server.log import write_log_to
 
         # the names of a loopback server: the usual ones and the address it listens on (127.0.0.2, say)
         hosts = (*LOOPBACK_HOSTS, url.removeprefix("http://").rsplit(":", 1)[0]) if loopback else None
         app = create_app(service, token=token, allowed_hosts=hosts)
         about, done = service.about, service.num_trials
         print(f"Serving study {about['name']!r} ({done} of {about['total_trials']} trials recorded) from {args.study}")
-        print(f"  page: {url}/" + (f"#token={token}" if token else ""))
-        print(f"  API:  {url}/api/status  (reference: {url}/docs)")
-        if token:
-            how = source if source.startswith(("written", "generated")) else f"from {source}"
-            print(f"  token: {token} ({how}; every /api request sends the header 'Authorization: Bearer TOKEN')")
+        print("\n".join(start_lines(url, token, source)))
         print("Stop with Ctrl-C: every acknowledged answer is already in the study file.")
         sys.stdout.flush()
-        _log_refusals()
-        server = uvicorn.Server(uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off"))
+        write_log_to(sys.stderr)
+        server = uvicorn.Server(uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off",
+                                               log_config=None))
         previous = signal.signal(signal.SIGTERM, _stop)
         try:
             server.run(sockets=[sock])

@@ -14,10 +14,16 @@ with a token, every ``/api`` request must send it, compared in constant time
 (:func:`hmac.compare_digest`). Nothing a request sends can change a setting: the acquisition
 and the schedule come from the study file only.
 
-**The request log.** Every refused request (a status of 400 or more) is one line of the
-logger ``roial_torch.server.requests`` (``roial serve`` writes it to standard error): the
-client, method, path (its first 80 characters), status and a short reason; never a body, a
-query or a header.
+**The request log.** Every request is one line of
+:data:`~roial_torch.server.log.request_log` (``roial serve`` writes it to standard error):
+the client, method, path, status, duration and, when it is refused, a short reason; never a
+body, a query or a header, and nothing the client sent can start a line
+(:mod:`roial_torch.server.log`).
+
+**HTTP.** ``HEAD`` of every ``GET`` route is answered as the ``GET`` without its body; a query
+parameter a route does not take, or one given twice, is refused (422) as an unknown field of an
+answer is; ``/favicon.ico`` is ``204 No Content`` (there is no icon), so a browser's request for
+it is no refusal.
 
 **The page.** ``/`` serves ``static/index.html``, a client of the same API (plain HTML, CSS
 and JavaScript, no build step, nothing loaded from elsewhere: its Content-Security-Policy
@@ -29,6 +35,7 @@ from __future__ import annotations
 
 import hmac
 import logging
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -41,7 +48,9 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from roial_torch import __version__
-from roial_torch.server.errors import QUOTE_CHARS, InvalidRequestError, StudyCompleteError, quote, shorten_quoted
+from roial_torch.server.errors import (QUOTE_CHARS, InvalidRequestError, QueryError, StudyCompleteError, quote,
+                                       shorten_quoted)
+from roial_torch.server.log import escape, request_line, request_log
 from roial_torch.server.schema import (Answer, AnswerResult, Error, Landscape, Status, SuggestionOut,
                                        TrialOut)
 from roial_torch.server.study import StudyService
@@ -56,11 +65,8 @@ MAX_BODY_BYTES = 16 * 1024
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]")
 #: The live page and the API reference: package data, shipped with the wheel.
 STATIC = Path(__file__).resolve().parent / "static"
-#: One line per refused request (see the module docstring).
-request_log = logging.getLogger("roial_torch.server.requests")
-#: The most characters of a path the request log shows.
-LOGGED_PATH_CHARS = 80
-_REASON = "roial.reason"  # the scope key where a handler leaves the short reason for the request log
+_NOTE = "roial.log"  # the scope key of a dict where a handler leaves the short reason for the request log
+_METHOD = "roial.method"  # the scope key of the request's own method (HEAD is served as GET)
 _PAGE_HEADERS = {
     "Content-Security-Policy": "default-src 'self'; img-src 'self' data:; base-uri 'none'; form-action 'none'; "
                                "frame-ancestors 'none'",
@@ -69,6 +75,8 @@ _PAGE_HEADERS = {
     "Cache-Control": "no-cache",
 }
 _BODY_FIELDS = tuple(Answer.model_fields)
+#: The most names (unknown fields, query parameters) one message lists.
+MAX_LISTED = 3
 _METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
 
 #: Every error status of the API and when it is sent (the OpenAPI schema lists them per route).
@@ -81,14 +89,15 @@ STATUS_TEXT = {
     409: "The answer conflicts with the records (another answer is recorded for the trial, or the trial is "
          "not the pending one), or the study is complete: nothing is pending.",
     413: f"The request body is larger than {MAX_BODY_BYTES} bytes (refused before it is read).",
-    422: "A bad body or query, naming the field; or a body not sent as Content-Type: application/json.",
+    422: "A bad body or query, naming the field; a query parameter the route does not take, or one given twice; "
+         "or a body not sent as Content-Type: application/json.",
     500: "The study file is damaged (the message roial prints for it), or an unexpected error (the server's log "
          "has the traceback).",
     503: "The study cannot be written (disk full, read-only, renamed while served): nothing was recorded; send "
          "it again once the cause is fixed.",
 }
 #: The statuses every /api route can return.
-_EVERY_ROUTE = (400, 401, 413, 500)
+_EVERY_ROUTE = (400, 401, 413, 422, 500)
 
 
 def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
@@ -104,23 +113,30 @@ def _error(status: int, message: str, headers: dict[str, str] | None = None) -> 
     return JSONResponse({"error": one_line(message)}, status_code=status, headers=headers)
 
 
+def _note(scope: dict[str, Any], reason: str) -> None:
+    """Leave ``reason`` (text of the server's, never the client's) for the request log's line."""
+    scope.setdefault(_NOTE, {})["reason"] = reason
+
+
 def _refuse(request: Request, status: int, message: str, reason: str,
             headers: dict[str, str] | None = None) -> JSONResponse:
     """The one-line error reply, leaving ``reason`` for the request log."""
-    request.scope[_REASON] = reason
+    _note(request.scope, reason)
     return _error(status, message, headers)
 
 
 # ---------------------------------------------------------------------- guards
 class RequestGuard:
-    """ASGI middleware: the ``Host`` check of a loopback server, the token, the body size limit
-    and the request log.
+    """ASGI middleware: the request log, ``HEAD``, the ``Host`` check of a loopback server, the
+    token and the body size limit.
 
-    In that order, before any of the body is read: a request to ``/api`` without the server's
-    token is refused with 401 whatever its body (compared in constant time). The body is then
-    read here, up to ``max_body_bytes`` (a larger one is refused with 413 before the
-    application sees any of it), and handed to the application whole. Every reply with a
-    status of 400 or more, whoever sent it, is logged as one line of :data:`request_log`.
+    Every request, whoever answers it, is one line of :data:`request_log` once its reply is
+    complete (:func:`~roial_torch.server.log.request_line`; an unexpected error's 500 too). A
+    ``HEAD`` request is passed on as a ``GET`` and its reply's body dropped. Then, before any of
+    the body is read: a request to ``/api`` without the server's token is refused with 401
+    whatever its body (compared in constant time). The body is then read here, up to
+    ``max_body_bytes`` (a larger one is refused with 413 before the application sees any of
+    it), and handed to the application whole.
     """
 
     def __init__(self, app: Any, *, max_body_bytes: int, allowed_hosts: Sequence[str] | None,
@@ -139,7 +155,7 @@ class RequestGuard:
         given = given.strip() if scheme.lower() == "bearer" else ""
         if hmac.compare_digest(given.encode("utf-8"), self.token.encode("utf-8")):
             return None
-        scope[_REASON] = "wrong token" if given else "no token"
+        _note(scope, "wrong token" if given else "no token")
         problem = "missing or wrong token" if given else "this server needs its token"
         return _error(401, f"{problem}: send the header 'Authorization: Bearer TOKEN' with the server's token",
                       headers={"WWW-Authenticate": "Bearer"})
@@ -151,32 +167,40 @@ class RequestGuard:
         name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
         return name.lower() in self.allowed_hosts
 
-    @staticmethod
-    def _log(scope: dict[str, Any], status: int) -> None:
-        client = scope.get("client")
-        who = f"{client[0]}:{client[1]}" if client else "-"
-        path = scope.get("path", "")
-        shown = ascii(path[:LOGGED_PATH_CHARS])[1:-1]
-        if len(path) > LOGGED_PATH_CHARS:
-            shown += f"... ({len(path)} characters)"
-        reason = scope.get(_REASON) or STATUS_TEXT.get(status, "error").split(" (")[0].rstrip(".")
-        request_log.warning("%s %s %s %d %s", who, ascii(scope.get("method", "-"))[1:-1], shown, status, reason)
-
     async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        started, status, failed = time.perf_counter(), None, False
+        note = scope.setdefault(_NOTE, {})
+        head = scope.get("method") == "HEAD"
+        # uvicorn reads the method of its own scope to send no body: the application gets a copy
+        inner = {**scope, "method": "GET", _METHOD: "HEAD"} if head else scope
 
-        async def logged(message: dict[str, Any]) -> None:
-            if message["type"] == "http.response.start" and message["status"] >= 400:
-                self._log(scope, message["status"])
+        async def reply(message: dict[str, Any]) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            elif head and message["type"] == "http.response.body":
+                message = {**message, "body": b""}
             await send(message)
 
-        await self._guarded(scope, receive, logged)
+        try:
+            await self._guarded(inner, receive, reply)
+        except Exception as err:  # the outermost middleware answers 500 and uvicorn logs the traceback
+            failed = True
+            note.setdefault("reason", f"internal error ({type(err).__name__})")
+            raise
+        finally:
+            shown = status if status is not None else (500 if failed else None)
+            reason = note.get("reason") or STATUS_TEXT.get(shown or 0, "error").split(" (")[0].rstrip(".")
+            line = request_line(scope.get("client"), scope.get("method", "-"), scope.get("path", ""), shown,
+                                time.perf_counter() - started, reason)
+            request_log.log(logging.WARNING if shown is None or shown >= 400 else logging.INFO, "%s", line)
 
     async def _guarded(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
         if not self._host_allowed(scope):
-            scope[_REASON] = "Host is not a loopback name"
+            _note(scope, "Host is not a loopback name")
             await _error(400, "this server answers on its loopback address only (Host: 127.0.0.1 or localhost)")(
                 scope, receive, send)
             return
@@ -187,7 +211,7 @@ class RequestGuard:
         length = next((v for k, v in scope.get("headers", ()) if k == b"content-length"), None)
         too_large = _error(413, f"the request body is larger than {self.max_body_bytes} bytes")
         if length is not None and (not length.isdigit() or int(length) > self.max_body_bytes):
-            scope[_REASON] = f"body over {self.max_body_bytes} bytes"
+            _note(scope, f"body over {self.max_body_bytes} bytes")
             await too_large(scope, receive, send)
             return
         chunks, size, more = [], 0, True
@@ -198,7 +222,7 @@ class RequestGuard:
             chunk = message.get("body", b"")
             size += len(chunk)
             if size > self.max_body_bytes:
-                scope[_REASON] = f"body over {self.max_body_bytes} bytes"
+                _note(scope, f"body over {self.max_body_bytes} bytes")
                 await too_large(scope, receive, send)
                 return
             chunks.append(chunk)
@@ -220,10 +244,25 @@ _bearer = HTTPBearer(auto_error=False, description="The token roial serve was gi
 
 
 # ---------------------------------------------------------------------- errors
+def shown_name(name: str) -> str:
+    """A name the request sent (a field, a query parameter) as a message shows it: as it is when
+    it is a short ASCII identifier, else :func:`~roial_torch.server.errors.quote`'s bounded,
+    escaped prefix."""
+    return name if name.isascii() and name.isidentifier() and len(name) <= QUOTE_CHARS else quote(name)
+
+
+def listed(names: Sequence[str], most: int = MAX_LISTED) -> str:
+    """``names`` (each by :func:`shown_name`), the first ``most`` of them and how many more."""
+    shown = ", ".join(shown_name(n) for n in names[:most])
+    return shown + (f" and {len(names) - most} more" if len(names) > most else "")
+
+
 def _validation_message(request: Request, err: RequestValidationError) -> tuple[str, str]:
-    """One line naming the fields at fault (``label: must be ...; trial_index: ...``), and the
-    short reason of the request log (the fields' names)."""
+    """One line naming the fields at fault (``label: must be ...; trial_index: ...``), at most
+    :data:`MAX_LISTED` of them, and the short reason of the request log (the names of the known
+    fields at fault and the number of unknown ones: nothing the request sent)."""
     problems: dict[str, str] = {}
+    unknown: list[str] = []
     for e in err.errors():
         loc = [str(p) for p in e.get("loc", ()) if p not in ("body", "query")]
         kind = e.get("type", "")
@@ -238,16 +277,23 @@ def _validation_message(request: Request, err: RequestValidationError) -> tuple[
             return f"the body must be a JSON object with the fields {', '.join(_BODY_FIELDS)}", "body not an object"
         field = loc[0]
         if kind == "extra_forbidden":
-            msg = f"is not a field of an answer (the fields: {', '.join(_BODY_FIELDS)})"
-            field = quote(field) if len(field) > 40 else field
-        elif kind == "missing":
+            unknown.append(field)
+            continue
+        if kind == "missing":
             msg = "is required" + (" (null declines the label)" if field == "label" else "")
         elif "got" not in msg and "input" in e:
             msg = f"{msg}, got {quote(e['input'])}"
         else:
             msg = shorten_quoted(msg, (e.get("input"),))
-        problems.setdefault(field, msg)
-    return "; ".join(f"{field}: {msg}" for field, msg in problems.items()), "invalid " + ", ".join(problems)
+        problems.setdefault(shown_name(field), msg)
+    parts = [f"{field}: {msg}" for field, msg in problems.items()][:MAX_LISTED]
+    if unknown:
+        what = "is not a field" if len(unknown) == 1 else "are not fields"
+        parts.append(f"{listed(unknown)}: {what} of an answer (the fields: {', '.join(_BODY_FIELDS)})")
+    reasons = [f"invalid {', '.join(f for f in problems if f in _BODY_FIELDS) or 'body'}"] if problems else []
+    if unknown:
+        reasons.append(f"{len(unknown)} unknown field{'s' if len(unknown) > 1 else ''}")
+    return "; ".join(parts), "; ".join(reasons)
 
 
 def _unreadable_body(cause: BaseException | None) -> str:
@@ -267,8 +313,11 @@ def _allowed_methods(app: FastAPI, scope: dict[str, Any]) -> list[str]:
     against every route, so routes of one path in different routers all count)."""
     from starlette.routing import Match
 
-    return [method for method in _METHODS
-            if any(route.matches({**scope, "method": method})[0] == Match.FULL for route in app.router.routes)]
+    allowed = {method for method in _METHODS
+               if any(route.matches({**scope, "method": method})[0] == Match.FULL for route in app.router.routes)}
+    if "GET" in allowed:
+        allowed.add("HEAD")  # RequestGuard answers HEAD as GET
+    return [method for method in _METHODS if method in allowed]
 
 
 def _add_error_handlers(app: FastAPI) -> None:
@@ -279,7 +328,7 @@ def _add_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(InvalidRequestError)
     async def invalid_value(request: Request, err: InvalidRequestError) -> JSONResponse:
-        return _refuse(request, 422, str(err), f"invalid {err.field}")
+        return _refuse(request, 422, str(err), err.reason if isinstance(err, QueryError) else f"invalid {err.field}")
 
     @app.exception_handler(TrialConflictError)
     async def conflict(request: Request, err: TrialConflictError) -> JSONResponse:
@@ -290,16 +339,15 @@ def _add_error_handlers(app: FastAPI) -> None:
     async def http_error(request: Request, err: StarletteHTTPException) -> JSONResponse:
         status, headers = err.status_code, dict(getattr(err, "headers", None) or {})
         message = err.detail if isinstance(err.detail, str) else "error"
-        path = request.url.path
-        path = path if len(path) <= QUOTE_CHARS else f"{path[:QUOTE_CHARS]}… ({len(path)} characters)"
+        method, path = escape(request.scope.get(_METHOD, request.method)), request.url.path
+        path = escape(path) if len(path) <= QUOTE_CHARS else f"{escape(path[:QUOTE_CHARS])}… ({len(path)} characters)"
         reason = message
         if status == 404:
-            message, reason = f"no such route: {request.method} {path}", "no such route"
+            message, reason = f"no such route: {method} {path}", "no such route"
         elif status == 405:
             allowed = _allowed_methods(request.app, request.scope)
             headers["Allow"] = ", ".join(allowed)
-            message = f"{request.method} is not a method of {path}" + (f" (it takes {', '.join(allowed)})"
-                                                                        if allowed else "")
+            message = f"{method} is not a method of {path}" + (f" (it takes {', '.join(allowed)})" if allowed else "")
             reason = "no such method"
         elif status == 400 and err.__cause__ is not None:  # FastAPI could not read the body at all
             status, message = 422, _unreadable_body(err.__cause__)
@@ -321,8 +369,27 @@ def _add_error_handlers(app: FastAPI) -> None:
 
 
 # ---------------------------------------------------------------------- routes
+def _known_query(request: Request) -> None:
+    """Refuse a query parameter the route does not take, or one given twice (422, naming them),
+    as an unknown field of an answer is refused: nothing a request sends is silently dropped."""
+    route = request.scope.get("route")
+    known = [f.alias for f in getattr(getattr(route, "dependant", None), "query_params", ())]
+    given = [name for name, _ in request.query_params.multi_items()]
+    names = list(dict.fromkeys(given))
+    unknown = [n for n in names if n not in known]
+    where = f"{request.scope.get(_METHOD, request.method)} {request.url.path}"
+    if unknown:
+        takes = f"its query parameters: {', '.join(known)}" if known else "it takes none"
+        what = "is not a query parameter" if len(unknown) == 1 else "are not query parameters"
+        raise QueryError(listed(unknown), f"{what} of {where} ({takes})", "unknown query parameter")
+    repeated = [n for n in names if given.count(n) > 1]
+    if repeated:
+        raise QueryError(listed(repeated), f"given more than once; give each query parameter of {where} once",
+                         "query parameter given more than once")
+
+
 def _api(service: StudyService) -> APIRouter:
-    api = APIRouter(prefix="/api", dependencies=[Depends(_bearer)])
+    api = APIRouter(prefix="/api", dependencies=[Depends(_bearer), Depends(_known_query)])
 
     @api.get("/status", response_model=Status, responses=_responses(),
              summary="Progress, phase, categories and parameters",
@@ -419,6 +486,10 @@ def create_app(service: StudyService, *, token: str | None = None, allowed_hosts
     @app.get("/docs", include_in_schema=False)
     async def docs() -> FileResponse:
         return FileResponse(STATIC / "docs.html", headers=_PAGE_HEADERS)
+
+    @app.get("/favicon.ico", include_in_schema=False)
+    async def favicon() -> Response:  # no icon: a browser asks for one on every page load
+        return Response(status_code=204, headers={"Cache-Control": "max-age=86400"})
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     app.add_middleware(RequestGuard, max_body_bytes=max_body_bytes, allowed_hosts=allowed_hosts, token=token)

@@ -1,5 +1,6 @@
 """The errors of ``roial serve`` beside the library's own, each with its HTTP status in
-:mod:`roial_torch.server.app`: an invalid request value (422). A complete study is the
+:mod:`roial_torch.server.app`: an invalid request value (422), a query parameter a route does
+not take or one given twice (422). A complete study is the
 session's :class:`~roial_torch.studies.errors.StudyCompleteError` (409), named here too.
 :func:`quote` is how an error message shows a value the request sent: a short prefix at most."""
 
@@ -8,7 +9,7 @@ from __future__ import annotations
 from roial_torch.checks import is_integer
 from roial_torch.studies.errors import StudyCompleteError
 
-__all__ = ["QUOTE_CHARS", "InvalidRequestError", "StudyCompleteError", "quote", "shorten_quoted"]
+__all__ = ["QUOTE_CHARS", "InvalidRequestError", "QueryError", "StudyCompleteError", "quote", "shorten_quoted"]
 
 #: The most characters of a value a request sent that an error message shows.
 QUOTE_CHARS = 40
@@ -47,3 +48,15 @@ class InvalidRequestError(ValueError):
         self.field = field
         self.problem = problem
         super().__init__(f"{field}: {problem}")
+
+
+class QueryError(InvalidRequestError):
+    """A query parameter the route does not take, or one given twice (HTTP 422).
+
+    Attributes:
+        reason: The request log's short reason (names nothing the request sent).
+    """
+
+    def __init__(self, field: str, problem: str, reason: str) -> None:
+        super().__init__(field, problem)
+        self.reason = reason

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import re
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
@@ -18,6 +19,10 @@ def _load_bench():
 
 
 bench = _load_bench()
+#: A line of the server's request log: time, client, method, path, status, duration and, for a
+#: refusal, its reason.
+LOG_LINE = re.compile(r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} roial serve: 127\.0\.0\.1:\d+ (?P<method>\S+) "
+                      r"(?P<path>\S+) (?P<status>\d{3}) \d+\.\d ms(?: refused: (?P<reason>.+))?")
 ENV = dict(os.environ, ROIAL_NUM_THREADS="1", PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO), LC_ALL="C.UTF-8")
 
 

@@ -25,7 +25,7 @@ from roial_torch.cli import main
 from roial_torch.studies import StudyStore
 from roial_torch.studies.session import loop_from_store
 
-from served import ENV, bench, make_study
+from served import ENV, LOG_LINE, bench, make_study
 
 TOKEN = "a-token-of-the-tests-0123456789"
 API_ROUTES = [("GET", "/api/status"), ("GET", "/api/suggestion"), ("POST", "/api/trials"), ("GET", "/api/trials"),
@@ -380,8 +380,8 @@ def test_unknown_routes_and_methods_are_one_line_json(served):
     status, reply = api(served, "/api/nope")
     assert status == 404 and one_line_error(reply) == "no such route: GET /api/nope"
     auth = {"Authorization": f"Bearer {TOKEN}"}
-    for method, path, allow in (("DELETE", "/api/trials", "GET, POST"), ("PUT", "/api/status", "GET"),
-                                ("POST", "/api/suggestion", "GET"), ("DELETE", "/", "GET")):
+    for method, path, allow in (("DELETE", "/api/trials", "GET, HEAD, POST"), ("PUT", "/api/status", "GET, HEAD"),
+                                ("POST", "/api/suggestion", "GET, HEAD"), ("DELETE", "/", "GET, HEAD")):
         reply = _raw(served, method, path, headers=auth)
         assert reply.status == 405 and reply.getheader("Allow") == allow, (method, path, reply.getheader("Allow"))
         assert one_line_error(json.loads(reply.payload)) == f"{method} is not a method of {path} (it takes {allow})"
@@ -469,8 +469,12 @@ def test_the_token_file_keeps_the_token_across_a_restart_and_out_of_the_process_
                 assert token.encode() not in fh.read()
         outputs.append(server.output)
     assert seen[0] == seen[1] and len(seen[0]) == 32
-    assert f"token: {seen[0]} (written to --token-file {path};" in outputs[0]
-    assert f"token: {seen[0]} (from --token-file {path};" in outputs[1]
+    # the token is never printed: its file's path is, and how to open the page with it
+    assert f"token: generated and written to {path} (mode 600), not shown;" in outputs[0]
+    assert f"token: from --token-file {path}, not shown;" in outputs[1]
+    log = server.log.read_text(errors="replace")
+    assert all(seen[0] not in text for text in (*outputs, log)), "the token of --token-file was printed"
+    assert all("#token=TOKEN" in out and "#token=" + seen[0] not in out for out in outputs)
 
 
 def test_a_port_in_use_is_one_line(served):
@@ -482,35 +486,124 @@ def test_a_port_in_use_is_one_line(served):
         listen("127.0.0.1", port)
 
 
-def test_every_refusal_is_one_line_of_the_request_log_without_bodies_or_tokens(served):
-    cases = [("GET", "/api/status", None, {}, 401, "no token"),
-             ("GET", "/api/status", None, {"Authorization": "Bearer wrong-token-0123456789"}, 401, "wrong token"),
-             ("GET", "/api/nothing-here", None, {"Authorization": f"Bearer {TOKEN}"}, 404, "no such route"),
-             ("DELETE", "/api/trials", None, {"Authorization": f"Bearer {TOKEN}"}, 405, "no such method"),
-             ("POST", "/api/trials", b'{"trial_index": 0, "label": "secret-label-text"}',
-              {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}, 422, "invalid label"),
-             ("POST", "/api/trials", b'{"trial_index": 0, "label": 1}' + b" " * 20000,
-              {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}, 413, "body over 16384 bytes"),
-             ("GET", "/api/status", None, {"Authorization": f"Bearer {TOKEN}", "Host": "evil.example"}, 400,
+#: The request of issue 29 that wrote a line of its own into the log (a field name with a newline).
+FORGING = b'{"trial_index":2,"label":1,"x\\n10:00:00 roial serve: SPOOFED":1}'
+
+
+def new_log_lines(server, request) -> tuple[http.client.HTTPResponse, list[str]]:
+    """The reply of ``request()`` and the lines the server's log gains meanwhile (each is written as its reply
+    ends)."""
+    before = server.log.read_text(errors="replace").splitlines()
+    reply = request()
+    for _ in range(100):  # give the pipe a moment
+        new = server.log.read_text(errors="replace").splitlines()[len(before):]
+        if new:
+            break
+        time.sleep(0.05)
+    return reply, new
+
+
+def test_every_request_is_one_line_of_the_log_without_bodies_queries_or_tokens(served):
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    as_json = {**auth, "Content-Type": "application/json"}
+    cases = [("GET", "/api/status", None, auth, 200, "/api/status", None),
+             ("HEAD", "/api/status", None, auth, 200, "/api/status", None),
+             ("GET", "/", None, {}, 200, "/", None),
+             ("GET", "/favicon.ico", None, {}, 204, "/favicon.ico", None),
+             ("GET", "/api/landscape?x=secret-query-value", None, auth, 422, "/api/landscape", "invalid x"),
+             ("GET", "/api/trials?secret-name=secret-query-value", None, auth, 422, "/api/trials",
+              "unknown query parameter"),
+             ("GET", "/api/status", None, {}, 401, "/api/status", "no token"),
+             ("GET", "/api/status", None, {"Authorization": "Bearer wrong-token-0123456789"}, 401, "/api/status",
+              "wrong token"),
+             ("GET", "/api/nothing-here", None, auth, 404, "/api/nothing-here", "no such route"),
+             ("DELETE", "/api/trials", None, auth, 405, "/api/trials", "no such method"),
+             ("POST", "/api/trials", b'{"trial_index": 0, "label": "secret-label-text"}', as_json, 422, "/api/trials",
+              "invalid label"),
+             ("POST", "/api/trials", FORGING, as_json, 422, "/api/trials", "1 unknown field"),
+             ("GET", "/api/x%0A10:00:00%20roial%20serve:%20SPOOFED", None, auth, 404,
+              "/api/x%0A10:00:00%20roial%20serve:%20SPOOFED", "no such route"),
+             ("POST", "/api/trials", b'{"trial_index": 0, "label": 1}' + b" " * 20000, as_json, 413, "/api/trials",
+              "body over 16384 bytes"),
+             ("GET", "/api/status", None, {**auth, "Host": "evil.example"}, 400, "/api/status",
               "Host is not a loopback name")]
     if num_trials(served) < 4:
-        cases.append(("POST", "/api/trials", b'{"trial_index": 99, "label": 1}',
-                      {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}, 409,
+        cases.append(("POST", "/api/trials", b'{"trial_index": 99, "label": 1}', as_json, 409, "/api/trials",
                       "conflicts with the records"))
-    for method, path, body, headers, status, reason in cases:
-        before = served.log.read_text(errors="replace").splitlines()
-        reply = _raw(served, method, path, body=body, headers=headers)
-        assert reply.status == status, (method, path, reply.status)
-        for _ in range(50):  # the line is written as the reply starts; give the pipe a moment
-            new = served.log.read_text(errors="replace").splitlines()[len(before):]
-            if new:
-                break
-            time.sleep(0.05)
-        assert len(new) == 1, new
-        assert " roial serve: refused 127.0.0.1:" in new[0], new[0]
-        assert new[0].endswith(f" {method} {path} {status} {reason}"), new[0]
+    for method, target, body, headers, status, path, reason in cases:
+        reply, new = new_log_lines(served, lambda: _raw(served, method, target, body=body, headers=headers))
+        assert reply.status == status, (method, target, reply.status)
+        assert len(new) == 1, new  # the forging requests too: one line each
+        line = LOG_LINE.fullmatch(new[0])
+        assert line, new[0]
+        assert (line["method"], line["path"], int(line["status"]), line["reason"]) == (method, path, status, reason)
     log = served.log.read_text(errors="replace")
-    assert TOKEN not in log and "wrong-token" not in log and "secret-label-text" not in log and "evil" not in log
+    for secret in (TOKEN, "wrong-token", "secret-label-text", "secret-query-value", "secret-name", "evil"):
+        assert secret not in log, secret
+    assert not any(line.startswith("10:00:00") for line in log.splitlines())
+
+
+def test_a_refusal_quotes_what_was_sent_escaped_and_bounded(served):
+    status, reply = api(served, "/api/trials", "POST", raw=FORGING, headers={"Content-Type": "application/json"})
+    assert status == 422
+    assert one_line_error(reply) == ("'x\\n10:00:00 roial serve: SPOOFED': is not a field of an answer (the fields: "
+                                     "trial_index, label, preference)")
+    many = b'{"trial_index": 0, "label": 1, ' + b", ".join(b'"f%d": 1' % i for i in range(500)) + b"}"
+    status, reply = api(served, "/api/trials", "POST", raw=many, headers={"Content-Type": "application/json"})
+    assert status == 422 and one_line_error(reply) == ("f0, f1, f2 and 497 more: are not fields of an answer (the "
+                                                       "fields: trial_index, label, preference)")
+
+
+def test_head_answers_as_get_without_a_body_and_the_favicon_is_no_refusal(served):
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    for path in ("/", "/api/status"):
+        head, get = _raw(served, "HEAD", path, headers=auth), _raw(served, "GET", path, headers=auth)
+        assert (head.status, get.status) == (200, 200), path
+        assert head.payload == b"" and get.payload
+        assert head.getheader("Content-Type") == get.getheader("Content-Type")
+    assert _raw(served, "HEAD", "/api/status").status == 401  # the token still needed
+    reply = _raw(served, "GET", "/favicon.ico")
+    assert reply.status == 204 and reply.payload == b""
+
+
+def test_a_query_parameter_a_route_does_not_take_is_refused_naming_it(served):
+    before = num_trials(served)
+    for method, path in API_ROUTES:
+        body = {"trial_index": before, "label": 1} if method == "POST" else None
+        status, reply = api(served, path + "?colour=red", method, body)
+        takes = "its query parameters: x, y, at" if path == "/api/landscape" else "it takes none"
+        assert status == 422, (path, status)
+        assert one_line_error(reply) == f"colour: is not a query parameter of {method} {path} ({takes})"
+    status, reply = api(served, "/api/landscape?x=step%20length&x=pelvis%20roll")
+    assert status == 422 and one_line_error(reply) == ("x: given more than once; give each query parameter of GET "
+                                                       "/api/landscape once")
+    status, reply = api(served, "/api/status?a%0Ab=1&c=2&d=3&e=4")
+    assert status == 422 and one_line_error(reply) == ("'a\\nb', c, d and 1 more: are not query parameters of GET "
+                                                       "/api/status (it takes none)")
+    assert num_trials(served) == before
+
+
+def test_a_token_the_user_gave_is_never_printed(served):
+    """The served study's token comes from ROIAL_TOKEN: neither stdout nor stderr has it."""
+    assert served.output.startswith("Serving study ")
+    assert "token: from ROIAL_TOKEN, not shown;" in served.output
+    assert TOKEN not in served.output and TOKEN not in served.log.read_text(errors="replace")
+    assert f"page: {served.url}/\n" in served.output
+
+
+def test_a_generated_token_is_printed_once_and_a_given_one_never():
+    from roial_torch.cli.serve import GENERATED, start_lines
+
+    url = "http://host:8765"
+    printed = "\n".join(start_lines(url, TOKEN, GENERATED))
+    assert printed.count(TOKEN) == 1 and f"page: {url}/#token={TOKEN}\n" in printed
+    for source in ("ROIAL_TOKEN", "--token", "--token-file /x/t", "written to --token-file /x/t"):
+        printed = "\n".join(start_lines(url, TOKEN, source))
+        assert TOKEN not in printed, source
+        assert f"page: {url}/\n" in printed and f"open the page as {url}/#token=TOKEN" in printed
+    assert "generated and written to /x/t (mode 600), not shown" in "\n".join(
+        start_lines(url, TOKEN, "written to --token-file /x/t"))
+    assert "token" not in "\n".join(start_lines(url, None, None))
 
 
 def _strings(node):
@@ -529,11 +622,12 @@ def test_the_reference_has_no_markup_every_status_and_the_landscape_fields(serve
     assert status == 200
     markup = [t for t in _strings(schema) if re.search(r"``|:(func|class|meth|data|attr|mod):|\*\*|^\.\. \w+::", t, re.M)]
     assert not markup, markup
-    expected = {("GET", "/api/status"): {200, 400, 401, 413, 500},
-                ("GET", "/api/suggestion"): {200, 400, 401, 409, 413, 500, 503},
+    # every route may answer 422: a query parameter it does not take
+    expected = {("GET", "/api/status"): {200, 400, 401, 413, 422, 500},
+                ("GET", "/api/suggestion"): {200, 400, 401, 409, 413, 422, 500, 503},
                 ("POST", "/api/trials"): {200, 400, 401, 409, 413, 422, 500, 503},
-                ("GET", "/api/trials"): {200, 400, 401, 413, 500},
-                ("GET", "/api/export.csv"): {200, 400, 401, 413, 500},
+                ("GET", "/api/trials"): {200, 400, 401, 413, 422, 500},
+                ("GET", "/api/export.csv"): {200, 400, 401, 413, 422, 500},
                 ("GET", "/api/landscape"): {200, 400, 401, 413, 422, 500}}
     for (method, path), codes in expected.items():
         op = schema["paths"][path][method.lower()]
