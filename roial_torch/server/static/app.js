@@ -1,6 +1,9 @@
 // The live page of roial serve: a client of the same JSON API as the device's software.
 // No library and no build step. The token (when the server has one) comes from the address,
-// /#token=..., is kept for this tab only and sent as "Authorization: Bearer ...".
+// /#token=... (at load and whenever the address changes), is kept for this tab only and sent as
+// "Authorization: Bearer ...".
+// Trials are numbered for people from 1 ("Trial 2 of 30"); the API's trial_index counts from 0,
+// and the server's messages name both ("trial_index 1 (trial 2)").
 "use strict";
 
 const POLL_MS = 2500;
@@ -21,15 +24,26 @@ const state = {
 
 const $ = (id) => document.getElementById(id);
 
+// The token of the address (#token=...), kept for this tab; whether the address had one.
 function takeToken() {
   const match = /(?:^|[#&])token=([^&]+)/.exec(location.hash);
   if (match) {
     sessionStorage.setItem("roial-token", decodeURIComponent(match[1]));
     history.replaceState(null, "", location.pathname + location.search);
   }
-  return sessionStorage.getItem("roial-token");
+  token = sessionStorage.getItem("roial-token");
+  return Boolean(match);
 }
-const token = takeToken();
+let token = null;
+takeToken();
+
+// What the operator reads when the server wants its token (its 401 tells a program which
+// header to send; a person opens the address roial serve printed).
+function tokenMessage() {
+  return (token ? "The token this page has is not the server's." : "This server needs its token.") +
+    " Open the page at the address roial serve printed, or add #token= and the server's token (of ROIAL_TOKEN " +
+    "or its --token-file) to this page's address: " + location.origin + "/#token=...";
+}
 
 async function api(path, options = {}) {
   const headers = Object.assign({Accept: "application/json"}, options.headers || {});
@@ -39,7 +53,8 @@ async function api(path, options = {}) {
   let body = text;
   if ((reply.headers.get("Content-Type") || "").includes("json")) body = JSON.parse(text);
   if (!reply.ok) {
-    const err = new Error(body && body.error ? body.error : "HTTP " + reply.status);
+    const err = new Error(reply.status === 401 ? tokenMessage() : body && body.error ? body.error
+      : "HTTP " + reply.status);
     err.status = reply.status;
     throw err;
   }
@@ -125,6 +140,11 @@ function renderTrial() {
     return;
   }
   $("trial-title").textContent = `Trial ${g.trial_index + 1} of ${g.total_trials} (${g.phase})`;
+  const index = document.createElement("span");
+  index.className = "index";
+  index.textContent = `trial_index ${g.trial_index}`;
+  index.title = "The API's number of this trial (from 0); people count trials from 1.";
+  $("trial-title").append(" ", index);
   for (const [name, value] of Object.entries(g.action)) {
     const row = table.insertRow();
     row.insertCell().textContent = name;
@@ -223,19 +243,23 @@ function renderTrials() {
   const table = $("trials");
   table.replaceChildren();
   const head = table.createTHead().insertRow();
-  for (const h of ["#", "phase", ...s.parameters.map((p) => p.name + (p.units ? ` (${p.units})` : "")), "label",
-    "preference", "recorded"]) {
+  // the answers first, then the action: on a narrow screen what was answered stays in view
+  const columns = ["trial", "phase", "label", "preference", "recorded",
+    ...s.parameters.map((p) => p.name + (p.units ? ` (${p.units})` : ""))];
+  for (const h of columns) {
     const th = document.createElement("th");
     th.textContent = h;
+    th.dataset.column = h;
+    if (h === "trial") th.title = "Trials are counted from 1 here; the API's trial_index counts from 0.";
     head.append(th);
   }
   const body = table.createTBody();
   for (const t of [...state.trials].reverse()) {
     const row = body.insertRow();
-    row.className = t.phase;
-    const cells = [t.index + 1, t.phase, ...Object.values(t.action).map(fmt),
-      t.label === null ? "declined" : `${t.label} (${t.label_name})`, t.preference || "none",
-      (t.timestamp || "").replace("T", " ").slice(0, 19)];
+    row.className = "phase-" + t.phase;
+    row.title = `trial ${t.trial_number} (trial_index ${t.index})`;
+    const cells = [t.trial_number, t.phase, t.label === null ? "declined" : `${t.label} (${t.label_name})`,
+      t.preference || "none", (t.timestamp || "").replace("T", " ").slice(0, 19), ...Object.values(t.action).map(fmt)];
     for (const c of cells) row.insertCell().textContent = c;
   }
   if (!state.trials.length) {
@@ -284,6 +308,38 @@ function niceTicks(lo, hi, maxTicks) {
   return ticks;
 }
 
+// Decimals of a number written plainly (99 when it needs an exponent).
+function decimals(v) {
+  const text = String(Number(v.toPrecision(12)));
+  if (text.includes("e")) return 99;
+  const dot = text.indexOf(".");
+  return dot < 0 ? 0 : text.length - dot - 1;
+}
+
+// The ticks of an axis. On a grid (the axis's values evenly spaced by a step of at most 3
+// decimals): every k-th value of the grid, k of 1, 2, 5, 10, 20, 25, 50... so that at most
+// maxTicks are shown, starting at the first value that is a multiple of k steps, so every tick is
+// a value of the grid. Otherwise (a continuous parameter): round values across the range.
+function axisTicks(values, maxTicks) {
+  const n = values.length, lo = values[0], hi = values[n - 1];
+  if (n >= 2 && hi > lo) {
+    const step = (hi - lo) / (n - 1);
+    const even = values.every((v, i) => Math.abs(v - (lo + i * step)) <= 1e-9 * (hi - lo));
+    const places = Math.max(decimals(step), decimals(lo));
+    if (even && places <= 3) {
+      for (const k of [1, 2, 5, 10, 20, 25, 50, 100, 200, 250, 500, 1000]) {
+        const big = k * step;
+        let first = values.findIndex((v) => Math.abs(v / big - Math.round(v / big)) < 1e-6);
+        if (first < 0 || first >= k) first = 0;
+        const ticks = [];
+        for (let i = first; i < n; i += k) ticks.push({value: values[i], text: values[i].toFixed(places)});
+        if (ticks.length <= maxTicks) return ticks;
+      }
+    }
+  }
+  return niceTicks(lo, hi, maxTicks);
+}
+
 const TICK_FONT = "12px system-ui, sans-serif";
 const TITLE_FONT = "13px system-ui, sans-serif";
 
@@ -292,10 +348,9 @@ const TITLE_FONT = "13px system-ui, sans-serif";
 function layout(ctx, view, land) {
   const nx = land.x.values.length, ny = land.y ? land.y.values.length : 1;
   const pad = 6, titleBand = 16, gap = 6, right = 14, top = 12;
-  const span = (vals) => [vals[0], vals[vals.length - 1]];
   ctx.font = TICK_FONT;
   const plotH0 = view.height - top - 60;
-  const yTicks = land.y ? niceTicks(...span(land.y.values), Math.max(2, Math.floor(plotH0 / 34))) : [];
+  const yTicks = land.y ? axisTicks(land.y.values, Math.max(2, Math.floor(plotH0 / 34))) : [];
   const tickW = Math.max(0, ...yTicks.map((t) => ctx.measureText(t.text).width));
   const left = pad + (land.y ? titleBand + gap : 0) + tickW + gap;
   const bottom = gap + 14 + gap + titleBand + pad;
@@ -305,7 +360,7 @@ function layout(ctx, view, land) {
     const a = vals[0], b = vals[vals.length - 1];
     return n === 1 || b === a ? 0 : (v - a) / (b - a) * (n - 1);
   };
-  const xTicks = niceTicks(...span(land.x.values), Math.max(2, Math.floor(plotW / 70)));
+  const xTicks = axisTicks(land.x.values, Math.max(2, Math.floor(plotW / 70)));
   return {
     nx, ny, left, top, cw, ch, plotW, plotH, pad, titleBand, gap, xTicks, yTicks,
     cx: (v) => left + (index(v, land.x.values, nx) + 0.5) * cw,
@@ -329,9 +384,11 @@ function drawLandscape() {
   state.geometry = g;
   const quantity = $("quantity").value;
   const grid = land[quantity];
-  const values = grid.flat().filter((v) => v !== null);
-  const lo = Math.min(...values), hi = Math.max(...values);
-  const scale = (v) => (hi > lo ? (v - lo) / (hi - lo) : 0.5);
+  const [lo, hi] = range(grid);
+  const flat = isFlat(lo, hi);
+  const scale = (v) => (flat ? 0.5 : (v - lo) / (hi - lo));
+  // no best predicted action on a posterior mean that is the same everywhere (no trial yet)
+  const showBest = land.num_trials > 0 && !isFlat(...range(land.mean));
   for (let r = 0; r < g.ny; r++) {
     for (let c = 0; c < g.nx; c++) {
       const v = grid[r][c];
@@ -405,7 +462,7 @@ function drawLandscape() {
     ctx.stroke();
     ctx.restore();
   };
-  star(g.cx(land.best.x), g.cy(land.best.y === null ? 0 : land.best.y), !land.best.on_slice);
+  if (showBest) star(g.cx(land.best.x), g.cy(land.best.y === null ? 0 : land.best.y), !land.best.on_slice);
   if (land.pending) {
     const x = g.cx(land.pending.x), y = g.cy(land.pending.y === null ? 0 : land.pending.y);
     ctx.save();
@@ -460,9 +517,9 @@ function drawLandscape() {
     ctx.restore();
     boxes.yTitle = {text: yTitle, x0: g.pad, x1: g.pad + g.titleBand, y0: yc - yw / 2, y1: yc + yw / 2};
   }
-  $("color-low").textContent = String(Number(lo.toPrecision(3)));
-  $("color-high").textContent = String(Number(hi.toPrecision(3)));
-  renderLegend(drawn);
+  renderColorbar(land, quantity, lo, hi);
+  renderLegend(drawn, showBest, Boolean(land.pending));
+  renderCut(land, showBest);
   const others = Object.entries(land.fixed).filter(([n]) => n !== land.x.name && (!land.y || n !== land.y.name));
   const cut = land.cut_at === "pending" ? "the pending suggestion" : "the best predicted action";
   const tolerance = `${Math.round(land.slice_tolerance * 100)}%`;
@@ -473,8 +530,10 @@ function drawLandscape() {
       "their own x and y: the colours under them are not their posterior."
     : "Every parameter is on the axes: every tried action is drawn.";
   $("landscape-note").textContent = `${quantity === "mean" ? "Posterior mean" : "Posterior standard deviation"} of ` +
-    `the utility after ${land.num_trials} trials; outlined: the region of interest (dimmed outside).`;
+    `the utility after ${land.num_trials} trials; outlined: the region of interest (dimmed outside).` +
+    (showBest ? "" : " No best predicted action yet: the posterior mean is the same everywhere.");
   canvas.dataset.numTrials = String(land.num_trials);
+  canvas.dataset.best = showBest ? "drawn" : "none";
   canvas.dataset.axes = land.x.name + "|" + (land.y ? land.y.name : "");
   canvas.dataset.cutAt = land.cut_at;
   canvas.dataset.tried = `${drawn.on} on, ${drawn.off} off`;
@@ -483,7 +542,65 @@ function drawLandscape() {
   if (state.pointer) hoverAt(state.pointer.x, state.pointer.y);  // the hover text follows the new axes
 }
 
-function renderLegend(drawn) {
+// The smallest and largest value of a grid of the landscape (null: not an action).
+function range(grid) {
+  const values = grid.flat().filter((v) => v !== null);
+  return [Math.min(...values), Math.max(...values)];
+}
+
+function isFlat(lo, hi) {
+  return !(hi - lo > 1e-9 * Math.max(1, Math.abs(lo), Math.abs(hi)));
+}
+
+// The colour bar: what it shows, its range, and where the label thresholds b_1 < ... < b_{r-1}
+// fall on it (the posterior mean is on the scale of the thresholds: a mean above b_k is
+// predicted label k or better).
+function renderColorbar(land, quantity, lo, hi) {
+  const mean = quantity === "mean", flat = isFlat(lo, hi);
+  $("color-title").textContent = (mean ? "Posterior mean" : "Posterior standard deviation") + " of the utility";
+  $("color-scale").hidden = flat;
+  $("color-flat").hidden = !flat;
+  $("color-flat").textContent = flat ? `the same everywhere on this slice: ${fmt(Number(lo.toPrecision(3)))}` +
+    (land.num_trials ? "" : " (no trial recorded yet)") : "";
+  $("color-low").textContent = String(Number(lo.toPrecision(3)));
+  $("color-high").textContent = String(Number(hi.toPrecision(3)));
+  const ramp = $("color-ramp");
+  ramp.replaceChildren();
+  const names = state.status.categories.map((c) => c.name);
+  const pairs = land.thresholds.map((b, k) => ({b, k, text: `${names[k]} | ${names[k + 1]}`}));
+  if (mean && !flat) {
+    for (const t of pairs.filter((t) => t.b >= lo && t.b <= hi)) {
+      const mark = document.createElement("span");
+      mark.className = "threshold";
+      mark.style.left = `${(100 * (t.b - lo)) / (hi - lo)}%`;
+      mark.dataset.threshold = String(t.b);
+      mark.title = `b${t.k + 1} = ${fmt(t.b)}: ${t.text}`;
+      const label = document.createElement("span");
+      label.textContent = `b${t.k + 1}`;
+      mark.append(label);
+      ramp.append(mark);
+    }
+  }
+  $("color-thresholds").textContent = mean
+    ? "Label thresholds on the utility: " + pairs.map((t) => `b${t.k + 1} = ${fmt(Number(t.b.toPrecision(3)))} ` +
+      `(${t.text})`).join(", ") + (flat ? "." : "; marked on the bar where they fall within its range.") +
+      " The region of interest is where the mean plus lambda standard deviations is above b1."
+    : "The label thresholds are on the scale of the posterior mean (show: posterior mean).";
+}
+
+// "slice at": what the slice is cut at (nothing is pending once the study is complete: the best
+// predicted action; no best predicted action before the first trial).
+function renderCut(land, showBest) {
+  const select = $("cut");
+  const pending = select.querySelector("option[value='pending']"), best = select.querySelector("option[value='best']");
+  pending.disabled = !land.pending;
+  pending.textContent = "the pending suggestion" + (land.pending ? "" : " (none: the study is complete)");
+  best.disabled = !showBest && Boolean(land.pending);
+  best.textContent = "the best predicted action" + (best.disabled ? " (none yet)" : "");
+  select.value = land.cut_at;
+}
+
+function renderLegend(drawn, showBest, pending) {
   // the marks of the landscape: a colour per label, then the shapes
   const legend = $("legend");
   legend.replaceChildren();
@@ -507,8 +624,8 @@ function renderLegend(drawn) {
   item("", labelColor(null, r), "declined").dataset.label = "declined";
   item("square", null, "validation trial");
   item("faded", "#8894a0", `off the slice (${drawn.off})`);
-  item("ring", null, "pending suggestion");
-  item(null, null, "\u2605 best predicted action");
+  if (pending) item("ring", null, "pending suggestion");
+  if (showBest) item(null, null, "\u2605 best predicted action");
 }
 
 function hoverAt(px, py) {
@@ -562,7 +679,7 @@ async function poll() {
       // a new trial, or the model summary (the validation table) logged after the last answer
       if (s.num_trials !== state.shownTrials || (s.model && !state.status.model)) await refresh();
     } catch (err) {
-      showError("The server does not answer: " + err.message);
+      showError(err.status ? err.message : "The server does not answer: " + err.message);
     }
   }
   setTimeout(poll, POLL_MS);
@@ -606,6 +723,13 @@ $("landscape").addEventListener("pointerleave", () => { state.pointer = null; $(
 $("landscape").addEventListener("pointermove", hover);
 $("landscape").addEventListener("pointerdown", hover);
 window.addEventListener("resize", drawLandscape);
+// a #token=... typed into the address of this tab is taken at once, without a reload
+window.addEventListener("hashchange", () => {
+  if (takeToken()) {
+    showError("");
+    refresh();
+  }
+});
 document.addEventListener("keydown", (event) => {
   if (event.target.closest("select, input, textarea") || event.ctrlKey || event.metaKey || event.altKey) return;
   const key = event.key.toLowerCase();
