@@ -369,11 +369,19 @@ def _add_error_handlers(app: FastAPI) -> None:
 
 
 # ---------------------------------------------------------------------- routes
+def _query_names(dependant: Any) -> list[str]:
+    """The query parameters a route's dependant takes, its sub-dependencies' included."""
+    names = [f.alias for f in dependant.query_params]
+    for sub in dependant.dependencies:
+        names += [n for n in _query_names(sub) if n not in names]
+    return names
+
+
 def _known_query(request: Request) -> None:
     """Refuse a query parameter the route does not take, or one given twice (422, naming them),
     as an unknown field of an answer is refused: nothing a request sends is silently dropped."""
     route = request.scope.get("route")
-    known = [f.alias for f in getattr(getattr(route, "dependant", None), "query_params", ())]
+    known = _query_names(route.dependant) if hasattr(route, "dependant") else []
     given = [name for name, _ in request.query_params.multi_items()]
     names = list(dict.fromkeys(given))
     unknown = [n for n in names if n not in known]
