@@ -130,8 +130,9 @@ class RequestGuard:
     """ASGI middleware: the request log, ``HEAD``, the ``Host`` check of a loopback server, the
     token and the body size limit.
 
-    Every request, whoever answers it, is one line of :data:`request_log` once its reply is
-    complete (:func:`~roial_torch.server.log.request_line`; an unexpected error's 500 too). A
+    Every request, whoever answers it, is one line of :data:`request_log`, written as the end of
+    its reply is sent (:func:`~roial_torch.server.log.request_line`; an unexpected error's 500
+    too), so a client that has its reply finds its line in the log. A
     ``HEAD`` request is passed on as a ``GET`` and its reply's body dropped. Then, before any of
     the body is read: a request to ``/api`` without the server's token is refused with 401
     whatever its body (compared in constant time). The body is then read here, up to
@@ -171,32 +172,44 @@ class RequestGuard:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        started, status, failed = time.perf_counter(), None, False
+        started, status, logged = time.perf_counter(), None, False
         note = scope.setdefault(_NOTE, {})
         head = scope.get("method") == "HEAD"
         # uvicorn reads the method of its own scope to send no body: the application gets a copy
         inner = {**scope, "method": "GET", _METHOD: "HEAD"} if head else scope
 
+        def log(shown: int | None) -> None:
+            nonlocal logged
+            logged = True
+            reason = note.get("reason") or STATUS_TEXT.get(shown or 0, "error").split(" (")[0].rstrip(".")
+            line = request_line(scope.get("client"), scope.get("method", "-"), scope.get("path", ""), shown,
+                                time.perf_counter() - started, reason)
+            request_log.log(logging.WARNING if shown is None or shown >= 400 else logging.INFO, "%s", line)
+
         async def reply(message: dict[str, Any]) -> None:
             nonlocal status
             if message["type"] == "http.response.start":
                 status = message["status"]
-            elif head and message["type"] == "http.response.body":
-                message = {**message, "body": b""}
+            elif message["type"] == "http.response.body":
+                if head:
+                    message = {**message, "body": b""}
+                if not message.get("more_body", False) and not logged:
+                    log(status)  # before the reply's end is sent: its line is there when the client has it
             await send(message)
 
         try:
             await self._guarded(inner, receive, reply)
         except Exception as err:  # the outermost middleware answers 500 and uvicorn logs the traceback
-            failed = True
             note.setdefault("reason", f"internal error ({type(err).__name__})")
+            if not logged:
+                log(500 if status is None else status)
             raise
-        finally:
-            shown = status if status is not None else (500 if failed else None)
-            reason = note.get("reason") or STATUS_TEXT.get(shown or 0, "error").split(" (")[0].rstrip(".")
-            line = request_line(scope.get("client"), scope.get("method", "-"), scope.get("path", ""), shown,
-                                time.perf_counter() - started, reason)
-            request_log.log(logging.WARNING if shown is None or shown >= 400 else logging.INFO, "%s", line)
+        except BaseException:  # cancelled: the client went away before the end of its reply
+            if not logged:
+                log(None)
+            raise
+        if not logged:  # no reply: the client went away before its body was read
+            log(None)
 
     async def _guarded(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
         if not self._host_allowed(scope):
@@ -244,16 +257,16 @@ _bearer = HTTPBearer(auto_error=False, description="The token roial serve was gi
 
 
 # ---------------------------------------------------------------------- errors
-def shown_name(name: str) -> str:
+def _shown_name(name: str) -> str:
     """A name the request sent (a field, a query parameter) as a message shows it: as it is when
     it is a short ASCII identifier, else :func:`~roial_torch.server.errors.quote`'s bounded,
     escaped prefix."""
     return name if name.isascii() and name.isidentifier() and len(name) <= QUOTE_CHARS else quote(name)
 
 
-def listed(names: Sequence[str], most: int = MAX_LISTED) -> str:
-    """``names`` (each by :func:`shown_name`), the first ``most`` of them and how many more."""
-    shown = ", ".join(shown_name(n) for n in names[:most])
+def _listed(names: Sequence[str], most: int = MAX_LISTED) -> str:
+    """``names`` (each by :func:`_shown_name`), the first ``most`` of them and how many more."""
+    shown = ", ".join(_shown_name(n) for n in names[:most])
     return shown + (f" and {len(names) - most} more" if len(names) > most else "")
 
 
@@ -285,11 +298,11 @@ def _validation_message(request: Request, err: RequestValidationError) -> tuple[
             msg = f"{msg}, got {quote(e['input'])}"
         else:
             msg = shorten_quoted(msg, (e.get("input"),))
-        problems.setdefault(shown_name(field), msg)
+        problems.setdefault(_shown_name(field), msg)
     parts = [f"{field}: {msg}" for field, msg in problems.items()][:MAX_LISTED]
     if unknown:
         what = "is not a field" if len(unknown) == 1 else "are not fields"
-        parts.append(f"{listed(unknown)}: {what} of an answer (the fields: {', '.join(_BODY_FIELDS)})")
+        parts.append(f"{_listed(unknown)}: {what} of an answer (the fields: {', '.join(_BODY_FIELDS)})")
     reasons = [f"invalid {', '.join(f for f in problems if f in _BODY_FIELDS) or 'body'}"] if problems else []
     if unknown:
         reasons.append(f"{len(unknown)} unknown field{'s' if len(unknown) > 1 else ''}")
@@ -389,10 +402,10 @@ def _known_query(request: Request) -> None:
     if unknown:
         takes = f"its query parameters: {', '.join(known)}" if known else "it takes none"
         what = "is not a query parameter" if len(unknown) == 1 else "are not query parameters"
-        raise QueryError(listed(unknown), f"{what} of {where} ({takes})", "unknown query parameter")
+        raise QueryError(_listed(unknown), f"{what} of {where} ({takes})", "unknown query parameter")
     repeated = [n for n in names if given.count(n) > 1]
     if repeated:
-        raise QueryError(listed(repeated), f"given more than once; give each query parameter of {where} once",
+        raise QueryError(_listed(repeated), f"given more than once; give each query parameter of {where} once",
                          "query parameter given more than once")
 
 

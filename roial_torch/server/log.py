@@ -1,7 +1,7 @@
 r"""The server's log: one line per request, and nothing a client sent can start a line.
 
-**The request log** (:data:`request_log`) has one line per request, written when its reply is
-complete:
+**The request log** (:data:`request_log`) has one line per request, written as the end of its
+reply is sent (so a client that has its reply finds its line):
 
 .. code-block:: text
 
@@ -10,7 +10,7 @@ complete:
 
 the client's address, the method, the path (its first :data:`LOGGED_PATH_CHARS` characters,
 without the query, percent-encoded as in a URL: ``/api/x%0A10:00``), the status (``-`` when the
-client went away before a reply), the time from the request to the end of its reply, and for
+client went away before a reply), the time from the request to its reply's last part, and for
 a status of 400 or more ``refused:`` and a short reason that names no value the request sent.
 Never a body, a query, a header (so never the token). The method and the path are the only
 text of the client's in it, and neither can break the line: the path is percent-encoded (no
