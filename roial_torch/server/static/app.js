@@ -331,8 +331,9 @@ function axisTicks(values, maxTicks) {
         const big = k * step;
         let first = values.findIndex((v) => Math.abs(v / big - Math.round(v / big)) < 1e-6);
         if (first < 0 || first >= k) first = 0;
+        const shown = Math.max(decimals(big), decimals(values[first]));  // as many decimals as the ticks need
         const ticks = [];
-        for (let i = first; i < n; i += k) ticks.push({value: values[i], text: values[i].toFixed(places)});
+        for (let i = first; i < n; i += k) ticks.push({value: values[i], text: values[i].toFixed(shown)});
         if (ticks.length <= maxTicks) return ticks;
       }
     }
@@ -584,7 +585,8 @@ function renderColorbar(land, quantity, lo, hi) {
   $("color-thresholds").textContent = mean
     ? "Label thresholds on the utility: " + pairs.map((t) => `b${t.k + 1} = ${fmt(Number(t.b.toPrecision(3)))} ` +
       `(${t.text})`).join(", ") + (flat ? "." : "; marked on the bar where they fall within its range.") +
-      " The region of interest is where the mean plus lambda standard deviations is above b1."
+      (land.roi_lambda === null ? "" : " The region of interest is where mean + lambda sd > b1 " +
+        `(lambda = ${fmt(land.roi_lambda)}).`)
     : "The label thresholds are on the scale of the posterior mean (show: posterior mean).";
 }
 
