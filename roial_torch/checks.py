@@ -12,10 +12,12 @@ that names the setting and what it must be. The converters (:func:`as_integer`, 
 apply the same two rules to values that arrive as NumPy or torch scalars (a label read from an
 array, a region's ``lambda`` as a tensor): the Python value, or ``None``.
 
-The number checkers read what numerical code hands over: a numpy scalar, a 0-d numpy array
-or a 0-d tensor counts as the number it holds (its ``.item()``), and a setting that takes
-several numbers (:func:`check_numbers`) takes them as a list, a tuple, a 1-d numpy array or a
-1-d tensor.
+The checkers read what numerical code hands over: a numpy scalar, a 0-d numpy array or a
+0-d tensor counts as the number it holds (its ``.item()``: ``np.int64(5)`` is the integer 5,
+``np.float32(0.1)`` the number 0.1, ``torch.tensor(2)`` the integer 2), and a setting that
+takes several numbers (:func:`check_numbers`) takes them as a list, a tuple, a 1-d numpy
+array or a 1-d tensor (one of 2 or more dimensions is refused with its shape). The checkers return
+the Python value, so what a setting keeps is always a plain ``int`` or ``float``.
 
 Every check of "an integer" or "a number" in the package goes through these functions
 (``tests/test_number_checks.py`` fails on an ``isinstance(x, int)`` or ``isinstance(x, bool)``
@@ -103,7 +105,8 @@ def _integer_phrase(minimum: int | None) -> str:
 
 
 def check_integer(value: Any, name: str, *, minimum: int | None = None, optional: bool = False) -> int | None:
-    """``value`` if it is an integer (:func:`is_integer`) of at least ``minimum``.
+    """``value`` as an ``int`` if it is an integer (:func:`is_integer`, or a numpy scalar, 0-d
+    array or 0-d tensor holding one) of at least ``minimum``.
 
     Args:
         value: The value to check.
@@ -114,12 +117,14 @@ def check_integer(value: Any, name: str, *, minimum: int | None = None, optional
     Raises:
         SettingError: ``"<name> must be a positive integer, got 0."`` (``minimum=1``; ``0``: a
             non-negative integer; else an integer ``>= minimum``; ``or None`` when optional).
+            A numpy ``bool_``, a bool tensor and an integral float (``2.0``) are refused.
     """
     if value is None and optional:
         return None
-    if not is_integer(value) or (minimum is not None and value < minimum):
+    held = _held_number(value)
+    if not is_integer(held) or (minimum is not None and held < minimum):
         raise SettingError(name, f"must be {_integer_phrase(minimum)}{' or None' if optional else ''}, got {value!r}")
-    return value
+    return held
 
 
 def check_number(value: Any, name: str, *, positive: bool = False, optional: bool = False) -> float | None:
@@ -161,6 +166,20 @@ def _items(value: Any) -> list[Any] | None:
     return None
 
 
+def _nested_shape(value: Any) -> tuple[int, ...] | None:
+    """The shape of an array or tensor of 2 or more dimensions, or of a list or tuple holding a
+    list, tuple, array or tensor (its length, then the first such element's shape); ``None``
+    for anything else."""
+    if not isinstance(value, (list, tuple)):
+        ndim = getattr(value, "ndim", None)
+        return tuple(int(k) for k in value.shape) if ndim is not None and ndim >= 2 else None
+    inner = next((v for v in value if isinstance(v, (list, tuple)) or getattr(v, "ndim", 0) >= 1), None)
+    if inner is None:
+        return None
+    rest = (len(inner),) if isinstance(inner, (list, tuple)) else tuple(int(k) for k in inner.shape)
+    return (len(value), *rest)
+
+
 def check_numbers(
     value: Any,
     name: str,
@@ -197,6 +216,10 @@ def check_numbers(
     items = [held] if single else _items(value)
     what = "finite numbers" + (" > 0" if positive else "")
     given = "one, or a list, tuple, array or tensor" if scalar else "a list, tuple, array or tensor"
+    shape = None if single else _nested_shape(value)
+    if shape is not None:
+        raise SettingError(name, f"must be one flat list of {what} ({given} of 1 dimension), got "
+                                 f"{len(shape)} dimensions, shape {shape}: {value!r}")
     if items is None or not items or not all(is_number(v, finite=True) and (not positive or v > 0) for v in items):
         raise SettingError(name, f"must be {what} ({given}), got {value!r}")
     numbers = tuple(float(v) for v in items)

@@ -67,7 +67,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from roial_torch.checks import SettingError, check_integer, check_number, check_numbers, is_integer
+from roial_torch.checks import SettingError, as_integer, check_integer, check_number, check_numbers
 from roial_torch.vocabulary import ACQUISITION_NAMES, LinkName, check_hyperparameters, check_link
 
 __all__ = [
@@ -117,8 +117,8 @@ class RefitPolicy:
     fit_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        check_integer(self.every, "every", minimum=1)
-        check_integer(self.start_after, "start_after", minimum=0)
+        object.__setattr__(self, "every", check_integer(self.every, "every", minimum=1))
+        object.__setattr__(self, "start_after", check_integer(self.start_after, "start_after", minimum=0))
         if self.learn is not None:
             if isinstance(self.learn, (str, bytes)) or not isinstance(self.learn, Sequence):
                 raise SettingError("learn", f"must be a list of hyperparameter names or None, got {self.learn!r}")
@@ -242,9 +242,8 @@ class HyperparameterPolicy:
                 "hyperparameters queries",
                 f"'learned' queries need mode 'map' (the acquisitions take one model), got mode {self.mode!r}",
             )
-        check_integer(self.every, "hyperparameters every", minimum=1)
-        check_integer(self.start_after, "hyperparameters start_after", minimum=0)
-        check_integer(self.num_samples, "hyperparameters num_samples", minimum=1)
+        for name, minimum in (("every", 1), ("start_after", 0), ("num_samples", 1)):
+            object.__setattr__(self, name, check_integer(getattr(self, name), f"hyperparameters {name}", minimum=minimum))
         if self.method not in _POSTERIOR_METHODS:
             raise SettingError("hyperparameters method", f"must be one of {list(_POSTERIOR_METHODS)}, got {self.method!r}")
         if self.learn is not None:
@@ -439,8 +438,10 @@ class Preset:
         setf("lengthscales", check_numbers(self.lengthscales, "lengthscales", positive=True, scalar=True))
         setf("roi_lambda", check_number(self.roi_lambda, "roi_lambda", optional=True))
         M = self.subset_size
-        if not (M == "all" or (is_integer(M) and M >= 1)):
+        size = M if isinstance(M, str) and M == "all" else as_integer(M)
+        if size is None or (size != "all" and size < 1):
             raise SettingError("subset_size", f"must be 'all' or a positive integer, got {M!r}")
+        setf("subset_size", size)
         acq = self.acquisition
         if not isinstance(acq, str) or not (acq in ACQUISITION_NAMES or ":" in acq):
             raise SettingError(
@@ -465,8 +466,8 @@ class Preset:
                     "categories", f"must be one more than the thresholds ({len(b)} need {len(b) + 1}), got {len(cats)}"
                 )
             setf("categories", cats)
-        check_integer(self.training_trials, "training_trials", minimum=1, optional=True)
-        check_integer(self.validation_trials, "validation_trials", minimum=0)
+        setf("training_trials", check_integer(self.training_trials, "training_trials", minimum=1, optional=True))
+        setf("validation_trials", check_integer(self.validation_trials, "validation_trials", minimum=0))
 
     @property
     def policy(self) -> HyperparameterPolicy:

@@ -42,7 +42,7 @@ from botorch.utils.transforms import normalize as _bt_normalize
 from botorch.utils.transforms import unnormalize as _bt_unnormalize
 from torch import Tensor
 
-from roial_torch.checks import is_integer, is_number
+from roial_torch.checks import as_integer, as_number
 
 __all__ = [
     "ActionSpace",
@@ -63,17 +63,19 @@ _STEP_RTOL = 1e-6
 def _resolve_generator(generator: torch.Generator | int | None) -> torch.Generator | None:
     if generator is None or isinstance(generator, torch.Generator):
         return generator
-    if is_integer(generator):
+    seed = as_integer(generator)  # an int, or a NumPy or torch integer holding one
+    if seed is not None:
         g = torch.Generator()
-        g.manual_seed(generator)
+        g.manual_seed(seed)
         return g
     raise TypeError(f"generator must be a torch.Generator, an int seed or None, got {generator!r}.")
 
 
 def _finite_float(value: Any, what: str) -> float:
-    if not is_number(value):
+    number = as_number(value)  # a Python number, or a NumPy or torch scalar holding one
+    if number is None:
         raise TypeError(f"{what} must be a number, got {value!r}.")
-    value = float(value)
+    value = number
     if not math.isfinite(value):
         raise ValueError(f"{what} must be finite, got {value!r}.")
     return value
@@ -136,8 +138,10 @@ class Parameter:
         if num_values is not None and step is not None:
             raise ValueError(f"Parameter {name!r}: give num_values or step, not both.")
         if num_values is not None:
-            if not is_integer(num_values):
-                raise TypeError(f"Parameter {name!r}: num_values must be an int, got {num_values!r}.")
+            count = as_integer(num_values)  # an int, or a NumPy or torch integer holding one
+            if count is None:
+                raise TypeError(f"Parameter {name!r}: num_values must be an integer, got {num_values!r}.")
+            num_values = count
             if num_values < 2:
                 raise ValueError(f"Parameter {name!r}: num_values must be >= 2, got {num_values}.")
         if step is not None:
@@ -747,6 +751,7 @@ def unit_grid(dim: int, num_values: int) -> GridSpace:
 
     ``unit_grid(3, 20)`` is the paper's 3-D simulation grid (8,000 actions).
     """
-    if not is_integer(dim) or dim < 1:
+    count = as_integer(dim)
+    if count is None or count < 1:
         raise ValueError(f"dim must be a positive int, got {dim!r}.")
-    return GridSpace([Parameter(f"x{k + 1}", 0.0, 1.0, num_values=num_values) for k in range(dim)])
+    return GridSpace([Parameter(f"x{k + 1}", 0.0, 1.0, num_values=num_values) for k in range(count)])

@@ -13,9 +13,11 @@ study without loading the numerical stack.
 region of avoidance) or the category's name. One rule everywhere:
 
 - integers: a Python ``int``, a NumPy integer or a one-element integer tensor (anything with
-  ``__index__``, read by :func:`~roial_torch.checks.as_integer`); a ``bool`` (a NumPy or torch
-  one too) and floating-point numbers (``2.0``) are refused, so that a mistyped ``2.5`` never
-  becomes a label;
+  ``__index__``, read by :func:`~roial_torch.checks.as_integer`), or a floating-point number
+  that is a whole number (``2.0``, ``np.float64(2.0)``, ``torch.tensor(2.0)``: what MATLAB, a
+  NumPy array of labels or the model's own ``ordinal_labels=[2.0]`` hand over); a ``bool`` (a
+  NumPy or torch one too) is refused, and so is any other number (``2.5``, ``nan``), so that a
+  mistyped ``2.5`` never becomes a label;
 - strings: a category name, matched after stripping surrounding white space and ignoring case
   (so the names of one study must differ in more than case, which
   :func:`check_category_names` enforces), or the decimal digits of a label (``"2"``);
@@ -36,7 +38,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
 
-from roial_torch.checks import SettingError, as_integer, is_integer
+from roial_torch.checks import SettingError, as_integer, as_number, is_integer
 
 __all__ = [
     "ACQUISITION_NAMES",
@@ -198,14 +200,17 @@ def check_category_names(names: Sequence[str], *, num_categories: int | None = N
 
 
 def parse_label(
-    value: Any, *, num_categories: int, category_names: Sequence[str] | None = None
+    value: Any, *, num_categories: int, category_names: Sequence[str] | None = None, name: str = "label"
 ) -> int | None:
     """The label ``0..r-1`` that ``value`` denotes (see the module docstring), or ``None``.
 
     Args:
-        value: An integer, a category name or its number as a string, or ``None`` (declined).
+        value: An integer (or a whole floating-point number), a category name or its number as
+            a string, or ``None`` (declined).
         num_categories: ``r``.
         category_names: The ``r`` category names, if the study has them.
+        name: What the messages call the value: the argument or field the caller took it as
+            (``"label"``; :meth:`ROIAL.observe <roial_torch.loop.ROIAL.observe>` says ``"ordinal"``).
 
     Raises:
         ValueError: naming the value and what is accepted.
@@ -226,14 +231,19 @@ def parse_label(
             y = int(key)
             if y < r:
                 return y
-            raise ValueError(f"label {value!r} {out_of_range}.")
+            raise ValueError(f"{name} {value!r} {out_of_range}.")
         names = f"; categories: {list(category_names)}" if category_names else ""
-        raise ValueError(f"label {value!r} is not a category{names}: answer {accepted}.")
+        raise ValueError(f"{name} {value!r} is not a category{names}: answer {accepted}.")
     y = as_integer(value)
     if y is None:
-        raise ValueError(f"label must be {accepted}, got {value!r} (a {type(value).__name__}).")
+        number = as_number(value)  # a float (NumPy's, torch's) that is a whole number is its label
+        if number is None:
+            raise ValueError(f"{name} must be {accepted}, got {value!r} (a {type(value).__name__}).")
+        if not (math.isfinite(number) and number.is_integer()):
+            raise ValueError(f"{name} must be {accepted}, got {value!r}: not a whole number.")
+        y = int(number)
     if not 0 <= y < r:
-        raise ValueError(f"label {y} {out_of_range}.")
+        raise ValueError(f"{name} {y} {out_of_range}.")
     return y
 
 
@@ -325,6 +335,7 @@ def parse_answer(
     *,
     num_categories: int,
     category_names: Sequence[str] | None = None,
+    label_name: str = "label",
 ) -> Answer:
     """The :class:`Answer` that ``label`` and ``preference`` denote: the one parser of an answer.
 
@@ -338,6 +349,8 @@ def parse_answer(
         preference: ``"better"`` / ``"worse"`` (or ``"b"`` / ``"w"``), or ``None`` (declined).
         num_categories: ``r``.
         category_names: The ``r`` category names, if the study has them.
+        label_name: What the label's messages call it (:func:`parse_label`'s ``name``: the
+            caller's argument, e.g. ``"ordinal"``); the error's ``field`` is ``"label"`` whatever it is.
 
     Raises:
         AnswerError: a ``ValueError`` with the parser's message, naming the ``field`` at fault.
@@ -352,7 +365,7 @@ def parse_answer(
             )
         return label.for_categories(num_categories)
     try:
-        y = parse_label(label, num_categories=num_categories, category_names=category_names)
+        y = parse_label(label, num_categories=num_categories, category_names=category_names, name=label_name)
     except ValueError as err:
         raise AnswerError("label", str(err)) from None
     try:

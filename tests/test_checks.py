@@ -82,7 +82,10 @@ def test_check_numbers_takes_lists_tuples_arrays_and_tensors_of_numbers():
     "value, kwargs, message",
     [
         ("abc", {}, "b must be finite numbers (a list, tuple, array or tensor), got 'abc'."),
-        (np.array([[1.0, 2.0]]), {}, "b must be finite numbers (a list, tuple, array or tensor), got array([[1., 2.]])."),
+        (np.array([[1.0, 2.0]]), {}, "b must be one flat list of finite numbers (a list, tuple, array or tensor of 1 "
+                                      "dimension), got 2 dimensions, shape (1, 2): array([[1., 2.]])."),
+        ([[0.1, 0.2, 0.3]], {"increasing": True}, "b must be one flat list of finite numbers (a list, tuple, array or "
+                                                  "tensor of 1 dimension), got 2 dimensions, shape (1, 3): [[0.1, 0.2, 0.3]]."),
         ([0.1, math.nan], {}, "b must be finite numbers (a list, tuple, array or tensor), got [0.1, nan]."),
         ([True, 1.0], {}, "b must be finite numbers (a list, tuple, array or tensor), got [True, 1.0]."),
         (np.array([True, False]), {}, "b must be finite numbers (a list, tuple, array or tensor), got array([ True, False])."),
@@ -98,6 +101,19 @@ def test_check_numbers_names_the_setting_and_what_is_wrong(value, kwargs, messag
     with pytest.raises(SettingError) as err:
         check_numbers(value, "b", **kwargs)
     assert str(err.value) == message and err.value.setting == "b"
+
+
+def test_check_integer_reads_numpy_scalars_and_zero_dimensional_tensors():
+    import torch
+
+    for value in (np.int64(5), np.int32(5), np.array(5), torch.tensor(5)):
+        got = check_integer(value, "n", minimum=1)
+        assert got == 5 and type(got) is int, value
+    for value in (np.bool_(True), torch.tensor(True), np.float64(5.0), torch.tensor(5.0), np.array([5])):
+        with pytest.raises(SettingError, match="^n must be an integer, got "):
+            check_integer(value, "n")
+    with pytest.raises(SettingError, match=r"^n must be a positive integer, got np.int64\(0\)\.$"):
+        check_integer(np.int64(0), "n", minimum=1)
 
 
 def test_check_number_reads_numpy_scalars_and_zero_dimensional_tensors():

@@ -151,7 +151,8 @@ def test_several_numbers_that_are_not_numbers_are_refused_by_name():
     from roial_torch.checks import SettingError
     from roial_torch.studies import StudyConfigError
 
-    with pytest.raises(SettingError, match=r"^thresholds must be finite numbers \(a list, tuple, array or tensor\), got array\(\[\[") as err:
+    with pytest.raises(SettingError, match=r"^thresholds must be one flat list of finite numbers \(a list, tuple, array or "
+                                           r"tensor of 1 dimension\), got 2 dimensions, shape \(2, 2\): array\(\[\[") as err:
         ROIAL(unit_grid(2, 5), thresholds=np.zeros((2, 2)))
     assert err.value.setting == "thresholds"
     with pytest.raises(SettingError, match="^lengthscales must be finite numbers > 0"):

@@ -75,6 +75,20 @@ def test_parameter_validation(kwargs, match):
         Parameter(name, **kwargs)
 
 
+def test_parameter_takes_numpy_and_torch_numbers():
+    import numpy as np
+
+    given = Parameter("a", np.float32(0.25), torch.tensor(0.5), num_values=np.int64(5))
+    assert (type(given.lower), type(given.upper), type(given.num_values)) == (float, float, int)
+    assert given == Parameter("a", 0.25, 0.5, num_values=5)  # 0.25 and 0.5 are exact in float32
+    assert Parameter("a", torch.tensor(0), 1, num_values=torch.tensor(3)).num_grid_values == 3
+    assert unit_grid(np.int64(2), np.int64(3)).size == 9
+    with pytest.raises(TypeError, match="num_values must be an integer, got 5.0"):
+        Parameter("a", 0.0, 1.0, num_values=5.0)
+    with pytest.raises(TypeError, match="lower must be a number, got np.True_"):
+        Parameter("a", np.bool_(True), 2.0)
+
+
 def test_parameter_step_tolerance_and_count():
     p = Parameter("d", 0.85, 1.15, step=0.05)
     assert p.num_grid_values == 7

@@ -24,7 +24,7 @@ NAMES = ("very bad", "bad", "neutral", "good")
     "value, expected",
     [
         (0, 0), (3, 3), (np.int64(2), 2), (torch.tensor(1), 1), ("2", 2), (" good ", 3), ("Very  Bad", 0),
-        ("NEUTRAL", 2), (None, None),
+        ("NEUTRAL", 2), (None, None), (2.0, 2), (np.float64(1.0), 1), (torch.tensor(3.0), 3), (np.float32(0.0), 0),
     ],
 )
 def test_labels_one_rule(value, expected):
@@ -34,8 +34,10 @@ def test_labels_one_rule(value, expected):
 @pytest.mark.parametrize(
     "value, message",
     [
-        (4, "out of range.*0 = very bad"), (-1, "out of range"), ("4", "out of range"), (2.0, "float"),
-        (np.float64(1.0), "float64"), (torch.tensor(1.0), "an integer"), (True, "bool"), ("²", "not a category"),
+        (4, "out of range.*0 = very bad"), (-1, "out of range"), ("4", "out of range"), (2.5, "2.5: not a whole number"),
+        (np.float64(1.5), "not a whole number"), (torch.tensor(0.5), "not a whole number"), (4.0, "label 4 is out of range"),
+        (float("nan"), "nan: not a whole number"), (float("inf"), "not a whole number"), (True, "bool"),
+        ("²", "not a category"),
         ("terrible", "not a category.*categories: \\['very bad'"), ([1], "an integer"),
     ],
 )

@@ -59,7 +59,7 @@ import torch
 from torch import Tensor
 
 from roial_torch.acquisition.region_of_interest import region_of_interest
-from roial_torch.checks import is_integer
+from roial_torch.checks import as_integer
 from roial_torch.loop.history import ModelSetup, TrialHistory
 from roial_torch.loop.learning import HyperparameterLearner
 from roial_torch.loop.refit import RefitPolicy
@@ -171,8 +171,10 @@ class ROIAL:
         elif "hyperparameters" in settings and base.refit is not None:
             settings["refit"] = None  # the policy given replaces the preset's refit policy
         self.settings: Preset = base.replace(**settings)
-        if not is_integer(seed):
+        held = as_integer(seed)  # an int, or a NumPy or torch integer holding one
+        if held is None:
             raise TypeError(f"seed must be an integer, got {seed!r}.")
+        seed = held
         self.space, self.seed, self.refit_policy = space, seed, self.settings.refit
         self.policy = self.settings.policy
         self._learner = HyperparameterLearner(self.policy, seed)
@@ -372,7 +374,8 @@ class ROIAL:
 
         Args:
             action: ``d`` values in user units (in a finite space, one of its actions).
-            ordinal: Label ``0..r-1`` or a category name; ``None`` if declined. Or the whole
+            ordinal: Label ``0..r-1`` (an integer, or a whole float such as ``2.0``) or a
+                category name; ``None`` if declined. Or the whole
                 answer, an :class:`~roial_torch.vocabulary.Answer` (then no ``preference``
                 beside it), taken as it is parsed (and, if it was checked for this trial by
                 :func:`~roial_torch.vocabulary.check_trial_answer`, as it is checked).
@@ -415,7 +418,7 @@ class ROIAL:
                     f"suggested the action ({self.space.format(suggested.as_tensor())})."
                 )
         answer = parse_answer(ordinal, preference, num_categories=self.num_categories,
-                              category_names=self.category_names)
+                              category_names=self.category_names, label_name="ordinal")
         previous = self.trials[-1] if self.trials else None
         answer = check_trial_answer(answer, n, x_action, None if previous is None else previous.action)
         label, pref = answer.label, answer.preference

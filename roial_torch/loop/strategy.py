@@ -34,7 +34,7 @@ from torch import Tensor
 
 from roial_torch.acquisition.factory import AcquisitionContext, AcquisitionSpec, resolve_acquisition
 from roial_torch.acquisition.region_of_interest import RegionOfInterest
-from roial_torch.checks import check_integer, is_integer
+from roial_torch.checks import as_integer, check_integer
 from roial_torch.loop.candidates import (
     DEFAULT_BLOCK_SIZE,
     DEFAULT_MAX_CANDIDATES,
@@ -124,8 +124,10 @@ class GenerationStep(Protocol):
         ...
 
 
-def _is_positive_int(value: Any) -> bool:
-    return is_integer(value) and value >= 1
+def _positive_int(value: Any) -> int | None:
+    """``value`` as an ``int`` if it is a positive integer (a NumPy or torch one too), else ``None``."""
+    count = as_integer(value)
+    return count if count is not None and count >= 1 else None
 
 
 def random_suggestion(context: GenerationContext, *, phase: Phase = "training") -> Suggestion:
@@ -221,15 +223,19 @@ class AcquisitionStep:
     ) -> None:
         self.spec: AcquisitionSpec = resolve_acquisition(acquisition, options=options)
         self.num_trials = _check_count(num_trials, "num_trials", allow_none=True)
-        if not (subset_size is None or subset_size == "all" or _is_positive_int(subset_size)):
-            raise ValueError(f"subset_size must be None, 'all' or a positive integer, got {subset_size!r}.")
+        if not (subset_size is None or (isinstance(subset_size, str) and subset_size == "all")):
+            if _positive_int(subset_size) is None:
+                raise ValueError(f"subset_size must be None, 'all' or a positive integer, got {subset_size!r}.")
+            subset_size = _positive_int(subset_size)
         self.subset_size = subset_size
-        if max_candidates is not None and not _is_positive_int(max_candidates):
-            raise ValueError(f"max_candidates must be a positive integer or None, got {max_candidates!r}.")
-        if not _is_positive_int(block_size):
+        if max_candidates is not None:
+            if _positive_int(max_candidates) is None:
+                raise ValueError(f"max_candidates must be a positive integer or None, got {max_candidates!r}.")
+            max_candidates = _positive_int(max_candidates)
+        if _positive_int(block_size) is None:
             raise ValueError(f"block_size must be a positive integer, got {block_size!r}.")
         self.max_candidates = max_candidates
-        self.block_size = block_size
+        self.block_size = _positive_int(block_size)
         self.polish_starts = int(polish_starts)
         self.polish_maxiter = int(polish_maxiter)
 
@@ -480,7 +486,7 @@ def roial_strategy(
     )
     if training_trials is None:
         return GenerationStrategy([RandomStep(initial_random), step])
-    check_integer(training_trials, "training_trials", minimum=1, optional=True)
+    training_trials = check_integer(training_trials, "training_trials", minimum=1, optional=True)
     if training_trials < initial_random:
         raise ValueError(f"training_trials ({training_trials}) is smaller than initial_random ({initial_random}).")
     step.num_trials = training_trials - initial_random

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -244,8 +246,10 @@ def test_category_names_and_bad_answers():
         loop.observe([0.0], ordinal="terrible")
     with pytest.raises(ValueError, match="0..3"):
         loop.observe([0.0], ordinal=4)
-    with pytest.raises(ValueError, match="float"):
-        loop.observe([0.0], ordinal=2.0)  # one rule everywhere: integers, never floats
+    with pytest.raises(ValueError, match="^ordinal must be an integer 0..3 or a category name, got 2.5: not a whole"):
+        loop.observe([0.0], ordinal=2.5)  # one rule everywhere: a mistyped 2.5 is never a label
+    with pytest.raises(ValueError, match="^ordinal 4 is out of range"):
+        loop.observe([0.0], ordinal=4.0)  # the messages name the keyword given, ordinal=
     with pytest.raises(ValueError):
         loop.observe([0.1], ordinal=1)  # not a grid action
     assert loop.num_trials == 0
@@ -253,6 +257,49 @@ def test_category_names_and_bad_answers():
     with pytest.raises(ValueError, match="preference"):
         loop.observe([0.25], ordinal=1, preference="maybe")
     assert loop.trials[0].label == 3 and loop.num_trials == 1
+
+
+def test_a_whole_float_label_is_the_label_the_model_takes():
+    # the model takes ordinal_labels=[2.0]; the loop takes ordinal=2.0 (and NumPy's, torch's) as 2
+    space = unit_grid(1, 5)
+    loops = [ROIAL(space, seed=0) for _ in range(4)]
+    for loop, label in zip(loops, (2, 2.0, np.float64(2.0), torch.tensor(2.0))):
+        s = loop.suggest()
+        loop.observe(s.action, ordinal=label)
+        s = loop.suggest()
+        loop.observe(s.action, ordinal=label, preference="worse" if s.ask_preference else None)
+    assert all(t.label == 2 and type(t.label) is int for loop in loops for t in loop.trials)
+    X = space.candidates()
+    for loop in loops[1:]:
+        assert torch.equal(loop.predict(X)[0], loops[0].predict(X)[0])
+
+
+def test_numpy_and_torch_integers_are_settings_like_ints():
+    space = unit_grid(2, 6)
+    given = ROIAL(space, seed=np.int64(3), subset_size=np.int64(20), training_trials=np.int64(4),
+                  validation_trials=np.int32(1))
+    plain = ROIAL(space, seed=3, subset_size=20, training_trials=4, validation_trials=1)
+    assert type(given.seed) is int and type(given.settings.subset_size) is int
+    assert type(given.settings.training_trials) is int and given.training_trials == 4
+    assert given.settings == plain.settings
+    json.dumps(given.settings.to_dict())  # plain numbers, not NumPy's
+    for loop in (given, plain):
+        for k in range(3):
+            s = loop.suggest()
+            loop.observe(s.action, ordinal=k % 5, preference="better" if s.ask_preference else None)
+    assert [t.action for t in given.trials] == [t.action for t in plain.trials]
+    with pytest.raises(TypeError, match="seed must be an integer, got 3.5"):
+        ROIAL(space, seed=3.5)
+    with pytest.raises(ValueError, match="subset_size must be 'all' or a positive integer, got np.float64"):
+        ROIAL(space, subset_size=np.float64(50.0))
+    with pytest.raises(ValueError, match="training_trials must be a positive integer or None, got np.True_"):
+        ROIAL(space, training_trials=np.bool_(True))
+
+
+def test_nested_thresholds_get_a_shape_message():
+    for bad in ([[-0.5, 0.0, 0.5, 1.0]], torch.tensor([[-0.5, 0.0, 0.5, 1.0]])):
+        with pytest.raises(ValueError, match=r"^thresholds must be one flat list .* got 2 dimensions, shape \(1, 4\)"):
+            ROIAL(unit_grid(2, 5), thresholds=bad)
 
 
 def test_replay_reproduces_the_model_and_the_next_suggestion(tmp_path):
