@@ -55,7 +55,10 @@ from roial_torch.acquisition.region_of_interest import RegionOfInterest
 from roial_torch.acquisition.variance import ROIExpectedLabelErrorReduction, ROIIntegratedVarianceReduction
 from roial_torch.vocabulary import ACQUISITION_NAMES, FEEDBACK_KINDS, FeedbackKind
 
-__all__ = ["AcquisitionContext", "AcquisitionFactory", "AcquisitionSpec", "resolve_acquisition"]
+__all__ = [
+    "CONTEXT_KEYWORDS", "AcquisitionContext", "AcquisitionFactory", "AcquisitionSpec", "ClassFactory",
+    "LookAheadFactory", "resolve_acquisition",
+]
 
 
 @dataclass(frozen=True)
@@ -135,12 +138,25 @@ def _random(model: Model, ctx: AcquisitionContext) -> RandomSelection:
     return RandomSelection(model, seed=ctx.seed)
 
 
-def _look_ahead(cls: type, **options: Any) -> AcquisitionFactory:
-    def factory(model: Model, ctx: AcquisitionContext) -> AcquisitionFunction:
-        reference = ctx.reference_points if ctx.reference_points is not None else model.datapoints
-        return cls(model, reference, ctx.previous_X, feedback=ctx.feedback, roi=ctx.roi, **options)
+@dataclass(frozen=True)
+class LookAheadFactory:
+    """The factory of a look-ahead acquisition (``"roi-variance"``, ``"roi-label-error"``):
+    ``cls(model, reference points, previous_X, feedback=..., roi=..., **options)`` each trial.
 
-    return factory
+    A module-level class, not a closure, so that a loop holding it pickles and survives ``torch.save``.
+
+    Attributes:
+        cls: The acquisition class (its ``__init__`` takes the model, the reference points and
+            the previous action).
+        options: Fixed keyword arguments (e.g. ``num_reference``).
+    """
+
+    cls: type
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    def __call__(self, model: Model, ctx: AcquisitionContext) -> AcquisitionFunction:
+        reference = ctx.reference_points if ctx.reference_points is not None else model.datapoints
+        return self.cls(model, reference, ctx.previous_X, feedback=ctx.feedback, roi=ctx.roi, **self.options)
 
 
 def builtin_registry(
@@ -171,8 +187,8 @@ BUILTIN: Mapping[str, tuple[AcquisitionFactory, bool, bool]] = builtin_registry(
         "information-gain": (_information_gain, False, True),
         "roi-uncertainty": (_roi_uncertainty, True, True),
         "random": (_random, False, False),
-        "roi-variance": (_look_ahead(ROIIntegratedVarianceReduction), True, True),
-        "roi-label-error": (_look_ahead(ROIExpectedLabelErrorReduction, num_reference=128), True, True),
+        "roi-variance": (LookAheadFactory(ROIIntegratedVarianceReduction), True, True),
+        "roi-label-error": (LookAheadFactory(ROIExpectedLabelErrorReduction, {"num_reference": 128}), True, True),
     },
 )
 
@@ -198,28 +214,57 @@ def _accepted(cls: type, names: Sequence[str]) -> set[str]:
     return found
 
 
-def _class_factory(cls: type, options: Mapping[str, Any]) -> AcquisitionFactory:
-    accepted = _accepted(cls, ("previous_X", "roi", "feedback", "reference_points"))
-    clash = sorted(set(options) & accepted)
-    if clash:
-        raise ValueError(
-            f"acquisition option(s) {clash} of {cls.__name__} are set by the loop every trial; remove them "
-            "from the options (set roi_lambda and feedback on the loop instead)."
-        )
+#: What the loop passes, each trial, to a class whose ``__init__`` accepts it.
+CONTEXT_KEYWORDS: tuple[str, ...] = ("previous_X", "roi", "feedback", "reference_points")
 
-    def factory(model: Model, ctx: AcquisitionContext) -> AcquisitionFunction:
-        kwargs = dict(options)
-        if "previous_X" in accepted and ctx.previous_X is not None:
+
+@dataclass(frozen=True)
+class ClassFactory:
+    """The factory of an acquisition class: ``cls(model, **options, **context keywords)`` each
+    trial, where the context keywords are those of :data:`CONTEXT_KEYWORDS` that ``cls``
+    accepts (``previous_X`` and ``reference_points`` only when the trial has them).
+
+    A module-level class, not a closure, so that a loop holding it pickles and
+    survives ``torch.save`` whenever the class and its options do (a class defined at a module's top
+    level pickles by reference; a class defined inside a function does not).
+
+    Attributes:
+        cls: A BoTorch ``AcquisitionFunction`` subclass.
+        options: The user's keyword arguments.
+        accepted: Which of :data:`CONTEXT_KEYWORDS` ``cls(...)`` accepts.
+
+    Raises:
+        ValueError: if an option is one the loop sets every trial.
+    """
+
+    cls: type
+    options: Mapping[str, Any] = field(default_factory=dict)
+    accepted: frozenset[str] = frozenset()
+
+    @classmethod
+    def of(cls, acquisition: type, options: Mapping[str, Any]) -> ClassFactory:
+        """The factory of ``acquisition`` with ``options`` (the context keywords it accepts read
+        from its signature)."""
+        accepted = _accepted(acquisition, CONTEXT_KEYWORDS)
+        clash = sorted(set(options) & accepted)
+        if clash:
+            raise ValueError(
+                f"acquisition option(s) {clash} of {acquisition.__name__} are set by the loop every trial; remove "
+                "them from the options (set roi_lambda and feedback on the loop instead)."
+            )
+        return cls(acquisition, dict(options), frozenset(accepted))
+
+    def __call__(self, model: Model, ctx: AcquisitionContext) -> AcquisitionFunction:
+        kwargs = dict(self.options)
+        if "previous_X" in self.accepted and ctx.previous_X is not None:
             kwargs["previous_X"] = ctx.previous_X
-        if "roi" in accepted:
+        if "roi" in self.accepted:
             kwargs["roi"] = ctx.roi
-        if "feedback" in accepted:
+        if "feedback" in self.accepted:
             kwargs["feedback"] = ctx.feedback
-        if "reference_points" in accepted and ctx.reference_points is not None:
+        if "reference_points" in self.accepted and ctx.reference_points is not None:
             kwargs["reference_points"] = ctx.reference_points
-        return cls(model, **kwargs)
-
-    return factory
+        return self.cls(model, **kwargs)
 
 
 def _import(path: str) -> Any:
@@ -279,11 +324,11 @@ def resolve_acquisition(spec: Any, *, options: Mapping[str, Any] | None = None) 
         if spec.args:
             raise ValueError("a partial of an acquisition class may fix keyword arguments only.")
         merged = {**spec.keywords, **options}
-        return AcquisitionSpec(name or spec.func.__name__, _class_factory(spec.func, merged), options=merged)
+        return AcquisitionSpec(name or spec.func.__name__, ClassFactory.of(spec.func, merged), options=merged)
     if isinstance(spec, type):
         if not issubclass(spec, AcquisitionFunction):
             raise TypeError(f"acquisition class {spec.__name__} is not a BoTorch AcquisitionFunction.")
-        return AcquisitionSpec(name or spec.__name__, _class_factory(spec, options), options=options)
+        return AcquisitionSpec(name or spec.__name__, ClassFactory.of(spec, options), options=options)
     if callable(spec):
         if options:
             raise ValueError("options apply to an acquisition class; a factory takes (model, context) only.")
