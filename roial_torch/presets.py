@@ -242,8 +242,8 @@ class HyperparameterPolicy:
                 "hyperparameters queries",
                 f"'learned' queries need mode 'map' (the acquisitions take one model), got mode {self.mode!r}",
             )
-        for name, minimum in (("every", 1), ("start_after", 0), ("num_samples", 1)):
-            object.__setattr__(self, name, check_integer(getattr(self, name), f"hyperparameters {name}", minimum=minimum))
+        for name, least in (("every", 1), ("start_after", 0), ("num_samples", 1)):
+            object.__setattr__(self, name, check_integer(getattr(self, name), f"hyperparameters {name}", minimum=least))
         if self.method not in _POSTERIOR_METHODS:
             raise SettingError("hyperparameters method", f"must be one of {list(_POSTERIOR_METHODS)}, got {self.method!r}")
         if self.learn is not None:

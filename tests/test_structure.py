@@ -7,8 +7,10 @@ interpreter, not from a reader), then two rules are checked:
 
 * **Layers.** A module imports only from its own layer or the layers below it, in this order
   (docs/architecture.md draws it): settings and vocabulary; likelihoods and spaces; models;
-  mlls; acquisition; optimisers; the loop; studies, simulation, analysis and plotting; the
-  server; the CLI (``roial serve`` starts the server, so the server may not import the CLI).
+  mlls; acquisition; optimisers; the loop and the package's own ``__init__`` (which re-exports
+  ``ROIAL`` and what lies below it: ``from roial_torch import ROIAL``); studies, simulation,
+  analysis and plotting; the server; the CLI (``roial serve`` starts the server, so the server
+  may not import the CLI).
 * **No circle.** The graph of imports between files has no cycle (a package's
   ``__init__`` counts as a file).
 
@@ -29,7 +31,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "roial_torch"
 
 #: Each top-level part of the package and its layer (0 is the bottom).
 LAYERS: dict[str, int] = {
-    "": 0,  # roial_torch/__init__.py
+    "": 6,  # roial_torch/__init__.py: re-exports the loop and the layers below (lazily, without torch)
     "presets": 0,
     "vocabulary": 0,
     "checks": 0,
@@ -125,6 +127,16 @@ def test_the_reader_finds_imports_of_every_kind(tmp_path):
     # A file named roial.py standing for roial_torch.loop.roial.
     found = imports_of("roial_torch.loop.roial", src, known)
     assert found == {"roial_torch.loop.refit", "roial_torch.models", "roial_torch.presets", "roial_torch.loop"}
+
+
+def test_the_layer_rule_catches_a_low_layer_importing_the_package_front_door(tmp_path):
+    # roial_torch/__init__.py re-exports ROIAL: a module below the loop that imported it (for
+    # __version__, say) would depend on the loop
+    known = {"roial_torch": Path(), "roial_torch.models.laplace": Path(), "roial_torch.loop": Path()}
+    src = tmp_path / "laplace.py"
+    src.write_text("from roial_torch import __version__\n", encoding="utf-8")
+    edges = {"roial_torch.models.laplace": imports_of("roial_torch.models.laplace", src, known)}
+    assert upward_imports(edges) == ["roial_torch.models.laplace (layer 2) imports roial_torch (layer 6)"]
 
 
 def upward_imports(edges: dict[str, set[str]]) -> list[str]:

@@ -46,6 +46,8 @@ from roial_torch.cli.common import (
     describe_library_error,
 )
 from roial_torch.cli.serve import add_parser as add_serve_parser
+from roial_torch.presets import DEFAULT, PRESETS
+from roial_torch.vocabulary import ACQUISITION_NAMES
 
 __all__ = ["build_parser", "main"]
 
@@ -121,12 +123,13 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0,
                    help="seed of the simulated user, its landscape and the loop (default: %(default)s)")
     q.add_argument(
-        "--acquisition", default="roial", metavar="NAME",
-        help="roial (default), information-gain, roi-uncertainty, random, or package.module:attr "
-        "(a BoTorch acquisition class or a factory; a module in the working folder is found)",
+        "--acquisition", default=None, metavar="NAME",
+        help=f"{', '.join(ACQUISITION_NAMES)}, or package.module:attr (a BoTorch acquisition class or a factory; "
+        "a module in the working folder is found); default: the preset's ("
+        + ", ".join(f"{p.acquisition} for {name}" for name, p in PRESETS.items()) + ")",
     )
     q.add_argument("--preset", default="paper-simulation",
-                   help="loop settings: roial (the library default), paper-simulation or paper-exoskeleton "
+                   help=f"loop settings: {', '.join(PRESETS)} ({DEFAULT.name}: the library default, ROIAL(space)'s) "
                    "(default: %(default)s, the paper's 3-D simulation)")
     q.add_argument("--hyperparameters", default=None, metavar="POLICY",
                    help="what the loop learns of the participant: fixed, map, posterior (learned values for "

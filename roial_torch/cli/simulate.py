@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from roial_torch.cli.common import EXIT_FILE, EXIT_OK, EXIT_USAGE, CLIError, configure_torch
+from roial_torch.presets import get_preset
 
 __all__ = ["cmd_simulate"]
 
@@ -17,11 +18,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     configure_torch()
     from roial_torch.simulation import simulate
 
-    print(f"Simulating {args.trials} trials of acquisition {args.acquisition} with preset {args.preset} on a "
+    try:  # the preset's acquisition unless one is named (roi-variance for the library's default, roial)
+        acquisition = args.acquisition if args.acquisition is not None else get_preset(args.preset).acquisition
+    except (ValueError, TypeError) as e:
+        raise CLIError(str(e), EXIT_USAGE) from None
+    print(f"Simulating {args.trials} trials of acquisition {acquisition} with preset {args.preset} on a "
           f"{args.dim}-D GP-prior landscape (seed {args.seed}) ...", file=sys.stderr)
     try:
         summary = simulate(
-            dim=args.dim, trials=args.trials, seed=args.seed, acquisition=args.acquisition, grid=args.grid,
+            dim=args.dim, trials=args.trials, seed=args.seed, acquisition=acquisition, grid=args.grid,
             preset=args.preset, hyperparameters=args.hyperparameters, progress=not args.quiet,
         )
     except (ValueError, TypeError) as e:

@@ -3,6 +3,7 @@
 from roial_torch.models.fully_bayesian import FullyBayesianOrdinalPreferenceGP, load_hyperparameter_samples
 from roial_torch.models.laplace import LaplaceConvergenceWarning
 from roial_torch.models.ordinal_preference_gp import (
+    GaussianFantasyModel,
     HyperparameterSite,
     OrdinalPreferenceGP,
     default_covar_module,
@@ -11,6 +12,7 @@ from roial_torch.models.ordinal_preference_gp import (
 from roial_torch.models.setup import FeedbackUpdate, ModelSetup
 
 __all__ = [
-    "FeedbackUpdate", "FullyBayesianOrdinalPreferenceGP", "HyperparameterSite", "LaplaceConvergenceWarning",
+    "FeedbackUpdate", "FullyBayesianOrdinalPreferenceGP", "GaussianFantasyModel", "HyperparameterSite",
+    "LaplaceConvergenceWarning",
     "ModelSetup", "OrdinalPreferenceGP", "default_covar_module", "hyperparameter_sites", "load_hyperparameter_samples",
 ]

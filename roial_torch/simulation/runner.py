@@ -439,7 +439,7 @@ def simulate(
     dim: int = 2,
     trials: int = 60,
     seed: int = 0,
-    acquisition: Any = "roial",
+    acquisition: Any = None,
     grid: int | None = None,
     preset: str | Preset = "paper-simulation",
     hyperparameters: Any = None,
@@ -458,7 +458,8 @@ def simulate(
         dim: Number of parameters.
         trials: Trials to run.
         seed: Seed of the landscape, the user and the loop.
-        acquisition: Any acquisition :class:`~roial_torch.loop.ROIAL` accepts.
+        acquisition: Any acquisition :class:`~roial_torch.loop.ROIAL` accepts; ``None``: the preset's
+            (``"roial"`` for ``"paper-simulation"``, ``"roi-variance"`` for ``"roial"``).
         grid: Values per axis (default :data:`DEFAULT_GRID`).
         preset: The loop's settings (default ``"paper-simulation"``).
         hyperparameters: The loop's :class:`~roial_torch.presets.HyperparameterPolicy` or its
@@ -491,6 +492,8 @@ def simulate(
     settings = get_preset(preset)
     if hyperparameters is not None:
         settings = settings.replace(refit=None, hyperparameters=hyperparameters)
+    if acquisition is None:
+        acquisition = settings.acquisition
     ls = settings.lengthscales
     space = unit_grid(dim, grid)
     landscape = GPPriorLandscape(dim, lengthscale=ls if isinstance(ls, float) else list(ls), seed=seed)
