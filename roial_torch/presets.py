@@ -81,6 +81,7 @@ __all__ = [
     "Preset",
     "QUERY_MODES",
     "RefitPolicy",
+    "describe_values_in_force",
     "get_hyperparameter_policy",
     "get_preset",
 ]
@@ -364,6 +365,32 @@ def get_hyperparameter_policy(value: Any) -> HyperparameterPolicy:
         "hyperparameters", f"must be a policy name ({list(HYPERPARAMETER_POLICIES)}), a table of a policy's fields "
                            f"or a HyperparameterPolicy, got {value!r}"
     )
+
+
+def describe_values_in_force(record: Mapping[str, Any]) -> str:
+    """One line on the hyperparameters a loop's user model uses, from the record of
+    :meth:`ValuesInForce.to_dict <roial_torch.loop.learning.ValuesInForce.to_dict>` (what ``roial
+    status`` and ``/api/status`` read, without torch): ``"policy map: c_o 0.0915, c_p 0.012, gaps
+    1.04 / 0.281 / 0.343 (MAP, fitted on the answers up to trial #20)"`` (trials from 1).
+    """
+    v = record.get("values") or {}
+    gaps = " / ".join(f"{g:.3g}" for g in v.get("threshold_gaps") or [])
+    shown = ", ".join(f"{label} {v[name]:.3g}" for label, name in (("c_o", "ordinal_noise"), ("c_p", "preference_noise"))
+                      if v.get(name) is not None) + (f", gaps {gaps}" if gaps else "")
+    head = f"policy {record.get('policy')}: {shown}"
+    source = record.get("source")
+    if source not in ("refresh", "refit"):
+        upcoming = record.get("next_refresh")
+        why = ("the policy learns nothing" if upcoming is None else
+               f"nothing learned yet: the first refresh comes after training trial {upcoming}")
+        return f"{head} (the preset's values; {why})"
+    if source == "refit":
+        what = "refitted by loop.refit()"
+    elif record.get("mode") == "posterior":
+        what = f"the medians of the mixture's {record.get('num_samples')} posterior samples"
+    else:
+        what = "MAP"
+    return f"{head} ({what}, fitted on the answers up to trial #{record['trial_index'] + 1})"
 
 
 @dataclass(frozen=True)

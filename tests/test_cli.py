@@ -387,9 +387,19 @@ def test_status_noise_reports_the_participants_noise_from_the_stored_trials(tmp_
         for i, (j, label) in enumerate([(0, 0), (17, 2), (9, 1), (29, 2)]):
             store.append_trial(X[j].tolist(), label=label, preference=None if i == 0 else "better")
     capsys.readouterr()
-    assert main(["status", str(db), "--noise"]) == 0
+    assert main(["status", str(db), "--noise"]) == 0  # the values the model uses: nothing learned yet
+    out = capsys.readouterr().out
+    with StudyStore.open(db, writable=False) as store:
+        from roial_torch.studies.session import loop_from_store
+
+        in_force = loop_from_store(store).hyperparameters_in_force()
+    assert in_force.source == "preset"
+    assert f"Hyperparameters in force: {in_force.describe()}" in out and f"Noise in force: {in_force.describe()}" in out
+    assert "noise_report(loop, refit=True), roial status --noise --refit" in out and "MAP" not in out
+    assert main(["status", str(db), "--noise", "--refit"]) == 0  # a fresh posterior of every answer, asked for
     out = capsys.readouterr().out
     assert "Model after trial #4 (rebuilt from the trials):" in out
+    assert "A fresh posterior of every answer (refit=True), not the values the user's model uses" in out
     assert "Noise from 4 labels and 3 comparisons (laplace posterior, 64 samples" in out
     rows = {m.group(1): [float(m.group(k)) for k in (2, 3, 4)]
             for m in re.finditer(r"^  (\S+)\s+(\S+) \[\s*(\S+),\s*(\S+)\]  MAP", out, re.M)}
@@ -401,8 +411,10 @@ def test_status_noise_reports_the_participants_noise_from_the_stored_trials(tmp_
     from roial_torch.studies.session import loop_from_store
 
     with StudyStore.open(db, writable=False) as store:
-        report = noise_report(loop_from_store(store))
+        report = noise_report(loop_from_store(store), refit=True)
     assert rows["c_p/c_o"] == pytest.approx(list(report.quantities["c_p/c_o"]), rel=1e-3)
+    assert main(["status", str(db), "--refit"]) == 2  # --refit goes with --noise
+    assert "--refit goes with --noise" in capsys.readouterr().err
 
 
 def test_plain_status_stays_torch_free_and_noise_rebuilds_the_model(tmp_path, capsys):
@@ -419,9 +431,11 @@ def test_plain_status_stays_torch_free_and_noise_rebuilds_the_model(tmp_path, ca
     proc = subprocess.run([sys.executable, "-c", code], env=ENV, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert "Model after trial #3 (as recorded by roial run):" in proc.stdout and "Noise" not in proc.stdout
+    assert ("Hyperparameters in force: policy fixed: c_o 0.1, c_p 0.015, gaps 1 (the preset's values; the policy "
+            "learns nothing)") in proc.stdout  # as recorded after trial 3, read without torch
     assert proc.stdout.strip().splitlines()[-1] == "False"  # torch was not imported
     capsys.readouterr()
-    assert main(["status", str(db), "--noise"]) == 0
+    assert main(["status", str(db), "--noise", "--refit"]) == 0
     out = capsys.readouterr().out
     assert "Model after trial #3 (rebuilt from the trials):" in out
     assert "Noise from 3 labels and 2 comparisons" in out and re.search(r"^  c_p/c_o\s+\S+ \[", out, re.M)
@@ -434,7 +448,7 @@ def test_status_noise_of_a_labels_only_study_says_c_p_is_its_prior_and_names_the
         for j, label in [(0, 0), (17, 2), (9, 1), (29, 2), (5, 1)]:
             store.append_trial(X[j].tolist(), label=label, preference=None)
     capsys.readouterr()
-    assert main(["status", str(db), "--noise"]) == 0
+    assert main(["status", str(db), "--noise", "--refit"]) == 0
     out = capsys.readouterr().out
     assert "Noise from 4 labels and 0 comparisons" in out  # the study has 4 training trials, then validation
     assert "  trials used: 4 (#1-#4: the training trials with an answer; validation trials never train" in out

@@ -4,7 +4,7 @@ Subcommands::
 
     roial init STUDY.toml [--db PATH]      create a study database (default STUDY.db)
     roial run STUDY.db                     interactive trials (stop with q / Ctrl-C / EOF, resume any time)
-    roial status STUDY.db [--model]        progress, last trial, ROI size, predicted labels, warnings
+    roial status STUDY.db [--model] [--noise [--refit]]   progress, last trial, ROI, predicted labels, warnings
     roial export STUDY.db --csv OUT.csv | --json OUT.json [--overwrite]
     roial serve STUDY.db [--host 127.0.0.1] [--port 8765] [--token TOKEN]   HTTP API and live page
     roial simulate [--dim 2] [--trials 60] [--seed 0] [--acquisition NAME|module:attr] [--out DIR]
@@ -104,7 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rebuild the model from the trials instead of showing the summary roial run recorded")
     q.add_argument("--noise", action="store_true",
                    help="rebuild the model from the trials and report the participant's label and preference noise "
-                        "(c_o, c_p, gaps/c_o, c_p/c_o) with 90%% posterior intervals")
+                        "as the model uses it (c_o, c_p, gaps/c_o, c_p/c_o: the values in force, from the "
+                        "hyperparameter policy's last refresh, with 90%% posterior intervals)")
+    q.add_argument("--refit", action="store_true",
+                   help="with --noise: a fresh posterior of every answer (lengthscales included) instead of the "
+                        "values in force")
     q.set_defaults(func=_command("records", "cmd_status"))
 
     q = sub.add_parser("export", help="export a study's trials as CSV and/or JSON")

@@ -6,8 +6,12 @@ model part of ``status`` (region of interest, predicted labels, validation table
 summary that ``roial run`` records after each answer; only when it is missing or older than
 the last trial (trials recorded from Python, a run killed right after an answer), with
 ``--model``, or with ``--noise``, is the model rebuilt from the trials, which imports torch.
-``--noise`` adds the participant's noise (:func:`~roial_torch.mlls.noise_report`: ``c_o``,
-``c_p``, the gaps and the ratios ``gap/c_o``, ``c_p/c_o`` with 90% posterior intervals).
+``--noise`` adds the participant's noise as the model uses it (:func:`~roial_torch.mlls.noise_report`
+of the loop: the values in force, from the hyperparameter policy's last refresh, with 90%
+posterior intervals of ``c_o``, ``c_p``, the gaps and the ratios ``gap/c_o``, ``c_p/c_o``);
+``--noise --refit`` a fresh posterior of every answer instead (``noise_report(loop,
+refit=True)``). The summary line of the hyperparameters in force (the policy, the values, the
+trial they were fitted at) is the one ``roial run`` records, read without torch.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from roial_torch.cli.common import EXIT_FILE, EXIT_OK, EXIT_USAGE, CLIError, configure_torch, open_store
+from roial_torch.presets import describe_values_in_force
 from roial_torch.studies import MAX_ACTIONS, StudyOutline, StudyStore
 
 __all__ = ["cmd_export", "cmd_status", "format_action"]
@@ -47,13 +52,13 @@ def _rebuilt_summary(store: StudyStore) -> tuple[Any, dict[str, Any], list[warni
     return loop, summary, list(caught)
 
 
-def _print_noise(loop: Any) -> None:
+def _print_noise(loop: Any, *, refit: bool) -> None:
     from roial_torch.mlls.noise import noise_report
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            report = noise_report(loop)
+            report = noise_report(loop, refit=refit)
         except ValueError as err:
             print(f"Noise: cannot be estimated: {err}")
             return
@@ -65,6 +70,8 @@ def _print_noise(loop: Any) -> None:
 
 
 def _print_model(outline: StudyOutline, summary: dict[str, Any]) -> None:
+    if summary.get("hyperparameters"):
+        print(f"Hyperparameters in force: {describe_values_in_force(summary['hyperparameters'])}")
     if "roi" in summary:
         roi, n = summary["roi"], summary["num_actions"]
         print(f"Region of interest: {roi} of {n} actions ({100.0 * roi / n:.1f}%)")
@@ -78,6 +85,9 @@ def _print_model(outline: StudyOutline, summary: dict[str, Any]) -> None:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
+    if args.refit and not args.noise:
+        raise CLIError("--refit goes with --noise: roial status STUDY.db --noise --refit (a fresh posterior of every "
+                       "answer instead of the values in force).", EXIT_USAGE)
     store = open_store(args.study, writable=False)
     try:
         o = store.outline
@@ -111,7 +121,7 @@ def cmd_status(args: argparse.Namespace) -> int:
                 print(f"Model after trial #{len(trials)} (as recorded by roial run):")
             _print_model(o, summary)
             if args.noise:
-                _print_noise(loop)
+                _print_noise(loop, refit=args.refit)
         elif args.noise:
             print("Noise: cannot be estimated: no trials yet")
         logged = store.events("warning")

@@ -20,21 +20,30 @@ the query model is refitted in place, warm-started from its previous fit, in tri
 A failed refresh (``ModelFittingError``, or a linear-algebra failure of the posterior) is
 recorded in :attr:`HyperparameterLearner.refreshes`, warned about, and the previous values
 stay in force.
+
+**The values in force.** What the user's model holds is one record, :class:`ValuesInForce`
+(:meth:`ROIAL.hyperparameters_in_force <roial_torch.loop.ROIAL.hyperparameters_in_force>`):
+the policy, where the values come from (the last refresh, a manual refit, or the preset), the
+trial they were fitted at, the values themselves, and the model on the answers they were fitted
+on (with a posterior's samples). :func:`~roial_torch.mlls.noise_report`, ``roial status``, the
+server's ``/api/status`` and its page all read it, so they show the values the model uses; a
+fresh fit on every answer is a separate, named request (``noise_report(loop, refit=True)``).
 """
 
 from __future__ import annotations
 
 import time
 import warnings
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 from linear_operator.utils.errors import NotPSDError
 
 from roial_torch.loop.seeds import generator as seeded_generator
-from roial_torch.presets import HyperparameterPolicy
+from roial_torch.presets import HyperparameterPolicy, describe_values_in_force
 
-__all__ = ["HyperparameterLearner"]
+__all__ = ["HyperparameterLearner", "ValuesInForce", "plain_values"]
 
 _FAILURES = (torch.linalg.LinAlgError, NotPSDError)
 
@@ -57,6 +66,94 @@ def _with_raw_values(model: Any, raw: dict[str, torch.Tensor]) -> Any:
     return copy.eval()
 
 
+@dataclass(frozen=True)
+class ValuesInForce:
+    """The hyperparameters of the model the user sees, and where they come from.
+
+    Attributes:
+        policy: The policy's name (:attr:`HyperparameterPolicy.name <roial_torch.presets.HyperparameterPolicy.name>`).
+        mode: ``"fixed"``, ``"map"`` or ``"posterior"``.
+        queries: ``"fixed"`` or ``"learned"``.
+        source: ``"refresh"`` (the policy's last refresh), ``"refit"`` (the last
+            :meth:`ROIAL.refit <roial_torch.loop.ROIAL.refit>`) or ``"preset"`` (nothing learned:
+            the preset's values).
+        after_trial: Training trials the values were fitted on (``None`` for the preset's).
+        trial_index: Index (from 0) of the last trial whose answer they rest on (``None``).
+        learned: The hyperparameters the source learned (empty for the preset's).
+        values: The values in plain units (``ordinal_noise``, ``thresholds``, ``threshold_gaps``,
+            ``preference_noise``, ``utility_noise``, ``lengthscales`` on the unit cube,
+            ``outputscale``); for a posterior mixture the members' medians of the learned ones.
+        intervals: For a posterior mixture, name -> ``[[5%, 95%], ...]`` of its members (the
+            learned names); ``None`` otherwise.
+        next_refresh: The training-trial count after which the policy's next refresh is due
+            (``None`` for a policy that learns nothing).
+        model: The :class:`~roial_torch.models.OrdinalPreferenceGP` on the answers the values were
+            fitted on, holding them (for the preset's values, the query model on every answer).
+        samples: For a posterior mixture, its
+            :class:`~roial_torch.mlls.hyperparameter_posterior.HyperparameterSamples`, one per
+            member; else ``None``.
+    """
+
+    policy: str
+    mode: str
+    queries: str
+    source: str
+    after_trial: int | None
+    trial_index: int | None
+    learned: tuple[str, ...]
+    values: dict[str, Any]
+    intervals: dict[str, list[list[float]]] | None = None
+    next_refresh: int | None = None
+    model: Any = field(default=None, repr=False, compare=False)
+    samples: Any = field(default=None, repr=False, compare=False)
+
+    @property
+    def num_samples(self) -> int | None:
+        """The mixture's members (``None`` unless the values are a posterior's)."""
+        return None if self.samples is None else self.samples.num_samples
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain numbers (JSON-serialisable), without the model and the samples: what ``roial
+        status`` records and ``/api/status`` serves."""
+        return {"policy": self.policy, "mode": self.mode, "queries": self.queries, "source": self.source,
+                "after_trial": self.after_trial, "trial_index": self.trial_index, "learned": list(self.learned),
+                "values": self.values, "intervals": self.intervals, "num_samples": self.num_samples,
+                "next_refresh": self.next_refresh}
+
+    def describe(self) -> str:
+        """One line: ``"policy map: c_o 0.0915, c_p 0.012, gaps 1.04 / 0.281 / 0.343 (MAP, fitted on
+        the answers up to trial #20)"`` (:func:`~roial_torch.presets.describe_values_in_force`)."""
+        return describe_values_in_force(self.to_dict())
+
+
+def plain_values(model: Any, *, fallback: Any = None) -> dict[str, Any]:
+    """A model's hyperparameters in plain units, with the threshold gaps: ``ordinal_noise``,
+    ``thresholds``, ``threshold_gaps``, ``preference_noise``, and those of
+    :func:`~roial_torch.mlls.fitting.hyperparameter_values` the model has. Without a model (no
+    trial yet), the likelihoods of ``fallback`` (a :class:`~roial_torch.models.ModelSetup`)."""
+    if model is not None:
+        from roial_torch.mlls.fitting import hyperparameter_values
+
+        ordinal, preference = model.ordinal_likelihood, model.preference_likelihood
+        try:
+            values = hyperparameter_values(model)
+        except AttributeError:  # a custom likelihood without a noise or thresholds
+            values = {}
+    else:
+        ordinal, preference = fallback.ordinal_likelihood, fallback.preference_likelihood
+        values = {}
+    for name, module, attr in (("ordinal_noise", ordinal, "noise"), ("preference_noise", preference, "noise"),
+                               ("thresholds", ordinal, "thresholds")):
+        value = getattr(module, attr, None)
+        if name not in values and value is not None:
+            value = value.detach().reshape(-1).tolist()
+            values[name] = value if name == "thresholds" else value[0]
+    b = values.get("thresholds")
+    if b is not None:
+        values["threshold_gaps"] = [hi - lo for lo, hi in zip(b[:-1], b[1:])]
+    return values
+
+
 class HyperparameterLearner:
     """The learned hyperparameters of one loop, refreshed as its policy says.
 
@@ -75,6 +172,7 @@ class HyperparameterLearner:
         self.refreshes: list[dict[str, Any]] = []
         self._due: tuple[int, Any, int] | None = None  # (training trials, query model then, trial index)
         self._fit: tuple[int, Any] | None = None  # (training trials, raw values or samples)
+        self._fitted_on: Any = None  # the model the last computed refresh fitted (its answers, the values before)
         self._cache: tuple[Any, Any] | None = None  # (query model, prediction model)
 
     # ------------------------------------------------------------------ scheduling
@@ -101,7 +199,7 @@ class HyperparameterLearner:
         n, _, index = self._due
         self._due = None
         self._cache = None
-        self._run(n, index, lambda: self._fit_map(model, in_place=True))
+        self._run(n, index, lambda: self._fit_map(model, in_place=True), model)
         return True
 
     # ------------------------------------------------------------------ the prediction model
@@ -115,9 +213,9 @@ class HyperparameterLearner:
             self._due = None
             self._cache = None
             if self.policy.mode == "map":
-                self._run(n, index, lambda: self._fit_map(snapshot, in_place=False))
+                self._run(n, index, lambda: self._fit_map(snapshot, in_place=False), snapshot)
             else:
-                self._run(n, index, lambda: self._sample(snapshot, n))
+                self._run(n, index, lambda: self._sample(snapshot, n), snapshot)
         if self._fit is None:
             return query_model
         if self._cache is not None and self._cache[0] is query_model:
@@ -133,7 +231,7 @@ class HyperparameterLearner:
         return model
 
     # ------------------------------------------------------------------ refreshes
-    def _run(self, n: int, trial_index: int, compute: Any) -> None:
+    def _run(self, n: int, trial_index: int, compute: Any, model: Any) -> None:
         from botorch.exceptions.errors import ModelFittingError
 
         start = time.perf_counter()
@@ -152,6 +250,7 @@ class HyperparameterLearner:
         entry.update(values=values, seconds=time.perf_counter() - start)
         self.refreshes.append(entry)
         self._fit = (n, fit)
+        self._fitted_on = model
 
     def _fit_map(self, model: Any, *, in_place: bool) -> tuple[Any, dict[str, Any]]:
         from roial_torch import mlls
@@ -174,6 +273,19 @@ class HyperparameterLearner:
             for name, v in samples.values.items()
         }
         return samples, summary
+
+    # ------------------------------------------------------------------ the values in force
+    def fitted(self) -> tuple[Any, Any] | None:
+        """``(model, fit)`` of the last computed refresh: the model on its answers holding the
+        values it fitted (an :class:`~roial_torch.models.OrdinalPreferenceGP`), and for a posterior
+        its :class:`~roial_torch.mlls.hyperparameter_posterior.HyperparameterSamples` (``None`` for
+        a MAP); ``None`` before any. Does not compute a due refresh."""
+        if self._fit is None:
+            return None
+        _, fit = self._fit
+        if self.policy.mode == "posterior":
+            return self._fitted_on, fit
+        return _with_raw_values(self._fitted_on, fit), None
 
     # ------------------------------------------------------------------ report
     def report(self) -> dict[str, Any]:

@@ -61,12 +61,12 @@ from torch import Tensor
 from roial_torch.acquisition.region_of_interest import region_of_interest
 from roial_torch.checks import as_integer
 from roial_torch.loop.history import ModelSetup, TrialHistory
-from roial_torch.loop.learning import HyperparameterLearner
+from roial_torch.loop.learning import HyperparameterLearner, ValuesInForce, plain_values
 from roial_torch.loop.refit import RefitPolicy
 from roial_torch.loop.refit import refit as run_refit
 from roial_torch.loop.strategy import GenerationContext, GenerationStrategy, ValidationStep, roial_strategy
 from roial_torch.loop.validation import ValidationReport, predict_labels, validation_report
-from roial_torch.presets import Preset, get_preset
+from roial_torch.presets import HyperparameterPolicy, Preset, get_preset
 from roial_torch.spaces import ActionSpace
 from roial_torch.vocabulary import (
     FEEDBACK_KINDS,
@@ -179,6 +179,7 @@ class ROIAL:
         self.policy = self.settings.policy
         self._learner = HyperparameterLearner(self.policy, seed)
         self._manual_refits: list[dict[str, Any]] = []
+        self._refit_model = None  # the query model the last refit() fitted (on the answers up to it)
         self.feedback = check_feedback(feedback)
         self._setup = ModelSetup.from_settings(
             self.settings, space, ordinal=ordinal_likelihood, preference=preference_likelihood, kernel=covar_module
@@ -265,6 +266,51 @@ class ROIAL:
         out = self._learner.report()
         out["query"] = None if model is None else hyperparameter_values(model)
         return out
+
+    def hyperparameters_in_force(self) -> ValuesInForce:
+        """The hyperparameters of :attr:`model`, the model the user sees, and where they come from.
+
+        The one record of them: the policy; the source (``"refresh"``: the policy's last refresh,
+        ``"refit"``: the last :meth:`refit`, ``"preset"``: nothing learned yet); the training trials
+        they were fitted on and the last trial's index; the values (for a posterior mixture, its
+        members' medians and 90% intervals); and the model on the answers they were fitted on,
+        holding them (with a posterior's samples). :func:`~roial_torch.mlls.noise_report`,
+        ``roial status``, ``/api/status`` and the server's page show these values. Computes a due
+        refresh first, as :attr:`model` does.
+
+        Example:
+            >>> loop.hyperparameters_in_force().describe()  # doctest: +SKIP
+            'policy map: c_o 0.0915, c_p 0.012, gaps 1.04 / 0.281 / 0.343 (MAP, fitted on the answers up to trial #20)'
+        """
+        _ = self.model  # a due refresh first
+        query, p = self.query_model, self.policy
+        fitted = self._learner.fitted() if p.learns else None
+        last = self._learner.report()["last"]
+        manual = self._manual_refits[-1] if self._manual_refits else None
+        first = max(self.num_training_trials + 1, p.start_after, 1)  # the next due count: a multiple of every
+        upcoming = first + (-first) % p.every if p.learns else None
+        head = {"policy": p.name, "mode": p.mode, "queries": p.queries, "next_refresh": upcoming}
+        if fitted is not None and (manual is None or manual["after_trial"] <= last["trial_index"]):
+            model, samples = fitted
+            values, intervals = plain_values(model), None
+            if samples is not None:
+                intervals = {}
+                for name, v in samples.values.items():
+                    q = torch.quantile(v.double(), torch.tensor([0.05, 0.5, 0.95], dtype=torch.float64), dim=0)
+                    values[name] = q[1].tolist()[0] if v.shape[-1] == 1 else q[1].tolist()
+                    intervals[name] = q[[0, 2]].T.tolist()
+                values.pop("thresholds", None)  # not a quantity of the members: b_1 + their gaps differ
+            return ValuesInForce(**head, source="refresh", after_trial=last["after_trial"],
+                                 trial_index=last["trial_index"], learned=p.names, values=values,
+                                 intervals=intervals, model=model, samples=samples)
+        if manual is not None:
+            index = manual["after_trial"]
+            learned = HyperparameterPolicy.from_refit(self.refit_policy or RefitPolicy(every=1)).names
+            after = sum(t.phase == "training" for t in self.trials[: index + 1])
+            return ValuesInForce(**head, source="refit", after_trial=after, trial_index=index, learned=learned,
+                                 values=plain_values(self._refit_model), model=self._refit_model)
+        return ValuesInForce(**head, source="preset", after_trial=None, trial_index=None, learned=(),
+                             values=plain_values(query, fallback=self._setup), model=query)
 
     @property
     def trials(self) -> list[Trial]:
@@ -447,6 +493,7 @@ class ROIAL:
         policy = self.refit_policy if self.refit_policy is not None else RefitPolicy(every=1)
         entry = {"after_trial": self.num_trials - 1, "values": run_refit(model, policy)}
         self._manual_refits.append(entry)
+        self._refit_model = model
         self._learner.invalidate()
         self._cache.clear()
         return entry

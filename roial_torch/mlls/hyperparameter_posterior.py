@@ -49,7 +49,7 @@ from linear_operator.utils.errors import NotPSDError
 from scipy.optimize import minimize
 from torch import Tensor
 
-from roial_torch.checks import is_integer
+from roial_torch.checks import as_integer
 from roial_torch.mlls.diagnostics import prior_entry
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
 from roial_torch.models.fully_bayesian import POSITIVE_HYPERPARAMETERS, positive_hyperparameter
@@ -365,8 +365,10 @@ def sample_hyperparameters(
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}.")
-    if not is_integer(num_samples) or num_samples < 1:
+    count = as_integer(num_samples)  # an int, or a NumPy or torch integer holding one
+    if count is None or count < 1:
         raise ValueError(f"num_samples must be an integer >= 1, got {num_samples!r}.")
+    num_samples = count
     g = _generator(generator)
     post = LogHyperparameterPosterior(model, names)
     mode = post.mode(start)

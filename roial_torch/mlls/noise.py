@@ -26,6 +26,18 @@ without comparisons (and ``c_p/c_o`` then rests on ``c_p``'s prior), ``c_o`` and
 without labels; one whose interval is still :data:`WEAKLY_INFORMED` of the prior's or wider is
 flagged as hardly informed.
 
+**Of a loop: the values it uses.** ``noise_report(loop)`` reports the hyperparameters the
+loop's user model holds (:meth:`ROIAL.hyperparameters_in_force
+<roial_torch.loop.ROIAL.hyperparameters_in_force>`: the last refresh of its policy, on the
+answers that refresh used): under ``"posterior"`` the mixture's own samples (nothing is drawn
+again), under ``"map"`` the values in force beside the posterior of the same answers and the
+same hyperparameters (a Laplace approximation started at those values), and before anything is
+learned the preset's values alone. The policy, the source and the trial the values were fitted
+at head the report. A fresh posterior on every answer (and the lengthscales too) is a separate,
+named request: ``noise_report(loop, refit=True)`` (``roial status --noise --refit``); its
+report still says which values the user's model uses. ``roial status --noise``, the server's
+``/api/status`` and its page show the same values in force.
+
 **A number to read.** ``label_flip`` is the probability that a label differs from the
 noiseless one (the category the utility lies in), at a typical action: averaged over the tried
 actions, at the model's predicted (posterior mean) utility there, for each posterior sample of
@@ -33,21 +45,23 @@ actions, at the model's predicted (posterior mean) utility there, for each poste
 over the samples (:func:`label_flip_probability`).
 
 Example:
-    >>> report = noise_report(loop)  # a ROIAL loop with answered trials, or its model
+    >>> report = noise_report(loop)  # the values a ROIAL loop's user model uses, with intervals
     >>> print(report)
     >>> report.quantities["c_p/c_o"]  # (median, 5%, 95%)
+    >>> fresh = noise_report(loop, refit=True)  # a posterior of every answer, lengthscales included
+    >>> noise_report(model)  # a model given alone: the posterior of its answers
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import torch
 from torch import Tensor
 
-from roial_torch.checks import is_integer
+from roial_torch.checks import as_integer
 from roial_torch.likelihoods.links import log_cdf_interval
 from roial_torch.likelihoods.ordinal import noiseless_labels
 from roial_torch.mlls.diagnostics import prior_of
@@ -164,6 +178,22 @@ class NoiseReport:
         units: One sentence on the model's units (what fixes the scale and location).
         label_flip: ``(median, 5%, 95%)`` of the probability that a label differs from the
             noiseless one at a typical tried action (module docstring), or ``None``.
+        source: What the quantities are of: ``"refresh"`` (the values a loop's user model uses,
+            from its policy's last refresh: a posterior mixture's samples, or the posterior of the
+            same answers beside the MAP values in force), ``"refit"`` (the same for a loop's last
+            :meth:`~roial_torch.loop.ROIAL.refit`), ``"preset"`` (nothing learned: the preset's
+            values, no posterior, ``quantities`` empty), ``"fresh"`` (a fresh posterior of every
+            answer, ``refit=True``) or ``"model"`` (a model given alone).
+        policy: The loop's hyperparameter policy (``None`` for a model given alone).
+        in_force: The quantities (:func:`noise_quantities`' names) of the values the loop's user
+            model uses, one number each (a posterior mixture's members' medians); for a model
+            given alone, its own values.
+        fitted_at: The index (from 0) of the last trial whose answer the values in force rest on
+            (``None``: the preset's values, or a model given alone).
+        in_force_note: One line on the values in force (the loop's
+            :meth:`~roial_torch.loop.learning.ValuesInForce.describe`), or ``""``.
+        mixture: Whether the samples are a posterior mixture's members, the model the user sees
+            (``"posterior"``), rather than draws from a posterior beside point values.
     """
 
     quantities: dict[str, tuple[float, float, float]]
@@ -180,6 +210,12 @@ class NoiseReport:
     trials: tuple[int, ...] | None = None
     units: str = ""
     label_flip: tuple[float, float, float] | None = None
+    source: str = "model"
+    policy: str | None = None
+    in_force: dict[str, float] | None = None
+    fitted_at: int | None = None
+    in_force_note: str = ""
+    mixture: bool = False
 
     @classmethod
     def from_samples(
@@ -236,13 +272,15 @@ class NoiseReport:
 
     def rows(self) -> list[dict[str, Any]]:
         """One dict per quantity: ``name``, ``median``, ``lower`` (5%), ``upper`` (95%), ``map``,
-        ``prior_lower`` and ``prior_upper`` (the prior's 90% interval, or ``None``), ``narrowing``
-        and ``flag`` (``None`` when the data inform it)."""
+        ``in_force`` (the value the loop's user model uses, or ``None``), ``prior_lower`` and
+        ``prior_upper`` (the prior's 90% interval, or ``None``), ``narrowing`` and ``flag``
+        (``None`` when the data inform it)."""
         out = []
         for name, (m, lo, hi) in self.quantities.items():
             prior = self.prior_intervals.get(name)
             out.append({
                 "name": name, "median": m, "lower": lo, "upper": hi, "map": self.map_values[name],
+                "in_force": None if self.in_force is None else self.in_force.get(name),
                 "prior_lower": None if prior is None else prior[0], "prior_upper": None if prior is None else prior[1],
                 "narrowing": self.narrowing.get(name), "flag": self.flags.get(name),
             })
@@ -250,25 +288,35 @@ class NoiseReport:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain numbers (JSON-serialisable): the rows, the counts, the method and its diagnostics,
-        the trials, the units and ``label_flip``."""
+        the trials, the units, ``label_flip``, and the source and the values in force."""
         return {"rows": self.rows(), "num_labels": self.num_labels, "num_comparisons": self.num_comparisons,
                 "method": self.method, "num_samples": self.num_samples, "diagnostics": dict(self.diagnostics),
                 "trials": None if self.trials is None else list(self.trials), "units": self.units,
-                "label_flip": None if self.label_flip is None else list(self.label_flip)}
+                "label_flip": None if self.label_flip is None else list(self.label_flip),
+                "source": self.source, "policy": self.policy, "in_force": self.in_force,
+                "fitted_at": self.fitted_at, "in_force_note": self.in_force_note}
 
     def lines(self) -> list[str]:
         """The table of :meth:`__str__`, one string per line."""
-        head = (f"Noise from {self.num_labels} labels and {self.num_comparisons} comparisons "
-                f"({self.method} posterior, {self.num_samples} samples; median [90% interval], MAP, "
-                "the prior's 90% interval and the posterior's width over the prior's)")
-        out = [head]
+        out = self._head()
+        if not self.quantities:
+            return out
+        point = self.source in ("refresh", "refit") and not self.mixture and self.in_force is not None
+        shown = "the value in force, " if point else ""
+        posterior = ("posterior: the mixture's members" if self.mixture else
+                     "posterior of the same answers" if point else "posterior")
+        out.append(f"Noise from {self.num_labels} labels and {self.num_comparisons} comparisons "
+                   f"({self.method} {posterior}, {self.num_samples} samples; {shown}median [90% interval], "
+                   f"{'' if point else 'MAP, '}the prior's 90% interval and the posterior's width over the prior's)")
         if self.trials is not None:
             out.append(f"  trials used: {len(self.trials)} ({_trial_numbers(self.trials)}: the training trials with "
                        "an answer; validation trials never train the model)")
         width = max(len(name) for name in self.quantities)
         for row in self.rows():
-            line = (f"  {row['name']:<{width}}  {row['median']:9.4g} [{row['lower']:9.4g}, {row['upper']:9.4g}]"
-                    f"  MAP {row['map']:.4g}")
+            value = (f"  in force {row['in_force']:<9.4g}" if point else "")
+            line = f"  {row['name']:<{width}}{value}  {row['median']:9.4g} [{row['lower']:9.4g}, {row['upper']:9.4g}]"
+            if not point:
+                line += f"  MAP {row['map']:.4g}"
             if row["prior_lower"] is not None:
                 line += f"  prior [{row['prior_lower']:.4g}, {row['prior_upper']:.4g}], width {row['narrowing']:.2f}"
             if row["flag"] is not None:
@@ -284,6 +332,20 @@ class NoiseReport:
         out.append(f"  units: {self.units}" if self.units else
                    "  (c_o, c_p and gaps in the model's units; the ratios compare across participants)")
         return out
+
+    def _head(self) -> list[str]:
+        """The lines before the table: what the values in force are, and what the table is of."""
+        if self.source == "model" or not self.in_force_note:
+            return []
+        if self.source == "fresh":
+            return [f"A fresh posterior of every answer (refit=True), not the values the user's model uses: "
+                    f"{self.in_force_note}"]
+        ask = "noise_report(loop, refit=True), roial status --noise --refit"
+        if not self.quantities:
+            values = ", ".join(f"{k} {v:.3g}" for k, v in (self.in_force or {}).items())
+            return [f"Noise in force: {self.in_force_note}", f"  {values}",
+                    f"  (not fitted to the answers; a posterior of every answer: {ask})"]
+        return [f"Noise in force: {self.in_force_note}", f"  (a fresh posterior of every answer instead: {ask})"]
 
     def __str__(self) -> str:
         return "\n".join(self.lines())
@@ -376,48 +438,133 @@ def _trial_numbers(trials: tuple[int, ...]) -> str:
 def noise_report(
     model_or_loop: Any,
     *,
-    num_samples: int = 64,
-    method: str = "laplace",
-    generator: int | torch.Generator | None = 0,
+    refit: bool | None = None,
+    num_samples: int | None = None,
+    method: str | None = None,
+    generator: int | torch.Generator | None = None,
 ) -> NoiseReport:
     r"""How noisy is this participant: :math:`c_o`, :math:`c_p`, the gaps and their ratios, with intervals.
 
-    Draws ``num_samples`` joint samples of the posterior over :math:`\log c_o`, the log gaps,
-    :math:`\log c_p` and the log lengthscales (whichever the model has), and reports their
-    medians and 5%-95% quantiles (module docstring: why the ratios are the comparable
-    quantities). The model is not modified.
+    Of a :class:`~roial_torch.loop.ROIAL` loop, by default, the values its user model uses
+    (:meth:`~roial_torch.loop.ROIAL.hyperparameters_in_force`: the policy's last refresh, fitted on
+    the answers up to it): under ``"posterior"`` the mixture's own samples (nothing is drawn
+    again); under ``"map"`` (or after :meth:`~roial_torch.loop.ROIAL.refit`) the values in force
+    beside ``num_samples`` draws of the posterior of the same answers and the same hyperparameters
+    (a Laplace approximation started at those values); before anything is learned, the preset's
+    values alone (``quantities`` empty). With ``refit=True``, a fresh posterior of every answer the
+    loop has (of the query model: :math:`\log c_o`, the log gaps, :math:`\log c_p` and the log
+    lengthscales), which is what a model given alone always gets. Medians and 5%-95% quantiles
+    (module docstring: why the ratios are the comparable quantities). Nothing is modified.
 
     Args:
         model_or_loop: An :class:`~roial_torch.models.OrdinalPreferenceGP`, or a
-            :class:`~roial_torch.loop.ROIAL` loop with answered trials (its ``query_model``:
-            the same data and priors as the model it shows, under any hyperparameter policy), e.g.
+            :class:`~roial_torch.loop.ROIAL` loop with answered trials, e.g.
             :func:`~roial_torch.studies.session.loop_from_store` of a stored study.
-        num_samples: Posterior samples (at least 2).
-        method: The method of :func:`~roial_torch.mlls.hyperparameter_posterior.sample_hyperparameters`;
-            ``"laplace"`` (the default there, the cheapest), ``"importance"`` (with Pareto
-            :math:`\hat k` and effective sample size as diagnostics) or ``"metropolis"``.
-        generator: Seed or ``torch.Generator`` of the draws (the report is deterministic given it).
+        refit: For a loop, ``True`` for a fresh posterior of every answer instead of the values in
+            force (default ``False``). A model given alone has no values in force: its report is
+            the posterior of its answers (``refit=False`` is refused there).
+        num_samples: Posterior samples (at least 2; default 64). Not for a loop's posterior
+            mixture, whose samples are its members (the policy's ``num_samples``).
+        method: The method of :func:`~roial_torch.mlls.hyperparameter_posterior.sample_hyperparameters`:
+            ``"laplace"`` (the default, the cheapest), ``"importance"`` (with Pareto
+            :math:`\hat k` and effective sample size as diagnostics) or ``"metropolis"``. Not for
+            a loop's posterior mixture (the policy's method drew it).
+        generator: Seed or ``torch.Generator`` of the draws (default 0: the report is
+            deterministic given it). Not for a loop's posterior mixture.
 
     Returns:
-        A :class:`NoiseReport`.
+        A :class:`NoiseReport` (its ``source`` says which of the above it is).
 
     Raises:
         ValueError: If the loop has no trials yet, the model has no labels and no comparisons,
-            its likelihoods have no learnable noise, or ``num_samples < 2``.
+            its likelihoods have no learnable noise, ``num_samples < 2``, or a draw's setting is
+            given for a loop's posterior mixture (whose samples are its members).
         TypeError: If ``model_or_loop`` is neither a model nor a loop.
     """
-    if not is_integer(num_samples) or num_samples < 2:
-        raise ValueError(f"num_samples must be an integer >= 2 (the intervals are quantiles), got {num_samples!r}.")
-    model = model_or_loop
-    if not isinstance(model_or_loop, OrdinalPreferenceGP):
-        # a loop: the model that chose its actions (the posterior is the same whatever the values
-        # it holds; the model shown may be a mixture under hyperparameters="posterior")
-        name = "query_model" if hasattr(type(model_or_loop), "query_model") else "model"
-        model = getattr(model_or_loop, name, ...)
-    if model is None:
-        raise ValueError("the loop has no model yet: the noise can be reported once a trial is answered.")
-    if not isinstance(model, OrdinalPreferenceGP):
+    if num_samples is not None:
+        count = as_integer(num_samples)
+        if count is None or count < 2:
+            raise ValueError(f"num_samples must be an integer >= 2 (the intervals are quantiles), got {num_samples!r}.")
+        num_samples = count
+    draws = {"num_samples": num_samples, "method": method, "generator": generator}
+    settings = {"num_samples": 64 if num_samples is None else num_samples, "method": method or "laplace",
+                "generator": 0 if generator is None else generator}
+    if isinstance(model_or_loop, OrdinalPreferenceGP):
+        if refit is False:
+            raise ValueError("refit=False needs a loop: a model given alone has no values in force, its report is the "
+                             "posterior of its answers (leave refit out).")
+        return _posterior_report(model_or_loop, list(DEFAULT_NAMES), **settings)
+    in_force_of = getattr(model_or_loop, "hyperparameters_in_force", None)
+    if not callable(in_force_of):
         raise TypeError(f"noise_report takes an OrdinalPreferenceGP or a ROIAL loop, got {type(model_or_loop).__name__}.")
+    query = model_or_loop.query_model
+    if query is None:
+        raise ValueError("the loop has no model yet: the noise can be reported once a trial is answered.")
+    if not isinstance(query, OrdinalPreferenceGP):  # pragma: no cover - the loop's query model is one
+        raise TypeError(f"noise_report needs a loop whose query model is an OrdinalPreferenceGP, got {type(query).__name__}.")
+    vif = in_force_of()
+    trials = [t.index for t in getattr(model_or_loop, "trials", ())
+              if t.phase == "training" and (t.label is not None or t.preference is not None)]
+    context = {"source": "fresh" if refit else vif.source, "policy": vif.policy, "in_force_note": vif.describe(),
+               "fitted_at": vif.trial_index}
+    if refit:
+        report = _posterior_report(query, list(DEFAULT_NAMES), **settings, trials=tuple(trials))
+        return replace(report, in_force=_point_quantities(vif.values), **context)
+    used = tuple(trials) if vif.trial_index is None else tuple(t for t in trials if t <= vif.trial_index)
+    if vif.samples is not None:  # the posterior mixture the user sees: its members are the samples
+        given = [k for k, v in draws.items() if v is not None]
+        if given:
+            raise ValueError(f"{', '.join(given)}: the values in force are the mixture of the policy's "
+                             f"{vif.num_samples} posterior samples, reported as they are; for new draws from a "
+                             "posterior of every answer, pass refit=True.")
+        samples = _with_fixed_noises(vif.samples, vif.model)
+        data = vif.model.feedback
+        report = NoiseReport.from_samples(samples, num_labels=data.ordinal_indices.numel(),
+                                          num_comparisons=data.comparisons.shape[0], model=vif.model, trials=used)
+        medians = {name: m for name, (m, _, _) in report.quantities.items()}
+        return replace(report, in_force=medians, mixture=True, **context)
+    present = hyperparameter_parameters(vif.model)
+    names = [n for n in DEFAULT_NAMES if n in vif.learned and n in present]
+    if not names:  # the preset's values, or nothing learned that a posterior could be drawn of
+        data = vif.model.feedback
+        return NoiseReport({}, {}, data.ordinal_indices.numel(), data.comparisons.shape[0], settings["method"], 0,
+                           trials=used, units=_units(vif.model), in_force=_point_quantities(vif.values), **context)
+    report = _posterior_report(vif.model, names, **settings, trials=used)
+    return replace(report, in_force=_point_quantities(vif.values), **context)
+
+
+def _point_quantities(values: dict[str, Any]) -> dict[str, float]:
+    """:func:`noise_quantities` of one set of plain values (``ordinal_noise``, ``preference_noise``,
+    ``threshold_gaps``), each a float."""
+    one = {name: torch.as_tensor(values[name], dtype=torch.float64).reshape(1, -1)
+           for name in ("ordinal_noise", "preference_noise", "threshold_gaps") if values.get(name) is not None}
+    if "ordinal_noise" not in one or "preference_noise" not in one:
+        return {}
+    return {name: v.item() for name, v in noise_quantities(one).items()}
+
+
+def _with_fixed_noises(samples: HyperparameterSamples, model: OrdinalPreferenceGP) -> HyperparameterSamples:
+    """``samples`` with a noise they do not hold (a policy that does not learn it) as the model's
+    fixed value in every sample, so that every quantity can be reported."""
+    values = dict(samples.values)
+    K = samples.num_samples
+    for name, module in (("ordinal_noise", model.ordinal_likelihood), ("preference_noise", model.preference_likelihood)):
+        if name not in values and getattr(module, "noise", None) is not None:
+            values[name] = module.noise.detach().reshape(1, 1).expand(K, 1).to(samples.mode.dtype)
+    return samples if len(values) == len(samples.values) else replace(samples, values=values)
+
+
+def _posterior_report(
+    model: OrdinalPreferenceGP,
+    names: list[str],
+    *,
+    num_samples: int,
+    method: str,
+    generator: int | torch.Generator | None,
+    trials: tuple[int, ...] | None = None,
+) -> NoiseReport:
+    """The report of ``num_samples`` draws of the posterior of ``model``'s answers over ``names``
+    (started at the model's values), a noise it does not sample held at its value."""
     data = model.feedback
     num_labels, num_comparisons = data.ordinal_indices.numel(), data.comparisons.shape[0]
     if num_labels + num_comparisons == 0:
@@ -426,14 +573,7 @@ def noise_report(
     missing = [n for n in ("ordinal_noise", "preference_noise") if n not in present]
     if missing:
         raise ValueError(f"the model has no {missing[0]!r} hyperparameter (a custom likelihood without one).")
-    names = [n for n in DEFAULT_NAMES if n in present]
+    names = [n for n in names if n in present]
     samples = sample_hyperparameters(model, num_samples, method=method, names=names, generator=generator)
-    trials = None
-    if model_or_loop is not model:
-        trials = tuple(
-            t.index for t in getattr(model_or_loop, "trials", ())
-            if t.phase == "training" and (t.label is not None or t.preference is not None)
-        )
-    return NoiseReport.from_samples(
-        samples, num_labels=num_labels, num_comparisons=num_comparisons, model=model, trials=trials
-    )
+    return NoiseReport.from_samples(_with_fixed_noises(samples, model), num_labels=num_labels,
+                                    num_comparisons=num_comparisons, model=model, trials=trials)

@@ -119,6 +119,15 @@ class Status(BaseModel):
         description="What roial status shows of the model after the last trial (ROI size, predicted labels, the "
         "validation table), once recorded; null until then.",
     )
+    hyperparameters: dict[str, Any] | None = Field(
+        default=None,
+        description="The hyperparameters the served model uses (the page and the landscape show them), once the "
+        "model summary after the last trial is recorded (null until then): policy, mode, source ('refresh': the "
+        "policy's last refresh, 'refit', 'preset': nothing learned yet), after_trial (training trials they were "
+        "fitted on), trial_index (of the last trial they rest on, from 0), learned, values (ordinal_noise, "
+        "threshold_gaps, preference_noise, ...; a posterior mixture's medians), intervals (a mixture's 90% "
+        "intervals, or null), num_samples, next_refresh (the training-trial count of the next refresh, or null).",
+    )
 
 
 class Axis(BaseModel):

@@ -225,6 +225,7 @@ class StudyService:
         n, total = len(trials), about["total_trials"]
         models = store.events("model")
         summary = (models[-1]["data"] or None) if models else None
+        current = summary if summary is not None and summary.get("num_trials") == n else None
         return {
             "name": about["name"],
             "num_trials": n,
@@ -236,7 +237,9 @@ class StudyService:
             "category_names": [c["name"] for c in about["categories"]],
             "categories": about["categories"],
             "parameters": about["parameters"],
-            "model": summary if summary is not None and summary.get("num_trials") == n else None,
+            "model": current,
+            # the values the served model uses (ROIAL.hyperparameters_in_force), recorded with the summary
+            "hyperparameters": None if current is None else current.get("hyperparameters"),
         }
 
     def _trials(self) -> list[dict[str, Any]]:

@@ -99,12 +99,16 @@ def loop_from_store(store: StudyStore) -> ROIAL:
 def model_summary(loop: ROIAL, *, max_actions: int = SUMMARY_MAX_ACTIONS) -> dict[str, Any]:
     """What ``roial status`` shows of the model, as JSON-serialisable numbers.
 
-    Keys: ``num_trials``; for a finite space of at most ``max_actions`` actions also
-    ``num_actions``, ``roi`` (actions in the region of interest) and ``predicted_labels``
-    (actions predicted in each category, label 0 first); once validation trials are answered,
-    ``validation`` (the :meth:`~roial_torch.loop.validation.ValidationReport.format` table).
+    Keys: ``num_trials``; ``hyperparameters``, the values the model uses and where they come from
+    (:meth:`ROIAL.hyperparameters_in_force <roial_torch.loop.ROIAL.hyperparameters_in_force>`'s
+    record: the policy, ``source``, the trial they were fitted at, the values); for a finite
+    space of at most ``max_actions`` actions also ``num_actions``, ``roi`` (actions in the
+    region of interest) and ``predicted_labels`` (actions predicted in each category, label 0
+    first); once validation trials are answered, ``validation`` (the
+    :meth:`~roial_torch.loop.validation.ValidationReport.format` table).
     """
-    out: dict[str, Any] = {"num_trials": loop.num_trials}
+    out: dict[str, Any] = {"num_trials": loop.num_trials,
+                           "hyperparameters": loop.hyperparameters_in_force().to_dict()}
     space = loop.space
     if space.is_finite and space.size <= max_actions:
         roi = loop.roi_mask()

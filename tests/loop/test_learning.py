@@ -239,11 +239,66 @@ def test_one_member_reduces_to_the_single_model():
     assert torch.equal(predict_labels(one, U), predict_labels(single, U))
 
 
-def test_the_noise_report_of_a_learning_loop_is_that_of_its_answers(mixture_loop):
+def test_the_noise_report_of_a_posterior_loop_is_its_mixture_and_a_refit_is_asked_for(mixture_loop):
     from roial_torch.mlls import noise_report
 
-    report = noise_report(mixture_loop, num_samples=16, generator=3)
+    in_force = mixture_loop.hyperparameters_in_force()
+    assert (in_force.source, in_force.after_trial, in_force.trial_index, in_force.num_samples) == ("refresh", 12, 11, 6)
+    report = noise_report(mixture_loop)
+    assert report.samples is in_force.samples  # the mixture's members, not new draws
+    assert (report.source, report.mixture, report.num_samples, report.policy) == ("refresh", True, 6, "custom")
+    c_o = in_force.samples.values["ordinal_noise"][:, 0]
+    q = torch.quantile(c_o, torch.tensor([0.5, 0.05, 0.95], dtype=c_o.dtype)).tolist()
+    assert report.quantities["c_o"] == pytest.approx(tuple(q))
+    last = mixture_loop.hyperparameter_report()["last"]["values"]["ordinal_noise"]
+    assert report.in_force["c_o"] == pytest.approx(last["median"][0]) == pytest.approx(in_force.values["ordinal_noise"])
+    assert in_force.intervals["ordinal_noise"][0] == pytest.approx(last["interval"][0])
+    assert "the mixture's members, 6 samples" in str(report) and "fitted on the answers up to trial #12" in str(report)
+    with pytest.raises(ValueError, match="num_samples: the values in force are the mixture of the policy's 6 posterior "
+                                         "samples, reported as they are; .* refit=True"):
+        noise_report(mixture_loop, num_samples=16)
+    fresh = noise_report(mixture_loop, refit=True, num_samples=16, generator=3)
     direct = noise_report(mixture_loop.query_model, num_samples=16, generator=3)
-    assert type(mixture_loop.model).__name__ == "FullyBayesianOrdinalPreferenceGP"
-    assert report.quantities == direct.quantities and report.map_values == direct.map_values
-    assert (report.num_labels, report.num_comparisons) == (direct.num_labels, direct.num_comparisons) == (12, 11)
+    assert fresh.quantities == direct.quantities and fresh.map_values == direct.map_values
+    assert (fresh.source, direct.source) == ("fresh", "model") and (fresh.num_labels, fresh.num_comparisons) == (12, 11)
+    assert str(fresh).startswith("A fresh posterior of every answer (refit=True), not the values the user's model uses: "
+                                 "policy custom: c_o ")
+
+
+@pytest.fixture(scope="module")
+def map_loop():
+    return _run(ROIAL(SPACE, seed=3), 13, seed=5)  # the default policy: a MAP refresh after training trial 10
+
+
+def test_the_values_in_force_are_those_of_the_model_shown(map_loop):
+    in_force = map_loop.hyperparameters_in_force()
+    last = map_loop.hyperparameter_report()["last"]
+    assert (in_force.policy, in_force.source, in_force.after_trial, in_force.trial_index) == ("map", "refresh", 10, 9)
+    assert in_force.next_refresh == 20 and in_force.learned == ("ordinal_noise", "threshold_gaps", "preference_noise")
+    shown = map_loop.model.ordinal_likelihood
+    assert in_force.values["ordinal_noise"] == last["values"]["ordinal_noise"] == shown.noise.item()
+    assert in_force.values["thresholds"] == pytest.approx(shown.thresholds.tolist())
+    assert in_force.values["threshold_gaps"] == pytest.approx(shown.thresholds.diff().tolist())
+    assert in_force.model.num_datapoints <= 10 and in_force.model.feedback.ordinal_indices.numel() == 10
+    assert in_force.describe() == (f"policy map: c_o {shown.noise.item():.3g}, c_p "
+                                   f"{map_loop.model.preference_likelihood.noise.item():.3g}, gaps "
+                                   + " / ".join(f"{g:.3g}" for g in shown.thresholds.diff().tolist())
+                                   + " (MAP, fitted on the answers up to trial #10)")
+    import json
+
+    assert json.loads(json.dumps(in_force.to_dict()))["values"]["ordinal_noise"] == shown.noise.item()
+
+
+def test_the_values_in_force_before_a_refresh_and_after_a_manual_refit():
+    loop = _run(ROIAL(SPACE, seed=3), 4, seed=5)
+    before = loop.hyperparameters_in_force()
+    assert (before.source, before.after_trial, before.next_refresh, before.learned) == ("preset", None, 10, ())
+    assert before.values["ordinal_noise"] == pytest.approx(DEFAULT.ordinal_noise) and before.model is loop.query_model
+    assert "nothing learned yet: the first refresh comes after training trial 10" in before.describe()
+    assert ROIAL(SPACE).hyperparameters_in_force().values["preference_noise"] == pytest.approx(DEFAULT.preference_noise)
+    fixed = _run(ROIAL(SPACE, seed=3, hyperparameters="fixed"), 4, seed=5)
+    assert "the policy learns nothing" in fixed.hyperparameters_in_force().describe()
+    fixed.refit()
+    refit = fixed.hyperparameters_in_force()
+    assert (refit.source, refit.trial_index, refit.after_trial) == ("refit", 3, 4)
+    assert refit.values["ordinal_noise"] == fixed.model.ordinal_likelihood.noise.item() != DEFAULT.ordinal_noise

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -99,6 +100,38 @@ def test_quantiles_and_map_are_those_of_the_samples():
 def test_importance_sampling_reports_its_diagnostics():
     report = noise_report(_simulated_model(0, 20), num_samples=8, method="importance")
     assert {"pareto_k", "ess"} <= set(report.diagnostics) and "pareto_k" in str(report)
+
+
+def test_a_loops_report_is_of_the_values_its_model_uses_on_the_answers_they_were_fitted_on():
+    space = unit_grid(2, 6)
+    user = SimulatedUser(GPPriorLandscape(2, lengthscale=0.3, seed=1), num_categories=5, seed=1,
+                         reference_points=space.candidates())
+    loop = ROIAL(space, seed=0)  # the default policy: a MAP fit of c_o, the gaps and c_p after training trial 10
+    previous = None
+    for _ in range(13):
+        x = loop.suggest().as_tensor()
+        label, pref = user.answer(x, previous)
+        loop.observe(x, ordinal=label, preference=pref)
+        previous = x
+    shown = loop.model  # what the user sees
+    report = noise_report(loop, num_samples=np.int64(8))
+    assert (report.source, report.policy, report.fitted_at, report.mixture) == ("refresh", "map", 9, False)
+    assert report.trials == tuple(range(10)) and (report.num_labels, report.num_comparisons) == (10, 9)
+    assert report.in_force["c_o"] == shown.ordinal_likelihood.noise.item()
+    assert report.in_force["c_o"] == loop.hyperparameter_report()["last"]["values"]["ordinal_noise"]
+    assert report.in_force["gap_1"] == pytest.approx(shown.ordinal_likelihood.thresholds.diff()[0].item())
+    assert report.in_force["c_p"] == shown.preference_likelihood.noise.item()
+    assert set(report.samples.names) == {"ordinal_noise", "threshold_gaps", "preference_noise"}  # the policy's
+    text = str(report)
+    assert text.startswith(f"Noise in force: policy map: c_o {report.in_force['c_o']:.3g}")
+    assert "(MAP, fitted on the answers up to trial #10)" in text and "posterior of the same answers, 8 samples" in text
+    assert f"  c_o        in force {report.in_force['c_o']:<9.4g}" in text
+    assert report.to_dict()["in_force"]["c_o"] == report.in_force["c_o"] and report.rows()[0]["in_force"] is not None
+    fresh = noise_report(loop, num_samples=8, refit=True)
+    assert (fresh.source, fresh.trials, fresh.num_labels, fresh.fitted_at) == ("fresh", tuple(range(13)), 13, 9)
+    assert "lengthscales" in fresh.samples.names and fresh.in_force == report.in_force
+    with pytest.raises(ValueError, match="refit=False needs a loop"):
+        noise_report(shown, refit=False)
 
 
 def test_bad_input_is_a_clear_error():
@@ -225,7 +258,11 @@ def test_a_loops_report_lists_the_trials_it_rests_on():
             pref = None
         loop.observe(x, ordinal=label, preference=pref)
         previous = x
-    report = noise_report(loop, num_samples=8)
+    in_force = noise_report(loop)  # 7 training trials: the default policy's first refresh (after 10) is not due
+    assert (in_force.source, in_force.quantities, in_force.trials) == ("preset", {}, (0, 1, 2, 4, 5, 6))
+    assert in_force.in_force["c_o"] == pytest.approx(0.1) and in_force.in_force["gap_1/c_o"] == pytest.approx(4.0)
+    assert "nothing learned yet" in str(in_force) and "noise_report(loop, refit=True)" in str(in_force)
+    report = noise_report(loop, num_samples=8, refit=True)  # a posterior of every answer, asked for
     assert [t.phase for t in loop.trials].count("validation") == 2
     assert report.trials == (0, 1, 2, 4, 5, 6)
     assert "trials used: 6 (#1-#3, #5-#7: the training trials with an answer" in str(report)

@@ -109,6 +109,33 @@ function renderHeader() {
   }
 }
 
+// the hyperparameters the served model uses (GET /api/status's hyperparameters): what the landscape shows
+function renderHyperparameters() {
+  const h = state.status.hyperparameters, el = $("hyperparameters");
+  el.hidden = !h;
+  if (!h) return;
+  const v = h.values || {}, iv = h.intervals || {};
+  const num = (x) => Number(x).toPrecision(3).replace(/\.?0+(e|$)/, "$1");
+  const one = (label, name) => {
+    if (v[name] === undefined || v[name] === null) return null;
+    const range = iv[name] ? ` [${num(iv[name][0][0])}, ${num(iv[name][0][1])}]` : "";
+    return `${label} ${num(v[name])}${range}`;
+  };
+  const parts = [one("c_o", "ordinal_noise"), one("c_p", "preference_noise")].filter(Boolean);
+  if (v.threshold_gaps && v.threshold_gaps.length) parts.push("gaps " + v.threshold_gaps.map(num).join(" / "));
+  let source;
+  if (h.source === "refresh") {
+    source = (h.mode === "posterior" ? `medians of the mixture's ${h.num_samples} posterior samples` : "MAP") +
+      `, fitted on the answers up to trial ${h.trial_index + 1}`;
+  } else if (h.source === "refit") {
+    source = `refitted on the answers up to trial ${h.trial_index + 1}`;
+  } else {
+    source = "the preset's values" + (h.next_refresh === null ? "" : ", nothing learned yet");
+  }
+  const next = h.next_refresh === null ? "" : `; next refresh after training trial ${h.next_refresh}`;
+  el.textContent = `Hyperparameters in force (policy ${h.policy}): ${parts.join(", ")} (${source}${next}).`;
+}
+
 function renderTrial() {
   const s = state.status, g = state.suggestion;
   $("answer").hidden = s.finished;
@@ -539,6 +566,7 @@ async function refresh() {
   try {
     state.status = await api("/api/status");
     renderHeader();
+    renderHyperparameters();
     fillAxes();
     state.suggestion = state.status.finished ? null : await api("/api/suggestion");
     if (state.status.num_trials !== state.shownTrials) {
