@@ -150,6 +150,14 @@ def unmatched_claims(nb: dict, elsewhere: dict[str, str] | None = None) -> list[
     return missing
 
 
+def stale_claims(saved: dict, fresh: dict, elsewhere: dict[str, str] | None = None) -> list[tuple[int, Claim]]:
+    """``(cell index, claim)`` for every number of the text that the saved outputs back and the
+    outputs of a fresh run of the same notebook (``fresh``, executed now) do not: the saved
+    outputs, and the prose, are older than the code's results."""
+    backed_before = set(unmatched_claims(saved, elsewhere))
+    return [m for m in unmatched_claims(fresh, elsewhere) if m not in backed_before]
+
+
 def _read(path: Path) -> dict:
     return json.loads(path.read_text(encoding="utf-8"))
 
@@ -233,6 +241,18 @@ def test_numbers_are_read_as_prose_writes_them():
         "`max_actions=400`, \n```\nroial sweep --workers 8\n```\nTutorial 07 and the paper's Figs. 3 and 5, Fig. 1b."
     )]
     assert texts == ["0.5", "9", "12", "5", "22", "3.6x", "1,750", "0.20", "0.30", "64%", "90%", "50%", "60%"]
+
+
+def test_a_fresh_run_that_prints_other_numbers_than_the_text_is_caught():
+    # tutorial 02's case: the text quoted 0.229 / 0.235, a run of its code printed 0.246 / 0.246
+    saved = _notebook(("code", "print(errors)", "ROIAL: final label error 0.229, random 0.235; 383 in the ROI\n"),
+                      ("markdown", "The error after 60 trials: 0.229 against 0.235; 383 actions in the ROI.", ""))
+    fresh = json.loads(json.dumps(saved))
+    assert stale_claims(saved, fresh) == []
+    fresh["cells"][0]["outputs"][0]["text"] = "ROIAL: final label error 0.246, random 0.246; 408 in the ROI\n"
+    assert [c.text for _, c in stale_claims(saved, fresh)] == ["0.229", "0.235", "383"]
+    fresh["cells"][0]["outputs"][0]["text"] = "ROIAL: final label error 0.2291, random 0.2347; 383 in the ROI\n"
+    assert stale_claims(saved, fresh) == []  # the same at the text's precision
 
 
 def test_only_nearby_outputs_back_a_claim():

@@ -3,8 +3,15 @@
 The notebooks run in their quick mode (``ROIAL_TUTORIAL_QUICK=1`` in the kernel's
 environment: fewer trials, seeds and answers), so that the suite stays fast; the outputs saved
 in the notebooks come from full mode (``python tutorials/execute.py``).
+
+A notebook that does not read ``ROIAL_TUTORIAL_QUICK`` runs here exactly as in full mode, so its
+fresh outputs must back every number its text states that the saved outputs back
+(``test_tutorial_text.stale_claims``, at the text's precision): otherwise the saved outputs and
+the prose are older than what the code prints now. The other notebooks are tied to the library's
+defaults by ``tests/test_tutorial_freshness.py``.
 """
 
+import json
 import os
 import shutil
 from pathlib import Path
@@ -51,3 +58,14 @@ def test_tutorial_executes(notebook, tmp_path):
         pytest.fail(f"{notebook.name} failed:\n{e}")
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors, f"{notebook.name}: error outputs {[(o.ename, o.evalue) for o in errors]}"
+    if QUICK_VARIABLE not in notebook.read_text(encoding="utf-8"):  # this run is the full run
+        from test_tutorial_text import ELSEWHERE, stale_claims
+
+        saved = json.loads(notebook.read_text(encoding="utf-8"))
+        stale = stale_claims(saved, json.loads(nbformat.writes(nb)), ELSEWHERE.get(notebook.stem))
+        assert not stale, (
+            f"tutorials/{notebook.name}: executed now, it no longer prints numbers its text states (the saved outputs "
+            f"and the prose are stale): " + "; ".join(f"cell {i}: {c.text!r} in '...{c.context}...'" for i, c in stale)
+            + f". Re-execute it: python tutorials/execute.py tutorials/{notebook.name}, then rewrite the prose "
+            "(python tests/test_tutorial_text.py lists what no output backs)."
+        )
