@@ -135,10 +135,8 @@ def plain_values(model: Any, *, fallback: Any = None) -> dict[str, Any]:
         from roial_torch.mlls.fitting import hyperparameter_values
 
         ordinal, preference = model.ordinal_likelihood, model.preference_likelihood
-        try:
-            values = hyperparameter_values(model)
-        except AttributeError:  # a custom likelihood without a noise or thresholds
-            values = {}
+        standard = all(hasattr(m, a) for m, a in ((ordinal, "noise"), (ordinal, "thresholds"), (preference, "noise")))
+        values = hyperparameter_values(model) if standard else {}  # a custom likelihood: what it has, below
     else:
         ordinal, preference = fallback.ordinal_likelihood, fallback.preference_likelihood
         values = {}
