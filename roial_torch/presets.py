@@ -67,7 +67,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from roial_torch.checks import SettingError, check_integer, check_number, check_numbers, is_integer
+from roial_torch.checks import SettingError, as_integer, check_integer, check_number, check_numbers
 from roial_torch.vocabulary import ACQUISITION_NAMES, LinkName, check_hyperparameters, check_link
 
 __all__ = [
@@ -81,6 +81,7 @@ __all__ = [
     "Preset",
     "QUERY_MODES",
     "RefitPolicy",
+    "describe_values_in_force",
     "get_hyperparameter_policy",
     "get_preset",
 ]
@@ -117,8 +118,8 @@ class RefitPolicy:
     fit_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        check_integer(self.every, "every", minimum=1)
-        check_integer(self.start_after, "start_after", minimum=0)
+        object.__setattr__(self, "every", check_integer(self.every, "every", minimum=1))
+        object.__setattr__(self, "start_after", check_integer(self.start_after, "start_after", minimum=0))
         if self.learn is not None:
             if isinstance(self.learn, (str, bytes)) or not isinstance(self.learn, Sequence):
                 raise SettingError("learn", f"must be a list of hyperparameter names or None, got {self.learn!r}")
@@ -242,9 +243,8 @@ class HyperparameterPolicy:
                 "hyperparameters queries",
                 f"'learned' queries need mode 'map' (the acquisitions take one model), got mode {self.mode!r}",
             )
-        check_integer(self.every, "hyperparameters every", minimum=1)
-        check_integer(self.start_after, "hyperparameters start_after", minimum=0)
-        check_integer(self.num_samples, "hyperparameters num_samples", minimum=1)
+        for name, least in (("every", 1), ("start_after", 0), ("num_samples", 1)):
+            object.__setattr__(self, name, check_integer(getattr(self, name), f"hyperparameters {name}", minimum=least))
         if self.method not in _POSTERIOR_METHODS:
             raise SettingError("hyperparameters method", f"must be one of {list(_POSTERIOR_METHODS)}, got {self.method!r}")
         if self.learn is not None:
@@ -367,6 +367,32 @@ def get_hyperparameter_policy(value: Any) -> HyperparameterPolicy:
     )
 
 
+def describe_values_in_force(record: Mapping[str, Any]) -> str:
+    """One line on the hyperparameters a loop's user model uses, from the record of
+    :meth:`ValuesInForce.to_dict <roial_torch.loop.learning.ValuesInForce.to_dict>` (what ``roial
+    status`` and ``/api/status`` read, without torch): ``"policy map: c_o 0.0915, c_p 0.012, gaps
+    1.04 / 0.281 / 0.343 (MAP, fitted on the answers up to trial #20)"`` (trials from 1).
+    """
+    v = record.get("values") or {}
+    gaps = " / ".join(f"{g:.3g}" for g in v.get("threshold_gaps") or [])
+    shown = ", ".join(f"{label} {v[name]:.3g}" for label, name in (("c_o", "ordinal_noise"), ("c_p", "preference_noise"))
+                      if v.get(name) is not None) + (f", gaps {gaps}" if gaps else "")
+    head = f"policy {record.get('policy')}: {shown}"
+    source = record.get("source")
+    if source not in ("refresh", "refit"):
+        upcoming = record.get("next_refresh")
+        why = ("the policy learns nothing" if upcoming is None else
+               f"nothing learned yet: the first refresh comes after training trial {upcoming}")
+        return f"{head} (the preset's values; {why})"
+    if source == "refit":
+        what = "refitted by loop.refit()"
+    elif record.get("mode") == "posterior":
+        what = f"the medians of the mixture's {record.get('num_samples')} posterior samples"
+    else:
+        what = "MAP"
+    return f"{head} ({what}, fitted on the answers up to trial #{record['trial_index'] + 1})"
+
+
 @dataclass(frozen=True)
 class Preset:
     """Model, region-of-interest, candidate and loop-policy settings under one name.
@@ -439,8 +465,10 @@ class Preset:
         setf("lengthscales", check_numbers(self.lengthscales, "lengthscales", positive=True, scalar=True))
         setf("roi_lambda", check_number(self.roi_lambda, "roi_lambda", optional=True))
         M = self.subset_size
-        if not (M == "all" or (is_integer(M) and M >= 1)):
+        size = M if isinstance(M, str) and M == "all" else as_integer(M)
+        if size is None or (size != "all" and size < 1):
             raise SettingError("subset_size", f"must be 'all' or a positive integer, got {M!r}")
+        setf("subset_size", size)
         acq = self.acquisition
         if not isinstance(acq, str) or not (acq in ACQUISITION_NAMES or ":" in acq):
             raise SettingError(
@@ -465,8 +493,8 @@ class Preset:
                     "categories", f"must be one more than the thresholds ({len(b)} need {len(b) + 1}), got {len(cats)}"
                 )
             setf("categories", cats)
-        check_integer(self.training_trials, "training_trials", minimum=1, optional=True)
-        check_integer(self.validation_trials, "validation_trials", minimum=0)
+        setf("training_trials", check_integer(self.training_trials, "training_trials", minimum=1, optional=True))
+        setf("validation_trials", check_integer(self.validation_trials, "validation_trials", minimum=0))
 
     @property
     def policy(self) -> HyperparameterPolicy:
