@@ -17,7 +17,8 @@ from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 class LaplaceMarginalLogLikelihood(MarginalLogLikelihood):
     r"""Laplace log evidence of an :class:`~roial_torch.models.OrdinalPreferenceGP`, plus log priors.
 
-    With the MAP :math:`\hat f = L \hat v` (``K = L L^\top``) and
+    With the MAP :math:`\hat f = m + L \hat v` (``K = L L^\top``, ``m`` the prior mean, zero
+    unless the model has a ``mean_module``) and
     :math:`W = -\nabla^2_f \log p(\mathcal D \mid \hat f)`,
 
     .. math::
@@ -108,13 +109,16 @@ class LaplaceMarginalLogLikelihood(MarginalLogLikelihood):
         if n == 0:
             return K.new_zeros(())
         v0 = state.v.detach()
-        _, g, _ = likelihood_curvature(L @ v0, data, ordinal, preference)
+        # f = m + L v with the prior mean m (differentiable in its hyperparameters; zero without one)
+        m = model.prior_mean()
+        m = L.new_zeros(n) if m is None else m
+        _, g, _ = likelihood_curvature(m + L @ v0, data, ordinal, preference)
         # The state's factor of H at v0 (the same K, factorised without autograd); H may be
         # detached because it multiplies a zero gradient.
         C0 = state.C
         grad = v0 - L.T @ g
         v1 = v0 - torch.cholesky_solve(grad.unsqueeze(-1), C0).squeeze(-1)
-        f1 = L @ v1
+        f1 = m + L @ v1
         _, _, curvature = likelihood_curvature(f1, data, ordinal, preference)
         H = L.T @ curvature.matmul(L)  # W L from the per-datum parts, O(n^2)
         C = torch.linalg.cholesky(H + torch.eye(n, dtype=L.dtype, device=L.device))

@@ -471,8 +471,9 @@ def newton_solve(
     tolerance: float | None = None,
     max_iterations: int = 100,
     initial_metric: Callable[[Tensor, Curvature], _Metric] | None = None,
+    prior_mean: Tensor | None = None,
 ) -> NewtonResult:
-    r"""Minimise :math:`\psi(v) = \frac12 v^\top v - \log p(\mathcal D \mid L v)` by Newton's method.
+    r"""Minimise :math:`\psi(v) = \frac12 v^\top v - \log p(\mathcal D \mid m + L v)` by Newton's method.
 
     Each step solves :math:`P \Delta = -(v - L^\top g)` and backtracks from the full step
     until the Armijo condition holds. ``P`` is the Hessian :math:`H = I + L^\top W L`
@@ -501,26 +502,32 @@ def newton_solve(
         initial_metric: Optional ``(L, curvature at v0) -> metric`` for the first step
             (:func:`bordered_metric`: the exact Hessian at a warm start without an
             ``O(n^3)`` factorisation).
+        prior_mean: ``n`` prior mean :math:`m` of the utility at the datapoints (``None``:
+            zero). The utility is :math:`f = m + L v`; ``v`` stays the whitened deviation
+            from the prior mean, so the gradient, the Hessian and every warm start are
+            unchanged in form.
 
     Returns:
         A :class:`NewtonResult`. Non-convergence is reported there *and* by a
         :class:`LaplaceConvergenceWarning`; it is never silent.
     """
     with torch.no_grad():
-        return _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric)
+        return _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric, prior_mean)
 
 
-def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric) -> NewtonResult:
+def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric,
+                  prior_mean=None) -> NewtonResult:
     tol = default_tolerance(L.dtype) if tolerance is None else tolerance
     n = L.shape[-1]
     v = v0.clone()
     if n == 0:
         return NewtonResult(v=v, converged=True, iterations=0, objective=0.0)
-    lik = _FrozenLikelihood(data, ordinal, preference, L)
+    frozen = _FrozenLikelihood(data, ordinal, preference, L)
+    lik = frozen if prior_mean is None else (lambda f: frozen(prior_mean + f))
     eps = torch.finfo(L.dtype).eps
     log_lik, g, w = lik(L @ v)
     psi = 0.5 * v.dot(v) - log_lik
-    metric = None if initial_metric is None else initial_metric(L, lik.curvature(w))
+    metric = None if initial_metric is None else initial_metric(L, frozen.curvature(w))
     fresh = metric is not None  # the metric was built at the current v
     factorizations, steps = 0, 0
     last_size = last_newton = step_size = math.inf
@@ -534,7 +541,7 @@ def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, i
         if metric is None:
             if factorizations == max_iterations:
                 break
-            metric, fresh = _factorize(L, lik.curvature(w)), True
+            metric, fresh = _factorize(L, frozen.curvature(w)), True
             factorizations += 1
         step = -metric.solve(grad)
         step_size = step.abs().max().item()
@@ -623,7 +630,8 @@ class LaplaceState:
         v: ``n`` whitened MAP, :math:`\hat f = L v`.
         f: ``n`` MAP of the utility at the datapoints.
         C: ``n x n`` Cholesky factor of :math:`H = I + L^\top W L`.
-        alpha: ``n``, :math:`K^{-1} \hat f = L^{-\top} v` (predictive mean weights).
+        alpha: ``n``, :math:`K^{-1} (\hat f - m) = L^{-\top} v` (predictive mean weights; ``m``
+            the prior mean, zero by default).
         result: The :class:`NewtonResult`.
         curvature: :math:`W` at the MAP in its per-datum parts (:class:`Curvature`).
         exact_prior_factor: Whether ``L`` factorises ``K`` without added jitter.
@@ -707,8 +715,13 @@ def laplace_state(
     max_iterations: int = 100,
     initial_metric: Callable[[Tensor, Curvature], _Metric] | None = None,
     exact_prior_factor: bool = True,
+    prior_mean: Tensor | None = None,
 ) -> LaplaceState:
     """Solve for the MAP and assemble the :class:`LaplaceState` (no autograd).
+
+    With ``prior_mean`` :math:`m` (``n``; ``None``: zero) the utility is :math:`f = m + L v`:
+    the state's ``f`` is the MAP utility and ``alpha`` is :math:`K^{-1}(\hat f - m)`, the
+    weights of the predictive mean's deviation from the prior mean.
 
     Raises:
         RuntimeError: If :math:`I + L^T W L` is not positive definite at the MAP found
@@ -717,10 +730,10 @@ def laplace_state(
     with torch.no_grad():
         res = newton_solve(
             L, data, ordinal, preference, v0, tolerance=tolerance, max_iterations=max_iterations,
-            initial_metric=initial_metric,
+            initial_metric=initial_metric, prior_mean=prior_mean,
         )
         v = res.v
-        f = L @ v
+        f = L @ v if prior_mean is None else prior_mean + L @ v
         C, curvature = res.C, res.curvature
         if C is None:  # the solver stopped after a step: factorise at v
             frozen = _FrozenLikelihood(data, ordinal, preference, L)

@@ -17,6 +17,7 @@ from botorch.acquisition.objective import PosteriorTransform
 from gpytorch.constraints import Interval, Positive
 from gpytorch.distributions import MultivariateNormal
 from gpytorch.kernels import Kernel, RBFKernel, ScaleKernel
+from gpytorch.means import Mean
 from gpytorch.models import GP
 from gpytorch.priors import LogNormalPrior, Prior
 from linear_operator import to_linear_operator
@@ -125,8 +126,9 @@ class _Parent:
 class OrdinalPreferenceGP(Model, GP):
     r"""Laplace-approximation GP over a latent utility from ordinal and preference feedback.
 
-    Prior :math:`f \sim GP(0, k)`; at the ``n`` datapoints the prior covariance is
-    :math:`K = k(X, X) + \sigma_u^2 I` (``utility_noise``, the paper's ``GP_noise_var``).
+    Prior :math:`f \sim GP(m, k)` with :math:`m = 0` unless a ``mean_module`` is given; at the
+    ``n`` datapoints the prior covariance is :math:`K = k(X, X) + \sigma_u^2 I`
+    (``utility_noise``, the paper's ``GP_noise_var``).
     Ordinal labels follow :class:`~roial_torch.likelihoods.OrdinalLikelihood`, preferences
     :class:`~roial_torch.likelihoods.PreferenceLikelihood`. The posterior over ``f`` at the
     datapoints is approximated by :math:`N(\hat f, (K^{-1} + W)^{-1})` around the MAP
@@ -134,7 +136,7 @@ class OrdinalPreferenceGP(Model, GP):
     and at any other inputs by the GP conditional
 
     .. math::
-        \mu(X_*) = k_*^\top K^{-1} \hat f, \qquad
+        \mu(X_*) = m(X_*) + k_*^\top K^{-1} (\hat f - m(X)), \qquad
         \Sigma(X_*) = k(X_*, X_*) - k_*^\top (K + W^{-1})^{-1} k_* ,
 
     computed over the datapoints only (never over a whole action space). The MAP is
@@ -161,6 +163,9 @@ class OrdinalPreferenceGP(Model, GP):
             any :class:`~roial_torch.likelihoods.PreferenceLikelihoodLike`. Default:
             ``c_p = 0.02``, logistic link.
         covar_module: Any GPyTorch kernel; default :func:`default_covar_module`.
+        mean_module: A GPyTorch ``Mean`` of the prior (on the transformed inputs), e.g. a
+            population's shared landscape (:mod:`roial_torch.population`); ``None`` (the
+            default): the zero mean, with no extra computation.
         utility_noise: The nugget :math:`\sigma_u^2 > 0` on the prior at the datapoints.
         utility_noise_prior: Prior on the nugget; default ``LogNormal(log sigma_u^2, 1)``.
         utility_noise_constraint: Constraint on the nugget; default ``Positive()``.
@@ -194,6 +199,7 @@ class OrdinalPreferenceGP(Model, GP):
         ordinal_likelihood: OrdinalLikelihoodLike | None = None,
         preference_likelihood: PreferenceLikelihoodLike | None = None,
         covar_module: Kernel | None = None,
+        mean_module: Mean | None = None,
         utility_noise: float = DEFAULT_UTILITY_NOISE,
         utility_noise_prior: Prior | None = None,
         utility_noise_constraint: Interval | None = None,
@@ -227,6 +233,7 @@ class OrdinalPreferenceGP(Model, GP):
         self.covar_module = (covar_module if covar_module is not None else default_covar_module(d, dtype=dtype)).to(
             dtype=dtype, device=device
         )
+        self.mean_module = None if mean_module is None else mean_module.to(dtype=dtype, device=device)
         nugget = torch.as_tensor(utility_noise, dtype=dtype)
         if nugget.numel() != 1 or not torch.isfinite(nugget) or nugget <= 0:
             raise ValueError(f"utility_noise must be a finite positive number, got {utility_noise}.")
@@ -330,6 +337,18 @@ class OrdinalPreferenceGP(Model, GP):
         K = self.covar_module(X).to_dense()
         return K + self.utility_noise * torch.eye(X.shape[0], dtype=X.dtype, device=X.device)
 
+    def prior_mean(self, X: Tensor | None = None) -> Tensor | None:
+        r"""The prior mean :math:`m` at ``... x d`` transformed inputs (default: the datapoints),
+        differentiable; ``None`` for the zero mean (no ``mean_module``)."""
+        if self.mean_module is None:
+            return None
+        return self.mean_module(self.transformed_datapoints if X is None else X)
+
+    def _with_prior_mean(self, mean: Tensor, X: Tensor) -> Tensor:
+        """``mean`` plus the prior mean at ``X`` (``mean`` itself for the zero mean)."""
+        m = self.prior_mean(X)
+        return mean if m is None else mean + m.reshape(mean.shape)
+
     # ------------------------------------------------------------------ the Laplace state
     def _key(self) -> tuple[Tensor, ...]:
         return tuple(p.detach().clone() for p in self.parameters())
@@ -360,6 +379,7 @@ class OrdinalPreferenceGP(Model, GP):
             parent, self._parent = self._parent, None
             L = metric = v0 = None
             exact_factor = True
+            m = self.prior_mean()
             if parent is not None and self._extends(parent):
                 L = self._extended_prior_factor(parent)
             if L is not None:
@@ -376,7 +396,8 @@ class OrdinalPreferenceGP(Model, GP):
                 if f0 is None:
                     v0 = torch.zeros(self.num_datapoints, dtype=L.dtype, device=L.device)
                 else:
-                    v0 = torch.linalg.solve_triangular(L, f0.to(L).unsqueeze(-1), upper=False).squeeze(-1)
+                    r0 = f0.to(L) if m is None else f0.to(L) - m
+                    v0 = torch.linalg.solve_triangular(L, r0.unsqueeze(-1), upper=False).squeeze(-1)
         self._state = laplace_state(
             L,
             self.feedback,
@@ -387,6 +408,7 @@ class OrdinalPreferenceGP(Model, GP):
             max_iterations=self.max_newton_iterations,
             initial_metric=metric,
             exact_prior_factor=exact_factor,
+            prior_mean=m,
         )
         self._state_key = self._key()
         return self._state
@@ -424,7 +446,8 @@ class OrdinalPreferenceGP(Model, GP):
         if parent is None:
             return None
         n0 = parent.transformed.shape[0]
-        f_new = self.covar_module(self.transformed_datapoints[n0:], parent.transformed).to_dense() @ parent.state.alpha
+        X1 = self.transformed_datapoints[n0:]
+        f_new = self._with_prior_mean(self.covar_module(X1, parent.transformed).to_dense() @ parent.state.alpha, X1)
         return torch.cat([parent.state.f, f_new])
 
     @property
@@ -483,7 +506,7 @@ class OrdinalPreferenceGP(Model, GP):
         self._check_dtype(x, "x")
         x = self._transform_fixed(x)
         if self.training:
-            mean = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
+            mean = self._with_prior_mean(torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device), x)
             return MultivariateNormal(mean, self.covar_module(x))
         return self._posterior_mvn(x)
 
@@ -516,7 +539,7 @@ class OrdinalPreferenceGP(Model, GP):
         Xtr = self.transformed_datapoints
         flat = X.reshape(-1, d)
         Ks = self.covar_module(Xtr, flat).to_dense()  # n x (B q)
-        mean = (Ks.T @ state.alpha).reshape(*batch, q)
+        mean = self._with_prior_mean(Ks.T @ state.alpha, flat).reshape(*batch, q)
         MK = state.M @ Ks
         if full_cov:
             Kss = self.covar_module(X).to_dense()  # batch x q x q
@@ -671,8 +694,8 @@ class OrdinalPreferenceGP(Model, GP):
         kr = kern(Xtr, ref).to_dense()  # n x 1
         MKs = state.M @ Ks
         Mkr = state.M @ kr
-        mean_x = Ks.T @ state.alpha
-        mean_r = (kr.T @ state.alpha).reshape(())
+        mean_x = self._with_prior_mean(Ks.T @ state.alpha, flat)
+        mean_r = self._with_prior_mean(kr.T @ state.alpha, ref).reshape(())
         var_x = (kern(flat, diag=True) - (Ks * MKs).sum(0)).clamp_min(0.0)
         var_r = (kern(ref, diag=True).reshape(()) - (kr * Mkr).sum()).clamp_min(0.0)
         cross = kern(flat, ref).to_dense().reshape(-1) - (Ks * Mkr).sum(0)

@@ -51,12 +51,15 @@ class ModelSetup:
         preference_likelihood: The preference likelihood.
         covar_module: The kernel on the unit cube.
         utility_noise: The nugget on the prior at the datapoints.
+        mean_module: The prior mean on the unit cube (``None``: zero; a population's shared
+            landscape for a participant informed by it, :mod:`roial_torch.population`).
     """
 
     ordinal_likelihood: torch.nn.Module
     preference_likelihood: torch.nn.Module
     covar_module: torch.nn.Module
     utility_noise: float
+    mean_module: torch.nn.Module | None = None
 
     @classmethod
     def from_settings(
@@ -107,6 +110,7 @@ class ModelSetup:
                 ordinal_likelihood=self.ordinal_likelihood,
                 preference_likelihood=self.preference_likelihood,
                 covar_module=self.covar_module,
+                mean_module=self.mean_module,
                 utility_noise=self.utility_noise,
                 **kw,
             )

@@ -241,7 +241,9 @@ def posterior_mean(model: Any, U: Tensor) -> Tensor:
             X = model.transform_inputs(U.unsqueeze(0))[0]
             out = []
             for chunk in X.split(8192):
-                out.append(model.covar_module(model.transformed_datapoints, chunk).to_dense().T @ state.alpha)
+                mean = model.covar_module(model.transformed_datapoints, chunk).to_dense().T @ state.alpha
+                prior = model.prior_mean(chunk) if hasattr(model, "prior_mean") else None
+                out.append(mean if prior is None else mean + prior)
             return torch.cat(out)
         return model.posterior(U.unsqueeze(-2)).mean.reshape(-1)
 

@@ -770,3 +770,87 @@ def test_botorch_conditioning_and_subsetting_point_to_what_works():
     refit = OrdinalPreferenceGP(torch.cat([X, new.datapoints[4:]]), [0, 1, 4], [0, 3, 2], [[2, 3]])
     Xt = torch.rand(3, 2, dtype=torch.float64)
     torch.testing.assert_close(new.predict(Xt)[0], refit.predict(Xt)[0], rtol=0, atol=1e-8)
+
+
+# ---------------------------------------------------------------------------- a prior mean
+class _LinearMean(torch.nn.Module):
+    """``m(x) = w . x + c`` (a gpytorch-style mean: ``... x d -> ...``), learnable ``c``."""
+
+    def __init__(self, w, c):
+        super().__init__()
+        self.register_buffer("w", torch.as_tensor(w, dtype=D))
+        self.c = torch.nn.Parameter(torch.tensor(float(c), dtype=D))
+
+    def forward(self, x):
+        return x @ self.w.to(x) + self.c.to(x)
+
+
+def test_a_constant_prior_mean_is_a_shift_of_every_threshold():
+    # P(y | c + r; b) = P(y | r; b - c) and preferences see differences only: the model with
+    # prior mean c is the zero-mean model with thresholds b - c, its utilities shifted by c.
+    from gpytorch.means import ConstantMean
+
+    X, idx, labels, pairs = _data()
+    c = 0.3
+    mean = ConstantMean().to(D)
+    mean.constant.data.fill_(c)
+    shifted = _model(X, idx, labels, pairs, mean_module=mean)
+    plain = _model(X, idx, labels, pairs)
+    plain.ordinal_likelihood.thresholds = shifted.ordinal_likelihood.thresholds.detach() - c
+    torch.testing.assert_close(shifted.utility, plain.utility + c, atol=1e-8, rtol=0)
+    Xt = torch.rand(7, 2, dtype=D)
+    (m1, v1), (m0, v0) = shifted.predict(Xt), plain.predict(Xt)
+    torch.testing.assert_close(m1, m0 + c, atol=1e-8, rtol=0)
+    torch.testing.assert_close(v1, v0, atol=1e-10, rtol=0)
+    (r1, c1), (r0, c0) = shifted.predict_with_reference(Xt, Xt[0]), plain.predict_with_reference(Xt, Xt[0])
+    torch.testing.assert_close(r1, r0 + c, atol=1e-8, rtol=0)
+    torch.testing.assert_close(c1, c0, atol=1e-10, rtol=0)
+    from roial_torch.mlls import LaplaceMarginalLogLikelihood
+
+    e1 = LaplaceMarginalLogLikelihood(shifted).log_evidence()
+    e0 = LaplaceMarginalLogLikelihood(plain).log_evidence()
+    torch.testing.assert_close(e1, e0, atol=1e-8, rtol=0)
+    shifted.train()
+    torch.testing.assert_close(shifted(Xt).mean, torch.full((7,), c, dtype=D))  # the prior in train mode
+
+
+def test_a_prior_mean_map_equals_independent_optimisation_and_updates_equal_fresh_solves():
+    X, labels, pairs = _sequential_data(14, d=2)
+    mean = _LinearMean([0.8, -0.5], 0.1)
+    model = _model(X, torch.arange(14), labels, pairs[:13], mean_module=mean)
+    with torch.no_grad():
+        K, m = model.prior_covariance(), model.prior_mean()
+    K_inv = torch.linalg.inv(K)
+    # the independent objective in the deviation r = f - m
+    plain = _model(X, torch.arange(14), labels, pairs[:13])
+
+    def fun(x):
+        r = torch.tensor(x, dtype=D, requires_grad=True)
+        f = m + r
+        val = 0.5 * r @ K_inv @ r - plain.ordinal_likelihood.log_likelihood(f, labels).sum() \
+            - plain.preference_likelihood.log_likelihood(f[pairs[:13, 0]] - f[pairs[:13, 1]]).sum()
+        (g,) = torch.autograd.grad(val, r)
+        return val.item(), g.numpy()
+
+    res = minimize(fun, np.zeros(14), jac=True, method="L-BFGS-B", options={"gtol": 1e-12, "ftol": 1e-15})
+    torch.testing.assert_close(model.utility, m + torch.tensor(res.x, dtype=D), atol=1e-5, rtol=0)
+    base = _model(X[:10], torch.arange(10), labels[:10], pairs[:9], mean_module=_LinearMean([0.8, -0.5], 0.1))
+    new = base.condition_on_feedback(X[10:], torch.arange(10, 14), labels[10:], pairs[9:13])
+    _assert_same_posterior(new, model, torch.rand(6, 2, dtype=D))
+
+
+def test_evidence_gradient_through_a_prior_mean_matches_finite_differences():
+    from roial_torch.mlls import LaplaceMarginalLogLikelihood
+
+    X, labels, pairs = _sequential_data(12, d=2)
+    mean = _LinearMean([0.8, -0.5], 0.1)
+    model = _model(X, torch.arange(12), labels, pairs, mean_module=mean)
+    mll = LaplaceMarginalLogLikelihood(model)
+    (grad,) = torch.autograd.grad(mll.log_evidence(), mean.c)
+    h, values = 1e-5, []
+    for step in (h, -h):
+        with torch.no_grad():
+            mean.c += step
+            values.append(mll.log_evidence().item())
+            mean.c -= step
+    torch.testing.assert_close(grad.item(), (values[0] - values[1]) / (2 * h), atol=1e-6, rtol=1e-5)
