@@ -104,9 +104,11 @@ ACQUISITION_NAMES: tuple[str, ...] = (
 
 #: Hyperparameters a refit can learn (:class:`~roial_torch.presets.RefitPolicy` ``learn``,
 #: :func:`~roial_torch.mlls.fit_hyperparameters` ``learn``, and the keys of its values).
+#: ``population_share`` exists only in a model informed by a population (its share of the
+#: population's landscape, :mod:`roial_torch.population`).
 HYPERPARAMETERS: tuple[str, ...] = (
     "ordinal_noise", "threshold_gaps", "first_threshold", "preference_noise", "lengthscales", "outputscale",
-    "utility_noise",
+    "utility_noise", "population_share",
 )
 
 #: Prompt words of the interactive session that decline an answer.

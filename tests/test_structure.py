@@ -42,6 +42,7 @@ LAYERS: dict[str, int] = {
     "loop": 6,
     "studies": 7,
     "simulation": 7,
+    "population": 7,
     "analysis": 7,
     "plotting": 7,
     "server": 8,

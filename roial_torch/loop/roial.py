@@ -119,6 +119,13 @@ class ROIAL:
             and link.
         preference_likelihood: A preference likelihood instead of the preset's.
         covar_module: A kernel on the unit cube instead of the preset's squared exponential.
+        population: Earlier participants (a :class:`~roial_torch.population.Population`, or
+            anything with its ``participant_prior(space, settings)`` and ``policy``): the new
+            participant's prior is the population's shared landscape and its hyperparameter
+            priors the population's; the first trial is chosen by the acquisition where that
+            prior rules part of the space out (``prior.first_trial``), else at random; unless
+            ``hyperparameters=`` says otherwise the policy is the population's (it learns the
+            participant's own share, ``"population_share"``). Not with the three modules above.
         **settings: Any :class:`~roial_torch.presets.Preset` field: ``thresholds``,
             ``ordinal_noise``, ``preference_noise``, ``link``, ``lengthscales`` (one number: a
             fraction of every range; one per parameter: user units), ``outputscale``,
@@ -143,6 +150,7 @@ class ROIAL:
         ordinal_likelihood: Any = None,
         preference_likelihood: Any = None,
         covar_module: Any = None,
+        population: Any = None,
         **settings: Any,
     ) -> None:
         if not isinstance(space, ActionSpace):
@@ -159,6 +167,13 @@ class ROIAL:
             names = check_category_names(category_names)
             settings["categories"] = tuple((n, "") for n in names)
         base = get_preset(preset)
+        if population is not None:
+            given = [n for n, m in (("ordinal_likelihood", ordinal_likelihood), ("preference_likelihood",
+                     preference_likelihood), ("covar_module", covar_module)) if m is not None]
+            if given:
+                raise TypeError(f"give population= or {', '.join(given)}, not both: the population's prior sets them.")
+            if "hyperparameters" not in settings and not isinstance(refit, RefitPolicy) and refit is not None:
+                settings["hyperparameters"] = population.policy
         if isinstance(refit, RefitPolicy):
             if settings.get("hyperparameters") not in (None, "fixed"):
                 raise TypeError("give refit= or hyperparameters=, not both (a RefitPolicy is a hyperparameter policy).")
@@ -178,9 +193,16 @@ class ROIAL:
         self._learner = HyperparameterLearner(self.policy, seed)
         self._manual_refits: list[dict[str, Any]] = []
         self.feedback = check_feedback(feedback)
-        self._setup = ModelSetup.from_settings(
-            self.settings, space, ordinal=ordinal_likelihood, preference=preference_likelihood, kernel=covar_module
-        )
+        self.population = population
+        self.population_prior = None if population is None else population.participant_prior(space, self.settings)
+        if self.population_prior is None:
+            self._setup = ModelSetup.from_settings(
+                self.settings, space, ordinal=ordinal_likelihood, preference=preference_likelihood, kernel=covar_module
+            )
+        else:
+            prior = self.population_prior
+            self._setup = ModelSetup(prior.ordinal_likelihood, prior.preference_likelihood, prior.covar_module,
+                                     prior.utility_noise, prior.mean_module)
         self.num_categories = int(self._setup.ordinal_likelihood.num_categories)
         names = self.settings.category_names
         if names is not None and len(names) != self.num_categories:
@@ -190,13 +212,15 @@ class ROIAL:
             strategy = roial_strategy(
                 self.settings.acquisition if acquisition is None else acquisition,
                 options=acquisition_options,
+                initial_random=0 if getattr(self.population_prior, "first_trial", "random") == "acquisition" else 1,
                 training_trials=self.settings.training_trials,
                 validation_trials=self.settings.validation_trials,
             )
         elif acquisition is not None or acquisition_options is not None:
             raise TypeError("give either acquisition= or strategy= (whose steps name their acquisitions), not both.")
         self.strategy = strategy if isinstance(strategy, GenerationStrategy) else GenerationStrategy(strategy)
-        self._model = None
+        # with a population the prior itself is informative: a model of no answer yet
+        self._model = None if self.population_prior is None else self._setup.prior_model(space.dim)
         self._history = TrialHistory(space)
         self._cache: dict = {}
         self._suggested: Suggestion | None = None

@@ -75,8 +75,8 @@ def hyperparameter_parameters(model: OrdinalPreferenceGP) -> dict[str, torch.nn.
 
 def hyperparameter_values(model: OrdinalPreferenceGP) -> dict[str, Any]:
     """The model's hyperparameters in plain units (floats and lists of floats): ``ordinal_noise``,
-    ``thresholds``, ``preference_noise``, ``utility_noise``, and ``lengthscales`` (unit cube) and
-    ``outputscale`` when the kernel has them."""
+    ``thresholds``, ``preference_noise``, ``utility_noise``, and ``lengthscales`` (unit cube),
+    ``outputscale`` and ``population_share`` when the kernel has them."""
     kernel = model.covar_module
     values: dict[str, Any] = {
         "ordinal_noise": model.ordinal_likelihood.noise.item(),
@@ -89,6 +89,9 @@ def hyperparameter_values(model: OrdinalPreferenceGP) -> dict[str, Any]:
         values["lengthscales"] = base.lengthscale.detach().reshape(-1).tolist()
     if hasattr(kernel, "outputscale"):
         values["outputscale"] = kernel.outputscale.detach().reshape(-1).tolist()[0]
+    share = getattr(kernel, "share", None)  # a participant informed by a population
+    if torch.is_tensor(share) and share.numel() == 1:
+        values["population_share"] = share.item()
     return values
 
 

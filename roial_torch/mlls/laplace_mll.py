@@ -127,7 +127,7 @@ class LaplaceMarginalLogLikelihood(MarginalLogLikelihood):
 
     def log_prior(self) -> Tensor:
         r""":math:`\sum_k \log p(\theta_k)` over the model's registered priors."""
-        total = self.model.prior_covariance().new_zeros(())
+        total = self.model.datapoints.new_zeros(())  # not prior_covariance(): an O(n^2) kernel for a zero
         for _, module, prior, closure, _ in self.model.named_priors():
             total = total + prior.log_prob(closure(module)).sum()
         return total

@@ -84,6 +84,9 @@ def hyperparameter_sites(model: OrdinalPreferenceGP) -> dict[str, Hyperparameter
         "lengthscales": HyperparameterSite(base, "raw_lengthscale", "lengthscale_prior"),
         "outputscale": HyperparameterSite(kernel, "raw_outputscale", "outputscale_prior"),
         "utility_noise": HyperparameterSite(model, "raw_utility_noise", "utility_noise_prior"),
+        # a participant's share of a population's landscape (roial_torch.population): only a
+        # population's kernel has it
+        "population_share": HyperparameterSite(kernel, "raw_share", "share_prior"),
     }
 
 

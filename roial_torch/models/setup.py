@@ -96,6 +96,18 @@ class ModelSetup:
         """The prior variance of the utility (the kernel's outputscale; 1 without one)."""
         return float(getattr(self.covar_module, "outputscale", 1.0))
 
+    def prior_model(self, dim: int) -> OrdinalPreferenceGP:
+        """The model of no answer yet (``0 x dim`` datapoints): the prior, which a population's
+        informed prior makes worth acquiring on (:meth:`apply` conditions it on the first answer)."""
+        return OrdinalPreferenceGP(
+            torch.zeros(0, dim, dtype=torch.float64),
+            ordinal_likelihood=self.ordinal_likelihood,
+            preference_likelihood=self.preference_likelihood,
+            covar_module=self.covar_module,
+            mean_module=self.mean_module,
+            utility_noise=self.utility_noise,
+        )
+
     def apply(self, model: OrdinalPreferenceGP | None, update: FeedbackUpdate) -> OrdinalPreferenceGP:
         """The model with ``update`` added (a new model on the first datapoint, else warm-started)."""
         kw = dict(

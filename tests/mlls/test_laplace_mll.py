@@ -220,7 +220,7 @@ def test_hyperparameter_names_map_to_the_models_raw_parameters():
 
     model = _small_model()
     params = hyperparameter_parameters(model)
-    assert tuple(params) == HYPERPARAMETERS
+    assert tuple(params) == tuple(n for n in HYPERPARAMETERS if n != "population_share")  # a population's only
     assert params["lengthscales"] is model.covar_module.base_kernel.raw_lengthscale
     assert params["ordinal_noise"] is model.ordinal_likelihood.raw_noise
     assert params["utility_noise"] is model.raw_utility_noise

@@ -745,6 +745,9 @@ def test_hyperparameter_sites_name_every_hyperparameter_its_raw_parameter_and_it
     sites = hyperparameter_sites(model)
     assert tuple(sites) == HYPERPARAMETERS
     for name, site in sites.items():
+        if name == "population_share":  # a population's kernel only (tests/population)
+            assert not hasattr(site.module, site.raw)
+            continue
         assert isinstance(getattr(site.module, site.raw), torch.nn.Parameter), name
         assert site.prior in site.module._priors, name
     # the same parameter objects as the model's own attributes
