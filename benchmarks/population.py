@@ -114,10 +114,17 @@ def run_participant(sim, participant: int, share: float | None, mode: str, popul
         kwargs["population"] = population
         if variant == "fixed-share":
             kwargs["hyperparameters"] = "map"
-        elif variant == "every10":
+        elif variant == "share-only":
             from dataclasses import replace
 
-            kwargs["hyperparameters"] = replace(population.policy, every=10, start_after=10)
+            kwargs["hyperparameters"] = replace(population.policy, learn=("population_share",))
+        elif variant == "lambda-1":
+            kwargs["roi_lambda"] = -1.0
+        elif variant == "learn-noises":
+            from dataclasses import replace
+
+            kwargs["hyperparameters"] = replace(population.policy, learn=(
+                "population_share", "first_threshold", "ordinal_noise", "threshold_gaps", "preference_noise"))
     loop = ROIAL(sim.space, seed=seed, **kwargs)
     if variant == "random-first" and mode == "population":
         from roial_torch.loop.strategy import roial_strategy
@@ -147,12 +154,31 @@ def run_participant(sim, participant: int, share: float | None, mode: str, popul
     }
 
 
+def _fit_row(p: int, variant: str, pop: Any, seconds: float) -> dict[str, Any]:
+    return {"kind": "fit", "population": p, "variant": variant, "seconds": seconds,
+            "iterations": pop.fit_report["iterations"], "share": pop.share, "shares": pop.shares.tolist(),
+            "true_share": SHARES[p % len(SHARES)], "distributions": pop.distributions(),
+            "lengthscales": pop.lengthscales()}
+
+
+def fits(args) -> None:
+    """Only the population fits, default and hierarchical, with what each learned."""
+    out = Path(args.out)
+    torch.set_num_threads(1)
+    for p in range(args.populations):
+        trials = earlier_trials(p, _read(out), out)
+        for variant in ("default", "hierarchical"):
+            pop, seconds = fit_population(p, trials, variant)
+            _append(out, {**_fit_row(p, variant, pop, seconds), "kind": "fit-only"})
+            print(f"population {p} {variant}: {seconds:.1f} s, share {pop.share:.3f}", flush=True)
+
+
 def run(args) -> None:
     from roial_torch.loop.seeds import derived_seed
 
     out = Path(args.out)
     torch.set_num_threads(1)
-    for p in range(args.populations):
+    for p in range(args.first, args.populations):
         rows = _read(out)
         trials = earlier_trials(p, rows, out)
         key = lambda r: (r.get("population"), r.get("variant"), r.get("group"), r.get("participant"))  # noqa: E731
@@ -161,9 +187,7 @@ def run(args) -> None:
         if not todo:
             continue
         pop, fit_seconds = fit_population(p, trials, args.variant)
-        _append(out, {"kind": "fit", "population": p, "variant": args.variant, "seconds": fit_seconds,
-                      "iterations": pop.fit_report["iterations"], "share": pop.share,
-                      "shares": pop.shares.tolist(), "true_share": SHARES[p % len(SHARES)]})
+        _append(out, _fit_row(p, args.variant, pop, fit_seconds))
         print(f"population {p}: fitted in {fit_seconds:.1f} s, share {pop.share:.2f} "
               f"(true {SHARES[p % len(SHARES)]})", flush=True)
         sim = simulated(p)
@@ -236,18 +260,36 @@ def report(args) -> None:
     for r in fits:
         print(f"| {r['variant']} | {r['population']} | {r['true_share']} | {r['share']:.3f} | {r['seconds']:.1f} | "
               f"{r['iterations']} |")
+    only = [r for r in rows if r["kind"] == "fit-only"]
+    if only:
+        print()
+        print("| fit | population | true share | mean share | c_o median [90%] | c_p median [90%] | gaps median | "
+              "shared lengthscales | personal lengthscales | seconds | iterations |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        f = lambda v: "[" + ", ".join(f"{x:.3g}" for x in v) + "]"  # noqa: E731
+        for r in only:
+            d = r["distributions"]
+            print(f"| {r['variant']} | {r['population']} | {r['true_share']} | {r['share']:.3f} | "
+                  f"{d['ordinal_noise']['median']:.3g} {f(d['ordinal_noise']['interval'])} | "
+                  f"{d['preference_noise']['median']:.3g} {f(d['preference_noise']['interval'])} | "
+                  f"{f(d['threshold_gaps']['median'])} | {f(r['lengthscales']['shared'])} | "
+                  f"{f(r['lengthscales']['personal'])} | {r['seconds']:.1f} | {r['iterations']} |")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--populations", type=int, default=4)
+    parser.add_argument("--first", type=int, default=0, help="start at this population (run ranges in parallel "
+                                                              "processes with separate --out files, then concatenate)")
     parser.add_argument("--variant", default="default",
-                        help="default | fixed-share (no share learning) | every10 (refits every 10 trials) | "
-                             "random-first | hierarchical")
+                        help="default | fixed-share (no share learning) | learn-noises (the share, c_o, the gaps "
+                             "and c_p learned too) | share-only (the share alone, not b_1) | lambda-1 (roi_lambda -1 "
+                             "for the informed loop) | random-first | hierarchical")
     parser.add_argument("--out", default="benchmarks/results/population.jsonl")
     parser.add_argument("--report", action="store_true")
+    parser.add_argument("--fits", action="store_true", help="only the population fits, default and hierarchical")
     args = parser.parse_args()
-    (report if args.report else run)(args)
+    (report if args.report else fits if args.fits else run)(args)
 
 
 if __name__ == "__main__":

@@ -135,11 +135,13 @@ class PopulationGP(OrdinalPreferenceGP):
         return self.datapoints.shape[-1] - 1
 
     # ------------------------------------------------------------------ shared and personal parts
-    def _component_posterior(self, cross: Tensor, prior_variance: Tensor) -> tuple[Tensor, Tensor]:
+    def _component_posterior(self, cross: Tensor, prior: Tensor, full: bool) -> tuple[Tensor, Tensor]:
         state = self.laplace_state()
         mean = cross @ state.alpha
-        var = prior_variance - (cross * (cross @ state.M)).sum(-1)
-        return mean, var
+        if full:
+            cov = prior - cross @ state.M @ cross.T
+            return mean, 0.5 * (cov + cov.T)
+        return mean, prior - (cross * (cross @ state.M)).sum(-1)
 
     def _check_actions(self, actions: Tensor) -> Tensor:
         self._check_dtype(actions, "actions")
@@ -147,21 +149,29 @@ class PopulationGP(OrdinalPreferenceGP):
             raise ValueError(f"actions must be N x {self.action_dim} (unit cube), got shape {tuple(actions.shape)}.")
         return actions
 
-    def shared_posterior(self, actions: Tensor) -> tuple[Tensor, Tensor]:
+    def shared_posterior(self, actions: Tensor, *, full_covariance: bool = False) -> tuple[Tensor, Tensor]:
         r"""Posterior mean and variance of the shared landscape :math:`g` at ``N x d`` unit-cube actions.
 
+        Args:
+            actions: ``N x d`` unit-cube actions.
+            full_covariance: Return the ``N x N`` posterior covariance instead of the variances
+                (what joint samples of :math:`g`, e.g. for intervals of its importances, need).
+
         Returns:
-            ``(mean, variance)``, each ``N``; the prior is :math:`N(0, k_s(x, x))`.
+            ``(mean, variance)``, ``N`` each (or ``N`` and ``N x N``); the prior is
+            :math:`N(0, k_s)`.
         """
         actions = self._check_actions(actions)
         with torch.no_grad():
             kern = self.covar_module
             cross = kern.shared_cross_covariance(actions, self.transformed_datapoints)
-            return self._component_posterior(cross, kern.shared_kernel(actions, diag=True))
+            prior = kern.shared_kernel(actions).to_dense() if full_covariance else kern.shared_kernel(actions, diag=True)
+            return self._component_posterior(cross, prior, full_covariance)
 
-    def personal_posterior(self, actions: Tensor, participant: int) -> tuple[Tensor, Tensor]:
-        r"""Posterior mean and variance of participant ``q``'s deviation :math:`h_q` (not scaled by
-        :math:`\sqrt{1 - s_q}`) at ``N x d`` unit-cube actions."""
+    def personal_posterior(self, actions: Tensor, participant: int, *,
+                           full_covariance: bool = False) -> tuple[Tensor, Tensor]:
+        r"""Posterior mean and variance (or ``N x N`` covariance) of participant ``q``'s deviation
+        :math:`h_q` (not scaled by :math:`\sqrt{1 - s_q}`) at ``N x d`` unit-cube actions."""
         actions = self._check_actions(actions)
         q = int(participant)
         if not 0 <= q < self.num_participants:
@@ -169,7 +179,9 @@ class PopulationGP(OrdinalPreferenceGP):
         with torch.no_grad():
             kern = self.covar_module
             cross = kern.personal_cross_covariance(actions, q, self.transformed_datapoints)
-            return self._component_posterior(cross, kern.personal_kernel(actions, diag=True))
+            k = kern.personal_kernel
+            return self._component_posterior(cross, k(actions).to_dense() if full_covariance else k(actions, diag=True),
+                                              full_covariance)
 
     def participant_posterior(self, actions: Tensor, participant: int) -> tuple[Tensor, Tensor]:
         """Posterior mean and variance of participant ``q``'s utility :math:`f_q` at ``N x d`` actions."""

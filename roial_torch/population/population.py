@@ -73,12 +73,14 @@ DEFAULT_POPULATION_LEARN: tuple[str, ...] = (
 _LEARNABLE = DEFAULT_POPULATION_LEARN
 
 #: The hyperparameter policy of a participant informed by a population, unless the loop is
-#: told otherwise: a MAP fit of their share, noises and gaps, every 5 training trials from the
-#: 5th, used by the queries too (a participant who shares nothing must stop following the
-#: population's landscape; docs/population.md measures it).
+#: told otherwise: a MAP fit of their own share and first threshold (their location on the label
+#: scale, identified against the population's landscape) every 5 training trials from the 5th,
+#: used by the queries too (a participant who shares nothing must stop following the
+#: population's landscape). Their noises and gaps keep the population's medians: measured,
+#: learning them for the queries as well made the trials visit the region of avoidance more
+#: often (docs/population.md).
 POPULATION_POLICY = HyperparameterPolicy(
-    mode="map", queries="learned", every=5, start_after=5,
-    learn=("population_share", "ordinal_noise", "threshold_gaps", "preference_noise"),
+    mode="map", queries="learned", every=5, start_after=5, learn=("population_share", "first_threshold"),
 )
 
 #: Finite spaces up to this many actions have the shared landscape tabulated at every action
@@ -540,13 +542,16 @@ class Population:
     def _unit(self, X: Any) -> Tensor:
         return self.space.normalize(X).to(self.model.dtype)
 
-    def shared_landscape(self, X: Any) -> tuple[Tensor, Tensor]:
-        """Posterior mean and variance of the shared landscape :math:`g` at ``N x d`` actions (user units)."""
-        return self.model.shared_posterior(self._unit(X))
+    def shared_landscape(self, X: Any, *, full_covariance: bool = False) -> tuple[Tensor, Tensor]:
+        """Posterior mean and variance (or ``N x N`` covariance) of the shared landscape :math:`g` at
+        ``N x d`` actions (user units)."""
+        return self.model.shared_posterior(self._unit(X), full_covariance=full_covariance)
 
-    def personal_deviation(self, X: Any, participant: int | str) -> tuple[Tensor, Tensor]:
-        """Posterior mean and variance of a participant's deviation :math:`h_p` (by index or name)."""
-        return self.model.personal_posterior(self._unit(X), self._index(participant))
+    def personal_deviation(self, X: Any, participant: int | str, *,
+                           full_covariance: bool = False) -> tuple[Tensor, Tensor]:
+        """Posterior mean and variance (or covariance) of a participant's deviation :math:`h_p`
+        (by index or name)."""
+        return self.model.personal_posterior(self._unit(X), self._index(participant), full_covariance=full_covariance)
 
     def participant_utility(self, X: Any, participant: int | str) -> tuple[Tensor, Tensor]:
         """Posterior mean and variance of a participant's utility :math:`f_p` at ``N x d`` actions."""

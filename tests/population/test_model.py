@@ -109,6 +109,9 @@ def test_map_posterior_and_shared_landscape_equal_dense_linear_algebra(small_pop
         got = pop.shared_posterior(Xt)
         torch.testing.assert_close(got[0], mean, atol=1e-8, rtol=0)
         torch.testing.assert_close(got[1], var, atol=1e-8, rtol=0)
+        full = pop.shared_posterior(Xt, full_covariance=True)[1]
+        torch.testing.assert_close(full, kern.shared_kernel(Xt).to_dense() - A @ C.T + A @ post @ A.T, atol=1e-8,
+                                   rtol=0)
         # a participant's deviation h_q and utility f_q the same way
         Ch = kern.personal_cross_covariance(Xt, 1, pop.datapoints)
         Ah = Ch @ K_inv
