@@ -249,8 +249,8 @@ def report(args) -> None:
             ta = [r["alone"]["seconds_per_trial"] for r in sel]
             tp = [r["informed"]["seconds_per_trial"] for r in sel]
             shares = [r["informed"]["share"] for r in sel if r["informed"]["share"] is not None]
-            print(f"| {v} | {g} | {len(sel)} | "
-                  f"{_mean_se([r['informed']['label_error_roi']['40'] - r['alone']['label_error_roi']['40'] for r in sel])}"
+            d40 = [r['informed']['label_error_roi']['40'] - r['alone']['label_error_roi']['40'] for r in sel]
+            print(f"| {v} | {g} | {len(sel)} | {_mean_se(d40)}"
                   f" | {_mean_se([r['alone']['roa_visits']['40'] for r in sel])} | "
                   f"{_mean_se([r['informed']['roa_visits']['40'] for r in sel])} | {_mean_se(ta)} | {_mean_se(tp)} | "
                   f"{_mean_se([b / a for a, b in zip(ta, tp)])} | {_mean_se(shares) if shares else '-'} |")

@@ -46,7 +46,8 @@ def split_participant_column(x: Tensor, num_participants: int) -> tuple[Tensor, 
     """
     actions, column = x[..., :-1], x[..., -1]
     p = column.round().long()
-    if not bool((column == p.to(column)).all()) or (p.numel() and (int(p.min()) < 0 or int(p.max()) >= num_participants)):
+    out_of_range = p.numel() and (int(p.min()) < 0 or int(p.max()) >= num_participants)
+    if not bool((column == p.to(column)).all()) or out_of_range:
         raise ValueError(
             f"the last input column must be a participant index in 0..{num_participants - 1}, got "
             f"{sorted(set(column.reshape(-1).tolist()))[:10]}."

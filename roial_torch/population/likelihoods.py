@@ -266,8 +266,8 @@ class ParticipantPreferenceLikelihood(Module):
         self.register_parameter("raw_noise", torch.nn.Parameter(torch.zeros(P, dtype=c.dtype)))
         self.register_constraint("raw_noise", Positive())
         self.noise = c
-        self.register_prior("noise_prior", PopulationPrior(c.log().mean(), torch.tensor(population_scale, dtype=c.dtype)),
-                            hyperparameter_value("noise"))
+        tau = torch.tensor(population_scale, dtype=c.dtype)
+        self.register_prior("noise_prior", PopulationPrior(c.log().mean(), tau), hyperparameter_value("noise"))
 
     @property
     def noise(self) -> Tensor:

@@ -95,8 +95,9 @@ class PopulationGP(OrdinalPreferenceGP):
             raise TypeError("PopulationGP takes no mean_module or input_transform (inputs are unit-cube actions "
                             "plus the participant column).")
         self.num_participants = covar_module.num_participants
-        super().__init__(datapoints, ordinal_indices, ordinal_labels, comparisons, ordinal_likelihood=ordinal_likelihood,
-                         preference_likelihood=preference_likelihood, covar_module=covar_module, **kwargs)
+        super().__init__(datapoints, ordinal_indices, ordinal_labels, comparisons,
+                         ordinal_likelihood=ordinal_likelihood, preference_likelihood=preference_likelihood,
+                         covar_module=covar_module, **kwargs)
 
     # ------------------------------------------------------------------ data
     def _set_data(self, datapoints, ordinal_indices, ordinal_labels, comparisons) -> None:
@@ -165,7 +166,8 @@ class PopulationGP(OrdinalPreferenceGP):
         with torch.no_grad():
             kern = self.covar_module
             cross = kern.shared_cross_covariance(actions, self.transformed_datapoints)
-            prior = kern.shared_kernel(actions).to_dense() if full_covariance else kern.shared_kernel(actions, diag=True)
+            k = kern.shared_kernel
+            prior = k(actions).to_dense() if full_covariance else k(actions, diag=True)
             return self._component_posterior(cross, prior, full_covariance)
 
     def personal_posterior(self, actions: Tensor, participant: int, *,

@@ -36,7 +36,6 @@ personal kernel :math:`k_h` and no prior mean.
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -147,8 +146,9 @@ class SharedLandscape(torch.nn.Module):
         M: ``n x n`` :math:`(K + W^{-1})^{-1}` of that state.
 
     Example:
-        >>> landscape = population.shared_landscape_prior()
-        >>> mean, var = landscape.mean(U), landscape.variance(U)
+        >>> prior = population.participant_prior()           # a Population's new-participant prior
+        >>> landscape = prior.covar_module.landscape
+        >>> mean, var = landscape.mean(U), landscape.variance(U)    # U: N x d unit-cube actions
     """
 
     def __init__(self, kernel: Kernel, datapoints: Tensor, weights: Tensor, alpha: Tensor, M: Tensor) -> None:
@@ -214,6 +214,11 @@ class InformedKernel(Kernel):
     Attributes:
         raw_share: The raw share (``Interval(0, 1)``, shape ``1``), the hyperparameter
             ``"population_share"``.
+
+    Example:
+        >>> kernel = InformedKernel(landscape, personal_kernel, share=0.7, share_prior=prior)
+        >>> model = OrdinalPreferenceGP(X, idx, labels, comps, covar_module=kernel, mean_module=InformedMean(kernel))
+        >>> fit_hyperparameters(model, learn=("population_share",))   # how much this person shares
     """
 
     def __init__(self, landscape: SharedLandscape, personal_kernel: Kernel, share: float,
@@ -274,6 +279,10 @@ class InformedMean(Mean):
 
     Args:
         kernel: The participant's :class:`InformedKernel`.
+
+    Example:
+        >>> mean = InformedMean(kernel)
+        >>> mean(U)          # sqrt(share) times the shared landscape's posterior mean, U: N x d
     """
 
     def __init__(self, kernel: InformedKernel) -> None:
@@ -329,6 +338,3 @@ class ParticipantPrior:
         """The starting share of the new participant."""
         return float(self.covar_module.share.detach().reshape(()))
 
-
-def logit(p: float) -> float:
-    return math.log(p) - math.log1p(-p)

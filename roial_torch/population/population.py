@@ -275,11 +275,10 @@ class Population:
         setup = ModelSetup.from_settings(first.settings, first.space)
         P = len(data)
         X, idx, labels, comps = _feedback(data, dtype)
-        ordinal = ParticipantOrdinalLikelihood(
-            P, setup.ordinal_likelihood.thresholds.detach().to(dtype), setup.ordinal_likelihood.noise.detach().to(dtype).reshape(()),
-            link=first.settings.link,
-        )
-        preference = ParticipantPreferenceLikelihood(P, setup.preference_likelihood.noise.detach().to(dtype).reshape(()),
+        single_o, single_p = setup.ordinal_likelihood, setup.preference_likelihood
+        ordinal = ParticipantOrdinalLikelihood(P, single_o.thresholds.detach().to(dtype),
+                                               single_o.noise.detach().to(dtype).reshape(()), link=first.settings.link)
+        preference = ParticipantPreferenceLikelihood(P, single_p.noise.detach().to(dtype).reshape(()),
                                                      link=first.settings.link)
         shared = setup.covar_module.to(dtype)
         personal = default_covar_module(first.space.dim, dtype=dtype) if separate_kernels else None
@@ -476,7 +475,8 @@ class Population:
             t, _ = prior.forward_transform(values)
             if not bool(torch.isfinite(t).all()):
                 raise ValueError(f"the participants' {name} {values.tolist()} include a value at the edge of its "
-                                 f"range (a share of exactly 0 or 1), which has no {prior.transform}-normal population.")
+                                 f"range (a share of exactly 0 or 1), which has no {prior.transform}-normal "
+                                 "population.")
             loc = t.mean(0)
             P = t.shape[0]
             scale = t.std(0) if P > 1 else prior.scale.detach().expand_as(loc).clone()
@@ -573,6 +573,7 @@ class Population:
         share: float | None = None,
         share_spread: float = 1.0,
         min_excluded_fraction: float = 0.05,
+        dtype: torch.dtype = torch.float64,
     ) -> ParticipantPrior:
         r"""The prior of a new participant's study (:mod:`roial_torch.population.participant`).
 
@@ -586,6 +587,8 @@ class Population:
                 (the prior's scale is :math:`\sqrt{\tau^2 (1 + 1/P) + \text{spread}^2}`).
             min_excluded_fraction: The share of the actions the prior's region of interest
                 must rule out for the first trial to be chosen by the acquisition.
+            dtype: The new participant's model's dtype (the loop's: float64), whatever the
+                population's.
 
         Returns:
             A :class:`~roial_torch.population.participant.ParticipantPrior`.
@@ -609,27 +612,28 @@ class Population:
         kernel = model.covar_module
         weights = kernel.share.detach().sqrt()[model.participants]
         landscape = SharedLandscape(kernel.shared_kernel, model.transformed_datapoints[:, :-1], weights,
-                                    state.alpha, state.M)
+                                    state.alpha, state.M).to(dtype)
         if space.is_finite and space.size <= _TABULATE:
-            landscape.tabulate(space.normalize(space.candidates()).to(model.dtype))
+            landscape.tabulate(space.normalize(space.candidates()).to(dtype))
         priors = {name: self.distribution(name) for name in _population_priors(model)}
         s_prior = priors["population_share"]
         s_scale = math.sqrt((float(s_prior.scale) * widen) ** 2 + share_spread ** 2)
         s0 = float(s_prior.median()) if share is None else float(share)
-        newcomer_share_prior = PopulationPrior(s_prior.loc.detach().clone(), torch.tensor(s_scale, dtype=model.dtype),
-                                               transform="logit", learn_loc=False, learn_scale=False)
-        covar = InformedKernel(landscape, kernel.personal_kernel, s0, newcomer_share_prior)
+        newcomer_share_prior = PopulationPrior(s_prior.loc.detach().clone().to(dtype),
+                                               torch.tensor(s_scale, dtype=dtype), transform="logit",
+                                               learn_loc=False, learn_scale=False)
+        covar = InformedKernel(landscape, kernel.personal_kernel, s0, newcomer_share_prior).to(dtype)  # on copies
         mean = InformedMean(covar)
-        ordinal, preference = self._new_likelihoods(priors, widen)
+        ordinal, preference = (lik.to(dtype) for lik in self._new_likelihoods(priors, widen))
         # the prior's region of interest on reference actions: does the population rule anything out?
         lam = settings.roi_lambda
         excluded = 0.0
         if lam is not None:
-            U = self._reference_actions(space)
+            U = self._reference_actions(space).to(dtype)
             with torch.no_grad():
                 m = mean(U)
                 v = covar(U, diag=True).clamp_min(0.0)
-            b1 = float(ordinal.thresholds[0])
+            b1 = float(ordinal.thresholds.detach()[0])
             excluded = float((m + lam * v.sqrt() <= b1).double().mean())
         first = "acquisition" if lam is not None and excluded >= min_excluded_fraction else "random"
         notes = {"num_participants": P, "share": s0, "share_prior_scale": s_scale, "excluded_fraction": excluded,

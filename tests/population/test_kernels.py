@@ -56,7 +56,8 @@ def test_a_share_of_zero_is_independent_exactly():
     kh = personal(X[:, :2]).to_dense()
     same = p.unsqueeze(-1) == p.unsqueeze(-2)
     # a participant with no share: the personal kernel with itself, zero with everyone else, bit for bit
-    assert torch.equal(K[alone][:, alone], torch.where(same[alone][:, alone], kh[alone][:, alone], torch.zeros_like(kh[alone][:, alone])))
+    block = kh[alone][:, alone]
+    assert torch.equal(K[alone][:, alone], torch.where(same[alone][:, alone], block, torch.zeros_like(block)))
     assert torch.equal(K[alone][:, ~alone], torch.zeros_like(K[alone][:, ~alone]))
 
 

@@ -25,8 +25,8 @@ def _informed(pop, share):
     """A new participant's prior from a PopulationGP (what Population.participant_prior builds)."""
     state = pop.laplace_state()
     kern = pop.covar_module
-    landscape = SharedLandscape(kern.shared_kernel, pop.datapoints[:, :-1], kern.share.detach().sqrt()[pop.participants],
-                                state.alpha, state.M)
+    weights = kern.share.detach().sqrt()[pop.participants]
+    landscape = SharedLandscape(kern.shared_kernel, pop.datapoints[:, :-1], weights, state.alpha, state.M)
     prior = PopulationPrior(torch.tensor(0.0, dtype=D), torch.tensor(1.0, dtype=D), transform="logit",
                             learn_loc=False, learn_scale=False)
     covar = InformedKernel(landscape, kern.personal_kernel, share, prior)

@@ -172,3 +172,13 @@ def test_participant_data_carries_a_name_and_only_training_trials(loops):
     data = ParticipantData.from_source(loops[0], "first")
     assert data.name == "first" and all(t.phase == "training" for t in data.trials)
     assert len(data.trials) == 10
+
+
+def test_a_float32_population_informs_a_float64_loop(loops):
+    population = Population.fit(loops, max_iterations=5, progress=False, dtype=torch.float32)
+    assert population.model.dtype == torch.float32
+    loop = ROIAL(SPACE, seed=1, population=population)
+    for _ in run_trials(loop, _user(8), 3):
+        pass
+    assert loop.model.dtype == torch.float64
+    assert population.model.covar_module.personal_kernel.base_kernel.raw_lengthscale.dtype == torch.float32

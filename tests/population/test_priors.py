@@ -12,9 +12,10 @@ D = torch.float64
 def test_log_transform_is_gpytorchs_log_normal_and_identity_is_normal():
     x = torch.tensor([0.03, 0.1, 0.4], dtype=D)
     prior = PopulationPrior(torch.tensor(math.log(0.1), dtype=D), torch.tensor(0.5, dtype=D))
-    torch.testing.assert_close(prior.log_prob(x), LogNormalPrior(torch.tensor(math.log(0.1), dtype=D), torch.tensor(0.5, dtype=D)).log_prob(x))
-    normal = PopulationPrior(torch.tensor(-0.5, dtype=D), torch.tensor(0.3, dtype=D), transform="identity")
-    torch.testing.assert_close(normal.log_prob(x), NormalPrior(torch.tensor(-0.5, dtype=D), torch.tensor(0.3, dtype=D)).log_prob(x))
+    t = lambda v: torch.tensor(v, dtype=D)  # noqa: E731
+    torch.testing.assert_close(prior.log_prob(x), LogNormalPrior(t(math.log(0.1)), t(0.5)).log_prob(x))
+    normal = PopulationPrior(t(-0.5), t(0.3), transform="identity")
+    torch.testing.assert_close(normal.log_prob(x), NormalPrior(t(-0.5), t(0.3)).log_prob(x))
 
 
 def test_logit_density_integrates_to_one_and_quantiles_invert_the_cdf():
