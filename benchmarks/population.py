@@ -29,6 +29,7 @@ Run::
 
     python benchmarks/population.py --populations 4 --out benchmarks/results/population.jsonl
     python benchmarks/population.py --out benchmarks/results/population.jsonl --report
+    python benchmarks/population.py --out benchmarks/results/population.jsonl --report --populations 2   # 0 and 1
 """
 
 from __future__ import annotations
@@ -213,7 +214,8 @@ def _mean_se(values: list[float]) -> str:
 
 
 def report(args) -> None:
-    rows = _read(Path(args.out))
+    """The tables, over the populations ``--first`` to ``--populations - 1``."""
+    rows = [r for r in _read(Path(args.out)) if r.get("population") in range(args.first, args.populations)]
     new = [r for r in rows if r["kind"] == "new"]
     fits = [r for r in rows if r["kind"] == "fit"]
     variants = sorted({r["variant"] for r in new}, key=lambda v: (v != "default", v))

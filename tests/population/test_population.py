@@ -182,3 +182,40 @@ def test_a_float32_population_informs_a_float64_loop(loops):
         pass
     assert loop.model.dtype == torch.float64
     assert population.model.covar_module.personal_kernel.base_kernel.raw_lengthscale.dtype == torch.float32
+
+
+def test_a_box_space_population_informs_a_box_loop():
+    from roial_torch.spaces import BoxSpace, Parameter
+
+    box = BoxSpace([Parameter("a", 0.0, 2.0), Parameter("b", -1.0, 1.0)])
+    users = [SimulatedUser(MixedLandscape(GPPriorLandscape(2, lengthscale=0.3, seed=1),
+                                          GPPriorLandscape(2, lengthscale=0.3, seed=10 + k), 0.8),
+                           space=box, seed=k) for k in range(3)]
+    earlier = []
+    for k, user in enumerate(users):
+        loop = ROIAL(box, seed=k, hyperparameters="fixed", subset_size=64)
+        for _ in run_trials(loop, user, 6):
+            pass
+        earlier.append(loop)
+    population = Population.fit(earlier, max_iterations=10, progress=False)
+    loop = ROIAL(box, seed=3, population=population, subset_size=64)
+    for _ in run_trials(loop, users[0], 2):
+        pass
+    assert loop.num_trials == 2 and box.contains(loop.trials[-1].as_tensor())
+
+
+def test_a_hyperparameter_posterior_of_a_new_participant_keeps_the_populations_prior_mean(population):
+    from dataclasses import replace
+
+    from roial_torch.presets import HYPERPARAMETER_POLICIES
+
+    policy = replace(HYPERPARAMETER_POLICIES["posterior"], every=2, start_after=2, num_samples=2)
+    loop = ROIAL(SPACE, seed=2, population=population, hyperparameters=policy)
+    for _ in run_trials(loop, _user(9), 2):
+        pass
+    mixture = loop.model
+    assert getattr(mixture, "_is_fully_bayesian", False)
+    U = SPACE.normalize(SPACE.candidates()).double()
+    for member in mixture.models:  # each member carries the informed prior mean
+        assert member.mean_module is not None
+        torch.testing.assert_close(member.prior_mean(U), loop.query_model.prior_mean(U))
