@@ -9,24 +9,38 @@ import torch
 from torch import Tensor
 
 
-def as_positive_scalar(value, name: str) -> Tensor:
-    """Return ``value`` as a 0-d float tensor after checking it is finite and positive."""
+def _as_float_tensor(value, dtype: torch.dtype | None) -> Tensor:
+    """``value`` as a float tensor: of ``dtype`` when given (a Python or NumPy number is read at that
+    precision, never rounded through the default dtype first), else its own float dtype or the default."""
+    if dtype is not None:
+        return value.to(dtype) if torch.is_tensor(value) else torch.as_tensor(value, dtype=dtype)
     t = torch.as_tensor(value)
+    return t if t.is_floating_point() else t.to(torch.get_default_dtype())
+
+
+def as_positive_scalar(value, name: str, *, dtype: torch.dtype | None = None) -> Tensor:
+    """Return ``value`` as a 0-d float tensor after checking it is finite and positive.
+
+    Args:
+        value: A number or a one-element tensor.
+        name: What it is, for the error.
+        dtype: The float dtype to read it at (a setter passes its parameter's, so that
+            ``likelihood.noise = 0.3`` on a float64 likelihood is 0.3 to float64 precision);
+            default: the tensor's own float dtype, or the default dtype.
+    """
+    t = _as_float_tensor(value, dtype)
     if t.numel() != 1:
         raise ValueError(f"{name} must be a single number, got shape {tuple(t.shape)}.")
-    if not t.is_floating_point():
-        t = t.to(torch.get_default_dtype())
     t = t.reshape(())
     if not torch.isfinite(t) or t <= 0:
         raise ValueError(f"{name} must be a finite positive number, got {t.item()}.")
     return t
 
 
-def as_increasing_vector(value, name: str) -> Tensor:
-    """Return ``value`` as a 1-d float tensor after checking it is finite and increasing."""
-    t = torch.as_tensor(value)
-    if not t.is_floating_point():
-        t = t.to(torch.get_default_dtype())
+def as_increasing_vector(value, name: str, *, dtype: torch.dtype | None = None) -> Tensor:
+    """Return ``value`` as a 1-d float tensor after checking it is finite and increasing
+    (``dtype`` as :func:`as_positive_scalar`'s)."""
+    t = _as_float_tensor(value, dtype)
     if t.dim() != 1 or t.numel() < 1:
         raise ValueError(f"{name} must be a non-empty 1-d sequence, got shape {tuple(t.shape)}.")
     if not torch.isfinite(t).all():
@@ -98,5 +112,5 @@ class NoiseMixin:
 
     def _set_noise(self, value) -> None:
         if not torch.is_tensor(value) or not value.requires_grad:
-            value = as_positive_scalar(value, "noise").to(self.raw_noise).reshape(1)
+            value = as_positive_scalar(value, "noise", dtype=self.raw_noise.dtype).to(self.raw_noise).reshape(1)
         self.initialize(raw_noise=self.raw_noise_constraint.inverse_transform(value))

@@ -101,7 +101,7 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
         super().__init__()
         self.link = as_link(link)
         b = as_increasing_vector(thresholds, "thresholds")
-        c = as_positive_scalar(noise, "noise").to(b)
+        c = as_positive_scalar(noise, "noise", dtype=b.dtype).to(b)
         self.num_categories = b.numel() + 1
         self.register_parameter("raw_first_threshold", torch.nn.Parameter(torch.zeros(1, dtype=b.dtype)))
         self.register_parameter(
@@ -139,7 +139,9 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
     # ------------------------------------------------------------------ hyperparameters
 
     def _set_first_threshold(self, value) -> None:
-        self.initialize(raw_first_threshold=torch.as_tensor(value).to(self.raw_first_threshold).reshape(1))
+        raw = self.raw_first_threshold
+        value = value if torch.is_tensor(value) else torch.as_tensor(value, dtype=raw.dtype)
+        self.initialize(raw_first_threshold=value.to(raw).reshape(1))
 
     @property
     def threshold_gaps(self) -> Tensor:
@@ -151,7 +153,8 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
         self._set_threshold_gaps(value)
 
     def _set_threshold_gaps(self, value) -> None:
-        value = torch.as_tensor(value).to(self.raw_threshold_gaps)
+        raw = self.raw_threshold_gaps
+        value = (value if torch.is_tensor(value) else torch.as_tensor(value, dtype=raw.dtype)).to(raw)
         if value.shape != self.raw_threshold_gaps.shape or not (value > 0).all() or not torch.isfinite(value).all():
             raise ValueError(
                 f"threshold_gaps must be {self.raw_threshold_gaps.numel()} finite positive numbers, "
@@ -166,7 +169,7 @@ class OrdinalLikelihood(NoiseMixin, Likelihood):
 
     @thresholds.setter
     def thresholds(self, value) -> None:
-        b = as_increasing_vector(value, "thresholds").to(self.raw_first_threshold)
+        b = as_increasing_vector(value, "thresholds", dtype=self.raw_first_threshold.dtype).to(self.raw_first_threshold)
         if b.numel() != self.num_categories - 1:
             raise ValueError(
                 f"thresholds must have {self.num_categories - 1} entries for {self.num_categories} "

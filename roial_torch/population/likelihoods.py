@@ -48,9 +48,12 @@ DEFAULT_POPULATION_SCALE = 0.5
 
 
 def _per_participant(value, num: int, shape: tuple[int, ...], name: str, dtype=None) -> Tensor:
-    """``value`` (one for all or one per participant) as a ``num x shape`` float tensor."""
-    t = torch.as_tensor(value)
-    t = t.to(dtype) if dtype is not None else (t if t.is_floating_point() else t.double())
+    """``value`` (one for all or one per participant) as a ``num x shape`` float tensor of ``dtype``
+    (numbers read at that precision, never rounded through the default dtype); without ``dtype``
+    a tensor's own float dtype (numbers: the default dtype, integers float64)."""
+    if not torch.is_tensor(value):
+        value = torch.as_tensor(value, dtype=dtype)
+    t = value.to(dtype) if dtype is not None else (value if value.is_floating_point() else value.double())
     if t.shape == torch.Size(shape):
         t = t.expand(num, *shape)
     if t.shape != torch.Size((num, *shape)):
@@ -172,8 +175,8 @@ class ParticipantOrdinalLikelihood(Module):
 
     @thresholds.setter
     def thresholds(self, value) -> None:
-        b = _per_participant(value, self.num_participants, (self.num_categories - 1,), "thresholds").to(
-            self.raw_first_threshold)
+        b = _per_participant(value, self.num_participants, (self.num_categories - 1,), "thresholds",
+                             dtype=self.raw_first_threshold.dtype).to(self.raw_first_threshold)
         with torch.no_grad():
             self.raw_first_threshold.copy_(b[:, 0])
         if b.shape[-1] > 1:

@@ -167,3 +167,21 @@ def test_noiseless_labels_are_the_zero_noise_limit_of_the_likelihood():
     labels = noiseless_labels(grid, b)
     assert labels.shape == (3, 4) and labels.dtype == torch.long and not labels.requires_grad
     assert torch.equal(labels.flatten(), (grid.detach().flatten().unsqueeze(-1) >= b.float()).sum(-1))
+
+
+def test_setters_keep_a_float64_likelihoods_precision():
+    # Python numbers given to a float64 likelihood are read at float64, not rounded through the
+    # default dtype (float32: 0.3 would become 0.30000001192...)
+    lik = _lik()
+    lik.noise = 0.3
+    lik.thresholds = [-0.7, 0.1, 0.3]
+    assert abs(lik.noise.item() - 0.3) < 1e-14
+    assert max(abs(a - b) for a, b in zip(lik.thresholds.tolist(), [-0.7, 0.1, 0.3])) < 1e-14
+    lik.threshold_gaps = [0.3, 0.7]
+    assert max(abs(a - b) for a, b in zip(lik.threshold_gaps.tolist(), [0.3, 0.7])) < 1e-14
+    built = OrdinalLikelihood(torch.tensor([-0.5, 0.0, 0.5], dtype=torch.float64), 0.3)
+    assert built.noise.dtype == torch.float64 and abs(built.noise.item() - 0.3) < 1e-14
+    # a float32 likelihood still rounds to float32
+    single = OrdinalLikelihood([-0.5, 0.0, 0.5], 0.1)
+    single.noise = 0.3
+    assert single.noise.dtype == torch.float32 and single.noise.item() == pytest.approx(0.3, rel=1e-6)

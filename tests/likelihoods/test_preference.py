@@ -106,3 +106,9 @@ def test_custom_links_forward_marginal_and_derivatives(make_link):
         cov = torch.tensor([[0.3, 0.1], [0.1, 0.2]], dtype=torch.float64)
         z = (mean[0] - mean[1] + math.sqrt(0.3) * torch.randn(400_000, dtype=torch.float64, generator=torch.Generator().manual_seed(2)))
         assert lik.marginal(MultivariateNormal(mean, cov)).probs.item() == pytest.approx(cdf(z / 0.1).mean().item(), abs=3e-3)
+
+
+def test_the_noise_setter_keeps_a_float64_likelihoods_precision():
+    lik = PreferenceLikelihood(torch.tensor(0.02, dtype=torch.float64))
+    lik.noise = 0.3
+    assert lik.noise.dtype == torch.float64 and abs(lik.noise.item() - 0.3) < 1e-14

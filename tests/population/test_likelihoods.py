@@ -82,3 +82,9 @@ def test_errors_are_named():
         lik.log_likelihood(torch.zeros(2, dtype=D), torch.zeros(2, dtype=torch.long), torch.tensor([0, 3]))
     with pytest.raises(ValueError, match="labels must lie"):
         lik.check_labels(torch.tensor([5]))
+
+
+def test_the_thresholds_setter_keeps_a_float64_likelihoods_precision():
+    lik = ParticipantOrdinalLikelihood(2, torch.tensor([-0.5, 0.0, 0.5], dtype=torch.float64), 0.1)
+    lik.thresholds = [-0.7, 0.1, 0.3]
+    assert (lik.thresholds.detach() - torch.tensor([-0.7, 0.1, 0.3], dtype=torch.float64)).abs().max() < 1e-14
