@@ -459,3 +459,31 @@ def test_status_noise_of_a_labels_only_study_says_c_p_is_its_prior_and_names_the
     assert re.search(r"^  c_o .*  prior \[", out, re.M) and "(prior only" not in re.search(r"^  c_o .*$", out, re.M).group(0)
     assert "a label differs from the noiseless one at a typical tried action with probability" in out
     assert "units: c_o, c_p and the gaps are in the model's utility units" in out
+
+
+def test_init_fits_a_population_and_status_says_how_much_of_the_prediction_comes_from_it(
+        tmp_path, capsys, earlier_studies, answer_population_session):
+    import shutil
+
+    folder = tmp_path / "studies"
+    shutil.copytree(earlier_studies, folder)
+    missing = folder / "missing.toml"
+    missing.write_text((folder / "new.toml").read_text().replace('"p2.roial"]', '"p3.roial"]'))
+    assert main(["init", str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert "key 'population.studies[2]'" in err and "'p3.roial'" in err and "no study file there" in err
+    assert not (folder / "missing.db").exists()
+    assert main(["init", str(folder / "new.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "Informed by a population of 3 earlier studies (p0.roial, p1.roial, p2.roial)" in out
+    with StudyStore.open(folder / "new.db") as store:
+        from roial_torch.studies.session import StudySession
+
+        answer_population_session(StudySession(store), 2)
+    assert main(["status", str(folder / "new.db"), "--noise"]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"^Population: 3 earlier participants \(mean share 0\.\d\d\); this participant shares 0\.\d\d of "
+                     r"their prior variance with them \(the population's median, not learned yet", out, re.M), out
+    assert re.search(r"^  the population's part of the predicted utility: -?\d+% \(the answers' part: -?\d+%; over 11 "
+                     "actions\\)", out, re.M), out
+    assert "Noise from 2 labels" in out or "Noise in force" in out

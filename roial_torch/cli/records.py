@@ -11,7 +11,10 @@ of the loop: the values in force, from the hyperparameter policy's last refresh,
 posterior intervals of ``c_o``, ``c_p``, the gaps and the ratios ``gap/c_o``, ``c_p/c_o``);
 ``--noise --refit`` a fresh posterior of every answer instead (``noise_report(loop,
 refit=True)``). The summary line of the hyperparameters in force (the policy, the values, the
-trial they were fitted at) is the one ``roial run`` records, read without torch.
+trial they were fitted at) is the one ``roial run`` records, read without torch; so is, for a
+study informed by a population, how much of the prediction comes from it (the participant's
+share and the population's part of the predicted utility,
+:func:`~roial_torch.population.population_part`).
 """
 
 from __future__ import annotations
@@ -79,6 +82,15 @@ def _print_model(outline: StudyOutline, summary: dict[str, Any]) -> None:
         print("Predicted labels: " + ", ".join(f"{nm}: {c}" for nm, c in zip(outline.category_names, counts)))
     elif outline.num_actions is not None:
         print("Region of interest: not recorded for a space this large (roial status --model computes it)")
+    part = summary.get("population")
+    if part:
+        fitted = ("the population's median, not learned yet" if part["share_after_trial"] is None else
+                  f"learned from the answers up to trial #{part['share_after_trial'] + 1}")
+        print(f"Population: {part['num_participants']} earlier participants (mean share "
+              f"{part['population_share']:.2f}); this participant shares {part['share']:.2f} of their prior "
+              f"variance with them ({fitted}; started at {part['start_share']:.2f})")
+        print(f"  the population's part of the predicted utility: {100 * part['prediction']:.0f}% "
+              f"(the answers' part: {100 * (1 - part['prediction']):.0f}%; over {part['num_actions']} actions)")
     if "validation" in summary:
         print("Validation (rows: reported, columns: predicted):")
         print(summary["validation"])

@@ -25,6 +25,7 @@ from roial_torch.cli.common import (
     describe_library_error,
     open_store,
 )
+from roial_torch.population.studies import prepare_study_config
 from roial_torch.studies import StudyConfigError, StudyFileError, StudyStore, StudyWriteError, load_study_file
 from roial_torch.studies.session import StudyReplayError, StudySession, check_loop_settings
 from roial_torch.vocabulary import DECLINE_WORDS, QUIT_WORDS, Answer, parse_label, parse_preference
@@ -74,7 +75,8 @@ def cmd_init(args: argparse.Namespace) -> int:
     configure_torch()
     toml = Path(args.study)
     try:
-        config = load_study_file(toml)
+        # a population named by the study file is fitted here, once, and stored with the study
+        config = prepare_study_config(load_study_file(toml), path=toml, progress=True)
         check_loop_settings(config, str(toml))  # everything the loop would refuse at the first trial
     except FileNotFoundError:
         raise CLIError(f"{toml}: no such study file.", EXIT_USAGE) from None
@@ -97,6 +99,11 @@ def cmd_init(args: argparse.Namespace) -> int:
     print(f"  {s.dim} parameters ({', '.join(s.names)}), "
           f"{s.size if s.is_finite else 'continuous'} actions, {config.num_categories} categories, "
           f"{config.training_trials} training + {config.validation_trials} validation trials.")
+    if config.population is not None:
+        fitted = config.population.fitted
+        fit = fitted["fit"]
+        print(f"  Informed by a population of {len(fitted['participants'])} earlier studies "
+              f"({', '.join(config.population.studies)}), fitted in {fit['seconds']:.1f} s and stored in {db}.")
     print(f"Start it with: roial run {db}")
     return EXIT_OK
 

@@ -19,7 +19,13 @@ r"""Many participants: a population that informs the next participant's study.
 from roial_torch.population.kernels import PopulationKernel, split_participant_column
 from roial_torch.population.likelihoods import ParticipantOrdinalLikelihood, ParticipantPreferenceLikelihood
 from roial_torch.population.model import PopulationGP
-from roial_torch.population.participant import InformedKernel, InformedMean, ParticipantPrior, SharedLandscape
+from roial_torch.population.participant import (
+    InformedKernel,
+    InformedMean,
+    ParticipantPrior,
+    SharedLandscape,
+    population_part,
+)
 from roial_torch.population.population import (
     DEFAULT_POPULATION_LEARN,
     POPULATION_POLICY,
@@ -42,5 +48,6 @@ __all__ = [
     "PopulationKernel",
     "PopulationPrior",
     "SharedLandscape",
+    "population_part",
     "split_participant_column",
 ]

@@ -48,7 +48,7 @@ from torch import Tensor
 from roial_torch.likelihoods._validation import hyperparameter_value
 from roial_torch.population.priors import PopulationPrior
 
-__all__ = ["InformedKernel", "InformedMean", "ParticipantPrior", "SharedLandscape"]
+__all__ = ["InformedKernel", "InformedMean", "ParticipantPrior", "SharedLandscape", "population_part"]
 
 
 class _Memo:
@@ -338,3 +338,76 @@ class ParticipantPrior:
         """The starting share of the new participant."""
         return float(self.covar_module.share.detach().reshape(()))
 
+
+
+def population_part(loop: Any, actions: Tensor | None = None) -> dict[str, Any] | None:
+    r"""How much of a participant's prediction comes from the population (``roial status``).
+
+    Two numbers, both of the model the user sees (``loop.model``):
+
+    - ``share``: the participant's share :math:`s_q` in force (the values the user's model uses,
+      :meth:`~roial_torch.loop.ROIAL.hyperparameters_in_force`), the fraction of their prior
+      variance that is the population's landscape (``docs/population.md``), beside the share
+      they started from (``start_share``) and the population's mean share (``population_share``);
+    - ``prediction``: the population's part of the predicted utility over ``actions``,
+      :math:`\mathrm{Cov}(\mu, m) / \mathrm{Var}(\mu)` with :math:`\mu` the posterior mean and
+      :math:`m = \sqrt{s_q}\,\mu_g` the prior mean the population gives. Since
+      :math:`\mu = m + d` (``d``: what the participant's own answers add),
+      :math:`\mathrm{Var}(\mu) = \mathrm{Cov}(\mu, m) + \mathrm{Cov}(\mu, d)`, so this and the
+      answers' part (``1 - prediction``) add up to 1; it is 1 before any answer and 0 for a share
+      of 0, and can leave ``[0, 1]`` where the answers contradict the population (then the two
+      parts pull against each other). A posterior mixture's mean and prior mean are its members'
+      averages.
+
+    Args:
+        loop: A :class:`~roial_torch.loop.ROIAL` loop.
+        actions: ``N x d`` actions in the loop's user units (default: every action of a finite
+            space of at most 50,000, else 4,096 seeded random points of its box).
+
+    Returns:
+        ``None`` for a loop without a population; otherwise a JSON-serialisable dict:
+        ``num_participants``, ``population_share``, ``start_share``, ``share``, ``share_source``
+        (the values in force' ``source``), ``share_after_trial`` (the last trial index they were
+        fitted on, or ``None``), ``prediction``, ``num_actions`` and ``first_trial``.
+
+    Example:
+        >>> part = population_part(loop)
+        >>> part["share"], part["prediction"]      # e.g. 0.58 and 0.71
+    """
+    prior = getattr(loop, "population_prior", None)
+    if prior is None:
+        return None
+    space = loop.space
+    if actions is None:
+        if space.is_finite and space.size <= 50_000:
+            actions = space.candidates()
+        else:
+            g = torch.Generator().manual_seed(0)
+            actions = space.unnormalize(torch.rand(4096, space.dim, generator=g, dtype=torch.float64))
+    U = space.normalize(torch.as_tensor(actions)).to(torch.float64)
+    in_force = loop.hyperparameters_in_force()
+    model = loop.model
+    members = list(getattr(model, "models", None) or [model])
+    with torch.no_grad():
+        mean = torch.stack([m.predict(U)[0] for m in members]).mean(0)
+        prior_means = [m.prior_mean(U) for m in members]
+        m = torch.zeros_like(mean) if any(p is None for p in prior_means) else torch.stack(
+            [p.reshape(mean.shape) for p in prior_means]).mean(0)
+    centred = mean - mean.mean()
+    var = float((centred * centred).mean())
+    cov = float((centred * (m - m.mean())).mean())
+    share = in_force.values.get("population_share")
+    if share is None:
+        share = float(getattr(loop.query_model.covar_module, "share").detach().reshape(()))
+    notes = prior.notes
+    return {
+        "num_participants": int(notes.get("num_participants", 0)),
+        "population_share": float(notes.get("population_share", float("nan"))),
+        "start_share": float(notes.get("share", prior.share)),
+        "share": float(share[0] if isinstance(share, list) else share),
+        "share_source": in_force.source,
+        "share_after_trial": in_force.trial_index,
+        "prediction": cov / var if var > 0 else 1.0,
+        "num_actions": int(U.shape[0]),
+        "first_trial": prior.first_trial,
+    }

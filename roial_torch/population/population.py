@@ -29,14 +29,24 @@ shared landscape and each participant's deviation (:meth:`Population.shared_land
 
 Errors name what is wrong: participants on different spaces, with different label scales
 (categories, link), or with no training answer.
+
+**A record.** :meth:`Population.to_record` is the fitted population as plain JSON (every
+participant's training answers, the space, the settings the fit started from, the fitted values
+and the fit's report) and :meth:`Population.from_record` rebuilds it without fitting: the same
+answers, the same values, hence the same Laplace posterior and the same prior for a new
+participant (tested). A study whose population comes from earlier studies stores this record
+(``roial init``, :mod:`roial_torch.population.studies`), so it never depends on the earlier
+files again and a resumed study gives the same suggestions.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import os
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,11 +69,15 @@ from roial_torch.population.model import PopulationGP
 from roial_torch.population.participant import InformedKernel, InformedMean, ParticipantPrior, SharedLandscape
 from roial_torch.population.priors import PopulationPrior
 from roial_torch.presets import HyperparameterPolicy, Preset
-from roial_torch.spaces import ActionSpace
+from roial_torch.spaces import ActionSpace, space_from_dict
 from roial_torch.studies.store import StudyStore
 from roial_torch.vocabulary import Trial, check_hyperparameters
 
-__all__ = ["DEFAULT_POPULATION_LEARN", "POPULATION_POLICY", "ParticipantData", "Population"]
+__all__ = ["DEFAULT_POPULATION_LEARN", "POPULATION_POLICY", "RECORD_FORMAT", "ParticipantData", "Population"]
+
+#: ``format`` and ``version`` of :meth:`Population.to_record`.
+RECORD_FORMAT = ("roial_torch.population", 1)
+_DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 #: What :meth:`Population.fit` learns unless told otherwise (names of
 #: :data:`~roial_torch.vocabulary.HYPERPARAMETERS`).
@@ -131,6 +145,16 @@ class ParticipantData:
             )
         training = tuple(t for t in trials if t.phase == "training")
         return cls(default if name is None else name, space, settings, training)
+
+    def answers(self) -> list[dict[str, Any]]:
+        """The training trials as plain values (``action``, ``label``, ``preference``), in order."""
+        return [{"action": list(t.action), "label": t.label, "preference": t.preference} for t in self.trials]
+
+    @property
+    def digest(self) -> str:
+        """A 16-hex-digit digest of :meth:`answers`: which answers a population was fitted on."""
+        text = json.dumps(self.answers(), sort_keys=True, allow_nan=False)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def _check_compatible(data: Sequence[ParticipantData]) -> None:
@@ -289,6 +313,97 @@ class Population:
                              covar_module=kernel, utility_noise=setup.utility_noise)
         return cls(model, data)
 
+    # ------------------------------------------------------------------ a record
+    def to_record(self, *, sources: Sequence[str] | None = None) -> dict[str, Any]:
+        """The population as plain JSON: what :meth:`from_record` rebuilds it from.
+
+        Args:
+            sources: Where each participant's answers came from (their study files), kept
+                beside their names for whoever reads the record; default none.
+
+        Returns:
+            A JSON-serialisable dict: ``format``, ``version``, ``space`` and ``settings`` (the
+            first participant's, which the fit started from), ``participants`` (each one's
+            ``name``, ``source``, ``digest`` and training ``trials``), ``options`` (of
+            :meth:`build`: ``separate_kernels``, ``dtype``), ``values`` (every parameter of the model, by name, as nested lists:
+            exact, since JSON writes each float so that it reads back bit for bit) and ``fit``
+            (:attr:`fit_report`).
+
+        Example:
+            >>> record = population.to_record()
+            >>> again = Population.from_record(json.loads(json.dumps(record)))   # the same population
+        """
+        if sources is not None and len(sources) != self.num_participants:
+            raise ValueError(f"{len(sources)} sources for {self.num_participants} participants.")
+        participants = [{"name": d.name, "source": None if sources is None else str(sources[k]), "digest": d.digest,
+                         "trials": d.answers()} for k, d in enumerate(self.participants)]
+        values = {name: p.detach().cpu().tolist() for name, p in self.model.named_parameters()}
+        kernel = self.model.covar_module
+        record = {
+            "format": RECORD_FORMAT[0], "version": RECORD_FORMAT[1], "space": self.space.to_dict(),
+            "settings": self.settings.to_dict(), "participants": participants,
+            "options": {"separate_kernels": kernel.personal_kernel is not kernel.shared_kernel,
+                        "dtype": str(self.model.dtype).removeprefix("torch.")},
+            "values": values, "fit": dict(self.fit_report),
+        }
+        json.dumps(record, allow_nan=False)  # plain, finite JSON, or a ValueError here
+        return record
+
+    @classmethod
+    def from_record(cls, record: Mapping[str, Any]) -> Population:
+        """The population of a :meth:`to_record` dict, rebuilt without fitting.
+
+        Raises:
+            ValueError: Naming what the record lacks or what does not match (another format or
+                version, a participant whose answers no longer match their digest, values of
+                another model).
+        """
+        if not isinstance(record, Mapping):
+            raise ValueError(f"a population record is a mapping, got {type(record).__name__}.")
+        fmt, version = record.get("format"), record.get("version")
+        if (fmt, version) != RECORD_FORMAT:
+            raise ValueError(f"not a population record of this library (format {fmt!r}, version {version!r}; "
+                             f"expected {RECORD_FORMAT[0]!r}, {RECORD_FORMAT[1]}).")
+        missing = [k for k in ("space", "settings", "participants", "options", "values", "fit") if k not in record]
+        if missing:
+            raise ValueError(f"the population record has no {missing[0]!r}.")
+        try:
+            space = space_from_dict(record["space"])
+            settings = Preset(**record["settings"])
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"the population record's space or settings cannot be read: {err}") from None
+        data = []
+        for k, p in enumerate(record["participants"]):
+            trials = tuple(Trial(i, "training", tuple(t["action"]), t["label"], t["preference"])
+                           for i, t in enumerate(p["trials"]))
+            d = ParticipantData(str(p["name"]), space, settings, trials)
+            if p.get("digest") is not None and d.digest != p["digest"]:
+                raise ValueError(f"participant {d.name!r} of the population record: the answers do not match their "
+                                 f"digest {p['digest']!r} (the record was changed).")
+            data.append(d)
+        options = dict(record["options"])
+        dtype = _DTYPES.get(options.pop("dtype", "float64"))
+        if dtype is None:
+            raise ValueError(f"the population record's dtype {record['options'].get('dtype')!r} is not one of "
+                             f"{list(_DTYPES)}.")
+        population = cls.build(data, separate_kernels=bool(options.get("separate_kernels", True)), dtype=dtype)
+        params = dict(population.model.named_parameters())
+        values = record["values"]
+        if set(values) != set(params):
+            extra, lacking = sorted(set(values) - set(params)), sorted(set(params) - set(values))
+            raise ValueError(f"the population record's values are of another model (unknown {extra[:3]}, "
+                             f"missing {lacking[:3]}).")
+        with torch.no_grad():
+            for name, p in params.items():
+                value = torch.as_tensor(values[name], dtype=p.dtype)
+                if value.shape != p.shape:
+                    raise ValueError(f"the population record's {name} has shape {tuple(value.shape)}, the model's "
+                                     f"{tuple(p.shape)}.")
+                p.copy_(value)
+        population.model.eval()
+        population.fit_report = dict(record["fit"])
+        return population
+
     @classmethod
     def fit(
         cls,
@@ -355,6 +470,7 @@ class Population:
                              "and the nugget stay fixed: every participant's prior variance is 1).")
         population = cls.build(sources, names=names, shares=shares, separate_kernels=separate_kernels, dtype=dtype)
         population._fit(learn, learn_population, max_iterations, tolerance, progress)
+        population.fit_report.update(max_iterations=int(max_iterations), tolerance=float(tolerance))
         return population
 
     def _fit(self, learn: Sequence[str], learn_population: bool, max_iterations: int, tolerance: float,

@@ -21,6 +21,17 @@ TOML study file (:mod:`roial_torch.studies.study_file`), so JSON and TOML share 
 validation path. The refit policy is the table ``[model.refit]`` (``every``,
 ``start_after``, ``learn``, ``fit_options``); ``model.refit_every = k`` is short for
 ``[model.refit] every = k``.
+
+**A population.** ``[population] studies = ["p01.roial", "p02.roial"]`` names the earlier
+participants' studies whose population informs this one (:class:`StudyPopulation`; paths
+relative to the study file). ``roial init`` fits the population from them
+(:func:`~roial_torch.population.studies.prepare_study_config`) and stores it in the new study as
+``population.fitted`` (:meth:`Population.to_record
+<roial_torch.population.Population.to_record>`): the study then never reads the earlier files
+again, and a resumed study rebuilds exactly the same population. A study informed by a population
+learns with the population's hyperparameter policy (the participant's share and ``b_1``,
+``docs/population.md``), so a study file giving ``[population]`` with ``model.hyperparameters``,
+``model.refit_every`` or ``[model.refit]`` is refused by name rather than one of them ignored.
 """
 
 from __future__ import annotations
@@ -47,7 +58,10 @@ from roial_torch.vocabulary import ACQUISITION_NAMES, check_category_names
 if TYPE_CHECKING:
     from roial_torch.spaces import ActionSpace
 
-__all__ = ["HYPERPARAMETER_RANGES", "MAX_ACTIONS", "SETTING_KEYS", "StudyConfig", "StudyConfigError", "StudyOutline"]
+__all__ = [
+    "HYPERPARAMETER_RANGES", "MAX_ACTIONS", "SETTING_KEYS", "StudyConfig", "StudyConfigError", "StudyOutline",
+    "StudyPopulation",
+]
 
 #: Accepted ranges ``(low, high)`` of the model's numbers; far outside them the model's
 #: arithmetic overflows or underflows (``outputscale = 1e308`` makes every posterior infinite)
@@ -99,6 +113,77 @@ def _categories(cats: Any, fail) -> tuple[tuple[str, str], ...]:
     except ValueError as e:
         fail("categories", str(e).rstrip("."))
     return tuple(out)
+
+#: The keys of a study file's ``[population]`` table.
+_POPULATION_KEYS = ("studies", "fitted")
+#: The settings a population study takes from its population's policy (refused beside ``[population]``).
+_POLICY_SETTINGS = ("hyperparameters", "refit")
+
+
+@dataclass(frozen=True)
+class StudyPopulation:
+    """The earlier studies a study's population comes from, and the population fitted from them.
+
+    Attributes:
+        studies: The earlier participants' study files as the study file names them (relative
+            to ``folder`` unless absolute), in order: each one a participant of the population.
+        folder: The folder relative paths are taken from (the study file's; ``None``: the
+            working directory, or a stored study's, which needs them no more).
+        fitted: The fitted population's record
+            (:meth:`Population.to_record <roial_torch.population.Population.to_record>`), once
+            ``roial init`` fitted it (:func:`~roial_torch.population.studies.prepare_study_config`);
+            ``None`` before.
+
+    Example:
+        >>> StudyPopulation(("p01.roial", "p02.roial"), folder="/data/gait").paths
+        ('/data/gait/p01.roial', '/data/gait/p02.roial')
+    """
+
+    studies: tuple[str, ...]
+    folder: str | None = dataclasses.field(default=None, compare=False)
+    fitted: Mapping[str, Any] | None = dataclasses.field(default=None, hash=False, repr=False)
+
+    @property
+    def paths(self) -> tuple[str, ...]:
+        """The study files' paths (``studies`` joined to ``folder``)."""
+        base = self.folder
+        return tuple(s if base is None or os.path.isabs(s) else os.path.join(base, s) for s in self.studies)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``[population]`` table as stored: ``studies`` and, once fitted, ``fitted``."""
+        out: dict[str, Any] = {"studies": list(self.studies)}
+        if self.fitted is not None:
+            out["fitted"] = self.fitted
+        return out
+
+
+def _population(value: Any, folder: str | None, fail) -> StudyPopulation:
+    """A :class:`StudyPopulation` from one or from a ``[population]`` table, checked."""
+    if isinstance(value, StudyPopulation):
+        table = value.to_dict()
+        folder = value.folder if value.folder is not None else folder
+    elif isinstance(value, Mapping):
+        table = value
+    else:
+        fail("population", f"must be a table with studies = [...], got {value!r}")
+    unknown = sorted(set(table) - set(_POPULATION_KEYS))
+    if unknown:
+        fail(f"population.{unknown[0]}", f"unknown key(s) {unknown}; allowed: {list(_POPULATION_KEYS)}")
+    studies = table.get("studies")
+    if isinstance(studies, (str, bytes)) or not isinstance(studies, Sequence) or not studies:
+        fail("population.studies", f"must be a non-empty list of the earlier participants' study files, got "
+                                   f"{studies!r}")
+    for i, name in enumerate(studies):
+        if not isinstance(name, str) or not name.strip():
+            fail(f"population.studies[{i}]", f"must be a study file's path, got {name!r}")
+    repeated = sorted({n for n in studies if list(studies).count(n) > 1})
+    if repeated:
+        fail("population.studies", f"names {repeated[0]!r} more than once: each study is one participant")
+    fitted = table.get("fitted")
+    if fitted is not None and not isinstance(fitted, Mapping):
+        fail("population.fitted", f"must be a population record (a table), got {type(fitted).__name__}")
+    return StudyPopulation(tuple(studies), folder, fitted)
+
 
 #: Where each setting (a :class:`~roial_torch.presets.Preset` field) lives in the study file;
 #: a field not listed here is the key of ``[model]`` with its own name.
@@ -154,6 +239,11 @@ class StudyConfig(TrialSchedule):
         seed: Seed of the study's random choices.
         acquisition_options: Keyword arguments of an acquisition class (JSON-serialisable).
         refit_every: Short for ``refit=RefitPolicy(every=refit_every)`` (not with ``refit``).
+        population: The earlier studies whose population informs this one: a
+            :class:`StudyPopulation` or its table (``{"studies": [...]}``, and ``"fitted"`` once
+            fitted); not with ``hyperparameters``, ``refit`` or ``refit_every`` before it is
+            fitted (the population's policy is the study's, module docstring).
+        folder: The folder the population's relative paths are taken from (the study file's).
         **settings: Any other :class:`~roial_torch.presets.Preset` field but ``name`` and
             ``description``: ``thresholds`` (``r - 1`` of them, by default
             ``-0.5, 0.0, 0.5, ...``), ``ordinal_noise``, ``preference_noise``, ``link``,
@@ -170,6 +260,7 @@ class StudyConfig(TrialSchedule):
         settings: The loop's settings (categories, model, ROI, candidates, schedule, refit).
         seed: Seed of the study's random choices.
         acquisition_options: Keyword arguments of an acquisition class.
+        population: The :class:`StudyPopulation`, or ``None`` for a study of one participant.
 
     Raises:
         StudyConfigError: naming the key (TOML layout, e.g. ``"model.thresholds"``).
@@ -181,6 +272,7 @@ class StudyConfig(TrialSchedule):
     settings: Preset
     seed: int
     acquisition_options: Mapping[str, Any]
+    population: StudyPopulation | None
 
     def __init__(
         self,
@@ -192,11 +284,21 @@ class StudyConfig(TrialSchedule):
         seed: int = 0,
         acquisition_options: Mapping[str, Any] | None = None,
         refit_every: int | None = None,
+        population: StudyPopulation | Mapping[str, Any] | None = None,
+        folder: str | os.PathLike | None = None,
         **settings: Any,
     ) -> None:
         def fail(key: str, problem: str) -> None:
             raise StudyConfigError(problem, key=key)
 
+        if population is not None:
+            population = _population(population, None if folder is None else os.fspath(folder), fail)
+            given = [k for k in _POLICY_SETTINGS if settings.get(k) is not None] + (
+                ["refit_every"] if refit_every is not None else [])
+            if given and population.fitted is None:
+                fail(_key(given[0]) if given[0] != "refit_every" else "model.refit_every",
+                     "a study informed by a population learns with the population's hyperparameter policy (the "
+                     "participant's share and first threshold, docs/population.md); remove it, or the [population] table")
         unknown = sorted(set(settings) - set(_settings()))
         if unknown:
             raise TypeError(f"StudyConfig got unknown setting(s) {unknown}; the settings are {sorted(_settings())}.")
@@ -269,7 +371,7 @@ class StudyConfig(TrialSchedule):
                 )
         for field_name, value in (
             ("name", name), ("space", space), ("settings", preset), ("seed", seed),
-            ("acquisition_options", dict(opts)),
+            ("acquisition_options", dict(opts)), ("population", population),
         ):
             object.__setattr__(self, field_name, value)
 
@@ -277,15 +379,32 @@ class StudyConfig(TrialSchedule):
     def from_settings(
         cls, name: str, space: ActionSpace, settings: Preset, *, seed: int = 0,
         acquisition_options: Mapping[str, Any] | None = None,
+        population: StudyPopulation | Mapping[str, Any] | None = None,
     ) -> StudyConfig:
         """The configuration of a study with every setting of ``settings`` (which must have
         categories and one lengthscale per parameter in user units, as a study file has them);
-        only the preset's ``name`` and ``description`` are the study's own."""
+        only the preset's ``name`` and ``description`` are the study's own. With a
+        ``population``, the settings' policy is the population's (``hyperparameters`` and
+        ``refit`` are not passed on)."""
         if settings.categories is None or not isinstance(settings.lengthscales, tuple):
             raise StudyConfigError("the settings of a study need categories and one lengthscale per parameter")
-        rest = {f: getattr(settings, f) for f in _settings() if f not in ("categories", "lengthscales")}
+        skip = ("categories", "lengthscales") + (_POLICY_SETTINGS if population is not None else ())
+        rest = {f: getattr(settings, f) for f in _settings() if f not in skip}
         return cls(name, space, settings.categories, settings.lengthscales, seed=seed,
-                   acquisition_options=acquisition_options, **rest)
+                   acquisition_options=acquisition_options, population=population, **rest)
+
+    def with_population(self, fitted: Mapping[str, Any]) -> StudyConfig:
+        """This configuration with its population fitted (``fitted``: the population's record,
+        :meth:`Population.to_record <roial_torch.population.Population.to_record>`).
+
+        Raises:
+            StudyConfigError: If the configuration names no population.
+        """
+        if self.population is None:
+            raise StudyConfigError("the study names no population ([population] studies = [...])", key="population")
+        data = self.to_dict()
+        data["population"] = {"studies": list(self.population.studies), "fitted": fitted}
+        return StudyConfig.from_dict(data, folder=self.population.folder)
 
     @property
     def refit_every(self) -> int | None:
@@ -324,6 +443,8 @@ class StudyConfig(TrialSchedule):
             if setting != "categories":
                 table, key = _key(setting).split(".", 1)
                 out[table][key] = values[setting]
+        if self.population is not None:  # absent for a study of one participant: its layout is unchanged
+            out["population"] = self.population.to_dict()
         return out
 
     def loop_arguments(self) -> dict[str, Any]:
@@ -337,25 +458,30 @@ class StudyConfig(TrialSchedule):
         )
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any], *, path: str | os.PathLike | None = None) -> StudyConfig:
+    def from_dict(cls, data: Mapping[str, Any], *, path: str | os.PathLike | None = None,
+                  folder: str | os.PathLike | None = None) -> StudyConfig:
         """Build and validate a configuration from the TOML layout (see the module docstring).
 
         Args:
             data: Nested mapping (a parsed TOML file or :meth:`to_dict` output).
             path: File name used in error messages.
+            folder: The folder the population's relative paths are taken from (default: the
+                folder of ``path``, when it is a file's).
 
         Raises:
             StudyConfigError: naming ``path``, the key and the problem.
         """
+        if folder is None and path is not None and not str(path).startswith("<"):
+            folder = os.path.dirname(os.path.abspath(os.fspath(path)))
         try:
-            return cls._from_dict(data)
+            return cls._from_dict(data, None if folder is None else os.fspath(folder))
         except StudyConfigError as e:
             if path is None:
                 raise
             raise StudyConfigError(e.problem, key=e.key, path=path) from None
 
     @classmethod
-    def _from_dict(cls, data: Mapping[str, Any]) -> StudyConfig:
+    def _from_dict(cls, data: Mapping[str, Any], folder: str | None = None) -> StudyConfig:
         def table(key: str, allowed: set[str], required: set[str] = frozenset()) -> Mapping[str, Any]:
             t = data.get(key, {})
             if not isinstance(t, Mapping):
@@ -371,7 +497,7 @@ class StudyConfig(TrialSchedule):
 
         if not isinstance(data, Mapping):
             raise StudyConfigError(f"the configuration must be a table/dict, got {type(data).__name__}")
-        top = {"study", "space", "categories", "model", "acquisition"}
+        top = {"study", "space", "categories", "model", "acquisition", "population"}
         unknown = sorted(set(data) - top)
         if unknown:
             raise StudyConfigError(f"unknown top-level key/table; allowed: {sorted(top)}", key=unknown[0])
@@ -424,6 +550,8 @@ class StudyConfig(TrialSchedule):
                               ("acquisition_options", "acquisition", "options")):
             if k in tables[t]:
                 kwargs[keyword] = tables[t][k]
+        if "population" in data:
+            kwargs.update(population=data["population"], folder=folder)
         return cls(name=study["name"], space=space, categories=cats, lengthscales=model["lengthscales"], **kwargs)
 
 

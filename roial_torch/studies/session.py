@@ -43,6 +43,8 @@ from torch import Tensor
 
 from roial_torch.checks import is_integer
 from roial_torch.loop import ROIAL
+from roial_torch.population.participant import population_part
+from roial_torch.population.studies import study_population
 from roial_torch.studies.config import StudyConfig
 from roial_torch.studies.errors import StudyCompleteError, StudyReplayError
 from roial_torch.studies.store import StudyFileError, StudyStore
@@ -75,14 +77,17 @@ SUMMARY_MAX_ACTIONS = 200_000
 
 
 def check_loop_settings(config: StudyConfig, where: str) -> ROIAL:
-    """The loop of ``config``, built to check its settings (``roial init`` does this).
+    """The loop of ``config``, built to check its settings (``roial init`` does this); a study
+    informed by a population gets it rebuilt from the configuration's record
+    (:func:`~roial_torch.population.studies.study_population`).
 
     Raises:
         StudyReplayError: naming ``where`` and what the loop refuses (an acquisition that
             cannot be imported, say).
     """
     try:
-        return ROIAL.from_config(config)
+        population = study_population(config)  # rebuilt from the stored record, never refitted
+        return ROIAL.from_config(config, **({} if population is None else {"population": population}))
     except (ValueError, TypeError) as err:
         raise StudyReplayError(f"{where}: the study's settings cannot build the loop: {err}") from None
 
@@ -106,7 +111,10 @@ def model_summary(loop: ROIAL, *, max_actions: int = SUMMARY_MAX_ACTIONS) -> dic
     space of at most ``max_actions`` actions also ``num_actions``, ``roi`` (actions in the
     region of interest) and ``predicted_labels`` (actions predicted in each category, label 0
     first); once validation trials are answered, ``validation`` (the
-    :meth:`~roial_torch.loop.validation.ValidationReport.format` table).
+    :meth:`~roial_torch.loop.validation.ValidationReport.format` table); for a participant
+    informed by a population, ``population``: how much of the prediction comes from it
+    (:func:`~roial_torch.population.population_part`: the participant's share and the
+    population's part of the predicted utility).
     """
     out: dict[str, Any] = {"num_trials": loop.num_trials,
                            "hyperparameters": loop.hyperparameters_in_force().to_dict()}
@@ -119,6 +127,9 @@ def model_summary(loop: ROIAL, *, max_actions: int = SUMMARY_MAX_ACTIONS) -> dic
         out["predicted_labels"] = torch.bincount(labels, minlength=loop.num_categories).tolist()
     if any(t.phase == "validation" for t in loop.trials):
         out["validation"] = loop.validation_report().format()
+    part = population_part(loop, space.candidates() if space.is_finite and space.size <= max_actions else None)
+    if part is not None:
+        out["population"] = part
     return out
 
 

@@ -152,11 +152,21 @@ class StudyStore:
         so a crash during creation leaves no half-made study at ``path``; what it leaves
         beside it is removed by the next creation of ``path``.
 
+        A configuration with a population (``[population]``) must have it fitted
+        (:func:`~roial_torch.population.studies.prepare_study_config`): the study stores the
+        fitted population with its configuration, so it never needs the earlier files again.
+
         Raises:
             FileExistsError: if ``path`` exists (even as a dangling symlink).
+            StudyConfigError: for a configuration whose population is not fitted.
         """
         if not isinstance(config, StudyConfig):
             raise TypeError(f"config must be a StudyConfig, got {type(config).__name__}.")
+        if config.population is not None and config.population.fitted is None:
+            raise StudyConfigError(
+                "the population of the earlier studies is not fitted yet: roial init fits it (from Python: "
+                "roial_torch.population.studies.prepare_study_config(config)), so that the study stores it",
+                key="population")
         path = Path(path)
         if os.path.lexists(path):
             raise FileExistsError(f"{path}: a file already exists there; refusing to overwrite it.")

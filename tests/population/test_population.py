@@ -219,3 +219,47 @@ def test_a_hyperparameter_posterior_of_a_new_participant_keeps_the_populations_p
     for member in mixture.models:  # each member carries the informed prior mean
         assert member.mean_module is not None
         torch.testing.assert_close(member.prior_mean(U), loop.query_model.prior_mean(U))
+
+
+def test_a_record_rebuilds_the_same_population_without_a_fit(population):
+    record = json.loads(json.dumps(population.to_record(sources=["x.roial", "y.roial", "z.roial"])))
+    again = Population.from_record(record)
+    assert again.names == population.names and again.summary() == population.summary()
+    for name, p in population.model.named_parameters():
+        assert torch.equal(dict(again.model.named_parameters())[name], p)  # exact: JSON keeps every float
+    U = SPACE.normalize(SPACE.candidates()).double()
+    for a, b in zip(again.model.shared_posterior(U), Population.from_record(record).model.shared_posterior(U)):
+        assert torch.equal(a, b)  # two rebuilds agree exactly (a study's resumed suggestions)
+    for a, b in zip(again.model.shared_posterior(U), population.model.shared_posterior(U)):
+        torch.testing.assert_close(a, b, atol=1e-9, rtol=0)  # the fitted one's Newton solve was warm-started
+    assert record["participants"][0]["source"] == "x.roial"
+    tampered = json.loads(json.dumps(record))
+    tampered["participants"][1]["trials"][0]["label"] = (tampered["participants"][1]["trials"][0]["label"] + 1) % 5
+    with pytest.raises(ValueError, match="do not match their digest"):
+        Population.from_record(tampered)
+    with pytest.raises(ValueError, match="not a population record"):
+        Population.from_record({**record, "version": 99})
+    with pytest.raises(ValueError, match="another model"):
+        Population.from_record({**record, "values": {"raw_utility_noise": [0.0]}})
+
+
+def test_the_population_part_of_a_prediction(population):
+    from roial_torch.population import population_part
+
+    assert population_part(ROIAL(SPACE)) is None
+    loop = ROIAL(SPACE, seed=4, population=population, hyperparameters="fixed")
+    before = population_part(loop)
+    assert before["prediction"] == pytest.approx(1.0) and before["num_actions"] == 64
+    for _ in run_trials(loop, _user(6), 4):
+        pass
+    part = population_part(loop)
+    U = SPACE.normalize(SPACE.candidates()).double()
+    with torch.no_grad():  # Cov(mu, m) / Var(mu) over the actions, written out with numpy
+        mu = loop.model.predict(U)[0].numpy()
+        m = loop.model.prior_mean(U).numpy()
+    import numpy as np
+
+    want = np.cov(mu, m, bias=True)[0, 1] / mu.var()
+    assert part["prediction"] == pytest.approx(want, rel=1e-10)
+    assert part["share"] == pytest.approx(loop.population_prior.share) and part["num_participants"] == 3
+    assert part["first_trial"] == loop.population_prior.first_trial
