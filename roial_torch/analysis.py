@@ -50,16 +50,30 @@ thresholds (the members share the gauge, b_1 and the outputscale, so their thres
 one unit; with ``K = 1`` this is exactly the single model's rule). Without samples the value is
 the importance of the posterior mean, the only one computed.
 
+**Many participants.** :func:`pooled_sobol_indices` and :func:`pooled_permutation_importance`
+analyse a :class:`~roial_torch.population.Population`: the landscape everyone shares
+(:math:`g`) and each participant's own deviation (:math:`h_p`), each a Gaussian posterior
+(:meth:`Population.shared_landscape <roial_torch.population.Population.shared_landscape>`,
+:meth:`~roial_torch.population.Population.personal_deviation`, with ``full_covariance=True``)
+sampled jointly over the analysis actions, so that one sees what matters to everyone and what
+matters to whom (:class:`PooledImportance`). The permutation importance of a component is the
+mean absolute change of its *value* (``on="utility"``: a shared landscape has no labels), in
+the units of its unit prior variance. The hyperparameters are the population's fit (a MAP).
+
 Example:
     >>> imp = permutation_importance(loop, num_samples=64)
     >>> dict(zip(imp.names, imp.value.tolist())), imp.interval(0.9)  # posterior median, 90% interval
     >>> sobol = sobol_indices(loop, num_samples=64)
     >>> sobol.value, sobol.total
+    >>> pooled = pooled_sobol_indices(population, num_samples=128)  # shared and personal, with intervals
+    >>> print(pooled)
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any, Literal
 
 import torch
 from torch import Tensor
@@ -71,7 +85,17 @@ from roial_torch.models.fully_bayesian import FullyBayesianOrdinalPreferenceGP, 
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 from roial_torch.spaces import ActionSpace, BoxSpace, GridSpace, Parameter
 
-__all__ = ["Importance", "permutation_importance", "posterior_samples", "sobol_indices", "with_hyperparameters"]
+__all__ = [
+    "GaussianComponent",
+    "Importance",
+    "PooledImportance",
+    "permutation_importance",
+    "pooled_permutation_importance",
+    "pooled_sobol_indices",
+    "posterior_samples",
+    "sobol_indices",
+    "with_hyperparameters",
+]
 
 #: Largest joint set sampled by a dense Cholesky factorisation in :func:`posterior_samples`.
 MAX_DENSE_SAMPLES = 4096
@@ -144,9 +168,55 @@ class _Truth:
         return u, torch.zeros_like(u)
 
 
+class GaussianComponent:
+    r"""A Gaussian process posterior known through its mean and covariance at any actions: a
+    population's shared landscape or one participant's deviation, as the analyses sample it.
+
+    Args:
+        posterior: ``(U, full_covariance) -> (mean, variance or covariance)`` at ``N x d``
+            unit-cube actions (``N`` and ``N`` or ``N x N``), e.g. ``population.model.shared_posterior``.
+        name: What it is (``"shared"`` or a participant's name).
+
+    Its joint samples (:func:`posterior_samples`) are ``mean + L z`` with ``L`` the Cholesky
+    factor of the covariance (a relative jitter of ``1e-10``, raised tenfold until it factors),
+    exact in distribution.
+
+    Example:
+        >>> g = GaussianComponent(population.model.shared_posterior, "shared")
+        >>> sobol_indices(g, population.space, num_samples=64)
+    """
+
+    def __init__(self, posterior: Callable[..., tuple[Tensor, Tensor]], name: str = "component") -> None:
+        self.posterior_of, self.name = posterior, name
+
+    def predict(self, U: Tensor) -> tuple[Tensor, Tensor]:
+        """Posterior mean and variance at ``N x d`` unit-cube actions."""
+        return self.posterior_of(U, full_covariance=False)
+
+    def sample(self, U: Tensor, num_samples: int, generator: torch.Generator | None = None) -> Tensor:
+        """``S x N`` joint samples at ``N x d`` unit-cube actions."""
+        mean, cov = self.posterior_of(U, full_covariance=True)
+        N = mean.shape[0]
+        eye = torch.eye(N, dtype=cov.dtype, device=cov.device)
+        scale = float(cov.diagonal().abs().mean().clamp_min(1e-300))
+        for jitter in (1e-10, 1e-9, 1e-8, 1e-7, 1e-6):
+            L, info = torch.linalg.cholesky_ex(cov + jitter * scale * eye)
+            if int(info) == 0:
+                break
+        else:
+            raise ValueError(f"the covariance of {self.name!r} at {N} actions is not positive definite, even with a "
+                             "jitter of 1e-6 of its diagonal.")
+        z = torch.randn(int(num_samples), N, generator=generator, dtype=cov.dtype, device=cov.device)
+        return mean.unsqueeze(0) + z @ L.T
+
+
 def _setup(source, space: ActionSpace | None):
-    """``(model, space, to_model, thresholds)`` of a loop (user units), a model (+ space), or a
-    simulated user's truth (+ space)."""
+    """``(model, space, to_model, thresholds)`` of a loop (user units), a model (+ space), a
+    :class:`GaussianComponent` (+ space), or a simulated user's truth (+ space)."""
+    if isinstance(source, GaussianComponent):
+        if space is None:
+            raise ValueError("a GaussianComponent needs the space whose actions to analyse (space=...).")
+        return source, space, lambda X: space.normalize(X).to(torch.float64), None
     if hasattr(source, "f") and hasattr(source, "true_label") and hasattr(source, "thresholds"):
         space = getattr(source, "space", None) if space is None else space
         if space is None:
@@ -275,13 +345,17 @@ def posterior_samples(
     (``N + n <=`` :data:`MAX_DENSE_SAMPLES`). For a
     :class:`~roial_torch.models.FullyBayesianOrdinalPreferenceGP` of ``K`` members, the samples
     of the mixture: member ``k``'s exact samples, ``S // K`` each (the first ``S mod K``
-    members one more), in the members' order. Other BoTorch models:
+    members one more), in the members' order. For a :class:`GaussianComponent`, dense joint
+    samples of its mean and covariance. Other BoTorch models:
     ``model.posterior(X).rsample`` (seeded from ``generator``).
     """
     X = torch.as_tensor(X)
     S = int(num_samples)
     if isinstance(model, _Truth):  # no uncertainty: every sample is the truth
         return model.predict(X)[0].expand(S, -1).clone()
+    if isinstance(model, GaussianComponent):
+        with torch.no_grad():
+            return model.sample(X, S, generator)
     if isinstance(model, FullyBayesianOrdinalPreferenceGP):
         counts = _member_counts(model.num_mcmc_samples, S)
         return torch.cat([posterior_samples(m, X, c, generator=generator) for m, c in zip(model.models, counts)])
@@ -347,6 +421,7 @@ def permutation_importance(
     max_actions: int | None = None,
     thresholds: Tensor | None = None,
     hyperparameters: str | int | None = None,
+    on: Literal["labels", "utility"] | None = None,
     seed: int = 0,
 ) -> Importance:
     r"""Permutation importance of each parameter for the predicted labels (module docstring).
@@ -372,12 +447,21 @@ def permutation_importance(
             the truth about three times as often as ``"fixed"``'s at about ten times the cost
             (docs/hyperparameter-posterior.md, "Calibration of the importance intervals");
             ``"fixed"`` without samples, so that a point value draws no hyperparameter samples.
+        on: ``"labels"`` (the predicted labels: the default, except for a
+            :class:`GaussianComponent`) or ``"utility"`` (the mean absolute change of the
+            utility itself, in its units; a :class:`GaussianComponent`'s default, which has no
+            labels).
         seed: Seed of the subset, the permutations and the samples (and of the hyperparameter samples).
 
     Returns:
-        An :class:`Importance` (the mean absolute label change, in categories): with samples its
-        ``value`` is their posterior median, and ``of_posterior_mean`` the posterior mean's.
+        An :class:`Importance` (the mean absolute label change, in categories, or the utility's
+        change): with samples its ``value`` is their posterior median, and
+        ``of_posterior_mean`` the posterior mean's.
     """
+    if on is None:
+        on = "utility" if isinstance(source, GaussianComponent) else "labels"
+    if on not in ("labels", "utility"):
+        raise ValueError(f"on must be 'labels' or 'utility', got {on!r}.")
     model, space, to_model, model_thresholds = _setup(source, space)
     mixture = with_hyperparameters(model, _default_hyperparameters(hyperparameters, num_samples), seed=seed)
     if mixture is not model:
@@ -402,7 +486,7 @@ def permutation_importance(
     U = to_model(allX)
 
     def importance(f: Tensor, b: Tensor | None) -> Tensor:  # f: ... x N(1 + dP) -> ... x d
-        y = _labels(f, b)
+        y = _labels(f, b) if on == "labels" else f.detach()
         base = y[..., :N]
         rest = y[..., N:].reshape(*y.shape[:-1], d, num_permutations, N)
         return (rest - base.unsqueeze(-2).unsqueeze(-2)).abs().double().mean((-1, -2))
@@ -532,3 +616,202 @@ def _sobol_importance(space: ActionSpace, model, first: Tensor, total: Tensor, f
         tuple(space.names), _median(fs) if sampled else first, fs, _median(ts) if sampled else total, ts,
         of_posterior_mean=first, total_of_posterior_mean=total, hyperparameter_samples=_hyperparameter_samples(model),
     )
+
+
+# ---------------------------------------------------------------------- many participants
+@dataclass(frozen=True)
+class PooledImportance:
+    r"""Importances of a population's shared landscape and of each participant's deviation.
+
+    Attributes:
+        shared: The :class:`Importance` of the shared landscape :math:`g`: what matters to everyone.
+        personal: Participant name -> the :class:`Importance` of their deviation :math:`h_p`:
+            what matters to whom, in the population's order.
+        method: ``"sobol"`` or ``"permutation"``.
+        shares: Participant name -> their share :math:`s_p` (the shared fraction of their prior
+            variance: how much the shared landscape weighs in their utility).
+
+    Each :class:`Importance` has its value (the posterior median of its samples) and its
+    interval from the same samples (:meth:`Importance.interval`); for Sobol indices ``value`` is
+    the first-order index and ``total`` the total one.
+
+    Example:
+        >>> pooled = pooled_sobol_indices(population, num_samples=128)
+        >>> pooled.shared.interval(0.9)            # 90% intervals of the shared landscape's indices
+        >>> pooled.personal["p01.roial"].ranking()
+        >>> print(pooled)                          # one table: components x parameters
+    """
+
+    shared: Importance
+    personal: Mapping[str, Importance]
+    method: str
+    shares: Mapping[str, float]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The parameter names."""
+        return self.shared.names
+
+    def components(self) -> dict[str, Importance]:
+        """``{"shared": ..., name: ...}``: the shared landscape, then each deviation."""
+        return {"shared": self.shared, **self.personal}
+
+    def rows(self, level: float = 0.9, *, total: bool | None = None) -> list[dict[str, Any]]:
+        """One dict per component and parameter: ``component``, ``parameter``, ``value``,
+        ``lower`` and ``upper`` (the ``level`` interval of the same samples).
+
+        Args:
+            level: The interval's probability.
+            total: For Sobol indices, the total indices (default) or the first-order ones.
+        """
+        use_total = (self.method == "sobol") if total is None else bool(total)
+        out = []
+        for component, imp in self.components().items():
+            samples = imp.total_samples if use_total else imp.samples
+            value = imp.total if use_total else imp.value
+            if samples is None or value is None:
+                raise ValueError("total indices exist for Sobol indices only.")
+            if samples.shape[0]:
+                q = torch.tensor([(1 - level) / 2, (1 + level) / 2], dtype=samples.dtype)
+                lo, hi = torch.quantile(samples, q, dim=0)
+            else:
+                lo = hi = torch.full_like(value, float("nan"))
+            for j, name in enumerate(imp.names):
+                out.append({"component": component, "parameter": name, "value": float(value[j]),
+                            "lower": float(lo[j]), "upper": float(hi[j])})
+        return out
+
+    def table(self, level: float = 0.9, *, total: bool | None = None) -> str:
+        """The rows as text: one line per component, ``value [lower, upper]`` per parameter."""
+        rows = self.rows(level, total=total)
+        kind = ("total Sobol index" if (self.method == "sobol" and total is not False) else
+                "first-order Sobol index" if self.method == "sobol" else "permutation importance (utility change)")
+        head = f"{kind}, posterior median [{100 * level:.0f}% interval]"
+        labels = {c: c if c == "shared" else f"{c} (share {self.shares[c]:.2f})" for c in self.components()}
+        width = max(len(v) for v in labels.values()) + 2
+        lines = [head, " " * width + "".join(f"{n[:24]:>26}" for n in self.names)]
+        for component, label in labels.items():
+            cells = [r for r in rows if r["component"] == component]
+            lines.append(f"{label:<{width}}" + "".join(
+                f"{r['value']:.3f} [{r['lower']:.3f}, {r['upper']:.3f}]".rjust(26) for r in cells))
+        return "\n".join(lines)
+
+    def __str__(self) -> str:
+        return self.table()
+
+
+def _components(population: Any, participants: Any) -> tuple[GaussianComponent, dict[str, GaussianComponent]]:
+    model = population.model
+    names = list(population.names)
+    chosen = names if participants is None else [names[i] if is_integer(i) else i for i in participants]
+    unknown = [n for n in chosen if n not in names]
+    if unknown:
+        raise ValueError(f"no participant named {unknown[0]!r}; the population has {names}.")
+    shared = GaussianComponent(model.shared_posterior, "shared")
+    personal = {n: GaussianComponent(_Deviation(model, names.index(n)), n) for n in chosen}
+    return shared, personal
+
+
+class _Deviation:
+    """``(U, full_covariance) -> posterior`` of participant ``q``'s deviation (a picklable partial)."""
+
+    def __init__(self, model: Any, q: int) -> None:
+        self.model, self.q = model, q
+
+    def __call__(self, U: Tensor, full_covariance: bool = False) -> tuple[Tensor, Tensor]:
+        return self.model.personal_posterior(U, self.q, full_covariance=full_covariance)
+
+
+def _check_population(population: Any) -> None:
+    if not all(hasattr(population, a) for a in ("model", "space", "names", "shares")):
+        raise TypeError(f"a pooled analysis takes a roial_torch.population.Population, got {type(population).__name__}.")
+
+
+def pooled_sobol_indices(
+    population: Any,
+    *,
+    participants: Any = None,
+    num_samples: int = 256,
+    num_points: int | None = None,
+    seed: int = 0,
+) -> PooledImportance:
+    r"""Sobol indices of a population's shared landscape and of each participant's deviation.
+
+    Each component (:math:`g`, then each :math:`h_p`) is analysed as :func:`sobol_indices`
+    analyses a model: exactly on a grid whose joint sample fits (:data:`MAX_DENSE_SAMPLES`
+    actions), by the Saltelli/Jansen estimators otherwise, for its posterior mean and for
+    ``num_samples`` joint samples of its Gaussian posterior (``full_covariance=True``), whose
+    median and equal-tailed intervals are the values and intervals. A parameter that only the
+    shared landscape depends on has a high total index in ``shared`` and a low one in every
+    deviation, and the other way round (the acceptance of ``docs/population.md``).
+
+    Args:
+        population: A fitted :class:`~roial_torch.population.Population`.
+        participants: Which deviations (names or indices; default every participant's).
+        num_samples: Joint posterior samples of each component (at least 2 for intervals).
+        num_points: Saltelli base points off a small grid (default: as many as one joint sample
+            of ``(2 + d)`` sets allows).
+        seed: Seed of the design and the samples (the same for every component).
+
+    Returns:
+        A :class:`PooledImportance` (``method="sobol"``).
+
+    Raises:
+        TypeError: For anything but a population.
+        ValueError: For an unknown participant.
+
+    Example:
+        >>> pooled = pooled_sobol_indices(population, num_samples=128)
+        >>> pooled.rows()[0]       # {'component': 'shared', 'parameter': ..., 'value': ..., 'lower': ..., 'upper': ...}
+    """
+    _check_population(population)
+    shared, personal = _components(population, participants)
+    space = population.space
+    run = lambda c: sobol_indices(c, space, num_samples=num_samples, num_points=num_points,  # noqa: E731
+                                  hyperparameters="fixed", seed=seed)
+    shares = dict(zip(population.names, population.shares.tolist()))
+    return PooledImportance(run(shared), {n: run(c) for n, c in personal.items()}, "sobol",
+                            {n: shares[n] for n in personal})
+
+
+def pooled_permutation_importance(
+    population: Any,
+    *,
+    participants: Any = None,
+    num_samples: int = 256,
+    num_permutations: int = 4,
+    max_actions: int | None = None,
+    seed: int = 0,
+) -> PooledImportance:
+    r"""Permutation importances of a population's shared landscape and of each participant's deviation.
+
+    As :func:`permutation_importance` with ``on="utility"``: the mean absolute change of the
+    component's value when one parameter's column of the actions is permuted, for its posterior
+    mean and ``num_samples`` joint samples of its Gaussian posterior (the value: their median;
+    the interval: theirs). Each component has unit prior variance, so the importances compare
+    across components.
+
+    Args:
+        population: A fitted :class:`~roial_torch.population.Population`.
+        participants: Which deviations (names or indices; default every participant's).
+        num_samples: Joint posterior samples of each component.
+        num_permutations: Random permutations averaged per parameter.
+        max_actions: Actions used (default: as many as one joint sample allows).
+        seed: Seed of the subset, the permutations and the samples.
+
+    Returns:
+        A :class:`PooledImportance` (``method="permutation"``).
+
+    Example:
+        >>> pooled = pooled_permutation_importance(population, num_samples=128)
+        >>> pooled.shared.value, pooled.shared.interval(0.9)
+    """
+    _check_population(population)
+    shared, personal = _components(population, participants)
+    space = population.space
+    run = lambda c: permutation_importance(  # noqa: E731
+        c, space, num_permutations=num_permutations, num_samples=num_samples, max_actions=max_actions,
+        hyperparameters="fixed", on="utility", seed=seed)
+    shares = dict(zip(population.names, population.shares.tolist()))
+    return PooledImportance(run(shared), {n: run(c) for n, c in personal.items()}, "permutation",
+                            {n: shares[n] for n in personal})

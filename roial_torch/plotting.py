@@ -11,6 +11,9 @@ r"""Matplotlib views of a ROIAL model, loop, study and simulation (the paper's f
 - :func:`plot_ordinal_likelihood`: :math:`P(y \mid f)` of every category against ``f``.
 - :func:`plot_pair_landscapes`: every parameter-pair panel of a ``d``-D landscape, one row per
   participant (the paper's landscape figure); returns the Figure.
+- :func:`plot_population_landscapes`: the same for a population: the landscape everyone shares
+  on top, then one row per participant (their utility, or their own deviation); returns the
+  Figure.
 - :func:`plot_posterior_strip`: the 1-D posterior and ROI after successive trials (the paper's
   Fig. 1); returns the Figure.
 
@@ -39,6 +42,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from roial_torch.checks import is_integer
 from roial_torch.likelihoods.ordinal import noiseless_labels
 from roial_torch.loop.validation import roi_block
 from roial_torch.spaces import ActionSpace
@@ -52,6 +56,7 @@ __all__ = [
     "plot_learning_curves",
     "plot_ordinal_likelihood",
     "plot_pair_landscapes",
+    "plot_population_landscapes",
     "plot_posterior_1d",
     "plot_posterior_strip",
     "roi_block",
@@ -762,6 +767,92 @@ def plot_pair_landscapes(
         if r is not None:
             _label_colorbar(cbar, _category_names(rows[0], r, None))
     return fig
+
+
+def _population_views(population: Any, what: str, participants: Any) -> tuple[list[PosteriorView], list[str]]:
+    """The :class:`PosteriorView` of the shared landscape and of each chosen participant's utility or deviation."""
+    model, space = population.model, population.space
+    names = list(population.names)
+    chosen = names if participants is None else [names[i] if is_integer(i) else i for i in participants]
+    unknown = [n for n in chosen if n not in names]
+    if unknown:
+        raise ValueError(f"no participant named {unknown[0]!r}; the population has {names}.")
+    b = model.participant_ordinal.thresholds.detach()
+    data = model.datapoints
+
+    def unit(X: Tensor) -> Tensor:
+        return space.normalize(X).to(data)
+
+    def shared(X: Tensor) -> tuple[Tensor, Tensor]:
+        return model.shared_posterior(unit(X))
+
+    views = [PosteriorView(predict=shared, thresholds=b.mean(0), space=space)]
+    for n in chosen:
+        q = names.index(n)
+        if what == "utility":
+            def predict(X: Tensor, q: int = q) -> tuple[Tensor, Tensor]:
+                with torch.no_grad():
+                    return model.participant_posterior(unit(X), q)
+        else:
+            def predict(X: Tensor, q: int = q) -> tuple[Tensor, Tensor]:
+                return model.personal_posterior(unit(X), q)
+        mine = model.participants == q
+        views.append(PosteriorView(predict=predict, thresholds=b[q], space=space,
+                                   datapoints=space.unnormalize(data[mine, :-1]), utility=model.utility.detach()[mine]))
+    return views, ["population (shared)"] + [f"{n}{' (deviation)' if what == 'deviation' else ''}" for n in chosen]
+
+
+def plot_population_landscapes(
+    population: Any,
+    *,
+    what: str = "utility",
+    quantity: str = "mean",
+    participants: Sequence[Any] | None = None,
+    show_actions: bool = True,
+    share_scale: bool = True,
+    fig: Any = None,
+    panel_size: float = 2.6,
+) -> Any:
+    r"""A population's landscapes: the shared landscape on top, then one row per participant.
+
+    Every parameter-pair panel of :func:`plot_pair_landscapes`, each averaged over the other
+    parameters: row 0 is the posterior of the landscape everyone shares, :math:`g`; the rows
+    below are each participant's utility :math:`f_p = \sqrt{s_p} g + \sqrt{1 - s_p} h_p`
+    (``what="utility"``) or their own deviation :math:`h_p` (``what="deviation"``), with their
+    tried actions overlaid. Every component has unit prior variance, so one colour scale
+    compares them.
+
+    Args:
+        population: A fitted :class:`~roial_torch.population.Population` on a finite space of
+            at least 2 parameters.
+        what: ``"utility"`` or ``"deviation"``: what each participant's row shows.
+        quantity: ``"mean"`` (posterior mean) or ``"std"`` (posterior standard deviation).
+        participants: Which participants (names or indices; default all, in order).
+        show_actions: Overlay each participant's tried actions on their row.
+        share_scale: One colour scale for all panels.
+        fig: A Figure to draw into (cleared).
+        panel_size: Inches per panel.
+
+    Returns:
+        The Figure: ``(1 + participants) x pairs`` axes (gids ``"pair_<a>_<b>"``), the rows
+        titled ``"population (shared)"`` and each participant's name.
+
+    Raises:
+        ValueError: For another ``what`` or ``quantity``, an unknown participant, a space of one
+            parameter.
+        TypeError: For a continuous space (the panels average over a finite space's actions).
+
+    Example:
+        >>> fig = plot_population_landscapes(population)              # shared on top, a row each
+        >>> fig = plot_population_landscapes(population, what="deviation", participants=[0, 1])
+    """
+    if what not in ("utility", "deviation"):
+        raise ValueError(f"what must be 'utility' or 'deviation', got {what!r}.")
+    if quantity not in ("mean", "std"):
+        raise ValueError(f"quantity must be 'mean' or 'std' (the shared landscape has no labels), got {quantity!r}.")
+    views, titles = _population_views(population, what, participants)
+    return plot_pair_landscapes(views, population.space, quantity=quantity, titles=titles, show_actions=show_actions,
+                                share_scale=share_scale, fig=fig, panel_size=panel_size)
 
 
 def plot_posterior_strip(

@@ -368,3 +368,108 @@ def test_a_simulated_user_without_a_space_is_analysed_on_the_unit_cube_of_its_ut
 
     with pytest.raises(ValueError, match="without a space, whose utility has no dim, needs the space"):
         permutation_importance(SimulatedUser(NoDim(), thresholds=[0.2, 0.5], num_categories=3))
+
+
+# ---------------------------------------------------------------------- many participants
+def test_a_gaussian_components_samples_have_its_mean_and_covariance():
+    from roial_torch.analysis import GaussianComponent
+
+    g = torch.Generator().manual_seed(3)
+    A = torch.rand(5, 5, generator=g, dtype=D)
+    cov, mean = A @ A.T + 0.1 * torch.eye(5, dtype=D), torch.randn(5, generator=g, dtype=D)
+    component = GaussianComponent(lambda U, full_covariance=False: (mean, cov if full_covariance else cov.diagonal()))
+    f = posterior_samples(component, torch.rand(5, 1, dtype=D), 20_000, generator=g)
+    torch.testing.assert_close(f.mean(0), mean, atol=0.05, rtol=0)
+    torch.testing.assert_close(torch.cov(f.T), cov, atol=0.06, rtol=0.03)
+
+
+def _population_of(users, space, trials, *, fitted=True, seed=0):
+    """The population of ``users`` who each answered ``trials`` random trials: fitted, or built
+    with every share 0 (``fitted=False``)."""
+    from roial_torch.population import Population
+    from roial_torch.simulation.runner import run_trials
+
+    loops = []
+    for k, user in enumerate(users):
+        loop = ROIAL(space, seed=seed + k, hyperparameters="fixed", acquisition="random")
+        for _ in run_trials(loop, user, trials):
+            pass
+        loops.append(loop)
+    return Population.fit(loops, progress=False, max_iterations=100) if fitted else Population.build(loops, shares=0.0)
+
+
+def test_a_deviation_of_a_participant_who_shares_nothing_is_the_single_models_posterior():
+    # the single-participant case: one participant with share 0, whose deviation is the utility
+    # the single model learns with the personal kernel and their likelihoods
+    from roial_torch.analysis import pooled_sobol_indices
+
+    space = unit_grid(2, 7)
+    user = SimulatedUser(_Additive(), space=space, seed=1, reference_points=space.candidates())
+    population = _population_of([user], space, 12, fitted=False)
+    pm = population.model
+    single = OrdinalPreferenceGP(
+        pm.datapoints[:, :-1], pm.ordinal_indices, pm.ordinal_labels, pm.comparisons,
+        ordinal_likelihood=pm.participant_ordinal.participant(0),
+        preference_likelihood=pm.participant_preference.participant(0),
+        covar_module=pm.covar_module.personal_kernel, utility_noise=pm.utility_noise.item())
+    pooled = pooled_sobol_indices(population, num_samples=400, seed=1)
+    alone = sobol_indices(single, space, num_samples=400, hyperparameters="fixed", seed=2)
+    mine = pooled.personal[population.names[0]]
+    torch.testing.assert_close(mine.of_posterior_mean, alone.of_posterior_mean, atol=1e-8, rtol=0)
+    torch.testing.assert_close(mine.total_of_posterior_mean, alone.total_of_posterior_mean, atol=1e-8, rtol=0)
+    # the same posterior sampled two ways (dense joint samples, Matheron's rule): the same distribution
+    torch.testing.assert_close(mine.total_samples.mean(0), alone.total_samples.mean(0), atol=0.03, rtol=0)
+    assert pooled.shares[population.names[0]] == 0.0
+
+
+class _Additive(Landscape):
+    dim = 2
+
+    def forward(self, X):
+        return torch.sin(4 * X[..., 0]) + 0.5 * X[..., 1]
+
+
+def test_pooled_importances_separate_a_shared_parameter_from_a_personal_one():
+    # the acceptance of docs/population.md in small: everyone's shared landscape depends on x1
+    # only, each one's own deviation on x2 only; the 90% intervals separate the two
+    from roial_torch.analysis import pooled_permutation_importance, pooled_sobol_indices
+    from roial_torch.simulation import GPPriorLandscape
+    from roial_torch.simulation.population import MixedLandscape
+
+    space = unit_grid(2, 10)
+    shared = GPPriorLandscape(2, lengthscale=[0.25, 1e3], seed=1)
+    users = [SimulatedUser(MixedLandscape(shared, GPPriorLandscape(2, lengthscale=[1e3, 0.25], seed=10 + k), 0.6),
+                           space=space, seed=k, reference_points=space.candidates()) for k in range(5)]
+    population = _population_of(users, space, 20)
+    sobol = pooled_sobol_indices(population, num_samples=128)
+    lo, hi = sobol.shared.total_samples.quantile(torch.tensor([0.05, 0.95], dtype=D), dim=0)
+    assert lo[0] > hi[1]  # x1 matters to everyone, x2 does not
+    for name, imp in sobol.personal.items():
+        lo, hi = imp.total_samples.quantile(torch.tensor([0.05, 0.95], dtype=D), dim=0)
+        assert lo[1] > hi[0], name  # x2 matters to each one, x1 less
+    rows = sobol.rows()
+    assert len(rows) == 2 * 6 and rows[0]["component"] == "shared" and rows[0]["lower"] <= rows[0]["value"]
+    perm = pooled_permutation_importance(population, num_samples=64, participants=[0, 1])
+    lo, hi = perm.shared.interval(0.9)
+    assert lo[0] > hi[1] and list(perm.personal) == population.names[:2]
+    assert "shared" in str(perm) and "share" in sobol.table(total=False)
+    with pytest.raises(ValueError, match="no participant named"):
+        pooled_sobol_indices(population, participants=["nobody"])
+    with pytest.raises(TypeError, match="Population"):
+        pooled_sobol_indices(object())
+
+
+def test_permutation_importance_of_the_utility_is_zero_for_a_parameter_it_ignores():
+    space = unit_grid(2, 6)
+    user = SimulatedUser(_OneParameter(), space=space, seed=0, reference_points=space.candidates())
+    imp = permutation_importance(user, on="utility")
+    assert imp.value[1].item() == 0.0 and imp.value[0].item() > 0.1
+    with pytest.raises(ValueError, match="on must be"):
+        permutation_importance(user, on="both")
+
+
+class _OneParameter(Landscape):
+    dim = 2
+
+    def forward(self, X):
+        return torch.cos(3 * X[..., 0])

@@ -354,3 +354,42 @@ def test_confusion_matrix_title_keeps_the_agreement():
     C = torch.tensor([[3, 1, 0], [1, 2, 1], [0, 1, 4]])
     ax = plot_confusion_matrix(C, title="participant A")
     assert ax.get_title() == "participant A\nROA vs ROI agreement 0.85 (13 trials)"  # (3 + 8) / 13
+
+
+def test_population_landscapes_put_the_shared_landscape_on_top_and_a_row_per_participant():
+    from roial_torch.plotting import plot_population_landscapes, landscape_values
+    from roial_torch.population import Population
+    from roial_torch.simulation.runner import run_trials
+    from roial_torch.spaces import unit_grid
+
+    space = unit_grid(3, 4)
+    loops = []
+    for k in range(2):
+        loop = ROIAL(space, seed=k, hyperparameters="fixed")
+        for _ in run_trials(loop, SimulatedUser(GPPriorLandscape(3, seed=k), space=space, seed=k), 5):
+            pass
+        loops.append(loop)
+    population = Population.fit(loops, names=["a", "b"], progress=False, max_iterations=5)
+    fig = plot_population_landscapes(population)
+    axes = np.asarray(fig.axes[:9]).reshape(3, 3)  # 3 rows (shared, a, b) x 3 pairs, then the colour bar
+    assert [a.get_gid() for a in axes[0]] == ["pair_0_1", "pair_0_2", "pair_1_2"]
+    titles = [t.get_text() for a in axes[:, 0] for t in a.texts]
+    assert titles == ["population (shared)", "a", "b"]
+    # the top row is the shared landscape's posterior mean, averaged over the third parameter
+    mesh = next(c for c in axes[0, 0].collections if c.get_gid() == "heatmap")
+    U = space.normalize(space.candidates()).double()
+    mean, _ = population.model.shared_posterior(U)
+    _, _, Z = landscape_values(lambda X: mean, space)  # the same actions, in order
+    np.testing.assert_allclose(np.asarray(mesh.get_array()).reshape(Z.shape), Z.numpy(), atol=1e-12)
+    # each participant's row shows their own tried actions only
+    for row, loop in zip(axes[1:, 0], loops):
+        pts = next(line for line in row.lines if line.get_gid() == "actions")
+        assert len(pts.get_xdata()) == population.model.participants.eq(loops.index(loop)).sum()
+    plt.close(fig)
+    fig = plot_population_landscapes(population, what="deviation", quantity="std", participants=[1])
+    assert [t.get_text() for a in fig.axes[:6:3] for t in a.texts] == ["population (shared)", "b (deviation)"]
+    plt.close(fig)
+    with pytest.raises(ValueError, match="no labels"):
+        plot_population_landscapes(population, quantity="label")
+    with pytest.raises(ValueError, match="no participant named"):
+        plot_population_landscapes(population, participants=["z"])
