@@ -18,6 +18,12 @@ for every condition, so pairing removes the spread between functions).
 - :func:`plot_illustration_1d`: the paper's Fig. 1, a 1-D study's posterior after 1, 3, 5
   and 20 trials (it runs the study: 1-D trials take milliseconds);
 - :func:`draw_figures`: all of them into a folder (what ``roial figures RESULTS`` runs).
+
+**Populations.** A sweep of simulated populations (``[population]``,
+:mod:`roial_torch.simulation.sweep`) adds the conditions' columns ``earlier_participants``
+(``P``), ``population_share`` (``s``) and ``newcomer``; its paired differences compare each
+condition with the reference *strategy* (default the first, e.g. ``alone``) on the same new
+participants: the same ``population_share`` and ``newcomer`` and the same (function, seed) units.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from roial_torch.plotting import plot_confusion_matrix, plot_learning_curves, pl
 __all__ = [
     "CONDITION_COLUMNS",
     "CURVE_METRICS",
+    "PARTICIPANT_COLUMNS",
     "conditions",
     "draw_figures",
     "paired_differences",
@@ -46,7 +53,11 @@ __all__ = [
 ]
 
 #: Columns whose combinations are the conditions compared.
-CONDITION_COLUMNS = ("strategy", "roi_lambda", "subset_size", "ordinal_noise", "preference_noise")
+CONDITION_COLUMNS = ("strategy", "roi_lambda", "subset_size", "ordinal_noise", "preference_noise",
+                     "earlier_participants", "population_share", "newcomer")
+#: Condition columns that say who the participant is (a population's): a paired difference is
+#: taken between conditions that agree on them.
+PARTICIPANT_COLUMNS = ("population_share", "newcomer")
 #: Columns identifying a unit (the same function and user across conditions).
 UNIT_COLUMNS = ("function", "seed")
 #: Metric -> axis label, in panel order.
@@ -78,7 +89,8 @@ def _fmt_value(column: str, v: Any) -> str:
     return str(v)
 
 
-_SHORT = {"roi_lambda": "λ", "subset_size": "M", "ordinal_noise": "c_o", "preference_noise": "c_p"}
+_SHORT = {"roi_lambda": "λ", "subset_size": "M", "ordinal_noise": "c_o", "preference_noise": "c_p",
+          "earlier_participants": "P", "population_share": "s"}
 
 
 def conditions(table: Any) -> tuple[list[str], Any]:
@@ -99,7 +111,7 @@ def conditions(table: Any) -> tuple[list[str], Any]:
         parts = []
         for c in varying:
             text = _fmt_value(c, row[c])
-            parts.append(text if c == "strategy" else f"{_SHORT[c]}={text}")
+            parts.append(text if c in ("strategy", "newcomer") else f"{_SHORT[c]}={text}")
         return " ".join(parts)
 
     return varying, table.apply(label, axis=1)
@@ -161,7 +173,10 @@ def paired_differences(table: Any, *, reference: str | None = None, at: Sequence
 
     Args:
         table: A results table.
-        reference: The reference condition's label (default: the first condition).
+        reference: The reference condition's label (default: the first condition); for a
+            population sweep, the reference strategy's name (default: the first strategy),
+            each condition compared with that strategy's condition of the same participants
+            (:data:`PARTICIPANT_COLUMNS`).
         at: Checkpoints (as :func:`summary_table`).
         metrics: The metrics compared.
 
@@ -175,15 +190,14 @@ def paired_differences(table: Any, *, reference: str | None = None, at: Sequence
 
     t = _with_conditions(table)
     order = list(dict.fromkeys(t["condition"]))
-    ref = order[0] if reference is None else reference
-    if ref not in order:
-        raise ValueError(f"no condition {ref!r}; the conditions are {order}.")
+    references = _references(t, order, reference)
     rows = []
     for (bench, trial), g in t[t["trial"].isin(_checkpoints_at(t, at))].groupby(["benchmark", "trial"], sort=True):
-        base = g[g["condition"] == ref].set_index(list(UNIT_COLUMNS))
         for cond in order:
+            ref = references[cond]
             if cond == ref:
                 continue
+            base = g[g["condition"] == ref].set_index(list(UNIT_COLUMNS))
             other = g[g["condition"] == cond].set_index(list(UNIT_COLUMNS))
             shared = base.index.intersection(other.index)
             if shared.empty:
@@ -198,6 +212,27 @@ def paired_differences(table: Any, *, reference: str | None = None, at: Sequence
                 row[f"{m}_higher"] = float(np.mean(ok > 0)) if ok.size else math.nan
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _references(t: Any, order: list[str], reference: str | None) -> dict[str, str]:
+    """Each condition's reference condition: ``reference`` (default the first condition), or for a
+    population table the reference strategy's condition of the same participants (itself when
+    it is one, or when there is none)."""
+    people = [c for c in PARTICIPANT_COLUMNS if c in t.columns]
+    if not people:
+        ref = order[0] if reference is None else reference
+        if ref not in order:
+            raise ValueError(f"no condition {ref!r}; the conditions are {order}.")
+        return {c: ref for c in order}
+    strategies = list(dict.fromkeys(t["strategy"]))
+    strategy = strategies[0] if reference is None else reference
+    if strategy not in strategies:
+        raise ValueError(f"no strategy {strategy!r}; the strategies are {strategies} (a population sweep's reference "
+                         "is a strategy, compared on the same participants).")
+    first = t.drop_duplicates("condition").set_index("condition")
+    key = lambda c: tuple(first.loc[c, people])  # noqa: E731
+    own = {key(c): c for c in order if first.loc[c, "strategy"] == strategy}
+    return {c: own.get(key(c), c) for c in order}
 
 
 def _pm(mean: float, se: float, digits: int) -> str:
@@ -228,7 +263,10 @@ def summary_markdown(table: Any, *, at: Sequence[int] | None = None, reference: 
         lines.append("")
         d = paired_differences(table[table["benchmark"] == bench], at=at, reference=reference)
         if not d.empty:
-            lines.append(f"Paired differences, condition minus **{d['reference'].iloc[0]}** over the same units "
+            refs = list(dict.fromkeys(d["reference"]))
+            against = f"**{refs[0]}**" if len(refs) == 1 else "the reference strategy's condition of the same " \
+                "participants (**" + "**, **".join(refs) + "**)"
+            lines.append(f"Paired differences, condition minus {against} over the same units "
                          "(mean ± standard error; in brackets the fractions of units where the condition is "
                          "lower | higher, the rest are ties):")
             lines.append("")

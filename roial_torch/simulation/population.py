@@ -15,6 +15,10 @@ population's (one value, or a seeded log-uniform draw from a range per participa
 A new participant who shares nothing with the others is ``population.user(k, share=0.0)``: a
 fresh draw :math:`h_k` alone.
 
+A sweep runs simulated populations through :class:`PopulationCell` (the ``[population]`` table of
+a sweep file, :mod:`roial_torch.simulation.sweep`): each cell's participant is a new member of
+one, informed by its earlier participants or alone.
+
 Example:
     >>> population = SimulatedPopulation(share=0.7, seed=3)
     >>> users = [population.user(k) for k in range(6)]              # six earlier participants
@@ -35,7 +39,7 @@ from roial_torch.simulation.benchmarks import get_benchmark
 from roial_torch.simulation.landscapes import GPPriorLandscape, Landscape
 from roial_torch.simulation.users import SimulatedUser
 
-__all__ = ["MixedLandscape", "SimulatedPopulation"]
+__all__ = ["NEWCOMERS", "NEWCOMER_BASE", "MixedLandscape", "PopulationCell", "SimulatedPopulation"]
 
 
 class MixedLandscape(Landscape):
@@ -136,3 +140,104 @@ class SimulatedPopulation:
                 "shared_lengthscale": self.shared_lengthscale, "personal_lengthscale": self.personal_lengthscale}
 
 
+
+
+#: What a new participant of a sweep's population shares: the population's part (``"sharing"``)
+#: or nothing (``"stranger"``, a landscape of their own alone).
+NEWCOMERS = ("sharing", "stranger")
+#: The index of a sweep's new participant ``seed`` in their population: ``NEWCOMER_BASE + seed``,
+#: apart from the earlier participants ``0 .. P-1`` (so the same new participants meet 3 or 6
+#: earlier ones).
+NEWCOMER_BASE = 1000
+
+
+def _lengthscale(value: Any, name: str) -> float | tuple[float, ...]:
+    if isinstance(value, (list, tuple)):
+        out = tuple(float(v) for v in value)
+        if not out or not all(v > 0 and math.isfinite(v) for v in out):
+            raise ValueError(f"{name} must be positive numbers, got {value!r}.")
+        return out
+    v = float(value)
+    if not (v > 0 and math.isfinite(v)):
+        raise ValueError(f"{name} must be a positive number, got {value!r}.")
+    return v
+
+
+@dataclass(frozen=True)
+class PopulationCell:
+    r"""The simulated population a sweep cell's participant belongs to (a
+    :class:`~roial_torch.simulation.runner.SimulatedStudy`'s ``population``; plain values).
+
+    The cell's function ``k`` is population ``k`` (its shared landscape and every participant's
+    own, :class:`SimulatedPopulation` seeded from the benchmark and ``k``), its seed ``i`` the new
+    participant ``NEWCOMER_BASE + i`` (their landscape, answers and loop). ``participants``
+    earlier participants (``0 .. P-1``) each run ``trials`` trials of the benchmark's own study
+    (its preset), and their population (:meth:`Population.fit
+    <roial_torch.population.Population.fit>`, once per process and population) informs the new
+    participant's loop, ``ROIAL(space, population=...)``; ``participants = 0`` is the new
+    participant alone, the paired baseline.
+
+    Attributes:
+        share: The shared part of each participant's variance.
+        participants: Earlier participants (0: the new participant's loop is alone).
+        trials: Each earlier participant's trials (0 when alone).
+        newcomer: ``"sharing"`` (the new participant's share is the population's) or
+            ``"stranger"`` (they share nothing with the others).
+        shared_lengthscale: The shared landscape's lengthscale(s) (one, or one per parameter).
+        personal_lengthscale: Each one's own landscape's lengthscale(s).
+
+    Example:
+        >>> PopulationCell(share=0.7, participants=6, trials=40).informed
+        True
+    """
+
+    share: float = 0.7
+    participants: int = 6
+    trials: int = 40
+    newcomer: str = "sharing"
+    shared_lengthscale: float | tuple[float, ...] = 0.15
+    personal_lengthscale: float | tuple[float, ...] = 0.15
+
+    def __post_init__(self) -> None:
+        from roial_torch.checks import check_integer
+
+        share = float(self.share)
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"share must lie in [0, 1], got {self.share!r}.")
+        object.__setattr__(self, "share", share)
+        check_integer(self.participants, "participants", minimum=0)
+        check_integer(self.trials, "trials", minimum=0)
+        if self.newcomer not in NEWCOMERS:
+            raise ValueError(f"newcomer must be one of {list(NEWCOMERS)}, got {self.newcomer!r}.")
+        if (self.participants == 0) != (self.trials == 0):
+            raise ValueError("participants and trials are both 0 (the new participant alone) or both positive, got "
+                             f"{self.participants} and {self.trials}.")
+        object.__setattr__(self, "shared_lengthscale", _lengthscale(self.shared_lengthscale, "shared_lengthscale"))
+        object.__setattr__(self, "personal_lengthscale",
+                           _lengthscale(self.personal_lengthscale, "personal_lengthscale"))
+
+    @property
+    def informed(self) -> bool:
+        """Whether the new participant's loop is informed by earlier participants."""
+        return self.participants > 0
+
+    def alone(self) -> PopulationCell:
+        """The same new participant without earlier ones (the paired baseline)."""
+        return PopulationCell(self.share, 0, 0, self.newcomer, self.shared_lengthscale, self.personal_lengthscale)
+
+    def simulated(self, benchmark: str, function: int, ordinal_noise: float, preference_noise: float
+                  ) -> SimulatedPopulation:
+        """Population ``function`` of the benchmark, with the cell's user noises for everyone."""
+        return SimulatedPopulation(
+            benchmark=benchmark, share=self.share, seed=derived_seed(function, "sweep-population"),
+            ordinal_noise=ordinal_noise, preference_noise=preference_noise,
+            shared_lengthscale=self.shared_lengthscale, personal_lengthscale=self.personal_lengthscale)
+
+    def newcomer_share(self) -> float | None:
+        """The new participant's share: ``None`` (the population's) or 0 for a stranger."""
+        return 0.0 if self.newcomer == "stranger" else None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"share": self.share, "participants": self.participants, "trials": self.trials,
+                "newcomer": self.newcomer, "shared_lengthscale": self.shared_lengthscale,
+                "personal_lengthscale": self.personal_lengthscale}

@@ -19,6 +19,15 @@ functions and users), the evaluation pairs by ``(benchmark, k)``. Only
 evaluation actions, the user's thresholds, the evaluation pairs) is computed once per process
 and function (:func:`function_truth`); a checkpoint costs one posterior mean over the
 evaluation actions (:func:`~roial_torch.simulation.metrics.posterior_mean`, no variances).
+
+**Populations.** A study with a ``population``
+(:class:`~roial_torch.simulation.population.PopulationCell`) is a new participant of a simulated
+population: function ``k`` is population ``k``, seed ``i`` its new participant
+``NEWCOMER_BASE + i``; with earlier participants the loop is ``ROIAL(space, population=...)``
+(its first trial and its hyperparameter policy the population's), fitted once per process and
+population (:func:`earlier_population`). Its table has the columns :data:`POPULATION_COLUMNS`
+beside the others, and ``learned_share`` (the share the queries use; ``nan`` alone) at each
+checkpoint; a study without a population has exactly the columns it had.
 """
 
 from __future__ import annotations
@@ -43,6 +52,7 @@ from roial_torch.presets import Preset, get_preset
 from roial_torch.simulation.benchmarks import Benchmark, get_benchmark
 from roial_torch.simulation.landscapes import GPPriorLandscape
 from roial_torch.simulation.metrics import evaluate_predictions, posterior_mean, random_pairs, to_model_scale
+from roial_torch.simulation.population import NEWCOMER_BASE, PopulationCell
 from roial_torch.simulation.users import SimulatedUser
 from roial_torch.spaces import unit_grid
 
@@ -50,11 +60,13 @@ __all__ = [
     "COLUMNS",
     "DEFAULT_GRID",
     "FunctionTruth",
+    "POPULATION_COLUMNS",
     "SIMULATE_MAX_ACTIONS",
     "SimulatedStudy",
     "TIMING_COLUMNS",
     "TrialRecord",
     "comparable",
+    "earlier_population",
     "function_truth",
     "loop_for",
     "user_for",
@@ -75,6 +87,10 @@ STUDY_COLUMNS = (
     "benchmark", "function", "strategy", "acquisition", "roi_lambda", "subset_size", "ordinal_noise",
     "preference_noise", "seed",
 )
+#: Columns of a study with a population (after :data:`STUDY_COLUMNS`): its earlier participants
+#: (0: alone), the shared part of the variance, each earlier one's trials, what the new
+#: participant shares (``"sharing"`` or ``"stranger"``).
+POPULATION_COLUMNS = ("earlier_participants", "population_share", "earlier_trials", "newcomer")
 #: Columns measured at each checkpoint (``trial``: trials completed), before the confusion counts.
 METRIC_COLUMNS = (
     "trial", "label_error", "label_error_roi", "preference_error", "preference_error_roi", "paper_error",
@@ -133,9 +149,13 @@ class SimulatedStudy:
         trials: Trials to run.
         checkpoints: Trial counts at which the metrics are measured (0: before any trial).
         num_pairs: Random pairs for each preference error.
+        population: A :class:`~roial_torch.simulation.population.PopulationCell`: the user is a
+            new participant of simulated population ``function`` (module docstring); ``None``:
+            the benchmark's function ``function``.
 
     Example:
         >>> study = SimulatedStudy(benchmark="paper-3d", function=2).with_settings(roi_lambda=None)
+        >>> new = SimulatedStudy(benchmark="paper-3d", population=PopulationCell(share=0.7, participants=6))
     """
 
     benchmark: str
@@ -150,9 +170,12 @@ class SimulatedStudy:
     trials: int = 80
     checkpoints: Sequence[int] = (10, 20, 30, 40, 50, 60, 70, 80)
     num_pairs: int = 1000
+    population: PopulationCell | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "options", _items(self.options))
+        if self.population is not None and not isinstance(self.population, PopulationCell):
+            raise TypeError(f"population must be a PopulationCell or None, got {self.population!r}.")
         if self.preset is not None and not isinstance(self.preset, Preset):
             raise TypeError(f"preset must be a Preset or None (the benchmark's), got {self.preset!r}.")
         cps = tuple(int(c) for c in self.checkpoints)
@@ -189,8 +212,11 @@ class SimulatedStudy:
         sweep gives (``acquisition``, ``roi_lambda`` with ``inf`` for no ROI, ``subset_size``,
         ``refit_every``, ``refit_start_after`` and ``refit_learn`` when not at their defaults,
         and ``settings``: the other fields that differ from the benchmark's preset). This is the
-        layout the cell files of every sweep are named by, so it does not change."""
-        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "preset"}
+        layout the cell files of every sweep are named by, so it does not change (a study with a
+        population adds its ``population``; one without has the layout it always had)."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("preset", "population")}
+        if self.population is not None:
+            fields["population"] = self.population.to_dict()
         fields["checkpoints"] = list(self.checkpoints)
         p = self.preset
         if p is None:
@@ -230,12 +256,17 @@ class SimulatedStudy:
         if self.preset is None:
             raise ValueError("the study is not resolved (SimulatedStudy.resolved()).")
         p = self.preset
-        return {
+        out = {
             "benchmark": get_benchmark(self.benchmark).name, "function": self.function, "strategy": self.strategy,
             "acquisition": p.acquisition, "roi_lambda": math.inf if p.roi_lambda is None else p.roi_lambda,
             "subset_size": str(p.subset_size), "ordinal_noise": self.ordinal_noise,
             "preference_noise": self.preference_noise, "seed": self.seed,
         }
+        c = self.population
+        if c is not None:
+            out.update(earlier_participants=c.participants, population_share=c.share, earlier_trials=c.trials,
+                       newcomer=c.newcomer)
+        return out
 
 
 @dataclass(frozen=True)
@@ -267,11 +298,30 @@ class FunctionTruth:
 @functools.lru_cache(maxsize=16)
 def function_truth(benchmark: Benchmark, function: int, num_pairs: int = 1000) -> FunctionTruth:
     """The :class:`FunctionTruth` of function ``function`` (cached per process)."""
+    user = benchmark.user(function)  # thresholds from the range over the evaluation actions
+    return _truth(benchmark, user, num_pairs, generator(0, "pairs", benchmark.name, function))
+
+
+def participant_truth(benchmark: Benchmark, study: SimulatedStudy) -> FunctionTruth:
+    """The :class:`FunctionTruth` of a population study's new participant (cached per process
+    and participant: the same for the loop alone and informed)."""
+    return _participant_truth(study.benchmark, study.function, study.seed, study.population.alone(),
+                              study.ordinal_noise, study.preference_noise, study.num_pairs)
+
+
+@functools.lru_cache(maxsize=16)
+def _participant_truth(name: str, function: int, seed: int, cell: PopulationCell, ordinal_noise: float,
+                       preference_noise: float, num_pairs: int) -> FunctionTruth:
+    benchmark = get_benchmark(name)
+    sim = cell.simulated(name, function, ordinal_noise, preference_noise)
+    user = sim.user(NEWCOMER_BASE + seed, share=cell.newcomer_share())  # the answers' seed: no matter here
+    return _truth(benchmark, user, num_pairs, generator(0, "population-pairs", benchmark.name, function, seed))
+
+
+def _truth(benchmark: Benchmark, user: SimulatedUser, num_pairs: int, g: torch.Generator) -> FunctionTruth:
     X = benchmark.evaluation_actions()
-    user = benchmark.user(function)  # thresholds from the range over X
     utility = user.f(X).to(torch.float64)
     labels = user.true_label(X)
-    g = generator(0, "pairs", benchmark.name, function)
     return FunctionTruth(
         X=X,
         U=benchmark.space.normalize(X).to(torch.float64),
@@ -337,7 +387,16 @@ def run_trials(loop: ROIAL, user: SimulatedUser, trials: int, *, true_labels: Te
 
 
 def loop_for(study: SimulatedStudy, bench: Benchmark) -> ROIAL:
-    """The loop of a resolved study (its strategy, preset and seed) on the benchmark's space."""
+    """The loop of a resolved study (its strategy, preset and seed) on the benchmark's space; for
+    a new participant informed by earlier ones, ``ROIAL(space, population=...)`` (the first trial
+    by the population's rule instead of ``initial_random``, the population's policy)."""
+    seed = derived_seed(study.seed, "loop", bench.name, study.function)
+    if study.population is not None and study.population.informed:
+        return ROIAL(bench.space, acquisition=study.preset.acquisition,
+                     acquisition_options=dict(study.options) or None, preset=study.preset, seed=seed,
+                     population=earlier_population(study.benchmark, study.function,
+                                                   dataclasses.replace(study.population, newcomer="sharing"),
+                                                   study.ordinal_noise, study.preference_noise))
     strategy = GenerationStrategy([
         RandomStep(study.initial_random),
         AcquisitionStep(study.preset.acquisition, options=dict(study.options)),
@@ -346,12 +405,43 @@ def loop_for(study: SimulatedStudy, bench: Benchmark) -> ROIAL:
         bench.space,
         strategy=strategy,
         preset=study.preset,
-        seed=derived_seed(study.seed, "loop", bench.name, study.function),
+        seed=seed,
     )
 
 
+@functools.lru_cache(maxsize=8)
+def earlier_population(benchmark: str, function: int, cell: PopulationCell, ordinal_noise: float,
+                       preference_noise: float) -> Any:
+    """The fitted population of a population study's earlier participants (cached per process).
+
+    Participant ``k < cell.participants`` of population ``function`` runs ``cell.trials`` trials
+    of the benchmark's own study (its preset, seeded from the population and ``k``); the
+    population is :meth:`Population.fit <roial_torch.population.Population.fit>` of their answers
+    (deterministic: a function of these arguments).
+    """
+    from roial_torch.population import Population
+
+    bench = get_benchmark(benchmark)
+    sim = cell.simulated(benchmark, function, ordinal_noise, preference_noise)
+    loops = []
+    for k in range(cell.participants):
+        loop = ROIAL(bench.space, preset=bench.preset, seed=derived_seed(function, "earlier", bench.name, k))
+        for _ in run_trials(loop, sim.user(k), cell.trials):
+            pass
+        loops.append(loop)
+    return Population.fit(loops, names=[f"participant {k}" for k in range(cell.participants)], progress=False)
+
+
+def _newcomer(study: SimulatedStudy, bench: Benchmark, seed: int) -> SimulatedUser:
+    sim = study.population.simulated(study.benchmark, study.function, study.ordinal_noise, study.preference_noise)
+    return sim.user(NEWCOMER_BASE + study.seed, share=study.population.newcomer_share(), seed=seed)
+
+
 def user_for(study: SimulatedStudy, bench: Benchmark) -> SimulatedUser:
-    """The simulated user of a resolved study (its function, noise and seed)."""
+    """The simulated user of a resolved study (its function, noise and seed; a population
+    study's new participant)."""
+    if study.population is not None:
+        return _newcomer(study, bench, derived_seed(study.seed, "user", bench.name, study.function))
     return bench.user(
         study.function, seed=derived_seed(study.seed, "user", bench.name, study.function),
         ordinal_noise=study.ordinal_noise, preference_noise=study.preference_noise,
@@ -390,8 +480,10 @@ def run_study(study: SimulatedStudy | None = None, /, **fields: Any) -> Any:
         raise TypeError("give a SimulatedStudy or its fields, not both.")
     study = study.resolved()
     bench = get_benchmark(study.benchmark)
-    bench.check_function(study.function)
-    truth = function_truth(bench, study.function, study.num_pairs)
+    populated = study.population is not None
+    if not populated:
+        bench.check_function(study.function)
+    truth = participant_truth(bench, study) if populated else function_truth(bench, study.function, study.num_pairs)
     user = user_for(study, bench)
     loop = loop_for(study, bench)
     r = user.num_categories
@@ -413,6 +505,9 @@ def run_study(study: SimulatedStudy | None = None, /, **fields: Any) -> Any:
         C = m.pop("confusion").reshape(-1).tolist()
         roi_fraction = float(loop.roi_mask(truth.X[truth.roi_sample]).double().mean())
         row = {**ident, "trial": trial, **m, **counts, "roi_fraction": roi_fraction}
+        if populated:
+            share = (loop.hyperparameter_report()["query"] or {}).get("population_share")
+            row["learned_share"] = math.nan if share is None else float(share)
         row.update(zip(confusion_columns(r), C))
         row["seconds_per_trial"] = clock["since"] / clock["trials"] if clock["trials"] else math.nan
         row["elapsed"] = clock["elapsed"]
@@ -430,7 +525,9 @@ def run_study(study: SimulatedStudy | None = None, /, **fields: Any) -> Any:
         clock["trials"] += 1
         if i in todo:
             checkpoint(i)
-    table = pd.DataFrame(rows, columns=list(STUDY_COLUMNS + METRIC_COLUMNS + confusion_columns(r) + TIMING_COLUMNS))
+    own = (POPULATION_COLUMNS, ("learned_share",)) if populated else ((), ())
+    columns = STUDY_COLUMNS + own[0] + METRIC_COLUMNS + own[1] + confusion_columns(r) + TIMING_COLUMNS
+    table = pd.DataFrame(rows, columns=list(columns))
     return table.astype({"roa_visits": "int64", "roi_fallbacks": "int64"})
 
 

@@ -23,6 +23,33 @@ strategies, and a grid of settings; every combination is a
     subset_size = [500, "all"]
     noise = [[0.1, 0.02], [0.3, 0.06]]   # the user's (c_o, c_p); c_o = 0: noiseless labels
 
+**Simulated populations.** A ``[population]`` table makes every cell's participant a new member
+of a simulated population (:class:`~roial_torch.simulation.population.PopulationCell`): function
+``k`` is population ``k`` (its shared landscape and everyone's own), seed ``i`` its new
+participant; the table's axes cross with the others::
+
+    [population]
+    participants = [3, 6]         # earlier participants (an axis)
+    share = [0.5, 0.8]            # the shared part of each one's variance (an axis)
+    trials = 40                   # each earlier participant's trials (default: the sweep's trials)
+    newcomer = ["sharing", "stranger"]   # optional axis: the new participant shares, or nothing
+    shared_lengthscale = 0.15     # optional, one or one per parameter (default 0.15)
+    personal_lengthscale = 0.15
+
+    [strategies.alone]
+    population = false            # the same new participants without the population: the baseline
+
+    [strategies.informed]         # population = true (the default with a [population] table)
+
+An informed strategy's loop is ``ROIAL(space, population=...)``: its first trial and its
+hyperparameter policy are the population's, so it takes neither ``initial_random`` nor a refit
+or hyperparameter policy (refused by name); an alone strategy has one cell per share and
+newcomer (the earlier participants do not change it). The table has the columns
+:data:`~roial_torch.simulation.runner.POPULATION_COLUMNS` and ``learned_share``; the figures
+pair each informed condition with the alone one of the same participants
+(:mod:`roial_torch.simulation.figures`). A sweep without ``[population]`` is as it always was,
+its cells' keys unchanged.
+
 A strategy table takes ``acquisition``, ``options`` (a table of keyword arguments),
 ``initial_random``, ``hyperparameters`` (a :class:`~roial_torch.presets.HyperparameterPolicy`
 by name, ``hyperparameters = "posterior"``, or as a table, ``hyperparameters = {mode = "map",
@@ -80,6 +107,7 @@ from typing import Any
 
 from roial_torch.checks import SettingError, is_integer, is_number
 from roial_torch.presets import Preset, RefitPolicy, get_hyperparameter_policy
+from roial_torch.simulation.population import NEWCOMERS, PopulationCell
 from roial_torch.simulation.runner import SimulatedStudy, comparable, run_study
 from roial_torch.studies.files import write_atomically
 
@@ -87,11 +115,16 @@ __all__ = [
     "InProcessExecutor", "StrategySpec", "Sweep", "SweepError", "comparable", "load_results", "run_cell", "run_sweep",
 ]
 
-_TOP_KEYS = ("benchmark", "functions", "seeds", "trials", "checkpoints", "num_pairs", "strategies", "grid")
+_TOP_KEYS = ("benchmark", "functions", "seeds", "trials", "checkpoints", "num_pairs", "strategies", "grid",
+             "population")
 _GRID_KEYS = ("roi_lambda", "subset_size", "noise")
 _STRATEGY_KEYS = (
     "acquisition", "options", "initial_random", "refit_every", "refit", "hyperparameters", "settings", *_GRID_KEYS,
+    "population",
 )
+_POPULATION_KEYS = ("participants", "share", "trials", "newcomer", "shared_lengthscale", "personal_lengthscale")
+#: What an informed strategy takes from its population, and so refuses.
+_POPULATION_SET = ("initial_random", "refit_every", "refit", "hyperparameters")
 _REFIT_KEYS = ("every", "start_after", "learn")
 #: Preset fields a strategy's ``settings`` may set (the acquisition and the refit have keys of their own).
 _PRESET_FIELDS = tuple(
@@ -122,6 +155,8 @@ class StrategySpec:
         roi_lambda: The lambdas of the cells (``None``: no ROI).
         subset_size: The subset sizes of the cells.
         noise: The user's ``(c_o, c_p)`` pairs (``None``: the benchmark's).
+        population: Whether its loop is informed by the sweep's population (``False``: alone,
+            or a sweep without one).
     """
 
     name: str
@@ -131,6 +166,7 @@ class StrategySpec:
     roi_lambda: tuple[float | None, ...] = ()
     subset_size: tuple[int | str, ...] = ()
     noise: tuple[tuple[float, float] | None, ...] = (None,)
+    population: bool = False
 
     def __post_init__(self) -> None:
         if not self.roi_lambda:
@@ -152,6 +188,8 @@ class Sweep:
         strategies: The strategies, in file order.
         num_pairs: Random pairs for the preference errors.
         source: Where the sweep came from (for messages).
+        population: The ``[population]`` axes (``participants``, ``share``, ``trials``,
+            ``newcomer``, ``shared_lengthscale``, ``personal_lengthscale``), or ``None``.
     """
 
     benchmark: str
@@ -162,6 +200,7 @@ class Sweep:
     strategies: tuple[StrategySpec, ...]
     num_pairs: int = 1000
     source: str = "<sweep>"
+    population: Mapping[str, Any] | None = None
 
     @classmethod
     def from_toml(cls, path: str | os.PathLike) -> Sweep:
@@ -227,15 +266,17 @@ class Sweep:
         raw = data.get("strategies")
         if not isinstance(raw, Mapping) or not raw:
             raise fail("[strategies]", "give at least one strategy, e.g. [strategies.roial] acquisition = \"roial\"")
-        strategies = tuple(_strategy(n, t, axes, bench.preset, fail) for n, t in raw.items())
+        population = None if "population" not in data else _population_axes(data["population"], trials, fail)
+        strategies = tuple(_strategy(n, t, axes, bench.preset, fail, population is not None) for n, t in raw.items())
         return cls(
             benchmark=name, functions=functions, seeds=seeds, trials=trials, checkpoints=checkpoints,
-            strategies=strategies, num_pairs=num_pairs, source=source,
+            strategies=strategies, num_pairs=num_pairs, source=source, population=population,
         )
 
     def studies(self) -> list[SimulatedStudy]:
         """Every cell, resolved against the benchmark's defaults, in the sweep's order
-        (function, seed, strategy, lambda, subset size, noise; the last varies fastest)."""
+        (function, seed, strategy, lambda, subset size, noise, then with a population its share,
+        earlier participants and newcomer; the last varies fastest)."""
         out: list[SimulatedStudy] = []
         for k in self.functions:
             for seed in self.seeds:
@@ -243,17 +284,30 @@ class Sweep:
                     for lam in st.roi_lambda:
                         for M in st.subset_size:
                             for noise in st.noise:
-                                s = SimulatedStudy(
-                                    benchmark=self.benchmark, function=k, strategy=st.name,
-                                    preset=st.preset.replace(roi_lambda=lam, subset_size=M), options=st.options,
-                                    initial_random=st.initial_random,
-                                    ordinal_noise=None if noise is None else noise[0],
-                                    preference_noise=None if noise is None else noise[1],
-                                    seed=seed, trials=self.trials, checkpoints=self.checkpoints,
-                                    num_pairs=self.num_pairs,
-                                ).resolved()
-                                out.append(s)
+                                for cell in self._population_cells(st):
+                                    s = SimulatedStudy(
+                                        benchmark=self.benchmark, function=k, strategy=st.name,
+                                        preset=st.preset.replace(roi_lambda=lam, subset_size=M), options=st.options,
+                                        initial_random=st.initial_random,
+                                        ordinal_noise=None if noise is None else noise[0],
+                                        preference_noise=None if noise is None else noise[1],
+                                        seed=seed, trials=self.trials, checkpoints=self.checkpoints,
+                                        num_pairs=self.num_pairs, population=cell,
+                                    ).resolved()
+                                    out.append(s)
         return out
+
+    def _population_cells(self, strategy: StrategySpec) -> list[PopulationCell | None]:
+        """The population cells of one strategy's cells (``[None]`` without a population): an
+        informed strategy crosses every axis, an alone one the share and newcomer only."""
+        p = self.population
+        if p is None:
+            return [None]
+        counts = p["participants"] if strategy.population else (0,)
+        trials = p["trials"] if strategy.population else 0
+        return [PopulationCell(share, n, trials if n else 0, newcomer, p["shared_lengthscale"],
+                               p["personal_lengthscale"])
+                for share in p["share"] for n in counts for newcomer in p["newcomer"]]
 
 
 def _check_keys(table: Mapping[str, Any], allowed: Sequence[str], where: str, fail) -> None:
@@ -316,11 +370,63 @@ def _axis(name: str, value: Any, where: str, fail) -> tuple:
     return tuple(out)
 
 
-def _strategy(name: str, table: Any, axes: Mapping[str, tuple], base: Preset, fail) -> StrategySpec:
+def _population_axes(table: Any, trials: int, fail) -> dict[str, Any]:
+    """The ``[population]`` table's axes, checked."""
+    where = "[population]"
+    if not isinstance(table, Mapping):
+        raise fail(where, "must be a table")
+    _check_keys(table, _POPULATION_KEYS, where, fail)
+    for key in ("participants", "share"):
+        if key not in table:
+            raise fail(where, f"missing key {key!r} (e.g. participants = [6], share = [0.7])")
+
+    def axis(key: str, check, problem: str) -> tuple:
+        value = table[key]
+        values = value if isinstance(value, list) else [value]
+        if not values or not all(check(v) for v in values):
+            raise fail(f"{where} {key}", f"{problem}, got {value!r}")
+        if len(set(values)) != len(values):
+            raise fail(f"{where} {key}", f"repeated entries in {value}")
+        return tuple(values)
+
+    out = {
+        "participants": axis("participants", lambda v: is_integer(v) and v >= 1, "must be integers >= 1"),
+        "share": tuple(float(v) for v in axis("share", lambda v: is_number(v, finite=True) and 0 <= v <= 1,
+                                              "must be numbers in [0, 1]")),
+        "newcomer": axis("newcomer", lambda v: v in NEWCOMERS, f"entries are {list(NEWCOMERS)}")
+        if "newcomer" in table else ("sharing",),
+    }
+    earlier = table.get("trials", trials)
+    if not is_integer(earlier) or earlier < 1:
+        raise fail(f"{where} trials", f"must be an integer >= 1, got {earlier!r}")
+    out["trials"] = earlier
+    for key in ("shared_lengthscale", "personal_lengthscale"):
+        value = table.get(key, 0.15)
+        ok = (is_number(value, finite=True) and value > 0) or (
+            isinstance(value, list) and value and all(is_number(v, finite=True) and v > 0 for v in value))
+        if not ok:
+            raise fail(f"{where} {key}", f"must be a positive number or a list of them (one per parameter), got "
+                                         f"{value!r}")
+        out[key] = tuple(float(v) for v in value) if isinstance(value, list) else float(value)
+    return out
+
+
+def _strategy(name: str, table: Any, axes: Mapping[str, tuple], base: Preset, fail,
+              populated: bool = False) -> StrategySpec:
     where = f"[strategies.{name}]"
     if not isinstance(table, Mapping):
         raise fail(where, "must be a table")
     _check_keys(table, _STRATEGY_KEYS, where, fail)
+    informed = table.get("population", populated)
+    if informed is not True and informed is not False:  # a TOML boolean, not 1 or "yes"
+        raise fail(f"{where} population", f"must be true or false, got {informed!r}")
+    if informed and not populated:
+        raise fail(f"{where} population", "needs a [population] table (the simulated populations)")
+    if informed:
+        given = [k for k in _POPULATION_SET if k in table]
+        if given:
+            raise fail(f"{where} {given[0]}", "an informed strategy's first trial and hyperparameter policy are the "
+                                              "population's (docs/population.md); remove it, or set population = false")
     acq = table.get("acquisition", "roial")
     if not isinstance(acq, str):
         raise fail(f"{where} acquisition", f"must be a name or \"package.module:attr\", got {acq!r}")
@@ -379,7 +485,8 @@ def _strategy(name: str, table: Any, axes: Mapping[str, tuple], base: Preset, fa
     if not merged["noise"]:
         merged["noise"] = (None,)
     return StrategySpec(
-        name=str(name), preset=preset, options=dict(table.get("options", {})), initial_random=initial, **merged,
+        name=str(name), preset=preset, options=dict(table.get("options", {})), initial_random=initial,
+        population=informed, **merged,
     )
 
 

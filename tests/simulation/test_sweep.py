@@ -4,10 +4,12 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pandas as pd
 import pytest
+import torch
 
 from roial_torch.simulation.sweep import Sweep, SweepError, comparable, load_results, run_sweep
 
@@ -356,3 +358,89 @@ def test_cells_are_submitted_no_more_than_the_executor_may_hold(monkeypatch):
     assert next(cells) == ("c", "table c") and ex.submitted == ["a", "b", "c"]
     cells.close()
     assert ex.shut and ex.futures[1].cancelled() and not ex.futures[2].cancelled()
+
+
+POPULATION_SWEEP = """
+benchmark = "tests.extension_benchmarks:TINY"
+functions = 1
+seeds = 2
+trials = 4
+checkpoints = 2
+
+[population]
+participants = [2]
+share = [0.8]
+trials = 4
+newcomer = ["sharing", "stranger"]
+shared_lengthscale = 0.2
+personal_lengthscale = 0.2
+
+[strategies.alone]
+population = false
+
+[strategies.informed]
+"""
+
+
+@pytest.fixture(scope="module")
+def population_results(tmp_path_factory):
+    path = tmp_path_factory.mktemp("population-sweep") / "population.toml"
+    path.write_text(POPULATION_SWEEP)
+    return Sweep.from_toml(path), run_sweep(path, path.parent / "out"), path
+
+
+def test_a_sweep_of_simulated_populations_pairs_the_same_new_participants_alone_and_informed(population_results):
+    from roial_torch.simulation.benchmarks import get_benchmark
+    from roial_torch.simulation.figures import paired_differences, summary_markdown
+    from roial_torch.simulation.runner import POPULATION_COLUMNS, participant_truth
+
+    sweep, table, _ = population_results
+    cells = sweep.studies()
+    assert [(c.seed, c.strategy, c.population.participants, c.population.newcomer) for c in cells] == [
+        (seed, strategy, n, newcomer) for seed in (0, 1) for strategy, n in (("alone", 0), ("informed", 2))
+        for newcomer in ("sharing", "stranger")]
+    assert len({c.key for c in cells}) == len(cells) == 8
+    assert all(c in table.columns for c in (*POPULATION_COLUMNS, "learned_share"))
+    alone, informed = table[table["strategy"] == "alone"], table[table["strategy"] == "informed"]
+    assert alone["learned_share"].isna().all() and informed["learned_share"].between(0, 1).all()
+    assert (informed["earlier_participants"] == 2).all() and (alone["earlier_trials"] == 0).all()
+    # alone and informed see the same participant: the same truth
+    for a, b in zip(cells[0::4], cells[2::4]):
+        assert torch.equal(participant_truth(get_benchmark(a.benchmark), a).utility,
+                           participant_truth(get_benchmark(b.benchmark), b).utility)
+    d = paired_differences(table)
+    assert set(d["reference"]) == {"alone P=0 sharing", "alone P=0 stranger"} and (d["n"] == 2).all()
+    assert dict(zip(d["condition"], d["reference"]))["informed P=2 stranger"] == "alone P=0 stranger"
+    assert "the reference strategy's condition of the same participants" in summary_markdown(table)
+
+
+def test_a_population_sweep_resumes_to_the_same_table(population_results, tmp_path):
+    _, table, path = population_results
+    again = run_sweep(path, path.parent / "out")  # every cell read back
+    assert again.attrs["run"]["cells_run"] == 0
+    pd.testing.assert_frame_equal(comparable(again), comparable(table))
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("[strategies.informed]\ninitial_random = 0\n", r"\[strategies.informed\] initial_random: an informed strategy"),
+    ("[strategies.informed]\nhyperparameters = \"map\"\n", "hyperparameters: an informed strategy"),
+])
+def test_an_informed_strategy_refuses_what_the_population_sets(extra, message):
+    text = POPULATION_SWEEP.replace("[strategies.informed]\n", extra)
+    with pytest.raises(SweepError, match=message):
+        Sweep.from_dict(tomllib.loads(text))
+
+
+@pytest.mark.parametrize("text, message", [
+    ('benchmark = "paper-3d"\n[strategies.a]\npopulation = true\n', r"population: needs a \[population\] table"),
+    ('benchmark = "paper-3d"\n[population]\nshare = [0.5]\n[strategies.a]\n', "missing key 'participants'"),
+    ('benchmark = "paper-3d"\n[population]\nshare = [1.5]\nparticipants = 2\n[strategies.a]\n',
+     r"\[population\] share: must be numbers in \[0, 1\]"),
+    ('benchmark = "paper-3d"\n[population]\nshare = 0.5\nparticipants = 2\nnewcomer = "alien"\n[strategies.a]\n',
+     "newcomer: entries are"),
+    ('benchmark = "paper-3d"\n[population]\nshare = 0.5\nparticipants = 2\ncolour = 1\n[strategies.a]\n',
+     r"unknown key\(s\) \['colour'\]"),
+])
+def test_population_sweep_errors_name_the_table_and_key(text, message):
+    with pytest.raises(SweepError, match=message):
+        Sweep.from_dict(tomllib.loads(text))
