@@ -210,28 +210,27 @@ class PopulationNoiseReport:
                 "evaluations": self.evaluations}
 
     def lines(self) -> list[str]:
-        """The report as text, one string per line."""
+        """The report as text, one string per line: two tables (the noises and gaps, then the
+        ratios), one row per participant, then the population."""
         names = list(next(iter(self.quantities.values())))
         width = max(len(p) for p in self.participants) + 2
         out = [f"Noise of {len(self.participants)} participants (Laplace posterior of their answers given the "
                f"population's shares, first thresholds and lengthscales; {self.num_samples} draws; median "
                "[90% interval])"]
-        head = f"{'':<{width}}{'labels':>7}{'comps':>6}" + "".join(f"{n:>26}" for n in names)
-        out.append(head)
-        for p in self.participants:
-            cells = "".join(f"  {m:.3g} [{lo:.3g}, {hi:.3g}]".rjust(26) for m, lo, hi in self.quantities[p].values())
-            out.append(f"{p:<{width}}{self.num_labels[p]:>7}{self.num_comparisons[p]:>6}{cells}")
-            for name, flag in self.flags.get(p, {}).items():
-                out.append(f"{'':<{width}}  {name}: {flag}")
-        out.append("The population (how different the participants are):")
+        for group in ([n for n in names if "/" not in n], [n for n in names if "/" in n]):
+            out.append(f"{'':<{width}}{'labels':>7}{'comps':>6}" + "".join(f"{n:>25}" for n in group))
+            for p in self.participants:
+                q = self.quantities[p]
+                cells = "".join(f"{q[n][0]:.3g} [{q[n][1]:.3g}, {q[n][2]:.3g}]".rjust(25) for n in group)
+                out.append(f"{p:<{width}}{self.num_labels[p]:>7}{self.num_comparisons[p]:>6}{cells}")
+        for p, flags in self.flags.items():
+            out.extend(f"  {p}, {name}: {flag}" for name, flag in flags.items())
+        out.append("The population (how different the participants are; spread and uncertainty on the log scale):")
         for name, d in self.population.items():
-            line = f"  {name}: spread {d['spread']:.3g} between participants, uncertainty {d['uncertainty']:.3g} " \
-                   "within each (log scale)"
-            if d.get("median") is not None:
-                lo, hi = d["interval"]
-                line = f"  {name}: median {d['median']:.3g}, 90% of participants in [{lo:.3g}, {hi:.3g}];" + line[
-                    len(f"  {name}:"):]
-            out.append(line)
+            where = "" if d.get("median") is None else \
+                f"median {d['median']:.3g}, 90% of participants in [{d['interval'][0]:.3g}, {d['interval'][1]:.3g}]; "
+            out.append(f"  {name}: {where}spread {d['spread']:.3g} between participants, uncertainty "
+                       f"{d['uncertainty']:.3g} within each")
         out.append("  (c_o, c_p and the gaps in the population's units: every participant's prior variance 1; the "
                    "ratios are free of that convention)")
         return out
