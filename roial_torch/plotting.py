@@ -834,8 +834,8 @@ def plot_population_landscapes(
         panel_size: Inches per panel.
 
     Returns:
-        The Figure: ``(1 + participants) x pairs`` axes (gids ``"pair_<a>_<b>"``), the rows
-        titled ``"population (shared)"`` and each participant's name.
+        The Figure: ``(1 + participants) x pairs`` axes (gids ``"pair_<a>_<b>"``), each row's
+        first panel titled (on the left) ``"population (shared)"`` or the participant's name.
 
     Raises:
         ValueError: For another ``what`` or ``quantity``, an unknown participant, a space of one
@@ -851,8 +851,12 @@ def plot_population_landscapes(
     if quantity not in ("mean", "std"):
         raise ValueError(f"quantity must be 'mean' or 'std' (the shared landscape has no labels), got {quantity!r}.")
     views, titles = _population_views(population, what, participants)
-    return plot_pair_landscapes(views, population.space, quantity=quantity, titles=titles, show_actions=show_actions,
-                                share_scale=share_scale, fig=fig, panel_size=panel_size)
+    fig = plot_pair_landscapes(views, population.space, quantity=quantity, show_actions=show_actions,
+                               share_scale=share_scale, fig=fig, panel_size=panel_size)
+    rows = np.asarray([a for a in fig.axes if (a.get_gid() or "").startswith("pair_")]).reshape(len(views), -1)
+    for row, title in zip(rows, titles):  # above each row, clear of the axis labels
+        row[0].set_title(title, loc="left", fontsize="medium", fontweight="bold")
+    return fig
 
 
 def plot_posterior_strip(

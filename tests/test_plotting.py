@@ -373,8 +373,7 @@ def test_population_landscapes_put_the_shared_landscape_on_top_and_a_row_per_par
     fig = plot_population_landscapes(population)
     axes = np.asarray(fig.axes[:9]).reshape(3, 3)  # 3 rows (shared, a, b) x 3 pairs, then the colour bar
     assert [a.get_gid() for a in axes[0]] == ["pair_0_1", "pair_0_2", "pair_1_2"]
-    titles = [t.get_text() for a in axes[:, 0] for t in a.texts]
-    assert titles == ["population (shared)", "a", "b"]
+    assert [a.get_title(loc="left") for a in axes[:, 0]] == ["population (shared)", "a", "b"]
     # the top row is the shared landscape's posterior mean, averaged over the third parameter
     mesh = next(c for c in axes[0, 0].collections if c.get_gid() == "heatmap")
     U = space.normalize(space.candidates()).double()
@@ -387,7 +386,7 @@ def test_population_landscapes_put_the_shared_landscape_on_top_and_a_row_per_par
         assert len(pts.get_xdata()) == population.model.participants.eq(loops.index(loop)).sum()
     plt.close(fig)
     fig = plot_population_landscapes(population, what="deviation", quantity="std", participants=[1])
-    assert [t.get_text() for a in fig.axes[:6:3] for t in a.texts] == ["population (shared)", "b (deviation)"]
+    assert [a.get_title(loc="left") for a in fig.axes[:6:3]] == ["population (shared)", "b (deviation)"]
     plt.close(fig)
     with pytest.raises(ValueError, match="no labels"):
         plot_population_landscapes(population, quantity="label")

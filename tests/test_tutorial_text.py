@@ -54,6 +54,7 @@ ELSEWHERE: dict[str, dict[str, str]] = {
         "1,000": "the paper's 1,000 random test actions, and the metrics' 1,000 fixed pairs (docs/simulation-study.md)",
     },
     "09_how_noisy_is_this_participant": {"64%": _COVERAGE, "78%": _COVERAGE},
+    "11_many_participants": {"12": "docs/population.md: the acceptance over 12 sharing participants and 12 strangers"},
 }
 
 # A number in prose: 1,750 / 0.041 / 30 / .5, optionally 48% or 3.6x. Not part of a word or a
