@@ -177,6 +177,11 @@ class PopulationNoiseReport:
         mode: The log-space mode :math:`\hat\theta` (``D``).
         covariance: The Laplace covariance :math:`H^{-1}` (``D x D``).
         evaluations: Density evaluations it cost.
+
+    Example:
+        >>> report = population_noise_report(population)
+        >>> low, high = report.quantities["participant 1"]["c_o"][1:]      # its 90% interval
+        >>> report.population["c_o"]["spread"] > report.population["c_o"]["uncertainty"]   # do they differ?
     """
 
     participants: tuple[str, ...]

@@ -340,6 +340,10 @@ class ParticipantPrior:
 
 
 
+#: Actions predicted at once by :func:`population_part`.
+_BLOCK = 4096
+
+
 def population_part(loop: Any, actions: Tensor | None = None) -> dict[str, Any] | None:
     r"""How much of a participant's prediction comes from the population (``roial status``).
 
@@ -388,11 +392,14 @@ def population_part(loop: Any, actions: Tensor | None = None) -> dict[str, Any] 
     in_force = loop.hyperparameters_in_force()
     model = loop.model
     members = list(getattr(model, "models", None) or [model])
+    means, priors = [], []
     with torch.no_grad():
-        mean = torch.stack([m.predict(U)[0] for m in members]).mean(0)
-        prior_means = [m.prior_mean(U) for m in members]
-        m = torch.zeros_like(mean) if any(p is None for p in prior_means) else torch.stack(
-            [p.reshape(mean.shape) for p in prior_means]).mean(0)
+        for block in U.split(_BLOCK):  # bounded memory on a large space
+            means.append(torch.stack([m.predict(block)[0] for m in members]).mean(0))
+            found = [m.prior_mean(block) for m in members]
+            priors.append(torch.zeros_like(means[-1]) if any(p is None for p in found) else torch.stack(
+                [p.reshape(means[-1].shape) for p in found]).mean(0))
+    mean, m = torch.cat(means), torch.cat(priors)
     centred = mean - mean.mean()
     var = float((centred * centred).mean())
     cov = float((centred * (m - m.mean())).mean())

@@ -357,6 +357,9 @@ class Population:
             ValueError: Naming what the record lacks or what does not match (another format or
                 version, a participant whose answers no longer match their digest, values of
                 another model).
+
+        Example:
+            >>> population = Population.from_record(store.config.population.fitted)   # a study's
         """
         if not isinstance(record, Mapping):
             raise ValueError(f"a population record is a mapping, got {type(record).__name__}.")

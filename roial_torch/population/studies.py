@@ -131,6 +131,10 @@ def study_population(config: StudyConfig) -> Population | None:
     Raises:
         StudyConfigError: If the population is not fitted yet (a configuration straight from a
             study file: :func:`prepare_study_config`), or its record cannot be rebuilt.
+
+    Example:
+        >>> with StudyStore.open("p07.roial", writable=False) as store:
+        ...     population = study_population(store.config)     # the population the study stored
     """
     pop = config.population
     if pop is None:
