@@ -13,9 +13,11 @@ study without loading the numerical stack.
 region of avoidance) or the category's name. One rule everywhere:
 
 - integers: a Python ``int``, a NumPy integer or a one-element integer tensor (anything with
-  ``__index__``, read by :func:`~roial_torch.checks.as_integer`); a ``bool`` (a NumPy or torch
-  one too) and floating-point numbers (``2.0``) are refused, so that a mistyped ``2.5`` never
-  becomes a label;
+  ``__index__``, read by :func:`~roial_torch.checks.as_integer`), or a floating-point number
+  that is a whole number (``2.0``, ``np.float64(2.0)``, ``torch.tensor(2.0)``: what MATLAB, a
+  NumPy array of labels or the model's own ``ordinal_labels=[2.0]`` hand over); a ``bool`` (a
+  NumPy or torch one too) is refused, and so is any other number (``2.5``, ``nan``), so that a
+  mistyped ``2.5`` never becomes a label;
 - strings: a category name, matched after stripping surrounding white space and ignoring case
   (so the names of one study must differ in more than case, which
   :func:`check_category_names` enforces), or the decimal digits of a label (``"2"``);
@@ -25,6 +27,11 @@ region of avoidance) or the category's name. One rule everywhere:
 one), or their first letters ``"b"`` / ``"w"``, stripped and case-insensitive; ``None`` when
 declined.
 
+**Trials** are numbered two ways, each named where it is shown: ``trial_index`` from 0 (the
+API, the study file, :class:`Suggestion` and :class:`Trial`) and the trial number from 1 (what
+people read: ``roial run``, the live page). A message names a trial by both,
+:func:`trial_name`: ``trial_index 1 (trial 2)``.
+
 **Actions** are tuples of floats in the space's user units (JSON's lists, without torch);
 :meth:`Suggestion.as_tensor` and :meth:`Trial.as_tensor` give the ``d`` float64 tensor.
 """
@@ -32,11 +39,12 @@ declined.
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
 
-from roial_torch.checks import SettingError, as_integer, is_integer
+from roial_torch.checks import SettingError, as_integer, as_number, is_integer
 
 __all__ = [
     "ACQUISITION_NAMES",
@@ -48,6 +56,7 @@ __all__ = [
     "PREFERENCES",
     "PREFERENCE_WORDS",
     "QUIT_WORDS",
+    "QUOTED_DIGITS",
     "SUGGESTION_KINDS",
     "Answer",
     "AnswerError",
@@ -71,6 +80,7 @@ __all__ = [
     "parse_label",
     "parse_preference",
     "same_action",
+    "trial_name",
 ]
 
 FeedbackKind = Literal["ordinal", "preference"]
@@ -104,9 +114,11 @@ ACQUISITION_NAMES: tuple[str, ...] = (
 
 #: Hyperparameters a refit can learn (:class:`~roial_torch.presets.RefitPolicy` ``learn``,
 #: :func:`~roial_torch.mlls.fit_hyperparameters` ``learn``, and the keys of its values).
+#: ``population_share`` exists only in a model informed by a population (its share of the
+#: population's landscape, :mod:`roial_torch.population`).
 HYPERPARAMETERS: tuple[str, ...] = (
     "ordinal_noise", "threshold_gaps", "first_threshold", "preference_noise", "lengthscales", "outputscale",
-    "utility_noise",
+    "utility_noise", "population_share",
 )
 
 #: Prompt words of the interactive session that decline an answer.
@@ -198,14 +210,17 @@ def check_category_names(names: Sequence[str], *, num_categories: int | None = N
 
 
 def parse_label(
-    value: Any, *, num_categories: int, category_names: Sequence[str] | None = None
+    value: Any, *, num_categories: int, category_names: Sequence[str] | None = None, name: str = "label"
 ) -> int | None:
     """The label ``0..r-1`` that ``value`` denotes (see the module docstring), or ``None``.
 
     Args:
-        value: An integer, a category name or its number as a string, or ``None`` (declined).
+        value: An integer (or a whole floating-point number), a category name or its number as
+            a string, or ``None`` (declined).
         num_categories: ``r``.
         category_names: The ``r`` category names, if the study has them.
+        name: What the messages call the value: the argument or field the caller took it as
+            (``"label"``; :meth:`ROIAL.observe <roial_torch.loop.ROIAL.observe>` says ``"ordinal"``).
 
     Raises:
         ValueError: naming the value and what is accepted.
@@ -226,14 +241,19 @@ def parse_label(
             y = int(key)
             if y < r:
                 return y
-            raise ValueError(f"label {value!r} {out_of_range}.")
+            raise ValueError(f"{name} {value!r} {out_of_range}.")
         names = f"; categories: {list(category_names)}" if category_names else ""
-        raise ValueError(f"label {value!r} is not a category{names}: answer {accepted}.")
+        raise ValueError(f"{name} {value!r} is not a category{names}: answer {accepted}.")
     y = as_integer(value)
     if y is None:
-        raise ValueError(f"label must be {accepted}, got {value!r} (a {type(value).__name__}).")
+        number = as_number(value)  # a float (NumPy's, torch's) that is a whole number is its label
+        if number is None:
+            raise ValueError(f"{name} must be {accepted}, got {value!r} (a {type(value).__name__}).")
+        if not (math.isfinite(number) and number.is_integer()):
+            raise ValueError(f"{name} must be {accepted}, got {value!r}: not a whole number.")
+        y = int(number)
     if not 0 <= y < r:
-        raise ValueError(f"label {y} {out_of_range}.")
+        raise ValueError(f"{name} {y} {out_of_range}.")
     return y
 
 
@@ -325,6 +345,7 @@ def parse_answer(
     *,
     num_categories: int,
     category_names: Sequence[str] | None = None,
+    label_name: str = "label",
 ) -> Answer:
     """The :class:`Answer` that ``label`` and ``preference`` denote: the one parser of an answer.
 
@@ -338,6 +359,8 @@ def parse_answer(
         preference: ``"better"`` / ``"worse"`` (or ``"b"`` / ``"w"``), or ``None`` (declined).
         num_categories: ``r``.
         category_names: The ``r`` category names, if the study has them.
+        label_name: What the label's messages call it (:func:`parse_label`'s ``name``: the
+            caller's argument, e.g. ``"ordinal"``); the error's ``field`` is ``"label"`` whatever it is.
 
     Raises:
         AnswerError: a ``ValueError`` with the parser's message, naming the ``field`` at fault.
@@ -352,7 +375,7 @@ def parse_answer(
             )
         return label.for_categories(num_categories)
     try:
-        y = parse_label(label, num_categories=num_categories, category_names=category_names)
+        y = parse_label(label, num_categories=num_categories, category_names=category_names, name=label_name)
     except ValueError as err:
         raise AnswerError("label", str(err)) from None
     try:
@@ -541,22 +564,42 @@ def same_action(a: Sequence[float], b: Sequence[float]) -> bool:
     return len(a) == len(b) and all(float(x) == float(y) for x, y in zip(a, b))
 
 
+#: The most digits of a trial index a message shows (as the server quotes 40 characters at most).
+QUOTED_DIGITS = 40
+
+
+def trial_name(trial_index: int) -> str:
+    """How a message names a trial: ``"trial_index 1 (trial 2)"``, its index from 0 (as the API
+    and the study file number it) and its number from 1 (as people count). An index of more than
+    :data:`QUOTED_DIGITS` digits shows its first ones and its number of digits
+    (``"trial_index 1111… (4001 digits)"``), so a message stays short whatever was sent."""
+    index = operator.index(trial_index)
+    try:
+        text = str(index)
+    except ValueError:  # more digits than Python converts to text (sys.get_int_max_str_digits)
+        return "a trial_index of more than 4300 digits"
+    if len(text) > QUOTED_DIGITS:
+        return f"trial_index {text[:QUOTED_DIGITS]}… ({len(text)} digits)"
+    return f"trial_index {text}" + (f" (trial {index + 1})" if index >= 0 else "")
+
+
 def check_trial_index(trial_index: Any, pending: int) -> int:
-    """``trial_index`` if it names the pending trial (number ``pending``), as Ax's
+    """``trial_index`` if it names the pending trial (index ``pending``), as Ax's
     ``complete_trial(index)`` checks that data belongs to its trial.
 
     Raises:
         TypeError: if ``trial_index`` is not an integer.
-        TrialConflictError: if it is not ``pending``.
+        TrialConflictError: if it is not ``pending`` (the message names both by
+            :func:`trial_name`).
     """
     if not is_integer(trial_index):
         raise TypeError(f"trial_index must be an integer, got {trial_index!r}.")
     if trial_index < 0:
-        raise TrialConflictError(f"the answer is for trial {trial_index}, but trials are numbered from 0.")
+        raise TrialConflictError(f"the answer is for {trial_name(trial_index)}, but trials are numbered from 0.")
     if trial_index != pending:
         state = "is already recorded" if trial_index < pending else "has not been suggested yet"
         raise TrialConflictError(
-            f"the answer is for trial {trial_index}, but the pending trial is {pending} (trial {trial_index} {state})."
+            f"the answer is for {trial_name(trial_index)}, which {state}; the pending trial is {trial_name(pending)}."
         )
     return trial_index
 
@@ -596,7 +639,7 @@ def check_trial_preference(
         raise ValueError("the first trial has no previous action: no preference can be given (it must be None).")
     if same_action(action, previous_action):
         raise ValueError(
-            f"trial {trial_index} repeats the action of trial {trial_index - 1}: a preference between an action "
+            f"{trial_name(trial_index)} repeats the action of the previous trial: a preference between an action "
             "and itself says nothing, so no preference can be given (it must be None)."
         )
     return preference

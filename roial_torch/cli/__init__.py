@@ -4,7 +4,7 @@ Subcommands::
 
     roial init STUDY.toml [--db PATH]      create a study database (default STUDY.db)
     roial run STUDY.db                     interactive trials (stop with q / Ctrl-C / EOF, resume any time)
-    roial status STUDY.db [--model]        progress, last trial, ROI size, predicted labels, warnings
+    roial status STUDY.db [--model] [--noise [--refit]]   progress, last trial, ROI, predicted labels, warnings
     roial export STUDY.db --csv OUT.csv | --json OUT.json [--overwrite]
     roial serve STUDY.db [--host 127.0.0.1] [--port 8765] [--token TOKEN]   HTTP API and live page
     roial simulate [--dim 2] [--trials 60] [--seed 0] [--acquisition NAME|module:attr] [--out DIR]
@@ -46,6 +46,8 @@ from roial_torch.cli.common import (
     describe_library_error,
 )
 from roial_torch.cli.serve import add_parser as add_serve_parser
+from roial_torch.presets import DEFAULT, PRESETS
+from roial_torch.vocabulary import ACQUISITION_NAMES
 
 __all__ = ["build_parser", "main"]
 
@@ -102,7 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rebuild the model from the trials instead of showing the summary roial run recorded")
     q.add_argument("--noise", action="store_true",
                    help="rebuild the model from the trials and report the participant's label and preference noise "
-                        "(c_o, c_p, gaps/c_o, c_p/c_o) with 90%% posterior intervals")
+                        "as the model uses it (c_o, c_p, gaps/c_o, c_p/c_o: the values in force, from the "
+                        "hyperparameter policy's last refresh, with 90%% posterior intervals)")
+    q.add_argument("--refit", action="store_true",
+                   help="with --noise: a fresh posterior of every answer (lengthscales included) instead of the "
+                        "values in force")
     q.set_defaults(func=_command("records", "cmd_status"))
 
     q = sub.add_parser("export", help="export a study's trials as CSV and/or JSON")
@@ -121,12 +127,13 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0,
                    help="seed of the simulated user, its landscape and the loop (default: %(default)s)")
     q.add_argument(
-        "--acquisition", default="roial", metavar="NAME",
-        help="roial (default), information-gain, roi-uncertainty, random, or package.module:attr "
-        "(a BoTorch acquisition class or a factory; a module in the working folder is found)",
+        "--acquisition", default=None, metavar="NAME",
+        help=f"{', '.join(ACQUISITION_NAMES)}, or package.module:attr (a BoTorch acquisition class or a factory; "
+        "a module in the working folder is found); default: the preset's ("
+        + ", ".join(f"{p.acquisition} for {name}" for name, p in PRESETS.items()) + ")",
     )
     q.add_argument("--preset", default="paper-simulation",
-                   help="loop settings: roial (the library default), paper-simulation or paper-exoskeleton "
+                   help=f"loop settings: {', '.join(PRESETS)} ({DEFAULT.name}: the library default, ROIAL(space)'s) "
                    "(default: %(default)s, the paper's 3-D simulation)")
     q.add_argument("--hyperparameters", default=None, metavar="POLICY",
                    help="what the loop learns of the participant: fixed, map, posterior (learned values for "

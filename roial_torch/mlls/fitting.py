@@ -75,9 +75,9 @@ def hyperparameter_parameters(model: OrdinalPreferenceGP) -> dict[str, torch.nn.
 
 def hyperparameter_values(model: OrdinalPreferenceGP) -> dict[str, Any]:
     """The model's hyperparameters in plain units (floats and lists of floats): ``ordinal_noise``,
-    ``thresholds``, ``preference_noise``, ``utility_noise``, and ``lengthscales`` (unit cube) and
-    ``outputscale`` when the kernel has them. Of a fully Bayesian model, each value is the list of
-    the members' (one entry per member; a shared kernel's values once)."""
+    ``thresholds``, ``preference_noise``, ``utility_noise``, and ``lengthscales`` (unit cube),
+    ``outputscale`` and ``population_share`` when the kernel has them. Of a fully Bayesian model,
+    each value is the list of the members' (one entry per member; a shared kernel's values once)."""
     if model.batch_shape:
         return _member_values(model)
     kernel = model.covar_module
@@ -92,6 +92,9 @@ def hyperparameter_values(model: OrdinalPreferenceGP) -> dict[str, Any]:
         values["lengthscales"] = base.lengthscale.detach().reshape(-1).tolist()
     if hasattr(kernel, "outputscale"):
         values["outputscale"] = kernel.outputscale.detach().reshape(-1).tolist()[0]
+    share = getattr(kernel, "share", None)  # a participant informed by a population
+    if torch.is_tensor(share) and share.numel() == 1:
+        values["population_share"] = share.item()
     return values
 
 
@@ -111,6 +114,9 @@ def _member_values(model: Any) -> dict[str, Any]:
         values["lengthscales"] = ls.reshape(K, -1).tolist() if ls.dim() == 3 else ls.reshape(-1).tolist()
     if hasattr(kernel, "outputscale"):
         values["outputscale"] = kernel.outputscale.detach().reshape(-1).tolist()
+    share = getattr(kernel, "share", None)  # a participant informed by a population
+    if torch.is_tensor(share):
+        values["population_share"] = share.detach().reshape(-1).tolist() if share.numel() > 1 else share.item()
     return values
 
 

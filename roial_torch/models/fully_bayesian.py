@@ -351,7 +351,7 @@ class FullyBayesianOrdinalPreferenceGP(OrdinalPreferenceGP):
             if self.shares_kernel:
                 state = self.laplace_state()
                 Ks = self.covar_module(self.transformed_datapoints, flat).to_dense()  # n x N
-                means = state.alpha @ Ks  # K x N
+                means = self._with_prior_mean(state.alpha @ Ks, flat)  # K x N
                 mean = means.mean(0)
                 within = self.covar_module(flat, diag=True) - (Ks * (state.mean_M @ Ks)).sum(0)
                 var = within.clamp_min(0.0) + ((means - mean) ** 2).mean(0)
@@ -521,15 +521,18 @@ class Members:
 
     def predict_mean(self, X: Tensor) -> Tensor:
         r"""``K x N`` members' means at ``N x d`` inputs from the Laplace states' :math:`\alpha`
-        (``O(n N)``, no variance)."""
+        and the prior mean (``O(n N)``, no variance)."""
         model = self.model
         state = model.laplace_state()
         Xt = model.transform_inputs(X.unsqueeze(0))[0]
         Ks = model.covar_module(model.transformed_datapoints, Xt).to_dense()
         alpha = state.alpha
         if alpha.dim() == 1:
-            return (Ks.T @ alpha).unsqueeze(0)
-        return alpha @ Ks if Ks.dim() == 2 else (alpha.unsqueeze(-2) @ Ks).squeeze(-2)
+            mean = (Ks.T @ alpha).unsqueeze(0)
+        else:
+            mean = alpha @ Ks if Ks.dim() == 2 else (alpha.unsqueeze(-2) @ Ks).squeeze(-2)
+        prior = model.prior_mean(Xt) if hasattr(model, "prior_mean") else None  # N (shared by the members)
+        return mean if prior is None else mean + prior
 
 
 def members(model: Any) -> Members:

@@ -659,8 +659,9 @@ def newton_solve(
     tolerance: float | None = None,
     max_iterations: int | None = None,
     initial_metric: Callable[[Tensor, Curvature], _Metric] | None = None,
+    prior_mean: Tensor | None = None,
 ) -> NewtonResult:
-    r"""Minimise :math:`\psi(v) = \frac12 v^\top v - \log p(\mathcal D \mid L v)` by Newton's method.
+    r"""Minimise :math:`\psi(v) = \frac12 v^\top v - \log p(\mathcal D \mid m + L v)` by Newton's method.
 
     Each step solves :math:`P \Delta = -(v - L^\top g)` and searches along :math:`\Delta` for
     a near-minimiser (:func:`_line_search`; the full step when it is one). ``P`` is the
@@ -697,6 +698,10 @@ def newton_solve(
         initial_metric: Optional ``(L, curvature at v0) -> metric`` for the first step
             (:func:`bordered_metric`: the exact Hessian at a warm start without an
             ``O(n^3)`` factorisation).
+        prior_mean: ``n`` prior mean :math:`m` of the utility at the datapoints (``None``:
+            zero). The utility is :math:`f = m + L v`; ``v`` stays the whitened deviation
+            from the prior mean, so the gradient, the Hessian and every warm start are
+            unchanged in form.
 
     Returns:
         A :class:`NewtonResult`. Non-convergence is reported there *and* by a
@@ -705,7 +710,7 @@ def newton_solve(
     with torch.no_grad():
         if v0.dim() == 1:  # one problem: the same iteration on unbatched tensors (one member)
             res = _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric,
-                                batched=False)
+                                batched=False, prior_mean=prior_mean)
             factored = bool(res.factored[0])
             return NewtonResult(
                 v=res.v, converged=bool(res.converged[0]), iterations=int(res.iterations[0]),
@@ -713,12 +718,26 @@ def newton_solve(
                 curvature=res.curvature if factored else None, factorizations=int(res.factorizations[0]),
             )
         return _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric,
-                             batched=True)
+                             batched=True, prior_mean=prior_mean)
 
 
 def _rows(t: Tensor, batched: bool) -> list:
     """The members' values of ``t`` as a Python list (one entry without members)."""
     return t.tolist() if batched else [t.item()]
+
+
+class _Shifted:
+    """A frozen likelihood of the deviation ``L v`` from a prior mean ``m``: its value,
+    gradient and curvature at ``m + L v`` (the derivatives in ``f`` and in ``L v`` agree)."""
+
+    def __init__(self, frozen: "_FrozenLikelihood", prior_mean: Tensor) -> None:
+        self.frozen, self.prior_mean = frozen, prior_mean
+
+    def __call__(self, f: Tensor):
+        return self.frozen(self.prior_mean + f)
+
+    def curvature(self, w):
+        return self.frozen.curvature(w)
 
 
 class _Members:
@@ -792,7 +811,8 @@ def default_max_iterations(data: Feedback) -> int:
     return max(100, 2 * (int(data.ordinal_indices.numel()) + int(data.comparisons.shape[0])))
 
 
-def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric, *, batched) -> NewtonResult:
+def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, initial_metric, *, batched,
+                  prior_mean=None) -> NewtonResult:
     tol = default_tolerance(L.dtype) if tolerance is None else tolerance
     max_iterations = default_max_iterations(data) if max_iterations is None else int(max_iterations)
     K, n = (v0.shape[0], v0.shape[-1]) if batched else (1, v0.shape[-1])
@@ -809,6 +829,8 @@ def _newton_solve(L, data, ordinal, preference, v0, tolerance, max_iterations, i
             factored=torch.ones(K, dtype=torch.bool, device=device),
         )
     lik = _FrozenLikelihood(data, ordinal, preference, L)
+    if prior_mean is not None:  # f = m + L v: the likelihood of the deviation L v
+        lik = _Shifted(lik, prior_mean)
     eps = torch.finfo(L.dtype).eps
     f = matvec(L, v)
     log_lik, g, w = lik(f)
@@ -1088,10 +1110,11 @@ class LaplaceState:
 
     Attributes:
         L: ``[K] x n x n`` Cholesky factor of the prior covariance at the datapoints.
-        v: ``[K] x n`` whitened MAP, :math:`\hat f = L v`.
-        f: ``[K] x n`` MAP of the utility at the datapoints.
+        v: ``[K] x n`` whitened MAP.
+        f: ``[K] x n`` MAP of the utility at the datapoints, :math:`\hat f = m + L v`.
         C: ``[K] x n x n`` Cholesky factor of :math:`H = I + L^\top W L`.
-        alpha: ``[K] x n``, :math:`K^{-1} \hat f = L^{-\top} v` (predictive mean weights).
+        alpha: ``[K] x n``, :math:`K^{-1} (\hat f - m) = L^{-\top} v` (predictive mean weights;
+            ``m`` the prior mean, zero by default).
         result: The :class:`NewtonResult`.
         curvature: :math:`W` at the MAP in its per-datum parts (:class:`Curvature`).
         exact_prior_factor: Whether ``L`` factorises ``K`` without added jitter.
@@ -1190,8 +1213,13 @@ def laplace_state(
     max_iterations: int | None = None,
     initial_metric: Callable[[Tensor, Curvature], _Metric] | None = None,
     exact_prior_factor: bool = True,
+    prior_mean: Tensor | None = None,
 ) -> LaplaceState:
-    """Solve for the MAP and assemble the :class:`LaplaceState` (no autograd; ``v0`` ``[K] x n``).
+    r"""Solve for the MAP and assemble the :class:`LaplaceState` (no autograd; ``v0`` ``[K] x n``).
+
+    With ``prior_mean`` :math:`m` (``n``; ``None``: zero) the utility is :math:`f = m + L v`:
+    the state's ``f`` is the MAP utility and ``alpha`` is :math:`K^{-1}(\hat f - m)`, the
+    weights of the predictive mean's deviation from the prior mean.
 
     Raises:
         RuntimeError: If :math:`I + L^T W L` is not positive definite at the MAP found
@@ -1200,10 +1228,10 @@ def laplace_state(
     with torch.no_grad():
         res = newton_solve(
             L, data, ordinal, preference, v0, tolerance=tolerance, max_iterations=max_iterations,
-            initial_metric=initial_metric,
+            initial_metric=initial_metric, prior_mean=prior_mean,
         )
         v = res.v
-        f = matvec(L, v)
+        f = matvec(L, v) if prior_mean is None else prior_mean + matvec(L, v)
         C, curvature = res.C, res.curvature
         batched = v.dim() > 1
         missing = ~res.factored if batched else torch.tensor(C is None)

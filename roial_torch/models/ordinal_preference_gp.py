@@ -18,6 +18,7 @@ from botorch.acquisition.objective import PosteriorTransform
 from gpytorch.constraints import Interval, Positive
 from gpytorch.distributions import MultivariateNormal
 from gpytorch.kernels import Kernel, RBFKernel, ScaleKernel
+from gpytorch.means import Mean
 from gpytorch.models import GP
 from gpytorch.priors import LogNormalPrior, Prior
 from linear_operator import to_linear_operator
@@ -85,6 +86,9 @@ def hyperparameter_sites(model: OrdinalPreferenceGP) -> dict[str, Hyperparameter
         "lengthscales": HyperparameterSite(base, "raw_lengthscale", "lengthscale_prior"),
         "outputscale": HyperparameterSite(kernel, "raw_outputscale", "outputscale_prior"),
         "utility_noise": HyperparameterSite(model, "raw_utility_noise", "utility_noise_prior"),
+        # a participant's share of a population's landscape (roial_torch.population): only a
+        # population's kernel has it
+        "population_share": HyperparameterSite(kernel, "raw_share", "share_prior"),
     }
 
 
@@ -127,8 +131,9 @@ class _Parent:
 class OrdinalPreferenceGP(Model, GP):
     r"""Laplace-approximation GP over a latent utility from ordinal and preference feedback.
 
-    Prior :math:`f \sim GP(0, k)`; at the ``n`` datapoints the prior covariance is
-    :math:`K = k(X, X) + \sigma_u^2 I` (``utility_noise``, the paper's ``GP_noise_var``).
+    Prior :math:`f \sim GP(m, k)` with :math:`m = 0` unless a ``mean_module`` is given; at the
+    ``n`` datapoints the prior covariance is :math:`K = k(X, X) + \sigma_u^2 I`
+    (``utility_noise``, the paper's ``GP_noise_var``).
     Ordinal labels follow :class:`~roial_torch.likelihoods.OrdinalLikelihood`, preferences
     :class:`~roial_torch.likelihoods.PreferenceLikelihood`. The posterior over ``f`` at the
     datapoints is approximated by :math:`N(\hat f, (K^{-1} + W)^{-1})` around the MAP
@@ -136,7 +141,7 @@ class OrdinalPreferenceGP(Model, GP):
     and at any other inputs by the GP conditional
 
     .. math::
-        \mu(X_*) = k_*^\top K^{-1} \hat f, \qquad
+        \mu(X_*) = m(X_*) + k_*^\top K^{-1} (\hat f - m(X)), \qquad
         \Sigma(X_*) = k(X_*, X_*) - k_*^\top (K + W^{-1})^{-1} k_* ,
 
     computed over the datapoints only (never over a whole action space). The MAP is
@@ -163,6 +168,9 @@ class OrdinalPreferenceGP(Model, GP):
             any :class:`~roial_torch.likelihoods.PreferenceLikelihoodLike`. Default:
             ``c_p = 0.02``, logistic link.
         covar_module: Any GPyTorch kernel; default :func:`default_covar_module`.
+        mean_module: A GPyTorch ``Mean`` of the prior (on the transformed inputs), e.g. a
+            population's shared landscape (:mod:`roial_torch.population`); ``None`` (the
+            default): the zero mean, with no extra computation.
         utility_noise: The nugget :math:`\sigma_u^2 > 0` on the prior at the datapoints.
         utility_noise_prior: Prior on the nugget; default ``LogNormal(log sigma_u^2, 1)``.
         utility_noise_constraint: Constraint on the nugget; default ``Positive()``.
@@ -198,6 +206,7 @@ class OrdinalPreferenceGP(Model, GP):
         ordinal_likelihood: OrdinalLikelihoodLike | None = None,
         preference_likelihood: PreferenceLikelihoodLike | None = None,
         covar_module: Kernel | None = None,
+        mean_module: Mean | None = None,
         utility_noise: float = DEFAULT_UTILITY_NOISE,
         utility_noise_prior: Prior | None = None,
         utility_noise_constraint: Interval | None = None,
@@ -231,6 +240,7 @@ class OrdinalPreferenceGP(Model, GP):
         self.covar_module = (covar_module if covar_module is not None else default_covar_module(d, dtype=dtype)).to(
             dtype=dtype, device=device
         )
+        self.mean_module = None if mean_module is None else mean_module.to(dtype=dtype, device=device)
         nugget = torch.as_tensor(utility_noise, dtype=dtype)
         if nugget.numel() != 1 or not torch.isfinite(nugget) or nugget <= 0:
             raise ValueError(f"utility_noise must be a finite positive number, got {utility_noise}.")
@@ -340,6 +350,18 @@ class OrdinalPreferenceGP(Model, GP):
         """``(L, exact)`` of the prior covariance (:func:`~roial_torch.models.laplace.prior_factor`), no autograd."""
         return prior_factor(self.prior_covariance())
 
+    def prior_mean(self, X: Tensor | None = None) -> Tensor | None:
+        r"""The prior mean :math:`m` at ``... x d`` transformed inputs (default: the datapoints),
+        differentiable; ``None`` for the zero mean (no ``mean_module``)."""
+        if self.mean_module is None:
+            return None
+        return self.mean_module(self.transformed_datapoints if X is None else X)
+
+    def _with_prior_mean(self, mean: Tensor, X: Tensor) -> Tensor:
+        """``mean`` plus the prior mean at ``X`` (``mean`` itself for the zero mean)."""
+        m = self.prior_mean(X)  # X's batch shape (the members share the prior mean: it broadcasts)
+        return mean if m is None else mean + m
+
     # ------------------------------------------------------------------ the Laplace state
     def _key(self) -> tuple[Tensor, ...]:
         return tuple(p.detach().clone() for p in self.parameters())
@@ -370,6 +392,7 @@ class OrdinalPreferenceGP(Model, GP):
             parent, self._parent = self._parent, None
             L = metric = v0 = None
             exact_factor = True
+            m = self.prior_mean()
             if parent is not None and self._extends(parent):
                 L = self._extended_prior_factor(parent)
             batch = self.batch_shape
@@ -388,7 +411,7 @@ class OrdinalPreferenceGP(Model, GP):
                 if f0 is None:
                     v0 = torch.zeros(*batch, self.num_datapoints, dtype=L.dtype, device=L.device)
                 else:
-                    f0 = f0.to(L).expand(*batch, self.num_datapoints)
+                    f0 = (f0.to(L) if m is None else f0.to(L) - m).expand(*batch, self.num_datapoints)
                     if L.dim() == 2 and f0.dim() == 2:  # a shared factor, members' starts
                         v0 = torch.linalg.solve_triangular(L, f0.T, upper=False).T
                     else:
@@ -404,6 +427,7 @@ class OrdinalPreferenceGP(Model, GP):
             max_iterations=self.max_newton_iterations,
             initial_metric=metric,
             exact_prior_factor=exact_factor,
+            prior_mean=m,
         )
         self._state_key = self._key()
         return self._state
@@ -446,9 +470,11 @@ class OrdinalPreferenceGP(Model, GP):
         if parent is None:
             return None
         n0 = parent.transformed.shape[0]
-        K10 = self.covar_module(self.transformed_datapoints[n0:], parent.transformed).to_dense()
+        X1 = self.transformed_datapoints[n0:]
+        K10 = self.covar_module(X1, parent.transformed).to_dense()
         f_new = matvec(K10, parent.state.alpha) if K10.dim() == 3 or parent.state.alpha.dim() == 1 else \
             parent.state.alpha @ K10.T
+        f_new = self._with_prior_mean(f_new, X1)
         f_old = parent.state.f
         batch = f_new.shape[:-1] if f_new.dim() > f_old.dim() else f_old.shape[:-1]
         return torch.cat([f_old.expand(*batch, -1), f_new.expand(*batch, -1)], -1)
@@ -509,7 +535,7 @@ class OrdinalPreferenceGP(Model, GP):
         self._check_dtype(x, "x")
         x = self._transform_fixed(x)
         if self.training:
-            mean = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)
+            mean = self._with_prior_mean(torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device), x)
             return MultivariateNormal(mean, self.covar_module(x))
         return self._posterior_mvn(x)
 
@@ -552,7 +578,7 @@ class OrdinalPreferenceGP(Model, GP):
         state = self.laplace_state()
         Xtr = self.transformed_datapoints
         Ks = self.covar_module(Xtr, flat).to_dense()  # [K] x n x (B q)
-        mean = _weights_times(Ks, state.alpha)
+        mean = self._with_prior_mean(_weights_times(Ks, state.alpha), flat)
         MK = state.M @ Ks
         B, n = math.prod(batch), Xtr.shape[0]
         if not members:
@@ -575,11 +601,11 @@ class OrdinalPreferenceGP(Model, GP):
     def _marginals(self, flat: Tensor) -> tuple[Tensor, Tensor]:
         r"""Mean and variance at ``N x d`` transformed inputs: ``[K] x N`` each (members first).
 
-        ``O(n^2 N)`` per member: :math:`\mu = k_*^\top \alpha`, :math:`\sigma^2 = k(x, x) - k_*^\top M k_*`.
+        ``O(n^2 N)`` per member: :math:`\mu = m(x) + k_*^\top \alpha`, :math:`\sigma^2 = k(x, x) - k_*^\top M k_*`.
         """
         state = self.laplace_state()
         Ks = self.covar_module(self.transformed_datapoints, flat).to_dense()  # [K] x n x N
-        mean = _weights_times(Ks, state.alpha)
+        mean = self._with_prior_mean(_weights_times(Ks, state.alpha), flat)
         MK = state.M @ Ks
         kss = self.covar_module(flat, diag=True)
         var = (kss - (Ks * MK).sum(-2)).clamp_min(0.0)
@@ -734,8 +760,8 @@ class OrdinalPreferenceGP(Model, GP):
         kr = kern(Xtr, ref).to_dense()  # [K] x n x 1
         MKs = state.M @ Ks
         Mkr = state.M @ kr
-        mean_x = _weights_times(Ks, state.alpha)  # [K] x N
-        mean_r = _weights_times(kr, state.alpha)  # [K] x 1
+        mean_x = self._with_prior_mean(_weights_times(Ks, state.alpha), flat)  # [K] x N
+        mean_r = self._with_prior_mean(_weights_times(kr, state.alpha), ref)  # [K] x 1
         var_x = (kern(flat, diag=True) - (Ks * MKs).sum(-2)).clamp_min(0.0)
         var_r = (kern(ref, diag=True) - (kr * Mkr).sum(-2)).clamp_min(0.0)  # [K] x 1
         cross = kern(flat, ref).to_dense()[..., 0] - (Ks * Mkr).sum(-2)

@@ -51,12 +51,15 @@ class ModelSetup:
         preference_likelihood: The preference likelihood.
         covar_module: The kernel on the unit cube.
         utility_noise: The nugget on the prior at the datapoints.
+        mean_module: The prior mean on the unit cube (``None``: zero; a population's shared
+            landscape for a participant informed by it, :mod:`roial_torch.population`).
     """
 
     ordinal_likelihood: torch.nn.Module
     preference_likelihood: torch.nn.Module
     covar_module: torch.nn.Module
     utility_noise: float
+    mean_module: torch.nn.Module | None = None
 
     @classmethod
     def from_settings(
@@ -93,6 +96,18 @@ class ModelSetup:
         """The prior variance of the utility (the kernel's outputscale; 1 without one)."""
         return float(getattr(self.covar_module, "outputscale", 1.0))
 
+    def prior_model(self, dim: int) -> OrdinalPreferenceGP:
+        """The model of no answer yet (``0 x dim`` datapoints): the prior, which a population's
+        informed prior makes worth acquiring on (:meth:`apply` conditions it on the first answer)."""
+        return OrdinalPreferenceGP(
+            torch.zeros(0, dim, dtype=torch.float64),
+            ordinal_likelihood=self.ordinal_likelihood,
+            preference_likelihood=self.preference_likelihood,
+            covar_module=self.covar_module,
+            mean_module=self.mean_module,
+            utility_noise=self.utility_noise,
+        )
+
     def apply(self, model: OrdinalPreferenceGP | None, update: FeedbackUpdate) -> OrdinalPreferenceGP:
         """The model with ``update`` added (a new model on the first datapoint, else warm-started)."""
         kw = dict(
@@ -107,6 +122,7 @@ class ModelSetup:
                 ordinal_likelihood=self.ordinal_likelihood,
                 preference_likelihood=self.preference_likelihood,
                 covar_module=self.covar_module,
+                mean_module=self.mean_module,
                 utility_noise=self.utility_noise,
                 **kw,
             )

@@ -43,6 +43,8 @@ from torch import Tensor
 
 from roial_torch.checks import is_integer
 from roial_torch.loop import ROIAL
+from roial_torch.population.participant import population_part
+from roial_torch.population.studies import study_population
 from roial_torch.studies.config import StudyConfig
 from roial_torch.studies.errors import StudyCompleteError, StudyReplayError
 from roial_torch.studies.store import StudyFileError, StudyStore
@@ -55,6 +57,7 @@ from roial_torch.vocabulary import (
     check_trial_index,
     parse_answer,
     same_action,
+    trial_name,
 )
 
 __all__ = [
@@ -74,14 +77,17 @@ SUMMARY_MAX_ACTIONS = 200_000
 
 
 def check_loop_settings(config: StudyConfig, where: str) -> ROIAL:
-    """The loop of ``config``, built to check its settings (``roial init`` does this).
+    """The loop of ``config``, built to check its settings (``roial init`` does this); a study
+    informed by a population gets it rebuilt from the configuration's record
+    (:func:`~roial_torch.population.studies.study_population`).
 
     Raises:
         StudyReplayError: naming ``where`` and what the loop refuses (an acquisition that
             cannot be imported, say).
     """
     try:
-        return ROIAL.from_config(config)
+        population = study_population(config)  # rebuilt from the stored record, never refitted
+        return ROIAL.from_config(config, **({} if population is None else {"population": population}))
     except (ValueError, TypeError) as err:
         raise StudyReplayError(f"{where}: the study's settings cannot build the loop: {err}") from None
 
@@ -99,12 +105,19 @@ def loop_from_store(store: StudyStore) -> ROIAL:
 def model_summary(loop: ROIAL, *, max_actions: int = SUMMARY_MAX_ACTIONS) -> dict[str, Any]:
     """What ``roial status`` shows of the model, as JSON-serialisable numbers.
 
-    Keys: ``num_trials``; for a finite space of at most ``max_actions`` actions also
-    ``num_actions``, ``roi`` (actions in the region of interest) and ``predicted_labels``
-    (actions predicted in each category, label 0 first); once validation trials are answered,
-    ``validation`` (the :meth:`~roial_torch.loop.validation.ValidationReport.format` table).
+    Keys: ``num_trials``; ``hyperparameters``, the values the model uses and where they come from
+    (:meth:`ROIAL.hyperparameters_in_force <roial_torch.loop.ROIAL.hyperparameters_in_force>`'s
+    record: the policy, ``source``, the trial they were fitted at, the values); for a finite
+    space of at most ``max_actions`` actions also ``num_actions``, ``roi`` (actions in the
+    region of interest) and ``predicted_labels`` (actions predicted in each category, label 0
+    first); once validation trials are answered, ``validation`` (the
+    :meth:`~roial_torch.loop.validation.ValidationReport.format` table); for a participant
+    informed by a population, ``population``: how much of the prediction comes from it
+    (:func:`~roial_torch.population.population_part`: the participant's share and the
+    population's part of the predicted utility).
     """
-    out: dict[str, Any] = {"num_trials": loop.num_trials}
+    out: dict[str, Any] = {"num_trials": loop.num_trials,
+                           "hyperparameters": loop.hyperparameters_in_force().to_dict()}
     space = loop.space
     if space.is_finite and space.size <= max_actions:
         roi = loop.roi_mask()
@@ -114,6 +127,9 @@ def model_summary(loop: ROIAL, *, max_actions: int = SUMMARY_MAX_ACTIONS) -> dic
         out["predicted_labels"] = torch.bincount(labels, minlength=loop.num_categories).tolist()
     if any(t.phase == "validation" for t in loop.trials):
         out["validation"] = loop.validation_report().format()
+    part = population_part(loop, space.candidates() if space.is_finite and space.size <= max_actions else None)
+    if part is not None:
+        out["population"] = part
     return out
 
 
@@ -212,7 +228,9 @@ class StudySession:
     def _complete(self) -> StudyCompleteError:
         """The error of a request for a trial past the last one (the server shows it as 409)."""
         total = self.config.total_trials
-        return StudyCompleteError(f"the study is complete: all {total} trials are recorded (trials 0..{total - 1})")
+        return StudyCompleteError(
+            f"the study is complete: all {total} trials are recorded (trial_index 0..{total - 1}, trials 1..{total})"
+        )
 
     @property
     def previous_action(self) -> tuple[float, ...] | None:
@@ -348,6 +366,7 @@ class StudySession:
         if (trial.label, trial.preference) != (y, pref):
             was, now = _describe_answer(trial.label, trial.preference, names), _describe_answer(y, pref, names)
             raise TrialConflictError(
-                f"trial {trial_index} is already recorded with {was}; this answer ({now}) differs and was not recorded."
+                f"{trial_name(trial_index)} is already recorded with {was}; this answer ({now}) differs and was not "
+                "recorded."
             )
         return trial
