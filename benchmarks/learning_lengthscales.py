@@ -1,0 +1,365 @@
+"""Lengthscale priors and policies on a grid of simulated users whose lengthscale is known (research).
+
+Each unit is one (condition, function): the loop runs with fixed hyperparameters, and every policy
+with fixed queries is evaluated on its trials (as ``benchmarks/learning_policies.py`` does); policies
+with learned queries run loops of their own. Results are appended to a JSON-lines file as units
+finish, so the script resumes.
+
+Conditions: the users are paper-3d's (GP-prior functions, lengthscale 0.15, c~_o 0.1, c~_p 0.02),
+the loop ``DEFAULT`` (ROI-variance, lambda -0.45, M 500, nugget 1e-4) with its lengthscale set as
+the condition says:
+
+- ``ls-right`` 0.15, ``ls-half`` 0.075, ``ls-twice`` 0.3, ``ls-default`` 0.2 (``DEFAULT``'s own guess);
+- ``irrelevant``: users with lengthscales (0.15, 0.15, 5) (the third parameter hardly matters), model 0.15;
+- ``lambda+0.45``: model 0.2, lambda +0.45 with ``"roial"``;
+- ``noisier`` / ``less-noisy`` / ``noiseless``: model 0.2, users' c~_o, c~_p x3, /3, 0 (c~_p 0.02).
+
+Priors on the lengthscales (``prior`` of a policy): ``old`` (the model's ``LogNormal(log 0.2, 0.75)``
+whatever the preset), ``ln75`` (``LogNormal(log l0, 0.75)``, centred on the preset's ``l0``), ``ln100``
+(sd 1.0), ``hc`` (a half-Cauchy on the lengthscale with scale ``l0``: the same as a half-Cauchy on the
+inverse lengthscale with scale ``1 / l0``, SAAS-like; in log space a sech density centred on ``log l0``).
+
+Run: ``python benchmarks/learning_lengthscales.py --conditions ls-half,ls-twice --first 60 --functions 8``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+CONDITIONS = ("ls-right", "ls-default", "ls-half", "ls-twice", "irrelevant", "lambda+0.45", "noisier",
+              "less-noisy", "noiseless")
+NOISES = ("ordinal_noise", "threshold_gaps", "preference_noise")
+ALL = (*NOISES, "lengthscales")
+
+#: name -> policy spec. ``queries`` "learned" gets a loop of its own.
+POLICIES = {
+    "fixed": {"mode": "fixed"},
+    "map": {"mode": "map"},
+    "posterior": {"mode": "posterior"},
+}
+for _prior in ("old", "ln75", "ln100", "hc", "saas"):
+    POLICIES[f"map-ls-{_prior}"] = {"mode": "map", "learn": ALL, "prior": _prior}
+    POLICIES[f"posterior-ls-{_prior}"] = {"mode": "posterior", "learn": ALL, "prior": _prior}
+    POLICIES[f"posterior-ls-{_prior}-is"] = {"mode": "posterior", "learn": ALL, "prior": _prior, "method": "importance"}
+    POLICIES[f"mapq-ls-{_prior}"] = {"mode": "map", "learn": ALL, "prior": _prior, "queries": "learned"}
+    POLICIES[f"posterior-ls-{_prior}-bma"] = {"mode": "posterior", "learn": ALL, "prior": _prior, "bma": True}
+    POLICIES[f"mapq-ls-{_prior}-from20"] = {"mode": "map", "learn": ALL, "prior": _prior, "queries": "learned",
+                                            "start_after": 20}
+
+
+def model_lengthscale(condition: str):
+    return {"ls-right": 0.15, "ls-half": 0.075, "ls-twice": 0.3, "irrelevant": 0.15}.get(condition, 0.2)
+
+
+def _benchmark(condition: str):
+    from roial_torch.simulation.benchmarks import Benchmark, _gp_prior, get_benchmark
+
+    base = get_benchmark("paper-3d")
+    if condition != "irrelevant":
+        return base
+    name = "lengthscales-irrelevant"
+    return Benchmark(name, base.space, _gp_prior(name, 3, (0.15, 0.15, 5.0)), base.preset)
+
+
+def _user_noise(condition: str) -> tuple[float, float]:
+    return {"noisier": (0.3, 0.06), "less-noisy": (0.03, 0.006), "noiseless": (0.0, 0.02)}.get(condition, (0.1, 0.02))
+
+
+def make_prior(kind: str, l0):
+    import torch
+    from gpytorch.priors import HalfCauchyPrior, LogNormalPrior
+
+    l0 = torch.as_tensor(l0, dtype=torch.float64).reshape(1, -1)
+    if kind == "ln75":
+        return LogNormalPrior(l0.log(), torch.full_like(l0, 0.75))
+    if kind == "ln100":
+        return LogNormalPrior(l0.log(), torch.full_like(l0, 1.0))
+    if kind == "hc":
+        return HalfCauchyPrior(l0)
+    if kind == "saas":
+        return InverseSquaredHalfCauchyPrior(l0)
+    raise ValueError(kind)
+
+
+def _saas_class():
+    import torch
+    from gpytorch.priors import Prior
+    from torch.distributions import HalfCauchy, PowerTransform, TransformedDistribution
+
+    class InverseSquaredHalfCauchyPrior(Prior, TransformedDistribution):
+        """``1 / l^2 ~ HalfCauchy(1 / l0^2)`` as a density on ``l`` (median ``l0``, 90% in 0.28-3.6 ``l0``)."""
+
+        def __init__(self, lengthscale, validate_args=False, transform=None):
+            torch.nn.Module.__init__(self)
+            lengthscale = torch.as_tensor(lengthscale)
+            TransformedDistribution.__init__(
+                self, HalfCauchy(lengthscale**-2), [PowerTransform(torch.tensor(-0.5, dtype=lengthscale.dtype))],
+                validate_args=validate_args)
+            self._transform = transform
+
+        def expand(self, batch_shape):
+            return InverseSquaredHalfCauchyPrior(self.base_dist.scale.expand(batch_shape) ** -0.5)
+
+    return InverseSquaredHalfCauchyPrior
+
+
+def InverseSquaredHalfCauchyPrior(l0):  # noqa: N802 (a class made on first use, picklable by name)
+    global _SAAS
+    if "_SAAS" not in globals():
+        _SAAS = _saas_class()
+    return _SAAS(l0)
+
+
+def set_lengthscale_prior(kernel, kind: str | None) -> None:
+    """Replace the lengthscale prior of ``kernel``'s base kernel (``old``/``None``: keep it)."""
+    if kind in (None, "old"):
+        return
+    base = kernel.base_kernel
+    l0 = base.lengthscale.detach().clone()
+    base.register_prior("lengthscale_prior", make_prior(kind, l0), lambda m: m.lengthscale,
+                        lambda m, v: m._set_lengthscale(v))
+
+
+def laplace_evidence(model, names, generator, K):
+    """Laplace samples of the hyperparameter posterior of ``names`` and its log marginal likelihood."""
+    import torch
+
+    from roial_torch.mlls.hyperparameter_posterior import LogHyperparameterPosterior, _positive_definite_covariance
+
+    post = LogHyperparameterPosterior(model, names)
+    mode = post.mode()
+    cov = _positive_definite_covariance(post.negated_hessian(mode))
+    chol = torch.linalg.cholesky(cov)
+    D = mode.numel()
+    log_z = post.log_prob(mode) + 0.5 * D * math.log(2 * math.pi) + torch.log(torch.diagonal(chol)).sum().item()
+    z = torch.randn(K, D, generator=generator, dtype=torch.float64)
+    return post.split(mode + z @ chol.T), log_z
+
+
+def bma_samples(model, K, generator):
+    """``K`` members: the spike (lengthscales at the model's) and the slab (lengthscales sampled), as
+    many of each as their posterior weights say (prior odds 1:1, Laplace evidences)."""
+    import torch
+
+    spike, log_z_spike = laplace_evidence(model, NOISES, generator, K)
+    slab, log_z_slab = laplace_evidence(model, ALL, generator, K)
+    w = 1.0 / (1.0 + math.exp(min(max(log_z_slab - log_z_spike, -50.0), 50.0)))
+    n_spike = int(round(K * w))
+    ls = model.covar_module.base_kernel.lengthscale.detach().reshape(1, -1).expand(K, -1)
+    spike["lengthscales"] = ls.clone()
+    values = {k: torch.cat([spike[k][:n_spike], slab[k][: K - n_spike]]) for k in slab}
+    summary = {"spike_weight": w, "log_z_spike": log_z_spike, "log_z_slab": log_z_slab,
+               "lengthscales": {"median": torch.quantile(values["lengthscales"], 0.5, dim=0).tolist()}}
+    return values, summary
+
+
+def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ...]) -> list[dict]:
+    import torch
+
+    torch.set_num_threads(1)
+    from roial_torch.loop import ROIAL
+    from roial_torch.loop.learning import HyperparameterLearner
+    from roial_torch.loop.seeds import derived_seed
+    from roial_torch.loop.seeds import generator as seeded_generator
+    from roial_torch.loop.validation import predict_labels
+    from roial_torch.presets import DEFAULT, PAPER_SIMULATION, HyperparameterPolicy
+    from roial_torch.simulation.runner import function_truth, run_trials
+
+    class PriorLearner(HyperparameterLearner):
+        """A learner whose fits and samples see the policy's lengthscale prior (on a copy)."""
+
+        def __init__(self, policy, seed, prior, bma=False):
+            super().__init__(policy, seed)
+            self.prior, self.bma = prior, bma
+
+        def _fit_map(self, model, *, in_place):
+            if in_place:
+                return super()._fit_map(model, in_place=True)
+            copy = model._copy()
+            set_lengthscale_prior(copy.covar_module, self.prior)
+            return super()._fit_map(copy, in_place=True)
+
+        def _sample(self, model, n):
+            copy = model._copy()
+            set_lengthscale_prior(copy.covar_module, self.prior)
+            if not self.bma:
+                return super()._sample(copy, n)
+            return bma_samples(copy, self.policy.num_samples, seeded_generator(self.seed, "hyperparameters", n))
+
+    bench = _benchmark(condition)
+    truth = function_truth(bench, function, 10)
+    c_o, c_p = _user_noise(condition)
+    preset = DEFAULT.replace(lengthscales=model_lengthscale(condition))
+    if condition == "lambda+0.45":
+        preset = preset.replace(roi_lambda=0.45, acquisition="roial")
+    seed = derived_seed(0, "learning-lengthscales", condition, function)
+
+    def user():
+        return bench.user(function, seed=seed, ordinal_noise=c_o, preference_noise=c_p, thresholds=truth.thresholds)
+
+    roi = truth.labels > 0
+
+    def errors(model) -> dict:
+        e = (predict_labels(model, truth.U) - truth.labels).abs().double()
+        return {"label_error": float(e.mean()), "label_error_roi": float(e[roi].mean())}
+
+    def run(loop, learners=None, at=(20, 40, 80)):
+        roa, seconds, roa_at = 0, 0.0, {}
+        for record in run_trials(loop, user(), trials, true_labels=truth.labels):
+            seconds += record.seconds
+            roa += int(record.true_label == 0)
+            for learner in (learners or {}).values():
+                learner.note(loop.num_training_trials, loop.query_model, trial_index=loop.num_trials - 1)
+            if loop.num_trials in at:
+                roa_at[loop.num_trials] = roa
+        return roa, seconds, roa_at
+
+    def spec_policy(spec):
+        keys = ("mode", "learn", "queries", "start_after", "method")
+        return HyperparameterPolicy(**{k: (tuple(spec[k]) if k == "learn" else spec[k]) for k in keys if k in spec})
+
+    rows = []
+    base = {"condition": condition, "function": function, "trials": trials}
+    shared = [p for p in policies if POLICIES[p].get("queries", "fixed") == "fixed"]
+    if shared:
+        loop = ROIAL(bench.space, preset=preset, hyperparameters="fixed", seed=seed)
+        learners = {p: PriorLearner(spec_policy(POLICIES[p]), seed, POLICIES[p].get("prior"), POLICIES[p].get("bma", False))
+                    for p in shared}
+        roa, seconds, roa_at = run(loop, learners)
+        for p, learner in learners.items():
+            start = time.perf_counter()
+            model = learner.prediction_model(loop.query_model)
+            err = errors(model)
+            last = next((r for r in reversed(learner.refreshes) if "values" in r), None)
+            ls = None
+            if last is not None and "lengthscales" in last["values"]:
+                v = last["values"]["lengthscales"]
+                ls = v["median"] if isinstance(v, dict) else v
+            rows.append({**base, "policy": p, **err, "roa": roa, "roa_at": roa_at, "loop_seconds": seconds,
+                         "refresh_seconds": sum(r["seconds"] for r in learner.refreshes),
+                         "failed": sum("failed" in r for r in learner.refreshes), "lengthscales": ls,
+                         "spike_weight": (last or {}).get("values", {}).get("spike_weight"),
+                         "values": _medians((last or {}).get("values")),
+                         "predict_seconds": time.perf_counter() - start})
+    for p in policies:
+        spec = POLICIES[p]
+        if spec.get("queries", "fixed") != "learned":
+            continue
+        loop = ROIAL(bench.space, preset=preset, hyperparameters=spec_policy(spec), seed=seed)
+        set_lengthscale_prior(loop._setup.covar_module, spec.get("prior"))
+        roa, seconds, roa_at = run(loop)
+        report = loop.hyperparameter_report()
+        last = report["last"]
+        ls = last["values"].get("lengthscales") if last else None
+        rows.append({**base, "policy": p, **errors(loop.model), "roa": roa, "roa_at": roa_at,
+                     "loop_seconds": seconds, "refresh_seconds": report["seconds"], "failed": report["failed"],
+                     "lengthscales": ls, "predict_seconds": 0.0})
+    if "paper-method" in policies and condition == "ls-default":
+        loop = ROIAL(bench.space, preset=PAPER_SIMULATION, seed=seed)
+        roa, seconds, roa_at = run(loop)
+        rows.append({**base, "policy": "paper-method", **errors(loop.model), "roa": roa, "roa_at": roa_at,
+                     "loop_seconds": seconds, "refresh_seconds": 0.0, "failed": 0, "lengthscales": None,
+                     "predict_seconds": 0.0})
+    return rows
+
+
+def _medians(values):
+    """The learned values of a refresh, a posterior's as its medians (JSON)."""
+    if not values:
+        return None
+    out = {}
+    for k, v in values.items():
+        if isinstance(v, dict):
+            v = v.get("median")
+        if isinstance(v, (int, float, list)):
+            out[k] = v
+    return out
+
+
+def _ms(v):
+    if len(v) < 2:
+        return "n/a"
+    m = sum(v) / len(v)
+    se = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1) / len(v))
+    return f"{m:+.3f} ± {se:.3f}"
+
+
+def summary(paths: list[Path], metric: str, reference: str = "map") -> str:
+    rows = [json.loads(line) for path in paths if path.exists() for line in path.read_text().splitlines() if line]
+    known = (*POLICIES, "paper-method")
+    policies = [p for p in known if any(r["policy"] == p for r in rows)]
+    out = [f"| condition | {' | '.join(policies)} |", "|---" * (len(policies) + 1) + "|"]
+    for condition in CONDITIONS:
+        by: dict = {}
+        for r in rows:
+            if r["condition"] == condition and metric in r:
+                by.setdefault(r["policy"], {})[r["function"]] = r[metric]
+        if not by:
+            continue
+        cells = []
+        for p in policies:
+            if p not in by:
+                cells.append("")
+                continue
+            v = list(by[p].values())
+            cell = f"{sum(v) / len(v):.3f}"
+            if p != reference and reference in by:
+                d = [by[p][f] - by[reference][f] for f in by[p] if f in by[reference]]
+                cell += f" ({_ms(d)}, n={len(d)})"
+            cells.append(cell)
+        out.append(f"| {condition} | {' | '.join(cells)} |")
+    return "\n".join(out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--conditions", default=",".join(CONDITIONS))
+    parser.add_argument("--functions", type=int, default=30)
+    parser.add_argument("--first", type=int, default=30)
+    parser.add_argument("--trials", type=int, default=80)
+    parser.add_argument("--policies", default=",".join(POLICIES))
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--out", default="benchmarks/results/learning_lengthscales.jsonl")
+    parser.add_argument("--summary", nargs="*", metavar="JSONL")
+    parser.add_argument("--reference", default="map")
+    args = parser.parse_args()
+    out = Path(args.out)
+    if args.summary is not None:
+        paths = [Path(p) for p in args.summary] or [out]
+        for metric in ("label_error_roi", "label_error", "roa"):
+            print(f"\n{metric}: mean (paired difference from {args.reference} ± se, n)\n")
+            print(summary(paths, metric, args.reference))
+        return
+    out.parent.mkdir(parents=True, exist_ok=True)
+    done = set()
+    if out.exists():
+        for line in out.read_text().splitlines():
+            r = json.loads(line)
+            done.add((r["condition"], r["function"], r["policy"]))
+    policies = tuple(args.policies.split(","))
+    units = []
+    for c in args.conditions.split(","):
+        for f in range(args.first, args.first + args.functions):
+            todo = tuple(p for p in policies if (c, f, p) not in done
+                         and not (p == "paper-method" and c != "ls-default"))
+            if todo:
+                units.append((c, f, args.trials, todo))
+    with ProcessPoolExecutor(args.workers) as pool:
+        futures = [pool.submit(run_unit, *u) for u in units]
+        for fut in as_completed(futures):
+            with out.open("a") as fh:
+                for r in fut.result():
+                    fh.write(json.dumps(r) + "\n")
+    for metric in ("label_error_roi", "label_error", "roa"):
+        print(f"\n{metric}\n")
+        print(summary([out], metric, args.reference))
+
+
+if __name__ == "__main__":
+    main()
