@@ -210,6 +210,11 @@ class HyperparameterPolicy:
         every: Refresh after every ``every``-th training trial.
         start_after: No refresh before this many training trials (the fixed values until then).
         num_samples: ``K``, posterior samples (``mode="posterior"``).
+        fixed_or_learned: With ``mode="posterior"``, names from ``learn`` that are either the
+            preset's values or learned: the posterior is the Bayesian average of the two models,
+            weighted by their evidence (:func:`~roial_torch.mlls.sample_model_average`), so a
+            guess the answers agree with is kept and one they contradict is replaced; default
+            none (every name in ``learn`` is learned).
         method: The posterior's inference, ``"laplace"``, ``"importance"`` or ``"metropolis"``
             (:func:`~roial_torch.mlls.sample_hyperparameters`).
         fit_options: Other keyword arguments of the MAP fit
@@ -231,6 +236,7 @@ class HyperparameterPolicy:
     num_samples: int = 8
     method: str = "laplace"
     fit_options: Mapping[str, Any] = field(default_factory=dict)
+    fixed_or_learned: Sequence[str] = ()
 
     def __post_init__(self) -> None:
         if self.mode not in HYPERPARAMETER_MODES:
@@ -251,6 +257,17 @@ class HyperparameterPolicy:
             if isinstance(self.learn, (str, bytes)) or not isinstance(self.learn, Sequence):
                 raise SettingError("hyperparameters learn", f"must be a list of hyperparameter names, got {self.learn!r}")
             object.__setattr__(self, "learn", check_hyperparameters(self.learn, "hyperparameters learn"))
+        if isinstance(self.fixed_or_learned, (str, bytes)) or not isinstance(self.fixed_or_learned, Sequence):
+            raise SettingError("hyperparameters fixed_or_learned",
+                               f"must be a list of hyperparameter names, got {self.fixed_or_learned!r}")
+        averaged = check_hyperparameters(self.fixed_or_learned, "hyperparameters fixed_or_learned")
+        object.__setattr__(self, "fixed_or_learned", averaged)
+        if averaged and self.mode != "posterior":
+            raise SettingError("hyperparameters fixed_or_learned",
+                               f"averages two posteriors, so it needs mode 'posterior', got mode {self.mode!r}")
+        if not set(averaged) <= set(self.names):
+            raise SettingError("hyperparameters fixed_or_learned",
+                               f"must be some of the learned names {list(self.names)}, got {list(averaged)}")
         if not isinstance(self.fit_options, Mapping) or "learn" in self.fit_options:
             raise SettingError("hyperparameters fit_options",
                                f"must be a mapping of keyword arguments (not learn), got {self.fit_options!r}")
@@ -295,6 +312,10 @@ class HyperparameterPolicy:
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out["learn"] = None if self.learn is None else list(self.learn)
         out["fit_options"] = dict(self.fit_options)
+        if self.fixed_or_learned:  # written only when used, so older policies keep their records (and cell keys)
+            out["fixed_or_learned"] = list(self.fixed_or_learned)
+        else:
+            del out["fixed_or_learned"]
         return out
 
     @classmethod

@@ -161,18 +161,27 @@ class HyperparameterLearner:
         return _raw_values(target, self.policy.names), values
 
     def _sample(self, model: Any, n: int) -> tuple[Any, dict[str, Any]]:
-        from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters
+        from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters, sample_model_average
 
-        samples = sample_hyperparameters(
-            model, self.policy.num_samples, method=self.policy.method, names=self.policy.names,
-            generator=seeded_generator(self.seed, "hyperparameters", n),
-        )
+        generator = seeded_generator(self.seed, "hyperparameters", n)
+        if self.policy.fixed_or_learned:
+            samples = sample_model_average(
+                model, self.policy.num_samples, fixed_or_learned=self.policy.fixed_or_learned,
+                names=self.policy.names, method=self.policy.method, generator=generator,
+            )
+        else:
+            samples = sample_hyperparameters(
+                model, self.policy.num_samples, method=self.policy.method, names=self.policy.names,
+                generator=generator,
+            )
         q = torch.tensor([0.05, 0.5, 0.95], dtype=torch.float64)
         summary = {
             name: {"median": torch.quantile(v.double(), 0.5, dim=0).tolist(),
                    "interval": torch.quantile(v.double(), q[[0, 2]], dim=0).T.tolist()}
             for name, v in samples.values.items()
         }
+        if "fixed_probability" in samples.diagnostics:  # the model average's weight of the preset's values
+            summary["fixed_probability"] = samples.diagnostics["fixed_probability"]
         return samples, summary
 
     # ------------------------------------------------------------------ report

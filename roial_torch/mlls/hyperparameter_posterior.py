@@ -64,6 +64,7 @@ __all__ = [
     "METHODS",
     "pareto_smoothed_weights",
     "sample_hyperparameters",
+    "sample_model_average",
 ]
 
 #: Failures of the Laplace solve at an extreme trial point: the density is taken as 0 there.
@@ -85,7 +86,11 @@ class HyperparameterSamples:
         mode: The log-space MAP :math:`\hat\theta` (``D``), the Laplace approximation's centre.
         covariance: The Laplace covariance :math:`H^{-1}` (``D x D``) in log space.
         diagnostics: Method-specific numbers: ``"ess"`` and ``"pareto_k"`` for importance
-            sampling, ``"acceptance"`` for Metropolis, ``"evaluations"`` for all.
+            sampling, ``"acceptance"`` for Metropolis, ``"evaluations"`` for all; and
+            ``"log_marginal"``, the Laplace approximation of the log marginal likelihood of the
+            data with these hyperparameters integrated out (the others at the model's values),
+            :math:`\log \tilde p(\hat\theta \mid \mathcal D) + \tfrac D2 \log 2\pi + \tfrac12 \log\det H^{-1}`
+            (:func:`sample_model_average` weighs models by it).
     """
 
     values: dict[str, Tensor]
@@ -405,5 +410,99 @@ def sample_hyperparameters(
                 kept.append(current.clone())
         theta = torch.stack(kept)
         diagnostics["acceptance"] = accepted / num_steps
+    diagnostics["log_marginal"] = _laplace_log_marginal(post, mode, chol)
     diagnostics["evaluations"] = post.evaluations
     return HyperparameterSamples(post.split(theta), method, mode, cov, diagnostics)
+
+
+def _laplace_log_marginal(post: LogHyperparameterPosterior, mode: Tensor, chol: Tensor) -> float:
+    r""":math:`\log \int p(\mathcal D \mid \theta) p(\theta) d\theta` by Laplace's method around ``mode``
+    (``chol``: the Cholesky factor of the Laplace covariance)."""
+    D = mode.numel()
+    return post.log_prob(mode) + 0.5 * D * math.log(2 * math.pi) + torch.log(torch.diagonal(chol)).sum().item()
+
+
+def sample_model_average(
+    model: OrdinalPreferenceGP,
+    num_samples: int = 8,
+    *,
+    fixed_or_learned: Sequence[str] = ("lengthscales",),
+    names: Sequence[str] = DEFAULT_NAMES,
+    prior_probability: float = 0.5,
+    method: str = "laplace",
+    generator: int | torch.Generator | None = None,
+) -> HyperparameterSamples:
+    r"""Samples of a Bayesian model average: some hyperparameters either at the model's values or learned.
+
+    Two models of the same data: :math:`M_1`, in which the hyperparameters ``fixed_or_learned``
+    keep the model's values (the preset's guess) and the rest of ``names`` are sampled, and
+    :math:`M_2`, in which all of ``names`` are sampled from their priors' posterior. Their
+    posterior probabilities are
+
+    .. math::
+        P(M_1 \mid \mathcal D) = \frac{\pi Z_1}{\pi Z_1 + (1 - \pi) Z_2},
+
+    :math:`\pi` the prior probability of the guess (``prior_probability``) and :math:`Z_m` each
+    model's marginal likelihood with its sampled hyperparameters integrated out (Laplace's method,
+    ``diagnostics["log_marginal"]`` of :func:`sample_hyperparameters`). The ``K`` samples are
+    :math:`\mathrm{round}(K P(M_1 \mid \mathcal D))` of :math:`M_1`'s posterior (their
+    ``fixed_or_learned`` values the model's) followed by the rest from :math:`M_2`'s, so the
+    equal-weight mixture of their models (:func:`~roial_torch.models.load_hyperparameter_samples`)
+    is the model average to :math:`1/(2K)` in the weights. Where the data agree with the guess the
+    Occam factor of :math:`Z_2` (a whole prior's width of lengthscales against one value) keeps it;
+    where they do not, :math:`Z_2` wins by orders of magnitude (``docs/learning.md``: on the paper's
+    3-D benchmark a lengthscale half or twice the truth's is rejected, the right one kept).
+
+    Args:
+        model: The model whose data and priors define both posteriors (not modified).
+        num_samples: ``K``.
+        fixed_or_learned: The hyperparameters held at the model's values in :math:`M_1` (a subset of
+            ``names``).
+        names: The hyperparameters sampled in :math:`M_2`.
+        prior_probability: :math:`\pi \in (0, 1)`.
+        method: :func:`sample_hyperparameters`'s method, for both models.
+        generator: Seed or generator of both models' draws.
+
+    Returns:
+        A :class:`HyperparameterSamples` of ``names``; ``mode`` and ``covariance`` are :math:`M_2`'s,
+        and ``diagnostics`` holds ``"fixed_probability"`` (:math:`P(M_1 \mid \mathcal D)`),
+        ``"fixed_samples"`` (how many samples are :math:`M_1`'s), ``"log_marginal_fixed"`` and
+        ``"log_marginal_learned"``.
+
+    Raises:
+        ValueError: If ``fixed_or_learned`` is empty or not a subset of ``names``, or
+            ``prior_probability`` is not in (0, 1).
+
+    Example:
+        >>> samples = sample_model_average(model, 8, fixed_or_learned=["lengthscales"], generator=0)
+        >>> samples.diagnostics["fixed_probability"]  # near 1: the data agree with the preset's lengthscales
+    """
+    names = check_hyperparameters(names)
+    fixed = check_hyperparameters(fixed_or_learned, "fixed_or_learned")
+    if not fixed or not set(fixed) <= set(names):
+        raise ValueError(f"fixed_or_learned must name some of {list(names)}, got {list(fixed)}.")
+    if not (isinstance(prior_probability, (int, float)) and 0 < prior_probability < 1):
+        raise ValueError(f"prior_probability must be in (0, 1), got {prior_probability!r}.")
+    g = _generator(generator)
+    rest = tuple(n for n in names if n not in fixed)
+    if rest:  # M_1's draws first, then M_2's, from the one generator
+        kept = sample_hyperparameters(model, num_samples, method=method, names=rest, generator=g)
+        log_z1 = kept.diagnostics["log_marginal"]
+        kept_values = dict(kept.values)
+    else:  # nothing left to sample: M_1 is the model itself, Z_1 its evidence
+        with torch.no_grad():
+            log_z1 = LaplaceMarginalLogLikelihood(model._copy()).log_evidence().item()
+        kept_values = {}
+    learned = sample_hyperparameters(model, num_samples, method=method, names=names, generator=g)
+    log_z2 = learned.diagnostics["log_marginal"]
+    for name in fixed:
+        param, constraint = positive_hyperparameter(model, name)
+        value = constraint.transform(param.detach()).reshape(1, -1)
+        kept_values[name] = value.expand(num_samples, -1).clone()
+    logit = math.log(prior_probability) - math.log1p(-prior_probability) + log_z1 - log_z2
+    probability = 1.0 / (1.0 + math.exp(-logit)) if logit > -700 else 0.0
+    k1 = int(round(num_samples * probability))
+    values = {name: torch.cat([kept_values[name][:k1], learned.values[name][k1:]]) for name in names}
+    diagnostics = {**learned.diagnostics, "fixed_probability": probability, "fixed_samples": float(k1),
+                   "log_marginal_fixed": log_z1, "log_marginal_learned": log_z2}
+    return HyperparameterSamples(values, method, learned.mode, learned.covariance, diagnostics)

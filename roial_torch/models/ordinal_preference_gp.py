@@ -32,6 +32,7 @@ from roial_torch.likelihoods.protocol import (
     check_preference_likelihood,
     ordinal_labels,
 )
+from roial_torch.models.priors import InverseSquaredHalfCauchyPrior
 from roial_torch.models.laplace import (
     Feedback,
     LaplaceState,
@@ -86,17 +87,37 @@ def hyperparameter_sites(model: OrdinalPreferenceGP) -> dict[str, Hyperparameter
     }
 
 
-def default_covar_module(dim: int, *, dtype: torch.dtype = torch.float64) -> ScaleKernel:
+def default_covar_module(
+    dim: int, *, lengthscale: float | Tensor = DEFAULT_LENGTHSCALE, dtype: torch.dtype = torch.float64
+) -> ScaleKernel:
     r"""Squared-exponential kernel with ARD lengthscales, outputscale fixed at 1.
 
-    Lengthscales start at 0.2 (inputs are expected in the unit cube) with a
-    ``LogNormal(log 0.2, 0.75)`` prior; the outputscale has a ``LogNormal(0, 0.5)`` prior but
-    is not learnable by default (``raw_outputscale.requires_grad`` is ``False``): together
-    with learnable noises and thresholds the scale of the utility is not identifiable.
+    The lengthscales (inputs are expected in the unit cube) start at ``lengthscale`` (one number
+    for every parameter, or ``dim`` numbers) and their prior is centred there: an
+    :class:`~roial_torch.models.priors.InverseSquaredHalfCauchyPrior` (:math:`1/\ell^2 \sim
+    \mathrm{HalfCauchy}(1/\ell_0^2)`, BoTorch's SAAS construction: median :math:`\ell_0`, 90% in
+    :math:`[0.28, 3.56]\,\ell_0`, polynomial tails under which a parameter may be irrelevant).
+    The outputscale has a ``LogNormal(0, 0.5)`` prior but is not learnable by default
+    (``raw_outputscale.requires_grad`` is ``False``): together with learnable noises and
+    thresholds the scale of the utility is not identifiable.
+
+    Args:
+        dim: ``d``, the number of inputs.
+        lengthscale: The starting lengthscale(s) and the prior's centre, in the unit cube.
+        dtype: The kernel's dtype.
+
+    Raises:
+        ValueError: If ``lengthscale`` is not one or ``dim`` positive finite numbers.
     """
+    ls = torch.as_tensor(lengthscale, dtype=dtype).reshape(-1)
+    if ls.numel() == 1:
+        ls = ls.expand(dim)
+    if ls.numel() != dim or not bool(torch.isfinite(ls).all()) or not bool((ls > 0).all()):
+        raise ValueError(f"lengthscale must be one or {dim} positive finite numbers, got {ls.tolist()}.")
+    ls = ls.reshape(1, dim).clone()
     base = RBFKernel(
         ard_num_dims=dim,
-        lengthscale_prior=LogNormalPrior(math.log(DEFAULT_LENGTHSCALE), 0.75),
+        lengthscale_prior=InverseSquaredHalfCauchyPrior(ls),
         lengthscale_constraint=Positive(),
     )
     kernel = ScaleKernel(base).to(dtype)
@@ -106,7 +127,7 @@ def default_covar_module(dim: int, *, dtype: torch.dtype = torch.float64) -> Sca
         hyperparameter_value("outputscale"),
         if_learnable("raw_outputscale", "_set_outputscale"),
     )
-    base.lengthscale = torch.full((1, dim), DEFAULT_LENGTHSCALE, dtype=dtype)
+    base.lengthscale = ls
     kernel.outputscale = torch.tensor(DEFAULT_OUTPUTSCALE, dtype=dtype)
     kernel.raw_outputscale.requires_grad_(False)
     return kernel

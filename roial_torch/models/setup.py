@@ -65,7 +65,8 @@ class ModelSetup:
         """The modules of ``settings`` (float64), except those given.
 
         Lengthscales: one number is a fraction of every parameter's range (a unit-cube
-        lengthscale), a tuple one lengthscale per parameter in its units.
+        lengthscale), a tuple one lengthscale per parameter in its units; the lengthscale prior
+        (:func:`~roial_torch.models.default_covar_module`) is centred on them.
         """
         dtype = torch.float64
         if ordinal is None:
@@ -76,7 +77,6 @@ class ModelSetup:
         if preference is None:
             preference = PreferenceLikelihood(torch.tensor(settings.preference_noise, dtype=dtype), link=settings.link)
         if kernel is None:
-            kernel = default_covar_module(space.dim, dtype=dtype)
             ls = torch.as_tensor(settings.lengthscales, dtype=dtype).reshape(-1)
             if not isinstance(settings.lengthscales, tuple):
                 ls = ls.expand(space.dim)
@@ -84,7 +84,8 @@ class ModelSetup:
                 ls = ls / (space.bounds[1] - space.bounds[0]).to(dtype)
             else:
                 raise ValueError(f"lengthscales needs {space.dim} values (one per parameter), got {ls.numel()}.")
-            kernel.base_kernel.lengthscale = ls.reshape(1, -1)
+            # the lengthscale prior is centred on the preset's lengthscales
+            kernel = default_covar_module(space.dim, lengthscale=ls, dtype=dtype)
             kernel.outputscale = torch.tensor(settings.outputscale, dtype=dtype)
         return cls(ordinal, preference, kernel, settings.utility_noise)
 

@@ -247,3 +247,36 @@ def test_the_noise_report_of_a_learning_loop_is_that_of_its_answers(mixture_loop
     assert type(mixture_loop.model).__name__ == "FullyBayesianOrdinalPreferenceGP"
     assert report.quantities == direct.quantities and report.map_values == direct.map_values
     assert (report.num_labels, report.num_comparisons) == (direct.num_labels, direct.num_comparisons) == (12, 11)
+
+
+# ---------------------------------------------------------------------- a guess kept or replaced by evidence
+def test_fixed_or_learned_is_validated_and_round_trips():
+    ls = ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales")
+    p = HyperparameterPolicy(mode="posterior", learn=ls, fixed_or_learned=["lengthscales"])
+    assert p.fixed_or_learned == ("lengthscales",)
+    assert HyperparameterPolicy.from_dict(p.to_dict()) == p and p.to_dict()["fixed_or_learned"] == ["lengthscales"]
+    assert "fixed_or_learned" not in HyperparameterPolicy(mode="map").to_dict()  # older records unchanged
+    with pytest.raises(SettingError, match="needs mode 'posterior'"):
+        HyperparameterPolicy(mode="map", learn=ls, fixed_or_learned=["lengthscales"])
+    with pytest.raises(SettingError, match="must be some of the learned names"):
+        HyperparameterPolicy(mode="posterior", fixed_or_learned=["lengthscales"])
+    with pytest.raises(SettingError, match="must be a list of hyperparameter names"):
+        HyperparameterPolicy(mode="posterior", learn=ls, fixed_or_learned="lengthscales")
+
+
+def test_a_model_average_refresh_keeps_the_preset_in_some_members_and_replays():
+    ls = ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales")
+    policy = HyperparameterPolicy(mode="posterior", learn=ls, fixed_or_learned=["lengthscales"], every=6,
+                                  start_after=6, num_samples=4)
+    eager = _run(ROIAL(SPACE, seed=2, hyperparameters=policy), 12, touch=True)
+    replayed = ROIAL(SPACE, seed=2, hyperparameters=policy).replay(eager.trials)
+    X = SPACE.candidates()
+    torch.testing.assert_close(replayed.predict(X), eager.predict(X), rtol=0, atol=1e-9)
+    last = eager.hyperparameter_report()["last"]
+    k1 = round(4 * last["values"]["fixed_probability"])
+    members = eager.model.models if hasattr(eager.model, "models") else None
+    lengthscales = (torch.stack([m.covar_module.base_kernel.lengthscale.detach().reshape(-1) for m in members])
+                    if members is not None else eager.model.covar_module.base_kernel.lengthscale.detach().reshape(4, -1))
+    preset = torch.full((SPACE.dim,), DEFAULT.lengthscales, dtype=lengthscales.dtype)
+    assert torch.allclose(lengthscales[:k1], preset.expand(k1, -1))
+    assert not torch.isclose(lengthscales[k1:], preset).all(-1).any()

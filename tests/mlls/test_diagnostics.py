@@ -51,7 +51,7 @@ def test_a_fit_that_stays_within_its_priors_is_silent():
 
 def test_each_entry_of_a_vector_hyperparameter_is_checked():
     model = _study(ordinal_noise=0.1)
-    # the lengthscale prior is LogNormal(log 0.2, 0.75): 20 is far out, 0.2 is its median
+    # the lengthscale prior (1 / l^2 ~ HalfCauchy(25)) has its 99.5% quantile at 2.26: 20 is far out, 0.2 is its median
     model.covar_module.base_kernel.lengthscale = torch.tensor([[0.2, 20.0]], dtype=D)
     with pytest.warns(HyperparameterWarning, match=r"lengthscales\[1\] to 20,") as record:
         messages = check_within_priors(model, ["lengthscales", "ordinal_noise"])

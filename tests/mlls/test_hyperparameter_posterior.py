@@ -57,7 +57,8 @@ def test_the_density_is_the_evidence_plus_the_log_priors_plus_the_jacobian():
         + lognormal(math.log(0.1), 0.5).log_prob(c_o).sum()
         + lognormal(torch.tensor([0.4, 0.4, 0.4], dtype=D).log(), 0.5).log_prob(gaps).sum()
         + lognormal(math.log(0.02), 0.5).log_prob(c_p).sum()
-        + lognormal(math.log(0.2), 0.75).log_prob(ls).sum()
+        # the lengthscale prior: 1 / l^2 ~ HalfCauchy(1 / 0.2^2), as a density on l (written out)
+        + torch.log(4 * 0.2**2 / math.pi * ls / (ls**4 + 0.2**4)).sum()
         + theta.sum()
     )
     assert post.log_prob(theta) == pytest.approx(expected.item(), abs=1e-8)
@@ -85,7 +86,7 @@ def test_laplace_samples_are_deterministic_leave_the_model_alone_and_centre_on_a
 def test_importance_and_metropolis_samples_come_with_their_diagnostics():
     model = _model(n=8)
     imp = sample_hyperparameters(model, 8, method="importance", num_proposals=24, generator=0)
-    assert set(imp.diagnostics) == {"pareto_k", "ess", "evaluations"}
+    assert set(imp.diagnostics) == {"pareto_k", "ess", "evaluations", "log_marginal"}
     assert 1 <= imp.diagnostics["ess"] <= 24
     mh = sample_hyperparameters(model, 5, method="metropolis", num_steps=30, warmup_steps=5, generator=0,
                                 start=imp.mode)
@@ -119,3 +120,65 @@ def test_bad_arguments_are_named():
         sample_hyperparameters(model, 4, names=["first_threshold"])
     with pytest.raises(ValueError, match="unknown hyperparameter"):
         sample_hyperparameters(model, 4, names=["noise"])
+
+
+def test_the_laplace_log_marginal_is_the_integral_of_the_density():
+    # one hyperparameter: the integral of exp(log p(theta | D)) over theta by quadrature
+    model = _model(n=30)
+    samples = sample_hyperparameters(model, 4, names=["ordinal_noise"], generator=0)
+    post = LogHyperparameterPosterior(model, ["ordinal_noise"])
+    centre, sd = samples.mode.item(), samples.covariance.sqrt().item()
+    theta = torch.linspace(centre - 8 * sd, centre + 8 * sd, 801, dtype=D)
+    log_p = torch.tensor([post.log_prob(t.reshape(1)) for t in theta], dtype=D)
+    by_quadrature = (torch.logsumexp(log_p, 0) + math.log(theta[1] - theta[0])).item()
+    # Laplace's method is exact for a Gaussian; this one-dimensional posterior is close to one
+    assert samples.diagnostics["log_marginal"] == pytest.approx(by_quadrature, abs=0.05)
+
+
+def _from_lengthscale(lengthscale, n=40, seed=3):
+    """A model (lengthscale 0.2, the default) of labels and preferences of a GP draw of ``lengthscale``."""
+    from roial_torch.simulation import GPPriorLandscape
+
+    g = torch.Generator().manual_seed(seed)
+    X = torch.rand(n, 2, generator=g, dtype=D)
+    f = GPPriorLandscape(2, lengthscale=lengthscale, seed=seed)(X).to(D)
+    noisy = f + 0.1 * torch.randn(n, generator=g, dtype=D)
+    labels = torch.bucketize(noisy, torch.tensor([-0.5, -0.1, 0.3, 0.7], dtype=D))
+    comps = torch.stack([torch.arange(1, n), torch.arange(n - 1)], -1)
+    comps = torch.where((noisy[1:] > noisy[:-1]).unsqueeze(-1), comps, comps.flip(-1))
+    return OrdinalPreferenceGP(X, torch.arange(n), labels, comps)
+
+
+def test_the_model_average_keeps_a_right_guess_and_drops_a_wrong_one():
+    from roial_torch.mlls.hyperparameter_posterior import sample_model_average
+
+    right = sample_model_average(_from_lengthscale(0.2), 8, generator=0)
+    wrong = sample_model_average(_from_lengthscale(0.05), 8, generator=0)
+    assert right.diagnostics["fixed_probability"] > 0.5 > wrong.diagnostics["fixed_probability"]
+    for samples in (right, wrong):
+        p, k1 = samples.diagnostics["fixed_probability"], int(samples.diagnostics["fixed_samples"])
+        assert k1 == round(8 * p)
+        # P(M_1 | D) is the logistic of the prior log odds plus the log marginals' difference
+        logit = samples.diagnostics["log_marginal_fixed"] - samples.diagnostics["log_marginal_learned"]
+        assert p == pytest.approx(1 / (1 + math.exp(-logit)), rel=1e-9, abs=1e-300)
+        ls = samples.values["lengthscales"]
+        assert torch.all(ls[:k1] == 0.2)  # M_1's members keep the model's lengthscales
+        assert torch.all(ls[k1:] != 0.2)  # M_2's are sampled
+        assert set(samples.values) == set(DEFAULT_NAMES)
+    assert int(wrong.diagnostics["fixed_samples"]) < 8
+    # the same seed, the same samples; and the mixture of them is a model
+    again = sample_model_average(_from_lengthscale(0.2), 8, generator=0)
+    assert all(torch.equal(again.values[k], right.values[k]) for k in right.values)
+    load_hyperparameter_samples(_from_lengthscale(0.2), right)
+
+
+def test_the_model_average_names_bad_arguments():
+    from roial_torch.mlls.hyperparameter_posterior import sample_model_average
+
+    model = _model()
+    with pytest.raises(ValueError, match="fixed_or_learned must name some of"):
+        sample_model_average(model, 4, fixed_or_learned=["lengthscales"], names=["ordinal_noise"])
+    with pytest.raises(ValueError, match="prior_probability must be in"):
+        sample_model_average(model, 4, prior_probability=1.0)
+    with pytest.raises(ValueError, match="unknown hyperparameter"):
+        sample_model_average(model, 4, fixed_or_learned=["lengthscale"])
