@@ -42,6 +42,8 @@ POLICIES = {
     "fixed": {"mode": "fixed"},
     "map": {"mode": "map"},
     "posterior": {"mode": "posterior"},
+    # the library's model average (HyperparameterPolicy.fixed_or_learned): lengthscales kept or learned
+    "posterior-ls-avg": {"mode": "posterior", "learn": ALL, "prior": "saas", "fixed_or_learned": ["lengthscales"]},
 }
 for _prior in ("old", "ln75", "ln100", "hc", "saas"):
     POLICIES[f"map-ls-{_prior}"] = {"mode": "map", "learn": ALL, "prior": _prior}
@@ -221,7 +223,7 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
         return roa, seconds, roa_at
 
     def spec_policy(spec):
-        keys = ("mode", "learn", "queries", "start_after", "method")
+        keys = ("mode", "learn", "queries", "start_after", "method", "fixed_or_learned")
         return HyperparameterPolicy(**{k: (tuple(spec[k]) if k == "learn" else spec[k]) for k in keys if k in spec})
 
     rows = []
@@ -244,7 +246,8 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
             rows.append({**base, "policy": p, **err, "roa": roa, "roa_at": roa_at, "loop_seconds": seconds,
                          "refresh_seconds": sum(r["seconds"] for r in learner.refreshes),
                          "failed": sum("failed" in r for r in learner.refreshes), "lengthscales": ls,
-                         "spike_weight": (last or {}).get("values", {}).get("spike_weight"),
+                         "spike_weight": (last or {}).get("values", {}).get("spike_weight",
+                                                                            (last or {}).get("values", {}).get("fixed_probability")),
                          "values": _medians((last or {}).get("values")),
                          "predict_seconds": time.perf_counter() - start})
     for p in policies:

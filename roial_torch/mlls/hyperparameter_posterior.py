@@ -434,40 +434,44 @@ def sample_model_average(
 ) -> HyperparameterSamples:
     r"""Samples of a Bayesian model average: some hyperparameters either at the model's values or learned.
 
-    Two models of the same data: :math:`M_1`, in which the hyperparameters ``fixed_or_learned``
-    keep the model's values (the preset's guess) and the rest of ``names`` are sampled, and
-    :math:`M_2`, in which all of ``names`` are sampled from their priors' posterior. Their
-    posterior probabilities are
+    Two models of the same data: :math:`M_2`, in which all of ``names`` are learned (log space,
+    :math:`\theta = (\theta_r, \theta_f)`), and :math:`M_1`, in which the hyperparameters
+    ``fixed_or_learned`` (:math:`\theta_f`) keep the model's values (the preset's guess) and only
+    the rest :math:`\theta_r` are learned. Their posterior probabilities are
 
     .. math::
         P(M_1 \mid \mathcal D) = \frac{\pi Z_1}{\pi Z_1 + (1 - \pi) Z_2},
 
     :math:`\pi` the prior probability of the guess (``prior_probability``) and :math:`Z_m` each
-    model's marginal likelihood with its sampled hyperparameters integrated out (Laplace's method,
-    ``diagnostics["log_marginal"]`` of :func:`sample_hyperparameters`). The ``K`` samples are
-    :math:`\mathrm{round}(K P(M_1 \mid \mathcal D))` of :math:`M_1`'s posterior (their
-    ``fixed_or_learned`` values the model's) followed by the rest from :math:`M_2`'s, so the
-    equal-weight mixture of their models (:func:`~roial_torch.models.load_hyperparameter_samples`)
-    is the model average to :math:`1/(2K)` in the weights. Where the data agree with the guess the
-    Occam factor of :math:`Z_2` (a whole prior's width of lengthscales against one value) keeps it;
-    where they do not, :math:`Z_2` wins by orders of magnitude (``docs/learning.md``: on the paper's
-    3-D benchmark a lengthscale half or twice the truth's is rejected, the right one kept).
+    model's marginal likelihood with its learned hyperparameters integrated out, by Laplace's method
+    around each model's own mode (``diagnostics["log_marginal"]`` of :func:`sample_hyperparameters`;
+    the Savage-Dickey ratio of :math:`M_2`'s Gaussian at the guess would save :math:`M_1`'s search,
+    but it misjudges a guess in the Gaussian's tail, where a lengthscale posterior is skewed, by
+    several nats). :math:`M_1`'s search starts at :math:`M_2`'s Gaussian conditioned on the guess,
+    so it takes a few steps. The ``K`` samples are :math:`\mathrm{round}(K P(M_1 \mid \mathcal D))`
+    of :math:`M_1`'s posterior (their ``fixed_or_learned`` values the model's) followed by the rest
+    from :math:`M_2`'s, so the equal-weight mixture of their models
+    (:func:`~roial_torch.models.load_hyperparameter_samples`) is the model average to :math:`1/(2K)`
+    in the weights. Where the answers agree with the guess, the Occam factor of :math:`Z_2` (a
+    prior's width of lengthscales against one value) keeps it; where they do not, :math:`Z_2` wins
+    by orders of magnitude (``docs/learning.md``: on the paper's 3-D benchmark a lengthscale half or
+    twice the truth is replaced, the right one mostly kept).
 
     Args:
         model: The model whose data and priors define both posteriors (not modified).
         num_samples: ``K``.
-        fixed_or_learned: The hyperparameters held at the model's values in :math:`M_1` (a subset of
+        fixed_or_learned: The hyperparameters held at the model's values in :math:`M_1` (some of
             ``names``).
-        names: The hyperparameters sampled in :math:`M_2`.
+        names: The hyperparameters learned in :math:`M_2`.
         prior_probability: :math:`\pi \in (0, 1)`.
         method: :func:`sample_hyperparameters`'s method, for both models.
-        generator: Seed or generator of both models' draws.
+        generator: Seed or generator of the draws (:math:`M_2`'s first, then :math:`M_1`'s).
 
     Returns:
         A :class:`HyperparameterSamples` of ``names``; ``mode`` and ``covariance`` are :math:`M_2`'s,
         and ``diagnostics`` holds ``"fixed_probability"`` (:math:`P(M_1 \mid \mathcal D)`),
         ``"fixed_samples"`` (how many samples are :math:`M_1`'s), ``"log_marginal_fixed"`` and
-        ``"log_marginal_learned"``.
+        ``"log_marginal_learned"`` (:math:`\log Z_1`, :math:`\log Z_2`).
 
     Raises:
         ValueError: If ``fixed_or_learned`` is empty or not a subset of ``names``, or
@@ -475,7 +479,7 @@ def sample_model_average(
 
     Example:
         >>> samples = sample_model_average(model, 8, fixed_or_learned=["lengthscales"], generator=0)
-        >>> samples.diagnostics["fixed_probability"]  # near 1: the data agree with the preset's lengthscales
+        >>> samples.diagnostics["fixed_probability"]  # near 1: the answers agree with the preset's lengthscales
     """
     names = check_hyperparameters(names)
     fixed = check_hyperparameters(fixed_or_learned, "fixed_or_learned")
@@ -484,20 +488,30 @@ def sample_model_average(
     if not (isinstance(prior_probability, (int, float)) and 0 < prior_probability < 1):
         raise ValueError(f"prior_probability must be in (0, 1), got {prior_probability!r}.")
     g = _generator(generator)
+    learned = sample_hyperparameters(model, num_samples, method=method, names=names, generator=g)
+    log_z2 = learned.diagnostics["log_marginal"]
+    guess = {}
+    for name in fixed:
+        param, constraint = positive_hyperparameter(model, name)
+        guess[name] = constraint.transform(param.detach()).reshape(1, -1)
     rest = tuple(n for n in names if n not in fixed)
-    if rest:  # M_1's draws first, then M_2's, from the one generator
-        kept = sample_hyperparameters(model, num_samples, method=method, names=rest, generator=g)
+    if rest:
+        sizes = [learned.values[n].shape[-1] for n in names]
+        slots = dict(zip(names, torch.split(torch.arange(sum(sizes)), sizes)))
+        f_idx = torch.cat([slots[n] for n in names if n in fixed])
+        r_idx = torch.cat([slots[n] for n in rest])
+        theta_f = torch.cat([guess[n].reshape(-1) for n in names if n in fixed]).log().to(learned.mode)
+        mu, cov = learned.mode, learned.covariance
+        gain = torch.linalg.solve(cov[f_idx][:, f_idx], cov[f_idx][:, r_idx]).T  # Sigma_rf Sigma_ff^-1
+        start = mu[r_idx] + gain @ (theta_f - mu[f_idx])  # M_2's Gaussian given the guess
+        kept = sample_hyperparameters(model, num_samples, method=method, names=rest, generator=g, start=start)
         log_z1 = kept.diagnostics["log_marginal"]
         kept_values = dict(kept.values)
-    else:  # nothing left to sample: M_1 is the model itself, Z_1 its evidence
+    else:  # nothing left to learn: M_1 is the model itself, Z_1 its evidence
         with torch.no_grad():
             log_z1 = LaplaceMarginalLogLikelihood(model._copy()).log_evidence().item()
         kept_values = {}
-    learned = sample_hyperparameters(model, num_samples, method=method, names=names, generator=g)
-    log_z2 = learned.diagnostics["log_marginal"]
-    for name in fixed:
-        param, constraint = positive_hyperparameter(model, name)
-        value = constraint.transform(param.detach()).reshape(1, -1)
+    for name, value in guess.items():
         kept_values[name] = value.expand(num_samples, -1).clone()
     logit = math.log(prior_probability) - math.log1p(-prior_probability) + log_z1 - log_z2
     probability = 1.0 / (1.0 + math.exp(-logit)) if logit > -700 else 0.0
