@@ -228,7 +228,7 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
 
     rows = []
     base = {"condition": condition, "function": function, "trials": trials}
-    shared = [p for p in policies if POLICIES[p].get("queries", "fixed") == "fixed"]
+    shared = [p for p in policies if p in POLICIES and POLICIES[p].get("queries", "fixed") == "fixed"]
     if shared:
         loop = ROIAL(bench.space, preset=preset, hyperparameters="fixed", seed=seed)
         learners = {p: PriorLearner(spec_policy(POLICIES[p]), seed, POLICIES[p].get("prior"), POLICIES[p].get("bma", False))
@@ -251,7 +251,7 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
                          "values": _medians((last or {}).get("values")),
                          "predict_seconds": time.perf_counter() - start})
     for p in policies:
-        spec = POLICIES[p]
+        spec = POLICIES.get(p, {})
         if spec.get("queries", "fixed") != "learned":
             continue
         loop = ROIAL(bench.space, preset=preset, hyperparameters=spec_policy(spec), seed=seed)
@@ -356,8 +356,13 @@ def main() -> None:
     with ProcessPoolExecutor(args.workers) as pool:
         futures = [pool.submit(run_unit, *u) for u in units]
         for fut in as_completed(futures):
+            try:
+                rows = fut.result()
+            except Exception as err:  # one unit's failure is reported; the others' results are kept
+                print(f"a unit failed: {type(err).__name__}: {err}", flush=True)
+                continue
             with out.open("a") as fh:
-                for r in fut.result():
+                for r in rows:
                     fh.write(json.dumps(r) + "\n")
     for metric in ("label_error_roi", "label_error", "roa"):
         print(f"\n{metric}\n")
