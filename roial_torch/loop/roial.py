@@ -59,14 +59,14 @@ import torch
 from torch import Tensor
 
 from roial_torch.acquisition.region_of_interest import region_of_interest
-from roial_torch.checks import is_integer
+from roial_torch.checks import as_integer
 from roial_torch.loop.history import ModelSetup, TrialHistory
-from roial_torch.loop.learning import HyperparameterLearner
+from roial_torch.loop.learning import HyperparameterLearner, ValuesInForce, plain_values
 from roial_torch.loop.refit import RefitPolicy
 from roial_torch.loop.refit import refit as run_refit
 from roial_torch.loop.strategy import GenerationContext, GenerationStrategy, ValidationStep, roial_strategy
 from roial_torch.loop.validation import ValidationReport, predict_labels, validation_report
-from roial_torch.presets import Preset, get_preset
+from roial_torch.presets import HyperparameterPolicy, Preset, get_preset
 from roial_torch.spaces import ActionSpace
 from roial_torch.vocabulary import (
     FEEDBACK_KINDS,
@@ -119,6 +119,13 @@ class ROIAL:
             and link.
         preference_likelihood: A preference likelihood instead of the preset's.
         covar_module: A kernel on the unit cube instead of the preset's squared exponential.
+        population: Earlier participants (a :class:`~roial_torch.population.Population`, or
+            anything with its ``participant_prior(space, settings)`` and ``policy``): the new
+            participant's prior is the population's shared landscape and its hyperparameter
+            priors the population's; the first trial is chosen by the acquisition where that
+            prior rules part of the space out (``prior.first_trial``), else at random; unless
+            ``hyperparameters=`` says otherwise the policy is the population's (it learns the
+            participant's own share, ``"population_share"``). Not with the three modules above.
         **settings: Any :class:`~roial_torch.presets.Preset` field: ``thresholds``,
             ``ordinal_noise``, ``preference_noise``, ``link``, ``lengthscales`` (one number: a
             fraction of every range; one per parameter: user units), ``outputscale``,
@@ -143,6 +150,7 @@ class ROIAL:
         ordinal_likelihood: Any = None,
         preference_likelihood: Any = None,
         covar_module: Any = None,
+        population: Any = None,
         **settings: Any,
     ) -> None:
         if not isinstance(space, ActionSpace):
@@ -159,6 +167,13 @@ class ROIAL:
             names = check_category_names(category_names)
             settings["categories"] = tuple((n, "") for n in names)
         base = get_preset(preset)
+        if population is not None:
+            given = [n for n, m in (("ordinal_likelihood", ordinal_likelihood), ("preference_likelihood",
+                     preference_likelihood), ("covar_module", covar_module)) if m is not None]
+            if given:
+                raise TypeError(f"give population= or {', '.join(given)}, not both: the population's prior sets them.")
+            if "hyperparameters" not in settings and not isinstance(refit, RefitPolicy) and refit is not None:
+                settings["hyperparameters"] = population.policy
         if isinstance(refit, RefitPolicy):
             if settings.get("hyperparameters") not in (None, "fixed"):
                 raise TypeError("give refit= or hyperparameters=, not both (a RefitPolicy is a hyperparameter policy).")
@@ -171,16 +186,26 @@ class ROIAL:
         elif "hyperparameters" in settings and base.refit is not None:
             settings["refit"] = None  # the policy given replaces the preset's refit policy
         self.settings: Preset = base.replace(**settings)
-        if not is_integer(seed):
+        held = as_integer(seed)  # an int, or a NumPy or torch integer holding one
+        if held is None:
             raise TypeError(f"seed must be an integer, got {seed!r}.")
+        seed = held
         self.space, self.seed, self.refit_policy = space, seed, self.settings.refit
         self.policy = self.settings.policy
         self._learner = HyperparameterLearner(self.policy, seed)
         self._manual_refits: list[dict[str, Any]] = []
+        self._refit_model = None  # the query model the last refit() fitted (on the answers up to it)
         self.feedback = check_feedback(feedback)
-        self._setup = ModelSetup.from_settings(
-            self.settings, space, ordinal=ordinal_likelihood, preference=preference_likelihood, kernel=covar_module
-        )
+        self.population = population
+        self.population_prior = None if population is None else population.participant_prior(space, self.settings)
+        if self.population_prior is None:
+            self._setup = ModelSetup.from_settings(
+                self.settings, space, ordinal=ordinal_likelihood, preference=preference_likelihood, kernel=covar_module
+            )
+        else:
+            prior = self.population_prior
+            self._setup = ModelSetup(prior.ordinal_likelihood, prior.preference_likelihood, prior.covar_module,
+                                     prior.utility_noise, prior.mean_module)
         self.num_categories = int(self._setup.ordinal_likelihood.num_categories)
         names = self.settings.category_names
         if names is not None and len(names) != self.num_categories:
@@ -190,13 +215,15 @@ class ROIAL:
             strategy = roial_strategy(
                 self.settings.acquisition if acquisition is None else acquisition,
                 options=acquisition_options,
+                initial_random=0 if getattr(self.population_prior, "first_trial", "random") == "acquisition" else 1,
                 training_trials=self.settings.training_trials,
                 validation_trials=self.settings.validation_trials,
             )
         elif acquisition is not None or acquisition_options is not None:
             raise TypeError("give either acquisition= or strategy= (whose steps name their acquisitions), not both.")
         self.strategy = strategy if isinstance(strategy, GenerationStrategy) else GenerationStrategy(strategy)
-        self._model = None
+        # with a population the prior itself is informative: a model of no answer yet
+        self._model = None if self.population_prior is None else self._setup.prior_model(space.dim)
         self._history = TrialHistory(space)
         self._cache: dict = {}
         self._suggested: Suggestion | None = None
@@ -263,6 +290,51 @@ class ROIAL:
         out = self._learner.report()
         out["query"] = None if model is None else hyperparameter_values(model)
         return out
+
+    def hyperparameters_in_force(self) -> ValuesInForce:
+        """The hyperparameters of :attr:`model`, the model the user sees, and where they come from.
+
+        The one record of them: the policy; the source (``"refresh"``: the policy's last refresh,
+        ``"refit"``: the last :meth:`refit`, ``"preset"``: nothing learned yet); the training trials
+        they were fitted on and the last trial's index; the values (for a posterior mixture, its
+        members' medians and 90% intervals); and the model on the answers they were fitted on,
+        holding them (with a posterior's samples). :func:`~roial_torch.mlls.noise_report`,
+        ``roial status``, ``/api/status`` and the server's page show these values. Computes a due
+        refresh first, as :attr:`model` does.
+
+        Example:
+            >>> loop.hyperparameters_in_force().describe()  # doctest: +SKIP
+            'policy map: c_o 0.0915, c_p 0.012, gaps 1.04 / 0.281 / 0.343 (MAP, fitted on the answers up to trial #20)'
+        """
+        _ = self.model  # a due refresh first
+        query, p = self.query_model, self.policy
+        fitted = self._learner.fitted() if p.learns else None
+        last = self._learner.report()["last"]
+        manual = self._manual_refits[-1] if self._manual_refits else None
+        first = max(self.num_training_trials + 1, p.start_after, 1)  # the next due count: a multiple of every
+        upcoming = first + (-first) % p.every if p.learns else None
+        head = {"policy": p.name, "mode": p.mode, "queries": p.queries, "next_refresh": upcoming}
+        if fitted is not None and (manual is None or manual["after_trial"] <= last["trial_index"]):
+            model, samples = fitted
+            values, intervals = plain_values(model), None
+            if samples is not None:
+                intervals = {}
+                for name, v in samples.values.items():
+                    q = torch.quantile(v.double(), torch.tensor([0.05, 0.5, 0.95], dtype=torch.float64), dim=0)
+                    values[name] = q[1].tolist()[0] if v.shape[-1] == 1 else q[1].tolist()
+                    intervals[name] = q[[0, 2]].T.tolist()
+                values.pop("thresholds", None)  # not a quantity of the members: b_1 + their gaps differ
+            return ValuesInForce(**head, source="refresh", after_trial=last["after_trial"],
+                                 trial_index=last["trial_index"], learned=p.names, values=values,
+                                 intervals=intervals, model=model, samples=samples)
+        if manual is not None:
+            index = manual["after_trial"]
+            learned = HyperparameterPolicy.from_refit(self.refit_policy or RefitPolicy(every=1)).names
+            after = sum(t.phase == "training" for t in self.trials[: index + 1])
+            return ValuesInForce(**head, source="refit", after_trial=after, trial_index=index, learned=learned,
+                                 values=plain_values(self._refit_model), model=self._refit_model)
+        return ValuesInForce(**head, source="preset", after_trial=None, trial_index=None, learned=(),
+                             values=plain_values(query, fallback=self._setup), model=query)
 
     @property
     def trials(self) -> list[Trial]:
@@ -372,7 +444,8 @@ class ROIAL:
 
         Args:
             action: ``d`` values in user units (in a finite space, one of its actions).
-            ordinal: Label ``0..r-1`` or a category name; ``None`` if declined. Or the whole
+            ordinal: Label ``0..r-1`` (an integer, or a whole float such as ``2.0``) or a
+                category name; ``None`` if declined. Or the whole
                 answer, an :class:`~roial_torch.vocabulary.Answer` (then no ``preference``
                 beside it), taken as it is parsed (and, if it was checked for this trial by
                 :func:`~roial_torch.vocabulary.check_trial_answer`, as it is checked).
@@ -415,7 +488,7 @@ class ROIAL:
                     f"suggested the action ({self.space.format(suggested.as_tensor())})."
                 )
         answer = parse_answer(ordinal, preference, num_categories=self.num_categories,
-                              category_names=self.category_names)
+                              category_names=self.category_names, label_name="ordinal")
         previous = self.trials[-1] if self.trials else None
         answer = check_trial_answer(answer, n, x_action, None if previous is None else previous.action)
         label, pref = answer.label, answer.preference
@@ -444,6 +517,7 @@ class ROIAL:
         policy = self.refit_policy if self.refit_policy is not None else RefitPolicy(every=1)
         entry = {"after_trial": self.num_trials - 1, "values": run_refit(model, policy)}
         self._manual_refits.append(entry)
+        self._refit_model = model
         self._learner.invalidate()
         self._cache.clear()
         return entry

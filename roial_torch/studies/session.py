@@ -55,6 +55,7 @@ from roial_torch.vocabulary import (
     check_trial_index,
     parse_answer,
     same_action,
+    trial_name,
 )
 
 __all__ = [
@@ -99,12 +100,16 @@ def loop_from_store(store: StudyStore) -> ROIAL:
 def model_summary(loop: ROIAL, *, max_actions: int = SUMMARY_MAX_ACTIONS) -> dict[str, Any]:
     """What ``roial status`` shows of the model, as JSON-serialisable numbers.
 
-    Keys: ``num_trials``; for a finite space of at most ``max_actions`` actions also
-    ``num_actions``, ``roi`` (actions in the region of interest) and ``predicted_labels``
-    (actions predicted in each category, label 0 first); once validation trials are answered,
-    ``validation`` (the :meth:`~roial_torch.loop.validation.ValidationReport.format` table).
+    Keys: ``num_trials``; ``hyperparameters``, the values the model uses and where they come from
+    (:meth:`ROIAL.hyperparameters_in_force <roial_torch.loop.ROIAL.hyperparameters_in_force>`'s
+    record: the policy, ``source``, the trial they were fitted at, the values); for a finite
+    space of at most ``max_actions`` actions also ``num_actions``, ``roi`` (actions in the
+    region of interest) and ``predicted_labels`` (actions predicted in each category, label 0
+    first); once validation trials are answered, ``validation`` (the
+    :meth:`~roial_torch.loop.validation.ValidationReport.format` table).
     """
-    out: dict[str, Any] = {"num_trials": loop.num_trials}
+    out: dict[str, Any] = {"num_trials": loop.num_trials,
+                           "hyperparameters": loop.hyperparameters_in_force().to_dict()}
     space = loop.space
     if space.is_finite and space.size <= max_actions:
         roi = loop.roi_mask()
@@ -212,7 +217,9 @@ class StudySession:
     def _complete(self) -> StudyCompleteError:
         """The error of a request for a trial past the last one (the server shows it as 409)."""
         total = self.config.total_trials
-        return StudyCompleteError(f"the study is complete: all {total} trials are recorded (trials 0..{total - 1})")
+        return StudyCompleteError(
+            f"the study is complete: all {total} trials are recorded (trial_index 0..{total - 1}, trials 1..{total})"
+        )
 
     @property
     def previous_action(self) -> tuple[float, ...] | None:
@@ -348,6 +355,7 @@ class StudySession:
         if (trial.label, trial.preference) != (y, pref):
             was, now = _describe_answer(trial.label, trial.preference, names), _describe_answer(y, pref, names)
             raise TrialConflictError(
-                f"trial {trial_index} is already recorded with {was}; this answer ({now}) differs and was not recorded."
+                f"{trial_name(trial_index)} is already recorded with {was}; this answer ({now}) differs and was not "
+                "recorded."
             )
         return trial

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -165,7 +167,7 @@ def test_repeated_actions_reuse_the_datapoint():
     loop.observe(X[5], ordinal=2)
     loop.observe(X[7], ordinal=3, preference="better")
     loop.observe(X[5] + 1e-9, ordinal=1, preference="worse")  # same grid action
-    with pytest.raises(ValueError, match="repeats the action of trial 2"):  # a preference against itself
+    with pytest.raises(ValueError, match="repeats the action of the previous trial"):  # a preference against itself
         loop.observe(X[5], ordinal=2, preference="better")
     assert loop.num_trials == 3
     loop.observe(X[5], ordinal=2)
@@ -206,7 +208,8 @@ def test_a_preference_for_a_repeated_action_is_refused_not_dropped():
         if s.ask_preference:
             loop.observe(s.action, ordinal=2, preference="better", trial_index=s.trial_index)
         else:
-            with pytest.raises(ValueError, match=f"trial {s.trial_index} repeats the action"):
+            repeats = f"trial_index {s.trial_index} \\(trial {s.trial_index + 1}\\) repeats the action"
+            with pytest.raises(ValueError, match=repeats):
                 loop.observe(s.action, ordinal=2, preference="better", trial_index=s.trial_index)
             loop.observe(s.action, ordinal=2, trial_index=s.trial_index)
     assert asked == [True, False, False]
@@ -219,7 +222,7 @@ def test_observe_with_a_trial_index_checks_the_answer_belongs_to_the_pending_sug
     space = unit_grid(2, 6)
     loop = ROIAL(space, seed=0, **PAPER)
     s = loop.suggest()
-    with pytest.raises(TrialConflictError, match="the answer is for trial 1, but the pending trial is 0"):
+    with pytest.raises(TrialConflictError, match=r"the answer is for trial_index 1 \(trial 2\), which has not been suggested yet; the pending trial is trial_index 0"):
         loop.observe(s.action, ordinal=1, trial_index=1)
     other = next(x for x in space.candidates().tolist() if tuple(x) != s.action)
     with pytest.raises(TrialConflictError, match="trial 0 was suggested the action"):
@@ -229,7 +232,7 @@ def test_observe_with_a_trial_index_checks_the_answer_belongs_to_the_pending_sug
     assert loop.num_trials == 0
     t = loop.observe(s.action, ordinal=1, trial_index=s.trial_index)
     assert t.index == 0
-    with pytest.raises(TrialConflictError, match="trial 0 is already recorded"):
+    with pytest.raises(TrialConflictError, match=r"trial_index 0 \(trial 1\), which is already recorded"):
         loop.observe(s.action, ordinal=1, trial_index=0)
     loop.observe(other, ordinal=2)  # without trial_index: any action, for the pending trial
     assert loop.num_trials == 2
@@ -244,8 +247,10 @@ def test_category_names_and_bad_answers():
         loop.observe([0.0], ordinal="terrible")
     with pytest.raises(ValueError, match="0..3"):
         loop.observe([0.0], ordinal=4)
-    with pytest.raises(ValueError, match="float"):
-        loop.observe([0.0], ordinal=2.0)  # one rule everywhere: integers, never floats
+    with pytest.raises(ValueError, match="^ordinal must be an integer 0..3 or a category name, got 2.5: not a whole"):
+        loop.observe([0.0], ordinal=2.5)  # one rule everywhere: a mistyped 2.5 is never a label
+    with pytest.raises(ValueError, match="^ordinal 4 is out of range"):
+        loop.observe([0.0], ordinal=4.0)  # the messages name the keyword given, ordinal=
     with pytest.raises(ValueError):
         loop.observe([0.1], ordinal=1)  # not a grid action
     assert loop.num_trials == 0
@@ -253,6 +258,49 @@ def test_category_names_and_bad_answers():
     with pytest.raises(ValueError, match="preference"):
         loop.observe([0.25], ordinal=1, preference="maybe")
     assert loop.trials[0].label == 3 and loop.num_trials == 1
+
+
+def test_a_whole_float_label_is_the_label_the_model_takes():
+    # the model takes ordinal_labels=[2.0]; the loop takes ordinal=2.0 (and NumPy's, torch's) as 2
+    space = unit_grid(1, 5)
+    loops = [ROIAL(space, seed=0) for _ in range(4)]
+    for loop, label in zip(loops, (2, 2.0, np.float64(2.0), torch.tensor(2.0))):
+        s = loop.suggest()
+        loop.observe(s.action, ordinal=label)
+        s = loop.suggest()
+        loop.observe(s.action, ordinal=label, preference="worse" if s.ask_preference else None)
+    assert all(t.label == 2 and type(t.label) is int for loop in loops for t in loop.trials)
+    X = space.candidates()
+    for loop in loops[1:]:
+        assert torch.equal(loop.predict(X)[0], loops[0].predict(X)[0])
+
+
+def test_numpy_and_torch_integers_are_settings_like_ints():
+    space = unit_grid(2, 6)
+    given = ROIAL(space, seed=np.int64(3), subset_size=np.int64(20), training_trials=np.int64(4),
+                  validation_trials=np.int32(1))
+    plain = ROIAL(space, seed=3, subset_size=20, training_trials=4, validation_trials=1)
+    assert type(given.seed) is int and type(given.settings.subset_size) is int
+    assert type(given.settings.training_trials) is int and given.training_trials == 4
+    assert given.settings == plain.settings
+    json.dumps(given.settings.to_dict())  # plain numbers, not NumPy's
+    for loop in (given, plain):
+        for k in range(3):
+            s = loop.suggest()
+            loop.observe(s.action, ordinal=k % 5, preference="better" if s.ask_preference else None)
+    assert [t.action for t in given.trials] == [t.action for t in plain.trials]
+    with pytest.raises(TypeError, match="seed must be an integer, got 3.5"):
+        ROIAL(space, seed=3.5)
+    with pytest.raises(ValueError, match="subset_size must be 'all' or a positive integer, got np.float64"):
+        ROIAL(space, subset_size=np.float64(50.0))
+    with pytest.raises(ValueError, match="training_trials must be a positive integer or None, got np.True_"):
+        ROIAL(space, training_trials=np.bool_(True))
+
+
+def test_nested_thresholds_get_a_shape_message():
+    for bad in ([[-0.5, 0.0, 0.5, 1.0]], torch.tensor([[-0.5, 0.0, 0.5, 1.0]])):
+        with pytest.raises(ValueError, match=r"^thresholds must be one flat list .* got 2 dimensions, shape \(1, 4\)"):
+            ROIAL(unit_grid(2, 5), thresholds=bad)
 
 
 def test_replay_reproduces_the_model_and_the_next_suggestion(tmp_path):
