@@ -345,13 +345,20 @@ class HyperparameterPolicy:
 
 
 #: The named policies (``ROIAL(space, hyperparameters=NAME)``): the fixed values; fixed queries
-#: with MAP-fitted predictions; fixed queries with posterior-mixture predictions. The measurements
+#: with MAP-fitted predictions; fixed queries with posterior-mixture predictions; MAP-fitted
+#: queries; and ``"learn-all"``, fixed queries with predictions from a posterior of c_o, the gaps,
+#: c_p and the lengthscales in which the preset's lengthscales are kept or replaced by the evidence
+#: (a Bayesian model average, :func:`~roial_torch.mlls.sample_model_average`). The measurements
 #: behind them are in ``docs/learning.md``.
 HYPERPARAMETER_POLICIES: Mapping[str, HyperparameterPolicy] = {
     "fixed": HyperparameterPolicy(mode="fixed"),
     "map": HyperparameterPolicy(mode="map"),
     "posterior": HyperparameterPolicy(mode="posterior"),
     "map-queries": HyperparameterPolicy(mode="map", queries="learned"),
+    "learn-all": HyperparameterPolicy(
+        mode="posterior", learn=("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales"),
+        fixed_or_learned=("lengthscales",),
+    ),
 }
 
 
@@ -398,6 +405,11 @@ def describe_values_in_force(record: Mapping[str, Any]) -> str:
     gaps = " / ".join(f"{g:.3g}" for g in v.get("threshold_gaps") or [])
     shown = ", ".join(f"{label} {v[name]:.3g}" for label, name in (("c_o", "ordinal_noise"), ("c_p", "preference_noise"))
                       if v.get(name) is not None) + (f", gaps {gaps}" if gaps else "")
+    lengthscales = v.get("lengthscales")
+    if "lengthscales" in (record.get("learned") or ()) and lengthscales is not None:
+        shown += ", lengthscales " + " / ".join(f"{x:.3g}" for x in lengthscales)
+        if record.get("fixed_probability") is not None:
+            shown += f", the preset's kept with probability {record['fixed_probability']:.2f}"
     head = f"policy {record.get('policy')}: {shown}"
     source = record.get("source")
     if source not in ("refresh", "refit"):

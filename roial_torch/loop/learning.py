@@ -118,7 +118,13 @@ class ValuesInForce:
         return {"policy": self.policy, "mode": self.mode, "queries": self.queries, "source": self.source,
                 "after_trial": self.after_trial, "trial_index": self.trial_index, "learned": list(self.learned),
                 "values": self.values, "intervals": self.intervals, "num_samples": self.num_samples,
-                "next_refresh": self.next_refresh}
+                "next_refresh": self.next_refresh, **self._model_average()}
+
+    def _model_average(self) -> dict[str, float]:
+        """``{"fixed_probability": P}`` for a model average (``fixed_or_learned``): the posterior
+        probability that the preset's values of those names are kept; else ``{}``."""
+        p = None if self.samples is None else self.samples.diagnostics.get("fixed_probability")
+        return {} if p is None else {"fixed_probability": float(p)}
 
     def describe(self) -> str:
         """One line: ``"policy map: c_o 0.0915, c_p 0.012, gaps 1.04 / 0.281 / 0.343 (MAP, fitted on

@@ -335,3 +335,11 @@ def test_a_model_average_refresh_keeps_the_preset_in_some_members_and_replays():
     preset = torch.full((SPACE.dim,), DEFAULT.lengthscales, dtype=lengthscales.dtype)
     assert torch.allclose(lengthscales[:k1], preset.expand(k1, -1))
     assert not torch.isclose(lengthscales[k1:], preset).all(-1).any()
+    # the values in force say how likely the preset's lengthscales are, and which lengthscales are shown
+    record = eager.hyperparameters_in_force().to_dict()
+    assert record["fixed_probability"] == pytest.approx(last["values"]["fixed_probability"])
+    median = torch.quantile(lengthscales.double(), 0.5, dim=0)
+    assert record["values"]["lengthscales"] == pytest.approx(median.tolist())
+    shown = " / ".join(f"{x:.3g}" for x in median.tolist())
+    assert (f"lengthscales {shown}, the preset's kept with probability {record['fixed_probability']:.2f} (the medians"
+            in eager.hyperparameters_in_force().describe())
