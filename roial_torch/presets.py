@@ -21,7 +21,7 @@ candidates ``M``         500                  500                    500
 trials                   open-ended           open-ended             30 training + 10
                                                                      validation
 acquisition              ``"roi-variance"``   ``"roial"``            ``"roial"``
-hyperparameters          ``"map"``            ``"fixed"``            ``"fixed"``
+hyperparameters          ``"learn-all"``      ``"fixed"``            ``"fixed"``
 refit                    never                never                  never
 =======================  ===================  =====================  =====================
 
@@ -39,14 +39,17 @@ the ROI better than the paper's ROI information gain, without more visits to the
 avoidance (the measurements, and what did not help, are in ``docs/learning.md``). That holds
 for its ``lambda = -0.45``: with ``lambda = +0.45`` or no ROI the same rule visited the region
 of avoidance far more often than the paper's, so with ``roi_lambda >= 0`` pass
-``acquisition="roial"`` (as the paper presets do). Its hyperparameter policy is ``"map"``: the
-actions are chosen with the fixed values above, and what the user sees (``loop.model``, predicted
-labels, the region shown, validation, analyses, plots) uses a MAP fit of ``c_o``, the threshold
-gaps and ``c_p`` on the answers, refreshed every 10 training trials from trial 10; on a grid of 8
-kinds of simulated users (the paper's noise, 3x noisier, 3x less noisy, noiseless labels,
-lengthscales half and twice the model's, an irrelevant parameter, ``lambda = +0.45``) it predicted
-the labels in the true ROI better than the fixed values in every one, with the same visits to the
-region of avoidance (``docs/learning.md``). ``PAPER_SIMULATION`` is the paper's 3-D simulation
+``acquisition="roial"`` (as the paper presets do). Its hyperparameter policy is ``"learn-all"``:
+the actions are chosen with the fixed values above, and what the user sees (``loop.model``,
+predicted labels, the region shown, validation, analyses, plots) uses a posterior of ``c_o``, the
+threshold gaps, ``c_p`` and the lengthscales on the answers (8 members), in which the lengthscales
+above (a guess) are kept or replaced as the answers say, refreshed every 10 training trials from
+trial 10. On 30 held-out functions per kind of simulated user it predicted the labels in the true
+ROI better than the MAP of the noises alone (the previous default) wherever the guessed lengthscale
+was wrong (-0.03 to -0.11: half or twice the truth, ``DEFAULT``'s own 0.2 against 0.15, an
+irrelevant parameter), a little worse where it was right (+0.007), better than the fixed values in
+every kind, with the same visits to the region of avoidance (``docs/learning.md``, *The lengthscales
+learned*); ``hyperparameters="map"`` is the cheaper choice when the lengthscales are known. ``PAPER_SIMULATION`` is the paper's 3-D simulation
 exactly (``roial simulate`` uses it), ``PAPER_EXOSKELETON`` its exoskeleton study (the
 defaults of a study file, :class:`~roial_torch.studies.StudyConfig`).
 
@@ -596,17 +599,19 @@ PAPER_SIMULATION = Preset(
 
 #: The library's defaults (see the module docstring): the paper's simulation settings with a
 #: longer lengthscale, a smaller nugget and ROI-integrated variance reduction, scoring 500
-#: random unsampled candidates per trial (``subset_size``) as the paper's presets do, with MAP-fitted
-#: predictions (``hyperparameters="map"``: the queries keep the fixed values).
+#: random unsampled candidates per trial (``subset_size``) as the paper's presets do, with predictions
+#: from a posterior of the noises, gaps and lengthscales (``hyperparameters="learn-all"``: the queries
+#: keep the fixed values).
 DEFAULT = PAPER_SIMULATION.replace(
     name="roial",
     lengthscales=0.2,
     utility_noise=1e-4,
     acquisition="roi-variance",
-    hyperparameters="map",
+    hyperparameters="learn-all",
     description=(
         "roial_torch's defaults: the paper's simulation likelihood, ROI-integrated variance reduction on 500 "
-        "random candidates, predictions from a MAP fit of c_o, the gaps and c_p (docs/learning.md)."
+        "random candidates, predictions from a posterior of c_o, the gaps, c_p and the lengthscales, the guessed "
+        "lengthscales kept or replaced by the answers (docs/learning.md)."
     ),
 )
 

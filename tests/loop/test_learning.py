@@ -38,7 +38,10 @@ def _run(loop, n, *, seed=4, touch=False):
 
 # ---------------------------------------------------------------------- the policy value
 def test_policy_names_schedule_and_errors():
-    assert set(HYPERPARAMETER_POLICIES) == {"fixed", "map", "posterior", "map-queries"}
+    assert set(HYPERPARAMETER_POLICIES) == {"fixed", "map", "posterior", "map-queries", "learn-all"}
+    everything = get_hyperparameter_policy("learn-all")
+    assert (everything.mode, everything.queries, everything.fixed_or_learned) == ("posterior", "fixed", ("lengthscales",))
+    assert everything.names == ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales")
     p = get_hyperparameter_policy("posterior")
     assert p.mode == "posterior" and p.queries == "fixed" and p.name == "posterior"
     assert p.names == ("ordinal_noise", "threshold_gaps", "preference_noise")
@@ -66,7 +69,7 @@ def test_a_refit_policy_is_a_hyperparameter_policy_and_presets_carry_one():
     assert (p.mode, p.queries, p.every, p.start_after, p.learn, dict(p.fit_options)) == (
         "map", "learned", 4, 8, ("ordinal_noise",), {"max_attempts": 2})
     assert [n for n in range(1, 20) if p.due(n)] == [n for n in range(1, 20) if refit.due(n)]
-    assert DEFAULT.policy.name == "map"  # the default learns what the user sees
+    assert DEFAULT.policy.name == "learn-all"  # the default learns what the user sees, the lengthscales too
     assert DEFAULT.replace(refit=refit).policy == p  # the refit policy given replaces it
     assert DEFAULT.replace(refit=refit).replace(hyperparameters="posterior").refit is None
     with pytest.raises(SettingError, match="not both"):
@@ -267,7 +270,7 @@ def test_the_noise_report_of_a_posterior_loop_is_its_mixture_and_a_refit_is_aske
 
 @pytest.fixture(scope="module")
 def map_loop():
-    return _run(ROIAL(SPACE, seed=3), 13, seed=5)  # the default policy: a MAP refresh after training trial 10
+    return _run(ROIAL(SPACE, seed=3, hyperparameters="map"), 13, seed=5)  # a MAP refresh after training trial 10
 
 
 def test_the_values_in_force_are_those_of_the_model_shown(map_loop):

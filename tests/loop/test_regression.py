@@ -48,8 +48,18 @@ def _arguments(settings: dict) -> dict:
 
 
 @pytest.mark.parametrize("case", sorted(SPACES))
-def test_roial_acquisition_reproduces_the_previous_suggestions(case):
+def test_roial_acquisition_reproduces_the_previous_suggestions(case, monkeypatch):
     recorded = DATA[case]
+    if recorded["settings"].get("refit_every"):
+        # the refit learns the lengthscales: under the recorded version's prior, LogNormal(log 0.2, 0.75)
+        # whatever the preset's lengthscale (the default prior is centred on the preset's since issue 27)
+        import math
+
+        from gpytorch.priors import LogNormalPrior
+
+        import roial_torch.models.ordinal_preference_gp as gp_module
+
+        monkeypatch.setattr(gp_module, "InverseSquaredHalfCauchyPrior", lambda ls: LogNormalPrior(math.log(0.2), 0.75))
     space = SPACES[case]()
     loop = ROIAL(space, acquisition="roial", **_arguments(recorded["settings"]))
     ties = 0

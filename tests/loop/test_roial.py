@@ -317,9 +317,9 @@ def test_replay_reproduces_the_model_and_the_next_suggestion(tmp_path):
         name="replay", space=space, categories=[(f"c{i}", "") for i in range(5)],
         lengthscales=(0.15, 0.15), thresholds=PAPER["thresholds"], ordinal_noise=0.1, preference_noise=0.02,
         utility_noise=0.01, roi_lambda=-0.45, subset_size="all", seed=5, training_trials=40,
-        hyperparameters=loop.settings.hyperparameters,  # the loop's policy (the default's: "map")
+        hyperparameters=loop.settings.hyperparameters,  # the loop's policy (the default's: "learn-all")
     )
-    assert loop.policy.name == "map" and loop.hyperparameter_report()["refreshes"] == 1
+    assert loop.policy.name == "learn-all" and loop.hyperparameter_report()["refreshes"] == 1
     with StudyStore.create(tmp_path / "s.db", config) as store:
         for t in loop.trials:
             store.append_trial(t.action, label=t.label, preference=t.preference)
@@ -454,10 +454,11 @@ def test_a_failed_scheduled_refit_warns_and_the_study_goes_on(monkeypatch):
 
 
 def test_label_estimators_and_the_losses_they_minimise():
-    """'mean' is the median of the noiseless label's posterior; 'median' equals it for a symmetric link."""
+    """'mean' is the median of the noiseless label's posterior; 'median' equals it for a symmetric link
+    (one model's posterior: the MAP policy)."""
     space = unit_grid(2, 15)
     user = _user(space, 4)
-    loop = ROIAL(space, seed=4, **PAPER)
+    loop = ROIAL(space, seed=4, hyperparameters="map", **PAPER)
     _run(loop, user, 12)
     X = space.candidates()
     mean_labels = loop.predict_labels(X)
