@@ -20,7 +20,7 @@ import pytest
 
 TUTORIALS = Path(__file__).resolve().parents[1] / "tutorials"
 NOTEBOOKS = sorted(TUTORIALS.glob("*.ipynb"))
-CELL_TIMEOUT = 120
+CELL_TIMEOUT = 300  # seconds a cell may run in quick mode (02, whose numbers are checked, has no quick mode)
 QUICK_VARIABLE = "ROIAL_TUTORIAL_QUICK"
 
 

@@ -49,7 +49,7 @@ from linear_operator.utils.errors import NotPSDError
 from scipy.optimize import minimize
 from torch import Tensor
 
-from roial_torch.checks import as_integer
+from roial_torch.checks import as_integer, as_number
 from roial_torch.mlls.diagnostics import prior_entry
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
 from roial_torch.models.fully_bayesian import POSITIVE_HYPERPARAMETERS, positive_hyperparameter
@@ -487,8 +487,10 @@ def sample_model_average(
     fixed = check_hyperparameters(fixed_or_learned, "fixed_or_learned")
     if not fixed or not set(fixed) <= set(names):
         raise ValueError(f"fixed_or_learned must name some of {list(names)}, got {list(fixed)}.")
-    if not (isinstance(prior_probability, (int, float)) and 0 < prior_probability < 1):
-        raise ValueError(f"prior_probability must be in (0, 1), got {prior_probability!r}.")
+    pi = as_number(prior_probability)
+    if pi is None or not 0 < pi < 1:
+        raise ValueError(f"prior_probability must be a number in (0, 1), got {prior_probability!r}.")
+    prior_probability = pi
     g = _generator(generator)
     learned = sample_hyperparameters(model, num_samples, method=method, names=names, generator=g)
     log_z2 = learned.diagnostics["log_marginal"]

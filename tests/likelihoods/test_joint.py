@@ -21,8 +21,7 @@ SAVED_KEYS = [
     'preference_likelihood.raw_noise_constraint.lower_bound', 'preference_likelihood.raw_noise_constraint.upper_bound',
     'preference_likelihood.noise_prior._buffered_loc', 'preference_likelihood.noise_prior._buffered_scale',
     'covar_module.raw_outputscale', 'covar_module.base_kernel.raw_lengthscale',
-    'covar_module.base_kernel.lengthscale_prior._buffered_loc',
-    'covar_module.base_kernel.lengthscale_prior._buffered_scale',
+    'covar_module.base_kernel.lengthscale_prior.lengthscale',  # InverseSquaredHalfCauchyPrior's centre (issue 27)
     'covar_module.base_kernel.raw_lengthscale_constraint.lower_bound',
     'covar_module.base_kernel.raw_lengthscale_constraint.upper_bound',
     'covar_module.raw_outputscale_constraint.lower_bound', 'covar_module.raw_outputscale_constraint.upper_bound',

@@ -178,7 +178,7 @@ def test_the_model_average_names_bad_arguments():
     model = _model()
     with pytest.raises(ValueError, match="fixed_or_learned must name some of"):
         sample_model_average(model, 4, fixed_or_learned=["lengthscales"], names=["ordinal_noise"])
-    with pytest.raises(ValueError, match="prior_probability must be in"):
+    with pytest.raises(ValueError, match="prior_probability must be a number in"):
         sample_model_average(model, 4, prior_probability=1.0)
     with pytest.raises(ValueError, match="unknown hyperparameter"):
         sample_model_average(model, 4, fixed_or_learned=["lengthscale"])

@@ -106,7 +106,7 @@ def test_a_loops_report_is_of_the_values_its_model_uses_on_the_answers_they_were
     space = unit_grid(2, 6)
     user = SimulatedUser(GPPriorLandscape(2, lengthscale=0.3, seed=1), num_categories=5, seed=1,
                          reference_points=space.candidates())
-    loop = ROIAL(space, seed=0)  # the default policy: a MAP fit of c_o, the gaps and c_p after training trial 10
+    loop = ROIAL(space, seed=0, hyperparameters="map")  # a MAP fit of c_o, the gaps and c_p after training trial 10
     previous = None
     for _ in range(13):
         x = loop.suggest().as_tensor()
