@@ -21,7 +21,7 @@ candidates ``M``         500                  500                    500
 trials                   open-ended           open-ended             30 training + 10
                                                                      validation
 acquisition              ``"roi-variance"``   ``"roial"``            ``"roial"``
-hyperparameters          ``"map"``            ``"fixed"``            ``"fixed"``
+hyperparameters          ``"learn-all"``      ``"fixed"``            ``"fixed"``
 refit                    never                never                  never
 =======================  ===================  =====================  =====================
 
@@ -39,14 +39,17 @@ the ROI better than the paper's ROI information gain, without more visits to the
 avoidance (the measurements, and what did not help, are in ``docs/learning.md``). That holds
 for its ``lambda = -0.45``: with ``lambda = +0.45`` or no ROI the same rule visited the region
 of avoidance far more often than the paper's, so with ``roi_lambda >= 0`` pass
-``acquisition="roial"`` (as the paper presets do). Its hyperparameter policy is ``"map"``: the
-actions are chosen with the fixed values above, and what the user sees (``loop.model``, predicted
-labels, the region shown, validation, analyses, plots) uses a MAP fit of ``c_o``, the threshold
-gaps and ``c_p`` on the answers, refreshed every 10 training trials from trial 10; on a grid of 8
-kinds of simulated users (the paper's noise, 3x noisier, 3x less noisy, noiseless labels,
-lengthscales half and twice the model's, an irrelevant parameter, ``lambda = +0.45``) it predicted
-the labels in the true ROI better than the fixed values in every one, with the same visits to the
-region of avoidance (``docs/learning.md``). ``PAPER_SIMULATION`` is the paper's 3-D simulation
+``acquisition="roial"`` (as the paper presets do). Its hyperparameter policy is ``"learn-all"``:
+the actions are chosen with the fixed values above, and what the user sees (``loop.model``,
+predicted labels, the region shown, validation, analyses, plots) uses a posterior of ``c_o``, the
+threshold gaps, ``c_p`` and the lengthscales on the answers (8 members), in which the lengthscales
+above (a guess) are kept or replaced as the answers say, refreshed every 10 training trials from
+trial 10. On 30 held-out functions per kind of simulated user it predicted the labels in the true
+ROI better than the MAP of the noises alone (the previous default) wherever the guessed lengthscale
+was wrong (-0.03 to -0.11: half or twice the truth, ``DEFAULT``'s own 0.2 against 0.15, an
+irrelevant parameter), a little worse where it was right (+0.007), better than the fixed values in
+every kind, with the same visits to the region of avoidance (``docs/learning.md``, *The lengthscales
+learned*); ``hyperparameters="map"`` is the cheaper choice when the lengthscales are known. ``PAPER_SIMULATION`` is the paper's 3-D simulation
 exactly (``roial simulate`` uses it), ``PAPER_EXOSKELETON`` its exoskeleton study (the
 defaults of a study file, :class:`~roial_torch.studies.StudyConfig`).
 
@@ -213,6 +216,11 @@ class HyperparameterPolicy:
         every: Refresh after every ``every``-th training trial.
         start_after: No refresh before this many training trials (the fixed values until then).
         num_samples: ``K``, posterior samples (``mode="posterior"``).
+        fixed_or_learned: With ``mode="posterior"``, names from ``learn`` that are either the
+            preset's values or learned: the posterior is the Bayesian average of the two models,
+            weighted by their evidence (:func:`~roial_torch.mlls.sample_model_average`), so a
+            guess the answers agree with is kept and one they contradict is replaced; default
+            none (every name in ``learn`` is learned).
         method: The posterior's inference, ``"laplace"``, ``"importance"`` or ``"metropolis"``
             (:func:`~roial_torch.mlls.sample_hyperparameters`).
         fit_options: Other keyword arguments of the MAP fit
@@ -234,6 +242,7 @@ class HyperparameterPolicy:
     num_samples: int = 8
     method: str = "laplace"
     fit_options: Mapping[str, Any] = field(default_factory=dict)
+    fixed_or_learned: Sequence[str] = ()
 
     def __post_init__(self) -> None:
         if self.mode not in HYPERPARAMETER_MODES:
@@ -253,6 +262,17 @@ class HyperparameterPolicy:
             if isinstance(self.learn, (str, bytes)) or not isinstance(self.learn, Sequence):
                 raise SettingError("hyperparameters learn", f"must be a list of hyperparameter names, got {self.learn!r}")
             object.__setattr__(self, "learn", check_hyperparameters(self.learn, "hyperparameters learn"))
+        if isinstance(self.fixed_or_learned, (str, bytes)) or not isinstance(self.fixed_or_learned, Sequence):
+            raise SettingError("hyperparameters fixed_or_learned",
+                               f"must be a list of hyperparameter names, got {self.fixed_or_learned!r}")
+        averaged = check_hyperparameters(self.fixed_or_learned, "hyperparameters fixed_or_learned")
+        object.__setattr__(self, "fixed_or_learned", averaged)
+        if averaged and self.mode != "posterior":
+            raise SettingError("hyperparameters fixed_or_learned",
+                               f"averages two posteriors, so it needs mode 'posterior', got mode {self.mode!r}")
+        if not set(averaged) <= set(self.names):
+            raise SettingError("hyperparameters fixed_or_learned",
+                               f"must be some of the learned names {list(self.names)}, got {list(averaged)}")
         if not isinstance(self.fit_options, Mapping) or "learn" in self.fit_options:
             raise SettingError("hyperparameters fit_options",
                                f"must be a mapping of keyword arguments (not learn), got {self.fit_options!r}")
@@ -297,6 +317,10 @@ class HyperparameterPolicy:
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out["learn"] = None if self.learn is None else list(self.learn)
         out["fit_options"] = dict(self.fit_options)
+        if self.fixed_or_learned:  # written only when used, so older policies keep their records (and cell keys)
+            out["fixed_or_learned"] = list(self.fixed_or_learned)
+        else:
+            del out["fixed_or_learned"]
         return out
 
     @classmethod
@@ -326,13 +350,20 @@ class HyperparameterPolicy:
 
 
 #: The named policies (``ROIAL(space, hyperparameters=NAME)``): the fixed values; fixed queries
-#: with MAP-fitted predictions; fixed queries with posterior-mixture predictions. The measurements
+#: with MAP-fitted predictions; fixed queries with posterior-mixture predictions; MAP-fitted
+#: queries; and ``"learn-all"``, fixed queries with predictions from a posterior of c_o, the gaps,
+#: c_p and the lengthscales in which the preset's lengthscales are kept or replaced by the evidence
+#: (a Bayesian model average, :func:`~roial_torch.mlls.sample_model_average`). The measurements
 #: behind them are in ``docs/learning.md``.
 HYPERPARAMETER_POLICIES: Mapping[str, HyperparameterPolicy] = {
     "fixed": HyperparameterPolicy(mode="fixed"),
     "map": HyperparameterPolicy(mode="map"),
     "posterior": HyperparameterPolicy(mode="posterior"),
     "map-queries": HyperparameterPolicy(mode="map", queries="learned"),
+    "learn-all": HyperparameterPolicy(
+        mode="posterior", learn=("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales"),
+        fixed_or_learned=("lengthscales",),
+    ),
 }
 
 
@@ -379,6 +410,11 @@ def describe_values_in_force(record: Mapping[str, Any]) -> str:
     gaps = " / ".join(f"{g:.3g}" for g in v.get("threshold_gaps") or [])
     shown = ", ".join(f"{label} {v[name]:.3g}" for label, name in (("c_o", "ordinal_noise"), ("c_p", "preference_noise"))
                       if v.get(name) is not None) + (f", gaps {gaps}" if gaps else "")
+    lengthscales = v.get("lengthscales")
+    if "lengthscales" in (record.get("learned") or ()) and lengthscales is not None:
+        shown += ", lengthscales " + " / ".join(f"{x:.3g}" for x in lengthscales)
+        if record.get("fixed_probability") is not None:
+            shown += f", the preset's kept with probability {record['fixed_probability']:.2f}"
     head = f"policy {record.get('policy')}: {shown}"
     source = record.get("source")
     if source not in ("refresh", "refit"):
@@ -565,17 +601,19 @@ PAPER_SIMULATION = Preset(
 
 #: The library's defaults (see the module docstring): the paper's simulation settings with a
 #: longer lengthscale, a smaller nugget and ROI-integrated variance reduction, scoring 500
-#: random unsampled candidates per trial (``subset_size``) as the paper's presets do, with MAP-fitted
-#: predictions (``hyperparameters="map"``: the queries keep the fixed values).
+#: random unsampled candidates per trial (``subset_size``) as the paper's presets do, with predictions
+#: from a posterior of the noises, gaps and lengthscales (``hyperparameters="learn-all"``: the queries
+#: keep the fixed values).
 DEFAULT = PAPER_SIMULATION.replace(
     name="roial",
     lengthscales=0.2,
     utility_noise=1e-4,
     acquisition="roi-variance",
-    hyperparameters="map",
+    hyperparameters="learn-all",
     description=(
         "roial_torch's defaults: the paper's simulation likelihood, ROI-integrated variance reduction on 500 "
-        "random candidates, predictions from a MAP fit of c_o, the gaps and c_p (docs/learning.md)."
+        "random candidates, predictions from a posterior of c_o, the gaps, c_p and the lengthscales, the guessed "
+        "lengthscales kept or replaced by the answers (docs/learning.md)."
     ),
 )
 

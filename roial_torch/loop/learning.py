@@ -143,7 +143,13 @@ class ValuesInForce:
         return {"policy": self.policy, "mode": self.mode, "queries": self.queries, "source": self.source,
                 "after_trial": self.after_trial, "trial_index": self.trial_index, "learned": list(self.learned),
                 "values": self.values, "intervals": self.intervals, "num_samples": self.num_samples,
-                "next_refresh": self.next_refresh}
+                "next_refresh": self.next_refresh, **self._model_average()}
+
+    def _model_average(self) -> dict[str, float]:
+        """``{"fixed_probability": P}`` for a model average (``fixed_or_learned``): the posterior
+        probability that the preset's values of those names are kept; else ``{}``."""
+        p = None if self.samples is None else self.samples.diagnostics.get("fixed_probability")
+        return {} if p is None else {"fixed_probability": float(p)}
 
     def describe(self) -> str:
         """One line: ``"policy map: c_o 0.0915, c_p 0.012, gaps 1.04 / 0.281 / 0.343 (MAP, fitted on
@@ -291,18 +297,27 @@ class HyperparameterLearner:
         return _raw_values(target, self.policy.names), values
 
     def _sample(self, model: Any, n: int) -> tuple[Any, dict[str, Any]]:
-        from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters
+        from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters, sample_model_average
 
-        samples = sample_hyperparameters(
-            model, self.policy.num_samples, method=self.policy.method, names=self.policy.names,
-            generator=seeded_generator(self.seed, "hyperparameters", n),
-        )
+        generator = seeded_generator(self.seed, "hyperparameters", n)
+        if self.policy.fixed_or_learned:
+            samples = sample_model_average(
+                model, self.policy.num_samples, fixed_or_learned=self.policy.fixed_or_learned,
+                names=self.policy.names, method=self.policy.method, generator=generator,
+            )
+        else:
+            samples = sample_hyperparameters(
+                model, self.policy.num_samples, method=self.policy.method, names=self.policy.names,
+                generator=generator,
+            )
         q = torch.tensor([0.05, 0.5, 0.95], dtype=torch.float64)
         summary = {
             name: {"median": torch.quantile(v.double(), 0.5, dim=0).tolist(),
                    "interval": torch.quantile(v.double(), q[[0, 2]], dim=0).T.tolist()}
             for name, v in samples.values.items()
         }
+        if "fixed_probability" in samples.diagnostics:  # the model average's weight of the preset's values
+            summary["fixed_probability"] = samples.diagnostics["fixed_probability"]
         return samples, summary
 
     # ------------------------------------------------------------------ the values in force

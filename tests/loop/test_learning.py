@@ -38,7 +38,10 @@ def _run(loop, n, *, seed=4, touch=False):
 
 # ---------------------------------------------------------------------- the policy value
 def test_policy_names_schedule_and_errors():
-    assert set(HYPERPARAMETER_POLICIES) == {"fixed", "map", "posterior", "map-queries"}
+    assert set(HYPERPARAMETER_POLICIES) == {"fixed", "map", "posterior", "map-queries", "learn-all"}
+    everything = get_hyperparameter_policy("learn-all")
+    assert (everything.mode, everything.queries, everything.fixed_or_learned) == ("posterior", "fixed", ("lengthscales",))
+    assert everything.names == ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales")
     p = get_hyperparameter_policy("posterior")
     assert p.mode == "posterior" and p.queries == "fixed" and p.name == "posterior"
     assert p.names == ("ordinal_noise", "threshold_gaps", "preference_noise")
@@ -67,7 +70,7 @@ def test_a_refit_policy_is_a_hyperparameter_policy_and_presets_carry_one():
     assert (p.mode, p.queries, p.every, p.start_after, p.learn, dict(p.fit_options)) == (
         "map", "learned", 4, 8, ("ordinal_noise",), {"max_attempts": 2})
     assert [n for n in range(1, 20) if p.due(n)] == [n for n in range(1, 20) if refit.due(n)]
-    assert DEFAULT.policy.name == "map"  # the default learns what the user sees
+    assert DEFAULT.policy.name == "learn-all"  # the default learns what the user sees, the lengthscales too
     assert DEFAULT.replace(refit=refit).policy == p  # the refit policy given replaces it
     assert DEFAULT.replace(refit=refit).replace(hyperparameters="posterior").refit is None
     with pytest.raises(SettingError, match="not both"):
@@ -299,7 +302,7 @@ def test_learned_queries_under_a_posterior_are_chosen_on_the_mixture():
 
 @pytest.fixture(scope="module")
 def map_loop():
-    return _run(ROIAL(SPACE, seed=3), 13, seed=5)  # the default policy: a MAP refresh after training trial 10
+    return _run(ROIAL(SPACE, seed=3, hyperparameters="map"), 13, seed=5)  # a MAP refresh after training trial 10
 
 
 def test_the_values_in_force_are_those_of_the_model_shown(map_loop):
@@ -334,3 +337,44 @@ def test_the_values_in_force_before_a_refresh_and_after_a_manual_refit():
     refit = fixed.hyperparameters_in_force()
     assert (refit.source, refit.trial_index, refit.after_trial) == ("refit", 3, 4)
     assert refit.values["ordinal_noise"] == fixed.model.ordinal_likelihood.noise.item() != DEFAULT.ordinal_noise
+
+
+# ---------------------------------------------------------------------- a guess kept or replaced by evidence
+def test_fixed_or_learned_is_validated_and_round_trips():
+    ls = ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales")
+    p = HyperparameterPolicy(mode="posterior", learn=ls, fixed_or_learned=["lengthscales"])
+    assert p.fixed_or_learned == ("lengthscales",)
+    assert HyperparameterPolicy.from_dict(p.to_dict()) == p and p.to_dict()["fixed_or_learned"] == ["lengthscales"]
+    assert "fixed_or_learned" not in HyperparameterPolicy(mode="map").to_dict()  # older records unchanged
+    with pytest.raises(SettingError, match="needs mode 'posterior'"):
+        HyperparameterPolicy(mode="map", learn=ls, fixed_or_learned=["lengthscales"])
+    with pytest.raises(SettingError, match="must be some of the learned names"):
+        HyperparameterPolicy(mode="posterior", fixed_or_learned=["lengthscales"])
+    with pytest.raises(SettingError, match="must be a list of hyperparameter names"):
+        HyperparameterPolicy(mode="posterior", learn=ls, fixed_or_learned="lengthscales")
+
+
+def test_a_model_average_refresh_keeps_the_preset_in_some_members_and_replays():
+    ls = ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales")
+    policy = HyperparameterPolicy(mode="posterior", learn=ls, fixed_or_learned=["lengthscales"], every=6,
+                                  start_after=6, num_samples=4)
+    eager = _run(ROIAL(SPACE, seed=2, hyperparameters=policy), 12, touch=True)
+    replayed = ROIAL(SPACE, seed=2, hyperparameters=policy).replay(eager.trials)
+    X = SPACE.candidates()
+    torch.testing.assert_close(replayed.predict(X), eager.predict(X), rtol=0, atol=1e-9)
+    last = eager.hyperparameter_report()["last"]
+    k1 = round(4 * last["values"]["fixed_probability"])
+    members = eager.model.models if hasattr(eager.model, "models") else None
+    lengthscales = (torch.stack([m.covar_module.base_kernel.lengthscale.detach().reshape(-1) for m in members])
+                    if members is not None else eager.model.covar_module.base_kernel.lengthscale.detach().reshape(4, -1))
+    preset = torch.full((SPACE.dim,), DEFAULT.lengthscales, dtype=lengthscales.dtype)
+    assert torch.allclose(lengthscales[:k1], preset.expand(k1, -1))
+    assert not torch.isclose(lengthscales[k1:], preset).all(-1).any()
+    # the values in force say how likely the preset's lengthscales are, and which lengthscales are shown
+    record = eager.hyperparameters_in_force().to_dict()
+    assert record["fixed_probability"] == pytest.approx(last["values"]["fixed_probability"])
+    median = torch.quantile(lengthscales.double(), 0.5, dim=0)
+    assert record["values"]["lengthscales"] == pytest.approx(median.tolist())
+    shown = " / ".join(f"{x:.3g}" for x in median.tolist())
+    assert (f"lengthscales {shown}, the preset's kept with probability {record['fixed_probability']:.2f} (the medians"
+            in eager.hyperparameters_in_force().describe())
