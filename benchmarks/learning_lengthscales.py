@@ -44,6 +44,9 @@ POLICIES = {
     "posterior": {"mode": "posterior"},
     # the library's model average (HyperparameterPolicy.fixed_or_learned): lengthscales kept or learned
     "posterior-ls-avg": {"mode": "posterior", "learn": ALL, "prior": "saas", "fixed_or_learned": ["lengthscales"]},
+    # the same mixture choosing the actions too (queries="learned" on the batched mixture)
+    "postq-ls-avg": {"mode": "posterior", "learn": ALL, "prior": "saas", "fixed_or_learned": ["lengthscales"],
+                     "queries": "learned"},
 }
 for _prior in ("old", "ln75", "ln100", "hc", "saas"):
     POLICIES[f"map-ls-{_prior}"] = {"mode": "map", "learn": ALL, "prior": _prior}
