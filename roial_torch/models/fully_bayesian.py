@@ -350,7 +350,7 @@ class FullyBayesianOrdinalPreferenceGP(OrdinalPreferenceGP):
         with torch.set_grad_enabled(torch.is_grad_enabled() and X.requires_grad):
             if self.shares_kernel:
                 state = self.laplace_state()
-                Ks = self.covar_module(self.transformed_datapoints, flat).to_dense()  # n x N
+                Ks = self._cross_covariance(flat)  # n x N
                 means = self._with_prior_mean(state.alpha @ Ks, flat)  # K x N
                 mean = means.mean(0)
                 within = self.covar_module(flat, diag=True) - (Ks * (state.mean_M @ Ks)).sum(0)
@@ -493,9 +493,9 @@ class Members:
         (:math:`k(X, R) - k(X, X_n) M_k k(X_n, R)`), for ``N x d`` and ``m x d`` inputs."""
         model = self.model
         Xt, Rt = model.transform_inputs(X), model.transform_inputs(R)
-        kern, Xn = model.covar_module, model.transformed_datapoints
         M = model.laplace_state().M
-        cov = kern(Xt, Rt).to_dense() - kern(Xn, Xt).to_dense().transpose(-1, -2) @ (M @ kern(Xn, Rt).to_dense())
+        Kx, Kr = model._cross_covariance(Xt), model._cross_covariance(Rt)  # [K] x n x N, [K] x n x m
+        cov = model.covar_module(Xt, Rt).to_dense() - Kx.transpose(-1, -2) @ (M @ Kr)
         return cov.reshape(self.num, *cov.shape[-2:]) if cov.dim() == 3 or self.num > 1 else cov.unsqueeze(0)
 
     def label_probabilities(self, X: Tensor) -> Tensor:

@@ -598,7 +598,7 @@ class OrdinalPreferenceGP(Model, GP):
             return mean.reshape(K, *batch, q).movedim(0, -2), var.reshape(K, *batch, q).movedim(0, -2)
         state = self.laplace_state()
         Xtr = self.transformed_datapoints
-        Ks = self.covar_module(Xtr, flat).to_dense()  # [K] x n x (B q)
+        Ks = self._cross_covariance(flat)  # [K] x n x (B q)
         mean = self._with_prior_mean(_weights_times(Ks, state.alpha), flat)
         MK = state.M @ Ks
         B, n = math.prod(batch), Xtr.shape[0]
@@ -619,13 +619,26 @@ class OrdinalPreferenceGP(Model, GP):
         mean = mean.reshape(K, B, q).permute(1, 0, 2).reshape(*batch, K, q)
         return mean, 0.5 * (cov + cov.transpose(-1, -2))
 
+    def _cross_covariance(self, flat: Tensor) -> Tensor:
+        """:math:`k(X_{data}, x)` at ``N x d`` transformed inputs: ``[K] x n x N``.
+
+        Without datapoints, an empty tensor outside the inputs' graph: GPyTorch's squared distance
+        centres both sets on the first one's mean, which is NaN for no points, and its gradient
+        would reach the inputs as ``0 * NaN`` (the prior of a population-informed participant is
+        optimised over before any answer).
+        """
+        Xtr = self.transformed_datapoints
+        if Xtr.shape[-2] == 0:
+            return flat.new_zeros(*self.covar_module.batch_shape, 0, flat.shape[-2]).detach()
+        return self.covar_module(Xtr, flat).to_dense()
+
     def _marginals(self, flat: Tensor) -> tuple[Tensor, Tensor]:
         r"""Mean and variance at ``N x d`` transformed inputs: ``[K] x N`` each (members first).
 
         ``O(n^2 N)`` per member: :math:`\mu = m(x) + k_*^\top \alpha`, :math:`\sigma^2 = k(x, x) - k_*^\top M k_*`.
         """
         state = self.laplace_state()
-        Ks = self.covar_module(self.transformed_datapoints, flat).to_dense()  # [K] x n x N
+        Ks = self._cross_covariance(flat)  # [K] x n x N
         mean = self._with_prior_mean(_weights_times(Ks, state.alpha), flat)
         MK = state.M @ Ks
         kss = self.covar_module(flat, diag=True)

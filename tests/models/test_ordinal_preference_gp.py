@@ -857,3 +857,33 @@ def test_evidence_gradient_through_a_prior_mean_matches_finite_differences():
             values.append(mll.log_evidence().item())
             mean.c -= step
     torch.testing.assert_close(grad.item(), (values[0] - values[1]) / (2 * h), atol=1e-6, rtol=1e-5)
+
+
+def test_a_model_without_datapoints_has_the_priors_gradients_in_x():
+    """Before any answer (a population-informed participant's first trial is optimised on the
+    prior), the posterior is the prior, and so are its gradients in ``X``: finite, and those of the
+    prior mean and kernel evaluated directly (GPyTorch's distance to no points would give NaN)."""
+    from gpytorch.kernels import LinearKernel
+
+    from roial_torch.models.fully_bayesian import members
+
+    kernel = (ScaleKernel(RBFKernel(ard_num_dims=2)) + LinearKernel()).to(D)  # a variance that depends on x
+    empty = _model(torch.zeros(0, 2, dtype=D), None, None, None, mean_module=_LinearMean([0.8, -0.5], 0.1),
+                   covar_module=kernel)
+    X = torch.rand(5, 2, dtype=D, generator=torch.Generator().manual_seed(3))
+
+    def grad(fn):
+        x = X.clone().requires_grad_(True)
+        (g,) = torch.autograd.grad(fn(x).sum(), x)
+        return g
+
+    want_mean = grad(lambda x: empty.mean_module(x))
+    want_var = grad(lambda x: empty.covar_module(x, diag=True))
+    torch.testing.assert_close(grad(lambda x: empty.predict(x)[0]), want_mean)
+    torch.testing.assert_close(grad(lambda x: empty.predict(x)[1]), want_var)
+    torch.testing.assert_close(grad(lambda x: empty.posterior(x.unsqueeze(-2)).mean), want_mean)
+    torch.testing.assert_close(grad(lambda x: empty.posterior(x.unsqueeze(-2)).variance), want_var)
+    R = torch.rand(3, 2, dtype=D, generator=torch.Generator().manual_seed(4))
+    want_cross = grad(lambda x: empty.covar_module(x, R).to_dense())
+    torch.testing.assert_close(grad(lambda x: members(empty).cross_covariance(x, R)), want_cross)
+    assert bool(torch.isfinite(want_var).all()) and bool((want_var != 0).any())

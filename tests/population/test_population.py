@@ -1,5 +1,6 @@
 import json
 import pickle
+import warnings
 
 import pytest
 import torch
@@ -199,9 +200,12 @@ def test_a_box_space_population_informs_a_box_loop():
         earlier.append(loop)
     population = Population.fit(earlier, max_iterations=10, progress=False)
     loop = ROIAL(box, seed=3, population=population, subset_size=64)
-    for _ in run_trials(loop, users[0], 2):
-        pass
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for _ in run_trials(loop, users[0], 2):  # the first trial is optimised on the population's prior
+            pass
     assert loop.num_trials == 2 and box.contains(loop.trials[-1].as_tensor())
+    assert not [w for w in caught if "polish" in str(w.message)]  # finite gradients before any answer
 
 
 def test_a_hyperparameter_posterior_of_a_new_participant_keeps_the_populations_prior_mean(population):
