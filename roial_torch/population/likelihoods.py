@@ -73,7 +73,24 @@ def _check_participants(participants: Tensor, like: Tensor, num: int) -> Tensor:
     return p
 
 
-class ParticipantOrdinalLikelihood(Module):
+class _ParticipantNoise(Module):
+    """The ``noise`` of both participant likelihoods: ``P`` positive noises, one per participant,
+    stored as ``raw_noise`` under a ``Positive`` constraint (the subclass registers both)."""
+
+    @property
+    def noise(self) -> Tensor:
+        r"""``P`` noises, one per participant (:math:`c_{o,p}` or :math:`c_{p,p}`)."""
+        return self.raw_noise_constraint.transform(self.raw_noise)
+
+    @noise.setter
+    def noise(self, value) -> None:
+        value = torch.as_tensor(value, dtype=self.raw_noise.dtype).to(self.raw_noise).expand_as(self.raw_noise)
+        if not bool((value > 0).all()):
+            raise ValueError(f"noise must be positive, got {value.tolist()}.")
+        self.initialize(raw_noise=self.raw_noise_constraint.inverse_transform(value))
+
+
+class ParticipantOrdinalLikelihood(_ParticipantNoise):
     r"""Ordinal labels judged with the thresholds and noise of the participant who gave them.
 
     Parameterised as :class:`~roial_torch.likelihoods.OrdinalLikelihood` is, per participant: a
@@ -182,18 +199,6 @@ class ParticipantOrdinalLikelihood(Module):
         if b.shape[-1] > 1:
             self.threshold_gaps = b[:, 1:] - b[:, :-1]
 
-    @property
-    def noise(self) -> Tensor:
-        r"""``P`` ordinal noises :math:`c_{o,p}`."""
-        return self.raw_noise_constraint.transform(self.raw_noise)
-
-    @noise.setter
-    def noise(self, value) -> None:
-        value = torch.as_tensor(value, dtype=self.raw_noise.dtype).to(self.raw_noise).expand_as(self.raw_noise)
-        if not bool((value > 0).all()):
-            raise ValueError(f"noise must be positive, got {value.tolist()}.")
-        self.initialize(raw_noise=self.raw_noise_constraint.inverse_transform(value))
-
     # ------------------------------------------------------------------ evaluation
     def check_labels(self, labels: Tensor) -> Tensor:
         """``labels`` as long after checking they are integers in ``0..r-1``."""
@@ -240,7 +245,7 @@ class ParticipantOrdinalLikelihood(Module):
         return f"num_participants={self.num_participants}, num_categories={self.num_categories}, link={self.link!r}"
 
 
-class ParticipantPreferenceLikelihood(Module):
+class ParticipantPreferenceLikelihood(_ParticipantNoise):
     r"""Preferences judged with the noise :math:`c_{p,p}` of the participant who gave them.
 
     Args:
@@ -271,18 +276,6 @@ class ParticipantPreferenceLikelihood(Module):
         self.noise = c
         tau = torch.tensor(population_scale, dtype=c.dtype)
         self.register_prior("noise_prior", PopulationPrior(c.log().mean(), tau), hyperparameter_value("noise"))
-
-    @property
-    def noise(self) -> Tensor:
-        r"""``P`` preference noises :math:`c_{p,p}`."""
-        return self.raw_noise_constraint.transform(self.raw_noise)
-
-    @noise.setter
-    def noise(self, value) -> None:
-        value = torch.as_tensor(value, dtype=self.raw_noise.dtype).to(self.raw_noise).expand_as(self.raw_noise)
-        if not bool((value > 0).all()):
-            raise ValueError(f"noise must be positive, got {value.tolist()}.")
-        self.initialize(raw_noise=self.raw_noise_constraint.inverse_transform(value))
 
     def log_likelihood(self, difference: Tensor, participants: Tensor) -> Tensor:
         r""":math:`\log g(\Delta_i / c_{p,p_i})` elementwise for winner-minus-loser differences."""
