@@ -45,8 +45,8 @@ def make_link():
     return lambda name: CauchyLink() if name == "cauchy" else name
 
 
-#: A small study (one parameter, 11 actions, 3 categories) whose earlier participants form the
-#: population of the studies in ``earlier_studies``.
+#: A small study (one parameter, 11 actions, 3 categories): the session tests' study, and the study
+#: of the earlier participants that form the population of the studies in ``earlier_studies``.
 POPULATION_STUDY = """
 [study]
 name = "{name}"

@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import re
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
@@ -29,3 +30,15 @@ ENV = dict(os.environ, ROIAL_NUM_THREADS="1", PYTHONUNBUFFERED="1", PYTHONPATH=s
 def make_study(directory: Path, name: str = "s", training: int = 3, validation: int = 1) -> Path:
     """A study of the README's example with ``training`` + ``validation`` trials."""
     return bench.create_study(directory / f"{name}.db", bench.study_text(training, validation))
+
+
+def status_after(client, n: int, timeout: float = 120) -> dict:
+    """``client.status()`` once the model summary after ``n`` answers is recorded (the writer logs
+    it when it prepares the next suggestion); fails after ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        status = client.status()
+        if status["num_trials"] == n and status["model"] is not None:
+            return status
+        time.sleep(0.2)
+    raise AssertionError(f"no model summary after {n} answers: {status}")

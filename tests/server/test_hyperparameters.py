@@ -14,13 +14,12 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from roial_torch.studies.client import StudyClient
-from served import ENV, REPO, bench
+from served import ENV, REPO, bench, status_after
 
 REFIT_LINE = "refit_every = 5                          # refit hyperparameters every k trials; omit for never"
 CHROMIUM = Path("/usr/bin/chromium")
@@ -38,30 +37,18 @@ def _answer(client: StudyClient, i: int) -> None:
     client.answer(trial["trial_index"], bench.label_of(i), bench.preference_of(i, trial["ask_preference"]))
 
 
-def _recorded_status(client: StudyClient, n: int) -> dict:
-    """The status once the model summary after ``n`` answers is recorded (the writer logs it
-    when it prepares the next suggestion)."""
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        status = client.status()
-        if status["num_trials"] == n and status["model"] is not None:
-            return status
-        time.sleep(0.2)
-    raise AssertionError(f"no model summary after {n} answers: {status}")
-
-
 def test_the_status_and_the_page_show_the_values_the_served_model_uses(workdir, capsys):
     db = _study(workdir)
     with bench.ServedStudy(db) as server:
         client = StudyClient(server.url)
         _answer(client, 0)
-        first = _recorded_status(client, 1)["hyperparameters"]
+        first = status_after(client, 1)["hyperparameters"]
         assert (first["policy"], first["mode"], first["source"], first["after_trial"]) == ("custom", "map", "preset",
                                                                                            None)
         assert first["values"]["ordinal_noise"] == pytest.approx(0.1) and first["next_refresh"] == 2  # the file's c_o
         for i in (1, 2):
             _answer(client, i)
-        status = _recorded_status(client, 3)
+        status = status_after(client, 3)
         shown = status["hyperparameters"]
         assert (shown["source"], shown["after_trial"], shown["trial_index"], shown["next_refresh"]) == (
             "refresh", 2, 1, 4)

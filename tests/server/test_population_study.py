@@ -4,24 +4,13 @@ restart, and ``/api/status`` says how much of the prediction comes from the popu
 
 from __future__ import annotations
 
-import time
 
 from roial_torch.population.studies import prepare_study_config
 from roial_torch.studies import StudyStore, load_study_file
 from roial_torch.studies.client import StudyClient
 from roial_torch.studies.session import loop_from_store
 
-from served import bench
-
-
-def _status_after(client: StudyClient, n: int) -> dict:
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        status = client.status()
-        if status["num_trials"] == n and status["model"] is not None:
-            return status
-        time.sleep(0.2)
-    raise AssertionError(f"no model summary after {n} answers: {status}")
+from served import bench, status_after
 
 
 def test_a_population_study_is_served_unchanged_and_resumes_after_a_restart(workdir, earlier_studies):
@@ -33,7 +22,7 @@ def test_a_population_study_is_served_unchanged_and_resumes_after_a_restart(work
         for i in range(2):
             trial = client.suggestion()
             client.answer(trial["trial_index"], bench.label_of(i, 3), bench.preference_of(i, trial["ask_preference"]))
-        part = _status_after(client, 2)["model"]["population"]
+        part = status_after(client, 2)["model"]["population"]
         pending = client.suggestion()
     assert part["num_participants"] == 3 and 0.0 < part["share"] < 1.0
     with StudyStore.open(db, writable=False) as store:  # what the served loop chose is the library's loop's

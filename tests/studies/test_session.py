@@ -6,46 +6,13 @@ import torch
 from roial_torch.studies.session import StudySession, loop_from_store, same_action
 from roial_torch.studies import StudyCompleteError, StudyStore, TrialConflictError, parse_study_toml
 
-STUDY = """
-[study]
-name = "session test"
-seed = 3
-training_trials = 4
-validation_trials = 2
-
-[space]
-type = "grid"
-
-[[space.parameters]]
-name = "speed"
-lower = 0.5
-upper = 1.5
-num_values = 11
-units = "m/s"
-
-[[categories]]
-name = "bad"
-
-[[categories]]
-name = "ok"
-
-[[categories]]
-name = "good"
-
-[model]
-lengthscales = [0.3]
-thresholds = [-0.5, 0.5]
-
-[acquisition]
-roi_lambda = -0.45
-subset_size = "all"
-"""
-
 
 @pytest.fixture
-def db(tmp_path):
+def db(tmp_path, population_study_text):
+    # conftest's small study: one parameter (speed, 11 values), 3 categories, 4 training and 2 validation trials
     path = tmp_path / "s.db"
-    StudyStore.create(path, parse_study_toml(STUDY)).close()
+    text = population_study_text(name="session test", seed=3, training=4, validation=2)
+    StudyStore.create(path, parse_study_toml(text)).close()
     return path
 
 
