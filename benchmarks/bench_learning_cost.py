@@ -52,8 +52,11 @@ def main() -> None:
     parser.add_argument("--function", type=int, default=30)
     parser.add_argument("--policies", default="fixed,map,posterior")
     args = parser.parse_args()
+    policies = args.policies.split(",")
+    if "fixed" not in policies:  # before minutes of runs, not after
+        parser.error(f"--policies must include fixed (the ratios are to it), got {args.policies!r}")
     torch.set_num_threads(1)
-    rows = [run(p, args.trials, args.function) for p in args.policies.split(",")]
+    rows = [run(p, args.trials, args.function) for p in policies]
     base = next(r["per_trial"] for r in rows if r["policy"] == "fixed")
     print(f"paper-3d function {args.function}, {args.trials} trials, predictions of all 8,000 actions after every "
           "answer, one thread\n")
