@@ -71,6 +71,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from roial_torch.checks import SettingError, as_integer, check_integer, check_number, check_numbers
+from roial_torch.hyperparameters import DEFAULT_LEARNED, MODEL_LEARNABLE, SAMPLED_BY_DEFAULT
 from roial_torch.vocabulary import ACQUISITION_NAMES, LinkName, check_hyperparameters, check_link
 
 __all__ = [
@@ -173,12 +174,6 @@ class RefitPolicy:
 HYPERPARAMETER_MODES: tuple[str, ...] = ("fixed", "map", "posterior")
 #: Which model chooses the actions: the fixed one (the preset's values) or the learned one.
 QUERY_MODES: tuple[str, ...] = ("fixed", "learned")
-#: What a learned policy fits when ``learn`` is not given: the noises and the threshold gaps
-#: (the gauge fixes ``b_1`` and the outputscale; the lengthscales stay at the preset's values).
-DEFAULT_LEARNED: tuple[str, ...] = ("ordinal_noise", "threshold_gaps", "preference_noise")
-#: The hyperparameters a model marks learnable (``requires_grad``) when it is built
-#: (:mod:`roial_torch.mlls.fitting`).
-MODEL_LEARNABLE: tuple[str, ...] = ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales")
 _POSTERIOR_METHODS = ("laplace", "importance", "metropolis")
 
 
@@ -361,7 +356,7 @@ HYPERPARAMETER_POLICIES: Mapping[str, HyperparameterPolicy] = {
     "posterior": HyperparameterPolicy(mode="posterior"),
     "map-queries": HyperparameterPolicy(mode="map", queries="learned"),
     "learn-all": HyperparameterPolicy(
-        mode="posterior", learn=("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales"),
+        mode="posterior", learn=SAMPLED_BY_DEFAULT,
         fixed_or_learned=("lengthscales",),
     ),
 }

@@ -45,6 +45,8 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
 
 from roial_torch.checks import SettingError, as_integer, as_number, is_integer
+# the hyperparameters' names and their check live with the rest of what is known of them
+from roial_torch.hyperparameters import HYPERPARAMETERS, check_hyperparameters
 
 __all__ = [
     "ACQUISITION_NAMES",
@@ -112,15 +114,6 @@ ACQUISITION_NAMES: tuple[str, ...] = (
     "roial", "information-gain", "roi-uncertainty", "random", "roi-variance", "roi-label-error",
 )
 
-#: Hyperparameters a refit can learn (:class:`~roial_torch.presets.RefitPolicy` ``learn``,
-#: :func:`~roial_torch.mlls.fit_hyperparameters` ``learn``, and the keys of its values).
-#: ``population_share`` exists only in a model informed by a population (its share of the
-#: population's landscape, :mod:`roial_torch.population`).
-HYPERPARAMETERS: tuple[str, ...] = (
-    "ordinal_noise", "threshold_gaps", "first_threshold", "preference_noise", "lengthscales", "outputscale",
-    "utility_noise", "population_share",
-)
-
 #: Prompt words of the interactive session that decline an answer.
 DECLINE_WORDS: tuple[str, ...] = ("skip", "none", "n", "s", "-")
 #: Prompt words of the interactive session that stop it.
@@ -137,16 +130,6 @@ def check_link(link: Any) -> LinkName:
     if link not in LINKS:
         raise SettingError("link", f"must be one of {LINKS}, got {link!r}")
     return link
-
-
-def check_hyperparameters(names: str | Sequence[str], what: str = "learn") -> tuple[str, ...]:
-    """Hyperparameter names (one string or several) as a tuple, else a ``ValueError`` naming the
-    unknown ones and ``what`` they were given as, listing :data:`HYPERPARAMETERS`."""
-    names = (names,) if isinstance(names, str) else tuple(names)
-    unknown = sorted(set(names) - set(HYPERPARAMETERS))
-    if unknown:
-        raise ValueError(f"unknown hyperparameter(s) {unknown} in {what}; choose from {list(HYPERPARAMETERS)}.")
-    return names
 
 
 def check_feedback(feedback: str | Sequence[str]) -> tuple[FeedbackKind, ...]:

@@ -6,7 +6,7 @@ functions and under ``TYPE_CHECKING`` alike: a lazy import hides a circle from t
 interpreter, not from a reader), then two rules are checked:
 
 * **Layers.** A module imports only from its own layer or the layers below it, in this order
-  (docs/architecture.md draws it): settings and vocabulary; likelihoods and spaces; models;
+  (docs/architecture.md draws it): settings, vocabulary and the hyperparameters' table; likelihoods and spaces; models;
   mlls; acquisition; optimisers; the loop and the package's own ``__init__`` (which re-exports
   ``ROIAL`` and what lies below it: ``from roial_torch import ROIAL``); studies, simulation,
   analysis and plotting; the server; the CLI (``roial serve`` starts the server, so the server
@@ -35,6 +35,7 @@ LAYERS: dict[str, int] = {
     "presets": 0,
     "vocabulary": 0,
     "checks": 0,
+    "hyperparameters": 0,
     "likelihoods": 1,
     "spaces": 1,
     "models": 2,

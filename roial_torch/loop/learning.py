@@ -46,30 +46,13 @@ from typing import Any
 import torch
 from linear_operator.utils.errors import NotPSDError
 
+from roial_torch.hyperparameters import plain_values, raw_values, with_raw_values
 from roial_torch.loop.seeds import generator as seeded_generator
 from roial_torch.presets import HyperparameterPolicy, describe_values_in_force
 
 __all__ = ["HyperparameterLearner", "ValuesInForce", "plain_values"]
 
 _FAILURES = (torch.linalg.LinAlgError, NotPSDError)
-
-
-def _raw_values(model: Any, names: tuple[str, ...]) -> dict[str, torch.Tensor]:
-    from roial_torch.mlls.fitting import hyperparameter_parameters
-
-    params = hyperparameter_parameters(model)
-    return {n: params[n].detach().clone() for n in names if n in params}
-
-
-def _with_raw_values(model: Any, raw: dict[str, torch.Tensor]) -> Any:
-    from roial_torch.mlls.fitting import hyperparameter_parameters
-
-    copy = model._copy()
-    params = hyperparameter_parameters(copy)
-    with torch.no_grad():
-        for name, value in raw.items():
-            params[name].copy_(value)
-    return copy.eval()
 
 
 def _extended(model: Any, old: Any, new: Any) -> Any:
@@ -157,32 +140,6 @@ class ValuesInForce:
         return describe_values_in_force(self.to_dict())
 
 
-def plain_values(model: Any, *, fallback: Any = None) -> dict[str, Any]:
-    """A model's hyperparameters in plain units, with the threshold gaps: ``ordinal_noise``,
-    ``thresholds``, ``threshold_gaps``, ``preference_noise``, and those of
-    :func:`~roial_torch.mlls.fitting.hyperparameter_values` the model has. Without a model (no
-    trial yet), the likelihoods of ``fallback`` (a :class:`~roial_torch.models.ModelSetup`)."""
-    if model is not None:
-        from roial_torch.mlls.fitting import hyperparameter_values
-
-        ordinal, preference = model.ordinal_likelihood, model.preference_likelihood
-        standard = all(hasattr(m, a) for m, a in ((ordinal, "noise"), (ordinal, "thresholds"), (preference, "noise")))
-        values = hyperparameter_values(model) if standard else {}  # a custom likelihood: what it has, below
-    else:
-        ordinal, preference = fallback.ordinal_likelihood, fallback.preference_likelihood
-        values = {}
-    for name, module, attr in (("ordinal_noise", ordinal, "noise"), ("preference_noise", preference, "noise"),
-                               ("thresholds", ordinal, "thresholds")):
-        value = getattr(module, attr, None)
-        if name not in values and value is not None:
-            value = value.detach().reshape(-1).tolist()
-            values[name] = value if name == "thresholds" else value[0]
-    b = values.get("thresholds")
-    if b is not None:
-        values["threshold_gaps"] = [hi - lo for lo, hi in zip(b[:-1], b[1:])]
-    return values
-
-
 class HyperparameterLearner:
     """The learned hyperparameters of one loop, refreshed as its policy says.
 
@@ -259,7 +216,7 @@ class HyperparameterLearner:
         if model is None:
             _, fit = self._fit
             if self.policy.mode == "map":
-                model = _with_raw_values(query_model, fit)
+                model = with_raw_values(query_model, fit)
             else:
                 from roial_torch.models.fully_bayesian import load_hyperparameter_samples
 
@@ -294,7 +251,7 @@ class HyperparameterLearner:
 
         target = model if in_place else model._copy()
         values = mlls.fit_hyperparameters(target, learn=self.policy.names, **self.policy.fit_options)
-        return _raw_values(target, self.policy.names), values
+        return raw_values(target, self.policy.names), values
 
     def _sample(self, model: Any, n: int) -> tuple[Any, dict[str, Any]]:
         from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters, sample_model_average
@@ -331,7 +288,7 @@ class HyperparameterLearner:
         _, fit = self._fit
         if self.policy.mode == "posterior":
             return self._fitted_on, fit
-        return _with_raw_values(self._fitted_on, fit), None
+        return with_raw_values(self._fitted_on, fit), None
 
     # ------------------------------------------------------------------ report
     def report(self) -> dict[str, Any]:

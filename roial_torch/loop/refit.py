@@ -19,7 +19,7 @@ from typing import Any
 
 from roial_torch import mlls
 from roial_torch.presets import RefitPolicy
-from roial_torch.vocabulary import HYPERPARAMETERS
+from roial_torch.hyperparameters import HYPERPARAMETERS
 
 __all__ = ["HYPERPARAMETERS", "RefitPolicy", "refit"]
 

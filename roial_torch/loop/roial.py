@@ -293,7 +293,7 @@ class ROIAL:
         """The policy, its cost so far (``seconds`` of refreshes), and the hyperparameters in force
         for the queries (``query``) and for what the user sees (``last``: the last refresh's
         values; ``None`` while the fixed values hold). JSON-serialisable."""
-        from roial_torch.mlls.fitting import hyperparameter_values
+        from roial_torch.hyperparameters import hyperparameter_values
 
         model = self.query_model
         out = self._learner.report()

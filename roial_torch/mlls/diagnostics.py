@@ -23,7 +23,8 @@ from collections.abc import Iterable
 
 import torch
 
-from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP, hyperparameter_sites
+from roial_torch.hyperparameters import GAUGE_HYPERPARAMETERS, learned_hyperparameters, prior_entry, prior_of
+from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 
 __all__ = [
     "HyperparameterWarning", "PRIOR_INTERVAL", "check_gauge", "check_identifiable", "check_within_priors",
@@ -36,26 +37,6 @@ PRIOR_INTERVAL = (0.005, 0.995)
 
 class HyperparameterWarning(UserWarning):
     """A fit moved a hyperparameter far out in its prior, or learned a set the data cannot identify."""
-
-
-def prior_entry(model: OrdinalPreferenceGP, name: str):
-    """``(module, prior, closure)`` of the prior registered on a hyperparameter by its
-    :data:`~roial_torch.vocabulary.HYPERPARAMETERS` name (``closure(module)`` is the value the
-    prior is on, differentiable), or ``None`` when the module has no such prior."""
-    site = hyperparameter_sites(model)[name]
-    module, prior_name = site.module, site.prior
-    entry = getattr(module, "_priors", {}).get(prior_name)
-    return None if entry is None else (module, entry[0], entry[1])
-
-
-def prior_of(model: OrdinalPreferenceGP, name: str):
-    """``(prior, value)`` of a hyperparameter (the value detached, in the prior's units: the
-    positive noise, the gaps, ``b_1``, the lengthscales, ...), or ``None`` without a prior."""
-    entry = prior_entry(model, name)
-    if entry is None:
-        return None
-    module, prior, closure = entry
-    return prior, closure(module).detach()
 
 
 def check_within_priors(model: OrdinalPreferenceGP, names: Iterable[str]) -> list[str]:
@@ -86,17 +67,6 @@ def check_within_priors(model: OrdinalPreferenceGP, names: Iterable[str]) -> lis
     return messages
 
 
-def learned_hyperparameters(model: OrdinalPreferenceGP) -> list[str]:
-    """The names (:data:`~roial_torch.vocabulary.HYPERPARAMETERS`) of the hyperparameters ``model``
-    learns: those whose raw parameter has ``requires_grad``."""
-    learned = []
-    for name, site in hyperparameter_sites(model).items():
-        param = getattr(site.module, site.raw, None)
-        if isinstance(param, torch.nn.Parameter) and param.requires_grad:
-            learned.append(name)
-    return learned
-
-
 def check_gauge(model: OrdinalPreferenceGP, *, stacklevel: int = 4) -> list[str]:
     """:func:`check_identifiable` on the hyperparameters ``model`` learns now (the one check
     before a fit, run by ``LaplaceMarginalLogLikelihood.train()``)."""
@@ -108,7 +78,7 @@ def check_identifiable(names: Iterable[str], *, stacklevel: int = 4) -> list[str
     priors (outputscale and first threshold both learned), and return the messages."""
     names = set(names)
     messages = []
-    if {"outputscale", "first_threshold"} <= names:
+    if set(GAUGE_HYPERPARAMETERS) <= names:
         messages.append(
             "learning both 'outputscale' and 'first_threshold': scaling the utility, the noises and every "
             "threshold together leaves the likelihood unchanged, so only the priors fix the scale; hold one "

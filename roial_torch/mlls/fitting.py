@@ -50,74 +50,20 @@ from botorch.exceptions.errors import ModelFittingError
 from botorch.fit import fit_gpytorch_mll
 from linear_operator.utils.errors import NotPSDError
 
+from roial_torch.hyperparameters import (
+    check_hyperparameters,
+    hyperparameter_parameters,
+    hyperparameter_values,
+    learned_hyperparameters,
+)
 from roial_torch.mlls.diagnostics import check_within_priors
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
-from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP, hyperparameter_sites
-from roial_torch.vocabulary import check_hyperparameters
+from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 
 __all__ = ["fit_hyperparameters", "hyperparameter_parameters", "hyperparameter_values"]
 
 #: Errors of a fit's linear algebra that mean "this fit failed", not "the code is wrong".
 _LINEAR_ALGEBRA_ERRORS = (torch.linalg.LinAlgError, NotPSDError)
-
-
-def hyperparameter_parameters(model: OrdinalPreferenceGP) -> dict[str, torch.nn.Parameter]:
-    """The raw parameter of each hyperparameter the model has, by its name in
-    :data:`~roial_torch.vocabulary.HYPERPARAMETERS` (a custom likelihood or kernel without
-    one is left out)."""
-    out = {}
-    for name, site in hyperparameter_sites(model).items():
-        p = getattr(site.module, site.raw, None)
-        if isinstance(p, torch.nn.Parameter):
-            out[name] = p
-    return out
-
-
-def hyperparameter_values(model: OrdinalPreferenceGP) -> dict[str, Any]:
-    """The model's hyperparameters in plain units (floats and lists of floats): ``ordinal_noise``,
-    ``thresholds``, ``preference_noise``, ``utility_noise``, and ``lengthscales`` (unit cube),
-    ``outputscale`` and ``population_share`` when the kernel has them. Of a fully Bayesian model,
-    each value is the list of the members' (one entry per member; a shared kernel's values once)."""
-    if model.batch_shape:
-        return _member_values(model)
-    kernel = model.covar_module
-    values: dict[str, Any] = {
-        "ordinal_noise": model.ordinal_likelihood.noise.item(),
-        "thresholds": model.ordinal_likelihood.thresholds.detach().tolist(),
-        "preference_noise": model.preference_likelihood.noise.item(),
-        "utility_noise": model.utility_noise.item(),
-    }
-    base = getattr(kernel, "base_kernel", kernel)
-    if getattr(base, "lengthscale", None) is not None:
-        values["lengthscales"] = base.lengthscale.detach().reshape(-1).tolist()
-    if hasattr(kernel, "outputscale"):
-        values["outputscale"] = kernel.outputscale.detach().reshape(-1).tolist()[0]
-    share = getattr(kernel, "share", None)  # a participant informed by a population
-    if torch.is_tensor(share) and share.numel() == 1:
-        values["population_share"] = share.item()
-    return values
-
-
-def _member_values(model: Any) -> dict[str, Any]:
-    K = model.batch_shape.numel()
-    rows = lambda t: t.detach().reshape(K, -1)  # noqa: E731
-    kernel = model.covar_module
-    base = getattr(kernel, "base_kernel", kernel)
-    values: dict[str, Any] = {
-        "ordinal_noise": rows(model.ordinal_likelihood.noise)[:, 0].tolist(),
-        "thresholds": rows(model.ordinal_likelihood.thresholds).tolist(),
-        "preference_noise": rows(model.preference_likelihood.noise)[:, 0].tolist(),
-        "utility_noise": rows(model.utility_noise)[:, 0].tolist(),
-    }
-    if getattr(base, "lengthscale", None) is not None:
-        ls = base.lengthscale.detach()
-        values["lengthscales"] = ls.reshape(K, -1).tolist() if ls.dim() == 3 else ls.reshape(-1).tolist()
-    if hasattr(kernel, "outputscale"):
-        values["outputscale"] = kernel.outputscale.detach().reshape(-1).tolist()
-    share = getattr(kernel, "share", None)  # a participant informed by a population
-    if torch.is_tensor(share):
-        values["population_share"] = share.detach().reshape(-1).tolist() if share.numel() > 1 else share.item()
-    return values
 
 
 def fit_hyperparameters(
@@ -183,7 +129,7 @@ def fit_hyperparameters(
 
 
 def _fit(model: OrdinalPreferenceGP, max_attempts: int, optimizer_kwargs: dict[str, Any] | None) -> dict[str, Any]:
-    learned = [name for name, p in hyperparameter_parameters(model).items() if p.requires_grad]
+    learned = learned_hyperparameters(model)
     mll = LaplaceMarginalLogLikelihood(model)  # fit_gpytorch_mll's mll.train() checks the gauge
     start = {k: v.detach().clone() for k, v in model.state_dict().items()}
     with torch.no_grad():

@@ -50,12 +50,16 @@ from scipy.optimize import minimize
 from torch import Tensor
 
 from roial_torch.checks import as_integer, as_number
-from roial_torch.mlls.diagnostics import prior_entry
+from roial_torch.hyperparameters import (
+    POSITIVE_HYPERPARAMETERS,
+    SAMPLED_BY_DEFAULT,
+    LogSpace,
+    check_hyperparameters,
+    positive_values,
+    prior_entry,
+)
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
-from roial_torch.models.fully_bayesian import POSITIVE_HYPERPARAMETERS, positive_hyperparameter
-from roial_torch.models.laplace import log_likelihood
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
-from roial_torch.vocabulary import check_hyperparameters
 
 __all__ = [
     "DEFAULT_NAMES",
@@ -69,8 +73,9 @@ __all__ = [
 
 #: Failures of the Laplace solve at an extreme trial point: the density is taken as 0 there.
 _LINEAR_ALGEBRA_ERRORS = (torch.linalg.LinAlgError, NotPSDError)
-#: The hyperparameters sampled by default (the gauge fixes ``first_threshold`` and ``outputscale``).
-DEFAULT_NAMES: tuple[str, ...] = ("ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales")
+#: The hyperparameters sampled by default (the gauge fixes ``first_threshold`` and ``outputscale``):
+#: :data:`~roial_torch.hyperparameters.SAMPLED_BY_DEFAULT`.
+DEFAULT_NAMES: tuple[str, ...] = SAMPLED_BY_DEFAULT
 #: The inference methods of :func:`sample_hyperparameters`.
 METHODS: tuple[str, ...] = ("laplace", "importance", "metropolis")
 
@@ -136,82 +141,59 @@ class LogHyperparameterPosterior:
             )
         self.model = model._copy()
         self.names = names
-        self._slots = []
         for p in self.model.parameters():
             p.requires_grad_(False)
-        for name in names:
-            param, constraint = positive_hyperparameter(self.model, name)
-            param.requires_grad_(True)
-            self._slots.append((name, param, constraint))
-        self.sizes = [p.numel() for _, p, _ in self._slots]
+        self.space = LogSpace.of(self.model, names)
+        for p in self.space.params:
+            p.requires_grad_(True)
+        self.sizes = self.space.sizes
         self.mll = LaplaceMarginalLogLikelihood(self.model)
         # only the sampled hyperparameters' priors: the others are constants of the density
         self._priors = [found for found in (prior_entry(self.model, name) for name in names) if found is not None]
         self.evaluations = 0
 
-    def _log_density(self, theta: Tensor) -> Tensor:
-        log_prior = sum(prior.log_prob(closure(module)).sum() for module, prior, closure in self._priors)
-        return self.mll.log_evidence() + log_prior + theta.sum()
+    def _log_prior(self) -> Tensor:
+        return sum(prior.log_prob(closure(module)).sum() for module, prior, closure in self._priors)
 
     @property
     def dim(self) -> int:
-        return sum(self.sizes)
+        return self.space.dim
 
     def current(self) -> Tensor:
         """The model's log-hyperparameters :math:`\\theta` (``D``)."""
-        with torch.no_grad():
-            return torch.cat([c.transform(p).log().reshape(-1) for _, p, c in self._slots])
+        return self.space.current()
 
     def split(self, theta: Tensor) -> dict[str, Tensor]:
         """``theta`` (``... x D``) as name -> ``... x size`` values in the model's units."""
-        parts = torch.split(theta, self.sizes, dim=-1)
-        return {name: part.exp() for (name, _, _), part in zip(self._slots, parts)}
-
-    def _set(self, theta: Tensor) -> None:
-        with torch.no_grad():
-            for (_, p, c), part in zip(self._slots, torch.split(theta, self.sizes)):
-                p.copy_(c.inverse_transform(part.exp()).reshape(p.shape))
+        return self.space.split(theta)
 
     def log_prob(self, theta: Tensor) -> float:
         """:math:`\\log p(\\theta \\mid \\mathcal D)` up to a constant (``-inf`` where the MAP solve fails).
 
-        The value alone, from the solved Laplace state: :math:`\\log p(\\mathcal D \\mid \\hat f)
-        - \\tfrac12 \\hat v^\\top \\hat v - \\sum_i \\log C_{ii}` with ``C`` the state's factor of ``H``
-        (the evidence's formula at the MAP, without its differentiable Newton step).
+        The value alone: the MLL's value-only evidence from the solved Laplace state
+        (:meth:`~roial_torch.mlls.LaplaceMarginalLogLikelihood.log_evidence_value`).
         """
-        self._set(theta)
+        self.space.set(theta)
         self.evaluations += 1
-        model = self.model
         try:
             with torch.no_grad():
-                state = model.laplace_state()
-                evidence = (
-                    log_likelihood(state.f, model.feedback, model.ordinal_likelihood, model.preference_likelihood)
-                    - 0.5 * state.v.dot(state.v)
-                    - torch.log(torch.diagonal(state.C)).sum()
-                )
-                log_prior = sum(prior.log_prob(closure(module)).sum() for module, prior, closure in self._priors)
-                value = (evidence + log_prior + theta.sum()).item()
+                value = (self.mll.log_evidence_value() + self._log_prior() + theta.sum()).item()
         except _LINEAR_ALGEBRA_ERRORS:
             return -math.inf
         return value if math.isfinite(value) else -math.inf
 
     def log_prob_and_gradient(self, theta: Tensor) -> tuple[float, Tensor]:
-        """The log density and its exact gradient in :math:`\\theta` (chain rule through the constraints)."""
-        self._set(theta)
+        """The log density and its exact gradient in :math:`\\theta` (the MLL's differentiable
+        evidence, :meth:`~roial_torch.mlls.LaplaceMarginalLogLikelihood.log_evidence`; the chain
+        rule through the constraints, :meth:`~roial_torch.hyperparameters.LogSpace.gradient`)."""
+        self.space.set(theta)
         self.evaluations += 1
-        params = [p for _, p, _ in self._slots]
+        params = self.space.params
         for p in params:
             p.grad = None
-        value = self._log_density(theta)
+        value = self.mll.log_evidence() + self._log_prior() + theta.sum()
         grads = torch.autograd.grad(value, params)
-        out = []
-        for (_, p, c), g in zip(self._slots, grads):
-            raw = p.detach().clone().requires_grad_(True)
-            v = c.transform(raw)
-            (dv,) = torch.autograd.grad(v.sum(), raw)  # elementwise transform: its derivative
-            out.append((g * v.detach() / dv).reshape(-1))
-        return value.item(), torch.cat(out) + 1.0
+        return value.item(), self.space.gradient(grads) + 1.0
 
     def mode(self, start: Tensor | None = None, *, max_iterations: int = 200) -> Tensor:
         """The MAP :math:`\\hat\\theta` by L-BFGS-B (scipy) on the exact gradient, from ``start``."""
@@ -499,10 +481,7 @@ def sample_model_average(
     g = _generator(generator)
     learned = sample_hyperparameters(model, num_samples, method=method, names=names, generator=g)
     log_z2 = learned.diagnostics["log_marginal"]
-    guess = {}
-    for name in fixed:
-        param, constraint = positive_hyperparameter(model, name)
-        guess[name] = constraint.transform(param.detach()).reshape(1, -1)
+    guess = {name: value.reshape(1, -1) for name, value in positive_values(model, fixed).items()}
     rest = tuple(n for n in names if n not in fixed)
     if rest:
         sizes = [learned.values[n].shape[-1] for n in names]

@@ -133,6 +133,30 @@ class LaplaceMarginalLogLikelihood(MarginalLogLikelihood):
         quad = v1.dot(v1) if v1.dim() == 1 else (v1 * v1).sum(-1)
         return log_likelihood(f1, data, ordinal, preference) - 0.5 * quad - 0.5 * log_det
 
+    def log_evidence_value(self) -> Tensor:
+        r"""The Laplace log evidence :math:`\log Z` as a value only: no autograd graph (``K`` for members).
+
+        From the solved Laplace state alone, without :meth:`log_evidence`'s differentiable
+        Newton step: :math:`\log p(\mathcal D \mid \hat f) - \tfrac12 \hat v^\top \hat v -
+        \sum_i \log C_{ii}`, ``C`` the state's Cholesky factor of :math:`H = I + L^\top W L` at
+        the MAP (so :math:`\sum_i \log C_{ii} = \tfrac12 \log\det H`). It equals
+        :meth:`log_evidence` at the MAP to the Newton tolerance, for a fraction of its cost (no
+        second factorisation): what a sampler's density needs at each point.
+
+        Returns:
+            A detached scalar tensor; of a fully Bayesian model, the ``K`` members' values.
+        """
+        model = self.model
+        with torch.no_grad():
+            state = model.laplace_state()
+            if state.v.shape[-1] == 0:
+                return state.v.new_zeros(model.batch_shape)
+            v = state.v
+            quad = v.dot(v) if v.dim() == 1 else (v * v).sum(-1)
+            half_log_det = torch.log(torch.diagonal(state.C, dim1=-2, dim2=-1)).sum(-1)
+            fit = log_likelihood(state.f, model.feedback, model.ordinal_likelihood, model.preference_likelihood)
+            return fit - 0.5 * quad - half_log_det
+
     def log_prior(self) -> Tensor:
         r""":math:`\sum_k \log p(\theta_k)` over the model's registered priors (per member for a
         fully Bayesian model: a prior of a batched module sums over each member's values)."""

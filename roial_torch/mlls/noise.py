@@ -62,10 +62,15 @@ import torch
 from torch import Tensor
 
 from roial_torch.checks import as_integer
+from roial_torch.hyperparameters import (
+    NOISE_HYPERPARAMETERS,
+    NOISE_SCALES,
+    hyperparameter_parameters,
+    hyperparameter_sites,
+    prior_of,
+)
 from roial_torch.likelihoods.links import log_cdf_interval
 from roial_torch.likelihoods.ordinal import noiseless_labels
-from roial_torch.mlls.diagnostics import prior_of
-from roial_torch.mlls.fitting import hyperparameter_parameters
 from roial_torch.mlls.hyperparameter_posterior import (
     DEFAULT_NAMES,
     HyperparameterSamples,
@@ -234,7 +239,7 @@ class NoiseReport:
         trials behind the model's data, when known."""
         if samples.num_samples < 2:
             raise ValueError(f"a noise report needs at least 2 samples for its intervals, got {samples.num_samples}.")
-        missing = [n for n in ("ordinal_noise", "preference_noise") if n not in samples.values]
+        missing = [n for n in NOISE_SCALES if n not in samples.values]
         if missing:
             raise ValueError(f"the samples have no {missing[0]!r}: sample it to report the noise.")
         q = torch.tensor([0.5, _LOWER, _UPPER], dtype=samples.mode.dtype)
@@ -372,13 +377,13 @@ def _prior_draws(model: OrdinalPreferenceGP, name: str, size: int) -> Tensor | N
 
 def _prior_intervals(model: OrdinalPreferenceGP, names: list[str]) -> dict[str, tuple[float, float] | None]:
     """The 90% interval of each reported quantity under the priors (independent, as registered)."""
-    sizes = {"ordinal_noise": 1, "preference_noise": 1,
-             "threshold_gaps": max(getattr(model.ordinal_likelihood, "num_categories", 2) - 2, 0)}
+    sizes = {name: 1 for name in NOISE_SCALES}
+    sizes["threshold_gaps"] = max(getattr(model.ordinal_likelihood, "num_categories", 2) - 2, 0)
     with torch.random.fork_rng():
         torch.manual_seed(0)
         values = {n: _prior_draws(model, n, k) for n, k in sizes.items() if k > 0}
     out: dict[str, tuple[float, float] | None] = {name: None for name in names}
-    if values.get("ordinal_noise") is None or values.get("preference_noise") is None:
+    if any(values.get(name) is None for name in NOISE_SCALES):
         return out
     if sizes["threshold_gaps"] > 0 and values.get("threshold_gaps") is None:
         values.pop("threshold_gaps")
@@ -537,8 +542,8 @@ def _point_quantities(values: dict[str, Any]) -> dict[str, float]:
     """:func:`noise_quantities` of one set of plain values (``ordinal_noise``, ``preference_noise``,
     ``threshold_gaps``), each a float."""
     one = {name: torch.as_tensor(values[name], dtype=torch.float64).reshape(1, -1)
-           for name in ("ordinal_noise", "preference_noise", "threshold_gaps") if values.get(name) is not None}
-    if "ordinal_noise" not in one or "preference_noise" not in one:
+           for name in NOISE_HYPERPARAMETERS if values.get(name) is not None}
+    if any(name not in one for name in NOISE_SCALES):
         return {}
     return {name: v.item() for name, v in noise_quantities(one).items()}
 
@@ -548,7 +553,9 @@ def _with_fixed_noises(samples: HyperparameterSamples, model: OrdinalPreferenceG
     fixed value in every sample, so that every quantity can be reported."""
     values = dict(samples.values)
     K = samples.num_samples
-    for name, module in (("ordinal_noise", model.ordinal_likelihood), ("preference_noise", model.preference_likelihood)):
+    sites = hyperparameter_sites(model)
+    for name in NOISE_SCALES:
+        module = sites[name].module
         if name not in values and getattr(module, "noise", None) is not None:
             values[name] = module.noise.detach().reshape(1, 1).expand(K, 1).to(samples.mode.dtype)
     return samples if len(values) == len(samples.values) else replace(samples, values=values)
@@ -570,7 +577,7 @@ def _posterior_report(
     if num_labels + num_comparisons == 0:
         raise ValueError("the model has no labels and no comparisons: there is nothing to learn the noise from.")
     present = hyperparameter_parameters(model)
-    missing = [n for n in ("ordinal_noise", "preference_noise") if n not in present]
+    missing = [n for n in NOISE_SCALES if n not in present]
     if missing:
         raise ValueError(f"the model has no {missing[0]!r} hyperparameter (a custom likelihood without one).")
     names = [n for n in names if n in present]

@@ -56,7 +56,10 @@ from gpytorch.kernels import Kernel
 from linear_operator.operators import DiagLinearOperator
 from torch import Tensor
 
-from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP, _Parent, hyperparameter_sites
+from roial_torch.hyperparameters import KERNEL_HYPERPARAMETERS, POSITIVE_HYPERPARAMETERS  # noqa: F401
+from roial_torch.hyperparameters import positive_parameter as positive_hyperparameter
+from roial_torch.hyperparameters import set_positive_values as set_hyperparameters
+from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP, _Parent
 
 __all__ = [
     "MCMC_DIM",
@@ -70,55 +73,6 @@ __all__ = [
     "predictive_moments",
     "set_hyperparameters",
 ]
-
-
-#: The positive hyperparameters (sampled in log space; the others are fixed by the gauge).
-POSITIVE_HYPERPARAMETERS: tuple[str, ...] = (
-    "ordinal_noise", "threshold_gaps", "preference_noise", "lengthscales", "utility_noise",
-)
-#: The hyperparameters that live in the kernel: sampling one batches the kernel.
-KERNEL_HYPERPARAMETERS: tuple[str, ...] = ("lengthscales", "outputscale")
-
-
-def positive_hyperparameter(model: OrdinalPreferenceGP, name: str) -> tuple[torch.nn.Parameter, Any]:
-    """``(raw parameter, constraint)`` of a positive hyperparameter by its
-    :data:`~roial_torch.vocabulary.HYPERPARAMETERS` name (``ordinal_noise``, ``threshold_gaps``,
-    ``preference_noise``, ``lengthscales``, ``utility_noise``). Of a fully Bayesian model, the
-    members' (batch shape ``K``).
-
-    Raises:
-        ValueError: For another name, or a model whose module lacks that hyperparameter.
-    """
-    if name not in POSITIVE_HYPERPARAMETERS:
-        raise ValueError(
-            f"{name!r} is not a positive hyperparameter of the model; choose from {list(POSITIVE_HYPERPARAMETERS)} "
-            "(the first threshold and the outputscale are fixed by the gauge)."
-        )
-    site = hyperparameter_sites(model)[name]
-    module, raw = site.module, site.raw
-    param = getattr(module, raw, None)
-    constraint = getattr(module, f"{raw}_constraint", None)
-    if not isinstance(param, torch.nn.Parameter) or constraint is None:
-        raise ValueError(f"the model has no {name!r} hyperparameter ({type(module).__name__} lacks {raw}).")
-    return param, constraint
-
-
-def set_hyperparameters(model: OrdinalPreferenceGP, values: Mapping[str, Tensor]) -> None:
-    """Set positive hyperparameters (name -> value in the model's units, any shape with the right size).
-
-    The one setter of raw values from positive ones, for a single model (``size`` values) and a
-    fully Bayesian one alike (``K x size``: one row per member).
-
-    Raises:
-        ValueError: naming the hyperparameter, for a wrong size or a value that is not positive.
-    """
-    with torch.no_grad():
-        for name, value in values.items():
-            param, constraint = positive_hyperparameter(model, name)
-            value = torch.as_tensor(value).to(param)
-            if value.numel() != param.numel() or not bool((value > 0).all()):
-                raise ValueError(f"{name} needs {param.numel()} positive value(s), got {value.tolist()}.")
-            param.copy_(constraint.inverse_transform(value).reshape(param.shape))
 
 
 def _sample_values(samples: Any) -> dict[str, Tensor]:

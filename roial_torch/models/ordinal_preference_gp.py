@@ -24,6 +24,8 @@ from gpytorch.priors import LogNormalPrior, Prior
 from linear_operator import to_linear_operator
 from torch import Tensor
 
+# where each hyperparameter lives: the one table (re-exported here, the model's own names)
+from roial_torch.hyperparameters import HyperparameterSite, hyperparameter_sites  # noqa: F401
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
 from roial_torch.likelihoods._validation import hyperparameter_value, if_learnable
 from roial_torch.likelihoods.joint import OrdinalPreferenceLikelihood
@@ -54,43 +56,6 @@ DEFAULT_PREFERENCE_NOISE = 0.02
 DEFAULT_LENGTHSCALE = 0.2
 DEFAULT_OUTPUTSCALE = 1.0
 DEFAULT_UTILITY_NOISE = 1e-4
-
-
-@dataclass(frozen=True)
-class HyperparameterSite:
-    """Where a hyperparameter lives in a model: its module, raw parameter and prior.
-
-    Attributes:
-        module: The module holding it (a likelihood, the kernel, its base kernel or the model).
-        raw: The name of the raw parameter (``module.<raw>``, constrained by
-            ``module.<raw>_constraint``).
-        prior: The name under which its prior is registered (``module._priors[<prior>]``).
-    """
-
-    module: torch.nn.Module
-    raw: str
-    prior: str
-
-
-def hyperparameter_sites(model: OrdinalPreferenceGP) -> dict[str, HyperparameterSite]:
-    """The one map from each hyperparameter's name (:data:`~roial_torch.vocabulary.HYPERPARAMETERS`)
-    to where it lives in ``model``, in that order; the fit, the priors' diagnostics and the
-    fully Bayesian model all read it. A site's module may lack the parameter (a custom
-    likelihood or kernel): the callers check."""
-    ordinal, preference, kernel = model.ordinal_likelihood, model.preference_likelihood, model.covar_module
-    base = getattr(kernel, "base_kernel", kernel)
-    return {
-        "ordinal_noise": HyperparameterSite(ordinal, "raw_noise", "noise_prior"),
-        "threshold_gaps": HyperparameterSite(ordinal, "raw_threshold_gaps", "threshold_gaps_prior"),
-        "first_threshold": HyperparameterSite(ordinal, "raw_first_threshold", "first_threshold_prior"),
-        "preference_noise": HyperparameterSite(preference, "raw_noise", "noise_prior"),
-        "lengthscales": HyperparameterSite(base, "raw_lengthscale", "lengthscale_prior"),
-        "outputscale": HyperparameterSite(kernel, "raw_outputscale", "outputscale_prior"),
-        "utility_noise": HyperparameterSite(model, "raw_utility_noise", "utility_noise_prior"),
-        # a participant's share of a population's landscape (roial_torch.population): only a
-        # population's kernel has it
-        "population_share": HyperparameterSite(kernel, "raw_share", "share_prior"),
-    }
 
 
 def default_covar_module(

@@ -53,6 +53,7 @@ import torch
 from scipy.optimize import minimize
 from torch import Tensor
 
+from roial_torch.hyperparameters import NOISE_HYPERPARAMETERS, LogSpace, positive_parameter, prior_entry
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
 from roial_torch.mlls.noise import noise_quantities
 
@@ -60,66 +61,48 @@ __all__ = ["PopulationNoiseReport", "population_noise_report"]
 
 #: The quantiles of the report: the median and the 90% interval's ends.
 _Q = (0.5, 0.05, 0.95)
-#: Hyperparameters of the posterior, in the order of :math:`\theta`: ``(name, module, raw)``.
-_SITES = (("ordinal_noise", "participant_ordinal", "raw_noise"),
-          ("threshold_gaps", "participant_ordinal", "raw_threshold_gaps"),
-          ("preference_noise", "participant_preference", "raw_noise"))
 
 
 class _LogPosterior:
-    """The log density of the participants' log-hyperparameters (module docstring), on a copy."""
+    """The log density of the participants' log-hyperparameters (module docstring), on a copy:
+    :data:`~roial_torch.hyperparameters.NOISE_HYPERPARAMETERS` of the per-participant likelihoods,
+    in the order of :math:`\\theta`."""
 
     def __init__(self, model: Any) -> None:
         self.model = copy.deepcopy(model)
         for p in self.model.parameters():
             p.requires_grad_(False)
-        self.slots = []
-        for name, where, raw in _SITES:
-            module = getattr(self.model, where)
-            param = getattr(module, raw)
-            if param.numel() == 0:  # no gaps with two categories
-                continue
-            param.requires_grad_(True)
-            prior_name = {"ordinal_noise": "noise_prior", "preference_noise": "noise_prior",
-                          "threshold_gaps": "threshold_gaps_prior"}[name]
-            prior = module._priors.get(prior_name)
-            self.slots.append((name, module, param, getattr(module, f"{raw}_constraint"),
-                               None if prior is None else prior[0]))
-        self.sizes = [p.numel() for _, _, p, _, _ in self.slots]
-        self.shapes = [p.shape for _, _, p, _, _ in self.slots]
+        modules = {"ordinal": self.model.participant_ordinal, "preference": self.model.participant_preference}
+        # no gaps with two categories
+        names = [n for n in NOISE_HYPERPARAMETERS if positive_parameter(self.model, n, modules)[0].numel()]
+        self.space = LogSpace.of(self.model, names, modules)
+        for p in self.space.params:
+            p.requires_grad_(True)
+        entries = [prior_entry(self.model, name, modules) for name in names]
+        self.priors = [None if entry is None else entry[1] for entry in entries]
+        self.sizes = self.space.sizes
+        self.shapes = [p.shape for p in self.space.params]
         self.mll = LaplaceMarginalLogLikelihood(self.model)
         self.evaluations = 0
 
     def current(self) -> Tensor:
-        with torch.no_grad():
-            return torch.cat([c.transform(p).log().reshape(-1) for _, _, p, c, _ in self.slots])
+        return self.space.current()
 
     def split(self, theta: Tensor) -> dict[str, Tensor]:
         """``... x D`` log values as name -> ``... x shape`` values."""
-        parts = torch.split(theta, self.sizes, dim=-1)
-        return {name: part.exp().reshape(*theta.shape[:-1], *shape)
-                for (name, *_), part, shape in zip(self.slots, parts, self.shapes)}
-
-    def _set(self, theta: Tensor) -> None:
-        with torch.no_grad():
-            for (_, _, p, c, _), part in zip(self.slots, torch.split(theta, self.sizes)):
-                p.copy_(c.inverse_transform(part.exp()).reshape(p.shape))
+        return {name: value.reshape(*theta.shape[:-1], *shape)
+                for (name, value), shape in zip(self.space.split(theta).items(), self.shapes)}
 
     def value_and_gradient(self, theta: Tensor) -> tuple[float, Tensor]:
         """The log density and its exact gradient in :math:`\\theta`."""
-        self._set(theta)
+        self.space.set(theta)
         self.evaluations += 1
-        params = [p for _, _, p, _, _ in self.slots]
-        log_prior = sum(prior.log_prob(c.transform(p)).sum() for _, _, p, c, prior in self.slots if prior is not None)
+        params = self.space.params
+        log_prior = sum(prior.log_prob(c.transform(p)).sum()
+                        for (_, p, c), prior in zip(self.space.slots, self.priors) if prior is not None)
         value = self.mll.log_evidence() + log_prior + theta.sum()
         grads = torch.autograd.grad(value, params)
-        out = []
-        for (_, _, p, c, _), g in zip(self.slots, grads):
-            raw = p.detach().clone().requires_grad_(True)
-            v = c.transform(raw)
-            (dv,) = torch.autograd.grad(v.sum(), raw)  # elementwise: d value / d raw
-            out.append((g * v.detach() / dv).reshape(-1))
-        return value.detach().item(), torch.cat(out) + 1.0
+        return value.detach().item(), self.space.gradient(grads) + 1.0
 
     def mode(self, start: Tensor, max_iterations: int) -> Tensor:
         dtype = start.dtype

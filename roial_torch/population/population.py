@@ -57,6 +57,13 @@ from gpytorch.priors import LogNormalPrior, NormalPrior
 from linear_operator.utils.errors import NotPSDError
 from torch import Tensor
 
+from roial_torch.hyperparameters import (
+    PARTICIPANT_LEARNED,
+    POPULATION_HYPERPARAMETERS,
+    POPULATION_LEARNED,
+    hyperparameter_sites,
+    prior_entry,
+)
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
 from roial_torch.loop.history import TrialHistory
 from roial_torch.loop.roial import ROIAL
@@ -79,11 +86,9 @@ __all__ = ["DEFAULT_POPULATION_LEARN", "POPULATION_POLICY", "RECORD_FORMAT", "Pa
 RECORD_FORMAT = ("roial_torch.population", 1)
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
-#: What :meth:`Population.fit` learns unless told otherwise (names of
-#: :data:`~roial_torch.vocabulary.HYPERPARAMETERS`).
-DEFAULT_POPULATION_LEARN: tuple[str, ...] = (
-    "population_share", "ordinal_noise", "threshold_gaps", "first_threshold", "preference_noise", "lengthscales",
-)
+#: What :meth:`Population.fit` learns unless told otherwise
+#: (:data:`~roial_torch.hyperparameters.POPULATION_LEARNED`).
+DEFAULT_POPULATION_LEARN: tuple[str, ...] = POPULATION_LEARNED
 _LEARNABLE = DEFAULT_POPULATION_LEARN
 
 #: The hyperparameter policy of a participant informed by a population, unless the loop is
@@ -94,7 +99,7 @@ _LEARNABLE = DEFAULT_POPULATION_LEARN
 #: learning them for the queries as well made the trials visit the region of avoidance more
 #: often (docs/population.md).
 POPULATION_POLICY = HyperparameterPolicy(
-    mode="map", queries="learned", every=5, start_after=5, learn=("population_share", "first_threshold"),
+    mode="map", queries="learned", every=5, start_after=5, learn=PARTICIPANT_LEARNED,
 )
 
 #: Finite spaces up to this many actions have the shared landscape tabulated at every action
@@ -206,27 +211,25 @@ def _feedback(data: Sequence[ParticipantData], dtype: torch.dtype) -> tuple[Tens
             torch.tensor(comps, dtype=torch.long).reshape(-1, 2))
 
 
+def _participant_modules(model: PopulationGP) -> dict[str, Any]:
+    """The owners of the participants' hyperparameters (:func:`~roial_torch.hyperparameters.owner_modules`):
+    the per-participant likelihoods, whose views the model's solver calls."""
+    return {"ordinal": model.participant_ordinal, "preference": model.participant_preference}
+
+
 def _population_parameters(model: PopulationGP) -> dict[str, list[torch.nn.Parameter]]:
-    ordinal, preference, kernel = model.participant_ordinal, model.participant_preference, model.covar_module
-    lengthscales = [getattr(k, "base_kernel", k).raw_lengthscale
-                    for k in {id(k): k for k in (kernel.shared_kernel, kernel.personal_kernel)}.values()]
-    return {
-        "population_share": [kernel.raw_share],
-        "ordinal_noise": [ordinal.raw_noise],
-        "threshold_gaps": [ordinal.raw_threshold_gaps],
-        "first_threshold": [ordinal.raw_first_threshold],
-        "preference_noise": [preference.raw_noise],
-        "lengthscales": lengthscales,
-    }
+    sites = hyperparameter_sites(model, _participant_modules(model))
+    out = {name: [getattr(sites[name].module, sites[name].raw)] for name in POPULATION_HYPERPARAMETERS}
+    kernel, raw = model.covar_module, sites["lengthscales"].raw  # the shared and the personal kernel's
+    out["lengthscales"] = [getattr(getattr(k, "base_kernel", k), raw)
+                           for k in {id(k): k for k in (kernel.shared_kernel, kernel.personal_kernel)}.values()]
+    return out
 
 
 def _population_priors(model: PopulationGP) -> dict[str, PopulationPrior]:
-    ordinal, preference = model.participant_ordinal, model.participant_preference
-    out = {"population_share": model.covar_module.share_prior, "ordinal_noise": ordinal.noise_prior,
-           "first_threshold": ordinal.first_threshold_prior, "preference_noise": preference.noise_prior}
-    if hasattr(ordinal, "threshold_gaps_prior"):
-        out["threshold_gaps"] = ordinal.threshold_gaps_prior
-    return out
+    modules = _participant_modules(model)
+    entries = {name: prior_entry(model, name, modules) for name in POPULATION_HYPERPARAMETERS}
+    return {name: entry[1] for name, entry in entries.items() if entry is not None}
 
 
 class Population:
@@ -604,14 +607,10 @@ class Population:
         return PopulationPrior(loc, scale, transform=prior.transform, learn_loc=False, learn_scale=False)
 
     def _fitted_values(self, name: str) -> Tensor:
-        ordinal, preference = self.model.participant_ordinal, self.model.participant_preference
-        return {
-            "population_share": lambda: self.model.covar_module.share,
-            "ordinal_noise": lambda: ordinal.noise,
-            "threshold_gaps": lambda: ordinal.threshold_gaps,
-            "first_threshold": lambda: ordinal.first_threshold,
-            "preference_noise": lambda: preference.noise,
-        }[name]().detach().clone()
+        """The participants' values of ``name``, in the units its population distribution is on
+        (the value its prior closure reads)."""
+        module, _, closure = prior_entry(self.model, name, _participant_modules(self.model))
+        return closure(module).detach().clone()
 
     def distributions(self) -> dict[str, dict[str, Any]]:
         """Each hyperparameter's population distribution (:meth:`distribution`): the ``median``, the

@@ -268,3 +268,79 @@ def test_a_fitting_failure_is_a_model_fitting_error_and_a_bug_is_not(monkeypatch
     monkeypatch.setattr(fitting, "fit_gpytorch_mll", bug)
     with pytest.raises(TypeError, match="unsupported operand"):
         fit_hyperparameters(model)
+
+
+def _dense_laplace_evidence(model):
+    r"""The Laplace evidence by plain dense torch: the MAP by Newton's method on
+    :math:`\log p(\mathcal D \mid f) - \tfrac12 f^\top K^{-1} f` (``W`` by autograd), then
+    :math:`\log p(\mathcal D \mid \hat f) - \tfrac12 \hat f^\top K^{-1} \hat f - \tfrac12 \log\det(I + W K)`."""
+    from roial_torch.models.laplace import log_likelihood
+
+    data, ordinal, preference = model.feedback, model.ordinal_likelihood, model.preference_likelihood
+    with torch.no_grad():
+        K = model.prior_covariance()
+    n = K.shape[-1]
+    Kinv = torch.linalg.inv(K)
+
+    def loglik(f):
+        return log_likelihood(f, data, ordinal, preference)
+
+    def objective(f):
+        return loglik(f) - 0.5 * f @ Kinv @ f
+
+    f = torch.zeros(n, dtype=K.dtype)
+    for _ in range(200):
+        g = torch.autograd.functional.jacobian(loglik, f)
+        W = -torch.autograd.functional.hessian(loglik, f)
+        step = torch.linalg.solve(Kinv + W, g - Kinv @ f)
+        t = 1.0  # halve the Newton step until the objective does not decrease
+        while t > 1e-6 and objective(f + t * step) < objective(f):
+            t /= 2
+        f = f + t * step
+        if (t * step).abs().max() < 1e-13:
+            break
+    W = -torch.autograd.functional.hessian(loglik, f)
+    with torch.no_grad():
+        return (loglik(f) - 0.5 * f @ Kinv @ f - 0.5 * torch.logdet(torch.eye(n, dtype=K.dtype) + W @ K)).item()
+
+
+@pytest.mark.parametrize("case", ["ordinal", "preference", "mixed"])
+def test_the_value_only_evidence_is_the_evidence_and_the_dense_laplace_one(case):
+    model = _model(case, "probit")
+    mll = LaplaceMarginalLogLikelihood(model)
+    value = mll.log_evidence_value()
+    assert not value.requires_grad and value.shape == ()
+    assert value.item() == pytest.approx(_evidence(mll), abs=1e-10, rel=0)
+    assert value.item() == pytest.approx(_dense_laplace_evidence(model), abs=1e-8, rel=0)
+
+
+def test_the_value_only_evidence_of_a_batched_model_is_each_members():
+    from roial_torch.models import load_hyperparameter_samples
+
+    model = _model("mixed", "logit")
+    samples = {"ordinal_noise": torch.tensor([[0.1], [0.3], [0.6]], dtype=D),
+               "lengthscales": torch.tensor([[0.2, 0.4], [0.5, 0.5], [1.0, 0.3]], dtype=D)}
+    fb = load_hyperparameter_samples(model, samples)
+    mll = LaplaceMarginalLogLikelihood(fb)
+    value = mll.log_evidence_value()
+    assert value.shape == (3,) and not value.requires_grad
+    with torch.no_grad():
+        torch.testing.assert_close(value, mll.log_evidence(), atol=1e-10, rtol=0)
+    from roial_torch.hyperparameters import set_positive_values
+
+    for k in range(3):
+        single = model._copy()
+        set_positive_values(single, {name: v[k] for name, v in samples.items()})
+        assert value[k].item() == pytest.approx(_dense_laplace_evidence(single), abs=1e-8, rel=0)
+
+
+def test_the_samplers_density_is_the_mlls_evidence():
+    from roial_torch.mlls.hyperparameter_posterior import LogHyperparameterPosterior
+
+    post = LogHyperparameterPosterior(_model("mixed", "probit"))
+    theta = post.current() + 0.1
+    value = post.log_prob(theta)
+    value_too, _ = post.log_prob_and_gradient(theta)
+    assert value == pytest.approx(value_too, abs=1e-9, rel=0)
+    log_prior = sum(p.log_prob(c(m)).sum() for m, p, c in post._priors).item()
+    assert value == pytest.approx(post.mll.log_evidence_value().item() + log_prior + theta.sum().item(), abs=1e-12)

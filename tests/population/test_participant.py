@@ -148,3 +148,26 @@ def test_the_memo_returns_what_a_fresh_computation_does_and_is_shared_by_copies_
     Xg = Xt.clone().requires_grad_(True)
     covar(Xg, diag=True).sum().backward()
     assert Xg.grad is not None and Xg.grad.abs().sum() > 0
+
+
+def test_the_sites_of_an_informed_model_are_the_tables_with_the_share(small_population):
+    from roial_torch.hyperparameters import (
+        HYPERPARAMETERS,
+        TABLE,
+        hyperparameter_parameters,
+        hyperparameter_sites,
+        hyperparameter_values,
+        prior_of,
+    )
+
+    # the table's names are what a population-informed model resolves, the share with them
+
+    covar, mean = _informed(small_population, 0.3)
+    model = _model(covar, mean, _newcomer_data())
+    sites = hyperparameter_sites(model)
+    assert tuple(sites) == HYPERPARAMETERS
+    assert all(sites[h.name].raw == h.raw and sites[h.name].prior == h.prior for h in TABLE)
+    present = hyperparameter_parameters(model)
+    assert present["population_share"] is covar.raw_share is getattr(sites["population_share"].module, "raw_share")
+    _, value = prior_of(model, "population_share")
+    assert value.item() == pytest.approx(0.3) and hyperparameter_values(model)["population_share"] == pytest.approx(0.3)
