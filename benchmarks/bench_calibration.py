@@ -12,13 +12,17 @@ of the first-order and total Sobol indices and of the permutation importances (t
 parameters each) are checked against the truth's value (``sobol_indices(user)``,
 ``permutation_importance(user)`` on the same actions and permutations), for:
 
-- ``fixed``: the loop's hyperparameters (``hyperparameters="fixed"``);
-- ``laplace K=8``: ``hyperparameters="posterior"`` (8 Laplace samples of the hyperparameter posterior);
+- ``default``: the loop's own model (``sobol_indices(loop)``): under the default policy
+  ``"learn-all"`` its model average of 8 members (the preset's lengthscales kept or learned);
+- ``fixed``: the loop's query model with the preset's hyperparameters (``hyperparameters="fixed"``);
+- ``laplace K=8``: the query model with ``hyperparameters="posterior"`` (8 Laplace samples of the
+  posterior of every hyperparameter, lengthscales included);
 - ``importance K=8``: a fully Bayesian model of 8 importance-sampling draws (64 proposals).
 
 The hyperparameter rows: the fraction of participants whose 90% interval of ``c_o`` and of the
-three gap-to-``c_o`` ratios (from 256 draws of the same posterior and seed) contains the truth
-(0.1 and 4.0). Costs are the wall seconds of one analysis call (the machine may be shared).
+three gap-to-``c_o`` ratios (from 256 draws of the same posterior and seed: for ``default`` the
+model average, :func:`~roial_torch.mlls.sample_model_average`) contains the truth (0.1 and
+4.0). Costs are the wall seconds of one analysis call (the machine may be shared).
 
 Run: ``python benchmarks/bench_calibration.py [--users 8] [--trials 40] [--samples 64]``.
 """
@@ -33,7 +37,7 @@ import torch
 
 from roial_torch.analysis import permutation_importance, sobol_indices
 from roial_torch.loop import ROIAL
-from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters
+from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters, sample_model_average
 from roial_torch.models import LaplaceConvergenceWarning, load_hyperparameter_samples
 from roial_torch.simulation import GPPriorLandscape, SimulatedUser
 from roial_torch.simulation.runner import run_trials
@@ -68,11 +72,12 @@ def main() -> None:
     warnings.simplefilter("ignore", LaplaceConvergenceWarning)
     space = unit_grid(3, args.grid)
     S = args.samples
-    modes = ("fixed", "laplace K=8", "importance K=8")
+    modes = ("default", "fixed", "laplace K=8", "importance K=8")
     hits = {m: {"Sobol first": torch.zeros(3), "Sobol total": torch.zeros(3), "permutation": torch.zeros(3)}
             for m in modes}
     seconds = {m: 0.0 for m in modes}
-    hyper = {m: torch.zeros(4) for m in modes[1:]}
+    hyper = {m: torch.zeros(4) for m in ("default", "laplace K=8", "importance K=8")}
+    kept = []  # the default's posterior probability of the preset's lengthscales, per participant
     loop_seconds = 0.0
     for s in range(args.users):
         user = participant(s, space)
@@ -81,30 +86,38 @@ def main() -> None:
         for _ in run_trials(loop, user, args.trials):
             pass
         loop_seconds += time.perf_counter() - t0
-        model = loop.model
+        model = loop.query_model  # the single model on every answer (the preset's hyperparameters)
         n = model.num_datapoints
         max_actions = (4096 - n) // (1 + 3 * 4)  # permutation_importance's default with samples
         true_sobol = sobol_indices(user)
         true_perm = permutation_importance(user, max_actions=max_actions, seed=s)
         for mode in modes:
             t0 = time.perf_counter()
-            if mode == "importance K=8":
+            if mode == "default":
+                sob = sobol_indices(loop, num_samples=S, seed=s)
+                perm = permutation_importance(loop, num_samples=S, max_actions=max_actions, seed=s)
+            elif mode == "importance K=8":
                 fb = load_hyperparameter_samples(model, sample_hyperparameters(
                     model, 8, method="importance", generator=s))
                 sob = sobol_indices(fb, space, num_samples=S, seed=s)
                 perm = permutation_importance(fb, space, num_samples=S, max_actions=max_actions, seed=s)
             else:
                 h = "fixed" if mode == "fixed" else "posterior"
-                sob = sobol_indices(loop, num_samples=S, hyperparameters=h, seed=s)
-                perm = permutation_importance(loop, num_samples=S, max_actions=max_actions, hyperparameters=h,
-                                              seed=s)
+                sob = sobol_indices(model, space, num_samples=S, hyperparameters=h, seed=s)
+                perm = permutation_importance(model, space, num_samples=S, max_actions=max_actions,
+                                              hyperparameters=h, seed=s)
             seconds[mode] += time.perf_counter() - t0
             hits[mode]["Sobol first"] += covers(sob.samples, true_sobol.value)
             hits[mode]["Sobol total"] += covers(sob.total_samples, true_sobol.total)
             hits[mode]["permutation"] += covers(perm.samples, true_perm.value)
-        for mode in modes[1:]:
-            method = mode.split()[0]
-            hs = sample_hyperparameters(model, 256, method=method, generator=s)
+        for mode in hyper:
+            if mode == "default":
+                policy = loop.policy
+                hs = sample_model_average(model, 256, fixed_or_learned=policy.fixed_or_learned, names=policy.names,
+                                          method=policy.method, generator=s)
+                kept.append(hs.diagnostics["fixed_probability"])
+            else:
+                hs = sample_hyperparameters(model, 256, method=mode.split()[0], generator=s)
             c_o = hs.values["ordinal_noise"].reshape(-1, 1)
             ratios = hs.values["threshold_gaps"] / c_o
             gaps = torch.tensor(THRESHOLDS, dtype=D).diff()
@@ -126,6 +139,8 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for mode, h in hyper.items():
         print(f"| {mode.split()[0]} | " + " | ".join(f"{v / U:.2f}" for v in h.tolist()) + " |")
+    print(f"\nThe default's posterior probability of the preset's lengthscales, per participant: "
+          f"{', '.join(f'{p:.2f}' for p in kept)}")
 
 
 if __name__ == "__main__":

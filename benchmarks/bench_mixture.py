@@ -5,7 +5,12 @@ actions of the paper's 20^3 grid at 80 trials, against one model's, with the len
 (only the noises and gaps sampled: the members share the kernel and the prior's factor) and
 sampled (each member its own kernel); the members' marginals (what the label probabilities
 need); the Newton solve of the K members at once against one model's solve and against K
-separate solves; a trial's update (``condition_on_feedback`` + the solve). With
+separate solves; a trial's update (``condition_on_feedback`` + the solve). The predictions are
+timed three ways: a repeated call on one model (its cross-covariance to the grid cached: the
+kernel is not evaluated again), ``cold`` (the cache emptied before each call: the kernel at every
+datapoint) and ``after an answer`` (a model conditioned on one more answer, solved, then its first
+prediction: the kernel at the new datapoint only, as the live page predicts after each answer).
+With
 ``--baseline PATH`` the same public calls are timed on another checkout (a subprocess with
 ``PYTHONPATH=PATH``, e.g. the list of K copies before the batched model) in the same run.
 
@@ -54,14 +59,31 @@ def _data(seed: int = 0):
     return grid, X, labels, comps
 
 
-def _time(fn, reps: int) -> float:
-    fn()
+def _time(fn, reps: int, setup=None) -> float:
+    """Median wall ms of ``fn(setup())`` (``fn()`` without ``setup``), the setup untimed."""
+    args = () if setup is None else (setup(),)
+    fn(*args)
     out = []
     for _ in range(reps):
+        args = () if setup is None else (setup(),)
         t0 = time.perf_counter()
-        fn()
+        fn(*args)
         out.append(time.perf_counter() - t0)
     return statistics.median(out) * 1e3
+
+
+def _cold(model):
+    model._cross_cache = ()  # a version without the cache ignores it
+    return model
+
+
+def _answered(model, new):
+    """``model`` conditioned on one more answer, solved (its first prediction is what is timed)."""
+    def setup():
+        child = model.condition_on_feedback(*new)
+        _solve(child)
+        return child
+    return setup
 
 
 def measure(reps: int) -> dict[str, float]:
@@ -82,16 +104,25 @@ def measure(reps: int) -> dict[str, float]:
     noises = sample_hyperparameters(base, K, generator=0, names=("ordinal_noise", "threshold_gaps", "preference_noise"))
     out: dict[str, float] = {}
     with torch.no_grad():
-        out["one: predict"] = _time(lambda: base.predict(grid), reps)
-        out["one: solve"] = _time(lambda: single().laplace_state(), reps)
         new = (X[n:], [n], labels[n:], comps[n - 1:])
+        out["one: predict"] = _time(lambda: base.predict(grid), reps)
+        out["one: predict, cold"] = _time(lambda m: m.predict(grid), reps, lambda: _cold(base))
+        out["one: predict after an answer"] = _time(lambda m: m.predict(grid), reps, _answered(base, new))
+        out["one: solve"] = _time(lambda: single().laplace_state(), reps)
         out["one: update"] = _time(lambda: base.condition_on_feedback(*new).laplace_state(), reps)
         for name, samples in (("shared", noises), ("sampled", sampled)):
             fb = load_hyperparameter_samples(base, samples)
             _solve(fb)
             out[f"{name}: mixture predict"] = _time(lambda: fb.predict(grid), reps)
+            out[f"{name}: mixture predict, cold"] = _time(lambda m: m.predict(grid), reps, lambda: _cold(fb))
+            out[f"{name}: mixture predict after an answer"] = _time(lambda m: m.predict(grid), reps,
+                                                                    _answered(fb, new))
             if hasattr(fb, "predict_members"):
                 out[f"{name}: members predict"] = _time(lambda: fb.predict_members(grid), reps)
+                out[f"{name}: members predict, cold"] = _time(lambda m: m.predict_members(grid), reps,
+                                                              lambda: _cold(fb))
+                out[f"{name}: members predict after an answer"] = _time(lambda m: m.predict_members(grid), reps,
+                                                                        _answered(fb, new))
             out[f"{name}: solve"] = _time(lambda: _solve(load_hyperparameter_samples(single(), samples)), reps)
             out[f"{name}: update"] = _time(lambda: _solve(fb.condition_on_feedback(*new)), reps)
 
@@ -143,13 +174,17 @@ def main() -> None:
     one = this["one: predict"]
     print(f"K = {K} members, {N_TRIALS} trials, marginals over the {SIDE}^3 = {SIDE ** 3:,} grid actions; "
           f"float64, torch threads 1; median ms of {args.reps} calls\n")
-    header = "| call | this version, ms | x one model's |" + (" baseline, ms | baseline / this |" if old else "")
+    header = "| call | this version, ms | x one model's (the same way) |" + (" baseline, ms | baseline / this |" if old else "")
     print(header)
     print("|---|---:|---:|" + ("---:|---:|" if old else ""))
-    refs = {"predict": this["one: predict"], "solve": this["one: solve"], "update": this["one: update"]}
+    refs = {"solve": this["one: solve"], "update": this["one: update"]}
     for key, value in this.items():
-        kind = "predict" if "predict" in key else "update" if "update" in key else "solve"
-        row = f"| {key} | {value:.1f} | {value / refs[kind]:.2f} |"
+        if "predict" in key:  # against one model's prediction the same way (repeated, cold, after an answer)
+            how = key.split("predict", 1)[1]
+            ref = this[f"one: predict{how}"]
+        else:
+            ref = refs["update" if "update" in key else "solve"]
+        row = f"| {key} | {value:.1f} | {value / ref:.2f} |"
         if old:
             o = old.get(key)
             row += f" {o:.1f} | {o / value:.2f} |" if o is not None else " | |"

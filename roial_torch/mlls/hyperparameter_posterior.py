@@ -214,7 +214,15 @@ class LogHyperparameterPosterior:
         return value.item(), torch.cat(out) + 1.0
 
     def mode(self, start: Tensor | None = None, *, max_iterations: int = 200) -> Tensor:
-        """The MAP :math:`\\hat\\theta` by L-BFGS-B (scipy) on the exact gradient, from ``start``."""
+        """The MAP :math:`\\hat\\theta` by L-BFGS-B (scipy) on the exact gradient, from ``start``.
+
+        The negated log density is divided by :math:`\\max(1, \\|\\nabla \\log p(\\theta_0)\\|_\\infty)`
+        at the start (and the gradient tolerance with it, so the optimum is the same): L-BFGS's
+        first step is the gradient itself, and unscaled it jumps by tens of units in log space
+        (to the bounds), where every Newton solve of the Laplace state is long; scaled, it
+        moves at most one unit (``benchmarks/bench_learning_cost.py``: a refresh 2.5-10x
+        faster, the same mode to 1e-8 in the log density).
+        """
         x0 = (self.current() if start is None else start).detach().cpu().numpy()
         dtype = self.model.dtype
 
@@ -225,11 +233,18 @@ class LogHyperparameterPosterior:
                 return math.inf, np.zeros_like(x)
             return -value, -grad.numpy()
 
+        first = fun(x0)
+        scale = max(1.0, float(np.abs(first[1]).max())) if math.isfinite(first[0]) else 1.0
+
+        def scaled(x):
+            value, grad = first if np.array_equal(x, x0) else fun(x)
+            return value / scale, grad / scale
+
         # log-hyperparameters within +-12 of the start: far beyond any prior's support, and
         # keeps a line search from solving the MAP at exp(+-700)
         bounds = [(float(a) - 12.0, float(a) + 12.0) for a in x0]
-        result = minimize(fun, x0, jac=True, method="L-BFGS-B", bounds=bounds,
-                          options={"maxiter": max_iterations, "gtol": 1e-6})
+        result = minimize(scaled, x0, jac=True, method="L-BFGS-B", bounds=bounds,
+                          options={"maxiter": max_iterations, "gtol": 1e-6 / scale})
         return torch.as_tensor(result.x, dtype=dtype)
 
     def negated_hessian(self, theta: Tensor, *, step: float = 1e-3, central: bool = False) -> Tensor:

@@ -350,7 +350,8 @@ class FullyBayesianOrdinalPreferenceGP(OrdinalPreferenceGP):
         with torch.set_grad_enabled(torch.is_grad_enabled() and X.requires_grad):
             if self.shares_kernel:
                 state = self.laplace_state()
-                Ks = self._cross_covariance(flat)  # n x N
+                Ks = self._cached_cross_covariance(flat)
+                Ks = self._cross_covariance(flat) if Ks is None else Ks  # n x N
                 means = self._with_prior_mean(state.alpha @ Ks, flat)  # K x N
                 mean = means.mean(0)
                 within = self.covar_module(flat, diag=True) - (Ks * (state.mean_M @ Ks)).sum(0)

@@ -54,6 +54,17 @@ DEFAULT_PREFERENCE_NOISE = 0.02
 DEFAULT_LENGTHSCALE = 0.2
 DEFAULT_OUTPUTSCALE = 1.0
 DEFAULT_UTILITY_NOISE = 1e-4
+#: The most cross-covariance entries (kernel members x datapoints x inputs) that
+#: :meth:`OrdinalPreferenceGP.predict` and the members' predictions compute at once; larger
+#: input sets go in blocks (the same numbers: a block's intermediates stay in cache).
+MARGINALS_BLOCK_ELEMENTS = 2**19
+#: The smallest input set whose cross-covariance to the datapoints is cached between predictions
+#: (the candidates a study predicts after every answer; an acquisition's batches are smaller).
+CROSS_CACHE_MIN_INPUTS = 1024
+#: The most bytes one cached cross-covariance may take (beyond it, none is kept).
+CROSS_CACHE_BYTES = 256 * 2**20
+#: Input sets whose cross-covariances a model keeps.
+CROSS_CACHE_ENTRIES = 2
 
 
 @dataclass(frozen=True)
@@ -147,6 +158,27 @@ class _Parent:
     key: tuple[Tensor, ...]
     transformed: Tensor
     feedback: Feedback
+
+
+@dataclass(frozen=True)
+class _CrossCovariance:
+    """A cached cross-covariance ``value`` (``[K] x m x N``) between ``datapoints`` (``m x d``) and
+    ``inputs`` (``N x d``, transformed) under a kernel whose state was ``kernel``."""
+
+    inputs: Tensor
+    kernel: tuple[Tensor, ...]
+    datapoints: Tensor
+    value: Tensor
+
+    def matches(self, inputs: Tensor, kernel: tuple[Tensor, ...], datapoints: Tensor) -> bool:
+        """Whether it serves these inputs, kernel state and datapoints (its own the first of them)."""
+        m = self.datapoints.shape[-2]
+        return (
+            self.inputs.shape == inputs.shape and m <= datapoints.shape[-2]
+            and len(self.kernel) == len(kernel)
+            and all(a.shape == b.shape and torch.equal(a, b) for a, b in zip(self.kernel, kernel))
+            and torch.equal(self.datapoints, datapoints[:m]) and torch.equal(self.inputs, inputs)
+        )
 
 
 class OrdinalPreferenceGP(Model, GP):
@@ -287,6 +319,13 @@ class OrdinalPreferenceGP(Model, GP):
         self._state: LaplaceState | None = None
         self._state_key: tuple[Tensor, ...] | None = None
         self._parent: _Parent | None = None
+        self._cross_cache: tuple[_CrossCovariance, ...] = ()
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the cached cross-covariances are a recomputable speed-up: not pickled, not deep-copied
+        state = self.__dict__.copy()
+        state["_cross_cache"] = ()
+        return state
 
     # ------------------------------------------------------------------ data
     def _set_data(self, datapoints, ordinal_indices, ordinal_labels, comparisons) -> None:
@@ -632,13 +671,70 @@ class OrdinalPreferenceGP(Model, GP):
             return flat.new_zeros(*self.covar_module.batch_shape, 0, flat.shape[-2]).detach()
         return self.covar_module(Xtr, flat).to_dense()
 
+    def _cached_cross_covariance(self, flat: Tensor) -> Tensor | None:
+        r""":math:`k(X_{data}, x)` (``[K] x n x N``) from the cache of the last input sets, or ``None``
+        where none applies (gradients asked for, fewer than :data:`CROSS_CACHE_MIN_INPUTS` inputs,
+        no datapoints, or over :data:`CROSS_CACHE_BYTES`).
+
+        An entry is kept per input set (the :data:`CROSS_CACHE_ENTRIES` most recent: the candidates
+        predicted after every answer, and those of the suggestions) and is valid while the kernel's
+        state is unchanged and its datapoints are the first of the model's; a model made by
+        :meth:`condition_on_feedback` inherits its parent's entries, so the prediction of every
+        action after an answer computes the kernel at the new datapoints only (``O(K N)`` kernel
+        entries instead of ``O(K n N)``). Entries are never pickled or copied.
+        """
+        Xtr = self.transformed_datapoints
+        n, N = Xtr.shape[-2], flat.shape[-2]
+        if torch.is_grad_enabled() or n == 0 or N < CROSS_CACHE_MIN_INPUTS:
+            return None
+        members = max(self.covar_module.batch_shape.numel(), 1)
+        if members * n * N * flat.element_size() > CROSS_CACHE_BYTES:
+            return None
+        kernel = tuple(self.covar_module.state_dict().values())  # views: compared now, cloned when kept
+        entries = getattr(self, "_cross_cache", ())
+        for i, entry in enumerate(entries):
+            if entry.matches(flat, kernel, Xtr):
+                m = entry.datapoints.shape[-2]
+                if m < n:
+                    new = self._cross_covariance_rows(Xtr[m:], flat)
+                    entry = _CrossCovariance(entry.inputs, entry.kernel, Xtr.clone(), torch.cat([entry.value, new], -2))
+                self._cross_cache = (entry,) + entries[:i] + entries[i + 1:]
+                return entry.value
+        value = self._cross_covariance(flat)
+        entry = _CrossCovariance(flat.detach().clone(), tuple(t.detach().clone() for t in kernel), Xtr.clone(), value)
+        self._cross_cache = ((entry,) + tuple(entries))[:CROSS_CACHE_ENTRIES]
+        return value
+
+    def _cross_covariance_rows(self, rows: Tensor, flat: Tensor) -> Tensor:
+        """:math:`k(r, x)` for some datapoints ``rows`` (``m x d``) and inputs ``flat``: ``[K] x m x N``."""
+        return self.covar_module(rows, flat).to_dense()
+
     def _marginals(self, flat: Tensor) -> tuple[Tensor, Tensor]:
         r"""Mean and variance at ``N x d`` transformed inputs: ``[K] x N`` each (members first).
 
         ``O(n^2 N)`` per member: :math:`\mu = m(x) + k_*^\top \alpha`, :math:`\sigma^2 = k(x, x) - k_*^\top M k_*`.
+        The inputs go through in blocks of at most :data:`MARGINALS_BLOCK_ELEMENTS` cross-covariance
+        entries (members times datapoints times inputs): the same numbers, but a block's
+        intermediates stay in the processor's caches (``benchmarks/bench_mixture.py``: K = 8
+        members with their own lengthscales over 8,000 actions, 2-3x faster than one block).
         """
         state = self.laplace_state()
-        Ks = self._cross_covariance(flat)  # [K] x n x N
+        kernel_members = max(self.covar_module.batch_shape.numel(), 1)
+        n = self.transformed_datapoints.shape[-2]
+        N = flat.shape[-2]
+        cached = self._cached_cross_covariance(flat)
+        block = max(MARGINALS_BLOCK_ELEMENTS // max(kernel_members * n, 1), 1)
+        if N <= block:
+            return self._marginals_block(state, flat, cached)
+        parts = [
+            self._marginals_block(state, flat[i:i + block], None if cached is None else cached[..., i:i + block])
+            for i in range(0, N, block)
+        ]
+        return torch.cat([p[0] for p in parts], -1), torch.cat([p[1] for p in parts], -1)
+
+    def _marginals_block(self, state: LaplaceState, flat: Tensor, Ks: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        if Ks is None:
+            Ks = self._cross_covariance(flat)  # [K] x n x N
         mean = self._with_prior_mean(_weights_times(Ks, state.alpha), flat)
         MK = state.M @ Ks
         kss = self.covar_module(flat, diag=True)
@@ -860,6 +956,7 @@ class OrdinalPreferenceGP(Model, GP):
             torch.cat([self.comparisons, comps]),
         )
         new._parent = _Parent(state, self._state_key, self.transformed_datapoints, self.feedback)
+        new._cross_cache = getattr(self, "_cross_cache", ())  # entries check their kernel and datapoints
         return new
 
     def condition_on_observations(self, X: Tensor, Y: Tensor, **kwargs: Any) -> Model:

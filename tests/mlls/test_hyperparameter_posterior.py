@@ -83,6 +83,40 @@ def test_laplace_samples_are_deterministic_leave_the_model_alone_and_centre_on_a
     torch.testing.assert_close(theta.T.cov(), a.covariance, rtol=0.15, atol=0.05 * a.covariance.diag().max().item())
 
 
+def test_the_mode_search_steps_at_most_one_unit_first_and_finds_the_unscaled_searchs_mode():
+    """The search divides the objective by its gradient's size at the start: its first trial is
+    within one unit of the start in log space (unscaled, L-BFGS-B's first step is the gradient:
+    tens of units), and it ends where scipy's search of the unscaled density ends."""
+    import numpy as np
+    from scipy.optimize import minimize
+
+    model = _model(n=30, seed=2)
+    post = LogHyperparameterPosterior(model)
+    start = post.current()
+    trials = []
+    evaluate = post.log_prob_and_gradient
+
+    def recorded(theta):
+        trials.append(theta.clone())
+        return evaluate(theta)
+
+    post.log_prob_and_gradient = recorded
+    mode = post.mode()
+    assert (trials[1] - start).abs().max().item() <= 1.0 + 1e-12
+    _, g0 = evaluate(start)
+    assert g0.abs().max().item() > 5  # the unscaled first step would have been long
+
+    def negated(x):
+        value, grad = evaluate(torch.as_tensor(x, dtype=D))
+        return -value, -grad.numpy()
+
+    x0 = start.numpy()
+    reference = minimize(negated, x0, jac=True, method="L-BFGS-B", bounds=[(a - 12, a + 12) for a in x0],
+                         options={"gtol": 1e-9, "ftol": 1e-15, "maxiter": 1000})
+    np.testing.assert_allclose(mode.numpy(), reference.x, atol=1e-4)
+    assert evaluate(mode)[0] >= -reference.fun - 1e-8
+
+
 def test_importance_and_metropolis_samples_come_with_their_diagnostics():
     model = _model(n=8)
     imp = sample_hyperparameters(model, 8, method="importance", num_proposals=24, generator=0)
