@@ -29,6 +29,7 @@ import json
 import math
 import os
 import time
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
@@ -173,6 +174,7 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
     from roial_torch.loop.seeds import derived_seed
     from roial_torch.loop.seeds import generator as seeded_generator
     from roial_torch.loop.validation import predict_labels
+    from roial_torch.models import LaplaceConvergenceWarning
     from roial_torch.presets import DEFAULT, PAPER_SIMULATION, HyperparameterPolicy
     from roial_torch.simulation.runner import function_truth, run_trials
 
@@ -214,7 +216,18 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
         e = (predict_labels(model, truth.U) - truth.labels).abs().double()
         return {"label_error": float(e.mean()), "label_error_roi": float(e[roi].mean())}
 
+    def counted(fn):
+        """``fn()`` and the LaplaceConvergenceWarnings it raised (every one, none hidden)."""
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", LaplaceConvergenceWarning)
+            out = fn()
+        return out, sum(issubclass(w.category, LaplaceConvergenceWarning) for w in caught)
+
     def run(loop, learners=None, at=(20, 40, 80)):
+        (roa, seconds, roa_at), loop_warnings = counted(lambda: _run(loop, learners, at))
+        return roa, seconds, roa_at, loop_warnings
+
+    def _run(loop, learners=None, at=(20, 40, 80)):
         roa, seconds, roa_at = 0, 0.0, {}
         for record in run_trials(loop, user(), trials, true_labels=truth.labels):
             seconds += record.seconds
@@ -236,10 +249,10 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
         loop = ROIAL(bench.space, preset=preset, hyperparameters="fixed", seed=seed)
         learners = {p: PriorLearner(spec_policy(POLICIES[p]), seed, POLICIES[p].get("prior"), POLICIES[p].get("bma", False))
                     for p in shared}
-        roa, seconds, roa_at = run(loop, learners)
+        roa, seconds, roa_at, loop_warnings = run(loop, learners)
         for p, learner in learners.items():
             start = time.perf_counter()
-            model = learner.prediction_model(loop.query_model)
+            model, refresh_warnings = counted(lambda: learner.prediction_model(loop.query_model))
             err = errors(model)
             last = next((r for r in reversed(learner.refreshes) if "values" in r), None)
             ls = None
@@ -252,6 +265,7 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
                          "spike_weight": (last or {}).get("values", {}).get("spike_weight",
                                                                             (last or {}).get("values", {}).get("fixed_probability")),
                          "values": _medians((last or {}).get("values")),
+                         "laplace_warnings": loop_warnings + refresh_warnings,
                          "predict_seconds": time.perf_counter() - start})
     for p in policies:
         spec = POLICIES.get(p, {})
@@ -259,19 +273,21 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
             continue
         loop = ROIAL(bench.space, preset=preset, hyperparameters=spec_policy(spec), seed=seed)
         set_lengthscale_prior(loop._setup.covar_module, spec.get("prior"))
-        roa, seconds, roa_at = run(loop)
+        roa, seconds, roa_at, loop_warnings = run(loop)
         report = loop.hyperparameter_report()
         last = report["last"]
         ls = last["values"].get("lengthscales") if last else None
-        rows.append({**base, "policy": p, **errors(loop.model), "roa": roa, "roa_at": roa_at,
+        model, final_warnings = counted(lambda: loop.model)
+        rows.append({**base, "policy": p, **errors(model), "roa": roa, "roa_at": roa_at,
                      "loop_seconds": seconds, "refresh_seconds": report["seconds"], "failed": report["failed"],
+                     "laplace_warnings": loop_warnings + final_warnings,
                      "lengthscales": ls, "predict_seconds": 0.0})
     if "paper-method" in policies and condition == "ls-default":
         loop = ROIAL(bench.space, preset=PAPER_SIMULATION, seed=seed)
-        roa, seconds, roa_at = run(loop)
+        roa, seconds, roa_at, loop_warnings = run(loop)
         rows.append({**base, "policy": "paper-method", **errors(loop.model), "roa": roa, "roa_at": roa_at,
                      "loop_seconds": seconds, "refresh_seconds": 0.0, "failed": 0, "lengthscales": None,
-                     "predict_seconds": 0.0})
+                     "laplace_warnings": loop_warnings, "predict_seconds": 0.0})
     return rows
 
 
@@ -338,7 +354,7 @@ def main() -> None:
     out = Path(args.out)
     if args.summary is not None:
         paths = [Path(p) for p in args.summary] or [out]
-        for metric in ("label_error_roi", "label_error", "roa"):
+        for metric in ("label_error_roi", "label_error", "roa", "laplace_warnings"):
             print(f"\n{metric}: mean (paired difference from {args.reference} ± se, n)\n")
             print(summary(paths, metric, args.reference))
         return
@@ -367,7 +383,7 @@ def main() -> None:
             with out.open("a") as fh:
                 for r in rows:
                     fh.write(json.dumps(r) + "\n")
-    for metric in ("label_error_roi", "label_error", "roa"):
+    for metric in ("label_error_roi", "label_error", "roa", "laplace_warnings"):
         print(f"\n{metric}\n")
         print(summary([out], metric, args.reference))
 
