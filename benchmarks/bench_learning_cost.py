@@ -8,13 +8,22 @@ the same process on the same trials' answers (paper-3d function ``--function``, 
 Also: the seconds from an answer to its acknowledgement (``observe`` returning), which never
 include a refresh.
 
-Run: ``python benchmarks/bench_learning_cost.py [--trials 80] [--function 30] [--policies fixed,map,posterior]``.
+With ``--baseline PATH`` each policy also runs on another checkout of the library (a subprocess
+with ``PYTHONPATH=PATH``, the two checkouts alternating policy by policy, so that both see the
+same load), and the table gains its columns: the ratio of the two versions' seconds per trial.
+
+Run: ``python benchmarks/bench_learning_cost.py [--trials 80] [--function 30] [--policies fixed,map,posterior]
+[--baseline OLD_CHECKOUT]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
+import sys
 import time
 
 import torch
@@ -46,25 +55,62 @@ def run(policy: str, trials: int, function: int) -> dict:
             "refreshes": report["refreshes"], "observe_max": max(observe)}
 
 
+_WORKER = """
+import json, sys, importlib.util
+import torch
+torch.set_num_threads(1)
+spec = importlib.util.spec_from_file_location("bench_learning_cost", sys.argv[2])
+mod = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(mod)
+import roial_torch
+assert roial_torch.__file__.startswith(sys.argv[1]), roial_torch.__file__
+print(json.dumps(mod.run(sys.argv[3], int(sys.argv[4]), int(sys.argv[5]))))
+"""
+
+
+def _in_checkout(path: str, policy: str, trials: int, function: int) -> dict:
+    """:func:`run` of ``policy`` on the library at ``path`` (a subprocess importing it from there)."""
+    path = os.path.abspath(path)
+    proc = subprocess.run(
+        [sys.executable, "-c", _WORKER, path, os.path.abspath(__file__), policy, str(trials), str(function)],
+        env=dict(os.environ, PYTHONPATH=path), cwd=path, capture_output=True, text=True, check=True,
+    )
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--trials", type=int, default=80)
     parser.add_argument("--function", type=int, default=30)
     parser.add_argument("--policies", default="fixed,map,posterior")
+    parser.add_argument("--baseline", default=None, help="another checkout of the library, run in the same session")
     args = parser.parse_args()
     policies = args.policies.split(",")
     if "fixed" not in policies:  # before minutes of runs, not after
         parser.error(f"--policies must include fixed (the ratios are to it), got {args.policies!r}")
     torch.set_num_threads(1)
-    rows = [run(p, args.trials, args.function) for p in policies]
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    rows, old = [], {}
+    for p in policies:
+        if args.baseline:
+            rows.append(_in_checkout(here, p, args.trials, args.function))
+            old[p] = _in_checkout(args.baseline, p, args.trials, args.function)
+        else:
+            rows.append(run(p, args.trials, args.function))
     base = next(r["per_trial"] for r in rows if r["policy"] == "fixed")
     print(f"paper-3d function {args.function}, {args.trials} trials, predictions of all 8,000 actions after every "
           "answer, one thread\n")
-    print("| policy | s / trial | of which refreshes | refreshes | ratio to fixed | longest observe (s) |")
-    print("|---|---|---|---|---|---|")
+    extra = " baseline s / trial | baseline of which refreshes | baseline ratio to fixed | baseline / this |" if old else ""
+    print("| policy | s / trial | of which refreshes | refreshes | ratio to fixed | longest observe (s) |" + extra)
+    print("|---|---|---|---|---|---|" + ("---|---|---|---|" if old else ""))
     for r in rows:
-        print(f"| {r['policy']} | {r['per_trial']:.3f} | {r['refresh']:.3f} | {r['refreshes']} | "
-              f"{r['per_trial'] / base:.2f} | {r['observe_max']:.3f} |")
+        row = (f"| {r['policy']} | {r['per_trial']:.3f} | {r['refresh']:.3f} | {r['refreshes']} | "
+               f"{r['per_trial'] / base:.2f} | {r['observe_max']:.3f} |")
+        if old:
+            o, o_base = old[r["policy"]], old["fixed"]["per_trial"]
+            row += (f" {o['per_trial']:.3f} | {o['refresh']:.3f} | {o['per_trial'] / o_base:.2f} | "
+                    f"{o['per_trial'] / r['per_trial']:.2f} |")
+        print(row)
 
 
 if __name__ == "__main__":
