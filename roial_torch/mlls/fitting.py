@@ -42,6 +42,7 @@ model keeps its starting values. Any other exception is a bug and propagates as 
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -58,6 +59,7 @@ from roial_torch.hyperparameters import (
 )
 from roial_torch.mlls.diagnostics import check_within_priors
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
+from roial_torch.models.laplace import LaplaceConvergenceWarning
 from roial_torch.models.ordinal_preference_gp import OrdinalPreferenceGP
 
 __all__ = ["fit_hyperparameters", "hyperparameter_parameters", "hyperparameter_values"]
@@ -93,7 +95,10 @@ def fit_hyperparameters(
     Returns:
         The fitted values in plain units (see :func:`hyperparameter_values`), plus
         ``"log_evidence_before"`` / ``"log_evidence_after"`` (Laplace log evidence without
-        the priors) and ``"objective_before"`` / ``"objective_after"`` (with them).
+        the priors), ``"objective_before"`` / ``"objective_after"`` (with them) and
+        ``"laplace_probe_failures"``: how many of the optimiser's trial points had a Laplace MAP
+        that did not converge (their ``LaplaceConvergenceWarning`` is held back: the fitted
+        model's own MAP is checked, and the fit fails if it did not converge).
 
     Raises:
         ModelFittingError: If the fit failed (every attempt failed, a linear-algebra failure,
@@ -139,7 +144,7 @@ def _fit(model: OrdinalPreferenceGP, max_attempts: int, optimizer_kwargs: dict[s
     if optimizer_kwargs is not None:
         kwargs["optimizer_kwargs"] = optimizer_kwargs
     try:
-        fit_gpytorch_mll(mll, **kwargs)
+        probes = _fit_quietly(mll, kwargs)
         state = model.laplace_state()
     except ModelFittingError as err:
         model.load_state_dict(start)
@@ -158,16 +163,47 @@ def _fit(model: OrdinalPreferenceGP, max_attempts: int, optimizer_kwargs: dict[s
         model.load_state_dict(start)
         raise ModelFittingError(
             f"Hyperparameter fit produced an unusable model (values {values}, MAP converged: "
-            f"{state.result.converged}); the model keeps its starting values."
+            f"{state.result.converged}; {probes} of the optimiser's trial points had no converged MAP); "
+            "the model keeps its starting values."
         )
     check_within_priors(model, learned)
     with torch.no_grad():
         evidence_after = mll.log_evidence().item()
         objective_after = evidence_after + mll.log_prior().item()
     values.update(
+        laplace_probe_failures=probes,
         log_evidence_before=evidence_before,
         log_evidence_after=evidence_after,
         objective_before=objective_before,
         objective_after=objective_after,
     )
     return values
+
+
+def _fit_quietly(mll: LaplaceMarginalLogLikelihood, kwargs: dict[str, Any]) -> int:
+    """``fit_gpytorch_mll(mll, **kwargs)``; returns how many of the optimiser's trial points had a
+    Laplace MAP that did not converge, whose warnings it holds back.
+
+    L-BFGS-B probes points far from the answer (its first step is the raw gradient), some so
+    extreme that no finite MAP exists there (a noise near 0 on labels it separates): the solver
+    warns, the optimiser backs off, and the fit ends elsewhere. Those warnings describe the
+    optimiser's probes, not the fitted model: the caller checks the fitted model's own MAP (and
+    fails the fit if it did not converge), and reports the count (``laplace_probe_failures``).
+    Every other warning is re-issued as it was raised, and all of them when the fit raises.
+    """
+    caught: list[warnings.WarningMessage] = []
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            fit_gpytorch_mll(mll, **kwargs)
+    except BaseException:
+        _reissue(caught)
+        raise
+    probes = [w for w in caught if issubclass(w.category, LaplaceConvergenceWarning)]
+    _reissue([w for w in caught if not issubclass(w.category, LaplaceConvergenceWarning)])
+    return len(probes)
+
+
+def _reissue(caught: list[warnings.WarningMessage]) -> None:
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)

@@ -7,7 +7,7 @@ from botorch.optim.utils import sample_all_priors
 from gpytorch.priors import LogNormalPrior
 
 from roial_torch.likelihoods import OrdinalLikelihood, PreferenceLikelihood
-from roial_torch.mlls import LaplaceMarginalLogLikelihood, fit_hyperparameters
+from roial_torch.mlls import HyperparameterWarning, LaplaceMarginalLogLikelihood, fit_hyperparameters
 from roial_torch.models import OrdinalPreferenceGP
 from roial_torch.simulation import GPPriorLandscape, SimulatedUser
 
@@ -204,6 +204,30 @@ def test_extreme_starting_noise_fits_or_fails_clearly(noise):
     assert all(b > a for a, b in zip(values["thresholds"], values["thresholds"][1:]))
     assert model.laplace_state().result.converged
     assert values["objective_after"] >= values["objective_before"]
+
+
+def test_the_optimisers_unconverged_trial_points_are_counted_not_warned_and_the_fit_is_checked():
+    """From c_o = c_p = 100 L-BFGS-B's first trial point has a noise so small that the labels are
+    separated and no finite MAP exists there (the solver's warning): the fit ends elsewhere with a
+    converged MAP, and the probe is counted in its values, not shown as a warning about the model."""
+    import warnings
+
+    from roial_torch.models import LaplaceConvergenceWarning
+
+    X, idx, labels, comps, user, _ = _simulated_study(seed=5)
+    ordinal = OrdinalLikelihood(user.thresholds.to(D), torch.tensor(100.0, dtype=D))
+    pref = PreferenceLikelihood(torch.tensor(100.0, dtype=D))
+    keep = (comps < 60).all(-1)
+    model = OrdinalPreferenceGP(
+        X[:60], idx[:60], labels[:60], comps[keep], ordinal_likelihood=ordinal, preference_likelihood=pref
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", LaplaceConvergenceWarning)
+        warnings.simplefilter("ignore", HyperparameterWarning)
+        values = fit_hyperparameters(model)
+    assert values["laplace_probe_failures"] >= 1
+    assert model.laplace_state().result.converged  # the fitted model's own MAP, checked independently
+    assert values["objective_after"] > values["objective_before"]
 
 
 def _small_model(seed=0):
