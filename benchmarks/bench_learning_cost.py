@@ -19,11 +19,8 @@ Run: ``python benchmarks/bench_learning_cost.py [--trials 80] [--function 30] [-
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
-import subprocess
-import sys
 import time
 
 import torch
@@ -55,27 +52,11 @@ def run(policy: str, trials: int, function: int) -> dict:
             "refreshes": report["refreshes"], "observe_max": max(observe)}
 
 
-_WORKER = """
-import json, sys, importlib.util
-import torch
-torch.set_num_threads(1)
-spec = importlib.util.spec_from_file_location("bench_learning_cost", sys.argv[2])
-mod = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(mod)
-import roial_torch
-assert roial_torch.__file__.startswith(sys.argv[1]), roial_torch.__file__
-print(json.dumps(mod.run(sys.argv[3], int(sys.argv[4]), int(sys.argv[5]))))
-"""
-
-
 def _in_checkout(path: str, policy: str, trials: int, function: int) -> dict:
     """:func:`run` of ``policy`` on the library at ``path`` (a subprocess importing it from there)."""
-    path = os.path.abspath(path)
-    proc = subprocess.run(
-        [sys.executable, "-c", _WORKER, path, os.path.abspath(__file__), policy, str(trials), str(function)],
-        env=dict(os.environ, PYTHONPATH=path), cwd=path, capture_output=True, text=True, check=True,
-    )
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    from checkouts import call_in_checkout
+
+    return call_in_checkout(path, __file__, "run", policy, trials, function)
 
 
 def main() -> None:

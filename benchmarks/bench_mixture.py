@@ -25,11 +25,8 @@ Run: ``python benchmarks/bench_mixture.py [--reps 20] [--baseline OLD_CHECKOUT]`
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
-import subprocess
-import sys
 import time
 
 import torch
@@ -142,20 +139,9 @@ def _solve(model):
     return model.laplace_state()
 
 
-_WORKER = """
-import json, sys, importlib.util
-import torch
-torch.set_num_threads(1)
-spec = importlib.util.spec_from_file_location("bench_mixture", sys.argv[2])
-mod = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(mod)
-import roial_torch
-assert roial_torch.__file__.startswith(sys.argv[1]), roial_torch.__file__
-print(json.dumps(mod.measure(int(sys.argv[3]))))
-"""
-
-
 def main() -> None:
+    from checkouts import call_in_checkout
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--reps", type=int, default=20)
     parser.add_argument("--baseline", default=None, help="another checkout of the library, timed in the same run")
@@ -166,10 +152,7 @@ def main() -> None:
     order = ["this", "baseline"] if args.baseline else ["this"]
     for which in order:
         path = root if which == "this" else os.path.abspath(args.baseline)
-        env = dict(os.environ, PYTHONPATH=path)
-        proc = subprocess.run([sys.executable, "-c", _WORKER, path, os.path.abspath(__file__), str(args.reps)],
-                              env=env, cwd=path, capture_output=True, text=True, check=True)
-        runs[which] = json.loads(proc.stdout.strip().splitlines()[-1])
+        runs[which] = call_in_checkout(path, __file__, "measure", args.reps)
     this, old = runs["this"], runs["baseline"]
     one = this["one: predict"]
     print(f"K = {K} members, {N_TRIALS} trials, marginals over the {SIDE}^3 = {SIDE ** 3:,} grid actions; "
