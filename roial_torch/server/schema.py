@@ -6,7 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
 
-from roial_torch.checks import is_integer
+from roial_torch.checks import is_integer, is_number
 
 __all__ = [
     "Answer", "AnswerResult", "Axis", "Category", "Error", "Landscape", "Parameter", "Progress", "SliceAction",
@@ -35,6 +35,8 @@ class Answer(BaseModel):
         # before pydantic's own checks: one message naming what a label is, not one per type
         if value is None or isinstance(value, str) or is_integer(value):
             return value
+        if is_number(value, finite=True) and float(value).is_integer():
+            return int(value)  # 2.0 is label 2, as the library's one answer parser takes it (parse_answer)
         raise ValueError(f"must be an integer 0..r-1, a category name or null (declined), got {value!r}")
 
 

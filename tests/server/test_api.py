@@ -160,7 +160,7 @@ def test_a_study_from_its_first_trial_to_its_end(served):
     assert (t0["index"], t0["phase"], t0["label"], t0["label_name"], t0["preference"]) == (
         0, "training", 3, "good", None)
     assert t0["action"] == s0["action"]
-    for same in ("good", 3, "Good", "3"):
+    for same in ("good", 3, "Good", "3", 3.0):  # 3.0: a whole number, as the library's parser takes it
         status, again = post(served, 0, same)
         assert status == 200 and again == {"created": False, "trial": t0}
     with StudyStore.open(served.db, writable=False) as store:
