@@ -64,7 +64,7 @@ MARGINALS_BLOCK_ELEMENTS = 2**19
 #: (the candidates a study predicts after every answer; an acquisition's batches are smaller).
 CROSS_CACHE_MIN_INPUTS = 1024
 #: The most bytes one cached cross-covariance may take (beyond it, none is kept).
-CROSS_CACHE_BYTES = 256 * 2**20
+CROSS_CACHE_BYTES = 128 * 2**20
 #: Input sets whose cross-covariances a model keeps.
 CROSS_CACHE_ENTRIES = 2
 
