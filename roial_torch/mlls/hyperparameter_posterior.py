@@ -66,6 +66,8 @@ __all__ = [
     "HyperparameterSamples",
     "LogHyperparameterPosterior",
     "METHODS",
+    "log_density_mode",
+    "negated_hessian",
     "pareto_smoothed_weights",
     "sample_hyperparameters",
     "sample_model_average",
@@ -196,61 +198,82 @@ class LogHyperparameterPosterior:
         return value.item(), self.space.gradient(grads) + 1.0
 
     def mode(self, start: Tensor | None = None, *, max_iterations: int = 200) -> Tensor:
-        """The MAP :math:`\\hat\\theta` by L-BFGS-B (scipy) on the exact gradient, from ``start``.
-
-        The negated log density is divided by :math:`\\max(1, \\|\\nabla \\log p(\\theta_0)\\|_\\infty)`
-        at the start (and the gradient tolerance with it, so the optimum is the same): L-BFGS's
-        first step is the gradient itself, and unscaled it jumps by tens of units in log space
-        (to the bounds), where every Newton solve of the Laplace state is long; scaled, it
-        moves at most one unit (``benchmarks/bench_learning_cost.py``: a refresh 2.5-10x
-        faster, the same mode to 1e-8 in the log density).
-        """
-        x0 = (self.current() if start is None else start).detach().cpu().numpy()
-        dtype = self.model.dtype
-
-        def fun(x):
-            try:
-                value, grad = self.log_prob_and_gradient(torch.as_tensor(x, dtype=dtype))
-            except _LINEAR_ALGEBRA_ERRORS:
-                return math.inf, np.zeros_like(x)
-            return -value, -grad.numpy()
-
-        first = fun(x0)
-        scale = max(1.0, float(np.abs(first[1]).max())) if math.isfinite(first[0]) else 1.0
-
-        def scaled(x):
-            value, grad = first if np.array_equal(x, x0) else fun(x)
-            return value / scale, grad / scale
-
-        # log-hyperparameters within +-12 of the start: far beyond any prior's support, and
-        # keeps a line search from solving the MAP at exp(+-700)
-        bounds = [(float(a) - 12.0, float(a) + 12.0) for a in x0]
-        result = minimize(scaled, x0, jac=True, method="L-BFGS-B", bounds=bounds,
-                          options={"maxiter": max_iterations, "gtol": 1e-6 / scale})
-        return torch.as_tensor(result.x, dtype=dtype)
+        """The MAP :math:`\\hat\\theta` from ``start`` (default the model's values): :func:`log_density_mode`."""
+        start = self.current() if start is None else start
+        return log_density_mode(self.log_prob_and_gradient, start, max_iterations=max_iterations)
 
     def negated_hessian(self, theta: Tensor, *, step: float = 1e-3, central: bool = False) -> Tensor:
-        """:math:`-\\nabla^2 \\log p` at ``theta`` by differences of the exact gradient (symmetrised).
+        """:math:`-\\nabla^2 \\log p` at ``theta``: :func:`negated_hessian`."""
+        return negated_hessian(self.log_prob_and_gradient, theta, step=step, central=central)
 
-        Forward differences (``D + 1`` gradients, error ``O(step)``) by default, central ones
-        (``2 D`` gradients, error ``O(step^2)``) with ``central=True``. With ``step`` 1e-3 in
-        log space the two differ by about 1e-3 relative on the paper's 3-D benchmark, far
-        below the Gaussian approximation's own error (``benchmarks/bench_hyperposterior.py``).
-        """
-        D = theta.numel()
-        g0 = None if central else self.log_prob_and_gradient(theta)[1]
-        rows = []
-        for i in range(D):
-            e = torch.zeros_like(theta)
-            e[i] = step
-            _, gp = self.log_prob_and_gradient(theta + e)
-            if central:
-                _, gm = self.log_prob_and_gradient(theta - e)
-                rows.append(-(gp - gm) / (2 * step))
-            else:
-                rows.append(-(gp - g0) / step)
-        H = torch.stack(rows)
-        return 0.5 * (H + H.T)
+
+def log_density_mode(value_and_gradient, start: Tensor, *, max_iterations: int = 200) -> Tensor:
+    r"""The maximiser of a log density in log-hyperparameter space by L-BFGS-B (scipy) on its exact gradient.
+
+    ``value_and_gradient(theta)`` returns ``(log density, its gradient)`` at a ``D`` tensor
+    ``theta``; a linear-algebra failure there counts as a density of 0. The negated log density is
+    divided by :math:`\max(1, \|
+abla \log p(	heta_0)\|_\infty)` at the start (and the gradient
+    tolerance with it, so the optimum is the same): L-BFGS's first step is the gradient itself,
+    and unscaled it jumps by tens of units in log space (to the bounds), where every Newton solve
+    of the Laplace state is long; scaled, it moves at most one unit
+    (``benchmarks/bench_learning_cost.py``: a refresh 1.5x faster on a quiet machine, more under
+    load, the same mode). The search stays within +-12 of the start in each coordinate: far beyond
+    any prior's support, and it keeps a line search from solving the MAP at exp(+-700).
+
+    Args:
+        value_and_gradient: The log density and its gradient.
+        start: ``D``: where the search starts.
+        max_iterations: L-BFGS-B's iterations at most.
+
+    Returns:
+        The mode, ``D``, in ``start``'s dtype.
+    """
+    x0 = start.detach().cpu().numpy()
+    dtype = start.dtype
+
+    def fun(x):
+        try:
+            value, grad = value_and_gradient(torch.as_tensor(x, dtype=dtype))
+        except _LINEAR_ALGEBRA_ERRORS:
+            return math.inf, np.zeros_like(x)
+        return -value, -grad.numpy()
+
+    first = fun(x0)
+    scale = max(1.0, float(np.abs(first[1]).max())) if math.isfinite(first[0]) else 1.0
+
+    def scaled(x):
+        value, grad = first if np.array_equal(x, x0) else fun(x)
+        return value / scale, grad / scale
+
+    bounds = [(float(a) - 12.0, float(a) + 12.0) for a in x0]
+    result = minimize(scaled, x0, jac=True, method="L-BFGS-B", bounds=bounds,
+                      options={"maxiter": max_iterations, "gtol": 1e-6 / scale})
+    return torch.as_tensor(result.x, dtype=dtype)
+
+
+def negated_hessian(value_and_gradient, theta: Tensor, *, step: float = 1e-3, central: bool = False) -> Tensor:
+    """:math:`-\\nabla^2 \\log p` at ``theta`` by differences of the exact gradient (symmetrised).
+
+    Forward differences (``D + 1`` gradients, error ``O(step)``) by default, central ones
+    (``2 D`` gradients, error ``O(step^2)``) with ``central=True``. With ``step`` 1e-3 in
+    log space the two differ by about 1e-3 relative on the paper's 3-D benchmark, far
+    below the Gaussian approximation's own error (``benchmarks/bench_hyperposterior.py``).
+    """
+    D = theta.numel()
+    g0 = None if central else value_and_gradient(theta)[1]
+    rows = []
+    for i in range(D):
+        e = torch.zeros_like(theta)
+        e[i] = step
+        _, gp = value_and_gradient(theta + e)
+        if central:
+            _, gm = value_and_gradient(theta - e)
+            rows.append(-(gp - gm) / (2 * step))
+        else:
+            rows.append(-(gp - g0) / step)
+    H = torch.stack(rows)
+    return 0.5 * (H + H.T)
 
 
 def _positive_definite_covariance(H: Tensor) -> Tensor:

@@ -50,10 +50,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from scipy.optimize import minimize
 from torch import Tensor
 
 from roial_torch.hyperparameters import NOISE_HYPERPARAMETERS, LogSpace, positive_parameter, prior_entry
+from roial_torch.mlls.hyperparameter_posterior import log_density_mode, negated_hessian
 from roial_torch.mlls.laplace_mll import LaplaceMarginalLogLikelihood
 from roial_torch.mlls.noise import noise_quantities
 
@@ -105,26 +105,10 @@ class _LogPosterior:
         return value.detach().item(), self.space.gradient(grads) + 1.0
 
     def mode(self, start: Tensor, max_iterations: int) -> Tensor:
-        dtype = start.dtype
-
-        def fun(x):
-            value, grad = self.value_and_gradient(torch.as_tensor(x, dtype=dtype))
-            return -value, -grad.numpy()
-
-        x0 = start.numpy()
-        result = minimize(fun, x0, jac=True, method="L-BFGS-B", bounds=[(a - 12.0, a + 12.0) for a in x0],
-                          options={"maxiter": max_iterations, "gtol": 1e-6})
-        return torch.as_tensor(result.x, dtype=dtype)
+        return log_density_mode(self.value_and_gradient, start, max_iterations=max_iterations)
 
     def negated_hessian(self, theta: Tensor, step: float = 1e-3) -> Tensor:
-        _, g0 = self.value_and_gradient(theta)
-        rows = []
-        for i in range(theta.numel()):
-            e = torch.zeros_like(theta)
-            e[i] = step
-            rows.append(-(self.value_and_gradient(theta + e)[1] - g0) / step)
-        H = torch.stack(rows)
-        return 0.5 * (H + H.T)
+        return negated_hessian(self.value_and_gradient, theta, step=step)
 
 
 def _covariance(H: Tensor) -> Tensor:

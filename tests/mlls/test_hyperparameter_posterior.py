@@ -117,6 +117,36 @@ def test_the_mode_search_steps_at_most_one_unit_first_and_finds_the_unscaled_sea
     assert evaluate(mode)[0] >= -reference.fun - 1e-8
 
 
+def test_the_shared_mode_search_and_hessian_on_a_gaussian_density_in_closed_form():
+    """``log_density_mode`` and ``negated_hessian`` (used by the sampler and the population's noise
+    posterior) on log N(mu, A^-1): the mode is mu, the negated Hessian A, the first trial within one
+    unit of the start even where the gradient there is near 100, and a failed evaluation
+    (a linear-algebra error) is a density of 0, not a crash."""
+    from roial_torch.mlls.hyperparameter_posterior import log_density_mode, negated_hessian
+
+    A = torch.tensor([[40.0, 6.0, 0.0], [6.0, 9.0, -2.0], [0.0, -2.0, 3.0]], dtype=D)
+    mu = torch.tensor([2.5, -1.0, 4.0], dtype=D)
+    trials = []
+
+    def value_and_gradient(theta):
+        trials.append(theta.clone())
+        if theta[2] > 9.0:
+            raise torch.linalg.LinAlgError("a solve failed here")
+        r = theta - mu
+        return (-0.5 * r @ A @ r).item(), -(A @ r)
+
+    start = torch.zeros(3, dtype=D)
+    assert value_and_gradient(start)[1].abs().max().item() > 50
+    trials.clear()
+    mode = log_density_mode(value_and_gradient, start)
+    torch.testing.assert_close(mode, mu, rtol=0, atol=1e-5)
+    assert (trials[1] - start).abs().max().item() <= 1.0 + 1e-12
+    torch.testing.assert_close(negated_hessian(value_and_gradient, mu), A, rtol=0, atol=1e-6)
+    torch.testing.assert_close(negated_hessian(value_and_gradient, mu, central=True), A, rtol=0, atol=1e-6)
+    far = log_density_mode(value_and_gradient, torch.tensor([0.0, 0.0, 8.5], dtype=D))
+    torch.testing.assert_close(far, mu, rtol=0, atol=1e-5)
+
+
 def test_importance_and_metropolis_samples_come_with_their_diagnostics():
     model = _model(n=8)
     imp = sample_hyperparameters(model, 8, method="importance", num_proposals=24, generator=0)
