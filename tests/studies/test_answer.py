@@ -11,32 +11,6 @@ from roial_torch.spaces import unit_grid
 from roial_torch.studies import StudyStore, parse_study_toml
 from roial_torch.studies.session import StudySession
 
-STUDY = """
-[study]
-name = "answers"
-training_trials = 4
-validation_trials = 2
-[space]
-type = "grid"
-[[space.parameters]]
-name = "speed"
-lower = 0.5
-upper = 1.5
-num_values = 11
-[[categories]]
-name = "bad"
-[[categories]]
-name = "ok"
-[[categories]]
-name = "good"
-[model]
-lengthscales = [0.3]
-thresholds = [-0.5, 0.5]
-[acquisition]
-roi_lambda = -0.45
-subset_size = "all"
-"""
-
 SPIED = ("parse_label", "parse_preference", "check_trial_preference")
 
 
@@ -59,9 +33,11 @@ def calls(monkeypatch):
 
 
 @pytest.fixture
-def db(tmp_path):
+def db(tmp_path, population_study_text):
+    """conftest's small study (one parameter, 11 actions, 3 categories): 4 training, 2 validation trials."""
     path = tmp_path / "s.db"
-    StudyStore.create(path, parse_study_toml(STUDY)).close()
+    text = population_study_text(name="answers", training=4, validation=2)
+    StudyStore.create(path, parse_study_toml(text)).close()
     return path
 
 
