@@ -458,6 +458,7 @@ def sample_model_average(
     prior_probability: float = 0.5,
     method: str = "laplace",
     generator: int | torch.Generator | None = None,
+    start: Tensor | None = None,
 ) -> HyperparameterSamples:
     r"""Samples of a Bayesian model average: some hyperparameters either at the model's values or learned.
 
@@ -493,6 +494,8 @@ def sample_model_average(
         prior_probability: :math:`\pi \in (0, 1)`.
         method: :func:`sample_hyperparameters`'s method, for both models.
         generator: Seed or generator of the draws (:math:`M_2`'s first, then :math:`M_1`'s).
+        start: Log-space start of :math:`M_2`'s MAP search (``D``, in the order of ``names``;
+            default the model's values; :func:`sample_hyperparameters`'s ``start``).
 
     Returns:
         A :class:`HyperparameterSamples` of ``names``; ``mode`` and ``covariance`` are :math:`M_2`'s,
@@ -517,7 +520,7 @@ def sample_model_average(
         raise ValueError(f"prior_probability must be a number in (0, 1), got {prior_probability!r}.")
     prior_probability = pi
     g = _generator(generator)
-    learned = sample_hyperparameters(model, num_samples, method=method, names=names, generator=g)
+    learned = sample_hyperparameters(model, num_samples, method=method, names=names, generator=g, start=start)
     log_z2 = learned.diagnostics["log_marginal"]
     guess = {name: value.reshape(1, -1) for name, value in positive_values(model, fixed).items()}
     rest = tuple(n for n in names if n not in fixed)

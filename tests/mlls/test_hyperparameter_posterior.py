@@ -236,6 +236,21 @@ def test_the_model_average_keeps_a_right_guess_and_drops_a_wrong_one():
     load_hyperparameter_samples(_from_lengthscale(0.2), right)
 
 
+def test_the_model_average_starts_its_learned_search_where_it_is_told():
+    from roial_torch.mlls.hyperparameter_posterior import sample_model_average
+
+    model = _from_lengthscale(0.05)
+    cold = sample_model_average(model, 8, generator=0)
+    # started at its own mode, M_2's search ends there at once: the same mode, fewer evaluations
+    warm = sample_model_average(model, 8, generator=0, start=cold.mode)
+    assert torch.allclose(warm.mode, cold.mode, atol=1e-4)
+    assert warm.diagnostics["evaluations"] < cold.diagnostics["evaluations"]
+    assert warm.diagnostics["log_marginal_learned"] == pytest.approx(cold.diagnostics["log_marginal_learned"], abs=1e-5)
+    # a start far from the mode ends at the same mode too (the density is unimodal here)
+    far = sample_model_average(model, 8, generator=0, start=cold.mode + 1.0)
+    assert torch.allclose(far.mode, cold.mode, atol=1e-3)
+
+
 def test_the_model_average_names_bad_arguments():
     from roial_torch.mlls.hyperparameter_posterior import sample_model_average
 
