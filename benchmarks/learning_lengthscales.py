@@ -48,7 +48,33 @@ POLICIES = {
     # the same mixture choosing the actions too (queries="learned" on the batched mixture)
     "postq-ls-avg": {"mode": "posterior", "learn": ALL, "prior": "saas", "fixed_or_learned": ["lengthscales"],
                      "queries": "learned"},
+    # the model average with M2's MAP search started from the best of several lengthscale starts
+    "posterior-ls-avg-ms": {"mode": "posterior", "learn": ALL, "prior": "saas", "fixed_or_learned": ["lengthscales"],
+                            "multistart": (0.5, 2.0)},
+    "posterior-ls-avg-ms4": {"mode": "posterior", "learn": ALL, "prior": "saas", "fixed_or_learned": ["lengthscales"],
+                             "multistart": (0.5, 2.0, 4.0)},
+    # the same model average under a half-Cauchy on the inverse lengthscale (log-space tails of rate 1)
+    "posterior-ls-avg-hc": {"mode": "posterior", "learn": ALL, "prior": "hc", "fixed_or_learned": ["lengthscales"]},
 }
+POLICIES["posterior-ls-avg-bp"] = {**POLICIES["posterior-ls-avg-hc"], "prior": "bp"}
+for _pi in (20, 25, 32, 40):
+    # the same with the guess's prior probability lowered (P(M1) = 0.20 .. 0.40)
+    POLICIES[f"posterior-ls-avg-bp{_pi}"] = {**POLICIES["posterior-ls-avg-bp"], "prior_probability": _pi / 100}
+    POLICIES[f"posterior-ls-avg-hc{_pi}"] = {**POLICIES["posterior-ls-avg-hc"], "prior_probability": _pi / 100}
+    POLICIES[f"posterior-ls-avg-saas{_pi}"] = {**POLICIES["posterior-ls-avg"], "prior_probability": _pi / 100}
+# three models: the guess kept (M1), the guess up to one common scale (Ms), all learned (M2); the prior
+# probabilities (M1, Ms, M2) of each variant (scaled_average_draws, combine_average). On the development
+# functions 60-67 (8 each) every variant beat posterior-ls-avg at ls-half (-0.017 to -0.028 ROI label error)
+# and ls-twice (-0.007 to -0.012) at no cost at ls-right (<= +0.001), but lost at ls-default (+0.092 with the
+# "scale" prior, +0.024 with the "line" one): there Ms won with a common lengthscale shorter than the truth.
+# (prior probabilities, the prior of s): "scale" InverseSquaredHalfCauchy(1) on exp(s) in place of the
+# lengthscales' priors; "line" M2's prior conditioned on the line (the product of the d coordinates' prior
+# terms at log guess + s, normalised in s: for d = 3 centred on the guess (4/pi) sech(2s)^3, tails of rate 6)
+AVERAGE3 = {"posterior-ls-avg3": ((1 / 3, 1 / 3, 1 / 3), "scale"), "posterior-ls-avg3h": ((0.5, 0.25, 0.25), "scale"),
+            "posterior-ls-avg3s": ((0.25, 0.5, 0.25), "scale"),
+            "posterior-ls-avg3c": ((1 / 3, 1 / 3, 1 / 3), "line"), "posterior-ls-avg3ch": ((0.5, 0.25, 0.25), "line")}
+for _name, (_odds, _kind) in AVERAGE3.items():
+    POLICIES[_name] = {"mode": "posterior", "learn": ALL, "prior": "saas", "average3": _odds, "scale_prior": _kind}
 for _prior in ("old", "ln75", "ln100", "hc", "saas"):
     POLICIES[f"map-ls-{_prior}"] = {"mode": "map", "learn": ALL, "prior": _prior}
     POLICIES[f"posterior-ls-{_prior}"] = {"mode": "posterior", "learn": ALL, "prior": _prior}
@@ -90,7 +116,47 @@ def make_prior(kind: str, l0):
         return HalfCauchyPrior(l0)
     if kind == "saas":
         return InverseSquaredHalfCauchyPrior(l0)
+    if kind == "bp":
+        return BetaPrimeLengthscalePrior(l0)
     raise ValueError(kind)
+
+
+def _bp_class():
+    import torch
+    from gpytorch.priors import Prior
+    from torch.distributions import constraints
+
+    class _BetaPrime(Prior):
+        """``l / a ~ BetaPrime(2, 1)``, ``p(l) = 2 a l / (l + a)^3``, ``a = l0 (sqrt 2 - 1)`` (median ``l0``): in log
+        space tails of rate 2 towards short lengthscales (as the SAAS-like prior) and of rate 1 towards long ones
+        (as a half-Cauchy)."""
+
+        arg_constraints = {"lengthscale": constraints.positive}
+        support = constraints.positive
+
+        def __init__(self, lengthscale, validate_args=False, transform=None):
+            torch.nn.Module.__init__(self)
+            lengthscale = torch.as_tensor(lengthscale)
+            torch.distributions.Distribution.__init__(self, lengthscale.shape, validate_args=validate_args)
+            self.register_buffer("lengthscale", lengthscale.clone())
+            self._transform = transform
+
+        def expand(self, batch_shape):
+            return _BetaPrime(self.lengthscale.expand(torch.Size(batch_shape)))
+
+        def log_prob(self, value):
+            log_a = torch.log(self.lengthscale) + math.log(math.sqrt(2) - 1)
+            log_l = torch.log(value)
+            return math.log(2) + log_a + log_l - 3 * torch.logaddexp(log_l, log_a)
+
+    return _BetaPrime
+
+
+def BetaPrimeLengthscalePrior(l0):  # noqa: N802
+    global _BP
+    if "_BP" not in globals():
+        _BP = _bp_class()
+    return _BP(l0)
 
 
 def _saas_class():
@@ -165,6 +231,187 @@ def bma_samples(model, K, generator):
     return values, summary
 
 
+def multistart_mode(model, factors):
+    """M2's log-space start: the mode of highest density among searches from the model's values and from its
+    lengthscales times each factor (the noises at the model's values)."""
+    from roial_torch.mlls.hyperparameter_posterior import LogHyperparameterPosterior
+
+    post = LogHyperparameterPosterior(model, ALL)
+    base = post.current()
+    d = model.covar_module.base_kernel.lengthscale.numel()
+    best, best_lp, found = None, -math.inf, []
+    for factor in (1.0, *factors):
+        start = base.clone()
+        start[-d:] += math.log(factor)
+        mode = post.mode(start)
+        lp = post.log_prob(mode)
+        found.append((factor, lp))
+        if lp > best_lp:
+            best, best_lp = mode, lp
+    return best, found
+
+
+class ScaledLogPosterior:
+    r"""The log posterior of ``(theta_rest, s)``: ``names`` learned, ``scaled``'s log values at the model's
+    (the guess) plus one common ``s``, whose prior is ``InverseSquaredHalfCauchyPrior(1)`` on ``exp(s)``
+    (in log space, with its Jacobian ``s``) in place of the scaled coordinates' own priors and Jacobians."""
+
+    def __init__(self, model, names, scaled="lengthscales", scale_prior="scale"):
+        import torch
+
+        from roial_torch.hyperparameters import prior_entry
+        from roial_torch.mlls.hyperparameter_posterior import LogHyperparameterPosterior
+        from roial_torch.models.priors import InverseSquaredHalfCauchyPrior as Ishc
+
+        self.full = LogHyperparameterPosterior(model, names)
+        sizes = self.full.sizes
+        slots = dict(zip(names, torch.split(torch.arange(sum(sizes)), sizes)))
+        self.idx = slots[scaled]
+        self.rest = torch.cat([slots[n] for n in names if n != scaled])
+        self.guess = self.full.current()[self.idx].clone()
+        entry = prior_entry(self.full.model, scaled)
+        self.prior = None if entry is None else entry[1]
+        self.shape = None if entry is None else entry[2](entry[0]).shape
+        self.scale_prior = Ishc(torch.ones((), dtype=self.guess.dtype))
+        self.kind = scale_prior
+        if scale_prior == "line":  # log of the normaliser of the product of the coordinates' terms along s
+            with torch.no_grad():
+                self.log_normaliser = self._log_normaliser()
+        self.evaluations = 0
+
+    @property
+    def dim(self):
+        return self.rest.numel() + 1
+
+    def theta(self, z):
+        import torch
+
+        z = torch.as_tensor(z)
+        t = torch.empty(*z.shape[:-1], self.full.dim, dtype=z.dtype)
+        t[..., self.rest] = z[..., :-1]
+        t[..., self.idx] = self.guess + z[..., -1:]
+        return t
+
+    def _coordinates(self, s):
+        """The scaled coordinates' prior + Jacobian terms at ``log guess + s`` (differentiable in ``s``)."""
+        u = self.guess + s
+        out = u.sum()
+        if self.prior is not None:
+            out = out + self.prior.log_prob(u.exp().reshape(self.shape)).sum()
+        return out
+
+    def _log_normaliser(self):
+        import torch
+
+        grid = torch.linspace(-25, 25, 200001, dtype=self.guess.dtype)
+        u = self.guess.reshape(1, -1) + grid.reshape(-1, 1)
+        terms = u.sum(-1)
+        if self.prior is not None:
+            terms = terms + self.prior.log_prob(u.exp()).sum(-1)
+        return (torch.logsumexp(terms, 0) + math.log(grid[1] - grid[0])).item()
+
+    def _replaced(self, s):
+        """The scaled coordinates' prior + Jacobian terms replaced by ``s``'s, differentiable in ``s``: with
+        ``"line"`` they stay, divided by their integral over ``s``."""
+        if self.kind == "line":
+            return -self.log_normaliser + 0 * s
+        return self.scale_prior.log_prob(s.exp()) + s - self._coordinates(s)
+
+    def log_prob(self, z):
+        import torch
+
+        self.evaluations += 1
+        value = self.full.log_prob(self.theta(z))
+        with torch.no_grad():
+            return value + self._replaced(torch.as_tensor(z)[-1]).item()
+
+    def log_prob_and_gradient(self, z):
+        import torch
+
+        self.evaluations += 1
+        value, grad = self.full.log_prob_and_gradient(self.theta(z))
+        s = torch.as_tensor(z)[-1].detach().clone().requires_grad_(True)
+        r = self._replaced(s)
+        (ds,) = torch.autograd.grad(r, s)
+        out = torch.cat([grad[self.rest], (grad[self.idx].sum() + ds).reshape(1)])
+        return value + r.item(), out
+
+    def split(self, z):
+        return self.full.split(self.theta(z))
+
+
+def _laplace_of(density, start, K, generator):
+    """Laplace samples of ``density`` from its mode (searched from ``start``), the mode, and its log marginal."""
+    import torch
+
+    from roial_torch.mlls.hyperparameter_posterior import (
+        _positive_definite_covariance,
+        log_density_mode,
+        negated_hessian,
+    )
+
+    mode = log_density_mode(density.log_prob_and_gradient, start)
+    cov = _positive_definite_covariance(negated_hessian(density.log_prob_and_gradient, mode))
+    chol = torch.linalg.cholesky(cov)
+    D = mode.numel()
+    log_z = density.log_prob(mode) + 0.5 * D * math.log(2 * math.pi) + torch.log(torch.diagonal(chol)).sum().item()
+    z = torch.randn(K, D, generator=generator, dtype=torch.float64).to(mode.dtype)
+    return density.split(mode + z @ chol.T), mode, log_z
+
+
+def largest_remainder(K, probabilities):
+    """Integer counts summing to ``K``, ``floor(K p)`` each plus one for the largest remainders."""
+    raw = [K * p for p in probabilities]
+    counts = [int(math.floor(x)) for x in raw]
+    order = sorted(range(len(raw)), key=lambda i: -(raw[i] - counts[i]))
+    for i in order[: K - sum(counts)]:
+        counts[i] += 1
+    return counts
+
+
+def scaled_average_draws(model, K, generator, scale_prior="scale"):
+    """Each model's ``K`` Laplace draws (M1 the guess, Ms the guess times exp(s), M2 all learned) and its
+    log marginal; M2's and M1's are drawn as ``sample_model_average`` draws them (the same draws)."""
+    import torch
+
+    from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters
+
+    start_time = time.perf_counter()
+    learned = sample_hyperparameters(model, K, names=ALL, generator=generator)
+    mu, cov = learned.mode, learned.covariance
+    d = learned.values["lengthscales"].shape[-1]
+    D = mu.numel()
+    f_idx, r_idx = torch.arange(D - d, D), torch.arange(D - d)
+    guess = model.covar_module.base_kernel.lengthscale.detach().reshape(-1)
+    gain = torch.linalg.solve(cov[f_idx][:, f_idx], cov[f_idx][:, r_idx]).T
+    start = mu[r_idx] + gain @ (guess.log().to(mu) - mu[f_idx])
+    kept = sample_hyperparameters(model, K, names=NOISES, generator=generator, start=start)
+    kept_values = dict(kept.values)
+    kept_values["lengthscales"] = guess.reshape(1, -1).expand(K, -1).clone()
+    scaled_post = ScaledLogPosterior(model, ALL, scale_prior=scale_prior)
+    scaled_values, scaled_mode, log_zs = _laplace_of(
+        scaled_post, torch.cat([kept.mode, torch.zeros(1, dtype=kept.mode.dtype)]), K, generator)
+    log_z = [kept.diagnostics["log_marginal"], log_zs, learned.diagnostics["log_marginal"]]
+    return {"draws": (kept_values, scaled_values, dict(learned.values)), "log_z": log_z,
+            "scale": math.exp(scaled_mode[-1].item()), "sampler_seconds": time.perf_counter() - start_time}
+
+
+def combine_average(draws, prior, K):
+    """The members: ``largest_remainder(K, P(M | D))`` of each model's draws, ``P`` the softmax of
+    ``log prior + log Z``."""
+    import torch
+
+    logits = torch.tensor([math.log(p) + z for p, z in zip(prior, draws["log_z"])], dtype=torch.float64)
+    probs = torch.softmax(logits, 0).tolist()
+    counts = largest_remainder(K, probs)
+    values = {n: torch.cat([m[n][:k] for m, k in zip(draws["draws"], counts)]) for n in ALL}
+    summary = {"fixed_probability": probs[0], "scaled_probability": probs[1], "learned_probability": probs[2],
+               "members": counts, "log_z": draws["log_z"], "scale": draws["scale"],
+               "sampler_seconds": draws["sampler_seconds"],
+               "lengthscales": {"median": torch.quantile(values["lengthscales"], 0.5, dim=0).tolist()}}
+    return values, summary
+
+
 def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ...]) -> list[dict]:
     import torch
 
@@ -181,9 +428,13 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
     class PriorLearner(HyperparameterLearner):
         """A learner whose fits and samples see the policy's lengthscale prior (on a copy)."""
 
-        def __init__(self, policy, seed, prior, bma=False):
+        def __init__(self, policy, seed, prior, bma=False, multistart=None, prior_probability=None, average3=None,
+                     scale_prior="scale"):
             super().__init__(policy, seed)
-            self.prior, self.bma = prior, bma
+            self.prior, self.bma, self.multistart = prior, bma, multistart
+            self.prior_probability = prior_probability
+            self.average3, self.scale_prior = average3, scale_prior
+            self.starts = None
 
         def _fit_map(self, model, *, in_place):
             if in_place:
@@ -195,9 +446,31 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
         def _sample(self, model, n):
             copy = model._copy()
             set_lengthscale_prior(copy.covar_module, self.prior)
+            if self.multistart or self.prior_probability is not None:
+                from roial_torch.mlls.hyperparameter_posterior import sample_model_average
+
+                start = None
+                if self.multistart:
+                    start, self.starts = multistart_mode(copy, self.multistart)
+                odds = {} if self.prior_probability is None else {"prior_probability": self.prior_probability}
+                samples = sample_model_average(copy, self.policy.num_samples, fixed_or_learned=self.policy.fixed_or_learned,
+                                               names=self.policy.names, method=self.policy.method,
+                                               generator=seeded_generator(self.seed, "hyperparameters", n), start=start,
+                                               **odds)
+                return samples, {"fixed_probability": samples.diagnostics["fixed_probability"],
+                                 "lengthscales": {"median": torch.quantile(samples.values["lengthscales"], 0.5, dim=0).tolist()}}
+            if self.average3 is not None:  # one computation per snapshot (refresh_seconds: the first variant's)
+                key = (id(model), n, self.scale_prior)
+                if key not in shared3:
+                    shared3[key] = scaled_average_draws(copy, self.policy.num_samples,
+                                                        seeded_generator(self.seed, "hyperparameters", n),
+                                                        self.scale_prior)
+                return combine_average(shared3[key], self.average3, self.policy.num_samples)
             if not self.bma:
                 return super()._sample(copy, n)
             return bma_samples(copy, self.policy.num_samples, seeded_generator(self.seed, "hyperparameters", n))
+
+    shared3: dict = {}  # the snapshot's id -> its three models' draws, shared by the prior-odds variants
 
     bench = _benchmark(condition)
     truth = function_truth(bench, function, 10)
@@ -247,7 +520,9 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
     shared = [p for p in policies if p in POLICIES and POLICIES[p].get("queries", "fixed") == "fixed"]
     if shared:
         loop = ROIAL(bench.space, preset=preset, hyperparameters="fixed", seed=seed)
-        learners = {p: PriorLearner(spec_policy(POLICIES[p]), seed, POLICIES[p].get("prior"), POLICIES[p].get("bma", False))
+        learners = {p: PriorLearner(spec_policy(POLICIES[p]), seed, POLICIES[p].get("prior"), POLICIES[p].get("bma", False),
+                                    POLICIES[p].get("multistart"), POLICIES[p].get("prior_probability"),
+                                    POLICIES[p].get("average3"), POLICIES[p].get("scale_prior", "scale"))
                     for p in shared}
         roa, seconds, roa_at, loop_warnings = run(loop, learners)
         for p, learner in learners.items():
@@ -265,7 +540,11 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
                          "spike_weight": (last or {}).get("values", {}).get("spike_weight",
                                                                             (last or {}).get("values", {}).get("fixed_probability")),
                          "values": _medians((last or {}).get("values")),
+                         **{k: (last or {}).get("values", {}).get(k) for k in
+                            ("scaled_probability", "learned_probability", "members", "scale", "sampler_seconds")
+                            if k in (last or {}).get("values", {})},
                          "laplace_warnings": loop_warnings + refresh_warnings,
+                         "starts": learner.starts,
                          "predict_seconds": time.perf_counter() - start})
     for p in policies:
         spec = POLICIES.get(p, {})
@@ -320,7 +599,7 @@ def summary(paths: list[Path], metric: str, reference: str = "map") -> str:
     for condition in CONDITIONS:
         by: dict = {}
         for r in rows:
-            if r["condition"] == condition and metric in r:
+            if r["condition"] == condition and r.get(metric) is not None:
                 by.setdefault(r["policy"], {})[r["function"]] = r[metric]
         if not by:
             continue
@@ -354,7 +633,9 @@ def main() -> None:
     out = Path(args.out)
     if args.summary is not None:
         paths = [Path(p) for p in args.summary] or [out]
-        for metric in ("label_error_roi", "label_error", "roa", "laplace_warnings"):
+        # spike_weight: P(M1 | D) of a model average; scaled_probability: P(Ms | D) of the three-model ones
+        for metric in ("label_error_roi", "label_error", "roa", "laplace_warnings", "spike_weight",
+                       "scaled_probability", "refresh_seconds", "sampler_seconds"):
             print(f"\n{metric}: mean (paired difference from {args.reference} ± se, n)\n")
             print(summary(paths, metric, args.reference))
         return
