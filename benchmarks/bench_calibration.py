@@ -24,7 +24,12 @@ three gap-to-``c_o`` ratios (from 256 draws of the same posterior and seed: for 
 model average, :func:`~roial_torch.mlls.sample_model_average`) contains the truth (0.1 and
 4.0). Costs are the wall seconds of one analysis call (the machine may be shared).
 
-Run: ``python benchmarks/bench_calibration.py [--users 8] [--trials 40] [--samples 64]``.
+``--lengthscale-prior hc`` replaces the model's lengthscale prior by a half-Cauchy on the inverse lengthscale
+(``benchmarks/learning_lengthscales.py``'s ``hc``: log-space tails of rate 1 instead of the default's 2),
+``bp`` by its ``bp`` (rate 2 towards short lengthscales, 1 towards long ones), both centred on the preset's
+lengthscale, in every model analysed (the loop's, before its first answer).
+
+Run: ``python benchmarks/bench_calibration.py [--users 8] [--trials 40] [--samples 64] [--lengthscale-prior hc]``.
 """
 
 from __future__ import annotations
@@ -67,6 +72,7 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=64)
     parser.add_argument("--grid", type=int, default=12)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--lengthscale-prior", choices=("default", "hc", "bp"), default="default")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     warnings.simplefilter("ignore", LaplaceConvergenceWarning)
@@ -82,6 +88,10 @@ def main() -> None:
     for s in range(args.users):
         user = participant(s, space)
         loop = ROIAL(space, seed=s)
+        if args.lengthscale_prior != "default":
+            from learning_lengthscales import set_lengthscale_prior  # the grid's priors (benchmarks/ on sys.path)
+
+            set_lengthscale_prior(loop._setup.covar_module, args.lengthscale_prior)
         t0 = time.perf_counter()
         for _ in run_trials(loop, user, args.trials):
             pass
@@ -125,6 +135,7 @@ def main() -> None:
         print(f"participant {s}: truth Sobol first {[round(v, 3) for v in true_sobol.value.tolist()]}, "
               f"permutation {[round(v, 3) for v in true_perm.value.tolist()]}", flush=True)
     U = args.users
+    print(f"\nlengthscale prior: {args.lengthscale_prior}")
     print(f"\n{U} participants, {args.trials} trials of the default loop on a {args.grid}^3 grid "
           f"({loop_seconds / U:.1f} s a participant), {S} function samples, torch {torch.__version__}, "
           f"{torch.get_num_threads()} thread(s)\n")
