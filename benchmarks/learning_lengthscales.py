@@ -57,6 +57,10 @@ POLICIES = {
     "posterior-ls-avg-hc": {"mode": "posterior", "learn": ALL, "prior": "hc", "fixed_or_learned": ["lengthscales"]},
 }
 POLICIES["posterior-ls-avg-bp"] = {**POLICIES["posterior-ls-avg-hc"], "prior": "bp"}
+# the two models weighted by their leave-one-out label predictive instead of their evidence (pseudo-BMA);
+# "-half": the log predictive halved (a softer choice)
+POLICIES["posterior-ls-avg-loo"] = {**POLICIES["posterior-ls-avg"], "loo": 1.0}
+POLICIES["posterior-ls-avg-loo-half"] = {**POLICIES["posterior-ls-avg"], "loo": 0.5}
 for _pi in (20, 25, 32, 40):
     # the same with the guess's prior probability lowered (P(M1) = 0.20 .. 0.40)
     POLICIES[f"posterior-ls-avg-bp{_pi}"] = {**POLICIES["posterior-ls-avg-bp"], "prior_probability": _pi / 100}
@@ -229,6 +233,64 @@ def bma_samples(model, K, generator):
     summary = {"spike_weight": w, "log_z_spike": log_z_spike, "log_z_slab": log_z_slab,
                "lengthscales": {"median": torch.quantile(values["lengthscales"], 0.5, dim=0).tolist()}}
     return values, summary
+
+
+def loo_label_log_predictive(fb):
+    r"""``[K] x n_o``: each member's approximate leave-one-out log predictive of each label, by its Laplace
+    posterior with that label's site removed: the marginal :math:`N(\hat f_i, \sigma_i^2)`, the site's
+    curvature :math:`w_i` and gradient :math:`g_i` at the MAP, the cavity :math:`\sigma_{-i}^2 = \sigma_i^2 /
+    (1 - w_i \sigma_i^2)`, :math:`\mu_{-i} = \hat f_i - \sigma_{-i}^2 g_i`, and
+    :math:`\log \int p(y_i \mid f) N(f; \mu_{-i}, \sigma_{-i}^2) df` by 32-point Gauss-Hermite quadrature."""
+    import numpy as np
+    import torch
+
+    st = fb.laplace_state()
+    L, C, f = st.L, st.C, st.f
+    A = torch.linalg.solve_triangular(C, L.transpose(-1, -2).expand(C.shape), upper=False)  # C^-1 L^T
+    var = (A * A).sum(-2)  # diag(L H^-1 L^T), H = C C^T
+    idx, labels = fb.ordinal_indices, fb.ordinal_labels
+    ordinal = fb.likelihood.ordinal
+    fi, s2 = f[..., idx], var[..., idx]
+    _, g, w = ordinal.derivatives(fi, labels)
+    s2_cav = s2 / (1 - w * s2)
+    mu_cav = fi - s2_cav * g
+    x, wts = np.polynomial.hermite_e.hermegauss(32)
+    log_w = torch.as_tensor(np.log(wts / math.sqrt(2 * math.pi)), dtype=f.dtype)
+    terms = torch.stack([ordinal.log_likelihood(mu_cav + s2_cav.sqrt() * float(xq), labels) + log_w[q]
+                         for q, xq in enumerate(x)])
+    return torch.logsumexp(terms, 0)
+
+
+def loo_model_average(model, K, generator, temperature=1.0):
+    """``learn-all``'s two models (M1 the guess kept, M2 all learned; the same draws), weighted by their
+    leave-one-out label log predictive (pseudo-BMA, prior odds 1:1) instead of their Laplace evidence."""
+    import torch
+
+    from roial_torch.mlls.hyperparameter_posterior import HyperparameterSamples, sample_hyperparameters
+    from roial_torch.models.fully_bayesian import load_hyperparameter_samples
+
+    learned = sample_hyperparameters(model, K, names=ALL, generator=generator)
+    kept = sample_hyperparameters(model, K, names=NOISES, generator=generator)
+    guess = model.covar_module.base_kernel.lengthscale.detach().reshape(1, -1).expand(K, -1).clone()
+    kept_values = {**kept.values, "lengthscales": guess}
+
+    def elpd(values):
+        lp = loo_label_log_predictive(load_hyperparameter_samples(model, values))
+        return (torch.logsumexp(lp, 0) - math.log(lp.shape[0])).sum().item()
+
+    e1, e2 = elpd(kept_values), elpd(learned.values)
+    logit = temperature * (e1 - e2)
+    p1 = 1.0 / (1.0 + math.exp(-logit)) if logit > -700 else 0.0
+    k1 = int(round(K * p1))
+    values = {n: torch.cat([kept_values[n][:k1], learned.values[n][k1:]]) for n in ALL}
+    diagnostics = {"fixed_probability": p1, "elpd_fixed": e1, "elpd_learned": e2,
+                   "log_marginal_fixed": kept.diagnostics["log_marginal"],
+                   "log_marginal_learned": learned.diagnostics["log_marginal"]}
+    samples = HyperparameterSamples(values, "laplace", learned.mode, learned.covariance, diagnostics)
+    return samples, {"fixed_probability": p1, "elpd_fixed": e1, "elpd_learned": e2,
+                     "log_marginal_fixed": diagnostics["log_marginal_fixed"],
+                     "log_marginal_learned": diagnostics["log_marginal_learned"],
+                     "lengthscales": {"median": torch.quantile(values["lengthscales"], 0.5, dim=0).tolist()}}
 
 
 def multistart_mode(model, factors):
@@ -429,8 +491,9 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
         """A learner whose fits and samples see the policy's lengthscale prior (on a copy)."""
 
         def __init__(self, policy, seed, prior, bma=False, multistart=None, prior_probability=None, average3=None,
-                     scale_prior="scale"):
+                     scale_prior="scale", loo=None):
             super().__init__(policy, seed)
+            self.loo = loo
             self.prior, self.bma, self.multistart = prior, bma, multistart
             self.prior_probability = prior_probability
             self.average3, self.scale_prior = average3, scale_prior
@@ -446,6 +509,9 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
         def _sample(self, model, n):
             copy = model._copy()
             set_lengthscale_prior(copy.covar_module, self.prior)
+            if self.loo is not None:
+                return loo_model_average(copy, self.policy.num_samples,
+                                         seeded_generator(self.seed, "hyperparameters", n), self.loo)
             if self.multistart or self.prior_probability is not None:
                 from roial_torch.mlls.hyperparameter_posterior import sample_model_average
 
@@ -522,7 +588,8 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
         loop = ROIAL(bench.space, preset=preset, hyperparameters="fixed", seed=seed)
         learners = {p: PriorLearner(spec_policy(POLICIES[p]), seed, POLICIES[p].get("prior"), POLICIES[p].get("bma", False),
                                     POLICIES[p].get("multistart"), POLICIES[p].get("prior_probability"),
-                                    POLICIES[p].get("average3"), POLICIES[p].get("scale_prior", "scale"))
+                                    POLICIES[p].get("average3"), POLICIES[p].get("scale_prior", "scale"),
+                                    POLICIES[p].get("loo"))
                     for p in shared}
         roa, seconds, roa_at, loop_warnings = run(loop, learners)
         for p, learner in learners.items():
