@@ -103,7 +103,7 @@ def fit_population(population: int, trials: list[list[dict[str, Any]]], variant:
 
 
 def run_participant(sim, participant: int, share: float | None, mode: str, population: Any, seed: int,
-                    variant: str) -> dict[str, Any]:
+                    variant: str, predict_every_answer: bool = True) -> dict[str, Any]:
     from roial_torch.loop import ROIAL
 
     user = sim.user(participant, share=share)
@@ -140,7 +140,8 @@ def run_participant(sim, participant: int, share: float | None, mode: str, popul
         label, pref = user.answer(x, previous)  # the simulated user's time is not the loop's
         answered = time.perf_counter()
         loop.observe(x, ordinal=label, preference=pref, trial_index=s.trial_index)
-        predicted = loop.predict_labels(X)  # the live page's predictions after each answer
+        if predict_every_answer or i in CHECKPOINTS:
+            predicted = loop.predict_labels(X)  # the live page's predictions after each answer
         seconds.append(asked - start + time.perf_counter() - answered)
         visits.append(int(truth[s.index] == 0))
         previous = x
@@ -152,7 +153,61 @@ def run_participant(sim, participant: int, share: float | None, mode: str, popul
         "seconds_per_trial": statistics.fmean(seconds), "first_trial": visits[0],
         "share": (report["query"] or {}).get("population_share"),
         "first_trial_kind": getattr(loop.population_prior, "first_trial", None),
+        "policy": loop.policy.name,
     }
+
+
+def alone_again(args) -> None:
+    """The new participants' alone loops again under today's default policy (the stored rows ran under the
+    default of their day), predicting at the checkpoints only (a refresh depends on the answers up to it
+    alone, so the label errors are those of a loop predicting after every answer; its time is not measured)."""
+    from roial_torch.loop.seeds import derived_seed
+
+    out = Path(args.out)
+    torch.set_num_threads(1)
+    rows = _read(out)
+    done = {(r["population"], r["group"], r["participant"]) for r in rows if r["kind"] == "alone-again"}
+    for r in rows:
+        if r["kind"] != "new" or r["variant"] != "default" or r["population"] not in range(args.first, args.populations):
+            continue
+        p, g, k = r["population"], r["group"], r["participant"]
+        if (p, g, k) in done:
+            continue
+        a = run_participant(simulated(p), k, 0.0 if g == "stranger" else None, "alone", None,
+                            derived_seed(p, "new", k), "default", predict_every_answer=False)
+        del a["seconds_per_trial"]
+        _append(out, {"kind": "alone-again", "population": p, "group": g, "participant": k, "alone": a})
+        print(f"  {g} {k} of population {p} ({a['policy']}): ROI error @20 {r['alone']['label_error_roi']['20']:.3f} "
+              f"-> {a['label_error_roi'][20]:.3f}, @40 {r['alone']['label_error_roi']['40']:.3f} -> "
+              f"{a['label_error_roi'][40]:.3f}; ROA@20 {r['alone']['roa_visits']['20']} -> {a['roa_visits'][20]}",
+              flush=True)
+
+
+def report_alone_again(args) -> None:
+    """Informed (stored) against alone under the stored default and under today's, paired."""
+    rows = [r for r in _read(Path(args.out)) if r.get("population") in range(args.first, args.populations)]
+    again = {(r["population"], r["group"], r["participant"]): r["alone"] for r in rows if r["kind"] == "alone-again"}
+    new = [r for r in rows if r["kind"] == "new" and r["variant"] == "default"
+           and (r["population"], r["group"], r["participant"]) in again]
+    policies = sorted({a["policy"] for a in again.values()})
+    print(f"alone again under {', '.join(policies)}\n")
+    print("| group | n | alone @20 (then, now) | alone @40 (then, now) | informed @20 - alone @40 (then, now) | "
+          "informed @20 - alone @20 (now) | informed @40 - alone @40 (now) | ROA@20 alone (then, now) |")
+    print("|---|---|---|---|---|---|---|---|")
+    e = lambda a, c: a["label_error_roi"][str(c)]  # noqa: E731
+    for g in GROUPS:
+        sel = [r for r in new if r["group"] == g]
+        if not sel:
+            continue
+        now = [again[(r["population"], g, r["participant"])] for r in sel]
+        print(f"| {g} | {len(sel)} | {_mean_se([e(r['alone'], 20) for r in sel])}, {_mean_se([e(a, 20) for a in now])} | "
+              f"{_mean_se([e(r['alone'], 40) for r in sel])}, {_mean_se([e(a, 40) for a in now])} | "
+              f"{_mean_se([e(r['informed'], 20) - e(r['alone'], 40) for r in sel])}, "
+              f"{_mean_se([e(r['informed'], 20) - e(a, 40) for r, a in zip(sel, now)])} | "
+              f"{_mean_se([e(r['informed'], 20) - e(a, 20) for r, a in zip(sel, now)])} | "
+              f"{_mean_se([e(r['informed'], 40) - e(a, 40) for r, a in zip(sel, now)])} | "
+              f"{_mean_se([r['alone']['roa_visits']['20'] for r in sel])}, "
+              f"{_mean_se([a['roa_visits'][str(20)] if str(20) in a['roa_visits'] else a['roa_visits'][20] for a in now])} |")
 
 
 def _fit_row(p: int, variant: str, pop: Any, seconds: float) -> dict[str, Any]:
@@ -290,7 +345,13 @@ def main() -> None:
     parser.add_argument("--out", default="benchmarks/results/population.jsonl")
     parser.add_argument("--report", action="store_true")
     parser.add_argument("--fits", action="store_true", help="only the population fits, default and hierarchical")
+    parser.add_argument("--alone-again", action="store_true",
+                        help="the new participants' alone loops again under today's default (with --report: the "
+                             "table of informed against both)")
     args = parser.parse_args()
+    if args.alone_again:
+        (report_alone_again if args.report else alone_again)(args)
+        return
     (report if args.report else fits if args.fits else run)(args)
 
 
