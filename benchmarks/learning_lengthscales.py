@@ -61,6 +61,8 @@ POLICIES["posterior-ls-avg-bp"] = {**POLICIES["posterior-ls-avg-hc"], "prior": "
 # "-half": the log predictive halved (a softer choice)
 POLICIES["posterior-ls-avg-loo"] = {**POLICIES["posterior-ls-avg"], "loo": 1.0}
 POLICIES["posterior-ls-avg-loo-half"] = {**POLICIES["posterior-ls-avg"], "loo": 0.5}
+# the two models weighted with EP's evidence at their modes instead of Laplace's (benchmarks/ep_evidence.py)
+POLICIES["posterior-ls-avg-ep"] = {**POLICIES["posterior-ls-avg"], "ep": True}
 for _pi in (20, 25, 32, 40):
     # the same with the guess's prior probability lowered (P(M1) = 0.20 .. 0.40)
     POLICIES[f"posterior-ls-avg-bp{_pi}"] = {**POLICIES["posterior-ls-avg-bp"], "prior_probability": _pi / 100}
@@ -293,6 +295,49 @@ def loo_model_average(model, K, generator, temperature=1.0):
                      "lengthscales": {"median": torch.quantile(values["lengthscales"], 0.5, dim=0).tolist()}}
 
 
+def ep_model_average(model, K, generator):
+    """``learn-all``'s two models (the same draws), weighted by their marginal likelihoods with EP's log evidence
+    at each model's mode in place of the Laplace one (``benchmarks/ep_evidence.py``; the Laplace approximation of
+    the hyperparameter posterior around the same modes, with the same Hessians)."""
+    import torch
+
+    from ep_evidence import ep_log_evidence
+    from roial_torch.hyperparameters import set_positive_values
+    from roial_torch.mlls import LaplaceMarginalLogLikelihood
+    from roial_torch.mlls.hyperparameter_posterior import (
+        HyperparameterSamples,
+        LogHyperparameterPosterior,
+        sample_hyperparameters,
+    )
+
+    learned = sample_hyperparameters(model, K, names=ALL, generator=generator)
+    kept = sample_hyperparameters(model, K, names=NOISES, generator=generator)
+    guess = model.covar_module.base_kernel.lengthscale.detach().reshape(1, -1).expand(K, -1).clone()
+    kept_values = {**kept.values, "lengthscales": guess}
+
+    def ep_marginal(samples, names):
+        m = model._copy()
+        values = LogHyperparameterPosterior(m, names).split(samples.mode)
+        set_positive_values(m, {k: v.reshape(-1) for k, v in values.items()})
+        with torch.no_grad():
+            lap = LaplaceMarginalLogLikelihood(m).log_evidence_value().item()
+            st = m.laplace_state()
+            ep = ep_log_evidence(st.L @ st.L.T, m.ordinal_indices, m.ordinal_labels, m.comparisons,
+                                 m.likelihood.ordinal, m.likelihood.preference)[0]
+        return samples.diagnostics["log_marginal"] - lap + ep, ep - lap
+
+    z1, d1 = ep_marginal(kept, NOISES)
+    z2, d2 = ep_marginal(learned, ALL)
+    logit = z1 - z2
+    p1 = 1.0 / (1.0 + math.exp(-logit)) if logit > -700 else 0.0
+    k1 = int(round(K * p1))
+    values = {n: torch.cat([kept_values[n][:k1], learned.values[n][k1:]]) for n in ALL}
+    diag = {"fixed_probability": p1, "ep_minus_laplace_fixed": d1, "ep_minus_laplace_learned": d2,
+            "log_marginal_fixed": kept.diagnostics["log_marginal"], "log_marginal_learned": learned.diagnostics["log_marginal"]}
+    samples = HyperparameterSamples(values, "laplace", learned.mode, learned.covariance, diag)
+    return samples, {**diag, "lengthscales": {"median": torch.quantile(values["lengthscales"], 0.5, dim=0).tolist()}}
+
+
 def multistart_mode(model, factors):
     """M2's log-space start: the mode of highest density among searches from the model's values and from its
     lengthscales times each factor (the noises at the model's values)."""
@@ -491,9 +536,9 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
         """A learner whose fits and samples see the policy's lengthscale prior (on a copy)."""
 
         def __init__(self, policy, seed, prior, bma=False, multistart=None, prior_probability=None, average3=None,
-                     scale_prior="scale", loo=None):
+                     scale_prior="scale", loo=None, ep=False):
             super().__init__(policy, seed)
-            self.loo = loo
+            self.loo, self.ep = loo, ep
             self.prior, self.bma, self.multistart = prior, bma, multistart
             self.prior_probability = prior_probability
             self.average3, self.scale_prior = average3, scale_prior
@@ -509,6 +554,8 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
         def _sample(self, model, n):
             copy = model._copy()
             set_lengthscale_prior(copy.covar_module, self.prior)
+            if self.ep:
+                return ep_model_average(copy, self.policy.num_samples, seeded_generator(self.seed, "hyperparameters", n))
             if self.loo is not None:
                 return loo_model_average(copy, self.policy.num_samples,
                                          seeded_generator(self.seed, "hyperparameters", n), self.loo)
@@ -589,7 +636,7 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
         learners = {p: PriorLearner(spec_policy(POLICIES[p]), seed, POLICIES[p].get("prior"), POLICIES[p].get("bma", False),
                                     POLICIES[p].get("multistart"), POLICIES[p].get("prior_probability"),
                                     POLICIES[p].get("average3"), POLICIES[p].get("scale_prior", "scale"),
-                                    POLICIES[p].get("loo"))
+                                    POLICIES[p].get("loo"), POLICIES[p].get("ep", False))
                     for p in shared}
         roa, seconds, roa_at, loop_warnings = run(loop, learners)
         for p, learner in learners.items():
