@@ -139,28 +139,24 @@ def check() -> None:
 
 
 def _loop_model(spec: str):
+    """``COND:F``'s loop (learning_lengthscales.py's unit: the condition's users and settings, fixed
+    hyperparameters) at trial 80, as a model with the noises at their MAP given its lengthscales."""
+    from learning_lengthscales import NOISES, unit_setup  # benchmarks/ on sys.path
+
     from roial_torch.hyperparameters import set_positive_values
     from roial_torch.loop import ROIAL
-    from roial_torch.loop.seeds import derived_seed
     from roial_torch.mlls.hyperparameter_posterior import LogHyperparameterPosterior
-    from roial_torch.presets import DEFAULT
-    from roial_torch.simulation.benchmarks import get_benchmark
-    from roial_torch.simulation.runner import function_truth, run_trials
+    from roial_torch.simulation.runner import run_trials
 
     cond, f = spec.split(":")
-    f = int(f)
-    guess = {"ls-right": 0.15, "ls-half": 0.075, "ls-twice": 0.3}.get(cond, 0.2)
-    bench = get_benchmark("paper-3d")
-    truth = function_truth(bench, f, 10)
-    seed = derived_seed(0, "learning-lengthscales", cond, f)
-    loop = ROIAL(bench.space, preset=DEFAULT.replace(lengthscales=guess), hyperparameters="fixed", seed=seed)
-    user = bench.user(f, seed=seed, ordinal_noise=0.1, preference_noise=0.02, thresholds=truth.thresholds)
+    bench, truth, preset, seed, user = unit_setup(cond, int(f))
+    loop = ROIAL(bench.space, preset=preset, hyperparameters="fixed", seed=seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        for _ in run_trials(loop, user, 80, true_labels=truth.labels):
+        for _ in run_trials(loop, user(), 80, true_labels=truth.labels):
             pass
     model = loop.query_model
-    post = LogHyperparameterPosterior(model, ("ordinal_noise", "threshold_gaps", "preference_noise"))
+    post = LogHyperparameterPosterior(model, NOISES)
     m = model._copy()
     set_positive_values(m, {k: v.reshape(-1) for k, v in post.split(post.mode()).items()})
     return m

@@ -263,36 +263,48 @@ def loo_label_log_predictive(fb):
     return torch.logsumexp(terms, 0)
 
 
+def _two_models(model, K, generator):
+    """``learn-all``'s two models' Laplace draws (M2 all learned first, then M1 with the guess kept, as
+    :func:`~roial_torch.mlls.sample_model_average` draws them): ``(kept, learned, kept_values)``."""
+    from roial_torch.mlls.hyperparameter_posterior import sample_hyperparameters
+
+    learned = sample_hyperparameters(model, K, names=ALL, generator=generator)
+    kept = sample_hyperparameters(model, K, names=NOISES, generator=generator)
+    guess = model.covar_module.base_kernel.lengthscale.detach().reshape(1, -1).expand(K, -1).clone()
+    return kept, learned, {**kept.values, "lengthscales": guess}
+
+
+def _reweighted(kept, learned, kept_values, logit, K, diagnostics):
+    """The two models' members, round(K P(M1)) of M1's first, with P(M1) the logistic of ``logit``; the
+    learner's ``(samples, summary)``."""
+    import torch
+
+    from roial_torch.mlls.hyperparameter_posterior import HyperparameterSamples
+
+    p1 = 1.0 / (1.0 + math.exp(-logit)) if logit > -700 else 0.0
+    k1 = int(round(K * p1))
+    values = {n: torch.cat([kept_values[n][:k1], learned.values[n][k1:]]) for n in ALL}
+    diag = {"fixed_probability": p1, **diagnostics, "log_marginal_fixed": kept.diagnostics["log_marginal"],
+            "log_marginal_learned": learned.diagnostics["log_marginal"]}
+    samples = HyperparameterSamples(values, "laplace", learned.mode, learned.covariance, diag)
+    return samples, {**diag, "lengthscales": {"median": torch.quantile(values["lengthscales"], 0.5, dim=0).tolist()}}
+
+
 def loo_model_average(model, K, generator, temperature=1.0):
     """``learn-all``'s two models (M1 the guess kept, M2 all learned; the same draws), weighted by their
     leave-one-out label log predictive (pseudo-BMA, prior odds 1:1) instead of their Laplace evidence."""
     import torch
 
-    from roial_torch.mlls.hyperparameter_posterior import HyperparameterSamples, sample_hyperparameters
     from roial_torch.models.fully_bayesian import load_hyperparameter_samples
 
-    learned = sample_hyperparameters(model, K, names=ALL, generator=generator)
-    kept = sample_hyperparameters(model, K, names=NOISES, generator=generator)
-    guess = model.covar_module.base_kernel.lengthscale.detach().reshape(1, -1).expand(K, -1).clone()
-    kept_values = {**kept.values, "lengthscales": guess}
+    kept, learned, kept_values = _two_models(model, K, generator)
 
     def elpd(values):
         lp = loo_label_log_predictive(load_hyperparameter_samples(model, values))
         return (torch.logsumexp(lp, 0) - math.log(lp.shape[0])).sum().item()
 
     e1, e2 = elpd(kept_values), elpd(learned.values)
-    logit = temperature * (e1 - e2)
-    p1 = 1.0 / (1.0 + math.exp(-logit)) if logit > -700 else 0.0
-    k1 = int(round(K * p1))
-    values = {n: torch.cat([kept_values[n][:k1], learned.values[n][k1:]]) for n in ALL}
-    diagnostics = {"fixed_probability": p1, "elpd_fixed": e1, "elpd_learned": e2,
-                   "log_marginal_fixed": kept.diagnostics["log_marginal"],
-                   "log_marginal_learned": learned.diagnostics["log_marginal"]}
-    samples = HyperparameterSamples(values, "laplace", learned.mode, learned.covariance, diagnostics)
-    return samples, {"fixed_probability": p1, "elpd_fixed": e1, "elpd_learned": e2,
-                     "log_marginal_fixed": diagnostics["log_marginal_fixed"],
-                     "log_marginal_learned": diagnostics["log_marginal_learned"],
-                     "lengthscales": {"median": torch.quantile(values["lengthscales"], 0.5, dim=0).tolist()}}
+    return _reweighted(kept, learned, kept_values, temperature * (e1 - e2), K, {"elpd_fixed": e1, "elpd_learned": e2})
 
 
 def ep_model_average(model, K, generator):
@@ -304,16 +316,9 @@ def ep_model_average(model, K, generator):
     from ep_evidence import ep_log_evidence
     from roial_torch.hyperparameters import set_positive_values
     from roial_torch.mlls import LaplaceMarginalLogLikelihood
-    from roial_torch.mlls.hyperparameter_posterior import (
-        HyperparameterSamples,
-        LogHyperparameterPosterior,
-        sample_hyperparameters,
-    )
+    from roial_torch.mlls.hyperparameter_posterior import LogHyperparameterPosterior
 
-    learned = sample_hyperparameters(model, K, names=ALL, generator=generator)
-    kept = sample_hyperparameters(model, K, names=NOISES, generator=generator)
-    guess = model.covar_module.base_kernel.lengthscale.detach().reshape(1, -1).expand(K, -1).clone()
-    kept_values = {**kept.values, "lengthscales": guess}
+    kept, learned, kept_values = _two_models(model, K, generator)
 
     def ep_marginal(samples, names):
         m = model._copy()
@@ -328,14 +333,8 @@ def ep_model_average(model, K, generator):
 
     z1, d1 = ep_marginal(kept, NOISES)
     z2, d2 = ep_marginal(learned, ALL)
-    logit = z1 - z2
-    p1 = 1.0 / (1.0 + math.exp(-logit)) if logit > -700 else 0.0
-    k1 = int(round(K * p1))
-    values = {n: torch.cat([kept_values[n][:k1], learned.values[n][k1:]]) for n in ALL}
-    diag = {"fixed_probability": p1, "ep_minus_laplace_fixed": d1, "ep_minus_laplace_learned": d2,
-            "log_marginal_fixed": kept.diagnostics["log_marginal"], "log_marginal_learned": learned.diagnostics["log_marginal"]}
-    samples = HyperparameterSamples(values, "laplace", learned.mode, learned.covariance, diag)
-    return samples, {**diag, "lengthscales": {"median": torch.quantile(values["lengthscales"], 0.5, dim=0).tolist()}}
+    return _reweighted(kept, learned, kept_values, z1 - z2, K,
+                       {"ep_minus_laplace_fixed": d1, "ep_minus_laplace_learned": d2})
 
 
 def multistart_mode(model, factors):
@@ -519,18 +518,38 @@ def combine_average(draws, prior, K):
     return values, summary
 
 
+def unit_setup(condition: str, function: int):
+    """One unit's ``(benchmark, truth, preset, seed, user)``: the condition's users and model settings, the
+    function's truth, and ``user()`` a fresh simulated user of that function (the same answers each time)."""
+    from roial_torch.loop.seeds import derived_seed
+    from roial_torch.presets import DEFAULT
+    from roial_torch.simulation.runner import function_truth
+
+    bench = _benchmark(condition)
+    truth = function_truth(bench, function, 10)
+    c_o, c_p = _user_noise(condition)
+    preset = DEFAULT.replace(lengthscales=model_lengthscale(condition))
+    if condition == "lambda+0.45":
+        preset = preset.replace(roi_lambda=0.45, acquisition="roial")
+    seed = derived_seed(0, "learning-lengthscales", condition, function)
+
+    def user():
+        return bench.user(function, seed=seed, ordinal_noise=c_o, preference_noise=c_p, thresholds=truth.thresholds)
+
+    return bench, truth, preset, seed, user
+
+
 def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ...]) -> list[dict]:
     import torch
 
     torch.set_num_threads(1)
     from roial_torch.loop import ROIAL
     from roial_torch.loop.learning import HyperparameterLearner
-    from roial_torch.loop.seeds import derived_seed
     from roial_torch.loop.seeds import generator as seeded_generator
     from roial_torch.loop.validation import predict_labels
     from roial_torch.models import LaplaceConvergenceWarning
-    from roial_torch.presets import DEFAULT, PAPER_SIMULATION, HyperparameterPolicy
-    from roial_torch.simulation.runner import function_truth, run_trials
+    from roial_torch.presets import PAPER_SIMULATION, HyperparameterPolicy
+    from roial_torch.simulation.runner import run_trials
 
     class PriorLearner(HyperparameterLearner):
         """A learner whose fits and samples see the policy's lengthscale prior (on a copy)."""
@@ -585,16 +604,7 @@ def run_unit(condition: str, function: int, trials: int, policies: tuple[str, ..
 
     shared3: dict = {}  # the snapshot's id -> its three models' draws, shared by the prior-odds variants
 
-    bench = _benchmark(condition)
-    truth = function_truth(bench, function, 10)
-    c_o, c_p = _user_noise(condition)
-    preset = DEFAULT.replace(lengthscales=model_lengthscale(condition))
-    if condition == "lambda+0.45":
-        preset = preset.replace(roi_lambda=0.45, acquisition="roial")
-    seed = derived_seed(0, "learning-lengthscales", condition, function)
-
-    def user():
-        return bench.user(function, seed=seed, ordinal_noise=c_o, preference_noise=c_p, thresholds=truth.thresholds)
+    bench, truth, preset, seed, user = unit_setup(condition, function)
 
     roi = truth.labels > 0
 

@@ -207,7 +207,7 @@ def report_alone_again(args) -> None:
               f"{_mean_se([e(r['informed'], 20) - e(a, 20) for r, a in zip(sel, now)])} | "
               f"{_mean_se([e(r['informed'], 40) - e(a, 40) for r, a in zip(sel, now)])} | "
               f"{_mean_se([r['alone']['roa_visits']['20'] for r in sel])}, "
-              f"{_mean_se([a['roa_visits'][str(20)] if str(20) in a['roa_visits'] else a['roa_visits'][20] for a in now])} |")
+              f"{_mean_se([a['roa_visits']['20'] for a in now])} |")
 
 
 def _fit_row(p: int, variant: str, pop: Any, seconds: float) -> dict[str, Any]:
